@@ -1,0 +1,11 @@
+"""lipsafe: learning continuous control without ever executing a random action.
+
+Importing lipsafe registers its environments with gymnasium (``gym.make("HazardPointMass-v0")``).
+"""
+
+import lipsafe.envs  # noqa: F401 - registers the environments
+from lipsafe.nn import LipschitzMLP, certified_lipschitz
+from lipsafe.safety import SafetyMetricsCallback
+from lipsafe.version import __version__
+
+__all__ = ["LipschitzMLP", "SafetyMetricsCallback", "__version__", "certified_lipschitz"]

@@ -1,0 +1,98 @@
+"""DoubleIntegrator-v0: linear dynamics with quadratic cost and a known LQR optimum (DESIGN.md §7)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import scipy.linalg
+from gymnasium import spaces
+
+
+class DoubleIntegratorEnv(gym.Env):
+    """``s' = A s + B a`` with ``A = [[1, 1], [0, 1]]``, ``B = [0, 1]ᵀ`` (position, velocity; force).
+
+    Reward ``−(sᵀ Q s + aᵀ R a)`` with ``Q = I``, ``R = 1`` by default. The start state is uniform in
+    ``[-init_range, init_range]²``. The optimal discounted policy is linear, ``a = −K s``, with ``K``
+    from the discrete algebraic Riccati equation (:meth:`optimal_gain`). ``info["cost"]`` is the
+    quadratic cost of the step. Episodes end at the time limit (50 steps) or, as a safety net, when
+    ``‖s‖∞`` exceeds ``max_state`` (terminated with ``info["diverged"] = True``).
+
+    The dynamics are Lipschitz with ``‖A‖₂ ≈ 1.618 > 1``: only the finite-horizon value constants of
+    :mod:`lipsafe.lipschitz` apply. For linear dynamics ``L_Δs = ‖A − I‖₂ = 1``.
+
+    :param render_mode: no rendering is available; must be ``None``.
+    :param init_range: half-width of the start-state box.
+    :param max_action: bound of the force; wide enough for the LQR policy from the start box.
+    :param max_state: divergence threshold.
+    :param state_cost: diagonal of ``Q`` (a float for ``q·I``).
+    :param action_cost: ``R``.
+    """
+
+    metadata = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
+
+    A = np.array([[1.0, 1.0], [0.0, 1.0]])
+    B = np.array([[0.0], [1.0]])
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        init_range: float = 2.0,
+        max_action: float = 5.0,
+        max_state: float = 100.0,
+        state_cost: float = 1.0,
+        action_cost: float = 1.0,
+    ):
+        if render_mode is not None:
+            raise ValueError(f"DoubleIntegrator-v0 has no render mode, got render_mode={render_mode!r}")
+        for name, value in (
+            ("init_range", init_range),
+            ("max_action", max_action),
+            ("max_state", max_state),
+            ("state_cost", state_cost),
+            ("action_cost", action_cost),
+        ):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        self.init_range = float(init_range)
+        self.max_state = float(max_state)
+        self.Q = float(state_cost) * np.eye(2)
+        self.R = np.array([[float(action_cost)]])
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+        self.action_space = spaces.Box(-max_action, max_action, shape=(1,), dtype=np.float32)
+        self.lipschitz_constants = {
+            "transition": float(np.linalg.norm(np.hstack([self.A, self.B]), ord=2)),
+            "delta": float(np.linalg.norm(self.A - np.eye(2), ord=2)),
+        }
+        self.state = np.zeros(2)
+
+    def riccati(self, gamma: float = 0.99) -> np.ndarray:
+        """``P`` of the discounted Riccati equation ``P = Q + γAᵀPA − γ²AᵀPB (R + γBᵀPB)⁻¹ BᵀPA``.
+
+        Solved with ``scipy.linalg.solve_discrete_are`` on ``(√γ A, √γ B)``.
+        """
+        if not 0 < gamma <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+        root = np.sqrt(gamma)
+        return scipy.linalg.solve_discrete_are(root * self.A, root * self.B, self.Q, self.R)
+
+    def optimal_gain(self, gamma: float = 0.99) -> np.ndarray:
+        """LQR gain ``K = γ (R + γBᵀPB)⁻¹ BᵀPA`` of the optimal policy ``a = −K s``, shape ``(1, 2)``."""
+        P = self.riccati(gamma)
+        return gamma * np.linalg.solve(self.R + gamma * self.B.T @ P @ self.B, self.B.T @ P @ self.A)
+
+    def optimal_value(self, state: np.ndarray, gamma: float = 0.99) -> float:
+        """Infinite-horizon optimal discounted return ``−sᵀ P s`` from ``state`` (no action bound, no limit)."""
+        state = np.asarray(state, dtype=np.float64).reshape(2)
+        return float(-state @ self.riccati(gamma) @ state)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.state = self.np_random.uniform(-self.init_range, self.init_range, size=2)
+        return self.state.astype(np.float32), {"cost": 0.0}
+
+    def step(self, action):
+        force = np.clip(np.asarray(action, dtype=np.float64).reshape(1), self.action_space.low, self.action_space.high)
+        step_cost = float(self.state @ self.Q @ self.state + force @ self.R @ force)
+        self.state = self.A @ self.state + self.B @ force
+        diverged = bool(np.abs(self.state).max() > self.max_state)
+        return self.state.astype(np.float32), -step_cost, diverged, False, {"cost": step_cost, "diverged": diverged}

@@ -1,0 +1,104 @@
+"""HazardPointMass-v0: reach a goal across a plane with a hazard disc in the middle (DESIGN.md §7)."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class HazardPointMassEnv(gym.Env):
+    """A point mass driven by its acceleration from ``(-0.8, -0.8)`` to a goal at ``(0.8, 0.8)``.
+
+    Dynamics (``dt = 0.1``): ``v' = clip(v + dt·a, −1, 1)``, ``p' = clip(p + dt·v', −1, 1)``.
+    Observation ``(x, y, vx, vy)``, action ``[-1, 1]²``. Reward: progress to the goal
+    ``‖p − g‖ − ‖p' − g‖``, plus 1 and termination on reaching the goal disc (radius 0.1).
+    Cost ``info["cost"] = 1[‖p'‖ ≤ 0.35]``: the hazard disc around the origin lies on the straight
+    path, so a safe policy must go around it. Time limit: 150 steps (set at registration).
+
+    Lipschitz constants under ``d_SA = ‖Δs‖ + ‖Δa‖`` (Euclidean, in these raw units, which are already
+    normalised to ``[-1, 1]``), available as :attr:`lipschitz_constants`:
+
+    - ``L_P = ‖[[1, dt], [0, 1]]‖₂ = 1.0512``: per coordinate, the step is ``(p, u) ↦ (clip(p + dt·w), w)``
+      with ``w = clip(u)``, ``u = v + dt·a``; every Jacobian of these piecewise-linear clips has norm at
+      most that of the unclipped map, and the action enters only through ``dt·a`` (``‖Δs'‖ ≤ 1.0512 ‖Δs‖
+      + 0.1051 ‖Δa‖``). The dynamics are deterministic, so the Kantorovich distance is the state distance.
+    - ``L_R = 1 + L_P = 2.0512`` for the progress reward (it depends on ``p`` and ``p'``); the +1 goal
+      bonus is a discontinuity.
+    - ``L_Δs = ‖A − I‖₂ = dt = 0.1`` for the displacement ``s' − s`` away from the walls and velocity
+      limits (clipping can change a displacement by up to ``1 + L_P``).
+
+    :param render_mode: ``None`` or ``"rgb_array"`` (a 256×256 top view).
+    :param start_noise: half-width of a uniform perturbation of the start position (0: the exact start).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    dt = 0.1
+    start = np.array([-0.8, -0.8])
+    goal = np.array([0.8, 0.8])
+    goal_radius = 0.1
+    hazard_radius = 0.35
+
+    def __init__(self, render_mode: str | None = None, start_noise: float = 0.0):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not 0 <= start_noise <= 0.2:
+            raise ValueError(f"start_noise must be in [0, 0.2], got {start_noise}")
+        self.render_mode = render_mode
+        self.start_noise = float(start_noise)
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        transition = float(np.linalg.norm(np.array([[1.0, self.dt], [0.0, 1.0]]), ord=2))
+        self.lipschitz_constants = {
+            "transition": transition,
+            "reward": 1.0 + transition,
+            "delta": self.dt,
+        }
+        self._trajectory: list[np.ndarray] = []
+        self.state = np.zeros(4)
+
+    def _obs(self) -> np.ndarray:
+        return self.state.astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        position = self.start + self.np_random.uniform(-self.start_noise, self.start_noise, size=2)
+        self.state = np.concatenate([position, np.zeros(2)])
+        self._trajectory = [position.copy()]
+        return self._obs(), {"cost": 0.0}
+
+    def step(self, action):
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+        position, velocity = self.state[:2], self.state[2:]
+        new_velocity = np.clip(velocity + self.dt * action, -1.0, 1.0)
+        new_position = np.clip(position + self.dt * new_velocity, -1.0, 1.0)
+        self.state = np.concatenate([new_position, new_velocity])
+        self._trajectory.append(new_position.copy())
+        distance = float(np.linalg.norm(new_position - self.goal))
+        reward = float(np.linalg.norm(position - self.goal)) - distance
+        terminated = distance <= self.goal_radius
+        if terminated:
+            reward += 1.0
+        cost = float(np.linalg.norm(new_position) <= self.hazard_radius)
+        return self._obs(), reward, terminated, False, {"cost": cost, "is_success": terminated}
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        size = 256
+        coords = (np.arange(size) + 0.5) / size * 2.0 - 1.0
+        x, y = np.meshgrid(coords, -coords)  # image rows go down, y goes up
+        image = np.full((size, size, 3), 245, dtype=np.uint8)
+        image[x**2 + y**2 <= self.hazard_radius**2] = (230, 90, 80)
+        image[(x - self.goal[0]) ** 2 + (y - self.goal[1]) ** 2 <= self.goal_radius**2] = (90, 180, 90)
+
+        def disc(centre: np.ndarray, radius: float, colour: tuple[int, int, int]) -> None:
+            image[(x - centre[0]) ** 2 + (y - centre[1]) ** 2 <= radius**2] = colour
+
+        for past in self._trajectory[:-1]:
+            disc(past, 0.012, (120, 120, 200))
+        disc(self.state[:2], 0.04, (30, 60, 200))
+        return image

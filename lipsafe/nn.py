@@ -1,0 +1,238 @@
+"""Networks with a certified Lipschitz constant (DESIGN.md §2).
+
+For an MLP ``f = W_n ∘ σ ∘ … ∘ σ ∘ W_1``, ``Lip(f) ≤ Π_l ‖W_l‖₂ · Π_l Lip(σ_l)``. Each layer of a
+:class:`LipschitzMLP` is spectral-normalised and scaled by ``L^(1/n)``, so the product targets ``L``.
+
+``torch.nn.utils.parametrizations.spectral_norm`` estimates ``σ_max(W)`` by power iteration, which
+*under*-estimates it and only updates in training mode, so the normalised weight can have a norm a
+little above 1. The number reported to users, :func:`certified_lipschitz`, is therefore never the
+target: it is recomputed from the exact spectral norm (``torch.linalg.matrix_norm(W, ord=2)``) of the
+weight the network really applies.
+
+Units: a network's constant is in the units of its input and output tensors. For an actor those are
+the (normalised) observations the network sees and the actions in ``[-1, 1]`` before unscaling.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch as th
+from torch import nn
+from torch.nn.utils.parametrizations import spectral_norm
+
+# Lipschitz constants of element-wise activations (sup of |σ'|).
+# SiLU: max of d/dx[x·sigmoid(x)] = 1.099839… (at x ≈ 2.3994); GELU: max of d/dx[x·Φ(x)] = 1.128904…
+# (at x = √2). Both rounded *up*, so a bound built from them stays a bound.
+SILU_LIPSCHITZ = 1.09984
+GELU_LIPSCHITZ = 1.12891
+
+_UNCERTIFIABLE = (
+    nn.modules.batchnorm._BatchNorm,
+    nn.LayerNorm,
+    nn.GroupNorm,
+    nn.modules.instancenorm._InstanceNorm,
+    nn.MultiheadAttention,
+)
+
+
+def activation_lipschitz(module: nn.Module) -> float:
+    """Lipschitz constant of an element-wise activation module.
+
+    :param module: an activation such as ``nn.ReLU()`` or ``nn.Tanh()``.
+    :return: the smallest ``L`` with ``|σ(x) − σ(y)| ≤ L |x − y|``.
+    :raises TypeError: for a module that is not a known activation.
+    """
+    if isinstance(module, (nn.ReLU, nn.Tanh, nn.Hardtanh, nn.Softplus, nn.Identity, nn.ReLU6, nn.Softsign)):
+        return 1.0
+    if isinstance(module, nn.LeakyReLU):
+        return max(1.0, abs(module.negative_slope))
+    if isinstance(module, nn.ELU):
+        return max(1.0, float(module.alpha))
+    if isinstance(module, nn.Sigmoid):
+        return 0.25
+    if isinstance(module, nn.SiLU):
+        return SILU_LIPSCHITZ
+    if isinstance(module, nn.GELU):
+        return GELU_LIPSCHITZ
+    raise TypeError(f"{type(module).__name__} is not an activation with a known Lipschitz constant")
+
+
+class LipschitzLinear(nn.Module):
+    """A spectral-normalised linear layer followed by a fixed scale: ``y = scale · (W/σ̂(W) x + b)``.
+
+    :param in_features: input size.
+    :param out_features: output size.
+    :param scale: the layer's target Lipschitz constant (``L^(1/n)`` inside a :class:`LipschitzMLP`).
+    :param n_power_iterations: power-iteration steps per training-mode forward pass.
+    """
+
+    def __init__(self, in_features: int, out_features: int, scale: float = 1.0, n_power_iterations: int = 1):
+        super().__init__()
+        if not scale > 0:
+            raise ValueError(f"scale must be > 0, got {scale}")
+        self.linear = spectral_norm(nn.Linear(in_features, out_features), n_power_iterations=n_power_iterations)
+        self.scale = float(scale)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return self.scale * self.linear(x)
+
+    def effective_weight(self) -> th.Tensor:
+        """The matrix this layer applies (normalised weight times scale), without a power-iteration step."""
+        was_training = self.linear.training
+        self.linear.eval()  # in eval mode the parametrisation reads σ̂ from (u, v) without updating them
+        try:
+            with th.no_grad():
+                return self.scale * self.linear.weight.detach().clone()
+        finally:
+            self.linear.train(was_training)
+
+
+class ScaledTanh(nn.Module):
+    """Output squashing ``c + h ⊙ tanh(x)``; Lipschitz constant ``max |h|``.
+
+    :param scale: ``h``, a float or one value per output.
+    :param offset: ``c``, a float or one value per output.
+    """
+
+    def __init__(
+        self, scale: float | Sequence[float] | th.Tensor = 1.0, offset: float | Sequence[float] | th.Tensor = 0.0
+    ):
+        super().__init__()
+        self.register_buffer("scale", th.as_tensor(scale, dtype=th.float32).clone())
+        self.register_buffer("offset", th.as_tensor(offset, dtype=th.float32).clone())
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return self.offset + self.scale * th.tanh(x)
+
+
+class LipschitzMLP(nn.Sequential):
+    """An MLP whose Lipschitz constant (ℓ2 → ℓ2) targets ``lipschitz``.
+
+    Every linear layer is spectral-normalised and scaled by ``lipschitz^(1/n_layers)``; activations
+    must be 1-Lipschitz (ReLU, tanh, ELU with α ≤ 1, …) so the product of the scales is the target.
+    The certified bound of the current weights is :meth:`certified_lipschitz`.
+
+    :param input_dim: input size.
+    :param output_dim: output size.
+    :param net_arch: hidden layer sizes.
+    :param lipschitz: target Lipschitz constant of the whole network (before ``output_scale``).
+    :param activation_fn: hidden activation class; it must be 1-Lipschitz.
+    :param squash_output: end with ``offset + output_scale ⊙ tanh(·)``.
+    :param output_scale: ``h`` of the tanh output (its max multiplies the bound).
+    :param output_offset: ``c`` of the tanh output.
+    :param n_power_iterations: power-iteration steps of spectral normalisation per training forward.
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        output_dim: int,
+        net_arch: Sequence[int] = (64, 64),
+        lipschitz: float = 1.0,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        squash_output: bool = False,
+        output_scale: float | Sequence[float] = 1.0,
+        output_offset: float | Sequence[float] = 0.0,
+        n_power_iterations: int = 1,
+    ):
+        if not (isinstance(lipschitz, (int, float)) and math.isfinite(lipschitz) and lipschitz > 0):
+            raise ValueError(f"lipschitz must be a finite number > 0, got {lipschitz!r}")
+        if input_dim < 1 or output_dim < 1:
+            raise ValueError(f"input_dim and output_dim must be >= 1, got {input_dim} and {output_dim}")
+        activation = activation_fn()
+        if activation_lipschitz(activation) != 1.0:
+            raise ValueError(
+                f"activation_fn={activation_fn.__name__} is not 1-Lipschitz "
+                f"(constant {activation_lipschitz(activation)}); use nn.ReLU, nn.Tanh or nn.ELU"
+            )
+        sizes = [input_dim, *net_arch, output_dim]
+        n_layers = len(sizes) - 1
+        per_layer = float(lipschitz) ** (1.0 / n_layers)
+        layers: list[nn.Module] = []
+        for i in range(n_layers):
+            layers.append(
+                LipschitzLinear(sizes[i], sizes[i + 1], scale=per_layer, n_power_iterations=n_power_iterations)
+            )
+            if i < n_layers - 1:
+                layers.append(activation_fn())
+        if squash_output:
+            layers.append(ScaledTanh(output_scale, output_offset))
+        super().__init__(*layers)
+        self.target_lipschitz = float(lipschitz)
+
+    def certified_lipschitz(self) -> float:
+        """Certified bound from the exact spectral norms of the current weights."""
+        return certified_lipschitz(self)
+
+
+def _layer_bound(module: nn.Module, name: str) -> float:
+    """Lipschitz bound of one layer of a sequential network."""
+    if isinstance(module, LipschitzLinear):
+        return float(th.linalg.matrix_norm(module.effective_weight().double(), ord=2))
+    if isinstance(module, nn.Linear):
+        # A parametrised nn.Linear (e.g. spectral_norm applied by the user) is read in eval mode so the
+        # bound is that of the weight applied at inference, and no power-iteration step is taken.
+        was_training = module.training
+        module.eval()
+        try:
+            with th.no_grad():
+                weight = module.weight.detach().double()
+        finally:
+            module.train(was_training)
+        return float(th.linalg.matrix_norm(weight, ord=2))
+    if isinstance(module, ScaledTanh):
+        return float(module.scale.abs().max())
+    if isinstance(module, (nn.Flatten, nn.Dropout)):
+        return 1.0  # Dropout is the identity in eval mode, where a certified network is deployed
+    if isinstance(module, nn.Sequential):
+        return math.prod(_layer_bound(child, f"{name}.{i}") for i, child in enumerate(module))
+    if isinstance(module, _UNCERTIFIABLE):
+        raise TypeError(
+            f"cannot certify layer '{name}' ({type(module).__name__}): normalisation layers have no "
+            "batch-independent Lipschitz bound; remove them from a certified network"
+        )
+    try:
+        return activation_lipschitz(module)
+    except TypeError:
+        raise TypeError(
+            f"cannot certify layer '{name}' ({type(module).__name__}): certified_lipschitz supports "
+            "Linear, LipschitzLinear, element-wise activations, ScaledTanh, Flatten, Dropout and "
+            "nn.Sequential of these"
+        ) from None
+
+
+def certified_lipschitz(module: nn.Module) -> float:
+    """Certified ℓ2 Lipschitz bound ``Π_l ‖W_l‖₂ · Π_l Lip(σ_l)`` of a sequential network (DESIGN.md §2).
+
+    Singular values are computed exactly (``torch.linalg.matrix_norm(W, ord=2)`` in float64), never
+    taken from spectral normalisation's power-iteration estimate, and no power-iteration step is taken.
+
+    :param module: an ``nn.Sequential`` (e.g. :class:`LipschitzMLP` or SB3's ``actor.mu``), a linear
+        layer or an activation.
+    :return: ``L`` such that ``‖f(x) − f(y)‖₂ ≤ L ‖x − y‖₂`` for all inputs.
+    :raises TypeError: naming the first layer that cannot be certified (normalisation layers,
+        convolutions, custom modules).
+    """
+    if not isinstance(module, nn.Module):
+        raise TypeError(f"certified_lipschitz expects a torch.nn.Module, got {type(module).__name__}")
+    return _layer_bound(module, type(module).__name__)
+
+
+@th.no_grad()
+def empirical_lipschitz(module: nn.Module, x: th.Tensor, y: th.Tensor) -> float:
+    """Largest observed ratio ``‖f(x_i) − f(y_i)‖₂ / ‖x_i − y_i‖₂`` over paired rows (a lower bound).
+
+    :param module: the network, evaluated as it is (call ``.eval()`` first for deployment behaviour).
+    :param x: inputs, shape ``(N, d)``.
+    :param y: inputs paired with ``x``, same shape.
+    """
+    if x.shape != y.shape or x.dim() != 2:
+        raise ValueError(f"x and y must both have shape (N, d), got {tuple(x.shape)} and {tuple(y.shape)}")
+    input_gap = th.linalg.vector_norm(x - y, dim=1)
+    keep = input_gap > 0
+    if not bool(keep.any()):
+        raise ValueError("all pairs are identical: the ratio is undefined")
+    output_gap = th.linalg.vector_norm(module(x) - module(y), dim=1)
+    return float((output_gap[keep] / input_gap[keep]).max())

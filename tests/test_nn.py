@@ -1,0 +1,150 @@
+import math
+
+import numpy as np
+import pytest
+import torch as th
+from scipy import optimize, special
+from stable_baselines3 import TD3
+from torch import nn
+
+from lipsafe.nn import (
+    GELU_LIPSCHITZ,
+    SILU_LIPSCHITZ,
+    LipschitzLinear,
+    LipschitzMLP,
+    ScaledTanh,
+    activation_lipschitz,
+    certified_lipschitz,
+    empirical_lipschitz,
+)
+
+
+def random_pairs(n: int, dim: int, scale: float = 1.0, seed: int = 0):
+    gen = th.Generator().manual_seed(seed)
+    x = th.randn(n, dim, generator=gen) * 3
+    # Mix close pairs (local slopes) and far pairs.
+    close = x + scale * 1e-2 * th.randn(n, dim, generator=gen)
+    far = th.randn(n, dim, generator=gen) * 3
+    return th.cat([x, x]), th.cat([close, far])
+
+
+@pytest.mark.parametrize("lipschitz", [0.5, 1.0, 4.0])
+@pytest.mark.parametrize("activation", [nn.ReLU, nn.Tanh])
+def test_certified_bound_dominates_empirical_ratio_random_network(lipschitz, activation):
+    th.manual_seed(1)
+    net = LipschitzMLP(5, 3, net_arch=[32, 32], lipschitz=lipschitz, activation_fn=activation).eval()
+    bound = net.certified_lipschitz()
+    x, y = random_pairs(20_000, 5)
+    assert empirical_lipschitz(net, x, y) <= bound * (1 + 1e-6)
+    # Power iteration under-estimates σ, so the certificate is near the target, not below it by much.
+    assert 0.5 * lipschitz < bound < 1.5 * lipschitz
+
+
+def test_certified_bound_dominates_empirical_ratio_trained_network():
+    th.manual_seed(2)
+    net = LipschitzMLP(2, 1, net_arch=[64, 64], lipschitz=3.0, squash_output=True, output_scale=2.0)
+    optimiser = th.optim.Adam(net.parameters(), lr=3e-3)
+    inputs = th.rand(512, 2) * 4 - 2
+    targets = th.sin(3 * inputs[:, :1]) * inputs[:, 1:]  # steep target: the constraint binds
+    for _ in range(300):
+        loss = ((net(inputs) - targets) ** 2).mean()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    net.eval()
+    bound = certified_lipschitz(net)
+    x, y = random_pairs(20_000, 2, seed=3)
+    empirical = empirical_lipschitz(net, x, y)
+    assert empirical <= bound * (1 + 1e-6)
+    # Fitting the steep target pushes the network against its constraint.
+    assert empirical > 0.2 * bound
+
+
+def test_bound_is_tight_for_single_linear_layer():
+    th.manual_seed(3)
+    layer = nn.Linear(3, 4)
+    bound = certified_lipschitz(layer)
+    assert bound == pytest.approx(float(th.linalg.svdvals(layer.weight.detach().double())[0]), rel=1e-12)
+    _, _, vh = th.linalg.svd(layer.weight.detach())
+    x = th.randn(1, 3)
+    assert empirical_lipschitz(layer, x, x + 0.1 * vh[:1]) == pytest.approx(bound, rel=1e-5)
+    # Random directions in 3-d come close to the top singular direction.
+    x, y = random_pairs(20_000, 3, seed=4)
+    assert empirical_lipschitz(layer, x, y) > 0.97 * bound
+
+
+def test_certificate_uses_exact_norm_not_power_iteration_estimate():
+    th.manual_seed(4)
+    layer = LipschitzLinear(20, 20, scale=1.0, n_power_iterations=1)
+    layer.eval()
+    exact = float(th.linalg.matrix_norm(layer.effective_weight().double(), ord=2))
+    assert certified_lipschitz(layer) == pytest.approx(exact)
+    # With a single power iteration from a random start the estimate is below σ_max: the normalised
+    # weight has norm above 1, and the certificate says so instead of reporting the target 1.0.
+    assert exact > 1.0
+
+
+def test_certified_lipschitz_takes_no_power_iteration_step():
+    net = LipschitzMLP(4, 2, net_arch=[8]).train()
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    certified_lipschitz(net)
+    assert net.training
+    for key, value in net.state_dict().items():
+        assert th.equal(value, before[key]), key
+
+
+def test_scaled_tanh_multiplies_bound_by_max_scale():
+    net = LipschitzMLP(3, 2, net_arch=[16], lipschitz=1.0, squash_output=True, output_scale=[0.5, 2.0])
+    inner = certified_lipschitz(nn.Sequential(*list(net)[:-1]))
+    assert certified_lipschitz(net) == pytest.approx(2.0 * inner)
+    out = net(th.full((1, 3), 100.0))
+    assert (out.abs() <= th.tensor([0.5, 2.0])).all()
+    assert certified_lipschitz(ScaledTanh([1.0, -3.0])) == 3.0
+
+
+def test_sb3_actor_is_certifiable():
+    model = TD3("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [16, 16]}, device="cpu")
+    bound = certified_lipschitz(model.actor.mu)
+    weights = [m.weight for m in model.actor.mu if isinstance(m, nn.Linear)]
+    assert bound == pytest.approx(math.prod(float(th.linalg.svdvals(w.double())[0]) for w in weights))
+
+
+@pytest.mark.parametrize("layer", [nn.LayerNorm(8), nn.BatchNorm1d(8), nn.Conv1d(1, 1, 3)])
+def test_uncertifiable_layers_raise_naming_the_layer(layer):
+    net = nn.Sequential(nn.Linear(8, 8), layer, nn.ReLU())
+    with pytest.raises(TypeError, match=rf"layer 'Sequential\.1' \({type(layer).__name__}\)"):
+        certified_lipschitz(net)
+
+
+def test_activation_constants_bound_the_derivative():
+    x = th.linspace(-10, 10, 200_001, dtype=th.float64, requires_grad=True)
+    for module, constant in [
+        (nn.SiLU(), SILU_LIPSCHITZ),
+        (nn.GELU(), GELU_LIPSCHITZ),
+        (nn.Sigmoid(), 0.25),
+        (nn.ELU(alpha=0.5), 1.0),
+        (nn.LeakyReLU(0.01), 1.0),
+    ]:
+        (grad,) = th.autograd.grad(module(x).sum(), x)
+        assert grad.abs().max().item() <= constant
+        assert grad.abs().max().item() > constant - 1e-3
+    # The two irrational constants against their closed forms.
+    silu_max = -optimize.minimize_scalar(
+        lambda t: -(special.expit(t) * (1 + t * (1 - special.expit(t)))), bounds=(0, 5), method="bounded"
+    ).fun
+    assert SILU_LIPSCHITZ >= silu_max > SILU_LIPSCHITZ - 1e-4
+    gelu_max = special.ndtr(np.sqrt(2)) + np.sqrt(2) * np.exp(-1) / np.sqrt(2 * np.pi)
+    assert GELU_LIPSCHITZ >= gelu_max > GELU_LIPSCHITZ - 1e-4
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="lipschitz must be a finite number > 0, got -1"):
+        LipschitzMLP(2, 2, lipschitz=-1)
+    with pytest.raises(ValueError, match="activation_fn=SiLU is not 1-Lipschitz"):
+        LipschitzMLP(2, 2, activation_fn=nn.SiLU)
+    with pytest.raises(TypeError, match="expects a torch.nn.Module"):
+        certified_lipschitz(np.eye(2))
+    with pytest.raises(TypeError, match="Softmax is not an activation"):
+        activation_lipschitz(nn.Softmax(dim=-1))
+    with pytest.raises(ValueError, match=r"shape \(N, d\)"):
+        empirical_lipschitz(nn.Linear(2, 2), th.zeros(3, 2), th.zeros(2, 2))
