@@ -4,8 +4,16 @@ Importing lipsafe registers its environments with gymnasium (``gym.make("HazardP
 """
 
 import lipsafe.envs  # noqa: F401 - registers the environments
+from lipsafe.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
 from lipsafe.nn import LipschitzMLP, certified_lipschitz
 from lipsafe.safety import SafetyMetricsCallback
 from lipsafe.version import __version__
 
-__all__ = ["LipschitzMLP", "SafetyMetricsCallback", "__version__", "certified_lipschitz"]
+__all__ = [
+    "LipschitzMLP",
+    "NeighbourDictReplayBuffer",
+    "NeighbourReplayBuffer",
+    "SafetyMetricsCallback",
+    "__version__",
+    "certified_lipschitz",
+]

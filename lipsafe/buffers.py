@@ -1,0 +1,443 @@
+"""Replay buffers that return, with every sampled transition, its nearest stored transitions (DESIGN.md §5).
+
+Distances are Euclidean between observations *in the space the networks see*: flattened (Dict
+observations: keys in sorted order), divided by ``VecNormalize``'s running standard deviation when a
+``VecNormalize`` env is passed to :meth:`sample` (its mean cancels in a difference; its clipping at
+``clip_obs`` is ignored), and multiplied by an optional per-dimension ``metric_scale``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+from lipsafe.neighbours import RingNeighbourIndex
+
+# Rebuild the keys when VecNormalize's scale drifted by more than this factor since they were computed.
+_SCALE_DRIFT = 1.1
+
+
+class Neighbours(NamedTuple):
+    """Stored transitions near some query states; ``mask`` is False where fewer than ``k`` exist.
+
+    Shapes: ``indices``, ``distances``, ``mask``, ``rewards``, ``dones``: ``(B, K)``; ``actions``:
+    ``(B, K, action_dim)``; ``observations``, ``next_observations``: ``(B, K, *obs_shape)`` (a dict of
+    such tensors for Dict observations), normalised like the sampled observations.
+    ``indices`` are flat slots ``row * n_envs + env`` of the buffer (``-1`` when missing).
+    """
+
+    indices: th.Tensor
+    distances: th.Tensor
+    mask: th.Tensor
+    observations: th.Tensor | dict[str, th.Tensor]
+    actions: th.Tensor
+    rewards: th.Tensor
+    next_observations: th.Tensor | dict[str, th.Tensor]
+    dones: th.Tensor
+
+
+class NeighbourReplayBufferSamples(NamedTuple):
+    """SB3's ``ReplayBufferSamples`` fields, then the sampled slots and their neighbours."""
+
+    observations: th.Tensor | dict[str, th.Tensor]
+    actions: th.Tensor
+    next_observations: th.Tensor | dict[str, th.Tensor]
+    dones: th.Tensor
+    rewards: th.Tensor
+    discounts: th.Tensor | None = None
+    indices: th.Tensor | None = None
+    neighbour_indices: th.Tensor | None = None
+    neighbour_distances: th.Tensor | None = None
+    neighbour_mask: th.Tensor | None = None
+    neighbour_observations: th.Tensor | dict[str, th.Tensor] | None = None
+    neighbour_actions: th.Tensor | None = None
+    neighbour_rewards: th.Tensor | None = None
+    neighbour_next_observations: th.Tensor | dict[str, th.Tensor] | None = None
+    neighbour_dones: th.Tensor | None = None
+
+
+class _NeighbourMixin:
+    """Neighbour search shared by the Box and Dict buffers; they supply observation access."""
+
+    n_neighbours: int
+    metric_scale: np.ndarray | None
+
+    def _init_neighbours(
+        self, n_neighbours: int, metric_scale: np.ndarray | None, big_rebuild: int, small_rebuild: int
+    ) -> None:
+        if isinstance(n_neighbours, bool) or not isinstance(n_neighbours, (int, np.integer)) or n_neighbours < 1:
+            raise ValueError(f"n_neighbours must be an integer >= 1, got {n_neighbours!r}")
+        self.n_neighbours = int(n_neighbours)
+        self.key_dim = self._key_dim()
+        if metric_scale is not None:
+            metric_scale = np.asarray(metric_scale, dtype=np.float64).reshape(-1)
+            if metric_scale.shape != (self.key_dim,) or not (
+                np.isfinite(metric_scale).all() and (metric_scale > 0).all()
+            ):
+                raise ValueError(
+                    f"metric_scale must hold {self.key_dim} finite positive values (one per flattened "
+                    f"observation dimension), got {metric_scale}"
+                )
+        self.metric_scale = metric_scale
+        self.big_rebuild = int(big_rebuild)
+        self.small_rebuild = int(small_rebuild)
+        self._reset_index()
+
+    def _reset_index(self) -> None:
+        self._index: RingNeighbourIndex | None = None
+        self._keys: np.ndarray | None = None
+        self._key_scale: np.ndarray | None = None  # per-dimension scale the keys were computed with
+        self._keys_are_view = False  # True: the keys are the observation array itself
+
+    # ---------------------------------------------------------------- pickling
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        # The index and the keys derive from the stored observations: rebuilt on first use, never stale.
+        state["_index"] = state["_keys"] = state["_key_scale"] = None
+        state["_keys_are_view"] = False
+        return state
+
+    # ---------------------------------------------------------------- layout
+    @property
+    def n_slots(self) -> int:
+        return self.buffer_size * self.n_envs
+
+    def _live_rows(self) -> np.ndarray:
+        """Rows that hold a complete transition."""
+        if not self.full:
+            return np.arange(self.pos)
+        rows = np.arange(self.buffer_size)
+        if self.optimize_memory_usage:  # row `pos` holds the newest next_obs, not a transition
+            rows = rows[rows != self.pos]
+        return rows
+
+    def _live_slots(self) -> np.ndarray:
+        rows = self._live_rows()
+        return (rows[:, None] * self.n_envs + np.arange(self.n_envs)[None, :]).reshape(-1)
+
+    def size_live(self) -> int:
+        """Number of stored transitions that can be returned as neighbours."""
+        return len(self._live_rows()) * self.n_envs
+
+    # ---------------------------------------------------------------- keys
+    def _distance_scale(self, env: VecNormalize | None) -> np.ndarray | None:
+        """Per-dimension factor from stored observations to the distance space (None: identity)."""
+        scale = None if self.metric_scale is None else self.metric_scale.copy()
+        vec_scale = self._vecnormalize_scale(env) if isinstance(env, VecNormalize) and env.norm_obs else None
+        if vec_scale is not None:
+            scale = vec_scale if scale is None else scale * vec_scale
+        return scale
+
+    def _ensure_index(self, env: VecNormalize | None) -> np.ndarray | None:
+        """Build the index if needed; return the ratio of the wanted metric to the key metric."""
+        scale = self._distance_scale(env)
+        if self._index is not None:
+            if scale is None and self._key_scale is None:
+                return None
+            ratio = (np.ones(self.key_dim) if scale is None else scale) / (
+                np.ones(self.key_dim) if self._key_scale is None else self._key_scale
+            )
+            if ratio.max() / ratio.min() <= _SCALE_DRIFT:
+                return ratio
+        self._build_index(scale)
+        return None
+
+    def _build_index(self, scale: np.ndarray | None) -> None:
+        view = self._zero_copy_keys() if scale is None else None
+        self._keys_are_view = view is not None
+        self._keys = view if view is not None else np.zeros((self.n_slots, self.key_dim), dtype=np.float32)
+        self._key_scale = scale
+        slots = self._live_slots()
+        if view is None and len(slots):
+            self._keys[slots] = self._flat_observations(slots) * (1.0 if scale is None else scale)
+        self._index = RingNeighbourIndex(self._keys, big_rebuild=self.big_rebuild, small_rebuild=self.small_rebuild)
+        self._index.live[slots] = True
+        self._index.rebuild()
+
+    def _before_add(self) -> None:
+        if self._index is not None and self.optimize_memory_usage:
+            # The row after `pos` is about to receive next_obs: it stops being a valid transition.
+            row = (self.pos + 1) % self.buffer_size
+            self._index.remove(row * self.n_envs + np.arange(self.n_envs))
+
+    def _after_add(self, row: int) -> None:
+        if self._index is None:
+            return
+        slots = row * self.n_envs + np.arange(self.n_envs)
+        if not self._keys_are_view:
+            self._keys[slots] = self._flat_observations(slots) * (1.0 if self._key_scale is None else self._key_scale)
+        self._index.insert(slots)
+
+    # ---------------------------------------------------------------- queries
+
+    def _gather(self, slots: np.ndarray, distances: np.ndarray, env: VecNormalize | None) -> Neighbours:
+        mask = slots >= 0
+        safe = np.where(mask, slots, 0)
+        rows, envs = np.divmod(safe, self.n_envs)
+        shape = slots.shape
+        flat_rows, flat_envs = rows.reshape(-1), envs.reshape(-1)
+        observations = self._observations_at(flat_rows, flat_envs, env, shape)
+        next_observations = self._next_observations_at(flat_rows, flat_envs, env, shape)
+        dones = self.dones[rows, envs] * (1 - self.timeouts[rows, envs])
+        rewards = self._normalize_reward(self.rewards[rows, envs], env)
+        return Neighbours(
+            indices=self.to_torch(slots),
+            distances=self.to_torch(np.where(mask, distances, np.inf).astype(np.float32)),
+            mask=th.as_tensor(mask, device=self.device),
+            observations=observations,
+            actions=self.to_torch(self.actions[rows, envs]),
+            rewards=self.to_torch(np.where(mask, rewards, 0.0).astype(np.float32)),
+            next_observations=next_observations,
+            dones=self.to_torch(np.where(mask, dones, 0.0).astype(np.float32)),
+        )
+
+    def neighbours(
+        self, observations: np.ndarray | dict[str, np.ndarray], k: int | None = None, env: VecNormalize | None = None
+    ) -> Neighbours:
+        """The ``k`` stored transitions whose states are nearest to arbitrary query states.
+
+        :param observations: a batch of observations in the *stored* (un-normalised) space, shape
+            ``(B, *obs_shape)`` (a dict of such arrays for Dict observations).
+        :param k: neighbours per query (default ``n_neighbours``); at most the number stored.
+        :param env: the ``VecNormalize`` the networks see through, if any (distances are in its units).
+        """
+        k = self.n_neighbours if k is None else k
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        live = self.size_live()
+        if k > live:
+            raise ValueError(f"k={k} is larger than the {live} transitions stored; wait for more data or lower k")
+        flat = self._flatten_query(observations)
+        ratio = self._ensure_index(env)
+        query_keys = flat * (1.0 if self._key_scale is None else self._key_scale)
+        distances, slots = self._index.query(query_keys, k, ratio=ratio)
+        return self._gather(slots, distances, env)
+
+    def _sample_slots(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+        # The global numpy generator, as SB3's buffers use: seeded by the algorithm's set_random_seed.
+        if self.optimize_memory_usage and self.full:
+            rows = (np.random.randint(1, self.buffer_size, size=batch_size) + self.pos) % self.buffer_size  # noqa: NPY002
+        else:
+            rows = np.random.randint(0, self.buffer_size if self.full else self.pos, size=batch_size)  # noqa: NPY002
+        envs = np.random.randint(0, high=self.n_envs, size=batch_size)  # noqa: NPY002
+        return rows, envs
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> NeighbourReplayBufferSamples:
+        """Sample transitions uniformly, each with its ``n_neighbours`` nearest other stored transitions.
+
+        Neighbours are exact (by state distance in the space the networks see, see the module docs)
+        over the live part of the ring; a transition is never its own neighbour; with fewer stored
+        transitions than ``n_neighbours + 1`` the missing ones have ``neighbour_mask`` False.
+        """
+        if self.size_live() == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        rows, envs = self._sample_slots(batch_size)
+        slots = rows * self.n_envs + envs
+        ratio = self._ensure_index(env)
+        distances, neighbour_slots = self._index.query(self._keys[slots], self.n_neighbours, exclude=slots, ratio=ratio)
+        base = self._transitions_at(rows, envs, env)
+        near = self._gather(neighbour_slots, distances, env)
+        return NeighbourReplayBufferSamples(
+            *base,
+            discounts=None,
+            indices=self.to_torch(slots),
+            neighbour_indices=near.indices,
+            neighbour_distances=near.distances,
+            neighbour_mask=near.mask,
+            neighbour_observations=near.observations,
+            neighbour_actions=near.actions,
+            neighbour_rewards=near.rewards,
+            neighbour_next_observations=near.next_observations,
+            neighbour_dones=near.dones,
+        )
+
+    def _transitions_at(self, rows: np.ndarray, envs: np.ndarray, env: VecNormalize | None) -> tuple:
+        """``(obs, actions, next_obs, dones, rewards)`` of the given transitions, as SB3 returns them."""
+        shape = rows.shape
+        dones = (self.dones[rows, envs] * (1 - self.timeouts[rows, envs])).reshape(-1, 1)
+        rewards = self._normalize_reward(self.rewards[rows, envs].reshape(-1, 1), env)
+        return (
+            self._observations_at(rows, envs, env, shape),
+            self.to_torch(self.actions[rows, envs]),
+            self._next_observations_at(rows, envs, env, shape),
+            self.to_torch(dones),
+            self.to_torch(rewards),
+        )
+
+    def _check_query_array(self, name: str, array: np.ndarray, obs_shape: tuple[int, ...]) -> np.ndarray:
+        array = np.asarray(array)
+        if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
+            raise TypeError(f"{name} must be a numeric array, got dtype {array.dtype}")
+        if array.shape[1:] != tuple(obs_shape) or array.ndim != len(obs_shape) + 1:
+            raise ValueError(f"{name} must have shape (B, {', '.join(map(str, obs_shape))}), got {array.shape}")
+        return array.reshape(len(array), -1).astype(np.float64)
+
+
+class NeighbourReplayBuffer(_NeighbourMixin, ReplayBuffer):
+    """A ``ReplayBuffer`` whose samples carry each transition's nearest stored transitions.
+
+    :param buffer_size: max number of transitions (over all environments).
+    :param observation_space: a Box observation space.
+    :param action_space: the action space.
+    :param device: where sampled tensors go.
+    :param n_envs: number of parallel environments.
+    :param optimize_memory_usage: SB3's single-array storage of observations and next observations.
+    :param handle_timeout_termination: treat time-limit truncation as non-terminal (SB3 semantics).
+    :param n_neighbours: ``K``, neighbours returned with every sampled transition.
+    :param metric_scale: optional per-dimension factor (length: flattened observation size) applied
+        to observations before distances are taken, in addition to ``VecNormalize``'s scaling.
+    :param big_rebuild: inserts between full index rebuilds (see :mod:`lipsafe.neighbours`).
+    :param small_rebuild: inserts between rebuilds of the index's small tree.
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_neighbours: int = 16,
+        metric_scale: np.ndarray | list[float] | None = None,
+        big_rebuild: int = 16_384,
+        small_rebuild: int = 256,
+    ):
+        if not isinstance(observation_space, spaces.Box):
+            raise TypeError(
+                f"NeighbourReplayBuffer needs a Box observation space, got {observation_space}; "
+                "use NeighbourDictReplayBuffer for Dict observations"
+            )
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device,
+            n_envs,
+            optimize_memory_usage,
+            handle_timeout_termination,
+        )
+        self._init_neighbours(n_neighbours, metric_scale, big_rebuild, small_rebuild)
+
+    def _key_dim(self) -> int:
+        return int(np.prod(self.obs_shape))
+
+    def _zero_copy_keys(self) -> np.ndarray | None:
+        """The observation array itself as keys, when it already is float32 rows (no copy)."""
+        if self.observations.dtype != np.float32 or self.metric_scale is not None:
+            return None
+        view = self.observations.reshape(self.n_slots, self.key_dim)
+        return view if np.shares_memory(view, self.observations) else None
+
+    def _flat_observations(self, slots: np.ndarray) -> np.ndarray:
+        rows, envs = np.divmod(slots, self.n_envs)
+        return self.observations[rows, envs].reshape(len(slots), -1).astype(np.float64)
+
+    def _flatten_query(self, observations: np.ndarray) -> np.ndarray:
+        return self._check_query_array("observations", observations, self.obs_shape)
+
+    def _vecnormalize_scale(self, env: VecNormalize) -> np.ndarray:
+        return 1.0 / np.sqrt(np.asarray(env.obs_rms.var, dtype=np.float64).reshape(-1) + env.epsilon)
+
+    def _observations_at(self, rows, envs, env, shape) -> th.Tensor:
+        obs = self._normalize_obs(self.observations[rows, envs], env)
+        return self.to_torch(obs.reshape(*shape, *self.obs_shape))
+
+    def _next_observations_at(self, rows, envs, env, shape) -> th.Tensor:
+        if self.optimize_memory_usage:
+            obs = self.observations[(rows + 1) % self.buffer_size, envs]
+        else:
+            obs = self.next_observations[rows, envs]
+        return self.to_torch(self._normalize_obs(obs, env).reshape(*shape, *self.obs_shape))
+
+    def add(self, obs, next_obs, action, reward, done, infos) -> None:
+        row = self.pos
+        self._before_add()
+        super().add(obs, next_obs, action, reward, done, infos)
+        self._after_add(row)
+
+
+class NeighbourDictReplayBuffer(_NeighbourMixin, DictReplayBuffer):
+    """The Dict-observation variant of :class:`NeighbourReplayBuffer` (a ``DictReplayBuffer``).
+
+    Distances use the concatenation of the flattened observation entries in sorted key order;
+    ``VecNormalize`` scales only its ``norm_obs_keys``. Same parameters as :class:`NeighbourReplayBuffer`
+    (``optimize_memory_usage`` is not supported, as in SB3's ``DictReplayBuffer``).
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Dict,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_neighbours: int = 16,
+        metric_scale: np.ndarray | list[float] | None = None,
+        big_rebuild: int = 16_384,
+        small_rebuild: int = 256,
+    ):
+        if not isinstance(observation_space, spaces.Dict):
+            raise TypeError(f"NeighbourDictReplayBuffer needs a Dict observation space, got {observation_space}")
+        if optimize_memory_usage:
+            raise ValueError("optimize_memory_usage is not supported with Dict observations (as in SB3)")
+        super().__init__(
+            buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination
+        )
+        self._init_neighbours(n_neighbours, metric_scale, big_rebuild, small_rebuild)
+
+    def _key_dim(self) -> int:
+        return sum(int(np.prod(shape)) for shape in self.obs_shape.values())
+
+    def _zero_copy_keys(self) -> None:
+        return None  # entries live in separate arrays: keys are always a concatenated copy
+
+    def _flat_observations(self, slots: np.ndarray) -> np.ndarray:
+        rows, envs = np.divmod(slots, self.n_envs)
+        parts = [self.observations[key][rows, envs].reshape(len(slots), -1) for key in sorted(self.observations)]
+        return np.concatenate(parts, axis=1).astype(np.float64)
+
+    def _flatten_query(self, observations: dict[str, np.ndarray]) -> np.ndarray:
+        if not isinstance(observations, dict) or set(observations) != set(self.obs_shape):
+            got = sorted(observations) if isinstance(observations, dict) else type(observations).__name__
+            raise ValueError(f"observations must be a dict with keys {sorted(self.obs_shape)}, got {got}")
+        parts = [
+            self._check_query_array(f"observations[{key!r}]", observations[key], self.obs_shape[key])
+            for key in sorted(self.obs_shape)
+        ]
+        if len({len(p) for p in parts}) != 1:
+            raise ValueError("all observation entries must have the same batch size")
+        return np.concatenate(parts, axis=1)
+
+    def _vecnormalize_scale(self, env: VecNormalize) -> np.ndarray:
+        parts = []
+        for key in sorted(self.obs_shape):
+            size = int(np.prod(self.obs_shape[key]))
+            if key in (env.norm_obs_keys or []):
+                parts.append(
+                    1.0 / np.sqrt(np.asarray(env.obs_rms[key].var, dtype=np.float64).reshape(-1) + env.epsilon)
+                )
+            else:
+                parts.append(np.ones(size))
+        return np.concatenate(parts)
+
+    def _observations_at(self, rows, envs, env, shape) -> dict[str, th.Tensor]:
+        obs = self._normalize_obs({key: o[rows, envs] for key, o in self.observations.items()}, env)
+        return {key: self.to_torch(v.reshape(*shape, *self.obs_shape[key])) for key, v in obs.items()}
+
+    def _next_observations_at(self, rows, envs, env, shape) -> dict[str, th.Tensor]:
+        obs = self._normalize_obs({key: o[rows, envs] for key, o in self.next_observations.items()}, env)
+        return {key: self.to_torch(v.reshape(*shape, *self.obs_shape[key])) for key, v in obs.items()}
+
+    def add(self, obs, next_obs, action, reward, done, infos) -> None:
+        row = self.pos
+        super().add(obs, next_obs, action, reward, done, infos)
+        self._after_add(row)

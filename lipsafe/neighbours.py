@@ -1,0 +1,211 @@
+"""Exact k-nearest-neighbour search over the live slots of a ring buffer (the index behind
+:class:`~lipsafe.buffers.NeighbourReplayBuffer`).
+
+Design (measured in ``benchmarks/knn.py``; results in ``benchmarks/results/knn.md``): replay data are
+trajectories, on which KD-trees prune well, while brute force is linear in the fill and HNSW graphs lose
+recall under time-ordered streaming inserts. A ring also overwrites its oldest rows, which no static
+tree supports. So the index is a small *forest* over insertion time:
+
+- a **big tree** over every row written when it was built, rebuilt every ``big_rebuild`` inserts; rows
+  overwritten since are masked out of its queries (pykdtree's ``mask=``) — they are exactly the
+  oldest rows, so the mask is maintained in ``O(1)`` per insert;
+- a **small tree** over the rows written since the big build, rebuilt every ``small_rebuild`` inserts;
+- a **tail** of the newest rows, searched by brute force;
+
+and each query merges the three candidate lists. Every row is in exactly one live component, so the
+result is exact (recall 1.0). The trees are pykdtree's, built on the key array itself without a copy
+(the index costs a permutation array and the tree nodes); pykdtree reads the key rows at query time,
+and a row that changes under a tree is always masked in it.
+
+Keys may live in a different metric than the one asked for (``VecNormalize`` statistics drift after
+the build). Given the per-dimension ratio ``r`` between the query metric and the key metric,
+``min r · d_key ≤ d_query ≤ max r · d_key``, so candidates are fetched in the key metric and re-ranked
+in the query metric, fetching more until the bound proves no other row can enter the top ``k``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pykdtree.kdtree import KDTree
+
+_LEAF_SIZE = 16
+
+
+class RingNeighbourIndex:
+    """Exact kNN over the rows of ``keys`` that currently hold data.
+
+    :param keys: ``(capacity, dim)`` float32, C-contiguous, the ring's distance keys. The owner writes
+        rows and then calls :meth:`insert` with their slot ids; the index never copies the array.
+    :param big_rebuild: inserts between rebuilds of the big tree (capped at half the capacity).
+    :param small_rebuild: inserts between rebuilds of the small tree.
+    """
+
+    def __init__(self, keys: np.ndarray, big_rebuild: int = 16_384, small_rebuild: int = 256):
+        if keys.dtype != np.float32 or keys.ndim != 2 or not keys.flags.c_contiguous:
+            raise ValueError(
+                f"keys must be a C-contiguous (capacity, dim) float32 array, got {keys.dtype} {keys.shape}"
+            )
+        if big_rebuild < 1 or small_rebuild < 1:
+            raise ValueError(f"rebuild periods must be >= 1, got {big_rebuild} and {small_rebuild}")
+        self.keys = keys
+        self.capacity, self.dim = keys.shape
+        self.big_rebuild = int(max(1, min(big_rebuild, self.capacity // 2)))
+        self.small_rebuild = int(max(1, min(small_rebuild, self.big_rebuild)))
+        self.live = np.zeros(self.capacity, dtype=bool)  # rows holding data that may be returned
+        self._big: KDTree | None = None
+        self._big_size = 0  # the big tree covers slots [0, _big_size)
+        self._big_mask = np.zeros(0, dtype=bool)  # True: changed or dead since the big build
+        self._small: KDTree | None = None
+        self._small_slots = np.zeros(0, dtype=np.int64)
+        self._small_mask = np.zeros(0, dtype=bool)
+        self._since_big: list[int] = []  # slots written since the big build, in order (may repeat)
+        self._tail: list[int] = []  # slots written since the small build
+        self._inserts_since_big = 0
+        self._inserts_since_small = 0
+
+    # ------------------------------------------------------------------ updates
+    def _changed(self, slots: np.ndarray) -> None:
+        """Mask rows whose key changed (or died) out of the trees built before the change."""
+        in_big = slots[slots < self._big_size]
+        self._big_mask[in_big] = True
+        if len(self._small_slots):
+            self._small_mask |= np.isin(self._small_slots, slots)
+
+    def insert(self, slots: np.ndarray) -> None:
+        """Declare that ``keys[slots]`` were (over)written with live data."""
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        self._changed(slots)
+        self.live[slots] = True
+        if self._inserts_since_big + len(slots) >= self.big_rebuild:
+            self.rebuild()  # a bulk insert (or the periodic rebuild): no need to track the rows one by one
+            return
+        self._since_big.extend(slots.tolist())
+        self._tail.extend(slots.tolist())
+        self._inserts_since_big += len(slots)
+        self._inserts_since_small += len(slots)
+        if self._inserts_since_small >= self.small_rebuild:
+            self._rebuild_small()
+
+    def remove(self, slots: np.ndarray) -> None:
+        """Declare that rows no longer hold a valid item (they are never returned until re-inserted)."""
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        self._changed(slots)
+        self.live[slots] = False
+
+    def rebuild(self) -> None:
+        """Rebuild the big tree over every live row (also after the keys were recomputed)."""
+        written = np.flatnonzero(self.live)
+        self._big_size = int(written.max()) + 1 if len(written) else 0
+        self._big = KDTree(self.keys[: self._big_size], leafsize=_LEAF_SIZE) if self._big_size else None
+        self._big_mask = ~self.live[: self._big_size].copy()
+        self._small, self._small_slots, self._small_mask = None, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
+        self._since_big, self._tail = [], []
+        self._inserts_since_big = self._inserts_since_small = 0
+
+    def _rebuild_small(self) -> None:
+        slots = np.unique(np.asarray(self._since_big, dtype=np.int64))
+        slots = slots[self.live[slots]]
+        self._small_slots = slots
+        self._small = KDTree(np.ascontiguousarray(self.keys[slots]), leafsize=_LEAF_SIZE) if len(slots) else None
+        self._small_mask = np.zeros(len(slots), dtype=bool)
+        # The small tree holds a copy of its keys, and rows of the big tree it covers stay masked there.
+        self._tail = []
+        self._inserts_since_small = 0
+
+    # ------------------------------------------------------------------ queries
+    def _candidates(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Up to ``k`` nearest live rows per query in the key metric: squared distances and slots."""
+        parts_d, parts_i = [], []
+        if self._big is not None:
+            kk = min(k, self._big_size)
+            d, i = self._big.query(queries, k=kk, sqr_dists=True, mask=self._big_mask)
+            d, i = d.reshape(len(queries), kk).astype(np.float64), i.reshape(len(queries), kk).astype(np.int64)
+            missing = i >= self._big_size
+            d[missing], i[missing] = np.inf, -1
+            parts_d.append(d)
+            parts_i.append(i)
+        if self._small is not None:
+            kk = min(k, len(self._small_slots))
+            d, i = self._small.query(queries, k=kk, sqr_dists=True, mask=self._small_mask)
+            d, i = d.reshape(len(queries), kk).astype(np.float64), i.reshape(len(queries), kk).astype(np.int64)
+            missing = i >= len(self._small_slots)
+            slots = self._small_slots[np.where(missing, 0, i)]
+            d[missing], slots[missing] = np.inf, -1
+            parts_d.append(d)
+            parts_i.append(slots)
+        if self._tail:
+            tail = np.unique(np.asarray(self._tail, dtype=np.int64))
+            tail = tail[self.live[tail]]
+            if len(tail):
+                gap = queries[:, None, :].astype(np.float64) - self.keys[tail][None].astype(np.float64)
+                parts_d.append(np.einsum("bnd,bnd->bn", gap, gap))
+                parts_i.append(np.broadcast_to(tail, (len(queries), len(tail))))
+        if not parts_d:
+            return np.full((len(queries), 0), np.inf), np.full((len(queries), 0), -1, dtype=np.int64)
+        distances, slots = np.concatenate(parts_d, axis=1), np.concatenate(parts_i, axis=1)
+        order = np.argsort(distances, axis=1, kind="stable")[:, :k]
+        return np.take_along_axis(distances, order, 1), np.take_along_axis(slots, order, 1)
+
+    def query(
+        self,
+        queries: np.ndarray,
+        k: int,
+        exclude: np.ndarray | None = None,
+        ratio: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Exact ``k`` nearest live rows of each query.
+
+        :param queries: ``(B, dim)`` points in the key metric.
+        :param k: neighbours per query.
+        :param exclude: optional ``(B,)`` slot per query that must not be returned (the query itself).
+        :param ratio: optional ``(dim,)`` positive per-dimension factor from the key metric to the
+            metric distances are wanted in (``d = ‖r ⊙ (x − y)‖``); ``None`` means 1.
+        :return: ``(distances, slots)``, each ``(B, k)``, sorted; missing neighbours are ``inf`` and ``-1``.
+        """
+        queries = np.ascontiguousarray(queries, dtype=np.float32)
+        batch = len(queries)
+        extra = 0 if exclude is None else 1
+        if ratio is None or np.all(ratio == 1.0):
+            squared, slots = self._candidates(queries, k + extra)
+            distances = np.sqrt(squared)
+            return self._finish(distances, slots, exclude, k)
+        ratio = np.asarray(ratio, dtype=np.float64)
+        low = ratio.min()  # rows not fetched are at least `low · (largest fetched key distance)` away
+        out_d = np.full((batch, k), np.inf)
+        out_i = np.full((batch, k), -1, dtype=np.int64)
+        pending = np.arange(batch)
+        fetch = k + extra
+        n_live = int(self.live.sum())
+        while len(pending):
+            squared, slots = self._candidates(queries[pending], fetch)
+            valid = slots >= 0
+            gap = (queries[pending][:, None, :] - self.keys[np.where(valid, slots, 0)]).astype(np.float64) * ratio
+            true = np.where(valid, np.linalg.norm(gap, axis=-1), np.inf)
+            order = np.argsort(true, axis=1, kind="stable")
+            true, slots = np.take_along_axis(true, order, 1), np.take_along_axis(slots, order, 1)
+            d, i = self._finish(true, slots, None if exclude is None else exclude[pending], k)
+            bound = low * np.sqrt(squared[:, -1]) if squared.shape[1] else np.full(len(pending), np.inf)
+            done = (bound >= d[:, -1]) | (fetch >= n_live) | ~np.isfinite(squared[:, -1])
+            out_d[pending[done]], out_i[pending[done]] = d[done], i[done]
+            pending = pending[~done]
+            fetch = min(2 * fetch, max(n_live, 1))
+        return out_d, out_i
+
+    @staticmethod
+    def _finish(
+        distances: np.ndarray, slots: np.ndarray, exclude: np.ndarray | None, k: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Drop the excluded slot and pad to ``k`` columns."""
+        if exclude is not None:
+            keep = slots != np.asarray(exclude, dtype=np.int64)[:, None]
+            # Move the excluded entry (if present) to the end, keeping the order of the others.
+            order = np.argsort(~keep, axis=1, kind="stable")
+            distances = np.where(keep, distances, np.inf)
+            distances, slots = np.take_along_axis(distances, order, 1), np.take_along_axis(slots, order, 1)
+            slots = np.where(np.isfinite(distances), slots, -1)
+        distances, slots = distances[:, :k], slots[:, :k]
+        if distances.shape[1] < k:
+            pad = k - distances.shape[1]
+            distances = np.pad(distances, ((0, 0), (0, pad)), constant_values=np.inf)
+            slots = np.pad(slots, ((0, 0), (0, pad)), constant_values=-1)
+        return distances, slots
