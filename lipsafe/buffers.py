@@ -121,8 +121,10 @@ class _NeighbourMixin:
         return (rows[:, None] * self.n_envs + np.arange(self.n_envs)[None, :]).reshape(-1)
 
     def size_live(self) -> int:
-        """Number of stored transitions that can be returned as neighbours."""
-        return len(self._live_rows()) * self.n_envs
+        """Number of stored transitions that can be returned as neighbours (no array built: hot path)."""
+        if not self.full:
+            return self.pos * self.n_envs
+        return (self.buffer_size - int(self.optimize_memory_usage)) * self.n_envs
 
     # ---------------------------------------------------------------- keys
     def _distance_scale(self, env: VecNormalize | None) -> np.ndarray | None:
