@@ -156,10 +156,15 @@ class _NeighbourMixin:
         self._key_scale = scale
         slots = self._live_slots()
         if view is None and len(slots):
-            self._keys[slots] = self._flat_observations(slots) * (1.0 if scale is None else scale)
+            self._write_keys(slots)
         self._index = RingNeighbourIndex(self._keys, big_rebuild=self.big_rebuild, small_rebuild=self.small_rebuild)
         self._index.live[slots] = True
         self._index.rebuild()
+
+    def _write_keys(self, slots: np.ndarray) -> None:
+        """Copy the stored observations of ``slots`` into the key array, in the key metric."""
+        scale = 1.0 if self._key_scale is None else self._key_scale
+        self._keys[slots] = self._flat_observations(slots) * scale
 
     def _before_add(self) -> None:
         if self._index is not None and self.optimize_memory_usage:
@@ -172,7 +177,7 @@ class _NeighbourMixin:
             return
         slots = row * self.n_envs + np.arange(self.n_envs)
         if not self._keys_are_view:
-            self._keys[slots] = self._flat_observations(slots) * (1.0 if self._key_scale is None else self._key_scale)
+            self._write_keys(slots)
         self._index.insert(slots)
 
     # ---------------------------------------------------------------- queries

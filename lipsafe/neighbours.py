@@ -113,26 +113,30 @@ class RingNeighbourIndex:
         self._inserts_since_small = 0
 
     # ------------------------------------------------------------------ queries
+    @staticmethod
+    def _query_tree(
+        tree: KDTree, n_points: int, queries: np.ndarray, k: int, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``min(k, n_points)`` nearest unmasked points of one tree: squared distances and tree indices
+        (``inf`` and ``-1`` where fewer exist; pykdtree reports those as index ``n_points``)."""
+        kk = min(k, n_points)
+        d, i = tree.query(queries, k=kk, sqr_dists=True, mask=mask)
+        d, i = d.reshape(len(queries), kk).astype(np.float64), i.reshape(len(queries), kk).astype(np.int64)
+        missing = i >= n_points
+        d[missing], i[missing] = np.inf, -1
+        return d, i
+
     def _candidates(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Up to ``k`` nearest live rows per query in the key metric: squared distances and slots."""
         parts_d, parts_i = [], []
         if self._big is not None:
-            kk = min(k, self._big_size)
-            d, i = self._big.query(queries, k=kk, sqr_dists=True, mask=self._big_mask)
-            d, i = d.reshape(len(queries), kk).astype(np.float64), i.reshape(len(queries), kk).astype(np.int64)
-            missing = i >= self._big_size
-            d[missing], i[missing] = np.inf, -1
+            d, i = self._query_tree(self._big, self._big_size, queries, k, self._big_mask)
             parts_d.append(d)
             parts_i.append(i)
         if self._small is not None:
-            kk = min(k, len(self._small_slots))
-            d, i = self._small.query(queries, k=kk, sqr_dists=True, mask=self._small_mask)
-            d, i = d.reshape(len(queries), kk).astype(np.float64), i.reshape(len(queries), kk).astype(np.int64)
-            missing = i >= len(self._small_slots)
-            slots = self._small_slots[np.where(missing, 0, i)]
-            d[missing], slots[missing] = np.inf, -1
+            d, i = self._query_tree(self._small, len(self._small_slots), queries, k, self._small_mask)
             parts_d.append(d)
-            parts_i.append(slots)
+            parts_i.append(np.where(i >= 0, self._small_slots[np.maximum(i, 0)], -1))
         if self._tail:
             tail = np.unique(np.asarray(self._tail, dtype=np.int64))
             tail = tail[self.live[tail]]
