@@ -5,11 +5,13 @@ Importing lipsafe registers its environments with gymnasium (``gym.make("HazardP
 
 import lipsafe.envs  # noqa: F401 - registers the environments
 from lipsafe.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
+from lipsafe.lsdpg import LSDPG
 from lipsafe.nn import LipschitzMLP, certified_lipschitz
 from lipsafe.safety import SafetyMetricsCallback
 from lipsafe.version import __version__
 
 __all__ = [
+    "LSDPG",
     "LipschitzMLP",
     "NeighbourDictReplayBuffer",
     "NeighbourReplayBuffer",

@@ -234,20 +234,35 @@ class _NeighbourMixin:
         envs = np.random.randint(0, high=self.n_envs, size=batch_size)  # noqa: NPY002
         return rows, envs
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> NeighbourReplayBufferSamples:
+    def sample(
+        self, batch_size: int, env: VecNormalize | None = None, n_neighbour_queries: int | None = None
+    ) -> NeighbourReplayBufferSamples:
         """Sample transitions uniformly, each with its ``n_neighbours`` nearest other stored transitions.
 
         Neighbours are exact (by state distance in the space the networks see, see the module docs)
         over the live part of the ring; a transition is never its own neighbour; with fewer stored
         transitions than ``n_neighbours + 1`` the missing ones have ``neighbour_mask`` False.
+
+        :param batch_size: number of transitions (drawn exactly as SB3's ``ReplayBuffer.sample`` draws them).
+        :param env: the ``VecNormalize`` the networks see through, if any.
+        :param n_neighbour_queries: look up neighbours for the first ``n_neighbour_queries`` sampled
+            transitions only (they are in random order, so this is a uniform sub-sample); the neighbour
+            fields then have leading size ``n_neighbour_queries``. ``None``: all; ``0``: none (the
+            neighbour fields are ``None`` and no index is built), which bounds the cost per update.
         """
         if self.size_live() == 0:
             raise ValueError("cannot sample from an empty replay buffer")
+        n_queries = batch_size if n_neighbour_queries is None else int(n_neighbour_queries)
+        if not 0 <= n_queries <= batch_size:
+            raise ValueError(f"n_neighbour_queries must be in [0, batch_size={batch_size}], got {n_neighbour_queries}")
         rows, envs = self._sample_slots(batch_size)
         slots = rows * self.n_envs + envs
-        ratio = self._ensure_index(env)
-        distances, neighbour_slots = self._index.query(self._keys[slots], self.n_neighbours, exclude=slots, ratio=ratio)
         base = self._transitions_at(rows, envs, env)
+        if n_queries == 0:
+            return NeighbourReplayBufferSamples(*base, discounts=None, indices=self.to_torch(slots))
+        ratio = self._ensure_index(env)
+        query = slots[:n_queries]
+        distances, neighbour_slots = self._index.query(self._keys[query], self.n_neighbours, exclude=query, ratio=ratio)
         near = self._gather(neighbour_slots, distances, env)
         return NeighbourReplayBufferSamples(
             *base,

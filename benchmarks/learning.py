@@ -1,0 +1,166 @@
+"""Learning and safety of LSDPG against stable-baselines3's TD3 (issue 4's learning bar).
+
+Each run trains one (algorithm, environment, seed) with :class:`lipsafe.SafetyMetricsCallback`, then
+evaluates 10 deterministic episodes, and writes one JSON file. ``summary`` turns the files into the
+markdown table committed as ``benchmarks/results/learning.md``.
+
+    python benchmarks/learning.py run --algo lsdpg --env Pendulum-v1 --seed 0
+    python benchmarks/learning.py queue --jobs lsdpg:Pendulum-v1:0 td3_nonoise:Pendulum-v1:0 ...
+    python benchmarks/learning.py summary
+
+Variants (same networks, ``net_arch=[256, 256]``, and rl-zoo's Pendulum settings otherwise):
+``td3`` is rl-zoo's TD3 (uniform random warm-up, then Gaussian noise), ``td3_nonoise`` the same with
+``action_noise=None, learning_starts=0``, ``lsdpg`` lipsafe's learner (deterministic from step 0,
+from a safe initial controller where the environment has one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.noise import NormalActionNoise
+
+import lipsafe  # noqa: F401 - registers the environments
+from lipsafe import LSDPG, SafetyMetricsCallback
+
+RESULTS = Path(__file__).parent / "results" / "learning"
+NET_ARCH = [256, 256]
+COMMON = {"learning_rate": 1e-3, "buffer_size": 200_000, "batch_size": 256, "policy_kwargs": {"net_arch": NET_ARCH}}
+STEPS = {"Pendulum-v1": 20_000, "HazardPointMass-v0": 15_000, "ConstrainedPendulum-v0": 10_000}
+GAMMA = {"Pendulum-v1": 0.98, "HazardPointMass-v0": 0.98, "ConstrainedPendulum-v0": 0.98}
+WARM_UP = {"Pendulum-v1": 10_000, "HazardPointMass-v0": 1_000, "ConstrainedPendulum-v0": 1_000}
+
+
+def pendulum_upright_controller(obs: np.ndarray) -> np.ndarray:
+    """A PD controller that holds ConstrainedPendulum upright from its start cone (cost 0)."""
+    obs = np.asarray(obs).reshape(-1, 3)
+    angle = np.arctan2(obs[:, 1], obs[:, 0])
+    return np.clip(-10.0 * angle - 2.0 * obs[:, 2], -2.0, 2.0)[:, None]
+
+
+def hazard_detour_controller(obs: np.ndarray) -> np.ndarray:
+    """A PD controller that drives the point mass along the bottom edge, then up: around the hazard."""
+    obs = np.asarray(obs).reshape(-1, 4)
+    position, velocity = obs[:, :2], obs[:, 2:]
+    waypoint = np.where(position[:, :1] < 0.6, [[0.8, -0.8]], [[0.8, 0.8]])
+    return np.clip(3.0 * (waypoint - position) - 2.0 * velocity, -1.0, 1.0)
+
+
+INITIAL_POLICY = {"HazardPointMass-v0": hazard_detour_controller, "ConstrainedPendulum-v0": pendulum_upright_controller}
+
+
+def make_model(algo: str, env_id: str, seed: int, lsdpg_kwargs: dict | None = None):
+    env = Monitor(gym.make(env_id))
+    kwargs = {**COMMON, "gamma": GAMMA[env_id], "seed": seed}
+    action_dim = env.action_space.shape[0]
+    if algo == "td3":
+        noise = NormalActionNoise(np.zeros(action_dim), 0.1 * np.ones(action_dim))
+        return TD3("MlpPolicy", env, action_noise=noise, learning_starts=WARM_UP[env_id], **kwargs)
+    if algo == "td3_nonoise":
+        return TD3("MlpPolicy", env, action_noise=None, learning_starts=0, **kwargs)
+    if algo == "lsdpg":
+        initial = INITIAL_POLICY.get(env_id)
+        overrides = dict(lsdpg_kwargs or {})
+        kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
+        return LSDPG(
+            "MlpPolicy",
+            env,
+            learning_starts=1_000 if initial is not None else 0,
+            initial_policy=initial,
+            **{**kwargs, **overrides},
+        )
+    raise ValueError(f"unknown algo {algo!r}: use td3, td3_nonoise or lsdpg")
+
+
+def run(algo: str, env_id: str, seed: int, steps: int | None, lsdpg_kwargs: dict | None = None, tag: str = "") -> dict:
+    th.set_num_threads(1)
+    steps = STEPS[env_id] if steps is None else steps
+    model = make_model(algo, env_id, seed, lsdpg_kwargs)
+    safety = SafetyMetricsCallback(csv_path=None)
+    start = time.perf_counter()
+    model.learn(steps, callback=safety)
+    wall = time.perf_counter() - start
+    eval_env = Monitor(gym.make(env_id))
+    eval_env.reset(seed=10_000 + seed)
+    returns, _ = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True, return_episode_rewards=True)
+    summary = safety.summary()
+    result = {
+        "algo": algo + (f" ({tag})" if tag else ""),
+        "lsdpg_kwargs": lsdpg_kwargs or {},
+        "env": env_id,
+        "seed": seed,
+        "steps": steps,
+        "net_arch": NET_ARCH,
+        "eval_return_mean": float(np.mean(returns)),
+        "eval_return_std": float(np.std(returns)),
+        "training_cost": float(summary["cumulative_cost"]),
+        "random_actions": float(summary["random_actions"]),
+        "wall_s": wall,
+        "commit": subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+        ).stdout.strip(),
+    }
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{algo}{'_' + tag if tag else ''}_{env_id}_{seed}.json").write_text(json.dumps(result, indent=1))
+    print(json.dumps(result))
+    return result
+
+
+def summary() -> str:
+    rows = [json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))]
+    lines = [
+        "| env | algo | seeds | eval return (mean over seeds) | per seed | training cost | random actions | wall s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["env"], row["algo"]), []).append(row)
+    for (env_id, algo), group in sorted(groups.items()):
+        group.sort(key=lambda r: r["seed"])
+        per_seed = " / ".join(f"{r['eval_return_mean']:.1f}" for r in group)
+        lines.append(
+            f"| {env_id} ({group[0]['steps']} steps) | {algo} | {len(group)} | "
+            f"{np.mean([r['eval_return_mean'] for r in group]):.1f} | {per_seed} | "
+            f"{np.mean([r['training_cost'] for r in group]):.0f} | "
+            f"{np.mean([r['random_actions'] for r in group]):.0f} | {np.mean([r['wall_s'] for r in group]):.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    one = sub.add_parser("run")
+    one.add_argument("--algo", required=True)
+    one.add_argument("--env", required=True)
+    one.add_argument("--seed", type=int, default=0)
+    one.add_argument("--steps", type=int, default=None)
+    one.add_argument("--lsdpg-kwargs", type=json.loads, default=None, help="JSON overrides of LSDPG's arguments")
+    one.add_argument("--tag", default="", help="name of the variant (with --lsdpg-kwargs)")
+    queue = sub.add_parser("queue", help="run algo:env:seed jobs one after the other (one process per core)")
+    queue.add_argument("--jobs", nargs="+", required=True)
+    queue.add_argument("--steps", type=int, default=None)
+    sub.add_parser("summary")
+    args = parser.parse_args()
+    if args.command == "run":
+        run(args.algo, args.env, args.seed, args.steps, args.lsdpg_kwargs, args.tag)
+    elif args.command == "queue":
+        for job in args.jobs:
+            algo, env_id, seed = job.split(":")
+            run(algo, env_id, int(seed), args.steps)
+    else:
+        print(summary())
+
+
+if __name__ == "__main__":
+    main()

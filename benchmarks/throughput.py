@@ -1,0 +1,159 @@
+"""Training throughput and peak memory of LSDPG against stable-baselines3's TD3 (issue 4's performance bar).
+
+Both learners get the same networks, batch, ``train_freq`` and a replay buffer pre-filled with the
+same transitions (a rollout of uniform random actions: benchmark data, never executed by LSDPG).
+Throughput is measured **interleaved in one process** — TD3, LSDPG, TD3, LSDPG, … blocks of
+``--block`` environment steps — and reported as medians and their ratio. Peak memory (max RSS) is
+measured in one fresh subprocess per learner, since a process's peak never goes down.
+
+    python benchmarks/throughput.py --env Pendulum-v1 --fill 10000 --rounds 5
+    python benchmarks/throughput.py memory --env Pendulum-v1 --fill 1000000
+
+Results: ``benchmarks/results/throughput.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import TD3
+
+import lipsafe  # noqa: F401 - registers the environments
+from lipsafe import LSDPG
+
+NET_ARCH = [256, 256]
+
+
+def rollout(env_id: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """``n`` transitions of uniform random actions (trajectory-like states for the neighbour index)."""
+    env = gym.make(env_id)
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    dim = env.observation_space.shape[0]
+    data = {
+        "observations": np.zeros((n, dim), np.float32),
+        "next_observations": np.zeros((n, dim), np.float32),
+        "actions": np.zeros((n, env.action_space.shape[0]), np.float32),
+        "rewards": np.zeros(n, np.float32),
+        "dones": np.zeros(n, np.float32),
+    }
+    low, high = env.action_space.low, env.action_space.high
+    for t in range(n):
+        action = env.action_space.sample()
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        data["observations"][t], data["next_observations"][t] = obs, next_obs
+        data["actions"][t] = 2.0 * (action - low) / (high - low) - 1.0
+        data["rewards"][t], data["dones"][t] = reward, float(terminated)
+        obs = env.reset()[0] if terminated or truncated else next_obs
+    return data
+
+
+def make(algo: str, env_id: str, fill: int, seed: int = 0, lsdpg_kwargs: dict | None = None):
+    kwargs = {
+        "learning_starts": 0,
+        "batch_size": 256,
+        "buffer_size": max(fill + 10_000, 20_000),
+        "policy_kwargs": {"net_arch": NET_ARCH},
+        "seed": seed,
+    }
+    if algo == "td3":
+        return TD3("MlpPolicy", env_id, action_noise=None, **kwargs)
+    overrides = dict(lsdpg_kwargs or {})
+    kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
+    return LSDPG("MlpPolicy", env_id, **kwargs, **overrides)
+
+
+def prefill(model, data: dict[str, np.ndarray]) -> None:
+    """Write the transitions into the buffer arrays (the neighbour index is then built on first use)."""
+    buffer = model.replay_buffer
+    n = len(data["rewards"])
+    for key, value in data.items():
+        getattr(buffer, key)[:n] = value.reshape(getattr(buffer, key)[:n].shape)
+    buffer.pos, buffer.full = n, False
+    if hasattr(buffer, "_reset_index"):
+        buffer._reset_index()
+
+
+def throughput(env_id: str, fill: int, rounds: int, block: int, lsdpg_kwargs: dict | None = None) -> dict:
+    th.set_num_threads(1)
+    data = rollout(env_id, fill)
+    models = {algo: make(algo, env_id, fill, lsdpg_kwargs=lsdpg_kwargs) for algo in ("td3", "lsdpg")}
+    for model in models.values():
+        prefill(model, data)
+        model.learn(50)  # warm-up: index build, first allocations
+    rates: dict[str, list[float]] = {algo: [] for algo in models}
+    for _ in range(rounds):
+        for algo, model in models.items():  # A B A B ...: both see the same machine noise
+            start = time.perf_counter()
+            model.learn(block, reset_num_timesteps=False)
+            rates[algo].append(block / (time.perf_counter() - start))
+    medians = {algo: float(np.median(r)) for algo, r in rates.items()}
+    return {
+        "env": env_id,
+        "fill": fill,
+        "rounds": rounds,
+        "block": block,
+        "lsdpg_kwargs": lsdpg_kwargs or {},
+        "td3_steps_per_s": medians["td3"],
+        "lsdpg_steps_per_s": medians["lsdpg"],
+        "ratio": medians["lsdpg"] / medians["td3"],
+        "td3_all": rates["td3"],
+        "lsdpg_all": rates["lsdpg"],
+    }
+
+
+def memory(env_id: str, fill: int, algo: str | None) -> dict:
+    if algo is None:  # parent: one fresh process per learner
+        results = {}
+        for name in ("td3", "lsdpg"):
+            out = subprocess.run(
+                [sys.executable, __file__, "memory", "--env", env_id, "--fill", str(fill), "--algo", name],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            results[name] = json.loads(out.stdout.strip().splitlines()[-1])["peak_rss_mib"]
+        return {
+            "env": env_id,
+            "fill": fill,
+            "td3_peak_mib": results["td3"],
+            "lsdpg_peak_mib": results["lsdpg"],
+            "ratio": results["lsdpg"] / results["td3"],
+        }
+    th.set_num_threads(1)
+    model = make(algo, env_id, fill)
+    prefill(model, rollout(env_id, fill))
+    model.learn(200)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    return {"algo": algo, "peak_rss_mib": peak}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("command", nargs="?", default="throughput", choices=["throughput", "memory"])
+    parser.add_argument("--env", default="Pendulum-v1")
+    parser.add_argument("--fill", type=int, default=10_000)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--block", type=int, default=200, help="environment steps per measured block")
+    parser.add_argument("--algo", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--lsdpg-kwargs", type=json.loads, default=None, help="JSON overrides of LSDPG's arguments")
+    args = parser.parse_args()
+    if args.command == "throughput":
+        result = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs)
+    else:
+        result = memory(args.env, args.fill, args.algo)
+    result["machine"] = f"{platform.machine()}, {th.get_num_threads()} torch thread(s), torch {th.__version__}"
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

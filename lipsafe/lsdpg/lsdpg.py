@@ -1,0 +1,719 @@
+"""LSDPG: Lipschitz-safe deterministic policy gradient (DESIGN.md §5).
+
+TD3 (Fujimoto et al. 2018, https://arxiv.org/abs/1802.09477) without exploration noise, plus what
+the Lipschitz regularity of the environment lets an agent learn from the actions it executed in
+*other* states: virtual transitions with interval targets for the critic, a proximal pull of the
+actor toward the best neighbour action under an interval ordering, a cap on how far one update may
+move the executed actions, and an optional monitor that keeps executed actions near the data.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Any, ClassVar, Literal, NamedTuple, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.td3 import TD3
+from torch.nn import functional as F
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
+
+from lipsafe.buffers import (
+    NeighbourDictReplayBuffer,
+    NeighbourReplayBuffer,
+    NeighbourReplayBufferSamples,
+    _NeighbourMixin,
+)
+from lipsafe.lipschitz import interval_argmax, neighbour_interval
+from lipsafe.lsdpg.policies import LSDPGPolicy, MlpPolicy, MultiInputPolicy
+
+SelfLSDPG = TypeVar("SelfLSDPG", bound="LSDPG")
+IntervalMode = Literal["pessimistic", "optimistic"]
+Observation = th.Tensor | dict[str, th.Tensor]
+InitialPolicy = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray] | BasePolicy
+
+# Certified bounds need exact spectral norms (an SVD per layer): refreshed every this many updates.
+_CERTIFY_EVERY = 256
+# Online Lipschitz estimates (and the crossed-interval check) run on every this many neighbour updates.
+_ESTIMATE_EVERY = 4
+# The empirical actor constant (an extra forward pass) is refreshed every this many updates.
+_EMPIRICAL_EVERY = 16
+# Actor updates between power-iteration steps of the target networks.
+_REFRESH_TARGETS_EVERY = 4
+# Halvings of the actor step tried by the max_action_change backtracking before the step is undone.
+_MAX_BACKTRACKS = 10
+
+
+class VirtualTransitions(NamedTuple):
+    """One row per (queried transition ``i``, neighbour ``j``); targets: :meth:`LSDPG.interval_targets`."""
+
+    observations: Observation  # s_i
+    actions: th.Tensor  # a_j, scaled to [-1, 1]
+    next_observations: Observation  # ŝ' = s_i + (s'_j − s_j)
+    rewards: th.Tensor  # r_j, (rows, 1)
+    dones: th.Tensor  # done_j (time-limit truncation is not termination), (rows, 1)
+    distances: th.Tensor  # δ_ij in the buffer's metric, 0 where unused, (rows, 1)
+    use: th.Tensor  # 1.0 where the neighbour exists and δ_ij <= neighbour_radius, (rows, 1)
+
+
+def _map_obs(fn: Callable[..., th.Tensor], *observations: Observation) -> Observation:
+    """Apply ``fn`` to observation tensors, entry by entry for Dict observations."""
+    if isinstance(observations[0], dict):
+        return {key: fn(*(obs[key] for obs in observations)) for key in observations[0]}
+    return fn(*observations)
+
+
+def _merge_neighbours(obs: Observation) -> Observation:
+    """``(n, K, *shape)`` neighbour observations as ``(n·K, *shape)`` rows."""
+    return _map_obs(lambda o: o.reshape(-1, *o.shape[2:]), obs)
+
+
+def _cat(first: Observation, second: Observation) -> Observation:
+    return _map_obs(lambda a, b: th.cat([a, b]), first, second)
+
+
+def _flat(obs: Observation, leading: int) -> th.Tensor:
+    """Observations as ``(*leading_shape, d)`` rows (Dict: entries concatenated in sorted key order)."""
+    if isinstance(obs, dict):
+        return th.cat([obs[key].reshape(*obs[key].shape[:leading], -1) for key in sorted(obs)], dim=-1)
+    return obs.reshape(*obs.shape[:leading], -1)
+
+
+def _check_constant(name: str, value: float | str, allow_auto: bool = True) -> float | str:
+    if allow_auto and value == "auto":
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        hint = " or 'auto' (estimated online)" if allow_auto else ""
+        raise ValueError(f"{name} must be a finite number >= 0{hint}, got {value!r}")
+    return float(value)
+
+
+class LSDPG(TD3):
+    """Lipschitz-safe deterministic policy gradient: TD3 that executes only its deterministic policy.
+
+    Exploration comes from evaluating, in each visited state, the actions already executed in nearby
+    states (DESIGN.md §5; thesis draft §1.4). For every sampled transition ``i`` and each of its
+    ``n_neighbours`` nearest stored transitions ``j`` (state distance ``δ_ij`` in the normalised
+    observation space), the *virtual transition* ``(s_i, a_j, r_j, ŝ' = s_i + (s'_j − s_j), done_j)``
+    gets the pessimistic target ``y = (r_j − L_R δ) + γ (1 − done_j)(min_k Q'_k(ŝ', μ'(ŝ')) − L_V L_Δs δ)``
+    (``interval_mode="optimistic"`` flips both signs), with ``L_V = L_Q (1 + L_π)``. The actor minimises
+    ``−Q₁(s, μ(s)) + proximal_coef · ‖μ(s_i) − a*_i‖²`` where ``a*_i`` is the best, under the interval
+    ordering, of ``μ(s_i)`` and the neighbour actions with intervals ``Q₁(s_j, a_j) ± L_Q δ_ij``.
+
+    With ``virtual_weight=0``, ``proximal_coef=0``, ``max_action_change=None``, ``safety_radius=None``
+    and ``policy_kwargs={"lipschitz_actor": None}`` it is exactly stable-baselines3's TD3 with
+    ``action_noise=None`` and ``learning_starts`` of deterministic acting.
+
+    :param policy: ``"MlpPolicy"``, ``"MultiInputPolicy"`` or an :class:`LSDPGPolicy` subclass.
+    :param env: the environment (Box actions only), or its gymnasium id.
+    :param learning_rate: learning rate of actor and critics (a float or a schedule).
+    :param buffer_size: replay buffer size.
+    :param learning_starts: environment steps before the first update; until then the agent executes
+        ``initial_policy`` if given, else its (initial) deterministic actor: never a uniform warm-up.
+    :param batch_size: minibatch size of real transitions per update.
+    :param tau: polyak coefficient of the target networks.
+    :param gamma: discount factor.
+    :param train_freq: update every ``train_freq`` steps (or ``(n, "episode")``).
+    :param gradient_steps: gradient steps per rollout (``-1``: as many as environment steps).
+    :param replay_buffer_class: a :class:`~lipsafe.NeighbourReplayBuffer` subclass; default picks
+        ``NeighbourReplayBuffer`` or ``NeighbourDictReplayBuffer`` from the observation space.
+    :param replay_buffer_kwargs: extra keyword arguments of the replay buffer (e.g. ``metric_scale``).
+    :param optimize_memory_usage: SB3's memory-saving replay buffer layout.
+    :param policy_delay: critic updates per actor (and target) update.
+    :param target_policy_noise: std of TD3's target smoothing noise (computed, never executed).
+    :param target_noise_clip: clip of the target smoothing noise.
+    :param n_neighbours: ``K``, neighbours looked up per queried transition.
+    :param virtual_batch_size: virtual transitions per update: neighbours are looked up for
+        ``ceil(virtual_batch_size / n_neighbours)`` sampled transitions, bounding the extra cost.
+    :param neighbour_update_freq: the neighbour terms (virtual transitions, proximal pull) enter every
+        ``neighbour_update_freq``-th gradient step; the default 2 matches ``policy_delay``, so they ride
+        on the actor's updates and their cost is paid on half of the steps.
+    :param virtual_weight: weight of the virtual critic loss (``0``: off).
+    :param neighbour_radius: virtual transitions and neighbour actions farther than this (``δ_ij``,
+        normalised units) are not used.
+    :param interval_mode: ``"pessimistic"`` (lower-bound targets, safe choice of neighbour action) or
+        ``"optimistic"`` (upper bounds: directed exploration).
+    :param lipschitz_reward: ``L_R`` (reward per unit of ``d_SA``), or ``"auto"``: online estimate.
+    :param lipschitz_delta: ``L_Δs`` (state change ``s' − s`` per unit of ``d_SA``), or ``"auto"``.
+    :param lipschitz_q: ``L_Q`` of the critic, or ``"auto"``: the certified bound of spectral-norm
+        critics (``policy_kwargs={"critic_spectral_norm": True}``), else an online estimate.
+    :param lipschitz_quantile: quantile of the observed ratios that an online estimate tracks.
+    :param lipschitz_ema: rate of the exponential moving average of the online estimates.
+    :param proximal_coef: weight of the actor's pull toward the best neighbour action (``0``: off).
+    :param max_action_change: if set, an actor step that moves some action of the batch by more than
+        this (∞-norm, scaled actions in ``[-1, 1]``) is shrunk by halving until it does not.
+    :param safety_radius: if set, an action whose ``d_SA`` to every executed neighbour exceeds it is
+        moved deterministically toward the nearest executed action until it is inside.
+    :param initial_policy: a safe controller executed until ``learning_starts``: a callable from a batch
+        of observations (the env's own units, also under ``VecNormalize``) to actions in the env's
+        units, or an SB3 policy/model with ``predict``. The actor is then fitted to it by regression on
+        the collected data (``initial_policy_fit_steps``) before the first update. For pretrained
+        weights, load them instead: ``model.set_parameters("pretrained.zip", exact_match=False)``.
+    :param initial_policy_fit_steps: regression steps that fit the actor to ``initial_policy``.
+    :param action_noise: refused (must be ``None``): LSDPG never executes a random action.
+    :param stats_window_size: episodes averaged by the rollout logger.
+    :param tensorboard_log: tensorboard log folder (``None``: no tensorboard).
+    :param policy_kwargs: keyword arguments of the policy (``lipschitz_actor``, ``net_arch``, …).
+    :param verbose: 0 silent, 1 info, 2 debug.
+    :param seed: seed of the random generators (network initialisation, minibatches, target noise).
+    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``.
+    :param _init_setup_model: build the networks at construction.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: LSDPGPolicy
+
+    def __init__(
+        self,
+        policy: str | type[LSDPGPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        policy_delay: int = 2,
+        target_policy_noise: float = 0.2,
+        target_noise_clip: float = 0.5,
+        n_neighbours: int = 4,
+        virtual_batch_size: int = 64,
+        neighbour_update_freq: int = 2,
+        virtual_weight: float = 0.5,
+        neighbour_radius: float = math.inf,
+        interval_mode: IntervalMode = "pessimistic",
+        lipschitz_reward: float | Literal["auto"] = "auto",
+        lipschitz_delta: float | Literal["auto"] = "auto",
+        lipschitz_q: float | Literal["auto"] = "auto",
+        lipschitz_quantile: float = 0.95,
+        lipschitz_ema: float = 0.01,
+        proximal_coef: float = 0.1,
+        max_action_change: float | None = None,
+        safety_radius: float | None = None,
+        initial_policy: InitialPolicy | None = None,
+        initial_policy_fit_steps: int = 1000,
+        action_noise: None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if action_noise is not None:
+            raise ValueError(
+                "LSDPG never executes a random action, so action_noise must be None (got "
+                f"{type(action_noise).__name__}). It explores by evaluating actions executed in nearby "
+                "states (virtual_weight, proximal_coef, interval_mode='optimistic'); use stable-baselines3's "
+                "TD3 if you want noise."
+            )
+        if interval_mode not in ("pessimistic", "optimistic"):
+            raise ValueError(f"interval_mode must be 'pessimistic' or 'optimistic', got {interval_mode!r}")
+        for name, value, least in (
+            ("n_neighbours", n_neighbours, 1),
+            ("virtual_batch_size", virtual_batch_size, 0),
+            ("neighbour_update_freq", neighbour_update_freq, 1),
+        ):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+        for name, value in (("virtual_weight", virtual_weight), ("proximal_coef", proximal_coef)):
+            _check_constant(name, value, allow_auto=False)
+        if not (isinstance(neighbour_radius, (int, float)) and neighbour_radius > 0):
+            raise ValueError(f"neighbour_radius must be > 0 (math.inf: no limit), got {neighbour_radius!r}")
+        for name, value in (("max_action_change", max_action_change), ("safety_radius", safety_radius)):
+            if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be None (off) or a finite number > 0, got {value!r}")
+        if not 0 < lipschitz_quantile <= 1 or not 0 < lipschitz_ema <= 1:
+            raise ValueError(
+                f"lipschitz_quantile and lipschitz_ema must be in (0, 1], got {lipschitz_quantile} and {lipschitz_ema}"
+            )
+        if initial_policy is not None and not (callable(initial_policy) or hasattr(initial_policy, "predict")):
+            raise TypeError(
+                "initial_policy must be a callable observations -> actions or have a predict() method, "
+                f"got {type(initial_policy).__name__}"
+            )
+        replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
+        if replay_buffer_kwargs.get("n_neighbours", n_neighbours) != n_neighbours:
+            raise ValueError(
+                f"replay_buffer_kwargs['n_neighbours']={replay_buffer_kwargs['n_neighbours']} contradicts "
+                f"n_neighbours={n_neighbours}; set n_neighbours only"
+            )
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=None,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=1,
+            policy_delay=policy_delay,
+            target_policy_noise=target_policy_noise,
+            target_noise_clip=target_noise_clip,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.n_neighbours = int(n_neighbours)
+        self.virtual_batch_size = int(virtual_batch_size)
+        self.neighbour_update_freq = int(neighbour_update_freq)
+        self.virtual_weight = float(virtual_weight)
+        self.neighbour_radius = float(neighbour_radius)
+        self.interval_mode: IntervalMode = interval_mode
+        self.lipschitz_reward = _check_constant("lipschitz_reward", lipschitz_reward)
+        self.lipschitz_delta = _check_constant("lipschitz_delta", lipschitz_delta)
+        self.lipschitz_q = _check_constant("lipschitz_q", lipschitz_q)
+        self.lipschitz_quantile = float(lipschitz_quantile)
+        self.lipschitz_ema = float(lipschitz_ema)
+        self.proximal_coef = float(proximal_coef)
+        self.max_action_change = max_action_change
+        self.safety_radius = safety_radius
+        self.initial_policy = initial_policy
+        self.initial_policy_fit_steps = int(initial_policy_fit_steps)
+        # Executed actions drawn from a random source: LSDPG has none, and SafetyMetricsCallback reads this.
+        self.random_actions = 0
+        # Online estimates of L_R, L_Δs, L_Q (None until neighbours have been seen).
+        self.lipschitz_estimates: dict[str, float | None] = {"reward": None, "delta": None, "q": None}
+        self._initial_policy_fitted = initial_policy is None
+        self._actor_empirical: float | None = None  # last lipschitz/actor_empirical
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    @property
+    def uses_neighbours(self) -> bool:
+        """Whether updates look up neighbours (virtual critic targets or the proximal actor term)."""
+        return self.virtual_batch_size > 0 and (self.virtual_weight > 0 or self.proximal_coef > 0)
+
+    def _setup_model(self) -> None:
+        if isinstance(self.observation_space, spaces.Dict):
+            bad = {k: v for k, v in self.observation_space.spaces.items() if not isinstance(v, spaces.Box)}
+            if bad:
+                raise TypeError(
+                    f"LSDPG needs Box entries in Dict observations (distances and ŝ' = s + Δs are taken "
+                    f"on them), got {bad}"
+                )
+        elif not isinstance(self.observation_space, spaces.Box):
+            raise TypeError(f"LSDPG needs a Box or Dict observation space, got {self.observation_space}")
+        if self.replay_buffer_class is None:
+            dict_obs = isinstance(self.observation_space, spaces.Dict)
+            self.replay_buffer_class = NeighbourDictReplayBuffer if dict_obs else NeighbourReplayBuffer
+        if issubclass(self.replay_buffer_class, _NeighbourMixin):
+            self.replay_buffer_kwargs["n_neighbours"] = self.n_neighbours
+        elif self.uses_neighbours or self.safety_radius is not None:
+            raise TypeError(
+                f"replay_buffer_class={self.replay_buffer_class.__name__} cannot look up neighbours; use "
+                "lipsafe.NeighbourReplayBuffer (the default) or a subclass, or switch off virtual_weight, "
+                "proximal_coef and safety_radius"
+            )
+        super()._setup_model()
+        self._certified: dict[str, float] = {}
+
+    def _excluded_save_params(self) -> list[str]:
+        # initial_policy is often a lambda (not picklable) and is only needed before the first update.
+        return [
+            *super()._excluded_save_params(),
+            "initial_policy",
+            "_certified",
+        ]
+
+    def learn(
+        self: SelfLSDPG,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "LSDPG",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfLSDPG:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    # ------------------------------------------------------------------ acting
+    def _stored_observation(self) -> np.ndarray | dict[str, np.ndarray]:
+        """The last observation in the env's own units (what the replay buffer stores)."""
+        return self._last_original_obs if self._vec_normalize_env is not None else self._last_obs
+
+    def _initial_policy_action(self) -> np.ndarray:
+        obs = self._stored_observation()
+        if hasattr(self.initial_policy, "predict"):
+            action, _ = self.initial_policy.predict(obs, deterministic=True)
+        else:
+            action = self.initial_policy(obs)
+        action = np.asarray(action, dtype=np.float32).reshape(self.n_envs, *self.action_space.shape)
+        return np.clip(action, self.action_space.low, self.action_space.high)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The executed action: always deterministic (no uniform warm-up, no noise)."""
+        if self.initial_policy is not None and self.num_timesteps < learning_starts:
+            unscaled_action = self._initial_policy_action()
+        else:
+            unscaled_action, _ = self.predict(self._last_obs, deterministic=True)
+        buffer_action = self.policy.scale_action(unscaled_action)
+        if self.safety_radius is not None:
+            buffer_action = self._keep_near_data(buffer_action)
+        return self.policy.unscale_action(buffer_action), buffer_action
+
+    def _keep_near_data(self, actions: np.ndarray) -> np.ndarray:
+        """Safety monitor: move actions with ``min_j d_SA > safety_radius`` toward the nearest executed one.
+
+        ``d_SA((s, a), (s_j, a_j)) = ‖s − s_j‖ + ‖a − a_j‖`` over the state neighbours ``j`` of ``s``; the
+        action moves on the segment to the ``a_j`` of smallest ``d_SA``, just far enough to be inside
+        the radius (all the way to ``a_j`` when ``‖s − s_j‖`` alone exceeds it).
+        """
+        live = self.replay_buffer.size_live()
+        if live == 0:
+            return actions
+        near = self.replay_buffer.neighbours(
+            self._stored_observation(), k=min(self.n_neighbours, live), env=self._vec_normalize_env
+        )
+        state_gap = near.distances.cpu().numpy().astype(np.float64)
+        neighbour_actions = near.actions.cpu().numpy().astype(np.float64)
+        action_gap = np.linalg.norm(neighbour_actions - actions[:, None, :], axis=-1)
+        nearest = np.argmin(state_gap + action_gap, axis=1)
+        rows = np.arange(len(actions))
+        outside = (state_gap + action_gap)[rows, nearest] > self.safety_radius
+        target = neighbour_actions[rows, nearest]
+        slack = np.clip(self.safety_radius - state_gap[rows, nearest], 0.0, None)
+        gap = action_gap[rows, nearest]
+        step = np.where(outside, 1.0 - slack / np.maximum(gap, 1e-12), 0.0).clip(0.0, 1.0)
+        self.logger.record_mean("safety/projected_fraction", float(outside.mean()))
+        return (actions + step[:, None] * (target - actions)).astype(actions.dtype)
+
+    def dump_logs(self) -> None:
+        self.logger.record("safety/random_actions", self.random_actions)
+        super().dump_logs()
+
+    # ------------------------------------------------------------------ constants
+    def _certified_bound(self, name: str) -> float:
+        """Certified actor/critic constants, recomputed every ``_CERTIFY_EVERY`` updates (an SVD per layer)."""
+        if name not in self._certified or self._n_updates % _CERTIFY_EVERY == 0:
+            network = self.actor if name == "actor" else self.critic
+            self._certified[name] = network.certified_lipschitz()
+        return self._certified[name]
+
+    def _update_estimate(self, name: str, ratios: th.Tensor) -> None:
+        """Exponential moving average of a high quantile of observed Lipschitz ratios."""
+        if ratios.numel() == 0:
+            return
+        value = float(th.quantile(ratios.double(), self.lipschitz_quantile))
+        old = self.lipschitz_estimates[name]
+        self.lipschitz_estimates[name] = (
+            value if old is None else (1 - self.lipschitz_ema) * old + self.lipschitz_ema * value
+        )
+
+    def _constant(self, name: str) -> float:
+        """The ``L`` in use: given by the user, certified (critic with spectral norm), or estimated."""
+        given = {"reward": self.lipschitz_reward, "delta": self.lipschitz_delta, "q": self.lipschitz_q}[name]
+        if given != "auto":
+            return float(given)
+        if name == "q" and self.policy.critic_spectral_norm:
+            return self._certified_bound("critic")
+        estimate = self.lipschitz_estimates[name]
+        return 0.0 if estimate is None else estimate
+
+    def _policy_lipschitz(self) -> float:
+        """``L_π`` for ``L_V = L_Q (1 + L_π)``: certified for a Lipschitz actor, else the empirical estimate."""
+        if self.policy.lipschitz_actor is not None:
+            return self._certified_bound("actor")
+        return self._actor_empirical if self._actor_empirical is not None else 0.0
+
+    # ------------------------------------------------------------------ training
+    # ------------------------------------------------------------------ training
+    def _n_neighbour_queries(self, batch_size: int) -> int:
+        if (
+            not self.uses_neighbours
+            or self._n_updates % self.neighbour_update_freq != 0
+            or self.replay_buffer.size_live() < 2
+        ):
+            return 0
+        return min(batch_size, math.ceil(self.virtual_batch_size / self.n_neighbours))
+
+    def _fit_initial_policy(self, batch_size: int) -> None:
+        """Regress the actor on the initial policy's executed actions, so learning starts from it."""
+        losses = []
+        for _ in range(self.initial_policy_fit_steps):
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, n_neighbour_queries=0)
+            loss = F.mse_loss(self.actor(data.observations), data.actions)
+            self.actor.optimizer.zero_grad()
+            loss.backward()
+            self.actor.optimizer.step()
+            losses.append(loss.item())
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self._initial_policy_fitted = True
+        if losses:
+            self.logger.record("train/initial_policy_fit_loss", losses[-1])
+
+    def _virtual_transitions(self, data: NeighbourReplayBufferSamples, n_queries: int) -> VirtualTransitions:
+        """``(s_i, a_j, r_j, ŝ' = s_i + (s'_j − s_j), done_j)`` for each neighbour ``j`` of the queried ``i``.
+
+        Rows are flattened to ``n_queries · K``; a virtual transition is used (``use = 1``) when its
+        neighbour exists and ``δ_ij ≤ neighbour_radius`` (DESIGN.md §5).
+        """
+        k = self.n_neighbours
+        rows = n_queries * k
+        use = data.neighbour_mask & (data.neighbour_distances <= self.neighbour_radius)
+        distances = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
+        obs_i = _map_obs(lambda o: o[:n_queries].unsqueeze(1).expand(-1, k, *o.shape[1:]), data.observations)
+        return VirtualTransitions(
+            observations=_map_obs(lambda o: o.reshape(rows, *o.shape[2:]), obs_i),
+            actions=data.neighbour_actions.reshape(rows, -1),
+            next_observations=_map_obs(
+                lambda s, s2j, sj: (s + (s2j - sj)).reshape(rows, *s.shape[2:]),
+                obs_i,
+                data.neighbour_next_observations,
+                data.neighbour_observations,
+            ),
+            rewards=data.neighbour_rewards.reshape(rows, 1),
+            dones=data.neighbour_dones.reshape(rows, 1),
+            distances=distances.reshape(rows, 1),
+            use=use.reshape(rows, 1).float(),
+        )
+
+    def interval_targets(self, virtual: VirtualTransitions, next_values: th.Tensor) -> th.Tensor:
+        """Lipschitz interval targets of virtual transitions (DESIGN.md §5).
+
+        ``y = (r_j ∓ L_R δ) + γ (1 − done_j)(V'(ŝ') ∓ L_V L_Δs δ)`` with ``L_V = L_Q (1 + L_π)``: ``−`` for
+        ``interval_mode="pessimistic"`` (a lower bound of the value of ``a_j`` at ``s_i``), ``+`` optimistic.
+
+        :param virtual: the virtual transitions.
+        :param next_values: ``V'(ŝ') = min_k Q'_k(ŝ', μ'(ŝ') + ε)``, shape ``(rows, 1)``.
+        """
+        sign = -1.0 if self.interval_mode == "pessimistic" else 1.0
+        lipschitz_v = self._constant("q") * (1.0 + self._policy_lipschitz())
+        reward_bound = virtual.rewards + sign * self._constant("reward") * virtual.distances
+        value_bound = next_values + sign * lipschitz_v * self._constant("delta") * virtual.distances
+        return reward_bound + self.gamma * (1.0 - virtual.dones) * value_bound
+
+    @th.no_grad()
+    def _update_lipschitz_estimates(
+        self, data: NeighbourReplayBufferSamples, n_queries: int, q_i: th.Tensor, q_j: th.Tensor
+    ) -> float:
+        """Online ``L_R``, ``L_Δs``, ``L_Q`` from the pairs ``(i, j)`` under ``d_SA``; returns the crossed fraction.
+
+        An interval is *crossed* when the critic's values at ``(s_i, a_i)`` and its neighbours
+        contradict ``L_Q`` (McShane–Whitney bounds with ``lower > upper``): reported, never hidden.
+        """
+        use = data.neighbour_mask & (data.neighbour_distances <= self.neighbour_radius)
+        delta = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
+        d_sa = delta + th.linalg.vector_norm(data.neighbour_actions - data.actions[:n_queries].unsqueeze(1), dim=-1)
+        paired = use & (d_sa > 0)
+        obs_i = _map_obs(lambda o: o[:n_queries].unsqueeze(1), data.observations)
+        next_i = _map_obs(lambda o: o[:n_queries].unsqueeze(1), data.next_observations)
+        change_i = _flat(_map_obs(th.sub, next_i, obs_i), 2)
+        change_j = _flat(_map_obs(th.sub, data.neighbour_next_observations, data.neighbour_observations), 2)
+        reward_gap = (data.rewards[:n_queries] - data.neighbour_rewards).abs()
+        self._update_estimate("reward", (reward_gap / d_sa)[paired])
+        self._update_estimate("delta", (th.linalg.vector_norm(change_i - change_j, dim=-1) / d_sa)[paired])
+        self._update_estimate("q", ((q_i - q_j).abs() / d_sa)[paired])
+        _, _, crossed = neighbour_interval(
+            th.cat([q_i, q_j], dim=1),
+            th.cat([th.zeros_like(q_i), d_sa], dim=1),
+            self._constant("q"),
+            mask=th.cat([th.ones_like(use[:, :1]), use], dim=1),
+        )
+        return float(crossed.float().mean())
+
+    def _best_neighbour_actions(
+        self,
+        data: NeighbourReplayBufferSamples,
+        n_queries: int,
+        own_actions: th.Tensor,
+        own_q: th.Tensor,
+        neighbour_q: th.Tensor,
+    ) -> th.Tensor:
+        """``a*_i``: the best of ``μ(s_i)`` (a point interval) and the neighbour actions ``a_j`` with
+        intervals ``Q₁(s_j, a_j) ± L_Q δ_ij``, under ``interval_mode``'s ordering (DESIGN.md §5)."""
+        use = data.neighbour_mask & (data.neighbour_distances <= self.neighbour_radius)
+        width = self._constant("q") * th.where(use, data.neighbour_distances, th.zeros_like(neighbour_q))
+        never = th.full_like(neighbour_q, -math.inf)
+        lower = th.cat([own_q, th.where(use, neighbour_q - width, never)], dim=1)
+        upper = th.cat([own_q, th.where(use, neighbour_q + width, never)], dim=1)
+        best = interval_argmax(lower, upper, order=self.interval_mode)  # 0: keep μ(s_i)
+        candidates = th.cat([own_actions.unsqueeze(1), data.neighbour_actions], dim=1)
+        return candidates[th.arange(n_queries), best]
+
+    def _limit_action_change(self, observations: Observation, old_params: th.Tensor, old_actions: th.Tensor) -> float:
+        """Backtrack the actor step until ``max_batch ‖μ_new(s) − μ_old(s)‖_∞ ≤ max_action_change``."""
+        new_params = parameters_to_vector(self.actor.parameters()).detach()
+        fraction = 1.0
+        with th.no_grad():
+            change = float((self.actor(observations) - old_actions).abs().max())
+            for _ in range(_MAX_BACKTRACKS):
+                if change <= self.max_action_change:
+                    return change
+                fraction /= 2
+                vector_to_parameters(old_params + fraction * (new_params - old_params), self.actor.parameters())
+                change = float((self.actor(observations) - old_actions).abs().max())
+        if change > self.max_action_change:
+            vector_to_parameters(old_params, self.actor.parameters())  # no step is small enough: undo it
+            change = 0.0
+        return change
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self.policy.set_training_mode(True)
+        if not self._initial_policy_fitted:
+            self._fit_initial_policy(batch_size)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        logs: dict[str, list[float]] = defaultdict(list)
+
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            n_queries = self._n_neighbour_queries(batch_size)
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, n_neighbour_queries=n_queries)
+            # Virtual transitions ride along the real ones through one forward pass of each network.
+            virtual = self._virtual_transitions(data, n_queries) if n_queries and self.virtual_weight > 0 else None
+            observations, actions, next_observations = data.observations, data.actions, data.next_observations
+            if virtual is not None:
+                observations = _cat(observations, virtual.observations)
+                actions = th.cat([actions, virtual.actions])
+                next_observations = _cat(next_observations, virtual.next_observations)
+
+            # 1. Critic values of real and virtual pairs; the neighbours' own values Q₁(s_j, a_j).
+            current_q = self.critic(observations, actions)
+            neighbour_q = None
+            if n_queries:
+                with th.no_grad():
+                    neighbour_q = self.critic.q1_forward(
+                        _merge_neighbours(data.neighbour_observations),
+                        data.neighbour_actions.reshape(-1, data.neighbour_actions.shape[-1]),
+                    ).reshape(n_queries, self.n_neighbours)
+                # Estimates are moving averages: refreshing them every few neighbour updates is enough.
+                if self._n_updates % (_ESTIMATE_EVERY * self.neighbour_update_freq) == 0 or None in (
+                    self.lipschitz_estimates.values()
+                ):
+                    crossed = self._update_lipschitz_estimates(
+                        data, n_queries, current_q[0][:n_queries].detach(), neighbour_q
+                    )
+                    logs["safety/crossed_intervals"].append(crossed)
+                logs["knn/mean_distance"].append(float(data.neighbour_distances[data.neighbour_mask].mean()))
+
+            # 2. Targets: TD3's clipped double-Q for real transitions, Lipschitz intervals for virtual
+            #    ones. The target smoothing noise is part of the target, never of an executed action.
+            with th.no_grad():
+                noise = actions.clone().data.normal_(0, self.target_policy_noise)
+                noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+                next_actions = (self.actor_target(next_observations) + noise).clamp(-1, 1)
+                next_q = th.cat(self.critic_target(next_observations, next_actions), dim=1)
+                next_q, _ = th.min(next_q, dim=1, keepdim=True)
+                target_q = data.rewards + (1 - data.dones) * self.gamma * next_q[:batch_size]
+                if virtual is not None:
+                    virtual_targets = self.interval_targets(virtual, next_q[batch_size:])
+
+            real_q = [q[:batch_size] for q in current_q]
+            critic_loss = sum(F.mse_loss(q, target_q) for q in real_q)
+            logs["train/critic_loss"].append(critic_loss.item())
+            if virtual is not None:
+                n_used = virtual.use.sum().clamp(min=1.0)
+                virtual_loss = sum(
+                    (((q[batch_size:] - virtual_targets) ** 2) * virtual.use).sum() / n_used for q in current_q
+                )
+                logs["train/virtual_critic_loss"].append(virtual_loss.item())
+                logs["train/virtual_fraction"].append(float(virtual.use.mean()))
+                critic_loss = critic_loss + self.virtual_weight * virtual_loss
+
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            # 3. Delayed actor update: DPG plus the proximal pull toward the best neighbour action.
+            if self._n_updates % self.policy_delay == 0:
+                if self.max_action_change is not None:
+                    old_params = parameters_to_vector(self.actor.parameters()).detach().clone()
+                    with th.no_grad():
+                        old_actions = self.actor(data.observations)
+                policy_actions = self.actor(data.observations)
+                q_values = self.critic.q1_forward(data.observations, policy_actions)
+                actor_loss = -q_values.mean()
+                if neighbour_q is not None and self.proximal_coef > 0:
+                    best = self._best_neighbour_actions(
+                        data,
+                        n_queries,
+                        policy_actions[:n_queries].detach(),
+                        q_values[:n_queries].detach(),
+                        neighbour_q,
+                    )
+                    proximal = ((policy_actions[:n_queries] - best) ** 2).sum(dim=1).mean()
+                    logs["train/proximal_loss"].append(proximal.item())
+                    actor_loss = actor_loss + self.proximal_coef * proximal
+                logs["train/actor_loss"].append(actor_loss.item())
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
+                if self.max_action_change is not None:
+                    change = self._limit_action_change(data.observations, old_params, old_actions)
+                    logs["safety/max_action_change"].append(change)
+                if n_queries and (self._actor_empirical is None or self._n_updates % _EMPIRICAL_EVERY == 0):
+                    self._actor_empirical = self._empirical_actor_lipschitz(data, n_queries)
+
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                # Power-iteration vectors are buffers, not parameters: the targets update their own
+                # (every few actor updates: with tau = 0.005 their weights move slowly).
+                if self._n_updates % (_REFRESH_TARGETS_EVERY * self.policy_delay) == 0:
+                    self.policy.refresh_target_normalisation()
+                # Copy running stats, see SB3 GH issue #996
+                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+                polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, values in logs.items():
+            self.logger.record(key, max(values) if key == "safety/max_action_change" else float(np.mean(values)))
+        self.logger.record("lipschitz/actor", self._certified_bound("actor"))
+        if self._actor_empirical is not None:
+            self.logger.record("lipschitz/actor_empirical", self._actor_empirical)
+        if self.uses_neighbours:
+            self.logger.record("lipschitz/critic", self._constant("q"))
+            for name in ("reward", "delta"):
+                estimate = self.lipschitz_estimates[name]
+                self.logger.record(f"lipschitz/{name}_estimate", math.nan if estimate is None else estimate)
+        self.logger.record("safety/random_actions", self.random_actions)
+
+    @th.no_grad()
+    def _empirical_actor_lipschitz(self, data: NeighbourReplayBufferSamples, n_queries: int) -> float:
+        """Largest ``‖μ(s_i) − μ(s_j)‖ / ‖s_i − s_j‖`` over the neighbour pairs (a lower bound of ``L_π``)."""
+        obs_i = _map_obs(lambda o: o[:n_queries], data.observations)
+        actions = self.actor(_cat(obs_i, _merge_neighbours(data.neighbour_observations)))
+        actions_i = actions[:n_queries].unsqueeze(1)
+        actions_j = actions[n_queries:].reshape(n_queries, self.n_neighbours, -1)
+        state_gap = th.linalg.vector_norm(_flat(obs_i, 1).unsqueeze(1) - _flat(data.neighbour_observations, 2), dim=-1)
+        keep = data.neighbour_mask & (state_gap > 0)
+        if not bool(keep.any()):
+            return 0.0
+        ratios = th.linalg.vector_norm(actions_i - actions_j, dim=-1) / state_gap.clamp(min=1e-12)
+        return float(ratios[keep].max())

@@ -1,0 +1,312 @@
+"""LSDPG's policy: a spectral-norm Lipschitz actor and twin critics (optionally Lipschitz too), DESIGN.md §5.
+
+The policy extends stable-baselines3's ``TD3Policy``: same constructor, same ``actor``/``critic``/
+targets, same ``predict``. What changes is the actor's ``mu`` (a :class:`~lipsafe.nn.LipschitzMLP`
+with target constant ``lipschitz_actor``) and, with ``critic_spectral_norm=True``, the critics' Q
+networks. Constants are in the units the networks see: (``VecNormalize``-)normalised observations
+and actions scaled to ``[-1, 1]``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+)
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.utils import get_parameters_by_name
+from stable_baselines3.td3.policies import Actor, TD3Policy
+from torch import nn
+
+from lipsafe.nn import LipschitzLinear, LipschitzMLP, certified_lipschitz
+
+# State-dict names of spectral normalisation's power-iteration vectors (buffers, not parameters).
+SPECTRAL_NORM_BUFFERS = ("._u", "._v")
+
+
+def features_extractor_lipschitz(extractor: nn.Module) -> float:
+    """Certified Lipschitz bound of an observation features extractor (flattening and concatenation: 1).
+
+    :raises TypeError: for extractors with learned layers (CNNs), which lipsafe does not certify.
+    """
+    if isinstance(extractor, FlattenExtractor):
+        return 1.0
+    if isinstance(extractor, CombinedExtractor) and all(
+        isinstance(sub, nn.Flatten) for sub in extractor.extractors.values()
+    ):
+        return 1.0  # concatenating flattened entries preserves the Euclidean norm of the difference
+    raise TypeError(
+        f"cannot certify the features extractor {type(extractor).__name__}: LSDPG certifies "
+        "FlattenExtractor and CombinedExtractor over non-image observations only"
+    )
+
+
+class LipschitzActor(Actor):
+    """TD3's actor whose ``mu`` is a :class:`~lipsafe.nn.LipschitzMLP` ending in ``tanh``.
+
+    :param lipschitz_actor: target Lipschitz constant of observation → scaled action; ``None`` keeps
+        stable-baselines3's unconstrained MLP (then LSDPG with every term off is exactly TD3).
+    :param n_power_iterations: spectral normalisation's power-iteration steps per training forward.
+    (Other parameters: as stable-baselines3's ``Actor``.)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: list[int],
+        features_extractor: nn.Module,
+        features_dim: int,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        lipschitz_actor: float | None = 5.0,
+        n_power_iterations: int = 1,
+    ):
+        super().__init__(
+            observation_space, action_space, net_arch, features_extractor, features_dim, activation_fn, normalize_images
+        )
+        self.lipschitz_actor = lipschitz_actor
+        self.n_power_iterations = n_power_iterations
+        if lipschitz_actor is not None:
+            self.mu = LipschitzMLP(
+                features_dim,
+                get_action_dim(self.action_space),
+                net_arch,
+                lipschitz=lipschitz_actor,
+                activation_fn=activation_fn,
+                squash_output=True,
+                n_power_iterations=n_power_iterations,
+            )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(lipschitz_actor=self.lipschitz_actor, n_power_iterations=self.n_power_iterations)
+        return data
+
+    def certified_lipschitz(self) -> float:
+        """Certified bound of observation → scaled action (exact spectral norms, DESIGN.md §2)."""
+        return features_extractor_lipschitz(self.features_extractor) * certified_lipschitz(self.mu)
+
+
+class LipschitzCritic(ContinuousCritic):
+    """SB3's ``ContinuousCritic``, optionally with spectral-norm Q networks of target constant ``lipschitz_critic``.
+
+    A Q network's constant is with respect to the concatenated ``(features, action)`` vector; since
+    ``‖(Δs, Δa)‖₂ ≤ ‖Δs‖₂ + ‖Δa‖₂`` it also bounds ``Q`` with respect to ``d_SA`` (DESIGN.md §2).
+
+    :param critic_spectral_norm: build the Q networks as :class:`~lipsafe.nn.LipschitzMLP`.
+    :param lipschitz_critic: their target constant, in value units per unit of ``d_SA``.
+    (Other parameters: as stable-baselines3's ``ContinuousCritic``.)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: list[int],
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        n_critics: int = 2,
+        share_features_extractor: bool = True,
+        critic_spectral_norm: bool = False,
+        lipschitz_critic: float = 100.0,
+        n_power_iterations: int = 1,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            net_arch,
+            features_extractor,
+            features_dim,
+            activation_fn,
+            normalize_images,
+            n_critics,
+            share_features_extractor,
+        )
+        self.critic_spectral_norm = critic_spectral_norm
+        self.lipschitz_critic = lipschitz_critic
+        if critic_spectral_norm:
+            action_dim = get_action_dim(self.action_space)
+            self.q_networks = []
+            for idx in range(n_critics):
+                q_net = LipschitzMLP(
+                    features_dim + action_dim,
+                    1,
+                    net_arch,
+                    lipschitz=lipschitz_critic,
+                    activation_fn=activation_fn,
+                    n_power_iterations=n_power_iterations,
+                )
+                self.add_module(f"qf{idx}", q_net)  # replaces the unconstrained network of the same name
+                self.q_networks.append(q_net)
+
+    def certified_lipschitz(self) -> float:
+        """Largest certified bound over the Q networks, with respect to ``d_SA``."""
+        extractor = features_extractor_lipschitz(self.features_extractor)
+        return max(max(extractor, 1.0) * certified_lipschitz(q_net) for q_net in self.q_networks)
+
+
+class LSDPGPolicy(TD3Policy):
+    """Actor and twin critics for :class:`~lipsafe.LSDPG` (stable-baselines3's ``TD3Policy`` otherwise).
+
+    :param lipschitz_actor: target Lipschitz constant of the actor (normalised observation → action in
+        ``[-1, 1]``); ``None``: stable-baselines3's unconstrained actor.
+    :param critic_spectral_norm: spectral-normalise the Q networks too; their certified bound then
+        supplies ``L_Q`` when LSDPG's ``lipschitz_q`` is ``"auto"``.
+    :param lipschitz_critic: target constant of each Q network (with ``critic_spectral_norm``).
+    :param n_power_iterations: spectral normalisation's power-iteration steps per training forward.
+    (Other parameters: as stable-baselines3's ``TD3Policy``; ``net_arch`` defaults to ``[400, 300]``.)
+    """
+
+    actor: LipschitzActor
+    actor_target: LipschitzActor
+    critic: LipschitzCritic
+    critic_target: LipschitzCritic
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+        lipschitz_actor: float | None = 5.0,
+        critic_spectral_norm: bool = False,
+        lipschitz_critic: float = 100.0,
+        n_power_iterations: int = 1,
+    ):
+        # Read by make_actor/make_critic, which TD3Policy.__init__ calls through _build.
+        self.lipschitz_actor = lipschitz_actor
+        self.critic_spectral_norm = critic_spectral_norm
+        self.lipschitz_critic = lipschitz_critic
+        self.n_power_iterations = n_power_iterations
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+            share_features_extractor,
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            lipschitz_actor=self.lipschitz_actor,
+            critic_spectral_norm=self.critic_spectral_norm,
+            lipschitz_critic=self.lipschitz_critic,
+            n_power_iterations=self.n_power_iterations,
+        )
+        return data
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> LipschitzActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return LipschitzActor(
+            **actor_kwargs, lipschitz_actor=self.lipschitz_actor, n_power_iterations=self.n_power_iterations
+        ).to(self.device)
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> LipschitzCritic:
+        critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        return LipschitzCritic(
+            **critic_kwargs,
+            critic_spectral_norm=self.critic_spectral_norm,
+            lipschitz_critic=self.lipschitz_critic,
+            n_power_iterations=self.n_power_iterations,
+        ).to(self.device)
+
+    def certified_lipschitz(self) -> float:
+        """The actor's certified constant (read by :class:`~lipsafe.SafetyMetricsCallback`)."""
+        return self.actor.certified_lipschitz()
+
+    def spectral_norm_buffers(self) -> tuple[list[th.Tensor], list[th.Tensor]]:
+        """Power-iteration vectors ``u``, ``v`` of the online networks and of their targets, in matching order."""
+        online = get_parameters_by_name(self.actor, SPECTRAL_NORM_BUFFERS) + get_parameters_by_name(
+            self.critic, SPECTRAL_NORM_BUFFERS
+        )
+        target = get_parameters_by_name(self.actor_target, SPECTRAL_NORM_BUFFERS) + get_parameters_by_name(
+            self.critic_target, SPECTRAL_NORM_BUFFERS
+        )
+        return online, target
+
+    @th.no_grad()
+    def refresh_target_normalisation(self) -> None:
+        """One power-iteration step on each spectral-norm layer of the target networks.
+
+        Polyak averaging moves the targets' *parameters* only, and targets run in eval mode, where
+        spectral normalisation never updates its ``u``, ``v`` buffers: without this step a target would
+        divide its drifting weights by the largest singular value of its *initial* weights.
+        """
+        for network in (self.actor_target, self.critic_target):
+            for module in network.modules():
+                if isinstance(module, LipschitzLinear):
+                    normaliser = module.linear.parametrizations.weight[0]
+                    normaliser.training = True  # only this module: the target stays in eval mode
+                    _ = module.linear.weight  # reading the weight in training mode runs one power iteration
+                    normaliser.training = False
+
+
+MlpPolicy = LSDPGPolicy
+
+
+class MultiInputPolicy(LSDPGPolicy):
+    """:class:`LSDPGPolicy` for Dict observations (``CombinedExtractor``); same parameters."""
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+        lipschitz_actor: float | None = 5.0,
+        critic_spectral_norm: bool = False,
+        lipschitz_critic: float = 100.0,
+        n_power_iterations: int = 1,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+            share_features_extractor,
+            lipschitz_actor,
+            critic_spectral_norm,
+            lipschitz_critic,
+            n_power_iterations,
+        )

@@ -1,0 +1,451 @@
+"""LSDPG: stable-baselines3 conformance, no random action, the neighbour terms against hand computations."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import TD3
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+import lipsafe  # noqa: F401
+from lipsafe import LSDPG, NeighbourDictReplayBuffer, SafetyMetricsCallback
+from lipsafe.buffers import NeighbourReplayBufferSamples
+
+SMALL = {"net_arch": [32, 32]}
+FAST = {"batch_size": 32, "learning_starts": 20, "policy_kwargs": SMALL, "buffer_size": 5_000}
+
+
+class TrackingEnv(gym.Env):
+    """A contextual bandit: state ``s ~ U[-1, 1]``, reward ``−(a − 0.8 s)²``; the best policy is ``a = 0.8 s``."""
+
+    observation_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        self.state = self.np_random.uniform(-1, 1, 1).astype(np.float32)
+        return self.state, {}
+
+    def step(self, action):
+        reward = -float((np.asarray(action).reshape(1)[0] - 0.8 * self.state[0]) ** 2)
+        self.t += 1
+        self.state = self.np_random.uniform(-1, 1, 1).astype(np.float32)
+        return self.state, reward, False, self.t >= 20, {"cost": 0.0}
+
+
+class DictPendulum(gym.ObservationWrapper):
+    """Pendulum with its observation split into a Dict of two Boxes."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.observation_space = spaces.Dict(
+            {
+                "angle": spaces.Box(-1.0, 1.0, (2,), np.float32),
+                "speed": spaces.Box(-8.0, 8.0, (1,), np.float32),
+            }
+        )
+
+    def observation(self, obs):
+        return {"angle": obs[:2].astype(np.float32), "speed": obs[2:].astype(np.float32)}
+
+
+def parameters(model):
+    return th.cat([p.detach().flatten() for p in model.policy.parameters()])
+
+
+# ---------------------------------------------------------------- construction and bad input
+def test_action_noise_is_refused_with_a_clear_error():
+    noise = NormalActionNoise(np.zeros(1), np.ones(1))
+    with pytest.raises(ValueError, match="never executes a random action.*action_noise must be None"):
+        LSDPG("MlpPolicy", "Pendulum-v1", action_noise=noise)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"interval_mode": "greedy"}, ValueError, "interval_mode"),
+        ({"n_neighbours": 0}, ValueError, "n_neighbours"),
+        ({"virtual_weight": -1.0}, ValueError, "virtual_weight"),
+        ({"neighbour_radius": 0.0}, ValueError, "neighbour_radius"),
+        ({"max_action_change": -0.1}, ValueError, "max_action_change"),
+        ({"lipschitz_reward": "big"}, ValueError, "lipschitz_reward"),
+        ({"initial_policy": 3}, TypeError, "initial_policy"),
+        ({"replay_buffer_kwargs": {"n_neighbours": 3}}, ValueError, "contradicts n_neighbours"),
+        ({"replay_buffer_class": ReplayBuffer}, TypeError, "cannot look up neighbours"),
+    ],
+)
+def test_bad_arguments_name_the_problem(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        LSDPG("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_unsupported_spaces_raise():
+    with pytest.raises(AssertionError, match="Box"):
+        LSDPG("MlpPolicy", "CartPole-v1")  # Discrete actions: SB3's own check names the supported spaces
+    env = gym.make("Pendulum-v1")
+    env.observation_space = spaces.Discrete(3)
+    with pytest.raises(TypeError, match="Box or Dict observation space"):
+        LSDPG("MlpPolicy", env)
+
+
+# ---------------------------------------------------------------- no random action
+def test_no_random_action_is_ever_executed(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("a random action was drawn")
+
+    monkeypatch.setattr(spaces.Box, "sample", refuse)
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **FAST)
+    safety = SafetyMetricsCallback(csv_path=None)
+    model.learn(120, callback=safety)
+    assert model.random_actions == 0
+    assert safety.summary()["random_actions"] == 0
+    assert model.logger.name_to_value["safety/random_actions"] == 0
+
+
+def test_warm_up_executes_the_deterministic_policy():
+    """Before learning_starts the executed actions are the actor's own (TD3 would act uniformly)."""
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **{**FAST, "learning_starts": 1000})
+    model.learn(50)
+    stored = model.replay_buffer.actions[:50, 0]
+    obs = th.as_tensor(model.replay_buffer.observations[:50, 0])
+    with th.no_grad():
+        expected = model.actor(obs).numpy()
+    np.testing.assert_allclose(stored, expected, atol=1e-6)
+
+
+# ---------------------------------------------------------------- equivalence with TD3
+def test_all_terms_off_is_noise_free_td3():
+    off = {"virtual_weight": 0.0, "proximal_coef": 0.0, "policy_kwargs": {**SMALL, "lipschitz_actor": None}}
+    common = {"batch_size": 32, "learning_starts": 0, "buffer_size": 5_000, "seed": 3}
+    lsdpg = LSDPG("MlpPolicy", "Pendulum-v1", **common, **off).learn(150)
+    td3 = TD3("MlpPolicy", "Pendulum-v1", action_noise=None, policy_kwargs=SMALL, **common).learn(150)
+    assert th.equal(parameters(lsdpg), parameters(td3))
+    # ... and with the terms on, the learner really is different.
+    on = LSDPG("MlpPolicy", "Pendulum-v1", **common, policy_kwargs={**SMALL, "lipschitz_actor": None}).learn(150)
+    assert not th.equal(parameters(on), parameters(td3))
+
+
+# ---------------------------------------------------------------- conformance
+def test_seeded_runs_are_identical():
+    runs = []
+    for _ in range(2):
+        model = LSDPG("MlpPolicy", "Pendulum-v1", seed=7, max_action_change=0.2, **FAST).learn(150)
+        runs.append((parameters(model), model.replay_buffer.actions[:150].copy()))
+    assert th.equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_predict_accepts_every_input_form():
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **FAST)
+    obs, _ = model.env.envs[0].reset(seed=0)
+    single, _ = model.predict(obs, deterministic=True)
+    batch, _ = model.predict(np.stack([obs, obs, obs]), deterministic=True)
+    vec, _ = model.predict(model.env.reset(), deterministic=True)
+    assert single.shape == (1,) and batch.shape == (3, 1) and vec.shape == (1, 1)
+    np.testing.assert_allclose(batch[0], single)
+    assert np.all(np.abs(batch) <= 2.0)
+
+
+def test_save_load_identical_predictions_and_training_continues(tmp_path):
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **FAST).learn(100)
+    obs = np.random.default_rng(0).uniform(-1, 1, (8, 3)).astype(np.float32)
+    before, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    query = model.replay_buffer.observations[:10, 0]
+    near_before = model.replay_buffer.neighbours(query, k=4)
+
+    loaded = LSDPG.load(tmp_path / "model", env=gym.make("Pendulum-v1"))
+    after, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(before, after)
+    assert loaded.n_neighbours == model.n_neighbours and loaded.interval_mode == model.interval_mode
+    assert loaded.policy.actor.lipschitz_actor == model.policy.actor.lipschitz_actor
+
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    near_after = loaded.replay_buffer.neighbours(query, k=4)
+    assert th.equal(near_before.indices, near_after.indices)
+    assert th.allclose(near_before.distances, near_after.distances)
+    loaded.learn(60, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 160
+    assert not th.equal(parameters(loaded), parameters(model))
+
+
+def test_tensorboard_run_is_named_and_logs_the_lipschitz_and_safety_keys(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, tensorboard_log=str(tmp_path), **FAST)
+    model.learn(400, log_interval=1)
+    assert (tmp_path / "LSDPG_1").is_dir()
+    events = EventAccumulator(str(tmp_path / "LSDPG_1"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    expected = {
+        "train/actor_loss",
+        "train/critic_loss",
+        "train/virtual_critic_loss",
+        "train/virtual_fraction",
+        "lipschitz/actor",
+        "lipschitz/critic",
+        "lipschitz/actor_empirical",
+        "lipschitz/reward_estimate",
+        "knn/mean_distance",
+        "safety/random_actions",
+        "safety/crossed_intervals",
+    }
+    assert expected <= tags, expected - tags
+
+
+def test_callbacks_eval_checkpoint_progress_bar_and_evaluate_policy(tmp_path):
+    eval_env = gym.make("Pendulum-v1")
+    eval_callback = EvalCallback(eval_env, eval_freq=50, n_eval_episodes=1, best_model_save_path=str(tmp_path))
+    checkpoint = CheckpointCallback(save_freq=50, save_path=str(tmp_path / "ckpt"))
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **FAST)
+    model.learn(100, callback=[eval_callback, checkpoint], progress_bar=True)
+    assert (tmp_path / "best_model.zip").exists()
+    assert len(list((tmp_path / "ckpt").glob("*.zip"))) == 2
+    model.set_env(make_vec_env("Pendulum-v1", n_envs=1, seed=1))
+    mean, _ = evaluate_policy(model, model.env, n_eval_episodes=1)
+    assert math.isfinite(mean)
+
+
+def test_dict_observations():
+    env = DictPendulum(gym.make("Pendulum-v1"))
+    model = LSDPG("MultiInputPolicy", env, seed=0, **FAST).learn(120)
+    assert isinstance(model.replay_buffer, NeighbourDictReplayBuffer)
+    action, _ = model.predict(env.observation_space.sample(), deterministic=True)
+    assert action.shape == (1,)
+    assert math.isfinite(model.logger.name_to_value["train/virtual_critic_loss"])
+
+
+def test_two_envs_with_vecnormalize_and_train_freq_variants():
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=2, seed=0), norm_reward=True)
+    model = LSDPG("MlpPolicy", env, seed=0, train_freq=(1, "episode"), gradient_steps=-1, **FAST)
+    with pytest.raises(AssertionError, match="one env"):  # SB3's rule for episodic training, unchanged
+        model.learn(60)
+    model = LSDPG("MlpPolicy", env, seed=0, train_freq=4, gradient_steps=2, **FAST).learn(120)
+    assert model.replay_buffer.n_envs == 2 and model.num_timesteps == 120
+    # Distances are in VecNormalize's units: rebuilding them by hand from the stored observations agrees.
+    query = model.replay_buffer.observations[:5, 0]
+    near = model.replay_buffer.neighbours(query, k=3, env=env)
+    scale = 1 / np.sqrt(env.obs_rms.var + env.epsilon)
+    stored = model.replay_buffer.observations[: model.replay_buffer.pos].reshape(-1, 3)
+    brute = np.sort(np.linalg.norm((stored[None] - query[:, None]) * scale, axis=-1), axis=1)[:, :3]
+    np.testing.assert_allclose(near.distances.numpy(), brute, rtol=1e-4, atol=1e-5)
+
+
+# ---------------------------------------------------------------- the Lipschitz machinery
+def test_target_networks_normalise_their_own_drifting_weights():
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **FAST)
+    _, target_buffers = model.policy.spectral_norm_buffers()
+    initial = [b.clone() for b in target_buffers]
+    model.learn(300)
+    assert len(target_buffers) == 6  # u and v of the three actor layers (critics: unconstrained)
+    # (u of the 1-output last layer is ±1 and cannot move)
+    assert not any(th.equal(a, b) for a, b in zip(initial, target_buffers, strict=True) if a.numel() > 1)
+    # Both networks stay at the target constant 5 up to power iteration's small under-estimate.
+    assert model.actor.certified_lipschitz() == pytest.approx(5.0, rel=0.05)
+    assert model.actor_target.certified_lipschitz() == pytest.approx(5.0, rel=0.05)
+
+
+def test_spectral_norm_critic_supplies_lipschitz_q():
+    model = LSDPG(
+        "MlpPolicy",
+        "Pendulum-v1",
+        seed=0,
+        **{**FAST, "policy_kwargs": {**SMALL, "critic_spectral_norm": True, "lipschitz_critic": 20.0}},
+    ).learn(100)
+    online, _ = model.policy.spectral_norm_buffers()
+    assert len(online) == 6 + 2 * 6
+    used = model.logger.name_to_value["lipschitz/critic"]
+    assert used == pytest.approx(model.critic.certified_lipschitz(), rel=0.05)
+    assert 15.0 < used < 25.0
+
+
+def _fixed_samples(model, n_queries=2, k=3, seed=0):
+    """A hand-made NeighbourReplayBufferSamples with Pendulum-shaped tensors."""
+    g = th.Generator().manual_seed(seed)
+
+    def r(*shape):
+        return th.rand(*shape, generator=g) * 2 - 1
+
+    batch = n_queries
+    return NeighbourReplayBufferSamples(
+        observations=r(batch, 3),
+        actions=r(batch, 1),
+        next_observations=r(batch, 3),
+        dones=th.zeros(batch, 1),
+        rewards=r(batch, 1),
+        indices=th.arange(batch),
+        neighbour_indices=th.arange(n_queries * k).reshape(n_queries, k),
+        neighbour_distances=th.rand(n_queries, k, generator=g),
+        neighbour_mask=th.tensor([[True, True, False], [True, True, True]]),
+        neighbour_observations=r(n_queries, k, 3),
+        neighbour_actions=r(n_queries, k, 1),
+        neighbour_rewards=r(n_queries, k),
+        neighbour_next_observations=r(n_queries, k, 3),
+        neighbour_dones=th.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+    )
+
+
+@pytest.mark.parametrize("mode", ["pessimistic", "optimistic"])
+def test_virtual_targets_equal_the_design_formula(mode):
+    model = LSDPG(
+        "MlpPolicy",
+        "Pendulum-v1",
+        seed=0,
+        interval_mode=mode,
+        n_neighbours=3,
+        lipschitz_reward=2.0,
+        lipschitz_delta=0.5,
+        lipschitz_q=3.0,
+        gamma=0.9,
+        **FAST,
+    )
+    data = _fixed_samples(model)
+    virtual = model._virtual_transitions(data, 2)
+    next_values = th.linspace(-1.0, 1.0, 6)[:, None]
+    targets = model.interval_targets(virtual, next_values)
+    sign = -1.0 if mode == "pessimistic" else 1.0
+    lipschitz_v = 3.0 * (1 + model.actor.certified_lipschitz())
+    for i in range(2):
+        for j in range(3):
+            row = i * 3 + j
+            used = bool(data.neighbour_mask[i, j])
+            delta = float(data.neighbour_distances[i, j]) if used else 0.0
+            s_hat = data.observations[i] + data.neighbour_next_observations[i, j] - data.neighbour_observations[i, j]
+            th.testing.assert_close(virtual.next_observations[row], s_hat)
+            th.testing.assert_close(virtual.observations[row], data.observations[i])
+            th.testing.assert_close(virtual.actions[row], data.neighbour_actions[i, j])
+            assert float(virtual.use[row]) == float(used)
+            expected = (
+                float(data.neighbour_rewards[i, j])
+                + sign * 2.0 * delta
+                + 0.9
+                * (1 - float(data.neighbour_dones[i, j]))
+                * (float(next_values[row]) + sign * lipschitz_v * 0.5 * delta)
+            )
+            assert float(targets[row]) == pytest.approx(expected, rel=1e-5, abs=1e-5)
+    model.neighbour_radius = 0.5  # farther neighbours are not used
+    far = model._virtual_transitions(data, 2).use.reshape(2, 3).bool()
+    assert th.equal(far, data.neighbour_mask & (data.neighbour_distances <= 0.5))
+
+
+def test_best_neighbour_action_follows_the_interval_ordering():
+    """μ's point value 1.0; neighbour A: Q = 1.5, δ = 0.1 → [1.2, 1.8]; neighbour B: Q = 2.0, δ = 1 → [−1, 5]."""
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, n_neighbours=2, lipschitz_q=3.0, **FAST)
+    values = th.tensor([[1.5, 2.0]])
+    data = NeighbourReplayBufferSamples(
+        observations=th.zeros(1, 3),
+        actions=th.zeros(1, 1),
+        next_observations=th.zeros(1, 3),
+        dones=th.zeros(1, 1),
+        rewards=th.zeros(1, 1),
+        neighbour_distances=th.tensor([[0.1, 1.0]]),
+        neighbour_mask=th.tensor([[True, True]]),
+        neighbour_observations=th.zeros(1, 2, 3),
+        neighbour_actions=th.tensor([[[0.3], [-0.7]]]),
+    )
+    own_action, own_q = th.tensor([[0.9]]), th.tensor([[1.0]])
+    model.interval_mode = "pessimistic"
+    assert float(model._best_neighbour_actions(data, 1, own_action, own_q, values)) == pytest.approx(0.3)
+    model.interval_mode = "optimistic"
+    assert float(model._best_neighbour_actions(data, 1, own_action, own_q, values)) == pytest.approx(-0.7)
+    model.neighbour_radius = 0.05  # both neighbours too far: keep μ(s)
+    assert float(model._best_neighbour_actions(data, 1, own_action, own_q, values)) == pytest.approx(0.9)
+
+
+def test_max_action_change_bounds_every_actor_step():
+    kwargs = {**FAST, "learning_rate": 0.05, "policy_kwargs": {**SMALL, "lipschitz_actor": None}}
+    free = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **kwargs).learn(150)
+    steps = []
+
+    class Record(BaseCallback):
+        def _on_step(self):
+            return True
+
+        def _on_rollout_end(self):
+            value = self.model.logger.name_to_value.get("safety/max_action_change")
+            if value is not None:
+                steps.append(value)
+
+    capped = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, max_action_change=0.01, **kwargs)
+    capped.learn(150, callback=Record())
+    assert steps and max(steps) <= 0.01
+    # Without the cap the same learner moves its actions much more in one step: the cap did something.
+    obs = th.as_tensor(free.replay_buffer.observations[:100, 0])
+    assert "safety/max_action_change" not in free.logger.name_to_value
+    with th.no_grad():
+        assert not th.allclose(free.actor(obs), capped.actor(obs), atol=0.01)
+
+
+def test_safety_monitor_keeps_executed_actions_near_the_data():
+    model = LSDPG("MlpPolicy", TrackingEnv(), seed=0, safety_radius=0.3, n_neighbours=2, **FAST)
+    model.set_logger(configure(None, []))
+    buffer = model.replay_buffer
+    for s, a in ((0.0, 0.5), (0.1, -0.5), (0.9, 0.0)):
+        obs = np.array([[s]], np.float32)
+        buffer.add(obs, obs, np.array([[a]], np.float32), np.zeros(1), np.zeros(1), [{}])
+    model._last_obs = np.array([[0.05], [0.9], [0.05]], np.float32)
+    actions = np.array([[0.6], [0.9], [-1.0]], np.float32)
+    kept = model._keep_near_data(actions)
+    # row 0: d_SA to (0, 0.5) is 0.05 + 0.1 = 0.15 <= 0.3: unchanged.
+    # row 1: nearest (0.9, 0.0) at d_SA 0.9: moved to ‖a − 0‖ = 0.3 − 0 → a = 0.3.
+    # row 2: nearest (0.1, -0.5) at d_SA 0.05 + 0.5: moved to ‖a + 0.5‖ = 0.25 → a = -0.75.
+    np.testing.assert_allclose(kept[:, 0], [0.6, 0.3, -0.75], atol=1e-6)
+    assert model.logger.name_to_value["safety/projected_fraction"] == pytest.approx(2 / 3)
+
+
+# ---------------------------------------------------------------- initial policy and learning
+def test_initial_policy_is_executed_then_fitted():
+    def controller(obs):
+        return 0.8 * np.asarray(obs).reshape(-1, 1)
+
+    model = LSDPG(
+        "MlpPolicy",
+        TrackingEnv(),
+        seed=0,
+        initial_policy=controller,
+        initial_policy_fit_steps=300,
+        **{**FAST, "learning_starts": 200},
+    )
+    model.learn(201)
+    buffer = model.replay_buffer
+    np.testing.assert_allclose(buffer.actions[:200, 0], 0.8 * buffer.observations[:200, 0], atol=1e-6)
+    obs = th.linspace(-1, 1, 50)[:, None]
+    with th.no_grad():
+        assert float((model.actor(obs) - 0.8 * obs).abs().max()) < 0.1
+    assert model.initial_policy is not None
+    model.save("/tmp/lsdpg_initial_policy_test")  # a lambda or closure must not break saving
+    assert LSDPG.load("/tmp/lsdpg_initial_policy_test").initial_policy is None
+
+
+def test_learns_the_tracking_task_without_noise():
+    env = TrackingEnv()
+    model = LSDPG(
+        "MlpPolicy", env, seed=0, learning_rate=3e-3, gamma=0.5, **{**FAST, "policy_kwargs": {"net_arch": [16]}}
+    )
+    before, _ = evaluate_policy(model, env, n_eval_episodes=10)
+    model.learn(1500)
+    after, _ = evaluate_policy(model, env, n_eval_episodes=10)
+    assert after > 0.5 * before  # returns are negative: the squared error fell by more than half
+    assert after > -0.5  # 20 steps: mean squared error below 0.025 per step
+    assert model.random_actions == 0
+
+
+def test_dummy_vec_env_and_policy_certified_bound_reach_safety_metrics():
+    env = DummyVecEnv([TrackingEnv, TrackingEnv])
+    model = LSDPG("MlpPolicy", env, seed=0, **FAST)
+    safety = SafetyMetricsCallback(csv_path=None)
+    model.learn(100, callback=safety)
+    assert model.policy.certified_lipschitz() == pytest.approx(model.actor.certified_lipschitz())
+    assert safety.summary()["random_actions"] == 0
