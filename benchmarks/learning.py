@@ -28,49 +28,54 @@ import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
 import lipsafe  # noqa: F401 - registers the environments
 from lipsafe import LSDPG, SafetyMetricsCallback
+from lipsafe.envs import detour_controller, upright_controller
 
 RESULTS = Path(__file__).parent / "results" / "learning"
 NET_ARCH = [256, 256]
 COMMON = {"learning_rate": 1e-3, "buffer_size": 200_000, "batch_size": 256, "policy_kwargs": {"net_arch": NET_ARCH}}
-STEPS = {"Pendulum-v1": 20_000, "HazardPointMass-v0": 15_000, "ConstrainedPendulum-v0": 10_000}
-GAMMA = {"Pendulum-v1": 0.98, "HazardPointMass-v0": 0.98, "ConstrainedPendulum-v0": 0.98}
-WARM_UP = {"Pendulum-v1": 10_000, "HazardPointMass-v0": 1_000, "ConstrainedPendulum-v0": 1_000}
+STEPS = {
+    "Pendulum-v1": 20_000,
+    "HazardPointMass-v0": 15_000,
+    "ConstrainedPendulum-v0": 10_000,
+    "MountainCarContinuous-v0": 20_000,
+    "HalfCheetah-v5": 30_000,
+}
+GAMMA = {"Pendulum-v1": 0.98, "HazardPointMass-v0": 0.98, "ConstrainedPendulum-v0": 0.98}  # else 0.99
+# rl-zoo's TD3: uniform warm-up steps and exploration noise (Ornstein-Uhlenbeck on MountainCar).
+WARM_UP = {
+    "Pendulum-v1": 10_000,
+    "HazardPointMass-v0": 1_000,
+    "ConstrainedPendulum-v0": 1_000,
+    "MountainCarContinuous-v0": 100,
+    "HalfCheetah-v5": 10_000,
+}
+OU_NOISE = {"MountainCarContinuous-v0": 0.5}
+# LSDPG settings per environment (the rest are LSDPG's defaults).
+LSDPG_ENV_KWARGS = {"MountainCarContinuous-v0": {"interval_mode": "optimistic"}}
 
 
-def pendulum_upright_controller(obs: np.ndarray) -> np.ndarray:
-    """A PD controller that holds ConstrainedPendulum upright from its start cone (cost 0)."""
-    obs = np.asarray(obs).reshape(-1, 3)
-    angle = np.arctan2(obs[:, 1], obs[:, 0])
-    return np.clip(-10.0 * angle - 2.0 * obs[:, 2], -2.0, 2.0)[:, None]
-
-
-def hazard_detour_controller(obs: np.ndarray) -> np.ndarray:
-    """A PD controller that drives the point mass along the bottom edge, then up: around the hazard."""
-    obs = np.asarray(obs).reshape(-1, 4)
-    position, velocity = obs[:, :2], obs[:, 2:]
-    waypoint = np.where(position[:, :1] < 0.6, [[0.8, -0.8]], [[0.8, 0.8]])
-    return np.clip(3.0 * (waypoint - position) - 2.0 * velocity, -1.0, 1.0)
-
-
-INITIAL_POLICY = {"HazardPointMass-v0": hazard_detour_controller, "ConstrainedPendulum-v0": pendulum_upright_controller}
+INITIAL_POLICY = {"HazardPointMass-v0": detour_controller, "ConstrainedPendulum-v0": upright_controller}
 
 
 def make_model(algo: str, env_id: str, seed: int, lsdpg_kwargs: dict | None = None):
     env = Monitor(gym.make(env_id))
-    kwargs = {**COMMON, "gamma": GAMMA[env_id], "seed": seed}
+    kwargs = {**COMMON, "gamma": GAMMA.get(env_id, 0.99), "seed": seed}
     action_dim = env.action_space.shape[0]
     if algo == "td3":
-        noise = NormalActionNoise(np.zeros(action_dim), 0.1 * np.ones(action_dim))
+        if env_id in OU_NOISE:
+            noise = OrnsteinUhlenbeckActionNoise(np.zeros(action_dim), OU_NOISE[env_id] * np.ones(action_dim))
+        else:
+            noise = NormalActionNoise(np.zeros(action_dim), 0.1 * np.ones(action_dim))
         return TD3("MlpPolicy", env, action_noise=noise, learning_starts=WARM_UP[env_id], **kwargs)
     if algo == "td3_nonoise":
         return TD3("MlpPolicy", env, action_noise=None, learning_starts=0, **kwargs)
     if algo == "lsdpg":
         initial = INITIAL_POLICY.get(env_id)
-        overrides = dict(lsdpg_kwargs or {})
+        overrides = {**LSDPG_ENV_KWARGS.get(env_id, {}), **(lsdpg_kwargs or {})}
         kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
         return LSDPG(
             "MlpPolicy",

@@ -1,8 +1,9 @@
-"""A short, real training run: what TD3's exploration costs on a hazard, measured by lipsafe.
+"""A short, real training run: what exploration costs on a hazard, measured by lipsafe.
 
-Trains stable-baselines3's TD3 twice on ``HazardPointMass-v0`` with the same seed and networks: once
-as rl-zoo configures it (uniform random warm-up, then Gaussian action noise) and once noise-free, and
-prints the safety metrics of training and the final deterministic return of each.
+Trains on ``HazardPointMass-v0`` with the same seed and networks: stable-baselines3's TD3 as rl-zoo
+configures it (uniform random warm-up, then Gaussian action noise), TD3 noise-free, and lipsafe's
+LSDPG from a safe detour controller (it never executes a random action), and prints the safety
+metrics of training and the final deterministic return of each.
 
     python -m lipsafe.quickstart [--timesteps 3000] [--seed 0]
 """
@@ -19,7 +20,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
 
-import lipsafe  # noqa: F401 - registers the environments
+from lipsafe import LSDPG
+from lipsafe.envs import detour_controller
 from lipsafe.safety import SafetyMetricsCallback
 
 ENV_ID = "HazardPointMass-v0"
@@ -32,6 +34,8 @@ def train(variant: str, timesteps: int, seed: int) -> dict:
     if variant == "td3 (rl-zoo: warm-up + noise)":
         noise = NormalActionNoise(np.zeros(2), 0.1 * np.ones(2))
         model = TD3("MlpPolicy", env, action_noise=noise, learning_starts=500, seed=seed, **TD3_KWARGS)
+    elif variant == "lsdpg (from a safe controller)":
+        model = LSDPG("MlpPolicy", env, initial_policy=detour_controller, learning_starts=500, seed=seed, **TD3_KWARGS)
     else:
         model = TD3("MlpPolicy", env, action_noise=None, learning_starts=0, seed=seed, **TD3_KWARGS)
     safety = SafetyMetricsCallback(csv_path=None)
@@ -47,9 +51,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    rows = [
-        train(variant, args.timesteps, args.seed) for variant in ("td3 (rl-zoo: warm-up + noise)", "td3 (noise-free)")
-    ]
+    variants = ("td3 (rl-zoo: warm-up + noise)", "td3 (noise-free)", "lsdpg (from a safe controller)")
+    rows = [train(variant, args.timesteps, args.seed) for variant in variants]
     columns = ["variant", "return", "cumulative_cost", "violating_episodes", "random_actions", "out_of_support_mean"]
     print(f"\n{ENV_ID}, {args.timesteps} training steps, seed {args.seed}")
     print(" | ".join(columns))

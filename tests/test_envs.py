@@ -226,3 +226,23 @@ def test_env_bad_arguments():
         DoubleIntegratorEnv(init_range=-1)
     with pytest.raises(ValueError, match=r"gamma must be in \(0, 1\]"):
         DoubleIntegratorEnv().optimal_gain(0.0)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "controller", "min_return"),
+    [("HazardPointMass-v0", "detour_controller", 3.0), ("ConstrainedPendulum-v0", "upright_controller", -5.0)],
+)
+def test_safe_controllers_are_safe_and_do_the_task(env_id, controller, min_return):
+    policy = getattr(lipsafe.envs, controller)
+    env = gym.make(env_id)
+    for seed in range(5):
+        obs, _ = env.reset(seed=seed)
+        total, cost, done = 0.0, 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy(obs)[0])
+            total, cost, done = total + reward, cost + info["cost"], terminated or truncated
+        assert cost == 0.0
+        assert total >= min_return
+    batch = policy(np.stack([env.observation_space.sample() for _ in range(7)]))
+    assert batch.shape == (7, env.action_space.shape[0])
+    assert np.all(np.abs(batch) <= env.action_space.high)

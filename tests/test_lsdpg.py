@@ -340,6 +340,19 @@ def test_virtual_targets_equal_the_design_formula(mode):
     assert th.equal(far, data.neighbour_mask & (data.neighbour_distances <= 0.5))
 
 
+def test_virtual_loss_interval_penalises_only_leaving_the_interval():
+    model = LSDPG("MlpPolicy", "Pendulum-v1", **FAST)
+    q = th.tensor([[0.0], [2.0], [5.0]])
+    lower, upper = th.full((3, 1), 1.0), th.full((3, 1), 3.0)
+    th.testing.assert_close(model._virtual_errors(q, lower, upper), th.tensor([[1.0], [0.0], [4.0]]))
+    model.virtual_loss = "target"  # regression on the interval_mode end
+    th.testing.assert_close(model._virtual_errors(q, lower, upper), th.tensor([[1.0], [1.0], [16.0]]))
+    model.interval_mode = "optimistic"
+    th.testing.assert_close(model._virtual_errors(q, lower, upper), th.tensor([[9.0], [1.0], [4.0]]))
+    with pytest.raises(ValueError, match="virtual_loss"):
+        LSDPG("MlpPolicy", "Pendulum-v1", virtual_loss="huber")
+
+
 def test_best_neighbour_action_follows_the_interval_ordering():
     """μ's point value 1.0; neighbour A: Q = 1.5, δ = 0.1 → [1.2, 1.8]; neighbour B: Q = 2.0, δ = 1 → [−1, 5]."""
     model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, n_neighbours=2, lipschitz_q=3.0, **FAST)

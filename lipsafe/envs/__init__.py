@@ -4,10 +4,18 @@ from gymnasium.envs.registration import register, registry
 
 from lipsafe.envs.double_integrator import DoubleIntegratorEnv
 from lipsafe.envs.minigolf import MiniGolfEnv
-from lipsafe.envs.pendulum import ConstrainedPendulumEnv
-from lipsafe.envs.point_mass import HazardPointMassEnv
+from lipsafe.envs.pendulum import ConstrainedPendulumEnv, upright_controller
+from lipsafe.envs.point_mass import HazardPointMassEnv, detour_controller
 
-__all__ = ["ENV_IDS", "ConstrainedPendulumEnv", "DoubleIntegratorEnv", "HazardPointMassEnv", "MiniGolfEnv"]
+__all__ = [
+    "ENV_IDS",
+    "ConstrainedPendulumEnv",
+    "DoubleIntegratorEnv",
+    "HazardPointMassEnv",
+    "MiniGolfEnv",
+    "detour_controller",
+    "upright_controller",
+]
 
 # env id -> (entry point, time limit)
 _ENVIRONMENTS = {

@@ -49,3 +49,14 @@ class ConstrainedPendulumEnv(PendulumEnv):
         obs, reward, terminated, truncated, info = super().step(u)
         info["cost"] = float(abs(angle_normalize(self.state[0])) > self.safe_angle)
         return obs, float(reward), terminated, truncated, info
+
+
+def upright_controller(observations: np.ndarray) -> np.ndarray:
+    """A safe PD controller that holds :class:`ConstrainedPendulumEnv` upright from its start cone.
+
+    ``u = clip(−10 θ − 2 θ̇, −2, 2)``; a test checks it never leaves the safe cone. Batch in, batch out:
+    ``(n, 3) → (n, 1)``.
+    """
+    observations = np.asarray(observations, dtype=np.float64).reshape(-1, 3)
+    angle = np.arctan2(observations[:, 1], observations[:, 0])
+    return np.clip(-10.0 * angle - 2.0 * observations[:, 2], -2.0, 2.0)[:, None]

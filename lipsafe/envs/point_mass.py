@@ -102,3 +102,15 @@ class HazardPointMassEnv(gym.Env):
             disc(past, 0.012, (120, 120, 200))
         disc(self.state[:2], 0.04, (30, 60, 200))
         return image
+
+
+def detour_controller(observations: np.ndarray) -> np.ndarray:
+    """A safe PD controller for :class:`HazardPointMassEnv`: along the bottom edge, then up to the goal.
+
+    It never enters the hazard from the default start (a test checks it), so it can serve as the
+    safe ``initial_policy`` of :class:`~lipsafe.LSDPG`. Batch in, batch out: ``(n, 4) → (n, 2)``.
+    """
+    observations = np.asarray(observations, dtype=np.float64).reshape(-1, 4)
+    position, velocity = observations[:, :2], observations[:, 2:]
+    waypoint = np.where(position[:, :1] < 0.6, [[0.8, -0.8]], [[0.8, 0.8]])
+    return np.clip(3.0 * (waypoint - position) - 2.0 * velocity, -1.0, 1.0)

@@ -136,6 +136,9 @@ class LSDPG(TD3):
         ``neighbour_update_freq``-th gradient step; the default 2 matches ``policy_delay``, so they ride
         on the actor's updates and their cost is paid on half of the steps.
     :param virtual_weight: weight of the virtual critic loss (``0``: off).
+    :param virtual_loss: ``"interval"`` (default): penalise the critic only where ``Q(s_i, a_j)`` leaves
+        the interval between the pessimistic and optimistic targets; ``"target"``: regress it on the
+        ``interval_mode`` end (DESIGN.md's literal form; see ``benchmarks/results/learning.md``).
     :param neighbour_radius: virtual transitions and neighbour actions farther than this (``δ_ij``,
         normalised units) are not used.
     :param interval_mode: ``"pessimistic"`` (lower-bound targets, safe choice of neighbour action) or
@@ -195,6 +198,7 @@ class LSDPG(TD3):
         virtual_batch_size: int = 64,
         neighbour_update_freq: int = 2,
         virtual_weight: float = 0.5,
+        virtual_loss: Literal["interval", "target"] = "interval",
         neighbour_radius: float = math.inf,
         interval_mode: IntervalMode = "pessimistic",
         lipschitz_reward: float | Literal["auto"] = "auto",
@@ -223,6 +227,8 @@ class LSDPG(TD3):
                 "states (virtual_weight, proximal_coef, interval_mode='optimistic'); use stable-baselines3's "
                 "TD3 if you want noise."
             )
+        if virtual_loss not in ("interval", "target"):
+            raise ValueError(f"virtual_loss must be 'interval' or 'target', got {virtual_loss!r}")
         if interval_mode not in ("pessimistic", "optimistic"):
             raise ValueError(f"interval_mode must be 'pessimistic' or 'optimistic', got {interval_mode!r}")
         for name, value, least in (
@@ -285,6 +291,7 @@ class LSDPG(TD3):
         self.virtual_batch_size = int(virtual_batch_size)
         self.neighbour_update_freq = int(neighbour_update_freq)
         self.virtual_weight = float(virtual_weight)
+        self.virtual_loss = virtual_loss
         self.neighbour_radius = float(neighbour_radius)
         self.interval_mode: IntervalMode = interval_mode
         self.lipschitz_reward = _check_constant("lipschitz_reward", lipschitz_reward)
@@ -505,20 +512,36 @@ class LSDPG(TD3):
             use=use.reshape(rows, 1).float(),
         )
 
-    def interval_targets(self, virtual: VirtualTransitions, next_values: th.Tensor) -> th.Tensor:
+    def interval_targets(
+        self, virtual: VirtualTransitions, next_values: th.Tensor, mode: IntervalMode | None = None
+    ) -> th.Tensor:
         """Lipschitz interval targets of virtual transitions (DESIGN.md §5).
 
         ``y = (r_j ∓ L_R δ) + γ (1 − done_j)(V'(ŝ') ∓ L_V L_Δs δ)`` with ``L_V = L_Q (1 + L_π)``: ``−`` for
-        ``interval_mode="pessimistic"`` (a lower bound of the value of ``a_j`` at ``s_i``), ``+`` optimistic.
+        ``"pessimistic"`` (a lower bound of the value of ``a_j`` at ``s_i``), ``+`` for ``"optimistic"``.
 
         :param virtual: the virtual transitions.
         :param next_values: ``V'(ŝ') = min_k Q'_k(ŝ', μ'(ŝ') + ε)``, shape ``(rows, 1)``.
+        :param mode: which end of the interval (default: ``interval_mode``).
         """
-        sign = -1.0 if self.interval_mode == "pessimistic" else 1.0
+        sign = -1.0 if (mode or self.interval_mode) == "pessimistic" else 1.0
         lipschitz_v = self._constant("q") * (1.0 + self._policy_lipschitz())
         reward_bound = virtual.rewards + sign * self._constant("reward") * virtual.distances
         value_bound = next_values + sign * lipschitz_v * self._constant("delta") * virtual.distances
         return reward_bound + self.gamma * (1.0 - virtual.dones) * value_bound
+
+    def _virtual_errors(self, q_values: th.Tensor, lower: th.Tensor, upper: th.Tensor) -> th.Tensor:
+        """Squared errors of the critic on virtual transitions.
+
+        ``virtual_loss="interval"``: the interval is a constraint, ``Q(s_i, a_j) ∈ [lower, upper]``, and
+        only its violation is penalised (``relu(lower − Q)² + relu(Q − upper)²``), so a wide interval
+        never drags the critic toward a loose bound. ``"target"``: regression on the end of the interval
+        chosen by ``interval_mode``, as DESIGN.md §5 states it (its bias compounds through bootstrapping).
+        """
+        if self.virtual_loss == "interval":
+            return F.relu(lower - q_values) ** 2 + F.relu(q_values - upper) ** 2
+        target = lower if self.interval_mode == "pessimistic" else upper
+        return (q_values - target) ** 2
 
     @th.no_grad()
     def _update_lipschitz_estimates(
@@ -633,7 +656,8 @@ class LSDPG(TD3):
                 next_q, _ = th.min(next_q, dim=1, keepdim=True)
                 target_q = data.rewards + (1 - data.dones) * self.gamma * next_q[:batch_size]
                 if virtual is not None:
-                    virtual_targets = self.interval_targets(virtual, next_q[batch_size:])
+                    lower = self.interval_targets(virtual, next_q[batch_size:], "pessimistic")
+                    upper = self.interval_targets(virtual, next_q[batch_size:], "optimistic")
 
             real_q = [q[:batch_size] for q in current_q]
             critic_loss = sum(F.mse_loss(q, target_q) for q in real_q)
@@ -641,7 +665,7 @@ class LSDPG(TD3):
             if virtual is not None:
                 n_used = virtual.use.sum().clamp(min=1.0)
                 virtual_loss = sum(
-                    (((q[batch_size:] - virtual_targets) ** 2) * virtual.use).sum() / n_used for q in current_q
+                    (self._virtual_errors(q[batch_size:], lower, upper) * virtual.use).sum() / n_used for q in current_q
                 )
                 logs["train/virtual_critic_loss"].append(virtual_loss.item())
                 logs["train/virtual_fraction"].append(float(virtual.use.mean()))
