@@ -7,11 +7,15 @@ import lipsafe.envs  # noqa: F401 - registers the environments
 from lipsafe.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
 from lipsafe.lsdpg import LSDPG
 from lipsafe.nn import LipschitzMLP, certified_lipschitz
+from lipsafe.pgpe import PGPE
+from lipsafe.reinforce import REINFORCE
 from lipsafe.safety import SafetyMetricsCallback
 from lipsafe.version import __version__
 
 __all__ = [
     "LSDPG",
+    "PGPE",
+    "REINFORCE",
     "LipschitzMLP",
     "NeighbourDictReplayBuffer",
     "NeighbourReplayBuffer",

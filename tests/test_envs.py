@@ -220,8 +220,9 @@ def test_double_integrator_lqr_beats_other_gains_on_rollouts():
 def test_env_bad_arguments():
     with pytest.raises(ValueError, match="start_noise must be in"):
         HazardPointMassEnv(start_noise=1.0)
-    with pytest.raises(ValueError, match="MiniGolf-v0 has no render mode"):
-        MiniGolfEnv(render_mode="rgb_array")
+    with pytest.raises(ValueError, match="MiniGolf-v0 renders only"):
+        MiniGolfEnv(render_mode="human")
+
     with pytest.raises(ValueError, match="init_range must be > 0, got -1"):
         DoubleIntegratorEnv(init_range=-1)
     with pytest.raises(ValueError, match=r"gamma must be in \(0, 1\]"):
@@ -246,3 +247,14 @@ def test_safe_controllers_are_safe_and_do_the_task(env_id, controller, min_retur
     batch = policy(np.stack([env.observation_space.sample() for _ in range(7)]))
     assert batch.shape == (7, env.action_space.shape[0])
     assert np.all(np.abs(batch) <= env.action_space.high)
+
+
+@pytest.mark.parametrize("env_id", ["MiniGolf-v0", "DoubleIntegrator-v0", "HazardPointMass-v0"])
+def test_rgb_array_rendering_as_stable_baselines3_requests_it(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")  # what SB3 does with an env id
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    image = env.render()
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+    with pytest.raises(ValueError, match="render"):
+        type(env.unwrapped)(render_mode="ansi")

@@ -20,7 +20,8 @@ class DoubleIntegratorEnv(gym.Env):
     The dynamics are Lipschitz with ``‖A‖₂ ≈ 1.618 > 1``: only the finite-horizon value constants of
     :mod:`lipsafe.lipschitz` apply. For linear dynamics ``L_Δs = ‖A − I‖₂ = 1``.
 
-    :param render_mode: no rendering is available; must be ``None``.
+    :param render_mode: ``None`` or ``"rgb_array"`` (a small picture of the state; stable-baselines3
+        asks for it when it makes the env from its id).
     :param init_range: half-width of the start-state box.
     :param max_action: bound of the force; wide enough for the LQR policy from the start box.
     :param max_state: divergence threshold.
@@ -28,7 +29,7 @@ class DoubleIntegratorEnv(gym.Env):
     :param action_cost: ``R``.
     """
 
-    metadata = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 - gymnasium's convention
 
     A = np.array([[1.0, 1.0], [0.0, 1.0]])
     B = np.array([[0.0], [1.0]])
@@ -42,8 +43,9 @@ class DoubleIntegratorEnv(gym.Env):
         state_cost: float = 1.0,
         action_cost: float = 1.0,
     ):
-        if render_mode is not None:
-            raise ValueError(f"DoubleIntegrator-v0 has no render mode, got render_mode={render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"DoubleIntegrator-v0 renders only 'rgb_array', got render_mode={render_mode!r}")
+        self.render_mode = render_mode
         for name, value in (
             ("init_range", init_range),
             ("max_action", max_action),
@@ -96,3 +98,13 @@ class DoubleIntegratorEnv(gym.Env):
         self.state = self.A @ self.state + self.B @ force
         diverged = bool(np.abs(self.state).max() > self.max_state)
         return self.state.astype(np.float32), -step_cost, diverged, False, {"cost": step_cost, "diverged": diverged}
+
+    def render(self):
+        """``rgb_array``: the state ``(x, v)`` as a dot on a 128×128 phase plane spanning ``[−5, 5]²``."""
+        if self.render_mode != "rgb_array":
+            return None
+        image = np.full((128, 128, 3), 245, dtype=np.uint8)
+        image[64, :] = image[:, 64] = 200  # axes
+        col, row = np.clip(64 + self.state * np.array([12.8, -12.8]), 0, 127).astype(int)
+        image[max(row - 2, 0) : row + 3, max(col - 2, 0) : col + 3] = (30, 60, 200)
+        return image

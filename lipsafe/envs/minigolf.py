@@ -17,19 +17,21 @@ class MiniGolfEnv(gym.Env):
     ``−100``, ``info["cost"] = 1``, and the episode ends. The observation is clipped to ``[0, 20]``;
     the exact position is ``info["position"]``. Time limit: 20 shots.
 
-    :param render_mode: no rendering is available; must be ``None``.
+    :param render_mode: ``None`` or ``"rgb_array"`` (a small picture of the state; stable-baselines3
+        asks for it when it makes the env from its id).
     :param min_start: lowest start distance (uniform in ``[min_start, 20]``).
     """
 
-    metadata = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 - gymnasium's convention
 
     max_position = 20.0
     overshoot = -4.0
     gravity = 9.81
 
     def __init__(self, render_mode: str | None = None, min_start: float = 0.0):
-        if render_mode is not None:
-            raise ValueError(f"MiniGolf-v0 has no render mode, got render_mode={render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"MiniGolf-v0 renders only 'rgb_array', got render_mode={render_mode!r}")
+        self.render_mode = render_mode
         if not 0 <= min_start < self.max_position:
             raise ValueError(f"min_start must be in [0, 20), got {min_start}")
         self.min_start = float(min_start)
@@ -58,3 +60,14 @@ class MiniGolfEnv(gym.Env):
         reward = -100.0 if failure else -1.0
         info = {"cost": float(failure), "position": self.position, "is_success": holed}
         return self._obs(), reward, failure or holed, False, info
+
+    def render(self):
+        """``rgb_array``: a 32×256 strip of the green, hole zone (−4 ≤ x ≤ 0) in dark green, ball in white."""
+        if self.render_mode != "rgb_array":
+            return None
+        image = np.full((32, 256, 3), (80, 160, 80), dtype=np.uint8)
+        scale = 256 / (self.max_position - self.overshoot)
+        image[:, : int(-self.overshoot * scale)] = (40, 100, 40)
+        column = int(np.clip((self.position - self.overshoot) * scale, 0, 255))
+        image[12:20, max(column - 3, 0) : column + 4] = 255
+        return image

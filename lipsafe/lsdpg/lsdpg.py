@@ -589,7 +589,7 @@ class LSDPG(TD3):
         upper = th.cat([own_q, th.where(use, neighbour_q + width, never)], dim=1)
         best = interval_argmax(lower, upper, order=self.interval_mode)  # 0: keep μ(s_i)
         candidates = th.cat([own_actions.unsqueeze(1), data.neighbour_actions], dim=1)
-        return candidates[th.arange(n_queries), best]
+        return candidates[th.arange(n_queries, device=candidates.device), best]
 
     def _limit_action_change(self, observations: Observation, old_params: th.Tensor, old_actions: th.Tensor) -> float:
         """Backtrack the actor step until ``max_batch ‖μ_new(s) − μ_old(s)‖_∞ ≤ max_action_change``."""
