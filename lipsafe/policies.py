@@ -68,6 +68,7 @@ class DeterministicPolicy(FlatParameters, BasePolicy):
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self.mean_actions(observation.float().reshape(-1, self.obs_dim))
 
+
 class LinearPolicy(DeterministicPolicy):
     """``a = θᵀ s + b`` (thesis eq. 1.18 with φ the identity).
 
