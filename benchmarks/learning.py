@@ -35,6 +35,8 @@ from lipsafe import LSDPG, SafetyMetricsCallback
 from lipsafe.envs import detour_controller, upright_controller
 
 RESULTS = Path(__file__).parent / "results" / "learning"
+# The code a run executes is the code imported at start: record the commit then, not when a run ends.
+COMMIT = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
 NET_ARCH = [256, 256]
 COMMON = {"learning_rate": 1e-3, "buffer_size": 200_000, "batch_size": 256, "policy_kwargs": {"net_arch": NET_ARCH}}
 STEPS = {

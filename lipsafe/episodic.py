@@ -25,11 +25,14 @@ SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicAlgorithm")
 
 @dataclass
 class Episode:
-    """One complete episode: observations, executed (pre-clipping) actions and rewards, step by step."""
+    """One complete episode, step by step: observations, stored (pre-clipping) actions, rewards, next
+    observations (the true last one, not the auto-reset one) and whether the step terminated the MDP."""
 
     observations: list[np.ndarray] = field(default_factory=list)
     actions: list[np.ndarray] = field(default_factory=list)
     rewards: list[float] = field(default_factory=list)
+    next_observations: list[np.ndarray] = field(default_factory=list)
+    terminated: list[bool] = field(default_factory=list)
 
     @property
     def ret(self) -> float:
@@ -94,6 +97,10 @@ class EpisodicAlgorithm(BaseAlgorithm):
                 running[i].observations.append(np.asarray(obs[i]))
                 running[i].actions.append(np.asarray(stored[i]))
                 running[i].rewards.append(float(rewards[i]))
+                truncated = bool(infos[i].get("TimeLimit.truncated", False))
+                last = infos[i].get("terminal_observation") if dones[i] else None
+                running[i].next_observations.append(np.asarray(new_obs[i] if last is None else last))
+                running[i].terminated.append(bool(dones[i]) and not truncated)
                 if dones[i]:
                     if len(finished) < n_episodes:
                         finished.append(running[i])

@@ -175,3 +175,14 @@ def test_ivi_runs_on_thousands_of_states(rng):
     result = interval_value_iteration(bmdp, tol=1e-3, max_iterations=50)
     assert (result.lower <= result.upper + 1e-9).all()
     assert result.iterations == 50 or result.converged
+
+
+def test_interval_q_values_are_the_backup_of_the_converged_bounds(rng):
+    from lipsafe.tabular import interval_q_values
+
+    bmdp = bounded_around(random_mdp(rng, n_states=4, n_actions=3), rng)
+    result = interval_value_iteration(bmdp, order="pessimistic", tol=1e-12)
+    q_lo, q_up = interval_q_values(bmdp, result.lower, result.upper)
+    rows = np.arange(4)
+    np.testing.assert_allclose(q_lo.max(axis=1), result.lower, atol=1e-9)
+    np.testing.assert_allclose(q_up[rows, result.policy], result.upper, atol=1e-9)

@@ -1,7 +1,7 @@
 """Finite MDPs: dynamic programming and Interval Value Iteration on bounded-parameter MDPs (DESIGN.md §3)."""
 
 from lipsafe.tabular.dp import DPResult, policy_evaluation, policy_iteration, q_values, value_iteration
-from lipsafe.tabular.ivi import IVIResult, extremal_transitions, interval_value_iteration
+from lipsafe.tabular.ivi import IVIResult, extremal_transitions, interval_q_values, interval_value_iteration
 from lipsafe.tabular.mdp import BoundedMDP, FiniteMDP
 
 __all__ = [
@@ -10,6 +10,7 @@ __all__ = [
     "FiniteMDP",
     "IVIResult",
     "extremal_transitions",
+    "interval_q_values",
     "interval_value_iteration",
     "policy_evaluation",
     "policy_iteration",

@@ -128,3 +128,11 @@ def interval_value_iteration(
     converged = residual < tol
     result_policy = policy if policy is not None else chosen
     return IVIResult(lower, upper, np.asarray(result_policy), iterations, converged, residual)
+
+
+def interval_q_values(bmdp: BoundedMDP, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Q_lo = R_lo + γ min_p p·V_lo`` and ``Q_up = R_up + γ max_p p·V_up`` for every ``(s, a)`` (eq. 1.37)."""
+    successors, low, up = _successor_lists(bmdp.P_lo, bmdp.P_up)
+    q_lo = bmdp.R_lo + bmdp.gamma * _extremal_expectation(successors, low, up, lower, minimise=True)
+    q_up = bmdp.R_up + bmdp.gamma * _extremal_expectation(successors, low, up, upper, minimise=False)
+    return q_lo, q_up
