@@ -260,3 +260,16 @@ def test_pad_episodes_masks_the_padding():
     assert obs.shape == (2, 3, 2) and actions.shape == (2, 3, 1)
     np.testing.assert_array_equal(mask, [[1, 0, 0], [1, 1, 1]])
     np.testing.assert_array_equal(rewards, [[1, 0, 0], [1, 2, 3]])
+
+
+def test_reinforce_with_two_envs_collects_complete_episodes():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env("DoubleIntegrator-v0", n_envs=2, seed=0)
+    model = REINFORCE("LinearPolicy", env, seed=0, n_episodes=3, policy_kwargs={"mean_policy_kwargs": STABLE_GAIN})
+    _, callback = model._setup_learn(10**6, None)
+    episodes = model.run_episodes(callback, 3, model._sample, random=True)
+    assert len(episodes) == 3 and all(len(e.rewards) == 50 for e in episodes)  # 50-step time limit
+    before = model.random_actions
+    model.learn(400)
+    assert model.random_actions - before == model.num_timesteps >= 400  # every sampled action counts
