@@ -61,6 +61,13 @@ class EpisodicAlgorithm(BaseAlgorithm):
 
     random_actions: int
 
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(
+            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+        ).to(self.device)
+
     def _learn_iteration(self, callback: BaseCallback) -> bool:
         """Collect episodes and update once; return False when a callback asked to stop."""
         raise NotImplementedError

@@ -157,11 +157,7 @@ class PGPE(EpisodicAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        self._setup_lr_schedule()
-        self.set_random_seed(self.seed)
-        self.policy = self.policy_class(
-            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
-        ).to(self.device)
+        super()._setup_model()  # learning-rate schedule, seeding, the policy
         n = self.policy.n_parameters
         self.center = self.policy.get_flat()
         self.stdev = np.full(n, self.stdev_init)

@@ -105,11 +105,7 @@ class REINFORCE(EpisodicAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        self._setup_lr_schedule()
-        self.set_random_seed(self.seed)
-        self.policy = self.policy_class(
-            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
-        ).to(self.device)
+        super()._setup_model()  # learning-rate schedule, seeding, the policy
         self.optimizer = self.optimizer_class(self.policy.parameters(), lr=self.lr_schedule(1))
 
     def _excluded_save_params(self) -> list[str]:
