@@ -57,6 +57,21 @@ def rollout(env_id: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
     return data
 
 
+def random_walk(env_id: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """``n`` synthetic transitions: a Gaussian random walk in the env's observation dimension (an easy
+    case for KD-trees, to separate the neighbour search's cost on real states from the rest)."""
+    env = gym.make(env_id)
+    rng = np.random.default_rng(seed)
+    obs = np.cumsum(rng.normal(scale=0.05, size=(n, env.observation_space.shape[0])), axis=0)
+    return {
+        "observations": obs.astype(np.float32),
+        "next_observations": (obs + 0.01).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (n, env.action_space.shape[0])).astype(np.float32),
+        "rewards": rng.normal(size=n).astype(np.float32),
+        "dones": np.zeros(n, np.float32),
+    }
+
+
 def make(algo: str, env_id: str, fill: int, seed: int = 0, lsdpg_kwargs: dict | None = None):
     kwargs = {
         "learning_starts": 0,
@@ -83,9 +98,11 @@ def prefill(model, data: dict[str, np.ndarray]) -> None:
         buffer._reset_index()
 
 
-def throughput(env_id: str, fill: int, rounds: int, block: int, lsdpg_kwargs: dict | None = None) -> dict:
+def throughput(
+    env_id: str, fill: int, rounds: int, block: int, lsdpg_kwargs: dict | None = None, data_kind: str = "rollout"
+) -> dict:
     th.set_num_threads(1)
-    data = rollout(env_id, fill)
+    data = rollout(env_id, fill) if data_kind == "rollout" else random_walk(env_id, fill)
     models = {algo: make(algo, env_id, fill, lsdpg_kwargs=lsdpg_kwargs) for algo in ("td3", "lsdpg")}
     for model in models.values():
         prefill(model, data)
@@ -103,6 +120,7 @@ def throughput(env_id: str, fill: int, rounds: int, block: int, lsdpg_kwargs: di
         "rounds": rounds,
         "block": block,
         "lsdpg_kwargs": lsdpg_kwargs or {},
+        "data": data_kind,
         "td3_steps_per_s": medians["td3"],
         "lsdpg_steps_per_s": medians["lsdpg"],
         "ratio": medians["lsdpg"] / medians["td3"],
@@ -145,10 +163,11 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--block", type=int, default=200, help="environment steps per measured block")
     parser.add_argument("--algo", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--data", default="rollout", choices=["rollout", "random-walk"], help="pre-fill data")
     parser.add_argument("--lsdpg-kwargs", type=json.loads, default=None, help="JSON overrides of LSDPG's arguments")
     args = parser.parse_args()
     if args.command == "throughput":
-        result = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs)
+        result = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs, args.data)
     else:
         result = memory(args.env, args.fill, args.algo)
     result["machine"] = f"{platform.machine()}, {th.get_num_threads()} torch thread(s), torch {th.__version__}"
