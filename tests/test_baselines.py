@@ -168,12 +168,29 @@ def test_pgpe_symmetric_update_by_hand():
 
 def test_pgpe_caps_the_stdev_change_and_counts_perturbed_actions():
     model = PGPE("LinearPolicy", "DoubleIntegrator-v0", seed=0, pop_size=4, stdev_learning_rate=100.0)
-    safety = SafetyMetricsCallback(csv_path=None)
     before = model.stdev.copy()
-    model.learn(200, callback=safety)
+    _, callback = model._setup_learn(10**6, None)
+    assert model._learn_iteration(callback)  # one generation
     ratio = np.abs(model.stdev - before) / before
     assert ratio.max() <= 0.2 + 1e-12 and ratio.max() > 0.1  # the cap bound the step
-    assert model.random_actions == model.num_timesteps == safety.summary()["random_actions"]
+    safety = SafetyMetricsCallback(csv_path=None)
+    model.learn(200, callback=safety)
+    assert safety.summary()["random_actions"] == model.num_timesteps  # every perturbed-episode action
+
+
+def test_pgpe_common_random_numbers_evaluate_a_pair_from_the_same_starts():
+    starts = []
+    model = PGPE("LinearPolicy", "DoubleIntegrator-v0", seed=0, pop_size=4)
+    original = model._fitness
+
+    def spy(parameters, callback, env_seed):
+        value = original(parameters, callback, env_seed)
+        starts.append(env_seed)
+        return value
+
+    model._fitness = spy
+    model.learn(200)
+    assert starts[0] == starts[1] and starts[2] == starts[3] and starts[0] != starts[2]
 
 
 # ---------------------------------------------------------------- learning on the double integrator

@@ -72,6 +72,9 @@ class PGPE(EpisodicAlgorithm):
     :param optimizer: ``"clipup"`` (Toklu et al. 2020), ``"adam"`` or ``"sgd"`` for the centre.
     :param max_stdev_change: cap on ``|Δσ| / σ`` per generation.
     :param n_eval_episodes: episodes per candidate (their mean return is its fitness).
+    :param common_random_numbers: evaluate both candidates of a mirrored pair from the same start states
+        (the env is reseeded before each), so their difference measures the perturbation, not the luck of
+        the draw; each pair gets a new seed from the algorithm's generator.
     :param momentum: ClipUp's momentum.
     :param stats_window_size: episodes averaged by the rollout logger.
     :param tensorboard_log: tensorboard log folder.
@@ -102,6 +105,7 @@ class PGPE(EpisodicAlgorithm):
         optimizer: Optimizer = "clipup",
         max_stdev_change: float = 0.2,
         n_eval_episodes: int = 1,
+        common_random_numbers: bool = True,
         momentum: float = 0.9,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -151,6 +155,7 @@ class PGPE(EpisodicAlgorithm):
         self.max_stdev_change = float(max_stdev_change)
         self.n_eval_episodes = n_eval_episodes
         self.momentum = float(momentum)
+        self.common_random_numbers = common_random_numbers
         self.random_actions = 0
         self.perturbed_episodes = 0
         if _init_setup_model:
@@ -171,8 +176,11 @@ class PGPE(EpisodicAlgorithm):
             actions = self.policy.mean_actions(observations_tensor(observations, self.device)).cpu().numpy()
         return actions, np.clip(actions, self.action_space.low, self.action_space.high)
 
-    def _fitness(self, parameters: np.ndarray, callback: BaseCallback) -> float | None:
+    def _fitness(self, parameters: np.ndarray, callback: BaseCallback, env_seed: int | None) -> float | None:
         """Mean return of ``n_eval_episodes`` episodes with the policy's parameters set to ``parameters``."""
+        if env_seed is not None:
+            self.env.seed(env_seed)
+            self._last_obs = self.env.reset()
         self.policy.set_flat(parameters)
         episodes = self.run_episodes(callback, self.n_eval_episodes, self._act, random=True)
         self.policy.set_flat(self.center)  # predict() always sees the centre
@@ -208,8 +216,9 @@ class PGPE(EpisodicAlgorithm):
         signs = (1.0, -1.0) if self.symmetric else (1.0,)
         fitness = np.zeros((n_pairs, len(signs)))
         for i in range(n_pairs):
+            env_seed = int(self.rng.integers(2**31)) if self.common_random_numbers and self.symmetric else None
             for j, sign in enumerate(signs):
-                value = self._fitness(self.center + sign * epsilon[i], callback)
+                value = self._fitness(self.center + sign * epsilon[i], callback, env_seed)
                 if value is None:
                     return False
                 fitness[i, j] = value
