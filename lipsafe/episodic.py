@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 import time
+from abc import abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TypeVar
@@ -68,9 +69,9 @@ class EpisodicAlgorithm(BaseAlgorithm):
             self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
         ).to(self.device)
 
+    @abstractmethod
     def _learn_iteration(self, callback: BaseCallback) -> bool:
         """Collect episodes and update once; return False when a callback asked to stop."""
-        raise NotImplementedError
 
     def run_episodes(
         self,

@@ -9,6 +9,7 @@ which is what PGPE perturbs and DPO regresses.
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 from collections.abc import Sequence
 from typing import Any
 
@@ -59,8 +60,9 @@ class DeterministicPolicy(FlatParameters, BasePolicy):
         self.obs_dim, self.action_dim = _check_spaces(observation_space, action_space)
         super().__init__(observation_space, action_space, squash_output=False, **kwargs)
 
+    @abstractmethod
     def mean_actions(self, observations: th.Tensor) -> th.Tensor:
-        raise NotImplementedError
+        """The deterministic action ``(B, action_dim)`` for observations ``(B, obs_dim)``, in env units."""
 
     def forward(self, observations: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self._predict(observations, deterministic)
@@ -225,6 +227,12 @@ POLICY_CLASSES: dict[str, type[DeterministicPolicy]] = {
 }
 
 
+def gaussian_log_prob(mean: th.Tensor, log_std: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    """``log N(a; μ, diag σ²)`` summed over the last dimension (thesis eq. 1.20)."""
+    z = (actions - mean) * th.exp(-log_std)
+    return (-0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
+
+
 class GaussianPolicy(FlatParameters, BasePolicy):
     """``a ~ N(μ_θ(s), diag σ²)`` around a deterministic policy, with learnable ``log σ`` (thesis eq. 1.20).
 
@@ -272,10 +280,7 @@ class GaussianPolicy(FlatParameters, BasePolicy):
 
     def log_prob(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """``log π(a | s)`` per row."""
-        mean = self.mean.mean_actions(observations)
-        std = th.exp(self.log_std)
-        z = (actions - mean) / std
-        return (-0.5 * z**2 - self.log_std - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
+        return gaussian_log_prob(self.mean.mean_actions(observations), self.log_std, actions)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

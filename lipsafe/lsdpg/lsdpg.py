@@ -52,7 +52,7 @@ _MAX_BACKTRACKS = 10
 
 
 class VirtualTransitions(NamedTuple):
-    """One row per (queried transition ``i``, neighbour ``j``); targets: :meth:`LSDPG.interval_targets`."""
+    """One row per (queried transition ``i``, neighbour ``j``); targets: :meth:`LSDPG.virtual_interval`."""
 
     observations: Observation  # s_i
     actions: th.Tensor  # a_j, scaled to [-1, 1]
@@ -341,7 +341,7 @@ class LSDPG(TD3):
                 "proximal_coef and safety_radius"
             )
         super()._setup_model()
-        self._certified: dict[str, float] = {}
+        self._certified: dict[str, tuple[int, float]] = {}  # name -> (update it was computed at, bound)
 
     def _excluded_save_params(self) -> list[str]:
         # initial_policy is often a lambda (not picklable) and is only needed before the first update.
@@ -429,10 +429,12 @@ class LSDPG(TD3):
     # ------------------------------------------------------------------ constants
     def _certified_bound(self, name: str) -> float:
         """Certified actor/critic constants, recomputed every ``_CERTIFY_EVERY`` updates (an SVD per layer)."""
-        if name not in self._certified or self._n_updates % _CERTIFY_EVERY == 0:
+        stamp, value = self._certified.get(name, (None, 0.0))
+        if stamp is None or self._n_updates - stamp >= _CERTIFY_EVERY:
             network = self.actor if name == "actor" else self.critic
-            self._certified[name] = network.certified_lipschitz()
-        return self._certified[name]
+            value = network.certified_lipschitz()
+            self._certified[name] = (self._n_updates, value)
+        return value
 
     def _update_estimate(self, name: str, ratios: th.Tensor) -> None:
         """Exponential moving average of a high quantile of observed Lipschitz ratios."""
@@ -461,7 +463,6 @@ class LSDPG(TD3):
         return self._actor_empirical if self._actor_empirical is not None else 0.0
 
     # ------------------------------------------------------------------ training
-    # ------------------------------------------------------------------ training
     def _n_neighbour_queries(self, batch_size: int) -> int:
         if (
             not self.uses_neighbours
@@ -486,6 +487,10 @@ class LSDPG(TD3):
         if losses:
             self.logger.record("train/initial_policy_fit_loss", losses[-1])
 
+    def _usable_neighbours(self, data: NeighbourReplayBufferSamples) -> th.Tensor:
+        """``(n, K)``: the neighbour exists and ``δ_ij ≤ neighbour_radius``."""
+        return data.neighbour_mask & (data.neighbour_distances <= self.neighbour_radius)
+
     def _virtual_transitions(self, data: NeighbourReplayBufferSamples, n_queries: int) -> VirtualTransitions:
         """``(s_i, a_j, r_j, ŝ' = s_i + (s'_j − s_j), done_j)`` for each neighbour ``j`` of the queried ``i``.
 
@@ -494,7 +499,7 @@ class LSDPG(TD3):
         """
         k = self.n_neighbours
         rows = n_queries * k
-        use = data.neighbour_mask & (data.neighbour_distances <= self.neighbour_radius)
+        use = self._usable_neighbours(data)
         distances = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
         obs_i = _map_obs(lambda o: o[:n_queries].unsqueeze(1).expand(-1, k, *o.shape[1:]), data.observations)
         return VirtualTransitions(
@@ -512,23 +517,28 @@ class LSDPG(TD3):
             use=use.reshape(rows, 1).float(),
         )
 
-    def interval_targets(
-        self, virtual: VirtualTransitions, next_values: th.Tensor, mode: IntervalMode | None = None
-    ) -> th.Tensor:
-        """Lipschitz interval targets of virtual transitions (DESIGN.md §5).
+    def virtual_interval(self, virtual: VirtualTransitions, next_values: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Lipschitz interval ``[lower, upper]`` of the value of ``a_j`` at ``s_i`` (DESIGN.md §5).
 
-        ``y = (r_j ∓ L_R δ) + γ (1 − done_j)(V'(ŝ') ∓ L_V L_Δs δ)`` with ``L_V = L_Q (1 + L_π)``: ``−`` for
-        ``"pessimistic"`` (a lower bound of the value of ``a_j`` at ``s_i``), ``+`` for ``"optimistic"``.
+        ``y = (r_j ∓ L_R δ) + γ (1 − done_j)(V'(ŝ') ∓ L_V L_Δs δ)`` with ``L_V = L_Q (1 + L_π)``: ``−`` gives
+        the pessimistic (lower) end, ``+`` the optimistic (upper) one.
 
         :param virtual: the virtual transitions.
         :param next_values: ``V'(ŝ') = min_k Q'_k(ŝ', μ'(ŝ') + ε)``, shape ``(rows, 1)``.
-        :param mode: which end of the interval (default: ``interval_mode``).
         """
-        sign = -1.0 if (mode or self.interval_mode) == "pessimistic" else 1.0
         lipschitz_v = self._constant("q") * (1.0 + self._policy_lipschitz())
-        reward_bound = virtual.rewards + sign * self._constant("reward") * virtual.distances
-        value_bound = next_values + sign * lipschitz_v * self._constant("delta") * virtual.distances
-        return reward_bound + self.gamma * (1.0 - virtual.dones) * value_bound
+        continuing = self.gamma * (1.0 - virtual.dones)
+        centre = virtual.rewards + continuing * next_values
+        half_width = (self._constant("reward") + continuing * lipschitz_v * self._constant("delta")) * virtual.distances
+        return centre - half_width, centre + half_width
+
+    def interval_targets(
+        self, virtual: VirtualTransitions, next_values: th.Tensor, mode: IntervalMode | None = None
+    ) -> th.Tensor:
+        """One end of :meth:`virtual_interval`: ``mode`` ``"pessimistic"`` (lower) or ``"optimistic"``
+        (upper), by default ``interval_mode``."""
+        lower, upper = self.virtual_interval(virtual, next_values)
+        return lower if (mode or self.interval_mode) == "pessimistic" else upper
 
     def _virtual_errors(self, q_values: th.Tensor, lower: th.Tensor, upper: th.Tensor) -> th.Tensor:
         """Squared errors of the critic on virtual transitions.
@@ -552,7 +562,7 @@ class LSDPG(TD3):
         An interval is *crossed* when the critic's values at ``(s_i, a_i)`` and its neighbours
         contradict ``L_Q`` (McShane–Whitney bounds with ``lower > upper``): reported, never hidden.
         """
-        use = data.neighbour_mask & (data.neighbour_distances <= self.neighbour_radius)
+        use = self._usable_neighbours(data)
         delta = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
         d_sa = delta + th.linalg.vector_norm(data.neighbour_actions - data.actions[:n_queries].unsqueeze(1), dim=-1)
         paired = use & (d_sa > 0)
@@ -582,7 +592,7 @@ class LSDPG(TD3):
     ) -> th.Tensor:
         """``a*_i``: the best of ``μ(s_i)`` (a point interval) and the neighbour actions ``a_j`` with
         intervals ``Q₁(s_j, a_j) ± L_Q δ_ij``, under ``interval_mode``'s ordering (DESIGN.md §5)."""
-        use = data.neighbour_mask & (data.neighbour_distances <= self.neighbour_radius)
+        use = self._usable_neighbours(data)
         width = self._constant("q") * th.where(use, data.neighbour_distances, th.zeros_like(neighbour_q))
         never = th.full_like(neighbour_q, -math.inf)
         lower = th.cat([own_q, th.where(use, neighbour_q - width, never)], dim=1)
@@ -656,8 +666,7 @@ class LSDPG(TD3):
                 next_q, _ = th.min(next_q, dim=1, keepdim=True)
                 target_q = data.rewards + (1 - data.dones) * self.gamma * next_q[:batch_size]
                 if virtual is not None:
-                    lower = self.interval_targets(virtual, next_q[batch_size:], "pessimistic")
-                    upper = self.interval_targets(virtual, next_q[batch_size:], "optimistic")
+                    lower, upper = self.virtual_interval(virtual, next_q[batch_size:])
 
             real_q = [q[:batch_size] for q in current_q]
             critic_loss = sum(F.mse_loss(q, target_q) for q in real_q)

@@ -13,6 +13,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from torch.func import functional_call, grad, vmap
 
 from lipsafe.episodic import EpisodicAlgorithm, observations_tensor, pad_episodes
+from lipsafe.policies import gaussian_log_prob
 from lipsafe.reinforce.estimators import Baseline, gpomdp_gradient, reinforce_gradient
 from lipsafe.reinforce.policies import GaussianPolicy, LinearPolicy, MlpPolicy, RBFPolicy
 
@@ -126,14 +127,12 @@ class REINFORCE(EpisodicAlgorithm):
         """``∇_θ log π(a_t | s_t)`` per row, shape ``(M, P)`` in ``policy.parameters()`` order (torch.func)."""
         names = [name for name, _ in self.policy.named_parameters()]
         params = {name: p.detach() for name, p in self.policy.named_parameters()}
-        buffers = dict(self.policy.named_buffers())
+        mean_buffers = {k[len("mean.") :]: v for k, v in self.policy.named_buffers() if k.startswith("mean.")}
 
         def log_prob(p: dict[str, th.Tensor], obs: th.Tensor, action: th.Tensor) -> th.Tensor:
             mean_params = {k[len("mean.") :]: v for k, v in p.items() if k.startswith("mean.")}
-            mean_buffers = {k[len("mean.") :]: v for k, v in buffers.items() if k.startswith("mean.")}
             mean = functional_call(self.policy.mean, (mean_params, mean_buffers), (obs[None],))[0]
-            z = (action - mean) * th.exp(-p["log_std"])
-            return (-0.5 * z**2 - p["log_std"]).sum()  # the constant −½ log 2π has no gradient
+            return gaussian_log_prob(mean, p["log_std"], action)
 
         grads = vmap(grad(log_prob), in_dims=(None, 0, 0))(params, observations, actions)
         return th.cat([grads[name].reshape(len(observations), -1) for name in names], dim=1)

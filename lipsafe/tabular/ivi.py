@@ -26,6 +26,14 @@ class IVIResult:
     residual: float
 
 
+def _fill_in_order(low_sorted: np.ndarray, capacity_sorted: np.ndarray) -> np.ndarray:
+    """Eq. 1.39 on successors already in fill order: each keeps its lower bound, then the remaining mass
+    ``1 − Σ low`` goes to them in order, each up to its capacity ``up − low``."""
+    remaining = 1.0 - low_sorted.sum(axis=-1, keepdims=True)
+    before = np.cumsum(capacity_sorted, axis=-1) - capacity_sorted  # capacity of the successors ahead
+    return low_sorted + np.clip(remaining - before, 0.0, capacity_sorted)
+
+
 def extremal_transitions(P_lo: np.ndarray, P_up: np.ndarray, values: np.ndarray, minimise: bool) -> np.ndarray:
     """The distribution inside the bounds that minimises (or maximises) ``Σ_s' p(s') V(s')`` (eq. 1.39).
 
@@ -39,11 +47,7 @@ def extremal_transitions(P_lo: np.ndarray, P_up: np.ndarray, values: np.ndarray,
     :return: ``(..., S)`` distributions.
     """
     order = np.argsort(values if minimise else -values, kind="stable")
-    low, capacity = P_lo[..., order], (P_up - P_lo)[..., order]
-    remaining = 1.0 - low.sum(axis=-1, keepdims=True)
-    before = np.cumsum(capacity, axis=-1) - capacity  # capacity of the states ahead in the order
-    extra = np.clip(remaining - before, 0.0, capacity)
-    p_sorted = low + extra
+    p_sorted = _fill_in_order(P_lo[..., order], (P_up - P_lo)[..., order])
     p = np.empty_like(p_sorted)
     p[..., order] = p_sorted
     return p
@@ -72,10 +76,8 @@ def _extremal_expectation(
     successor_values = values[successors]
     order = np.argsort(successor_values if minimise else -successor_values, axis=-1, kind="stable")
     low_sorted = np.take_along_axis(low, order, axis=-1)
-    capacity = np.take_along_axis(up, order, axis=-1) - low_sorted
-    remaining = 1.0 - low.sum(axis=-1, keepdims=True)
-    extra = np.clip(remaining - (np.cumsum(capacity, axis=-1) - capacity), 0.0, capacity)
-    return ((low_sorted + extra) * np.take_along_axis(successor_values, order, axis=-1)).sum(axis=-1)
+    p_sorted = _fill_in_order(low_sorted, np.take_along_axis(up, order, axis=-1) - low_sorted)
+    return (p_sorted * np.take_along_axis(successor_values, order, axis=-1)).sum(axis=-1)
 
 
 def interval_value_iteration(
