@@ -8,6 +8,11 @@ on a few batches. A brute-force baseline (torch matmul + topk, one batch) is tim
 
     OMP_NUM_THREADS=1 python benchmarks/knn.py [--sizes 10000 100000 1000000] [--dims 3 17 39]
         [--iterations 300] [--out benchmarks/results/knn.md]
+        [--cache --big-rebuild 16384 --warmup 16384]
+
+``--cache`` turns on the index's per-row cache of big-tree answers (exact; see lipsafe/neighbours.py).
+Its hit rate depends on how often a row is sampled again within one big build, so its steady state
+needs ``--warmup`` untimed iterations (one big-rebuild period) and then a whole period of timed ones.
 
 Everything runs on one core (OMP_NUM_THREADS=1, torch.set_num_threads(1)).
 """
@@ -87,26 +92,36 @@ def time_brute_force_batch(keys: np.ndarray, queries: np.ndarray, k: int) -> flo
     return time.perf_counter() - start
 
 
-def run_config(n: int, dim: int, kind: str, iterations: int, seed: int) -> dict:
+def run_config(
+    n: int, dim: int, kind: str, iterations: int, seed: int, cache: bool, big_rebuild: int, warmup: int
+) -> dict:
     """One configuration, meant to run in a fresh process so its memory growth is its own."""
     th.set_num_threads(1)
     rng = np.random.default_rng([seed, n, dim, kind == "uniform"])
-    data = make_data(kind, n + iterations, dim, rng)
+    data = make_data(kind, n + warmup + iterations, dim, rng)
     keys = np.ascontiguousarray(data[:n])
     rss0 = rss_bytes()
     start = time.perf_counter()
-    index = RingNeighbourIndex(keys)
+    index = RingNeighbourIndex(keys, big_rebuild=big_rebuild, cache=cache)
     index.insert(np.arange(n))  # one rebuild over the full ring
     build_s = time.perf_counter() - start
-    overhead = max(0, rss_bytes() - rss0) / keys.nbytes  # RSS growth: trees, masks, bookkeeping
-    row = {"N": n, "d": dim, "data": kind, "build_s": build_s, "mem_overhead": overhead}
+    growth = max(0, rss_bytes() - rss0)  # RSS growth: trees, masks, bookkeeping
+    row = {"N": n, "d": dim, "data": kind, "build_s": build_s}
+
+    next_slot = 0
+    for it in range(warmup):  # untimed: fills the cache (and rebuilds) as training would have
+        keys[next_slot] = data[n + it]
+        index.insert(np.array([next_slot]))
+        slots = rng.integers(0, n, size=BATCH)
+        index.query(keys[slots], K, exclude=slots)
+        next_slot = (next_slot + 1) % n
+    index.cache_hits = index.cache_queries = 0
 
     iter_ms, insert_ms = [], []
     recall_hits = recall_total = 0
-    next_slot = 0
     for it in range(iterations):
         t0 = time.perf_counter()
-        keys[next_slot] = data[n + it]
+        keys[next_slot] = data[n + warmup + it]
         index.insert(np.array([next_slot]))
         t1 = time.perf_counter()
         slots = rng.integers(0, n, size=BATCH)
@@ -122,7 +137,11 @@ def run_config(n: int, dim: int, kind: str, iterations: int, seed: int) -> dict:
             recall_total += distances.size
         if it == 0 and (t2 - t1) > SLOW_BATCH_S:
             break
+    if index._cache_rows is not None:  # allocated at the first query, after the RSS reading
+        growth += index._cache_rows.nbytes + index._cache_epoch.nbytes
     row.update(
+        mem_overhead=growth / keys.nbytes,
+        cache_hit=index.cache_hits / index.cache_queries if index.cache_queries else float("nan"),
         iterations=len(iter_ms),
         iter_ms_median=float(np.median(iter_ms)),
         iter_ms_mean=float(np.mean(iter_ms)),
@@ -156,24 +175,32 @@ def main() -> None:
     parser.add_argument("--kinds", nargs="+", default=["trajectory", "uniform"])
     parser.add_argument("--iterations", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cache", action="store_true", help="cache big-tree answers per stored row")
+    parser.add_argument("--big-rebuild", type=int, default=16_384, help="inserts between big-tree rebuilds")
+    parser.add_argument("--warmup", type=int, default=0, help="untimed iterations before the timed ones")
     parser.add_argument("--out", default=None, help="markdown file to write the table to")
     args = parser.parse_args()
     header = (
-        "| N | d | data | iterations | iter ms median | mean | p99 | insert ms mean | max (rebuild) | "
-        "recall@16 | index memory / obs array | big build s | brute force ms/batch |"
+        "| N | d | data | index | iterations | iter ms median | mean | p99 | insert ms mean | max (rebuild) | "
+        "recall@16 | cache hits | index memory / obs array | big build s | brute force ms/batch |"
     )
-    lines = [header, "|" + "---|" * 13]
+    lines = [header, "|" + "---|" * 15]
+    index_name = f"{'forest+cache' if args.cache else 'forest'}, big rebuild {args.big_rebuild}"
     print(header, flush=True)
     for n in args.sizes:
         for dim in args.dims:
             for kind in args.kinds:
                 # A fresh process per configuration: the RSS growth measured is that configuration's index.
                 with multiprocessing.get_context("fork").Pool(1) as pool:
-                    r = pool.apply(run_config, (n, dim, kind, args.iterations, args.seed))
+                    r = pool.apply(
+                        run_config,
+                        (n, dim, kind, args.iterations, args.seed, args.cache, args.big_rebuild, args.warmup),
+                    )
                 line = (
-                    f"| {n:.0e} | {dim} | {kind} | {r['iterations']} | {r['iter_ms_median']:.2f} | "
+                    f"| {n:.0e} | {dim} | {kind} | {index_name} | {r['iterations']} | {r['iter_ms_median']:.2f} | "
                     f"{r['iter_ms_mean']:.2f} | {r['iter_ms_p99']:.2f} | {r['insert_ms_mean']:.3f} | "
-                    f"{r['insert_ms_max']:.1f} | {r['recall']:.3f} | {r['mem_overhead']:.0%} | {r['build_s']:.2f} | "
+                    f"{r['insert_ms_max']:.1f} | {r['recall']:.3f} | {r['cache_hit']:.0%} | {r['mem_overhead']:.0%} | "
+                    f"{r['build_s']:.2f} | "
                     f"{r['brute_force_ms']:.1f} |"
                 )
                 lines.append(line)

@@ -68,7 +68,12 @@ class _NeighbourMixin:
     metric_scale: np.ndarray | None
 
     def _init_neighbours(
-        self, n_neighbours: int, metric_scale: np.ndarray | None, big_rebuild: int, small_rebuild: int
+        self,
+        n_neighbours: int,
+        metric_scale: np.ndarray | None,
+        big_rebuild: int,
+        small_rebuild: int,
+        neighbour_cache: bool = False,
     ) -> None:
         if isinstance(n_neighbours, bool) or not isinstance(n_neighbours, (int, np.integer)) or n_neighbours < 1:
             raise ValueError(f"n_neighbours must be an integer >= 1, got {n_neighbours!r}")
@@ -86,6 +91,7 @@ class _NeighbourMixin:
         self.metric_scale = metric_scale
         self.big_rebuild = int(big_rebuild)
         self.small_rebuild = int(small_rebuild)
+        self.neighbour_cache = bool(neighbour_cache)
         self._reset_index()
 
     def _reset_index(self) -> None:
@@ -157,7 +163,12 @@ class _NeighbourMixin:
         slots = self._live_slots()
         if view is None and len(slots):
             self._write_keys(slots)
-        self._index = RingNeighbourIndex(self._keys, big_rebuild=self.big_rebuild, small_rebuild=self.small_rebuild)
+        self._index = RingNeighbourIndex(
+            self._keys,
+            big_rebuild=self.big_rebuild,
+            small_rebuild=self.small_rebuild,
+            cache=getattr(self, "neighbour_cache", False),  # buffers pickled before the option had none
+        )
         self._index.live[slots] = True
         self._index.rebuild()
 
@@ -315,6 +326,9 @@ class NeighbourReplayBuffer(_NeighbourMixin, ReplayBuffer):
         to observations before distances are taken, in addition to ``VecNormalize``'s scaling.
     :param big_rebuild: inserts between full index rebuilds (see :mod:`lipsafe.neighbours`).
     :param small_rebuild: inserts between rebuilds of the index's small tree.
+    :param neighbour_cache: cache each sampled transition's neighbours among the rows indexed at the
+        last full rebuild until the next one (exact; faster when the same rows are sampled again,
+        at ``buffer_size × 1.5 n_neighbours`` int32 of memory; see ``benchmarks/results/knn.md``).
     """
 
     def __init__(
@@ -330,6 +344,7 @@ class NeighbourReplayBuffer(_NeighbourMixin, ReplayBuffer):
         metric_scale: np.ndarray | list[float] | None = None,
         big_rebuild: int = 16_384,
         small_rebuild: int = 256,
+        neighbour_cache: bool = False,
     ):
         if not isinstance(observation_space, spaces.Box):
             raise TypeError(
@@ -345,7 +360,7 @@ class NeighbourReplayBuffer(_NeighbourMixin, ReplayBuffer):
             optimize_memory_usage,
             handle_timeout_termination,
         )
-        self._init_neighbours(n_neighbours, metric_scale, big_rebuild, small_rebuild)
+        self._init_neighbours(n_neighbours, metric_scale, big_rebuild, small_rebuild, neighbour_cache)
 
     def _key_dim(self) -> int:
         return int(np.prod(self.obs_shape))
@@ -406,6 +421,7 @@ class NeighbourDictReplayBuffer(_NeighbourMixin, DictReplayBuffer):
         metric_scale: np.ndarray | list[float] | None = None,
         big_rebuild: int = 16_384,
         small_rebuild: int = 256,
+        neighbour_cache: bool = False,
     ):
         if not isinstance(observation_space, spaces.Dict):
             raise TypeError(f"NeighbourDictReplayBuffer needs a Dict observation space, got {observation_space}")
@@ -414,7 +430,7 @@ class NeighbourDictReplayBuffer(_NeighbourMixin, DictReplayBuffer):
         super().__init__(
             buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination
         )
-        self._init_neighbours(n_neighbours, metric_scale, big_rebuild, small_rebuild)
+        self._init_neighbours(n_neighbours, metric_scale, big_rebuild, small_rebuild, neighbour_cache)
 
     def _key_dim(self) -> int:
         return sum(int(np.prod(shape)) for shape in self.obs_shape.values())

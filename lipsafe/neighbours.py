@@ -17,6 +17,12 @@ result is exact (recall 1.0). The trees are pykdtree's, built on the key array i
 (the index costs a permutation array and the tree nodes); pykdtree reads the key rows at query time,
 and a row that changes under a tree is always masked in it.
 
+Optionally (``cache=True``) the big tree's answer for a *stored* row is cached until the next big
+rebuild: within one build the big tree's unmasked set only shrinks and its unmasked keys never
+change, so the ``k`` nearest unmasked rows are the first ``k`` still unmasked in the cached (longer)
+list — exact as long as ``k`` of them remain (else the row is queried again). This trades
+``capacity × (k + margin)`` int32 of memory for skipping the big tree on rows sampled again.
+
 Keys may live in a different metric than the one asked for (``VecNormalize`` statistics drift after
 the build). Given the per-dimension ratio ``r`` between the query metric and the key metric,
 ``min r · d_key ≤ d_query ≤ max r · d_key``, so candidates are fetched in the key metric and re-ranked
@@ -31,6 +37,15 @@ from pykdtree.kdtree import KDTree
 _LEAF_SIZE = 16
 
 
+def _smallest(distances: np.ndarray, slots: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` smallest entries of each row, sorted (a partition first when rows are long)."""
+    if distances.shape[1] > 2 * k:
+        part = np.argpartition(distances, k - 1, axis=1)[:, :k]
+        distances, slots = np.take_along_axis(distances, part, 1), np.take_along_axis(slots, part, 1)
+    order = np.argsort(distances, axis=1, kind="stable")[:, :k]
+    return np.take_along_axis(distances, order, 1), np.take_along_axis(slots, order, 1)
+
+
 class RingNeighbourIndex:
     """Exact kNN over the rows of ``keys`` that currently hold data.
 
@@ -38,9 +53,11 @@ class RingNeighbourIndex:
         rows and then calls :meth:`insert` with their slot ids; the index never copies the array.
     :param big_rebuild: inserts between rebuilds of the big tree (capped at half the capacity).
     :param small_rebuild: inserts between rebuilds of the small tree.
+    :param cache: cache each stored row's big-tree candidates until the next big rebuild (see the
+        module docstring); used by queries that pass ``exclude`` with ``queries == keys[exclude]``.
     """
 
-    def __init__(self, keys: np.ndarray, big_rebuild: int = 16_384, small_rebuild: int = 256):
+    def __init__(self, keys: np.ndarray, big_rebuild: int = 16_384, small_rebuild: int = 256, cache: bool = False):
         if keys.dtype != np.float32 or keys.ndim != 2 or not keys.flags.c_contiguous:
             raise ValueError(
                 f"keys must be a C-contiguous (capacity, dim) float32 array, got {keys.dtype} {keys.shape}"
@@ -62,6 +79,11 @@ class RingNeighbourIndex:
         self._tail: list[int] = []  # slots written since the small build
         self._inserts_since_big = 0
         self._inserts_since_small = 0
+        self.cache = bool(cache)
+        self._epoch = 0  # big builds so far: a cached list is valid only within its build
+        self._cache_rows: np.ndarray | None = None  # (capacity, width) int32 slots, -1 past the end
+        self._cache_epoch: np.ndarray | None = None  # (capacity,) int32 build the row's list is from
+        self.cache_hits = self.cache_queries = 0
 
     # ------------------------------------------------------------------ updates
     def _changed(self, slots: np.ndarray) -> None:
@@ -75,6 +97,7 @@ class RingNeighbourIndex:
         """Declare that ``keys[slots]`` were (over)written with live data."""
         slots = np.asarray(slots, dtype=np.int64).reshape(-1)
         self._changed(slots)
+        self._forget(slots)
         self.live[slots] = True
         if self._inserts_since_big + len(slots) >= self.big_rebuild:
             self.rebuild()  # a bulk insert (or the periodic rebuild): no need to track the rows one by one
@@ -90,7 +113,13 @@ class RingNeighbourIndex:
         """Declare that rows no longer hold a valid item (they are never returned until re-inserted)."""
         slots = np.asarray(slots, dtype=np.int64).reshape(-1)
         self._changed(slots)
+        self._forget(slots)
         self.live[slots] = False
+
+    def _forget(self, slots: np.ndarray) -> None:
+        """A row whose key changed has no valid cached list."""
+        if self._cache_epoch is not None:
+            self._cache_epoch[slots] = -1
 
     def rebuild(self) -> None:
         """Rebuild the big tree over every live row (also after the keys were recomputed)."""
@@ -98,6 +127,7 @@ class RingNeighbourIndex:
         self._big_size = int(written.max()) + 1 if len(written) else 0
         self._big = KDTree(self.keys[: self._big_size], leafsize=_LEAF_SIZE) if self._big_size else None
         self._big_mask = ~self.live[: self._big_size].copy()
+        self._epoch += 1
         self._small, self._small_slots, self._small_mask = None, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
         self._since_big, self._tail = [], []
         self._inserts_since_big = self._inserts_since_small = 0
@@ -126,11 +156,54 @@ class RingNeighbourIndex:
         d[missing], i[missing] = np.inf, -1
         return d, i
 
-    def _candidates(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Up to ``k`` nearest live rows per query in the key metric: squared distances and slots."""
+    def _cached_big(self, queries: np.ndarray, slots: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The big tree's ``k`` nearest unmasked rows of the stored rows ``slots`` (``queries`` are
+        their keys), from the cache where it still proves the answer, else from the tree (cached)."""
+        if self._cache_rows is not None and self._cache_rows.shape[1] < k:
+            # Wider than the cache (the re-ranking loop fetching more): ask the tree.
+            return self._query_tree(self._big, self._big_size, queries, k, self._big_mask)
+        width = k + max(4, k // 2)
+        if self._cache_rows is None:
+            self._cache_rows = np.full((self.capacity, width), -1, dtype=np.int32)
+            self._cache_epoch = np.full(self.capacity, -1, dtype=np.int32)
+        width = self._cache_rows.shape[1]
+        rows = self._cache_rows[slots].astype(np.int64)
+        ok = self._cache_epoch[slots] == self._epoch
+        usable = (rows >= 0) & ~self._big_mask[np.maximum(rows, 0)]
+        # Enough unmasked candidates left, or the list held every unmasked row of the build.
+        ok &= (usable.sum(axis=1) >= k) | (rows[:, -1] < 0)
+        self.cache_queries += len(slots)
+        self.cache_hits += int(ok.sum())
+        out_d = np.full((len(slots), k), np.inf)
+        out_i = np.full((len(slots), k), -1, dtype=np.int64)
+        if ok.any():
+            cand, use = rows[ok], usable[ok]
+            gap = self.keys[np.maximum(cand, 0)].astype(np.float64) - queries[ok][:, None, :].astype(np.float64)
+            d = np.where(use, np.einsum("bnd,bnd->bn", gap, gap), np.inf)
+            d, cand = _smallest(d, cand, k)
+            out_d[ok], out_i[ok] = d, np.where(np.isfinite(d), cand, -1)
+        miss = np.flatnonzero(~ok)
+        if len(miss):
+            d, i = self._query_tree(self._big, self._big_size, queries[miss], width, self._big_mask)
+            stored = np.full((len(miss), width), -1, dtype=np.int32)
+            stored[:, : i.shape[1]] = i
+            self._cache_rows[slots[miss]] = stored
+            self._cache_epoch[slots[miss]] = self._epoch
+            kk = min(k, d.shape[1])
+            out_d[miss, :kk], out_i[miss, :kk] = d[:, :kk], i[:, :kk]
+        return out_d, out_i
+
+    def _candidates(
+        self, queries: np.ndarray, k: int, slots: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Up to ``k`` nearest live rows per query in the key metric: squared distances and slots.
+        ``slots``: the stored row each query is, when it is one (enables the cache)."""
         parts_d, parts_i = [], []
         if self._big is not None:
-            d, i = self._query_tree(self._big, self._big_size, queries, k, self._big_mask)
+            if self.cache and slots is not None:
+                d, i = self._cached_big(queries, slots, k)
+            else:
+                d, i = self._query_tree(self._big, self._big_size, queries, k, self._big_mask)
             parts_d.append(d)
             parts_i.append(i)
         if self._small is not None:
@@ -141,14 +214,15 @@ class RingNeighbourIndex:
             tail = np.unique(np.asarray(self._tail, dtype=np.int64))
             tail = tail[self.live[tail]]
             if len(tail):
-                gap = queries[:, None, :].astype(np.float64) - self.keys[tail][None].astype(np.float64)
-                parts_d.append(np.einsum("bnd,bnd->bn", gap, gap))
+                # ‖q‖² − 2 q·t + ‖t‖² in float64: one matmul instead of a (B, tail, dim) difference array.
+                q, t = queries.astype(np.float64), self.keys[tail].astype(np.float64)
+                squared = (q * q).sum(1)[:, None] - 2.0 * (q @ t.T) + (t * t).sum(1)[None]
+                parts_d.append(np.maximum(squared, 0.0))
                 parts_i.append(np.broadcast_to(tail, (len(queries), len(tail))))
         if not parts_d:
             return np.full((len(queries), 0), np.inf), np.full((len(queries), 0), -1, dtype=np.int64)
         distances, slots = np.concatenate(parts_d, axis=1), np.concatenate(parts_i, axis=1)
-        order = np.argsort(distances, axis=1, kind="stable")[:, :k]
-        return np.take_along_axis(distances, order, 1), np.take_along_axis(slots, order, 1)
+        return _smallest(distances, slots, k)
 
     def query(
         self,
@@ -169,8 +243,13 @@ class RingNeighbourIndex:
         queries = np.ascontiguousarray(queries, dtype=np.float32)
         batch = len(queries)
         extra = 0 if exclude is None else 1
+        stored = None  # the stored row each query is, when the cache may answer for it
+        if self.cache and exclude is not None:
+            exclude = np.asarray(exclude, dtype=np.int64)
+            if np.array_equal(queries, self.keys[exclude]):
+                stored = exclude
         if ratio is None or np.all(ratio == 1.0):
-            squared, slots = self._candidates(queries, k + extra)
+            squared, slots = self._candidates(queries, k + extra, stored)
             distances = np.sqrt(squared)
             return self._finish(distances, slots, exclude, k)
         ratio = np.asarray(ratio, dtype=np.float64)
@@ -181,7 +260,7 @@ class RingNeighbourIndex:
         fetch = k + extra
         n_live = int(self.live.sum())
         while len(pending):
-            squared, slots = self._candidates(queries[pending], fetch)
+            squared, slots = self._candidates(queries[pending], fetch, None if stored is None else stored[pending])
             valid = slots >= 0
             gap = (queries[pending][:, None, :] - self.keys[np.where(valid, slots, 0)]).astype(np.float64) * ratio
             true = np.where(valid, np.linalg.norm(gap, axis=-1), np.inf)

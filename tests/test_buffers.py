@@ -92,6 +92,20 @@ def test_exact_against_brute_force_through_wrap_around(data, rng):
     assert buffer.full
 
 
+def test_neighbour_cache_stays_exact_through_eviction_and_rebuilds(rng):
+    buffer = NeighbourReplayBuffer(
+        300, BOX, ACTIONS, device="cpu", n_neighbours=6, big_rebuild=64, small_rebuild=8, neighbour_cache=True
+    )
+    observations = trajectory(1000, 5, rng)
+    fill(buffer, observations[:300], rng)
+    for start in range(300, 1000, 7):  # few inserts between samples: rows are sampled again within a build
+        fill(buffer, observations[start : start + 7], rng)
+        for _ in range(3):
+            check_samples_against_brute_force(buffer, batch=128)
+    index = buffer._index
+    assert 0 < index.cache_hits < index.cache_queries  # the cache answered some rows, the tree the others
+
+
 def test_n_envs_timeouts_and_gathered_fields(rng):
     buffer = NeighbourReplayBuffer(
         240, BOX, ACTIONS, device="cpu", n_envs=3, n_neighbours=5, big_rebuild=32, small_rebuild=4
@@ -283,6 +297,26 @@ def test_ring_index_direct_use_against_brute_force(rng):
     index.remove(np.arange(0, 64, 2))
     d, i = index.query(rng.normal(size=(5, 3)).astype(np.float32), 8)
     assert (i % 2 == 1).all()
+
+
+def test_ring_index_cache_with_overwrites_anywhere(rng):
+    keys = rng.normal(size=(200, 3)).astype(np.float32)
+    index = RingNeighbourIndex(keys, big_rebuild=50, small_rebuild=5, cache=True)
+    index.insert(np.arange(200))
+    for step in range(200):
+        slot = rng.integers(200)  # not FIFO: a row's old neighbours stay live after it moves
+        keys[slot] = rng.normal(size=3)
+        index.insert(np.array([slot]))
+        if step % 10 == 5:
+            index.remove(rng.integers(200, size=3))
+        queries = np.flatnonzero(index.live)[rng.integers(int(index.live.sum()), size=40)]
+        d, _ = index.query(keys[queries], 5, exclude=queries)
+        for b, q in enumerate(queries):
+            others = np.flatnonzero(index.live)
+            others = others[others != q]
+            brute = np.sort(np.linalg.norm(keys[others] - keys[q], axis=1))[:5]
+            np.testing.assert_allclose(d[b], brute, rtol=1e-5)
+    assert 0 < index.cache_hits < index.cache_queries
 
 
 def test_td3_trains_and_round_trips_with_the_neighbour_buffer(tmp_path):
