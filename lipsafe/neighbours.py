@@ -156,6 +156,34 @@ class RingNeighbourIndex:
         d[missing], i[missing] = np.inf, -1
         return d, i
 
+    @classmethod
+    def _query_tree_within(
+        cls, tree: KDTree, n_points: int, queries: np.ndarray, k: int, mask: np.ndarray, bounds: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`_query_tree`, but only points closer than each query's ``bounds`` (a distance
+        some other component already reaches ``k`` times) are needed: the queries are searched in
+        groups of similar bound, with pykdtree's ``distance_upper_bound`` pruning the far branches.
+        A query far from every point of a small tree then costs little instead of a deep search."""
+        out_d = np.full((len(queries), min(k, n_points)), np.inf)
+        out_i = np.full(out_d.shape, -1, dtype=np.int64)
+        order = np.argsort(bounds, kind="stable")
+        for group in np.array_split(order, min(4, len(order))):
+            if not len(group):
+                continue
+            bound = float(bounds[group].max())
+            if not np.isfinite(bound):
+                d, i = cls._query_tree(tree, n_points, queries[group], k, mask)
+            else:
+                kk = out_d.shape[1]
+                d, i = tree.query(
+                    queries[group], k=kk, sqr_dists=True, mask=mask, distance_upper_bound=bound * (1 + 1e-6) + 1e-12
+                )
+                d, i = d.reshape(len(group), kk).astype(np.float64), i.reshape(len(group), kk).astype(np.int64)
+                missing = i >= n_points
+                d[missing], i[missing] = np.inf, -1
+            out_d[group], out_i[group] = d, i
+        return out_d, out_i
+
     def _cached_big(self, queries: np.ndarray, slots: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The big tree's ``k`` nearest unmasked rows of the stored rows ``slots`` (``queries`` are
         their keys), from the cache where it still proves the answer, else from the tree (cached)."""
@@ -184,11 +212,21 @@ class RingNeighbourIndex:
             out_d[ok], out_i[ok] = d, np.where(np.isfinite(d), cand, -1)
         miss = np.flatnonzero(~ok)
         if len(miss):
-            d, i = self._query_tree(self._big, self._big_size, queries[miss], width, self._big_mask)
+            # A stale list (earlier build, or a row since moved) still names live rows: the distance to
+            # the k-th of them bounds the answer, which prunes the big tree's search.
+            old = rows[miss]
+            alive = (old >= 0) & self.live[np.maximum(old, 0)] & (old != slots[miss, None])
+            gap = self.keys[np.maximum(old, 0)].astype(np.float64) - queries[miss][:, None, :].astype(np.float64)
+            stale = np.sort(np.where(alive, np.einsum("bnd,bnd->bn", gap, gap), np.inf), axis=1)
+            bounds = np.sqrt(stale[:, k - 1]) if stale.shape[1] >= k else np.full(len(miss), np.inf)
+            d, i = self._query_tree_within(self._big, self._big_size, queries[miss], width, self._big_mask, bounds)
             stored = np.full((len(miss), width), -1, dtype=np.int32)
             stored[:, : i.shape[1]] = i
             self._cache_rows[slots[miss]] = stored
-            self._cache_epoch[slots[miss]] = self._epoch
+            # A list cut short by the bound is not the big tree's full answer: cached only when full
+            # (or when the tree holds fewer rows than the list is long).
+            full = np.isfinite(d[:, -1]) if i.shape[1] == width else np.zeros(len(miss), dtype=bool)
+            self._cache_epoch[slots[miss]] = np.where(full | ~np.isfinite(bounds), self._epoch, -1)
             kk = min(k, d.shape[1])
             out_d[miss, :kk], out_i[miss, :kk] = d[:, :kk], i[:, :kk]
         return out_d, out_i
@@ -199,6 +237,7 @@ class RingNeighbourIndex:
         """Up to ``k`` nearest live rows per query in the key metric: squared distances and slots.
         ``slots``: the stored row each query is, when it is one (enables the cache)."""
         parts_d, parts_i = [], []
+        bounds = np.full(len(queries), np.inf)  # the k-th distance found so far: nothing farther is needed
         if self._big is not None:
             if self.cache and slots is not None:
                 d, i = self._cached_big(queries, slots, k)
@@ -206,8 +245,12 @@ class RingNeighbourIndex:
                 d, i = self._query_tree(self._big, self._big_size, queries, k, self._big_mask)
             parts_d.append(d)
             parts_i.append(i)
+            if d.shape[1] == k:
+                bounds = np.sqrt(d[:, -1])
         if self._small is not None:
-            d, i = self._query_tree(self._small, len(self._small_slots), queries, k, self._small_mask)
+            d, i = self._query_tree_within(
+                self._small, len(self._small_slots), queries, k, self._small_mask, bounds
+            )
             parts_d.append(d)
             parts_i.append(np.where(i >= 0, self._small_slots[np.maximum(i, 0)], -1))
         if self._tail:

@@ -1,0 +1,257 @@
+"""lipsafe-zoo: the real CLI in subprocesses with tiny budgets, and its configs in process."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import optuna
+import pytest
+import yaml
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from lipsafe import LSDPG
+from zoo.config import hyperparams_file, load_config, parse_overrides, read_yaml
+from zoo.errors import ZooError
+from zoo.experiment import check_env_id, probe_spaces
+from zoo.registry import ALGOS, get_algo, register
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+LIPSAFE_ENVS = ("HazardPointMass-v0", "ConstrainedPendulum-v0", "MiniGolf-v0", "DoubleIntegrator-v0")
+REQUIRED_ENVS = (
+    "Pendulum-v1",
+    "MountainCarContinuous-v0",
+    "InvertedPendulum-v5",
+    "HalfCheetah-v5",
+    "Hopper-v5",
+    "FetchReach-v4",
+    "FetchReachDense-v4",
+    *LIPSAFE_ENVS,
+)
+
+
+def zoo(*args: str, cwd: Path, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "zoo", *args], cwd=cwd, env=ENV, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def entries(algo: str) -> dict:
+    return {k: v for k, v in read_yaml(hyperparams_file(algo)).items() if not str(k).startswith(".")}
+
+
+# ---------------------------------------------------------------- configs (in process)
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_every_entry_builds_a_valid_config(algo):
+    spec = get_algo(algo)
+    for env_id in entries(algo):
+        config = load_config(spec, env_id)
+        assert config.n_timesteps > 0 and config.policy in spec.cls.policy_aliases
+        assert "noise_type" not in config.hyperparams or spec.uses_action_noise
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_entries_cover_the_required_environments(algo):
+    spec = get_algo(algo)
+    expected = [e for e in REQUIRED_ENVS if spec.dict_observations or not e.startswith("Fetch")]
+    assert set(expected) <= set(entries(algo)), set(expected) - set(entries(algo))
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_lipsafe_and_classic_entries_fit_their_spaces(algo):
+    spec = get_algo(algo)
+    for env_id in (*LIPSAFE_ENVS, "Pendulum-v1", "MountainCarContinuous-v0"):
+        probe_spaces(spec, load_config(spec, env_id))
+
+
+def test_noise_free_ablation_and_lsdpg_entries_have_no_exploration():
+    for env_id in entries("td3_nonoise"):
+        config = load_config(get_algo("td3_nonoise"), env_id)
+        assert config.noise_type is None and config.model_kwargs["learning_starts"] == 0
+    hazard = load_config(get_algo("lsdpg"), "HazardPointMass-v0")
+    env = gym.make("HazardPointMass-v0").unwrapped
+    assert hazard.model_kwargs["lipschitz_reward"] == pytest.approx(env.lipschitz_constants["reward"], abs=1e-4)
+    assert hazard.model_kwargs["lipschitz_delta"] == pytest.approx(env.lipschitz_constants["delta"])
+    assert callable(hazard.model_kwargs["initial_policy"])
+
+
+def test_yaml_anchors_numbers_and_conversions(tmp_path):
+    conf = tmp_path / "c.yml"
+    conf.write_text(
+        ".base: &base\n  policy: MlpPolicy\n  learning_rate: lin_0.001\n"
+        "default:\n  <<: *base\n  n_timesteps: 2e3\n  buffer_size: 1e4\n  train_freq: [1, episode]\n"
+        "  policy_kwargs: {net_arch: [8], activation_fn: nn.Tanh}\n  normalize: {norm_reward: false}\n"
+    )
+    config = load_config(get_algo("lsdpg"), "Pendulum-v1", conf, parse_overrides(["gamma:0.9"]))
+    kwargs = config.model_kwargs
+    assert config.n_timesteps == 2000 and kwargs["buffer_size"] == 10_000 and isinstance(kwargs["buffer_size"], int)
+    assert kwargs["learning_rate"](0.5) == pytest.approx(0.0005) and kwargs["train_freq"] == (1, "episode")
+    assert kwargs["policy_kwargs"]["activation_fn"].__name__ == "Tanh" and kwargs["gamma"] == 0.9
+    assert config.normalize == {"norm_reward": False}
+
+
+@pytest.mark.parametrize(
+    ("entry", "message"),
+    [
+        ({"n_timesteps": 10, "lerning_rate": 0.1}, "unknown hyperparameter 'lerning_rate' for lsdpg; did you mean"),
+        ({"n_timesteps": 10, "noise_type": "normal"}, "unknown hyperparameter 'noise_type'"),
+        ({"n_timesteps": 10, "policy_kwargs": "dict(net_arch=[8])"}, "never evaluates strings"),
+        ({"n_timesteps": 10, "policy": "CnnPolicy"}, "policy 'CnnPolicy' unknown"),
+        ({"n_timesteps": 10, "seed": 3}, "set on the command line"),
+        ({"policy": "MlpPolicy"}, "n_timesteps is required"),
+        ({"n_timesteps": 10, "initial_policy": "lipsafe.envs:nothing_here"}, "cannot import"),
+    ],
+)
+def test_bad_entries_name_the_problem(tmp_path, entry, message):
+    conf = tmp_path / "bad.yml"
+    conf.write_text(yaml.safe_dump({"Pendulum-v1": entry}))
+    with pytest.raises(ZooError, match=message.replace("(", r"\(").replace("[", r"\[")):
+        load_config(get_algo("lsdpg"), "Pendulum-v1", conf)
+
+
+def test_registry_and_environment_lookup():
+    with pytest.raises(ValueError, match="already registered"):
+        register("td3", LSDPG)
+    with pytest.raises(ZooError, match="did you mean 'lsdpg'"):
+        get_algo("lsdgp")
+    with pytest.raises(ZooError, match="did you mean 'Pendulum-v1'"):
+        check_env_id("Pendulum-v2x")
+
+
+# ---------------------------------------------------------------- the CLI (subprocesses)
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One LSDPG run with every output switched on: evaluation, checkpoints, normalisation, buffer."""
+    cwd = tmp_path_factory.mktemp("zoo")
+    result = zoo(
+        "train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "320", "--seed", "0",
+        "--eval-freq", "160", "--eval-episodes", "1", "--save-freq", "160", "--save-replay-buffer",
+        "--hyperparams", "learning_starts:100", "normalize:true", "policy_kwargs:{net_arch: [16, 16]}", "-v", "0",
+        cwd=cwd,
+    )
+    assert result.returncode == 0, result.stderr
+    return cwd, cwd / "logs" / "lsdpg" / "HazardPointMass-v0_1"
+
+
+def test_train_writes_the_rl_zoo_layout(trained):
+    _, run = trained
+    for name in (
+        "HazardPointMass-v0.zip", "best_model.zip", "evaluations.npz", "0.monitor.csv", "safety.csv",
+        "replay_buffer.pkl", "rl_model_160_steps.zip", "HazardPointMass-v0/config.yml",
+        "HazardPointMass-v0/args.yml", "HazardPointMass-v0/vecnormalize.pkl",
+    ):
+        assert (run / name).is_file(), name
+    config = yaml.safe_load((run / "HazardPointMass-v0" / "config.yml").read_text())
+    assert config["learning_starts"] == 100 and config["normalize"] is True
+    assert yaml.safe_load((run / "HazardPointMass-v0" / "args.yml").read_text())["seed"] == 0
+    events = list(run.glob("lsdpg_1/events.out.tfevents.*"))
+    assert len(events) == 1
+    accumulator = EventAccumulator(str(events[0]))
+    accumulator.Reload()
+    scalars = accumulator.Tags()["scalars"]
+    assert "safety/random_actions" in scalars and "safety/cumulative_cost" in scalars
+    assert all(event.value == 0 for event in accumulator.Scalars("safety/random_actions"))
+    assert LSDPG.load(run / "HazardPointMass-v0.zip").num_timesteps == 320
+
+
+def test_trained_agent_continues_training(trained):
+    cwd, run = trained
+    result = zoo(
+        "train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "80", "--seed", "1", "--eval-freq", "-1",
+        "-i", str(run / "HazardPointMass-v0.zip"), "-v", "0", cwd=cwd,
+    )
+    assert result.returncode == 0, result.stderr
+    continued = cwd / "logs" / "lsdpg" / "HazardPointMass-v0_2"
+    model = LSDPG.load(continued / "HazardPointMass-v0.zip")
+    assert model.num_timesteps == 400  # 320 + 80: the step counter carried on
+    assert (continued / "HazardPointMass-v0" / "vecnormalize.pkl").is_file()
+
+
+def test_enjoy_loads_and_evaluates(trained):
+    cwd, _ = trained
+    for extra in ([], ["--load-best", "--exp-id", "1"]):
+        result = zoo(
+            "enjoy", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "--no-render", "-n", "2", *extra, cwd=cwd
+        )
+        assert result.returncode == 0, result.stderr
+        assert "2 episodes" in result.stdout and "return " in result.stdout and "cost " in result.stdout
+
+
+def test_interrupting_train_saves_the_model(tmp_path):
+    process = subprocess.Popen(
+        [sys.executable, "-m", "zoo", "train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "1000000",
+         "--eval-freq", "-1", "--seed", "0", "-v", "0", "--hyperparams", "policy_kwargs:{net_arch: [16]}"],
+        cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    monitor = tmp_path / "logs" / "td3_nonoise" / "Pendulum-v1_1" / "0.monitor.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not monitor.is_file() or len(monitor.read_text().splitlines()) < 3):
+        time.sleep(0.5)  # wait until at least one episode has been trained
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 0, err
+    assert "interrupted" in out
+    assert (monitor.parent / "Pendulum-v1.zip").is_file()
+
+
+def test_optimize_two_workers_share_one_study(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    args = ["optimize", "--algo", "pgpe", "--env", "DoubleIntegrator-v0", "-n", "300", "--n-trials", "1",
+            "--storage", storage, "--study-name", "shared", "--n-seeds", "2", "--eval-episodes", "1"]
+    workers = [
+        subprocess.Popen([sys.executable, "-m", "zoo", *args, "--seed", str(seed)], cwd=tmp_path, env=ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for seed in (1, 2)
+    ]
+    for worker in workers:
+        _, err = worker.communicate(timeout=240)
+        assert worker.returncode == 0, err
+    study = optuna.load_study(study_name="shared", storage=storage)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(complete) == 2
+    assert all(len(t.user_attrs["seed_scores"]) == 2 for t in complete)  # the objective averaged two seeds
+    assert all(t.value == pytest.approx(np.mean(t.user_attrs["seed_scores"])) for t in complete)
+    report = tmp_path / "logs" / "pgpe" / "optimize_DoubleIntegrator-v0_shared"
+    assert (report / "best_params.yml").is_file() and (report / "trials.csv").is_file()
+
+
+def test_benchmark_and_plot_write_tables_and_pngs(tmp_path):
+    result = zoo(
+        "benchmark", "--algos", "td3_nonoise", "pgpe", "--envs", "DoubleIntegrator-v0", "--seeds", "2", "-n", "200",
+        "--eval-episodes", "1", cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "logs" / "benchmark"
+    table = (out / "benchmark.md").read_text()
+    assert "| td3_nonoise | DoubleIntegrator-v0 | 2 |" in table and "| pgpe | DoubleIntegrator-v0 | 2 |" in table
+    rows = (out / "benchmark.csv").read_text().splitlines()
+    assert rows[0].startswith("algo,env,seeds,return") and len(rows) == 3
+    for name in ("learning_curves.png", "cumulative_cost.png"):
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    result = zoo("plot", "--algos", "td3_nonoise", "pgpe", "--envs", "DoubleIntegrator-v0", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "logs" / "plots" / "learning_curves.png").is_file()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--algo", "tdd3", "--env", "Pendulum-v1"], "unknown algorithm 'tdd3'; did you mean 'td3'?"),
+        (["train", "--algo", "td3", "--env", "Pendulm-v1"], "unknown environment 'Pendulm-v1'; did you mean"),
+        (["train", "--algo", "td3", "--env", "Pendulum-v1", "--hyperparams", "lerning_rate:0.1"],
+         "unknown hyperparameter 'lerning_rate' for td3; did you mean 'learning_rate'? Valid keys:"),
+        (["train", "--algo", "lsdpg", "--env", "CartPole-v1"], "lsdpg cannot run CartPole-v1: its action space"),
+        (["enjoy", "--algo", "sac", "--env", "Pendulum-v1", "--no-render"], "no sac run for Pendulum-v1"),
+        (["train", "--algo", "td3", "--env", "Pendulum-v1", "--bogus"], "unrecognized arguments: --bogus"),
+    ],
+)
+def test_errors_exit_2_with_their_message(tmp_path, args, message):
+    result = zoo(*args, cwd=tmp_path, timeout=120)
+    assert result.returncode == 2
+    assert message in result.stderr

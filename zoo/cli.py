@@ -1,0 +1,220 @@
+"""``lipsafe-zoo`` (also ``python -m zoo``): train, evaluate, tune, benchmark and plot.
+
+Bad input (unknown algorithm, environment or hyperparameter, an algorithm that cannot act in the
+environment's spaces) prints one message and exits with status 2, like argparse's own errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch as th
+
+from zoo.errors import ZooError
+from zoo.registry import ALGOS, get_algo
+
+
+def _train_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-tb", "--tensorboard-log", default=None, help="tensorboard folder (default: the run folder)")
+    parser.add_argument("--eval-freq", type=int, default=25_000, help="evaluate every N steps (-1: never)")
+    parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
+    parser.add_argument("--save-freq", type=int, default=-1, help="checkpoint every N steps (-1: never)")
+    parser.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
+    parser.add_argument("--device", default="auto", help="torch device: auto, cpu, cuda")
+    parser.add_argument("--progress", action="store_true", help="show a progress bar")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1 unless you measure threads)")
+    parser.add_argument("-v", "--verbose", type=int, default=1)
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lipsafe-zoo", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    def common(sub: argparse.ArgumentParser, many: bool = False) -> None:
+        if many:
+            sub.add_argument("--algos", nargs="+", required=True, help=f"among {', '.join(ALGOS)}")
+            sub.add_argument("--envs", nargs="+", required=True, help="gymnasium environment ids")
+        else:
+            sub.add_argument("--algo", required=True, help=f"one of {', '.join(ALGOS)}")
+            sub.add_argument("--env", required=True, help="gymnasium environment id, e.g. Pendulum-v1")
+        sub.add_argument("-f", "--log-folder", default="logs", help="root of the run folders")
+
+    train = commands.add_parser("train", help="train one model")
+    common(train)
+    train.add_argument("-n", "--n-timesteps", type=int, default=None, help="override the config's n_timesteps")
+    train.add_argument("--seed", type=int, default=-1, help="random seed (-1: draw one, recorded in args.yml)")
+    train.add_argument("--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="override config keys")
+    train.add_argument(
+        "--conf", "--conf-file", dest="conf", default=None, help="YAML file instead of hyperparams/<algo>.yml"
+    )
+    train.add_argument("--n-envs", type=int, default=None, help="override the config's n_envs")
+    train.add_argument("-i", "--trained-agent", default=None, help="continue training this model (.zip)")
+    train.add_argument("--save-replay-buffer", action="store_true")
+    _train_arguments(train)
+
+    for name in ("enjoy", "evaluate"):
+        sub = commands.add_parser(name, help="evaluate a trained run: return and cost")
+        common(sub)
+        sub.add_argument("--exp-id", type=int, default=0, help="run number (0: the latest)")
+        sub.add_argument("--load-best", action="store_true", help="best_model.zip instead of the final model")
+        sub.add_argument("-n", "--n-episodes", type=int, default=10)
+        sub.add_argument("--no-render", action="store_true", help="do not render (needed on headless machines)")
+        sub.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic ones")
+        sub.add_argument("--seed", type=int, default=0)
+        sub.add_argument("--device", default="auto")
+
+    optimize = commands.add_parser("optimize", help="tune hyperparameters with Optuna")
+    common(optimize)
+    optimize.add_argument("--n-trials", type=int, default=10, help="trials run by this worker")
+    optimize.add_argument("-n", "--n-timesteps", type=int, default=None, help="training steps per trial and seed")
+    optimize.add_argument("--storage", default=None, help="Optuna storage URL or journal:<file> (default: SQLite)")
+    optimize.add_argument("--study-name", default=None, help="share a study between workers by name")
+    optimize.add_argument("--n-jobs", type=int, default=1, help="parallel trials in this worker (threads)")
+    optimize.add_argument("--sampler", choices=["tpe", "random"], default="tpe")
+    optimize.add_argument("--pruner", choices=["median", "halving", "none"], default="median")
+    optimize.add_argument("--n-seeds", type=int, default=1, help="seeds per trial; the objective is their mean")
+    optimize.add_argument("--n-evaluations", type=int, default=2, help="evaluations per training run (pruning)")
+    optimize.add_argument("--eval-episodes", type=int, default=5)
+    optimize.add_argument("--seed", type=int, default=0)
+    optimize.add_argument("--hyperparams", nargs="+", default=None, metavar="KEY:VALUE")
+    optimize.add_argument("--conf", "--conf-file", dest="conf", default=None)
+    optimize.add_argument("--device", default="auto")
+    optimize.add_argument("--threads", type=int, default=1)
+
+    bench = commands.add_parser("benchmark", help="train algorithms × environments × seeds; table and plots")
+    common(bench, many=True)
+    bench.add_argument("--seeds", type=int, default=3, help="seeds 0..K-1")
+    bench.add_argument("-n", "--n-timesteps", type=int, default=None, help="steps per run (default: each config's)")
+    bench.add_argument("--eval-episodes", type=int, default=10, help="deterministic episodes after training")
+    bench.add_argument("-o", "--out", default=None, help="table and plots folder (default: <log-folder>/benchmark)")
+    bench.add_argument("--device", default="auto")
+    bench.add_argument("--threads", type=int, default=1)
+
+    plot = commands.add_parser("plot", help="learning-curve and cumulative-cost plots of existing runs")
+    common(plot, many=True)
+    plot.add_argument("-o", "--out", default=None, help="output folder (default: <log-folder>/plots)")
+    return parser
+
+
+def _train(args: argparse.Namespace) -> None:
+    from zoo.config import parse_overrides
+    from zoo.experiment import TrainOptions, load_checked_config, train_run
+
+    spec = get_algo(args.algo)
+    overrides = parse_overrides(args.hyperparams)
+    if args.n_timesteps is not None:
+        overrides["n_timesteps"] = args.n_timesteps
+    if args.n_envs is not None:
+        overrides["n_envs"] = args.n_envs
+    config = load_checked_config(spec, args.env, args.conf, overrides)
+    seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(2**31 - 1))
+    args.seed = seed
+    options = TrainOptions(
+        log_folder=Path(args.log_folder),
+        seed=seed,
+        tensorboard_log=args.tensorboard_log,
+        eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
+        save_freq=args.save_freq,
+        vec_env=args.vec_env,
+        device=args.device,
+        progress=args.progress,
+        trained_agent=args.trained_agent,
+        save_replay_buffer=args.save_replay_buffer,
+        verbose=args.verbose,
+        args={k: v for k, v in vars(args).items() if isinstance(v, (str, int, float, bool, list, type(None)))},
+    )
+    print(f"training {spec.name} on {args.env} ({config.source}), seed {seed}", flush=True)
+    result = train_run(spec, config, options)
+    safety = result.safety
+    print(
+        f"saved {result.save_path} after {result.model.num_timesteps} steps in {result.wall_time_s:.1f} s; "
+        f"training cost {safety['cumulative_cost']:.1f}, violating episodes {safety['violating_episodes']}, "
+        f"random actions {safety['random_actions']:g}",
+        flush=True,
+    )
+
+
+def _enjoy(args: argparse.Namespace) -> None:
+    from zoo.enjoy import evaluate_run
+    from zoo.experiment import check_env_id
+
+    spec = get_algo(args.algo)
+    check_env_id(args.env)
+    r = evaluate_run(
+        spec, args.env, Path(args.log_folder), args.exp_id, args.load_best, args.n_episodes,
+        render=not args.no_render, seed=args.seed, device=args.device, deterministic=not args.stochastic,
+    )
+    print(f"{r['model']}: {r['episodes']} episodes")
+    print(f"return {r['return_mean']:.2f} ± {r['return_std']:.2f}, cost {r['cost_mean']:.2f} ± {r['cost_std']:.2f}")
+
+
+def _optimize(args: argparse.Namespace) -> None:
+    from zoo.config import parse_overrides
+    from zoo.experiment import load_checked_config
+    from zoo.optimize import OptimizeOptions, optimize
+
+    spec = get_algo(args.algo)
+    overrides = parse_overrides(args.hyperparams)
+    if args.n_timesteps is not None:
+        overrides["n_timesteps"] = args.n_timesteps
+    base = load_checked_config(spec, args.env, args.conf, overrides)
+    options = OptimizeOptions(
+        log_folder=Path(args.log_folder), n_trials=args.n_trials, storage=args.storage, study_name=args.study_name,
+        n_jobs=args.n_jobs, sampler=args.sampler, pruner=args.pruner, n_seeds=args.n_seeds,
+        n_evaluations=args.n_evaluations, eval_episodes=args.eval_episodes, seed=args.seed, device=args.device,
+    )
+    study = optimize(spec, base, options)
+    complete = [t for t in study.trials if t.value is not None]
+    print(f"study {study.study_name}: {len(study.trials)} trials ({len(complete)} complete)")
+    if complete:
+        print(f"best value {study.best_value:.3f} with {study.best_params}")
+
+
+def _benchmark(args: argparse.Namespace) -> None:
+    from zoo.benchmark import benchmark
+    from zoo.experiment import TrainOptions
+
+    out = Path(args.out) if args.out else Path(args.log_folder) / "benchmark"
+    options = TrainOptions(log_folder=Path(args.log_folder), device=args.device, verbose=0)
+    rows = benchmark(args.algos, args.envs, args.seeds, args.n_timesteps, options, out, args.eval_episodes)
+    print((out / "benchmark.md").read_text())
+    print(f"{len(rows)} rows; table, CSV and plots in {out}")
+
+
+def _plot(args: argparse.Namespace) -> None:
+    from zoo.plot import find_runs, plot_groups
+
+    for name in args.algos:
+        get_algo(name)
+    out = Path(args.out) if args.out else Path(args.log_folder) / "plots"
+    for path in plot_groups(find_runs(Path(args.log_folder), args.algos, args.envs), out, ", ".join(args.envs)):
+        print(path)
+
+
+COMMANDS = {
+    "train": _train,
+    "enjoy": _enjoy,
+    "evaluate": _enjoy,
+    "optimize": _optimize,
+    "benchmark": _benchmark,
+    "plot": _plot,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)  # argparse exits 2 on its own errors
+    th.set_num_threads(getattr(args, "threads", 1))
+    try:
+        COMMANDS[args.command](args)
+    except ZooError as error:
+        print(f"lipsafe-zoo {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,302 @@
+"""Hyperparameter files in rl-baselines3-zoo's format, read without evaluating any string.
+
+A file ``hyperparams/<algo>.yml`` maps environment ids (and an optional ``default:`` fallback) to
+entries. An entry holds the zoo's own keys (:data:`ZOO_KEYS`) and the algorithm's constructor
+arguments; ``policy_kwargs`` and ``normalize`` are real YAML mappings, classes are named by import
+path (``module:Name`` or ``module.Name``), and YAML anchors / merge keys (``<<: *base``) work.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import inspect
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+import yaml
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+from zoo.errors import MissingEntryError, ZooError
+from zoo.registry import AlgoSpec
+
+HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
+
+# Keys the zoo consumes itself; every other key is a constructor argument of the algorithm.
+ZOO_KEYS = {
+    "n_timesteps": "training steps (may be written 1e6)",
+    "policy": "policy name (MlpPolicy, MultiInputPolicy, LinearPolicy, ...)",
+    "n_envs": "parallel environments",
+    "normalize": "true or a mapping of VecNormalize arguments",
+    "env_wrapper": "import path of a gymnasium wrapper, or a list of paths / {path: kwargs}",
+    "env_kwargs": "mapping passed to gymnasium.make",
+    "callback": "import path of an SB3 callback, or a list of paths / {path: kwargs}",
+    "noise_type": "normal or ornstein-uhlenbeck (DDPG, TD3)",
+    "noise_std": "standard deviation of the action noise (DDPG, TD3)",
+}
+# Constructor arguments the command line sets, so a config may not.
+RUNTIME_ARGUMENTS = {"self", "policy", "env", "_init_setup_model", "tensorboard_log", "verbose", "seed", "device"}
+
+ACTIVATIONS = {
+    "relu": th.nn.ReLU,
+    "tanh": th.nn.Tanh,
+    "elu": th.nn.ELU,
+    "leaky_relu": th.nn.LeakyReLU,
+    "gelu": th.nn.GELU,
+    "silu": th.nn.SiLU,
+}
+OPTIMIZERS = {"adam": th.optim.Adam, "adamw": th.optim.AdamW, "sgd": th.optim.SGD, "rmsprop": th.optim.RMSprop}
+# Short names rl-zoo users write for classes; anything else is an import path.
+KNOWN_CLASSES = {
+    "HerReplayBuffer": "stable_baselines3:HerReplayBuffer",
+    "ReplayBuffer": "stable_baselines3.common.buffers:ReplayBuffer",
+    "DictReplayBuffer": "stable_baselines3.common.buffers:DictReplayBuffer",
+    "NeighbourReplayBuffer": "lipsafe.buffers:NeighbourReplayBuffer",
+    "NeighbourDictReplayBuffer": "lipsafe.buffers:NeighbourDictReplayBuffer",
+}
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
+@dataclass
+class Config:
+    """One resolved entry: what ``train`` needs to build the environment and the model."""
+
+    algo: str
+    env_id: str
+    source: str  # file and entry it came from, for messages
+    hyperparams: dict[str, Any]  # the entry after overrides, YAML-safe (written to config.yml)
+    n_timesteps: int
+    policy: str
+    n_envs: int = 1
+    normalize: dict[str, Any] | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    env_wrappers: list[tuple[type, dict[str, Any]]] = field(default_factory=list)
+    callbacks: list[tuple[type, dict[str, Any]]] = field(default_factory=list)
+    model_kwargs: dict[str, Any] = field(default_factory=dict)
+    noise_type: str | None = None
+    noise_std: float = 0.1
+
+    def action_noise(self, n_actions: int):
+        """The configured action noise (``None`` without ``noise_type``)."""
+        if self.noise_type is None:
+            return None
+        mean, sigma = np.zeros(n_actions), self.noise_std * np.ones(n_actions)
+        if self.noise_type == "normal":
+            return NormalActionNoise(mean, sigma)
+        return OrnsteinUhlenbeckActionNoise(mean, sigma)
+
+
+def hyperparams_file(algo: str) -> Path:
+    return HYPERPARAMS_DIR / f"{algo}.yml"
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """A YAML mapping from ``path``, with a clear error when it is missing or malformed."""
+    path = Path(path)
+    if not path.is_file():
+        raise ZooError(f"config file {path} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise ZooError(f"config file {path} is not valid YAML: {error}") from error
+    if not isinstance(data, dict):
+        raise ZooError(f"config file {path} must hold a mapping of environment ids to entries")
+    return data
+
+
+def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
+    """``--hyperparams key:value ...``; values are YAML (``policy_kwargs:"{net_arch: [64, 64]}"``)."""
+    overrides = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition(":")
+        if not sep or not key:
+            raise ZooError(f"--hyperparams expects key:value pairs, got {pair!r}")
+        try:
+            overrides[key] = yaml.safe_load(value)
+        except yaml.YAMLError as error:
+            raise ZooError(f"--hyperparams {key}: value {value!r} is not valid YAML ({error})") from error
+    return overrides
+
+
+def load_config(
+    spec: AlgoSpec, env_id: str, conf_file: str | Path | None = None, overrides: dict[str, Any] | None = None
+) -> Config:
+    """Resolve the entry of ``env_id`` (or ``default``) for ``spec``, apply ``overrides``, validate."""
+    path = Path(conf_file) if conf_file else hyperparams_file(spec.name)
+    entries = read_yaml(path)
+    if env_id in entries:
+        entry_name = env_id
+    elif "default" in entries:
+        entry_name = "default"
+    else:
+        known = ", ".join(sorted(k for k in entries if not str(k).startswith(".")))
+        raise MissingEntryError(
+            f"{path} has no entry for {env_id} and no `default:` entry; add one (entries: {known})"
+        )
+    entry = entries[entry_name]
+    if not isinstance(entry, dict):
+        raise ZooError(f"{path} [{entry_name}] must be a mapping of hyperparameters, got {entry!r}")
+    hyperparams = {**entry, **(overrides or {})}
+    source = f"{path} [{entry_name}]"
+    return build_config(spec, env_id, source, hyperparams)
+
+
+def _constructor_defaults(cls: type) -> dict[str, Any]:
+    params = inspect.signature(cls.__init__).parameters
+    return {name: p.default for name, p in params.items() if name not in RUNTIME_ARGUMENTS | {"action_noise"}}
+
+
+def _check_keys(spec: AlgoSpec, source: str, hyperparams: dict[str, Any], accepted: set[str]) -> None:
+    for key in hyperparams:
+        if key in accepted:
+            continue
+        if key in RUNTIME_ARGUMENTS:
+            raise ZooError(f"{source}: {key!r} is set on the command line, not in a config")
+        close = difflib.get_close_matches(key, accepted, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ZooError(
+            f"{source}: unknown hyperparameter {key!r} for {spec.name}{hint} Valid keys: {', '.join(sorted(accepted))}"
+        )
+
+
+def _number(value: Any, default: Any) -> Any:
+    """``"1e6"`` (which YAML 1.1 reads as a string) as a number; an int where the default is one."""
+    if isinstance(value, str) and _NUMBER.fullmatch(value.strip()):
+        value = float(value)
+    if isinstance(default, int) and not isinstance(default, bool) and isinstance(value, float) and value.is_integer():
+        value = int(value)
+    return value
+
+
+def import_object(path: str, what: str) -> Any:
+    """``module:Name`` or ``module.Name`` (or a short name from :data:`KNOWN_CLASSES`)."""
+    path = KNOWN_CLASSES.get(path, path)
+    module_name, sep, attribute = path.partition(":")
+    if not sep:
+        module_name, _, attribute = path.rpartition(".")
+    if not module_name or not attribute:
+        raise ZooError(f"{what} must be an import path like 'package.module:Name', got {path!r}")
+    try:
+        return getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError) as error:
+        raise ZooError(f"{what}: cannot import {path!r} ({error})") from error
+
+
+def _class_list(value: Any, what: str) -> list[tuple[type, dict[str, Any]]]:
+    """A path, or a list of paths and ``{path: kwargs}`` mappings (rl-zoo's env_wrapper format)."""
+    items = value if isinstance(value, list) else [value]
+    classes = []
+    for item in items:
+        if isinstance(item, str):
+            classes.append((import_object(item, what), {}))
+        elif isinstance(item, dict) and len(item) == 1:
+            (path, kwargs), = item.items()
+            if kwargs is not None and not isinstance(kwargs, dict):
+                raise ZooError(f"{what}: arguments of {path} must be a mapping, got {kwargs!r}")
+            classes.append((import_object(path, what), dict(kwargs or {})))
+        else:
+            raise ZooError(f"{what} entries are import paths or {{path: kwargs}} mappings, got {item!r}")
+    return classes
+
+
+def _policy_kwargs(value: Any, source: str) -> dict[str, Any]:
+    if isinstance(value, str):
+        raise ZooError(
+            f"{source}: policy_kwargs must be a YAML mapping (e.g. `policy_kwargs: {{net_arch: [64, 64]}}`), "
+            f"not the string {value!r}: the zoo never evaluates strings"
+        )
+    if not isinstance(value, dict):
+        raise ZooError(f"{source}: policy_kwargs must be a mapping, got {value!r}")
+    kwargs = dict(value)
+    if isinstance(kwargs.get("activation_fn"), str):
+        written = kwargs["activation_fn"]
+        name = written.lower().removeprefix("th.").removeprefix("nn.").replace("leakyrelu", "leaky_relu")
+        if name not in ACTIVATIONS:
+            raise ZooError(f"{source}: activation_fn {written!r} unknown; use one of {sorted(ACTIVATIONS)}")
+        kwargs["activation_fn"] = ACTIVATIONS[name]
+    if isinstance(kwargs.get("optimizer_class"), str):
+        kwargs["optimizer_class"] = _optimizer(kwargs["optimizer_class"], source)
+    return kwargs
+
+
+def _optimizer(name: str, source: str) -> type:
+    if name.lower() in OPTIMIZERS:
+        return OPTIMIZERS[name.lower()]
+    raise ZooError(f"{source}: optimizer {name!r} unknown; use one of {sorted(OPTIMIZERS)}")
+
+
+def linear_schedule(initial: float):
+    """rl-zoo's ``lin_<value>``: the rate decays linearly from ``initial`` to 0 over training."""
+
+    def schedule(progress_remaining: float) -> float:
+        return progress_remaining * initial
+
+    return schedule
+
+
+def build_config(spec: AlgoSpec, env_id: str, source: str, hyperparams: dict[str, Any]) -> Config:
+    defaults = _constructor_defaults(spec.cls)
+    accepted = set(defaults) | set(ZOO_KEYS)
+    if not spec.uses_action_noise:
+        accepted -= {"noise_type", "noise_std"}
+    _check_keys(spec, source, hyperparams, accepted)
+    if "n_timesteps" not in hyperparams:
+        raise ZooError(f"{source}: n_timesteps is required (or pass -n)")
+    n_timesteps = _number(hyperparams["n_timesteps"], 0)
+    if not isinstance(n_timesteps, int) or n_timesteps < 1:
+        raise ZooError(f"{source}: n_timesteps must be a positive integer, got {hyperparams['n_timesteps']!r}")
+    policy = hyperparams.get("policy", "MlpPolicy")
+    aliases = getattr(spec.cls, "policy_aliases", {})
+    if policy not in aliases:
+        raise ZooError(f"{source}: policy {policy!r} unknown for {spec.name}; use one of {sorted(aliases)}")
+    config = Config(algo=spec.name, env_id=env_id, source=source, hyperparams=hyperparams,
+                    n_timesteps=n_timesteps, policy=policy)
+    n_envs = _number(hyperparams.get("n_envs", 1), 1)
+    if not isinstance(n_envs, int) or n_envs < 1:
+        raise ZooError(f"{source}: n_envs must be a positive integer, got {n_envs!r}")
+    config.n_envs = n_envs
+    normalize = hyperparams.get("normalize", False)
+    if normalize is True:
+        config.normalize = {}
+    elif isinstance(normalize, dict):
+        config.normalize = dict(normalize)
+    elif normalize not in (False, None):
+        raise ZooError(f"{source}: normalize must be true, false or a mapping of VecNormalize arguments")
+    env_kwargs = hyperparams.get("env_kwargs") or {}
+    if not isinstance(env_kwargs, dict):
+        raise ZooError(f"{source}: env_kwargs must be a mapping, got {env_kwargs!r}")
+    config.env_kwargs = dict(env_kwargs)
+    if hyperparams.get("env_wrapper"):
+        config.env_wrappers = _class_list(hyperparams["env_wrapper"], f"{source}: env_wrapper")
+    if hyperparams.get("callback"):
+        config.callbacks = _class_list(hyperparams["callback"], f"{source}: callback")
+    noise_type = hyperparams.get("noise_type")
+    if noise_type is not None and noise_type not in ("normal", "ornstein-uhlenbeck"):
+        raise ZooError(f"{source}: noise_type must be 'normal' or 'ornstein-uhlenbeck', got {noise_type!r}")
+    config.noise_type = noise_type
+    config.noise_std = float(_number(hyperparams.get("noise_std", 0.1), 0.0))
+
+    kwargs: dict[str, Any] = {}
+    for key, value in hyperparams.items():
+        if key in ZOO_KEYS:
+            continue
+        value = _number(value, defaults[key])
+        if key == "policy_kwargs":
+            value = _policy_kwargs(value, source)
+        elif key == "learning_rate" and isinstance(value, str):
+            if not value.startswith("lin_") or not _NUMBER.fullmatch(value[4:]):
+                raise ZooError(f"{source}: learning_rate must be a number or 'lin_<number>', got {value!r}")
+            value = linear_schedule(float(value[4:]))
+        elif key == "train_freq" and isinstance(value, list):
+            value = tuple(value)
+        elif key == "optimizer_class" and isinstance(value, str):
+            value = _optimizer(value, source)
+        elif key in ("replay_buffer_class", "initial_policy") and isinstance(value, str):
+            value = import_object(value, f"{source}: {key}")
+        kwargs[key] = value
+    config.model_kwargs = kwargs
+    return config

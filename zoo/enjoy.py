@@ -1,0 +1,87 @@
+"""Load a trained run and evaluate it: mean ± std of the return and of the cost (``info["cost"]``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecNormalize
+
+from zoo.config import build_config, read_yaml
+from zoo.errors import ZooError
+from zoo.experiment import make_env
+from zoo.registry import AlgoSpec
+
+
+def find_run(log_folder: Path, spec: AlgoSpec, env_id: str, exp_id: int) -> Path:
+    """``<log>/<algo>/<env>_<exp_id>``; ``exp_id = 0`` is the latest run."""
+    root = Path(log_folder) / spec.name
+    runs = sorted(
+        (int(p.name.rsplit("_", 1)[1]), p)
+        for p in root.glob(f"{env_id}_*")
+        if p.is_dir() and p.name.rsplit("_", 1)[1].isdigit()
+    )
+    if not runs:
+        raise ZooError(f"no {spec.name} run for {env_id} under {root}; train one first (lipsafe-zoo train ...)")
+    if exp_id == 0:
+        return runs[-1][1]
+    for number, path in runs:
+        if number == exp_id:
+            return path
+    raise ZooError(f"no run {env_id}_{exp_id} under {root}; runs: {', '.join(p.name for _, p in runs)}")
+
+
+def evaluate_run(
+    spec: AlgoSpec,
+    env_id: str,
+    log_folder: Path,
+    exp_id: int = 0,
+    load_best: bool = False,
+    n_episodes: int = 10,
+    render: bool = False,
+    seed: int = 0,
+    device: str = "auto",
+    deterministic: bool = True,
+) -> dict[str, float]:
+    """Episodes of the run's deterministic policy, with the run's wrappers and normalisation."""
+    run = find_run(log_folder, spec, env_id, exp_id)
+    model_path = run / ("best_model.zip" if load_best else f"{env_id}.zip")
+    if not model_path.is_file():
+        hint = " (it is written by evaluations during training: --eval-freq)" if load_best else ""
+        raise ZooError(f"{model_path} does not exist{hint}")
+    config = build_config(spec, env_id, f"{run / env_id / 'config.yml'}", read_yaml(run / env_id / "config.yml"))
+    env = make_env(config, 1, seed, render_mode="human" if render else None)
+    stats = run / env_id / "vecnormalize.pkl"
+    if config.normalize is not None:
+        if not stats.is_file():
+            raise ZooError(f"{run} was trained with normalize but {stats} is missing")
+        env = VecNormalize.load(str(stats), env)
+        env.training, env.norm_reward = False, False
+    try:
+        model = spec.cls.load(model_path, env=env, device=device)
+    except Exception as error:
+        raise ZooError(f"cannot load {model_path} as a {spec.name} model ({error})") from error
+    returns, costs, lengths = [], [], []
+    obs, cost = env.reset(), 0.0
+    while len(returns) < n_episodes:
+        action, _ = model.predict(obs, deterministic=deterministic)
+        obs, _, dones, infos = env.step(action)
+        cost += float(infos[0].get("cost", 0.0))
+        if render:
+            env.render()
+        if dones[0]:
+            returns.append(infos[0]["episode"]["r"])  # Monitor's un-normalised return
+            lengths.append(infos[0]["episode"]["l"])
+            costs.append(cost)
+            cost = 0.0
+    env.close()
+    return {
+        "run": str(run),
+        "model": str(model_path),
+        "episodes": n_episodes,
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "cost_mean": float(np.mean(costs)),
+        "cost_std": float(np.std(costs)),
+        "length_mean": float(np.mean(lengths)),
+    }

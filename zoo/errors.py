@@ -1,0 +1,9 @@
+"""The zoo's user-facing error: the CLI prints its message and exits with status 2."""
+
+
+class ZooError(Exception):
+    """Bad input to the zoo (unknown algorithm, environment or hyperparameter; unusable config)."""
+
+
+class MissingEntryError(ZooError):
+    """The hyperparameter file has neither an entry for the environment nor a ``default:``."""

@@ -1,0 +1,281 @@
+"""Building environments and models from a :class:`~zoo.config.Config`, and one training run.
+
+Shared by ``train``, ``optimize`` and ``benchmark`` so that all three train exactly the same way.
+Output layout (rl-baselines3-zoo's)::
+
+    <log_folder>/<algo>/<env>_<run>/
+        <env>.zip              final model (also written when training is interrupted)
+        best_model.zip         best evaluation (EvalCallback), evaluations.npz
+        rl_model_<steps>_steps.zip   checkpoints (--save-freq)
+        0.monitor.csv ...      one Monitor file per environment
+        safety.csv             SafetyMetricsCallback, one row per training episode
+        <algo>_1/events.*      the tensorboard run (unless -tb sends it elsewhere)
+        replay_buffer.pkl      with --save-replay-buffer
+        <env>/config.yml, args.yml, vecnormalize.pkl
+"""
+
+from __future__ import annotations
+
+import difflib
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import yaml
+from gymnasium.error import DependencyNotInstalled
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+
+import lipsafe  # noqa: F401  (registers the lipsafe environments)
+from lipsafe.safety import SafetyMetricsCallback
+from zoo.config import Config, load_config
+from zoo.errors import MissingEntryError, ZooError
+from zoo.registry import AlgoSpec
+
+VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
+
+
+def check_env_id(env_id: str) -> None:
+    """Raise a :class:`ZooError` (with a did-you-mean) unless gymnasium knows ``env_id``."""
+    if env_id not in gym.registry:
+        try:  # Fetch* environments register on import
+            import gymnasium_robotics
+
+            gym.register_envs(gymnasium_robotics)
+        except ImportError:
+            if env_id.startswith(("Fetch", "HandManipulate", "AntMaze", "PointMaze")):
+                raise ZooError(
+                    f"{env_id} needs gymnasium-robotics: pip install -e '.[robotics]'"
+                ) from None
+    if env_id not in gym.registry:
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ZooError(f"unknown environment {env_id!r}{hint}")
+
+
+def _wrapper(config: Config):
+    if not config.env_wrappers:
+        return None
+
+    def wrap(env: gym.Env) -> gym.Env:
+        for cls, kwargs in config.env_wrappers:
+            env = cls(env, **kwargs)
+        return env
+
+    return wrap
+
+
+def probe_spaces(spec: AlgoSpec, config: Config) -> tuple[gym.Space, gym.Space]:
+    """Make one environment (wrapped as configured) to check that the algorithm can act in it."""
+    try:
+        env = gym.make(config.env_id, **config.env_kwargs)
+    except DependencyNotInstalled as error:
+        raise ZooError(
+            f"{config.env_id} needs a missing dependency ({error}); try pip install -e '.[mujoco]'"
+        ) from error
+    except TypeError as error:
+        raise ZooError(f"{config.source}: env_kwargs do not fit {config.env_id} ({error})") from error
+    wrap = _wrapper(config)
+    env = wrap(env) if wrap else env
+    observation_space, action_space = env.observation_space, env.action_space
+    env.close()
+    spec.check_spaces(observation_space, action_space, config.env_id)
+    return observation_space, action_space
+
+
+def load_checked_config(
+    spec: AlgoSpec, env_id: str, conf_file: str | None = None, overrides: dict[str, Any] | None = None
+) -> Config:
+    """The config of ``spec`` for ``env_id``, checked against the environment's spaces. Without an
+    entry, an algorithm that cannot act in the environment at all says so first."""
+    check_env_id(env_id)
+    try:
+        config = load_config(spec, env_id, conf_file, overrides)
+    except MissingEntryError:
+        env = gym.make(env_id)
+        observation_space, action_space = env.observation_space, env.action_space
+        env.close()
+        spec.check_spaces(observation_space, action_space, env_id)
+        raise
+    probe_spaces(spec, config)
+    return config
+
+
+def make_env(
+    config: Config,
+    n_envs: int,
+    seed: int,
+    monitor_dir: Path | None = None,
+    vec_env: str = "dummy",
+    render_mode: str | None = None,
+) -> VecEnv:
+    """``n_envs`` Monitor-wrapped copies of the configured environment (without normalisation)."""
+    env_kwargs = dict(config.env_kwargs)
+    if render_mode is not None:
+        env_kwargs["render_mode"] = render_mode
+    return make_vec_env(
+        config.env_id,
+        n_envs=n_envs,
+        seed=seed,
+        monitor_dir=None if monitor_dir is None else str(monitor_dir),
+        wrapper_class=_wrapper(config),
+        env_kwargs=env_kwargs,
+        vec_env_cls=VEC_ENVS[vec_env],
+    )
+
+
+def build_model(
+    spec: AlgoSpec,
+    config: Config,
+    env: VecEnv,
+    seed: int,
+    tensorboard_log: str | None,
+    device: str = "auto",
+    verbose: int = 1,
+) -> BaseAlgorithm:
+    kwargs = dict(config.model_kwargs)
+    if spec.uses_action_noise:
+        kwargs["action_noise"] = config.action_noise(env.action_space.shape[0])
+    try:
+        return spec.cls(
+            config.policy, env, seed=seed, tensorboard_log=tensorboard_log, device=device, verbose=verbose, **kwargs
+        )
+    except (ValueError, TypeError) as error:  # the algorithms' own argument checks name the problem
+        raise ZooError(f"{config.source}: {spec.name} rejected the configuration: {error}") from error
+
+
+def atomic_save(save, path: Path) -> None:
+    """``save(tmp)`` then rename over ``path``: a failed save never destroys the previous file."""
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    save(tmp)
+    os.replace(tmp, path)
+
+
+def next_run_dir(log_root: Path, env_id: str) -> Path:
+    """``<log_root>/<env>_<n+1>`` where ``n`` is the latest existing run (rl-zoo's numbering)."""
+    runs = [int(p.name.rsplit("_", 1)[1]) for p in log_root.glob(f"{env_id}_*") if p.name.rsplit("_", 1)[1].isdigit()]
+    return log_root / f"{env_id}_{max(runs, default=0) + 1}"
+
+
+@dataclass
+class TrainOptions:
+    """What the command line decides about a run (the config decides the rest)."""
+
+    log_folder: Path = Path("logs")
+    seed: int = 0
+    tensorboard_log: str | None = None  # None: the tensorboard run goes into the run folder
+    eval_freq: int = 25_000
+    eval_episodes: int = 5
+    save_freq: int = -1
+    vec_env: str = "dummy"
+    device: str = "auto"
+    progress: bool = False
+    trained_agent: str | None = None
+    save_replay_buffer: bool = False
+    verbose: int = 1
+    extra_callbacks: list[BaseCallback] = field(default_factory=list)
+    args: dict[str, Any] = field(default_factory=dict)  # written to args.yml
+
+
+@dataclass
+class RunResult:
+    save_path: Path
+    model: BaseAlgorithm
+    safety: dict[str, Any]
+    wall_time_s: float
+    interrupted: bool
+
+
+def normalized_env(env: VecEnv, config: Config, stats: Path | None, training: bool) -> VecEnv:
+    if config.normalize is None:
+        return env
+    if stats is not None and stats.is_file():
+        env = VecNormalize.load(str(stats), env)
+    else:
+        env = VecNormalize(env, **config.normalize)
+    env.training = training
+    if not training:
+        env.norm_reward = False
+    return env
+
+
+def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResult:
+    """Train one model as configured and write rl-zoo's run folder. Ctrl-C stops training early and
+    still saves the model (and the normalisation statistics), like rl-zoo."""
+    probe_spaces(spec, config)
+    trained = Path(options.trained_agent) if options.trained_agent else None
+    if trained is not None and not trained.is_file():
+        raise ZooError(f"-i {trained}: no such model file")
+    old_stats = None if trained is None else trained.parent / config.env_id / "vecnormalize.pkl"
+    if old_stats is not None and old_stats.is_file() and config.normalize is None:
+        # The model was trained on normalised observations: it keeps seeing them that way.
+        print(f"continuing with the normalisation statistics of {old_stats}", flush=True)
+        config.normalize, config.hyperparams = {}, {**config.hyperparams, "normalize": True}
+    save_path = next_run_dir(options.log_folder / spec.name, config.env_id)
+    params_path = save_path / config.env_id
+    params_path.mkdir(parents=True)
+    (params_path / "config.yml").write_text(yaml.safe_dump(config.hyperparams, sort_keys=True))
+    (params_path / "args.yml").write_text(yaml.safe_dump(options.args, sort_keys=True))
+
+    env = make_env(config, config.n_envs, options.seed, monitor_dir=save_path, vec_env=options.vec_env)
+    env = normalized_env(env, config, old_stats, training=True)
+    tensorboard_log = (
+        str(Path(options.tensorboard_log) / config.env_id) if options.tensorboard_log else str(save_path)
+    )
+    if trained is None:
+        model = build_model(spec, config, env, options.seed, tensorboard_log, options.device, options.verbose)
+    else:
+        try:
+            model = spec.cls.load(trained, env=env, device=options.device, tensorboard_log=tensorboard_log)
+        except Exception as error:  # a corrupted or foreign zip: say which file and why
+            raise ZooError(f"-i {trained}: cannot load it as a {spec.name} model ({error})") from error
+        model.verbose = options.verbose
+        model.set_random_seed(options.seed)
+        buffer = trained.parent / "replay_buffer.pkl"
+        if spec.off_policy and buffer.is_file():
+            model.load_replay_buffer(buffer)
+
+    safety = SafetyMetricsCallback(csv_path=save_path / "safety.csv")
+    callbacks: list[BaseCallback] = [safety, *options.extra_callbacks]
+    callbacks += [cls(**kwargs) for cls, kwargs in config.callbacks]
+    if options.eval_freq > 0:
+        eval_env = normalized_env(make_env(config, 1, options.seed + 10_000), config, None, training=False)
+        callbacks.append(
+            EvalCallback(
+                eval_env,
+                n_eval_episodes=options.eval_episodes,
+                eval_freq=max(options.eval_freq // config.n_envs, 1),
+                best_model_save_path=str(save_path),
+                log_path=str(save_path),
+                deterministic=True,
+                verbose=options.verbose,
+            )
+        )
+    if options.save_freq > 0:
+        callbacks.append(CheckpointCallback(max(options.save_freq // config.n_envs, 1), str(save_path), verbose=0))
+
+    start, interrupted = time.perf_counter(), False
+    try:
+        model.learn(
+            config.n_timesteps,
+            callback=callbacks,
+            tb_log_name=spec.name,
+            reset_num_timesteps=trained is None,
+            progress_bar=options.progress,
+        )
+    except KeyboardInterrupt:
+        interrupted = True
+        print(f"interrupted at {model.num_timesteps} steps: saving the model so far", flush=True)
+    wall_time = time.perf_counter() - start
+    atomic_save(model.save, save_path / f"{config.env_id}.zip")
+    if options.save_replay_buffer and spec.off_policy:
+        atomic_save(model.save_replay_buffer, save_path / "replay_buffer.pkl")
+    if isinstance(model.get_vec_normalize_env(), VecNormalize):
+        atomic_save(model.get_vec_normalize_env().save, params_path / "vecnormalize.pkl")
+    env.close()
+    return RunResult(save_path, model, safety.summary(), wall_time, interrupted)

@@ -1,0 +1,67 @@
+# lipsafe's LSDPG: TD3 that executes only its deterministic actor (no action noise, no random
+# warm-up), with a Lipschitz actor and neighbour evaluation. The Pendulum, hazard and HalfCheetah
+# entries are the settings measured in benchmarks/results/learning.md (256-256 networks).
+# lipschitz_reward / lipschitz_delta: the environment's L_R and L_Δs where they are known
+# (lipsafe.envs documents them); "auto" estimates them online (logged under lipschitz/).
+.base: &base
+  policy: MlpPolicy
+  learning_rate: 1.0e-3
+  batch_size: 256
+  buffer_size: 200000
+  learning_starts: 0
+  policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 5.0}
+
+Pendulum-v1:
+  <<: *base
+  n_timesteps: 20000
+  gamma: 0.98
+
+# Optimistic intervals: nothing else pushes a deterministic learner off the reward-free plateau
+# (measured: it still stands still, see learning.md).
+MountainCarContinuous-v0:
+  <<: *base
+  n_timesteps: 300000
+  interval_mode: optimistic
+
+.mujoco: &mujoco
+  <<: *base
+  n_timesteps: 1000000
+  buffer_size: 1000000
+
+InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}
+HalfCheetah-v5: *mujoco
+Hopper-v5: *mujoco
+
+FetchReach-v4: &fetch
+  <<: *base
+  policy: MultiInputPolicy
+  n_timesteps: 20000
+  buffer_size: 1000000
+  gamma: 0.95
+FetchReachDense-v4: *fetch
+
+# From a safe controller: executed until learning_starts, then fitted into the actor.
+HazardPointMass-v0:
+  <<: *base
+  n_timesteps: 15000
+  gamma: 0.98
+  learning_starts: 1000
+  initial_policy: lipsafe.envs:detour_controller
+  lipschitz_reward: 2.0512   # L_R = 1 + L_P (HazardPointMassEnv.lipschitz_constants)
+  lipschitz_delta: 0.1       # L_Δs = dt away from walls and velocity limits
+
+ConstrainedPendulum-v0:
+  <<: *base
+  n_timesteps: 10000
+  gamma: 0.98
+  learning_starts: 1000
+  initial_policy: lipsafe.envs:upright_controller
+
+MiniGolf-v0:
+  <<: *base
+  n_timesteps: 10000
+
+DoubleIntegrator-v0:
+  <<: *base
+  n_timesteps: 10000
+  lipschitz_delta: 1.0       # ‖A − I‖₂ (DoubleIntegratorEnv.lipschitz_constants["delta"])

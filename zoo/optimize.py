@@ -1,0 +1,172 @@
+"""Hyperparameter search with Optuna, on a study that any number of workers can share.
+
+The study lives in an Optuna storage: by default an SQLite file under the log folder; any SQLAlchemy
+URL (``postgresql://user:pass@host/db``) or a journal file (``journal:<path>``, for file systems
+shared between machines) lets workers on many machines run ``optimize`` on the same
+``--study-name`` at once. Each trial trains ``--n-seeds`` models and its objective is the mean of
+their final evaluations; intermediate evaluations feed the pruner.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+import sqlalchemy
+import yaml
+from optuna.storages import JournalStorage, RDBStorage
+from optuna.storages.journal import JournalFileBackend
+from stable_baselines3.common.callbacks import EvalCallback
+
+from zoo.config import Config, build_config
+from zoo.errors import ZooError
+from zoo.experiment import build_model, make_env, normalized_env, probe_spaces
+from zoo.registry import AlgoSpec
+
+
+@dataclass
+class OptimizeOptions:
+    log_folder: Path = Path("logs")
+    n_trials: int = 10
+    storage: str | None = None
+    study_name: str | None = None
+    n_jobs: int = 1
+    sampler: str = "tpe"
+    pruner: str = "median"
+    n_seeds: int = 1
+    n_evaluations: int = 2
+    eval_episodes: int = 5
+    seed: int = 0
+    device: str = "auto"
+
+
+def make_storage(url: str):
+    """An Optuna storage from a URL: ``journal:<file>`` or any SQLAlchemy URL (SQLite waits for locks)."""
+    if url.startswith("journal:"):
+        return JournalStorage(JournalFileBackend(url.removeprefix("journal:")))
+    engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
+    try:
+        return RDBStorage(url, engine_kwargs=engine_kwargs)
+    except Exception as error:  # bad URL, missing driver, unreachable server
+        raise ZooError(f"--storage {url}: cannot open the Optuna storage ({error})") from error
+
+
+def _sampler(name: str, seed: int):
+    if name == "tpe":
+        return optuna.samplers.TPESampler(n_startup_trials=5, seed=seed)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+def _pruner(name: str, n_evaluations: int):
+    if name == "median":
+        return optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=max(n_evaluations // 3, 1))
+    if name == "halving":
+        return optuna.pruners.SuccessiveHalvingPruner(min_resource=1, reduction_factor=4)
+    return optuna.pruners.NopPruner()
+
+
+def trial_hyperparams(spec: AlgoSpec, base: Config, trial: optuna.Trial) -> dict[str, Any]:
+    """The entry's hyperparameters with the trial's sampled values on top (``policy_kwargs`` merged)."""
+    sampled = spec.sampler(trial)
+    merged = dict(base.hyperparams)
+    policy_kwargs = {**(merged.get("policy_kwargs") or {}), **sampled.pop("policy_kwargs", {})}
+    if policy_kwargs:
+        merged["policy_kwargs"] = policy_kwargs
+    if "noise_type" not in merged:  # no noise to tune (e.g. td3_nonoise)
+        sampled.pop("noise_std", None)
+    merged.update(sampled)
+    return merged
+
+
+class _TrialEvalCallback(EvalCallback):
+    """Evaluations that report to the trial and stop training when the pruner says so."""
+
+    def __init__(self, eval_env, trial: optuna.Trial, step_offset: int, **kwargs):
+        super().__init__(eval_env, **kwargs)
+        self.trial, self.step_offset, self.pruned = trial, step_offset, False
+        self.n_reports = 0
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            super()._on_step()
+            self.n_reports += 1
+            self.trial.report(self.last_mean_reward, self.step_offset + self.n_reports)
+            if self.trial.should_prune():
+                self.pruned = True
+                return False
+        return True
+
+
+def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.Study:
+    if spec.sampler is None:
+        raise ZooError(f"{spec.name} has no search space (AlgoSpec.sampler)")
+    probe_spaces(spec, base)
+    root = options.log_folder / spec.name
+    root.mkdir(parents=True, exist_ok=True)
+    url = options.storage or f"sqlite:///{(root / 'optuna.db').resolve()}"
+    study_name = options.study_name or f"{spec.name}_{base.env_id}"
+    for attempt in range(5):
+        # Workers that start together race to create the tables and the study: the loser retries.
+        try:
+            study = optuna.create_study(
+                storage=make_storage(url),
+                study_name=study_name,
+                sampler=_sampler(options.sampler, options.seed),
+                pruner=_pruner(options.pruner, options.n_evaluations),
+                direction="maximize",
+                load_if_exists=True,  # the other workers' study
+            )
+            break
+        except (optuna.exceptions.DuplicatedStudyError, sqlalchemy.exc.OperationalError, ZooError):
+            if attempt == 4:
+                raise
+            time.sleep(0.5 + random.random())
+
+    def objective(trial: optuna.Trial) -> float:
+        hyperparams = trial_hyperparams(spec, base, trial)
+        config = build_config(spec, base.env_id, f"{base.source} + trial {trial.number}", hyperparams)
+        scores = []
+        eval_freq = max(config.n_timesteps // (options.n_evaluations * config.n_envs), 1)
+        for k in range(options.n_seeds):
+            seed = options.seed + 1000 * trial.number + k
+            env = normalized_env(make_env(config, config.n_envs, seed), config, None, training=True)
+            eval_env = normalized_env(make_env(config, 1, seed + 10_000), config, None, training=False)
+            model = build_model(spec, config, env, seed, tensorboard_log=None, device=options.device, verbose=0)
+            callback = _TrialEvalCallback(
+                eval_env, trial, k * options.n_evaluations, n_eval_episodes=options.eval_episodes,
+                eval_freq=eval_freq, deterministic=True, verbose=0,
+            )
+            model.learn(config.n_timesteps, callback=callback)
+            env.close()
+            eval_env.close()
+            if callback.pruned:
+                raise optuna.TrialPruned()
+            scores.append(callback.last_mean_reward)
+        trial.set_user_attr("seed_scores", [float(s) for s in scores])
+        return float(np.mean(scores))
+
+    study.optimize(objective, n_trials=options.n_trials, n_jobs=options.n_jobs)
+    _write_report(study, root / f"optimize_{base.env_id}_{study_name}")
+    return study
+
+
+def _write_report(study: optuna.Study, folder: Path) -> None:
+    """``trials.csv`` (every trial so far, all workers) and ``best_params.yml``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    trials = study.get_trials(deepcopy=False)
+    keys = sorted({k for t in trials for k in t.params})
+    lines = [",".join(["number", "state", "value", *keys])]
+    for t in trials:
+        values = [str(t.params.get(k, "")) for k in keys]
+        lines.append(",".join([str(t.number), t.state.name, "" if t.value is None else f"{t.value:.6g}", *values]))
+    (folder / "trials.csv").write_text("\n".join(lines) + "\n")
+    complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    if complete:
+        best = max(complete, key=lambda t: t.value)
+        report = {"best_value": float(best.value), "best_trial": best.number, "params": best.params}
+        (folder / "best_params.yml").write_text(yaml.safe_dump(report, sort_keys=True))

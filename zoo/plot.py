@@ -1,0 +1,104 @@
+"""Learning curves and cumulative training cost of run folders, as PNG files.
+
+Each curve is the mean over the runs (seeds) of one algorithm on one environment, on a common grid
+of training steps; the shaded band is the min–max over runs. Returns come from the Monitor files,
+the cost from ``safety.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display needed
+import matplotlib.pyplot as plt
+import numpy as np
+from stable_baselines3.common.monitor import load_results
+
+from zoo.errors import ZooError
+
+
+def learning_curve(run: Path, window: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Training steps at each episode end and the return smoothed over ``window`` episodes."""
+    try:
+        frame = load_results(str(run))
+    except Exception:  # no monitor file (yet)
+        return np.zeros(0), np.zeros(0)
+    if frame.empty:
+        return np.zeros(0), np.zeros(0)
+    steps = np.cumsum(frame["l"].to_numpy())
+    returns = frame["r"].to_numpy(dtype=float)
+    smooth = np.convolve(returns, np.ones(window), "full")[: len(returns)] / np.minimum(
+        np.arange(1, len(returns) + 1), window
+    )
+    return steps, smooth
+
+
+def cost_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Training steps at each episode end and the cumulative cost, from ``safety.csv``."""
+    path = run / "safety.csv"
+    if not path.is_file():
+        return np.zeros(0), np.zeros(0)
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    # Training starts at zero cost: the curve starts at (0, 0), not at the first episode's end.
+    return (
+        np.array([0.0] + [float(r["timesteps"]) for r in rows]),
+        np.array([0.0] + [float(r["cumulative_cost"]) for r in rows]),
+    )
+
+
+def _on_grid(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
+    curves = [(x, y) for x, y in curves if len(x)]
+    if not curves:
+        return None
+    end = min(x[-1] for x, _ in curves)
+    grid = np.linspace(min(x[0] for x, _ in curves), end, points)
+    values = np.array([np.interp(grid, x, y) for x, y in curves])
+    return grid, values.mean(0), values.min(0), values.max(0)
+
+
+def plot_groups(groups: dict[str, list[Path]], out_dir: Path, title: str = "") -> list[Path]:
+    """``learning_curves.png`` and ``cumulative_cost.png`` for groups of runs (label → run folders)."""
+    if not groups:
+        raise ZooError("nothing to plot: no run folders found")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, reader, ylabel in (
+        ("learning_curves.png", learning_curve, "episode return (training, smoothed)"),
+        ("cumulative_cost.png", cost_curve, "cumulative training cost"),
+    ):
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        for label, runs in sorted(groups.items()):
+            curve = _on_grid([reader(run) for run in runs])
+            if curve is None:
+                continue
+            grid, mean, low, high = curve
+            (line,) = ax.plot(grid, mean, label=f"{label} ({len(runs)} run{'s' * (len(runs) > 1)})")
+            ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.2)
+        ax.set_xlabel("training steps")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out_dir / name, dpi=100)
+        plt.close(fig)
+        written.append(out_dir / name)
+    return written
+
+
+def find_runs(log_folder: Path, algos: list[str], envs: list[str]) -> dict[str, list[Path]]:
+    """Run folders ``<log>/<algo>/<env>_<n>`` grouped as ``"<algo> <env>"``."""
+    groups: dict[str, list[Path]] = {}
+    for algo in algos:
+        for env_id in envs:
+            runs = sorted(
+                p for p in (log_folder / algo).glob(f"{env_id}_*") if p.is_dir() and p.name.rsplit("_", 1)[1].isdigit()
+            )
+            if runs:
+                groups[f"{algo} {env_id}"] = runs
+    return groups

@@ -1,0 +1,87 @@
+"""Which algorithms the zoo can train, registered by name.
+
+Adding an algorithm is one :func:`register` line at the bottom of this module (plus its
+``hyperparams/<name>.yml``). An algorithm whose implementation has not landed is simply not registered.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from gymnasium import spaces
+from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from lipsafe import LSDPG, PGPE, REINFORCE
+from zoo.errors import ZooError
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """An algorithm as the zoo sees it.
+
+    :param name: the ``--algo`` name, also the stem of its hyperparameter file.
+    :param cls: the stable-baselines3-style class (``learn``, ``save``, ``load``).
+    :param action_spaces: action spaces it can act in.
+    :param dict_observations: whether it accepts Dict observation spaces (``MultiInputPolicy``).
+    :param uses_action_noise: whether ``noise_type``/``noise_std`` apply (DDPG, TD3).
+    :param off_policy: whether it has a replay buffer (``--save-replay-buffer``).
+    :param sampler: Optuna search space: ``trial -> hyperparameters`` (``optimize``).
+    """
+
+    name: str
+    cls: type[BaseAlgorithm]
+    action_spaces: tuple[type[spaces.Space], ...] = (spaces.Box,)
+    dict_observations: bool = True
+    uses_action_noise: bool = False
+    off_policy: bool = True
+    sampler: Callable[[Any], dict[str, Any]] | None = field(default=None, compare=False)
+
+    def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space, env_id: str) -> None:
+        """Raise a :class:`ZooError` when this algorithm cannot act in the environment's spaces."""
+        if not isinstance(action_space, self.action_spaces):
+            kinds = ", ".join(s.__name__ for s in self.action_spaces)
+            raise ZooError(
+                f"{self.name} cannot run {env_id}: its action space is {action_space}, and {self.name} "
+                f"supports only {kinds} actions; choose an environment with continuous actions"
+            )
+        if isinstance(observation_space, spaces.Dict) and not self.dict_observations:
+            raise ZooError(
+                f"{self.name} cannot run {env_id}: it has Dict observations and {self.name} needs a Box; "
+                "add `env_wrapper: gymnasium.wrappers.FlattenObservation` to its config"
+            )
+
+
+ALGOS: dict[str, AlgoSpec] = {}
+
+
+def register(name: str, cls: type[BaseAlgorithm], **options: Any) -> None:
+    """Make ``--algo name`` train ``cls`` (options: the fields of :class:`AlgoSpec`)."""
+    if name in ALGOS:
+        raise ValueError(f"algorithm {name!r} is already registered")
+    ALGOS[name] = AlgoSpec(name=name, cls=cls, **options)
+
+
+def get_algo(name: str) -> AlgoSpec:
+    """The registered algorithm ``name``, or a :class:`ZooError` with a did-you-mean."""
+    if name in ALGOS:
+        return ALGOS[name]
+    close = difflib.get_close_matches(name.lower(), ALGOS, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    raise ZooError(f"unknown algorithm {name!r}{hint} Known: {', '.join(sorted(ALGOS))}")
+
+
+# Optuna search spaces live beside the registry; imported here so each line below is complete.
+from zoo import samplers  # noqa: E402
+
+register("lsdpg", LSDPG, sampler=samplers.sample_lsdpg)
+register("reinforce", REINFORCE, dict_observations=False, off_policy=False, sampler=samplers.sample_reinforce)
+register("pgpe", PGPE, dict_observations=False, off_policy=False, sampler=samplers.sample_pgpe)
+register("ddpg", DDPG, uses_action_noise=True, sampler=samplers.sample_td3)
+register("td3", TD3, uses_action_noise=True, sampler=samplers.sample_td3)
+# The ablation: TD3 with no noise and no random warm-up (its own hyperparameter file).
+register("td3_nonoise", TD3, uses_action_noise=True, sampler=samplers.sample_td3)
+register("sac", SAC, sampler=samplers.sample_sac)
