@@ -70,6 +70,18 @@ def test_lipsafe_and_classic_entries_fit_their_spaces(algo):
         probe_spaces(spec, load_config(spec, env_id))
 
 
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_mujoco_and_robotics_entries_fit_their_spaces(algo):
+    pytest.importorskip("mujoco")  # the `mujoco` extra; CI's fresh environment skips this
+    spec = get_algo(algo)
+    for env_id in entries(algo):
+        if env_id.startswith("Fetch"):
+            pytest.importorskip("gymnasium_robotics")
+            check_env_id(env_id)
+        if env_id.endswith("-v5") or env_id.startswith("Fetch"):
+            probe_spaces(spec, load_config(spec, env_id))
+
+
 def test_noise_free_ablation_and_lsdpg_entries_have_no_exploration():
     for env_id in entries("td3_nonoise"):
         config = load_config(get_algo("td3_nonoise"), env_id)
