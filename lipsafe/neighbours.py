@@ -213,12 +213,17 @@ class RingNeighbourIndex:
         miss = np.flatnonzero(~ok)
         if len(miss):
             # A stale list (earlier build, or a row since moved) still names live rows: the distance to
-            # the k-th of them bounds the answer, which prunes the big tree's search.
+            # the last of them bounds the answer, which prunes the big tree's search. The whole list's
+            # reach (not just the k-th) is used so that the answer usually fills the list and is cached.
             old = rows[miss]
             alive = (old >= 0) & self.live[np.maximum(old, 0)] & (old != slots[miss, None])
             gap = self.keys[np.maximum(old, 0)].astype(np.float64) - queries[miss][:, None, :].astype(np.float64)
             stale = np.sort(np.where(alive, np.einsum("bnd,bnd->bn", gap, gap), np.inf), axis=1)
-            bounds = np.sqrt(stale[:, k - 1]) if stale.shape[1] >= k else np.full(len(miss), np.inf)
+            if stale.shape[1] < k:
+                bounds = np.full(len(miss), np.inf)
+            else:  # the farthest alive entry of the list, or the k-th where fewer are alive (inf if < k)
+                last = np.maximum(np.isfinite(stale).sum(axis=1) - 1, k - 1)
+                bounds = np.sqrt(stale[np.arange(len(miss)), last])
             d, i = self._query_tree_within(self._big, self._big_size, queries[miss], width, self._big_mask, bounds)
             stored = np.full((len(miss), width), -1, dtype=np.int32)
             stored[:, : i.shape[1]] = i

@@ -19,7 +19,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from lipsafe import LSDPG
 from zoo.config import hyperparams_file, load_config, parse_overrides, read_yaml
 from zoo.errors import ZooError
-from zoo.experiment import check_env_id, probe_spaces
+from zoo.experiment import TrainOptions, check_env_id, load_checked_config, probe_spaces, train_run
+from zoo.optimize import OptimizeOptions, make_storage, optimize
 from zoo.registry import ALGOS, get_algo, register
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
@@ -125,6 +126,33 @@ def test_bad_entries_name_the_problem(tmp_path, entry, message):
     conf.write_text(yaml.safe_dump({"Pendulum-v1": entry}))
     with pytest.raises(ZooError, match=message.replace("(", r"\(").replace("[", r"\[")):
         load_config(get_algo("lsdpg"), "Pendulum-v1", conf)
+
+
+def test_env_wrapper_and_callback_entries_are_applied(tmp_path):
+    conf = tmp_path / "c.yml"
+    conf.write_text(
+        "Pendulum-v1:\n  n_timesteps: 500\n  policy: LinearPolicy\n  n_episodes: 2\n"
+        "  env_wrapper:\n    - gymnasium.wrappers.TimeLimit: {max_episode_steps: 20}\n"
+        "  callback:\n    - stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes: {max_episodes: 4}\n"
+    )
+    spec = get_algo("reinforce")
+    config = load_checked_config(spec, "Pendulum-v1", conf)
+    run = train_run(spec, config, TrainOptions(log_folder=tmp_path / "logs", eval_freq=-1, verbose=0))
+    # 4 episodes (the callback stopped training) of 20 steps (the wrapper's limit; Pendulum's own is 200).
+    assert run.model.num_timesteps == 80
+
+
+def test_optimize_with_a_journal_file(tmp_path):
+    spec = get_algo("pgpe")
+    base = load_checked_config(spec, "DoubleIntegrator-v0", overrides={"n_timesteps": 200})
+    options = OptimizeOptions(
+        log_folder=tmp_path, n_trials=2, storage=f"journal:{tmp_path / 'journal.log'}", study_name="j",
+        sampler="random", pruner="none", eval_episodes=1,
+    )
+    study = optimize(spec, base, options)
+    assert len(study.trials) == 2 and (tmp_path / "journal.log").stat().st_size > 0
+    reloaded = optuna.load_study(study_name="j", storage=make_storage(f"journal:{tmp_path / 'journal.log'}"))
+    assert [t.value for t in reloaded.trials] == [t.value for t in study.trials]
 
 
 def test_registry_and_environment_lookup():
