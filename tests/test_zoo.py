@@ -21,6 +21,7 @@ from zoo.config import hyperparams_file, load_config, parse_overrides, read_yaml
 from zoo.errors import ZooError
 from zoo.experiment import TrainOptions, check_env_id, load_checked_config, probe_spaces, train_run
 from zoo.optimize import OptimizeOptions, make_storage, optimize
+from zoo.plot import learning_curve, monitor_episodes
 from zoo.registry import ALGOS, get_algo, register
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
@@ -153,6 +154,16 @@ def test_optimize_with_a_journal_file(tmp_path):
     assert len(study.trials) == 2 and (tmp_path / "journal.log").stat().st_size > 0
     reloaded = optuna.load_study(study_name="j", storage=make_storage(f"journal:{tmp_path / 'journal.log'}"))
     assert [t.value for t in reloaded.trials] == [t.value for t in study.trials]
+
+
+def test_monitor_files_are_merged_in_the_order_episodes_ended(tmp_path):
+    # Two environments' Monitor files (SB3's format); times are relative to each file's t_start.
+    (tmp_path / "0.monitor.csv").write_text('#{"t_start": 100.0, "env_id": "E"}\nr,l,t\n1.0,10,1.0\n2.0,10,5.0\n')
+    (tmp_path / "1.monitor.csv").write_text('#{"t_start": 102.0, "env_id": "E"}\nr,l,t\n3.0,20,1.0\n')
+    assert [e["r"] for e in monitor_episodes(tmp_path)] == [1.0, 3.0, 2.0]
+    steps, returns = learning_curve(tmp_path, window=2)
+    np.testing.assert_allclose(steps, [10, 30, 40])
+    np.testing.assert_allclose(returns, [1.0, 2.0, 2.5])
 
 
 def test_registry_and_environment_lookup():

@@ -8,6 +8,7 @@ the cost from ``safety.csv``.
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import matplotlib
@@ -15,21 +16,30 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt
 import numpy as np
-from stable_baselines3.common.monitor import load_results
 
 from zoo.errors import ZooError
 
 
+def monitor_episodes(run: Path) -> list[dict[str, float]]:
+    """The episodes of every ``*.monitor.csv`` in ``run`` (SB3's Monitor format: a ``#`` JSON line,
+    then ``r,l,t``), in the order they ended (read without pandas, which SB3 makes optional)."""
+    episodes = []
+    for path in sorted(run.glob("*monitor.csv")):
+        with path.open() as f:
+            header = json.loads(f.readline().removeprefix("#") or "{}")  # holds the file's t_start
+            start = float(header.get("t_start", 0.0))
+            for row in csv.DictReader(f):
+                episodes.append({"r": float(row["r"]), "l": float(row["l"]), "t": start + float(row["t"])})
+    return sorted(episodes, key=lambda e: e["t"])
+
+
 def learning_curve(run: Path, window: int = 10) -> tuple[np.ndarray, np.ndarray]:
     """Training steps at each episode end and the return smoothed over ``window`` episodes."""
-    try:
-        frame = load_results(str(run))
-    except Exception:  # no monitor file (yet)
+    episodes = monitor_episodes(run)
+    if not episodes:
         return np.zeros(0), np.zeros(0)
-    if frame.empty:
-        return np.zeros(0), np.zeros(0)
-    steps = np.cumsum(frame["l"].to_numpy())
-    returns = frame["r"].to_numpy(dtype=float)
+    steps = np.cumsum([e["l"] for e in episodes])
+    returns = np.array([e["r"] for e in episodes])
     smooth = np.convolve(returns, np.ones(window), "full")[: len(returns)] / np.minimum(
         np.arange(1, len(returns) + 1), window
     )
