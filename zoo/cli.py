@@ -30,7 +30,10 @@ def _train_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="lipsafe-zoo", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="lipsafe-zoo",
+        description="Train, evaluate, tune, benchmark and plot lipsafe's and stable-baselines3's algorithms.",
+    )
     commands = parser.add_subparsers(dest="command", required=True)
 
     def common(sub: argparse.ArgumentParser, many: bool = False) -> None:
