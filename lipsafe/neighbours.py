@@ -145,12 +145,16 @@ class RingNeighbourIndex:
     # ------------------------------------------------------------------ queries
     @staticmethod
     def _query_tree(
-        tree: KDTree, n_points: int, queries: np.ndarray, k: int, mask: np.ndarray
+        tree: KDTree, n_points: int, queries: np.ndarray, k: int, mask: np.ndarray, bound: float | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """``min(k, n_points)`` nearest unmasked points of one tree: squared distances and tree indices
-        (``inf`` and ``-1`` where fewer exist; pykdtree reports those as index ``n_points``)."""
+        (``inf`` and ``-1`` where fewer exist; pykdtree reports those as index ``n_points``). With a
+        finite ``bound``, only points within that distance are searched for (the others are missing)."""
         kk = min(k, n_points)
-        d, i = tree.query(queries, k=kk, sqr_dists=True, mask=mask)
+        if bound is None or not np.isfinite(bound):
+            d, i = tree.query(queries, k=kk, sqr_dists=True, mask=mask)
+        else:  # pykdtree's bound is a strict distance (not squared): widen it a hair to keep ties
+            d, i = tree.query(queries, k=kk, sqr_dists=True, mask=mask, distance_upper_bound=bound * (1 + 1e-6) + 1e-12)
         d, i = d.reshape(len(queries), kk).astype(np.float64), i.reshape(len(queries), kk).astype(np.int64)
         missing = i >= n_points
         d[missing], i[missing] = np.inf, -1
@@ -168,21 +172,15 @@ class RingNeighbourIndex:
         out_i = np.full(out_d.shape, -1, dtype=np.int64)
         order = np.argsort(bounds, kind="stable")
         for group in np.array_split(order, min(4, len(order))):
-            if not len(group):
-                continue
-            bound = float(bounds[group].max())
-            if not np.isfinite(bound):
-                d, i = cls._query_tree(tree, n_points, queries[group], k, mask)
-            else:
-                kk = out_d.shape[1]
-                d, i = tree.query(
-                    queries[group], k=kk, sqr_dists=True, mask=mask, distance_upper_bound=bound * (1 + 1e-6) + 1e-12
-                )
-                d, i = d.reshape(len(group), kk).astype(np.float64), i.reshape(len(group), kk).astype(np.int64)
-                missing = i >= n_points
-                d[missing], i[missing] = np.inf, -1
-            out_d[group], out_i[group] = d, i
+            if len(group):
+                bound = float(bounds[group].max())
+                out_d[group], out_i[group] = cls._query_tree(tree, n_points, queries[group], k, mask, bound)
         return out_d, out_i
+
+    def _squared_to(self, queries: np.ndarray, rows: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Squared key distances from each query to its own candidate rows ``(B, n)`` (``inf`` where not valid)."""
+        gap = self.keys[np.maximum(rows, 0)].astype(np.float64) - queries[:, None, :].astype(np.float64)
+        return np.where(valid, np.einsum("bnd,bnd->bn", gap, gap), np.inf)
 
     def _cached_big(self, queries: np.ndarray, slots: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The big tree's ``k`` nearest unmasked rows of the stored rows ``slots`` (``queries`` are
@@ -205,10 +203,7 @@ class RingNeighbourIndex:
         out_d = np.full((len(slots), k), np.inf)
         out_i = np.full((len(slots), k), -1, dtype=np.int64)
         if ok.any():
-            cand, use = rows[ok], usable[ok]
-            gap = self.keys[np.maximum(cand, 0)].astype(np.float64) - queries[ok][:, None, :].astype(np.float64)
-            d = np.where(use, np.einsum("bnd,bnd->bn", gap, gap), np.inf)
-            d, cand = _smallest(d, cand, k)
+            d, cand = _smallest(self._squared_to(queries[ok], rows[ok], usable[ok]), rows[ok], k)
             out_d[ok], out_i[ok] = d, np.where(np.isfinite(d), cand, -1)
         miss = np.flatnonzero(~ok)
         if len(miss):
@@ -217,8 +212,7 @@ class RingNeighbourIndex:
             # reach (not just the k-th) is used so that the answer usually fills the list and is cached.
             old = rows[miss]
             alive = (old >= 0) & self.live[np.maximum(old, 0)] & (old != slots[miss, None])
-            gap = self.keys[np.maximum(old, 0)].astype(np.float64) - queries[miss][:, None, :].astype(np.float64)
-            stale = np.sort(np.where(alive, np.einsum("bnd,bnd->bn", gap, gap), np.inf), axis=1)
+            stale = np.sort(self._squared_to(queries[miss], old, alive), axis=1)
             if stale.shape[1] < k:
                 bounds = np.full(len(miss), np.inf)
             else:  # the farthest alive entry of the list, or the k-th where fewer are alive (inf if < k)

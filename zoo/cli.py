@@ -102,17 +102,22 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _train(args: argparse.Namespace) -> None:
+def _overrides(args: argparse.Namespace) -> dict:
+    """``--hyperparams`` plus the flags that override config keys (``-n``, ``--n-envs``)."""
     from zoo.config import parse_overrides
+
+    overrides = parse_overrides(args.hyperparams)
+    for key, value in (("n_timesteps", args.n_timesteps), ("n_envs", getattr(args, "n_envs", None))):
+        if value is not None:
+            overrides[key] = value
+    return overrides
+
+
+def _train(args: argparse.Namespace) -> None:
     from zoo.experiment import TrainOptions, load_checked_config, train_run
 
     spec = get_algo(args.algo)
-    overrides = parse_overrides(args.hyperparams)
-    if args.n_timesteps is not None:
-        overrides["n_timesteps"] = args.n_timesteps
-    if args.n_envs is not None:
-        overrides["n_envs"] = args.n_envs
-    config = load_checked_config(spec, args.env, args.conf, overrides)
+    config = load_checked_config(spec, args.env, args.conf, _overrides(args))
     seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(2**31 - 1))
     args.seed = seed
     options = TrainOptions(
@@ -156,15 +161,11 @@ def _enjoy(args: argparse.Namespace) -> None:
 
 
 def _optimize(args: argparse.Namespace) -> None:
-    from zoo.config import parse_overrides
     from zoo.experiment import load_checked_config
     from zoo.optimize import OptimizeOptions, optimize
 
     spec = get_algo(args.algo)
-    overrides = parse_overrides(args.hyperparams)
-    if args.n_timesteps is not None:
-        overrides["n_timesteps"] = args.n_timesteps
-    base = load_checked_config(spec, args.env, args.conf, overrides)
+    base = load_checked_config(spec, args.env, args.conf, _overrides(args))
     options = OptimizeOptions(
         log_folder=Path(args.log_folder), n_trials=args.n_trials, storage=args.storage, study_name=args.study_name,
         n_jobs=args.n_jobs, sampler=args.sampler, pruner=args.pruner, n_seeds=args.n_seeds,

@@ -9,18 +9,14 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from zoo.config import build_config, read_yaml
 from zoo.errors import ZooError
-from zoo.experiment import make_env
+from zoo.experiment import make_env, run_dirs
 from zoo.registry import AlgoSpec
 
 
 def find_run(log_folder: Path, spec: AlgoSpec, env_id: str, exp_id: int) -> Path:
     """``<log>/<algo>/<env>_<exp_id>``; ``exp_id = 0`` is the latest run."""
     root = Path(log_folder) / spec.name
-    runs = sorted(
-        (int(p.name.rsplit("_", 1)[1]), p)
-        for p in root.glob(f"{env_id}_*")
-        if p.is_dir() and p.name.rsplit("_", 1)[1].isdigit()
-    )
+    runs = run_dirs(root, env_id)
     if not runs:
         raise ZooError(f"no {spec.name} run for {env_id} under {root}; train one first (lipsafe-zoo train ...)")
     if exp_id == 0:

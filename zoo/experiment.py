@@ -156,10 +156,19 @@ def atomic_save(save, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def run_dirs(log_root: Path, env_id: str) -> list[tuple[int, Path]]:
+    """The run folders ``<log_root>/<env>_<n>`` as ``(n, path)``, in run order."""
+    runs = []
+    for path in log_root.glob(f"{env_id}_*"):
+        number = path.name.rsplit("_", 1)[1]
+        if path.is_dir() and number.isdigit():
+            runs.append((int(number), path))
+    return sorted(runs)
+
+
 def next_run_dir(log_root: Path, env_id: str) -> Path:
     """``<log_root>/<env>_<n+1>`` where ``n`` is the latest existing run (rl-zoo's numbering)."""
-    runs = [int(p.name.rsplit("_", 1)[1]) for p in log_root.glob(f"{env_id}_*") if p.name.rsplit("_", 1)[1].isdigit()]
-    return log_root / f"{env_id}_{max(runs, default=0) + 1}"
+    return log_root / f"{env_id}_{max((n for n, _ in run_dirs(log_root, env_id)), default=0) + 1}"
 
 
 @dataclass

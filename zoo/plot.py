@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from zoo.errors import ZooError
+from zoo.experiment import run_dirs
 
 
 def monitor_episodes(run: Path) -> list[dict[str, float]]:
@@ -106,9 +107,7 @@ def find_runs(log_folder: Path, algos: list[str], envs: list[str]) -> dict[str, 
     groups: dict[str, list[Path]] = {}
     for algo in algos:
         for env_id in envs:
-            runs = sorted(
-                p for p in (log_folder / algo).glob(f"{env_id}_*") if p.is_dir() and p.name.rsplit("_", 1)[1].isdigit()
-            )
+            runs = [path for _, path in run_dirs(log_folder / algo, env_id)]
             if runs:
                 groups[f"{algo} {env_id}"] = runs
     return groups
