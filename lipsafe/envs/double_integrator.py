@@ -87,6 +87,14 @@ class DoubleIntegratorEnv(gym.Env):
         state = np.asarray(state, dtype=np.float64).reshape(2)
         return float(-state @ self.riccati(gamma) @ state)
 
+    def reward(self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+        """The step reward ``−(sᵀQs + aᵀRa)`` of rows of states and actions (``next_observations`` unused),
+        with the action clipped as :meth:`step` clips it — for algorithms that evaluate actions they did
+        not execute in a state (DPO's ``reward_function``)."""
+        s = np.asarray(observations, dtype=np.float64).reshape(-1, 2)
+        a = np.clip(np.asarray(actions, dtype=np.float64).reshape(-1, 1), self.action_space.low, self.action_space.high)
+        return -(np.einsum("bi,ij,bj->b", s, self.Q, s) + np.einsum("bi,ij,bj->b", a, self.R, a))
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.state = self.np_random.uniform(-self.init_range, self.init_range, size=2)
