@@ -1,20 +1,91 @@
-"""DPO on DoubleIntegrator from K = [0.2, 0.8]: return before/after, gain distance to LQR."""
-import sys, json, time, torch as th, numpy as np, gymnasium as gym; th.set_num_threads(1)
-import lipsafe
-from lipsafe.dpo import DPO
+"""DPO on DoubleIntegrator-v0 from the stabilising but poor gain K = [0.2, 0.8] (issue 6).
+
+Two settings of the Lipschitz transfer, both with the env's known reward (``reward_function``):
+``L_Δs = 0`` (point estimates, the displacement taken as state-independent) and the honest per-coordinate
+bound ``L_Δs = |A − I|`` (for ``s' = As + Ba`` the displacement changes by ``(A − I) Δs``). Reported:
+the deterministic return (30 fixed start states) and the distance of the gain to the LQR gain, before
+and after ``--steps`` steps, and the fraction of targets that differed from the executed action.
+
+    python benchmarks/dpo_double_integrator.py [--steps 2000] [--seed 0]
+
+Results: ``benchmarks/results/dpo_double_integrator.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
-kw = json.loads(sys.argv[1]); steps = int(sys.argv[2])
-env = gym.make("DoubleIntegrator-v0"); lqr = -env.unwrapped.optimal_gain(0.99).reshape(-1)
-if kw.pop("known_reward", False):
-    kw["reward_function"] = env.unwrapped.reward
-m = DPO("LinearPolicy", "DoubleIntegrator-v0", seed=0, policy_kwargs={"initial_gain": [[-0.2, -0.8]], "bias": False},
-        clip_low=[-3, -3], clip_high=[3, 3], **kw)
-e = gym.make("DoubleIntegrator-v0"); e.reset(seed=5)
-before, _ = evaluate_policy(m, e, n_eval_episodes=30)
-g0 = np.linalg.norm(m.policy.get_flat() - lqr)
-t = time.time()
-for chunk in range(4):
-    m.learn(steps // 4, reset_num_timesteps=False)
-    print("  ", m.num_timesteps, np.round(m.policy.get_flat(), 3), "gap", round(np.linalg.norm(m.policy.get_flat() - lqr), 3), flush=True)
-e.reset(seed=5); after, _ = evaluate_policy(m, e, n_eval_episodes=30)
-print(sys.argv[1], round(before,2), "->", round(after,2), "gap", round(g0,3), "->", round(np.linalg.norm(m.policy.get_flat() - lqr),3), "lqr", np.round(lqr,3), round(time.time()-t,1), "s")
+from stable_baselines3.common.monitor import Monitor
+
+import lipsafe  # noqa: F401 - registers the environments
+from lipsafe.dpo import DPO
+
+RESULTS = Path(__file__).parent / "results" / "dpo_double_integrator.md"
+START = {"initial_gain": [[-0.2, -0.8]], "bias": False}
+COMMON = {"n_episodes": 5, "bins": 10, "clip_low": [-5, -5], "clip_high": [5, 5], "gamma": 0.99}
+
+
+def evaluate(model) -> float:
+    env = Monitor(gym.make("DoubleIntegrator-v0"))
+    env.reset(seed=5)
+    mean, _ = evaluate_policy(model, env, n_eval_episodes=30)
+    return float(mean)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    env = gym.make("DoubleIntegrator-v0").unwrapped
+    lqr = -env.optimal_gain(0.99).reshape(-1)
+    settings = {"L_Δs = 0": 0.0, "L_Δs = |A − I|": np.abs(env.A - np.eye(2)).tolist()}
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    lines = [
+        "# DPO on DoubleIntegrator-v0 (linear policy, start gain K = [0.2, 0.8])",
+        "",
+        f"Commit `{commit}`, one torch thread, seed {args.seed}, {args.steps} steps, known reward. "
+        f"LQR gain θ = {np.round(lqr, 3).tolist()}. DPO settings: `{COMMON}`.",
+        f"Command: `python benchmarks/dpo_double_integrator.py --steps {args.steps} --seed {args.seed}`",
+        "",
+        "| transfer | return before → after | ‖θ − θ_LQR‖ before → after | θ after | changed targets (mean) | wall (s) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, delta in settings.items():
+        model = DPO(
+            "LinearPolicy",
+            "DoubleIntegrator-v0",
+            seed=args.seed,
+            lipschitz_delta=delta,
+            reward_function=env.reward,
+            policy_kwargs=START,
+            **COMMON,
+        )
+        before, gap_before = evaluate(model), float(np.linalg.norm(model.policy.get_flat() - lqr))
+        changed = []
+
+        start = time.perf_counter()
+        while model.num_timesteps < args.steps:
+            model.learn(250, reset_num_timesteps=False)  # one iteration: 5 episodes of 50 steps
+            changed.append(model.changed_targets)
+        wall = time.perf_counter() - start
+        after, theta = evaluate(model), model.policy.get_flat()
+        row = (
+            f"| {name} | {before:.2f} → {after:.2f} | {gap_before:.3f} → {np.linalg.norm(theta - lqr):.3f} "
+            f"| {np.round(theta, 3).tolist()} | {np.nanmean(changed):.2f} | {wall:.0f} |"
+        )
+        print(row, flush=True)
+        lines.append(row)
+    RESULTS.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -5,6 +5,7 @@ Importing lipsafe registers its environments with gymnasium (``gym.make("HazardP
 
 import lipsafe.envs  # noqa: F401 - registers the environments
 from lipsafe.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
+from lipsafe.dpo import DPO
 from lipsafe.lsdpg import LSDPG
 from lipsafe.nn import LipschitzMLP, certified_lipschitz
 from lipsafe.pgpe import PGPE
@@ -13,6 +14,7 @@ from lipsafe.safety import SafetyMetricsCallback
 from lipsafe.version import __version__
 
 __all__ = [
+    "DPO",
     "LSDPG",
     "PGPE",
     "REINFORCE",

@@ -71,7 +71,39 @@ class DeterministicPolicy(FlatParameters, BasePolicy):
         return self.mean_actions(observation.float().reshape(-1, self.obs_dim))
 
 
-class LinearPolicy(DeterministicPolicy):
+class LinearInFeatures(DeterministicPolicy):
+    """A deterministic policy ``a = Wᵀ φ(s) + b`` that is linear in its parameters (``self.linear``)."""
+
+    linear: nn.Linear
+
+    @abstractmethod
+    def features(self, observations: th.Tensor) -> th.Tensor:
+        """``φ(s)``, shape ``(B, n_features)``."""
+
+    def mean_actions(self, observations: th.Tensor) -> th.Tensor:
+        return self.linear(self.features(observations))
+
+    def fit_actions(self, observations: np.ndarray, actions: np.ndarray) -> float:
+        """Set the parameters to the least-squares fit of ``actions`` at ``observations`` (e.g. to start
+        from a known safe controller); returns the root-mean-square error of the fit.
+
+        :param observations: ``(N, obs_dim)``.
+        :param actions: ``(N, action_dim)``, in env units.
+        """
+        obs = th.as_tensor(np.asarray(observations, dtype=np.float32)).reshape(-1, self.obs_dim)
+        target = np.asarray(actions, dtype=np.float64).reshape(len(obs), self.action_dim)
+        design = self.features(obs).detach().double().numpy()
+        if self.linear.bias is not None:
+            design = np.hstack([design, np.ones((len(design), 1))])
+        solution, *_ = np.linalg.lstsq(design, target, rcond=None)
+        with th.no_grad():
+            self.linear.weight.copy_(th.as_tensor(solution[: self.linear.in_features].T))
+            if self.linear.bias is not None:
+                self.linear.bias.copy_(th.as_tensor(solution[-1]))
+        return float(np.sqrt(np.mean((design @ solution - target) ** 2)))
+
+
+class LinearPolicy(LinearInFeatures):
     """``a = θᵀ s + b`` (thesis eq. 1.18 with φ the identity).
 
     :param observation_space: a 1-D Box.
@@ -107,8 +139,8 @@ class LinearPolicy(DeterministicPolicy):
             if bias:
                 self.linear.bias.zero_()
 
-    def mean_actions(self, observations: th.Tensor) -> th.Tensor:
-        return self.linear(observations)
+    def features(self, observations: th.Tensor) -> th.Tensor:
+        return observations
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -116,7 +148,7 @@ class LinearPolicy(DeterministicPolicy):
         return data
 
 
-class RBFPolicy(DeterministicPolicy):
+class RBFPolicy(LinearInFeatures):
     """``a = Wᵀ φ(s) + b`` with Gaussian features on a grid of centres (thesis eq. 1.19).
 
     ``φ_i(s) = exp(−½ Σ_d ((s_d − c_{i,d}) / w_d)²)`` for centres ``c_i`` on a regular grid of
@@ -179,9 +211,6 @@ class RBFPolicy(DeterministicPolicy):
         """``φ(s)``, shape ``(B, n_features)``."""
         scaled = (observations[:, None, :] - self.centres[None]) * self.inverse_widths
         return th.exp(-0.5 * (scaled**2).sum(dim=-1))
-
-    def mean_actions(self, observations: th.Tensor) -> th.Tensor:
-        return self.linear(self.features(observations))
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

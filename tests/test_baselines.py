@@ -73,24 +73,38 @@ def test_reinforce_peters_baseline_by_hand():
 
 
 def _loop_gpomdp(grads, rewards, lengths, gamma, peters):
-    """GPOMDP with the per-timestep, per-component Peters baseline, written as plain loops."""
+    """GPOMDP with the per-timestep, per-component Peters baseline, written as plain loops; an episode
+    that has ended is absorbing (reward 0, score sum frozen at its last step)."""
     n, _, p = grads.shape
     horizon = max(lengths)
-    cumulative = np.zeros_like(grads)
+    cumulative = np.zeros((n, horizon, p))
+    reward = np.zeros((n, horizon))
     for i in range(n):
-        for k in range(lengths[i]):
-            cumulative[i, k] = grads[i, : k + 1].sum(axis=0)
+        for k in range(horizon):
+            cumulative[i, k] = grads[i, : min(k, lengths[i] - 1) + 1].sum(axis=0)
+            reward[i, k] = gamma**k * rewards[i, k] if k < lengths[i] else 0.0
     baseline = np.zeros((horizon, p))
     for k in range(horizon):
         for h in range(p):
-            num = sum(cumulative[i, k, h] ** 2 * gamma**k * rewards[i, k] for i in range(n) if k < lengths[i])
-            den = sum(cumulative[i, k, h] ** 2 for i in range(n) if k < lengths[i])
+            num = sum(cumulative[i, k, h] ** 2 * reward[i, k] for i in range(n))
+            den = sum(cumulative[i, k, h] ** 2 for i in range(n))
             baseline[k, h] = num / den if (peters and den > 0) else 0.0
     gradient = np.zeros(p)
     for i in range(n):
-        for k in range(lengths[i]):
-            gradient += cumulative[i, k] * (gamma**k * rewards[i, k] - baseline[k])
+        for k in range(horizon):
+            gradient += cumulative[i, k] * (reward[i, k] - baseline[k])
     return gradient / n, baseline
+
+
+def test_gpomdp_baseline_keeps_the_signal_of_ending_early():
+    """Constant reward per step: only the episode lengths differ. A baseline over the surviving episodes
+    alone would cancel every term; with ended episodes absorbing, the gradient favours the short one."""
+    grads = th.zeros(2, 3, 1)
+    grads[0, 0, 0], grads[1, 0, 0] = 1.0, -1.0  # episode 0 took the "+" action first
+    rewards = -th.ones(2, 3)
+    mask = th.tensor([[1.0, 0, 0], [1.0, 1, 1]])  # episode 0 ended after one step
+    gradient, _ = gpomdp_gradient(grads, rewards, mask, 1.0, "peters")
+    assert gradient.item() > 0
 
 
 def test_gpomdp_per_timestep_baseline_with_padding_equals_the_loops(rng):

@@ -62,6 +62,8 @@ def test_every_entry_builds_a_valid_config(algo):
 def test_entries_cover_the_required_environments(algo):
     spec = get_algo(algo)
     expected = [e for e in REQUIRED_ENVS if spec.dict_observations or not e.startswith("Fetch")]
+    if spec.max_obs_dim is not None:  # grid-based: the low-dimensional tasks only
+        expected = [e for e in expected if e in (*LIPSAFE_ENVS, "Pendulum-v1", "MountainCarContinuous-v0")]
     assert set(expected) <= set(entries(algo)), set(expected) - set(entries(algo))
 
 

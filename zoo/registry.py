@@ -11,11 +11,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from gymnasium import spaces
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from lipsafe import LSDPG, PGPE, REINFORCE
+from lipsafe import DPO, LSDPG, PGPE, REINFORCE
 from zoo.errors import ZooError
 
 
@@ -30,6 +31,7 @@ class AlgoSpec:
     :param uses_action_noise: whether ``noise_type``/``noise_std`` apply (DDPG, TD3).
     :param off_policy: whether it has a replay buffer (``--save-replay-buffer``).
     :param sampler: Optuna search space: ``trial -> hyperparameters`` (``optimize``).
+    :param max_obs_dim: the most observation dimensions it handles (DPO's grid has ``bins^d`` cells).
     """
 
     name: str
@@ -39,6 +41,7 @@ class AlgoSpec:
     uses_action_noise: bool = False
     off_policy: bool = True
     sampler: Callable[[Any], dict[str, Any]] | None = field(default=None, compare=False)
+    max_obs_dim: int | None = None
 
     def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space, env_id: str) -> None:
         """Raise a :class:`ZooError` when this algorithm cannot act in the environment's spaces."""
@@ -52,6 +55,13 @@ class AlgoSpec:
             raise ZooError(
                 f"{self.name} cannot run {env_id}: it has Dict observations and {self.name} needs a Box; "
                 "add `env_wrapper: gymnasium.wrappers.FlattenObservation` to its config"
+            )
+        dims = int(np.prod(observation_space.shape or (0,)))
+        if self.max_obs_dim is not None and dims > self.max_obs_dim:
+            raise ZooError(
+                f"{self.name} cannot run {env_id}: it has {dims} observation dimensions and {self.name} handles "
+                f"at most {self.max_obs_dim} (its grid of macrostates grows as bins^dimensions); "
+                "choose a low-dimensional environment"
             )
 
 
@@ -79,6 +89,7 @@ from zoo import samplers  # noqa: E402
 
 register("lsdpg", LSDPG, sampler=samplers.sample_lsdpg)
 register("reinforce", REINFORCE, dict_observations=False, off_policy=False, sampler=samplers.sample_reinforce)
+register("dpo", DPO, dict_observations=False, off_policy=False, sampler=samplers.sample_dpo, max_obs_dim=4)
 register("pgpe", PGPE, dict_observations=False, off_policy=False, sampler=samplers.sample_pgpe)
 register("ddpg", DDPG, uses_action_noise=True, sampler=samplers.sample_td3)
 register("td3", TD3, uses_action_noise=True, sampler=samplers.sample_td3)

@@ -51,6 +51,16 @@ def sample_reinforce(trial: Any) -> dict[str, Any]:
     }
 
 
+def sample_dpo(trial: Any) -> dict[str, Any]:
+    return {
+        "n_episodes": trial.suggest_categorical("n_episodes", [5, 10, 20]),
+        "bins": trial.suggest_categorical("bins", [5, 10, 20]),
+        "learning_rate": trial.suggest_float("learning_rate", 1e-3, 1e-1, log=True),
+        "proximal_coef": trial.suggest_float("proximal_coef", 1e-5, 1e-1, log=True),
+        "lipschitz_delta": trial.suggest_float("lipschitz_delta", 0.0, 1.0),
+    }
+
+
 def sample_pgpe(trial: Any) -> dict[str, Any]:
     return {
         "center_learning_rate": trial.suggest_float("center_learning_rate", 1e-3, 0.3, log=True),

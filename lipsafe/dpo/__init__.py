@@ -1,5 +1,6 @@
 """DPO: the thesis algorithm — grid abstraction, bounded-parameter MDP, IVI, projection (DESIGN.md §4)."""
 
-from lipsafe.dpo.dpo import DPO, GridAbstraction
+from lipsafe.dpo.abstraction import GridAbstraction
+from lipsafe.dpo.dpo import DPO
 
 __all__ = ["DPO", "GridAbstraction"]

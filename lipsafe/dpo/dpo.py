@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, TypeVar
 
@@ -13,71 +12,62 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
+from lipsafe.dpo.abstraction import GridAbstraction
 from lipsafe.episodic import EpisodicAlgorithm, observations_tensor
 from lipsafe.lipschitz import interval_argmax
 from lipsafe.policies import DeterministicPolicy, LinearPolicy, RBFPolicy
-from lipsafe.tabular import BoundedMDP, interval_q_values, interval_value_iteration
+from lipsafe.tabular import BoundedMDP, extremal_expectation, interval_value_iteration
 
 SelfDPO = TypeVar("SelfDPO", bound="DPO")
-
-
-class GridAbstraction:
-    """Macrostates: the cells of a regular grid over the clip box ``[low, high]`` (states outside are clipped).
-
-    :param low: lower corner, one value per observation dimension.
-    :param high: upper corner.
-    :param bins: cells per dimension (an int or one per dimension).
-    """
-
-    def __init__(self, low: Sequence[float], high: Sequence[float], bins: int | Sequence[int]):
-        self.low = np.asarray(low, dtype=np.float64).reshape(-1)
-        self.high = np.asarray(high, dtype=np.float64).reshape(-1)
-        self.bins = np.broadcast_to(np.asarray(bins, dtype=int), self.low.shape).copy()
-        if not (np.isfinite(self.low).all() and np.isfinite(self.high).all() and (self.high > self.low).all()):
-            raise ValueError(f"the clip box needs finite low < high, got low={self.low}, high={self.high}")
-        if (self.bins < 1).any():
-            raise ValueError(f"bins must be >= 1 per dimension, got {bins}")
-        self.width = (self.high - self.low) / self.bins
-        self.n_cells = int(np.prod(self.bins))
-
-    def coordinates(self, states: np.ndarray) -> np.ndarray:
-        """Integer cell coordinates ``(..., d)`` of states (clipped into the grid)."""
-        return np.clip(np.floor((states - self.low) / self.width).astype(int), 0, self.bins - 1)
-
-    def index(self, states: np.ndarray) -> np.ndarray:
-        """Flat cell index of each state."""
-        return np.ravel_multi_index(np.moveaxis(self.coordinates(states), -1, 0), self.bins)
-
-    def cells_hit(self, lower: np.ndarray, upper: np.ndarray) -> list[int]:
-        """Flat indices of every cell that the box ``[lower, upper]`` intersects."""
-        first, last = self.coordinates(lower), self.coordinates(upper)
-        ranges = [range(a, b + 1) for a, b in zip(first, last, strict=True)]
-        return [int(np.ravel_multi_index(cell, self.bins)) for cell in itertools.product(*ranges)]
 
 
 class DPO(EpisodicAlgorithm):
     """DPO: learn a linear or RBF policy while executing it deterministically (DESIGN.md §4; thesis draft §1.4).
 
-    Each iteration (1) runs the policy for ``n_episodes`` without noise; (2) groups the samples kept
-    in memory by grid macrostate; (3) evaluates each executed action ``a_k`` of a macrostate ``X`` at
-    the other visited states ``s_j`` of ``X`` by shifting its displacement, ``ŝ' = s_j + (s'_k − s_k)``,
-    within the box ``± L_Δs ‖s_j − s_k‖``: the macrostates a box surely lands in give ``p_lo(X' | X, a_k)``,
-    those it may land in ``p_up``; (4) solves this bounded-parameter MDP — whose actions are exactly
-    the actions executed in each macrostate — by pessimistic Interval Value Iteration (value iteration
-    when ``L_Δs = L_R = 0``), unvisited macrostates taking the minimum value seen; (5) regresses the
-    policy onto the target actions (the current action where it is optimal for its macrostate, else
-    the nearest optimal one) with an L1 proximal term ``λ ‖θ − θ_old‖₁``.
+    Each iteration:
+
+    1. runs the policy for ``n_episodes`` without noise (``safety/random_actions`` stays 0);
+    2. groups the samples kept in memory by the cell of a regular grid over the clip box (macrostates);
+    3. evaluates each executed action ``a_k`` at other visited states ``s_j`` of its macrostate by shifting
+       its displacement, ``ŝ' = s_j + (s'_k − s_k)``, within the box ``± L_Δs ‖s_j − s_k‖`` (or, with a
+       matrix ``L_Δs``, ``± L_Δs |s_j − s_k|`` per coordinate); the box is interpolated onto the centres
+       of visited cells, which bounds the transition probabilities, ``[p_lo, p_up]``. A box reaching an
+       unvisited cell or beyond the clip box may lead to the *unknown* macrostate; a terminal sample's
+       action, moved to another state, leads there surely (whether that episode would also have ended
+       is unknown: a putt that holes from one distance overshoots from a shorter one);
+    4. solves this bounded-parameter MDP, whose actions are exactly the executed ones, by pessimistic
+       Interval Value Iteration (plain value iteration when the intervals are points); the unknown
+       macrostate takes the minimum value seen (unexplored = assumed bad);
+    5. at each new state, evaluates every action of its macrostate one step ahead on these values and
+       takes as target its own action if that is optimal under the pessimistic order, else the
+       nearest optimal one; regresses the policy onto the targets with an L1 proximal term
+       ``λ ‖θ − θ_old‖₁``.
+
+    Two choices go beyond the thesis draft, each because the plain version failed here: values
+    interpolated between cell centres (piecewise-constant values make the cheapest action that stays in
+    its cell look best) and targets chosen per state (one best action per macrostate pulls the policy
+    toward a piecewise-constant one and shrinks a linear gain).
+
+    Limitation, measured (``benchmarks/dpo_double_integrator.py``): the displacement transfer cannot
+    separate an action's effect from the state's own drift when the data come from one deterministic
+    policy. On ``DoubleIntegrator-v0`` the drift ``(v, 0)`` varies as fast as the action's effect, so
+    with ``L_Δs = 0`` the targets are biased and the gain moves away from LQR, and with the honest
+    ``L_Δs = |A − I|`` no action is surely better than the executed one, so the gain stays put.
 
     :param policy: ``"LinearPolicy"``, ``"RBFPolicy"`` or a :class:`~lipsafe.policies.DeterministicPolicy`.
     :param env: the environment (1-D Box observations and actions, one env) or its id.
     :param n_episodes: deterministic episodes per iteration.
     :param gamma: discount factor of the abstract MDP.
-    :param bins: grid cells per observation dimension.
+    :param bins: grid cells per observation dimension (an int or one per dimension).
     :param clip_low: lower corner of the grid (default: the observation bounds, which must be finite).
     :param clip_high: upper corner of the grid.
     :param sink: send terminal transitions to an absorbing sink macrostate of value 0.
-    :param lipschitz_delta: ``L_Δs`` of the displacement transfer (0: point estimates).
+    :param lipschitz_delta: ``L_Δs`` of the displacement transfer (0: point estimates): a number, or a
+        ``(d, d)`` matrix of per-coordinate bounds ``|∂(s' − s)_r / ∂s_c|`` (``|A − I|`` for ``s' = As + Ba``).
     :param lipschitz_reward: ``L_R``: a transferred reward lies in ``r_k ± L_R ‖s_j − s_k‖``.
+    :param reward_function: optional known reward ``f(states, actions, next_states) -> rewards`` (rows), used
+        instead of the ``L_R`` interval at the states where an action is evaluated. Not saved with the
+        model: pass it again to ``load`` (``DPO.load(path, reward_function=f)``).
     :param buffer_size: samples kept in memory (FIFO) to build the abstraction.
     :param max_eval_states: at most this many states ``s_j`` per macrostate evaluate each action.
     :param learning_rate: Adam step size of the projection.
@@ -124,7 +114,7 @@ class DPO(EpisodicAlgorithm):
         _init_setup_model: bool = True,
     ):
         for name, value in (("lipschitz_delta", lipschitz_delta), ("lipschitz_reward", lipschitz_reward)):
-            if not value >= 0:
+            if not np.all(np.asarray(value) >= 0):
                 raise ValueError(f"{name} must be >= 0, got {value}")
         if not 0 <= gamma < 1:
             raise ValueError(f"gamma must be in [0, 1), got {gamma}")
@@ -150,12 +140,14 @@ class DPO(EpisodicAlgorithm):
         )
         self.n_episodes, self.gamma, self.bins, self.sink = n_episodes, float(gamma), bins, sink
         self.clip_low, self.clip_high = clip_low, clip_high
-        self.lipschitz_delta, self.lipschitz_reward = float(lipschitz_delta), float(lipschitz_reward)
+        self.lipschitz_delta = lipschitz_delta if np.ndim(lipschitz_delta) else float(lipschitz_delta)
+        self.lipschitz_reward = float(lipschitz_reward)
         self.reward_function = reward_function
         self.buffer_size, self.max_eval_states = buffer_size, max_eval_states
         self.projection_steps, self.proximal_coef = projection_steps, float(proximal_coef)
         self.value_iterations = value_iterations
         self.random_actions = 0  # DPO never draws an action at random
+        self.changed_targets = 0.0  # fraction of the last iteration's targets that differ from the executed action
         if _init_setup_model:
             self._setup_model()
 
@@ -173,8 +165,23 @@ class DPO(EpisodicAlgorithm):
                 "the grid of macrostates covers; states outside are clipped into its border cells)"
             )
         self.grid = GridAbstraction(low, high, self.bins)
-        self.memory: dict[str, np.ndarray] = {}
-        self.rng = np.random.default_rng(self.seed)
+        if self.lipschitz_delta_matrix is not None and self.lipschitz_delta_matrix.shape != (len(self.grid.low),) * 2:
+            raise ValueError(
+                f"a matrix lipschitz_delta must be ({len(self.grid.low)}, {len(self.grid.low)}), "
+                f"one bound per (next-state, state) coordinate; got shape {self.lipschitz_delta_matrix.shape}"
+            )
+        # A loaded model keeps its memory and generator (saved with it); a new one starts empty.
+        self.memory: dict[str, np.ndarray] = getattr(self, "memory", {})
+        self.rng = getattr(self, "rng", None) or np.random.default_rng(self.seed)
+
+    def _excluded_save_params(self) -> list[str]:
+        # A reward function is often a bound method of the env: saving it would pickle the env.
+        return [*super()._excluded_save_params(), "reward_function"]
+
+    @property
+    def lipschitz_delta_matrix(self) -> np.ndarray | None:
+        """``L_Δs`` as a per-coordinate matrix, or ``None`` for a single number."""
+        return None if np.ndim(self.lipschitz_delta) == 0 else np.asarray(self.lipschitz_delta, dtype=np.float64)
 
     # ------------------------------------------------------------------ acting and memory
     def _act(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,99 +207,173 @@ class DPO(EpisodicAlgorithm):
         return np.arange(max(total - n_new, 0), total)
 
     # ------------------------------------------------------------------ abstraction
-    def build_abstraction(self) -> tuple[BoundedMDP, list[np.ndarray], np.ndarray]:
+    def _transfer(self, at: np.ndarray, of: np.ndarray) -> dict[str, np.ndarray]:
+        """Step 3 for pairs of memory indices: the executed action of sample ``of`` evaluated at state ``at``.
+
+        The successor is the shifted state ``ŝ' = s_at + (s'_of − s_of)`` with the box ``± L_Δs ‖s_at − s_of‖``
+        per coordinate, interpolated onto the centres of visited cells (renormalised over them): a box
+        that reaches an unvisited cell or leaves the clip box may land in the unknown macrostate, one
+        wholly outside surely does; so does a terminal sample's action at any other state.
+        The reward is the known ``reward_function`` at ``(s_at, a_of)``, else ``r_of ± L_R ‖s_at − s_of‖``.
+        A terminal sample goes to the sink with probability 1 (when ``sink``).
+
+        :return: ``r_lo, r_up`` (pair shape) and ``successors, p_lo, p_up`` (pair shape + one axis).
+        """
+        obs, next_obs, actions = self.memory["obs"], self.memory["next_obs"], self.memory["actions"]
+        unknown, sink = self._n_visited, self._n_visited + 1
+        gaps = np.linalg.norm(obs[at] - obs[of], axis=-1)
+        shifted = obs[at] + (next_obs[of] - obs[of])
+        if self.reward_function is not None:
+            known = self.reward_function(
+                obs[at].reshape(-1, obs.shape[1]),
+                actions[of].reshape(-1, actions.shape[1]),
+                shifted.reshape(-1, obs.shape[1]),
+            )
+            r_lo = r_up = np.asarray(known, dtype=np.float64).reshape(gaps.shape)
+        else:
+            r_lo = self.memory["rewards"][of] - self.lipschitz_reward * gaps
+            r_up = self.memory["rewards"][of] + self.lipschitz_reward * gaps
+        matrix = self.lipschitz_delta_matrix
+        if matrix is None:
+            radius = (self.lipschitz_delta * gaps)[..., None]
+        else:  # per coordinate: |Δ(s' − s)_r| ≤ Σ_c L[r, c] |Δs_c|
+            radius = np.abs(obs[at] - obs[of]) @ matrix.T
+        lower_box, upper_box = shifted - radius, shifted + radius
+        cells, w_lo, w_up = self.grid.interpolation(lower_box, upper_box)
+        abstract = self._abstract_of_cell[cells]
+        known_centre = abstract != unknown
+        w_lo, w_up = w_lo * known_centre, w_up * known_centre
+        touched, real = self.grid.box_cells(lower_box, upper_box)
+        outside = (self._abstract_of_cell[touched] == unknown) & real
+        may_leave, must_leave = outside.any(-1, keepdims=True), (outside | ~real).all(-1, keepdims=True)
+        # Beyond the clip box is beyond anything the grid can tell apart: unexplored too.
+        may_leave |= ((lower_box < self.grid.low) | (upper_box > self.grid.high)).any(-1, keepdims=True)
+        must_leave |= ((upper_box < self.grid.low) | (lower_box > self.grid.high)).any(-1, keepdims=True)
+        # Whether the episode would also have ended at another state is unknown (reaching the hole from
+        # one distance is overshooting it from a shorter one): a terminal sample transfers nowhere.
+        ended = (self.memory["terminated"][of] & (gaps > 0))[..., None]
+        may_leave, must_leave = may_leave | ended, must_leave | ended
+        s_lo, s_up = w_lo.sum(-1, keepdims=True), w_up.sum(-1, keepdims=True)
+        p_lo = np.where(may_leave, 0.0, w_lo / np.maximum(s_up, 1e-300))
+        p_up = np.where(s_lo > 0, np.minimum(w_up / np.maximum(s_lo, 1e-300), 1.0), (w_up > 0).astype(float))
+        p_up = np.where(must_leave, 0.0, p_up)
+        successors = np.concatenate(
+            [np.where(known_centre, abstract, unknown), np.full_like(abstract[..., :1], unknown)], -1
+        )
+        p_lo = np.concatenate([p_lo, must_leave.astype(float)], -1)
+        p_up = np.concatenate([p_up, may_leave.astype(float)], -1)
+        if self.sink:
+            ends = (self.memory["terminated"][of] & (gaps == 0))[..., None]  # observed: the sink
+            successors = np.where(ends, sink, successors)
+            first = np.arange(successors.shape[-1]) == 0
+            p_lo = np.where(ends, first.astype(float), p_lo)
+            p_up = np.where(ends, first.astype(float), p_up)
+        return {"r_lo": r_lo, "r_up": r_up, "successors": successors, "p_lo": p_lo, "p_up": p_up}
+
+    def build_abstraction(self) -> tuple[BoundedMDP, np.ndarray, np.ndarray]:
         """The bounded-parameter MDP over visited macrostates (+ unknown, + sink), DESIGN.md §4 steps 2–3.
 
-        :return: ``(bmdp, actions_of, cell_of_sample)``: ``actions_of[x]`` lists the memory indices of the
-            samples whose actions are abstract state ``x``'s actions (in order); ``cell_of_sample`` maps each
-            memory sample to its abstract state.
+        Abstract state ``x`` is the ``x``-th visited cell; its actions are the actions executed there, in
+        memory order (``slot``). Each is evaluated (:meth:`_transfer`) at up to ``max_eval_states`` random
+        visited states of the cell and the bounds are averaged over them.
+
+        :return: ``(bmdp, cell_of_sample, slot_of_sample)`` for every memory sample.
         """
-        obs, rewards, actions = self.memory["obs"], self.memory["rewards"], self.memory["actions"]
-        next_obs, terminated = self.memory["next_obs"], self.memory["terminated"]
-        cells = self.grid.index(obs)
-        visited, cell_of_sample = np.unique(cells, return_inverse=True)
-        n_visited = len(visited)
+        n_samples = len(self.memory["rewards"])
+        visited, cell_of_sample = np.unique(self.grid.index(self.memory["obs"]), return_inverse=True)
+        n_visited = self._n_visited = len(visited)
         unknown, sink = n_visited, n_visited + 1
         n_states = n_visited + 1 + int(self.sink)
-        abstract_of_cell = {int(c): i for i, c in enumerate(visited)}
-        actions_of = [np.flatnonzero(cell_of_sample == x) for x in range(n_visited)]
-        n_actions = max(len(a) for a in actions_of)
-        P_lo = np.zeros((n_states, n_actions, n_states))
-        P_up = np.zeros((n_states, n_actions, n_states))
+        self._abstract_of_cell = np.full(self.grid.n_cells, unknown)
+        self._abstract_of_cell[visited] = np.arange(n_visited)
+
+        # Slot of each sample among its cell's actions, and up to max_eval_states random evaluators per cell.
+        counts = np.bincount(cell_of_sample, minlength=n_visited)
+        rank = np.arange(n_samples) - np.repeat(np.cumsum(counts) - counts, counts)
+        slot_of_sample = np.empty(n_samples, dtype=int)
+        slot_of_sample[np.argsort(cell_of_sample, kind="stable")] = rank
+        n_actions = int(counts.max())
+        shuffled = np.lexsort((self.rng.random(n_samples), cell_of_sample))
+        n_eval = np.minimum(counts, self.max_eval_states)
+        evaluators = np.zeros((n_visited, int(n_eval.max())), dtype=int)
+        keep = rank < self.max_eval_states
+        evaluators[cell_of_sample[shuffled][keep], rank[keep]] = shuffled[keep]
+        at = evaluators[cell_of_sample]  # (N, E): where sample k's action is evaluated
+        weight = (np.arange(at.shape[1]) < n_eval[cell_of_sample][:, None]) / n_eval[cell_of_sample][:, None]
+        pairs = self._transfer(at, np.broadcast_to(np.arange(n_samples)[:, None], at.shape))
+
         R_lo = np.zeros((n_states, n_actions))
         R_up = np.zeros((n_states, n_actions))
-        for x, members in enumerate(actions_of):
-            evaluators = members
-            if len(evaluators) > self.max_eval_states:
-                evaluators = self.rng.choice(members, self.max_eval_states, replace=False)
-            weight = 1.0 / len(evaluators)
-            for slot, k in enumerate(members):
-                gaps = np.linalg.norm(obs[evaluators] - obs[k], axis=1)
-                shifted = obs[evaluators] + (next_obs[k] - obs[k])  # ŝ'_j = s_j + (s'_k − s_k)
-                if self.reward_function is not None:
-                    # The reward of a_k at each evaluator state, from the known reward function.
-                    repeated = np.repeat(actions[k][None], len(evaluators), axis=0)
-                    known = np.asarray(self.reward_function(obs[evaluators], repeated, shifted), dtype=np.float64)
-                    R_lo[x, slot] = R_up[x, slot] = float(known.mean())
-                else:
-                    transferred = rewards[k] + np.outer(gaps, [-self.lipschitz_reward, self.lipschitz_reward])
-                    R_lo[x, slot], R_up[x, slot] = transferred.mean(axis=0)
-                if terminated[k] and self.sink:
-                    P_lo[x, slot, sink] = P_up[x, slot, sink] = 1.0
-                    continue
-                radius = self.lipschitz_delta * gaps
-                for centre, r in zip(shifted, radius, strict=True):
-                    hits = {abstract_of_cell.get(c, unknown) for c in self.grid.cells_hit(centre - r, centre + r)}
-                    for y in hits:
-                        P_up[x, slot, y] += weight
-                    if len(hits) == 1:
-                        P_lo[x, slot, hits.pop()] += weight
-            # Pad to the common action count by repeating the first action (ties keep the first).
-            for slot in range(len(members), n_actions):
-                P_lo[x, slot], P_up[x, slot] = P_lo[x, 0], P_up[x, 0]
-                R_lo[x, slot], R_up[x, slot] = R_lo[x, 0], R_up[x, 0]
+        R_lo[cell_of_sample, slot_of_sample] = (weight * pairs["r_lo"]).sum(1)
+        R_up[cell_of_sample, slot_of_sample] = (weight * pairs["r_up"]).sum(1)
+        row = (cell_of_sample * n_actions + slot_of_sample)[:, None, None]
+        flat = (row * n_states + pairs["successors"]).ravel()
+        size = n_states * n_actions * n_states
+        P_lo = np.bincount(flat, (weight[..., None] * pairs["p_lo"]).ravel(), size).reshape(
+            n_states, n_actions, n_states
+        )
+        P_up = np.bincount(flat, (weight[..., None] * pairs["p_up"]).ravel(), size).reshape(
+            n_states, n_actions, n_states
+        )
+        # Pad each state to the common action count with copies of its first action.
+        pad = np.arange(n_actions)[None, :] >= counts[:, None]
+        for array in (P_lo, P_up, R_lo, R_up):
+            array[:n_visited][pad] = np.broadcast_to(array[:n_visited, :1], array[:n_visited].shape)[pad]
         for absorbing in (unknown, sink) if self.sink else (unknown,):
             P_lo[absorbing, :, absorbing] = P_up[absorbing, :, absorbing] = 1.0
         # Unexplored = assumed bad: the unknown macrostate first gets the worst reward forever.
-        R_lo[unknown] = R_up[unknown] = rewards.min()
+        R_lo[unknown] = R_up[unknown] = self.memory["rewards"].min()
         P_up = np.minimum(P_up, 1.0)
-        return BoundedMDP(P_lo, P_up, R_lo, R_up, self.gamma), actions_of, cell_of_sample
+        P_lo = np.minimum(P_lo, P_up)  # float sums can overshoot by an ulp
+        return BoundedMDP(P_lo, P_up, R_lo, R_up, self.gamma), cell_of_sample, slot_of_sample
 
-    def solve(self, bmdp: BoundedMDP, n_visited: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Pessimistic IVI (VI when the intervals are points), then the unknown state takes the min value seen."""
-        result = interval_value_iteration(bmdp, order="pessimistic", max_iterations=self.value_iterations)
-        unknown = n_visited
+    def solve(self, bmdp: BoundedMDP) -> tuple[np.ndarray, np.ndarray]:
+        """Step 4: pessimistic IVI (VI when the intervals are points); then the unknown macrostate takes the
+        minimum value seen and IVI runs again from there. Returns ``(V_lo, V_up)``."""
+        n_visited = self._n_visited
+        scale = float(np.abs(bmdp.R_lo).max() + np.abs(bmdp.R_up).max()) / (1 - self.gamma)
+        kwargs = {"order": "pessimistic", "max_iterations": self.value_iterations, "tol": 1e-6 * max(scale, 1e-12)}
+        result = interval_value_iteration(bmdp, **kwargs)
         worst = float(result.lower[:n_visited].min())
         R_lo, R_up = bmdp.R_lo.copy(), bmdp.R_up.copy()
-        R_lo[unknown] = R_up[unknown] = (1 - self.gamma) * worst  # its value becomes exactly `worst`
+        R_lo[n_visited] = R_up[n_visited] = (1 - self.gamma) * worst  # its value becomes exactly `worst`
         bmdp = BoundedMDP(bmdp.P_lo, bmdp.P_up, R_lo, R_up, self.gamma)
-        result = interval_value_iteration(bmdp, order="pessimistic", max_iterations=self.value_iterations)
-        q_lo, q_up = interval_q_values(bmdp, result.lower, result.upper)
-        return result.lower, result.upper, q_lo, q_up
+        result = interval_value_iteration(bmdp, initial=(result.lower, result.upper), **kwargs)
+        self._ivi_iterations = result.iterations
+        return result.lower, result.upper
 
     # ------------------------------------------------------------------ projection
     def projection_targets(
-        self,
-        new: np.ndarray,
-        actions_of: list[np.ndarray],
-        cell_of_sample: np.ndarray,
-        q_lo: np.ndarray,
-        q_up: np.ndarray,
+        self, new: np.ndarray, cell_of_sample: np.ndarray, lower: np.ndarray, upper: np.ndarray
     ) -> np.ndarray:
-        """Per new sample: its own action if optimal (pessimistic order) in its macrostate, else the nearest optimal."""
+        """Step 5's targets: at each new state, every action executed in its macrostate is evaluated
+        (:meth:`_transfer`, one step ahead on the abstract values); the target is the state's own action
+        if it is optimal under the pessimistic order, else the nearest optimal one.
+
+        Choosing per state rather than once per macrostate keeps the targets of a cell as different as
+        its states: one best action per cell would pull the policy toward a piecewise-constant one.
+        """
         actions = self.memory["actions"]
-        targets = actions[new].copy()
-        for row, k in enumerate(new):
-            x = cell_of_sample[k]
-            members = actions_of[x]
-            lower, upper = q_lo[x, : len(members)], q_up[x, : len(members)]
-            best = int(interval_argmax(th.as_tensor(lower), th.as_tensor(upper), order="pessimistic"))
-            optimal = members[(lower >= lower[best] - 1e-9) & (upper >= upper[best] - 1e-9)]
-            if k in optimal:
-                continue
-            distances = np.linalg.norm(actions[optimal] - actions[k], axis=1)
-            targets[row] = actions[optimal[np.argmin(distances)]]
-        return targets
+        counts = np.bincount(cell_of_sample)
+        members = np.zeros((len(counts), int(counts.max())), dtype=int)
+        order = np.argsort(cell_of_sample, kind="stable")
+        members[cell_of_sample[order], np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)] = order
+        of = members[cell_of_sample[new]]  # (n_new, M) candidate samples
+        valid = np.arange(of.shape[1]) < counts[cell_of_sample[new]][:, None]
+        pairs = self._transfer(np.broadcast_to(new[:, None], of.shape), of)
+        bounds = pairs["successors"], pairs["p_lo"], pairs["p_up"]
+        q_lo = pairs["r_lo"] + self.gamma * extremal_expectation(*bounds, lower, minimise=True)
+        q_up = pairs["r_up"] + self.gamma * extremal_expectation(*bounds, upper, minimise=False)
+        q_lo, q_up = np.where(valid, q_lo, -np.inf), np.where(valid, q_up, -np.inf)
+        rows = np.arange(len(new))
+        best = interval_argmax(th.as_tensor(q_lo), th.as_tensor(q_up), order="pessimistic").numpy()
+        tol = 1e-9 * (1.0 + np.abs(q_lo[rows, best]))[:, None]
+        optimal = valid & (q_lo >= q_lo[rows, best][:, None] - tol) & (q_up >= q_up[rows, best][:, None] - tol)
+        own = optimal & (of == new[:, None])
+        candidates = actions[of]  # (n_new, M, A)
+        distance = np.where(optimal, np.linalg.norm(candidates - actions[new][:, None], axis=-1), np.inf)
+        targets = candidates[rows, distance.argmin(axis=1)]
+        return np.where(own.any(axis=1)[:, None], actions[new], targets)
 
     def _project(self, observations: np.ndarray, targets: np.ndarray) -> float:
         """Regress the policy onto the targets: squared error plus ``λ ‖θ − θ_old‖₁`` (Adam)."""
@@ -312,22 +393,27 @@ class DPO(EpisodicAlgorithm):
         return loss_value
 
     def _learn_iteration(self, callback: BaseCallback) -> bool:
+        # 1. Deterministic sampling: the policy itself, never a random action.
         episodes = self.run_episodes(callback, self.n_episodes, self._act, random=False)
         if episodes is None:
             return False
         new = self._remember(episodes)
-        bmdp, actions_of, cell_of_sample = self.build_abstraction()
-        n_visited = len(actions_of)
-        lower, upper, q_lo, q_up = self.solve(bmdp, n_visited)
-        targets = self.projection_targets(new, actions_of, cell_of_sample, q_lo, q_up)
-        changed = float(np.mean(np.any(targets != self.memory["actions"][new], axis=1)))
+        # 2–3. Macrostates and the Lipschitz transfer of executed actions: a bounded-parameter MDP.
+        bmdp, cell_of_sample, _ = self.build_abstraction()
+        # 4. Its pessimistic interval values.
+        lower, upper = self.solve(bmdp)
+        # 5. Targets at the new states, and the proximal regression onto them.
+        targets = self.projection_targets(new, cell_of_sample, lower, upper)
+        changed = self.changed_targets = float(np.mean(np.any(targets != self.memory["actions"][new], axis=1)))
         loss = self._project(self.memory["obs"][new], targets)
         self._n_updates += 1
+        n_visited = self._n_visited
         self.logger.record("train/abstract_states", n_visited)
-        self.logger.record("train/abstract_actions", int(sum(len(a) for a in actions_of)))
+        self.logger.record("train/abstract_actions", len(cell_of_sample))
         self.logger.record("train/interval_width", float((upper - lower)[:n_visited].mean()))
         self.logger.record("train/projection_loss", loss)
         self.logger.record("train/changed_targets", changed)
+        self.logger.record("train/value_iterations", self._ivi_iterations)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         return True
 

@@ -43,6 +43,13 @@ class MiniGolfEnv(gym.Env):
         """Rolling friction at distance ``position`` from the hole."""
         return 0.131 + 0.059 * position / self.max_position
 
+    def putt_strength(self, position: np.ndarray | float, distance: np.ndarray | float) -> np.ndarray:
+        """The strength ``u = sqrt(2 d(x) distance)`` with which a putt from ``position`` rolls ``distance``
+        (e.g. to build a safe starting controller that never overshoots)."""
+        position = np.asarray(position, dtype=np.float64)
+        deceleration = 5.0 / 7.0 * self.friction(position) * self.gravity
+        return np.sqrt(2.0 * deceleration * np.maximum(np.asarray(distance, dtype=np.float64), 0.0))
+
     def _obs(self) -> np.ndarray:
         return np.array([np.clip(self.position, 0.0, self.max_position)], dtype=np.float32)
 

@@ -53,21 +53,26 @@ def gpomdp_gradient(
 ) -> tuple[th.Tensor, th.Tensor]:
     """G(PO)MDP (Baxter & Bartlett 2001): ``1/N Σ_n Σ_k (Σ_{t≤k} g_t^n)(γ^k r_k^n − b_k)``.
 
-    ``peters``: per timestep and component, ``b_k^h = Σ_n (Σ_{t≤k} g_t^h)² γ^k r_k / Σ_n (Σ_{t≤k} g_t^h)²``
-    over the episodes that reach step ``k``; ``average``: ``b_k = mean_n γ^k r_k`` over those episodes.
+    An episode that ended before step ``k`` stays in the sums as an absorbing state: reward 0 and its
+    score sum frozen at its last step. That keeps the baseline unbiased (a score sum stopped at the
+    episode's end still has mean 0) and keeps the signal of ending early: with a constant reward per
+    step (MiniGolf's −1 a shot), a baseline over the surviving episodes only would cancel every term.
+
+    ``peters``: per timestep and component, ``b_k^h = Σ_n (Σ_{t≤k} g_t^h)² γ^k r_k / Σ_n (Σ_{t≤k} g_t^h)²``;
+    ``average``: ``b_k = mean_n γ^k r_k``; both over all ``N`` episodes.
 
     :return: ``(gradient (P,), baseline (H, P))``.
     """
     step_grads, rewards, mask = step_grads.double(), rewards.double(), mask.double()
-    cumulative = th.cumsum(step_grads * mask[..., None], dim=1) * mask[..., None]  # (N, H, P), 0 on padding
-    scaled = discounted_rewards(rewards, mask, gamma)  # (N, H)
+    cumulative = th.cumsum(step_grads * mask[..., None], dim=1)  # (N, H, P), frozen after the episode ends
+    scaled = discounted_rewards(rewards, mask, gamma)  # (N, H), 0 after the end
     if baseline == "peters":
         b = _safe_ratio((cumulative**2 * scaled[..., None]).sum(dim=0), (cumulative**2).sum(dim=0))
     elif baseline == "average":
-        b = _safe_ratio(scaled.sum(dim=0), mask.sum(dim=0))[:, None].expand(-1, step_grads.shape[2])
+        b = scaled.mean(dim=0)[:, None].expand(-1, step_grads.shape[2])
     elif baseline == "none":
         b = th.zeros(step_grads.shape[1:], dtype=th.float64, device=step_grads.device)
     else:
         raise ValueError(f"baseline must be 'peters', 'average' or 'none', got {baseline!r}")
-    advantages = (scaled[..., None] - b[None]) * mask[..., None]
+    advantages = scaled[..., None] - b[None]
     return (cumulative * advantages).sum(dim=1).mean(dim=0), b

@@ -1,7 +1,13 @@
 """Finite MDPs: dynamic programming and Interval Value Iteration on bounded-parameter MDPs (DESIGN.md §3)."""
 
 from lipsafe.tabular.dp import DPResult, policy_evaluation, policy_iteration, q_values, value_iteration
-from lipsafe.tabular.ivi import IVIResult, extremal_transitions, interval_q_values, interval_value_iteration
+from lipsafe.tabular.ivi import (
+    IVIResult,
+    extremal_expectation,
+    extremal_transitions,
+    interval_q_values,
+    interval_value_iteration,
+)
 from lipsafe.tabular.mdp import BoundedMDP, FiniteMDP
 
 __all__ = [
@@ -9,6 +15,7 @@ __all__ = [
     "DPResult",
     "FiniteMDP",
     "IVIResult",
+    "extremal_expectation",
     "extremal_transitions",
     "interval_q_values",
     "interval_value_iteration",

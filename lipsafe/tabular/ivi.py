@@ -69,10 +69,17 @@ def _successor_lists(P_lo: np.ndarray, P_up: np.ndarray) -> tuple[np.ndarray, np
     return successors, low, up
 
 
-def _extremal_expectation(
+def extremal_expectation(
     successors: np.ndarray, low: np.ndarray, up: np.ndarray, values: np.ndarray, minimise: bool
 ) -> np.ndarray:
-    """``min_p`` (or ``max_p``) ``Σ p V`` over the bounds, on successor lists (eq. 1.39)."""
+    """``min_p`` (or ``max_p``) ``Σ p V`` over the bounds, on successor lists (eq. 1.39).
+
+    :param successors: ``(..., m)`` successor state indices (repeats allowed: each entry has its own bounds).
+    :param low: ``(..., m)`` lower bounds of their probabilities.
+    :param up: ``(..., m)`` upper bounds.
+    :param values: ``(S,)`` state values.
+    :param minimise: the pessimistic (``True``) or optimistic end.
+    """
     successor_values = values[successors]
     order = np.argsort(successor_values if minimise else -successor_values, axis=-1, kind="stable")
     low_sorted = np.take_along_axis(low, order, axis=-1)
@@ -86,6 +93,7 @@ def interval_value_iteration(
     policy: np.ndarray | None = None,
     tol: float = 1e-8,
     max_iterations: int = 10_000,
+    initial: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> IVIResult:
     """Interval Value Iteration (eq. 1.37): ``[V_lo, V_up]`` for a fixed policy or the order-optimal one.
 
@@ -100,6 +108,7 @@ def interval_value_iteration(
     :param policy: optional deterministic policy ``(S,)`` of action indices to evaluate.
     :param tol: stop when both bounds move by less than this (∞-norm).
     :param max_iterations: cap; ``converged`` says whether ``tol`` was reached.
+    :param initial: optional starting bounds ``(V_lo, V_up)`` (a warm start; the fixed point is the same).
     """
     if order not in ("pessimistic", "optimistic"):
         raise ValueError(f"order must be 'pessimistic' or 'optimistic', got {order!r}")
@@ -114,13 +123,20 @@ def interval_value_iteration(
     else:
         P_lo, P_up, R_lo, R_up = bmdp.P_lo, bmdp.P_up, bmdp.R_lo, bmdp.R_up
     successors, low, up = _successor_lists(P_lo, P_up)
+    point = bool(np.array_equal(low, up))  # exact MDP: the expectation needs no sorting (plain VI)
     lower, upper = np.zeros(n_states), np.zeros(n_states)
+    if initial is not None:
+        lower, upper = (np.asarray(v, dtype=np.float64).reshape(n_states).copy() for v in initial)
     chosen = np.zeros(n_states, dtype=int)
     residual, iterations = np.inf, 0
     while iterations < max_iterations:
         iterations += 1
-        q_lo = R_lo + bmdp.gamma * _extremal_expectation(successors, low, up, lower, minimise=True)
-        q_up = R_up + bmdp.gamma * _extremal_expectation(successors, low, up, upper, minimise=False)
+        if point:
+            q_lo = R_lo + bmdp.gamma * (low * lower[successors]).sum(axis=-1)
+            q_up = R_up + bmdp.gamma * (low * upper[successors]).sum(axis=-1)
+        else:
+            q_lo = R_lo + bmdp.gamma * extremal_expectation(successors, low, up, lower, minimise=True)
+            q_up = R_up + bmdp.gamma * extremal_expectation(successors, low, up, upper, minimise=False)
         chosen = interval_argmax(th.as_tensor(q_lo), th.as_tensor(q_up), order=order).numpy()
         new_lower, new_upper = q_lo[rows, chosen], q_up[rows, chosen]
         residual = float(max(np.abs(new_lower - lower).max(), np.abs(new_upper - upper).max()))
@@ -135,6 +151,6 @@ def interval_value_iteration(
 def interval_q_values(bmdp: BoundedMDP, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``Q_lo = R_lo + γ min_p p·V_lo`` and ``Q_up = R_up + γ max_p p·V_up`` for every ``(s, a)`` (eq. 1.37)."""
     successors, low, up = _successor_lists(bmdp.P_lo, bmdp.P_up)
-    q_lo = bmdp.R_lo + bmdp.gamma * _extremal_expectation(successors, low, up, lower, minimise=True)
-    q_up = bmdp.R_up + bmdp.gamma * _extremal_expectation(successors, low, up, upper, minimise=False)
+    q_lo = bmdp.R_lo + bmdp.gamma * extremal_expectation(successors, low, up, lower, minimise=True)
+    q_up = bmdp.R_up + bmdp.gamma * extremal_expectation(successors, low, up, upper, minimise=False)
     return q_lo, q_up
