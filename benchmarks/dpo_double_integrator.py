@@ -47,7 +47,7 @@ def main() -> None:
     th.set_num_threads(1)
     env = gym.make("DoubleIntegrator-v0").unwrapped
     lqr = -env.optimal_gain(0.99).reshape(-1)
-    settings = {"L_Δs = 0": 0.0, "L_Δs = |A − I|": np.abs(env.A - np.eye(2)).tolist()}
+    settings = {"L_Δs = 0": 0.0, "L_Δs = abs(A − I)": np.abs(env.A - np.eye(2)).tolist()}
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     lines = [
         "# DPO on DoubleIntegrator-v0 (linear policy, start gain K = [0.2, 0.8])",
@@ -56,7 +56,8 @@ def main() -> None:
         f"LQR gain θ = {np.round(lqr, 3).tolist()}. DPO settings: `{COMMON}`.",
         f"Command: `python benchmarks/dpo_double_integrator.py --steps {args.steps} --seed {args.seed}`",
         "",
-        "| transfer | return before → after | ‖θ − θ_LQR‖ before → after | θ after | changed targets (mean) | wall (s) |",
+        "| transfer | return before → after | ‖θ − θ_LQR‖ before → after | θ after | changed targets (mean) "
+        "| wall (s) |",
         "|---|---|---|---|---|---|",
     ]
     for name, delta in settings.items():

@@ -119,9 +119,11 @@ def table(rows: list[dict], command: str) -> str:
         "",
         f"Commit `{commit}`, one torch thread per run, {len({r['seed'] for r in rows})} seeds. Command: `{command}`.",
         "Return and holed fraction: the deterministic policy, 50 fixed start states (−1 per shot, −100 for an",
-        "overshoot, 20 shots at most). Failures: overshoots executed during training.",
-        f"DPO: `{json.dumps(DPO_KWARGS)}` with L_Δs as in the row; REINFORCE (GPOMDP, Peters baseline, Adam): 20 episodes per update, "
-        "learning rate and initial log σ as in the row.",
+        "overshoot, 20 shots at most). Failures: overshoots executed during training. Runs went two at a time",
+        "on this project's 2-core CPU machine, so wall times are only indicative.",
+        f"DPO: `{json.dumps(DPO_KWARGS)}` with L_Δs as in the row.",
+        "REINFORCE (GPOMDP, Peters baseline, Adam): 20 episodes per update, learning rate and initial log σ",
+        "as in the row.",
         "",
         "| learner | seed | steps | return before → after | holed before → after | training failures "
         "| random actions | wall (s) |",
@@ -161,7 +163,11 @@ def main() -> None:
         return
     for learner in [args.only] if args.only else ["dpo", "reinforce"]:
         for seed in range(args.seeds):
-            reinforce_kwargs = {**REINFORCE_KWARGS, "learning_rate": args.reinforce_lr, "log_std": args.reinforce_log_std}
+            reinforce_kwargs = {
+                **REINFORCE_KWARGS,
+                "learning_rate": args.reinforce_lr,
+                "log_std": args.reinforce_log_std,
+            }
             dpo_kwargs = {**DPO_KWARGS, "lipschitz_delta": args.dpo_lipschitz_delta}
             print(json.dumps(run(learner, seed, args.steps, reinforce_kwargs, dpo_kwargs)), flush=True)
 

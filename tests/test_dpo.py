@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.logger import configure
 
 import lipsafe  # noqa: F401 - registers the environments
@@ -186,7 +186,7 @@ def test_interval_abstraction_is_a_well_formed_bounded_mdp():
         **DI_BOX,
     )
     model.learn(100)
-    bmdp, cell, _ = model.build_abstraction()
+    bmdp, _, _ = model.build_abstraction()
     assert isinstance(bmdp, BoundedMDP)  # the constructor checks Σ P_lo ≤ 1 ≤ Σ P_up and P_lo ≤ P_up
     assert np.any(bmdp.P_up > bmdp.P_lo) and np.all(bmdp.R_up >= bmdp.R_lo)
     lower, upper = model.solve(bmdp)
@@ -232,6 +232,14 @@ def test_seeded_runs_are_identical_and_save_load_round_trips(tmp_path):
     np.testing.assert_array_equal(loaded.memory["obs"], model.memory["obs"])  # the memory travels along
     loaded.learn(150, reset_num_timesteps=False)
     assert loaded.num_timesteps > model.num_timesteps and len(loaded.memory["obs"]) > len(model.memory["obs"])
+
+
+def test_tensorboard_run_and_eval_callback(tmp_path):
+    model = DPO("RBFPolicy", "MiniGolf-v0", n_episodes=10, seed=0, tensorboard_log=str(tmp_path))
+    callback = EvalCallback(gym.make("MiniGolf-v0"), eval_freq=50, n_eval_episodes=2)
+    model.learn(200, callback=callback)
+    assert list((tmp_path / "DPO_1").glob("events.out.tfevents.*"))
+    assert callback.last_mean_reward > -np.inf and callback.n_calls == model.num_timesteps
 
 
 def test_reward_function_is_not_saved_and_can_be_given_back(tmp_path):
@@ -283,7 +291,7 @@ def test_dpo_improves_minigolf_from_a_safe_start_without_a_single_failure():
             obs, _ = env.reset(seed=100 + i)
             done = False
             while not done:
-                obs, reward, terminated, truncated, info = env.step(policy_model.predict(obs, deterministic=True)[0])
+                obs, _, terminated, truncated, info = env.step(policy_model.predict(obs, deterministic=True)[0])
                 total += 1
                 assert info["cost"] == 0.0
                 done = terminated or truncated

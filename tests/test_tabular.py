@@ -186,3 +186,19 @@ def test_interval_q_values_are_the_backup_of_the_converged_bounds(rng):
     rows = np.arange(4)
     np.testing.assert_allclose(q_lo.max(axis=1), result.lower, atol=1e-9)
     np.testing.assert_allclose(q_up[rows, result.policy], result.upper, atol=1e-9)
+
+
+def test_warm_start_and_point_bounds_reach_the_same_fixed_points(rng):
+    bmdp = bounded_around(random_mdp(rng, n_states=5, n_actions=3), rng)
+    cold = interval_value_iteration(bmdp, order="pessimistic", tol=1e-12)
+    warm = interval_value_iteration(bmdp, order="pessimistic", tol=1e-12, initial=(cold.lower + 1, cold.upper - 1))
+    np.testing.assert_allclose(warm.lower, cold.lower, atol=1e-9)
+    np.testing.assert_allclose(warm.upper, cold.upper, atol=1e-9)
+    started = interval_value_iteration(bmdp, order="pessimistic", tol=1e-12, initial=(cold.lower, cold.upper))
+    assert started.iterations < cold.iterations / 10
+    # Equal bounds take the plain value-iteration path: the exact MDP's optimal values.
+    mdp = random_mdp(rng, n_states=5, n_actions=3)
+    point = interval_value_iteration(BoundedMDP(mdp.P, mdp.P, mdp.R, mdp.R, mdp.gamma), tol=1e-12)
+    exact = value_iteration(mdp, tol=1e-12)
+    np.testing.assert_allclose(point.lower, exact.values, atol=1e-8)
+    np.testing.assert_allclose(point.upper, exact.values, atol=1e-8)

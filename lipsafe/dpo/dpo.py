@@ -50,9 +50,9 @@ class DPO(EpisodicAlgorithm):
 
     Limitation, measured (``benchmarks/dpo_double_integrator.py``): the displacement transfer cannot
     separate an action's effect from the state's own drift when the data come from one deterministic
-    policy. On ``DoubleIntegrator-v0`` the drift ``(v, 0)`` varies as fast as the action's effect, so
-    with ``L_Δs = 0`` the targets are biased and the gain moves away from LQR, and with the honest
-    ``L_Δs = |A − I|`` no action is surely better than the executed one, so the gain stays put.
+    policy. On ``DoubleIntegrator-v0`` the drift ``(v, 0)`` varies as fast as the actions of a
+    stabilising gain, so the targets are biased: with ``L_Δs = 0`` the gain moves away from LQR until
+    the closed loop is unstable, and with the honest ``L_Δs = |A − I|`` it still drifts away, slowly.
 
     :param policy: ``"LinearPolicy"``, ``"RBFPolicy"`` or a :class:`~lipsafe.policies.DeterministicPolicy`.
     :param env: the environment (1-D Box observations and actions, one env) or its id.
