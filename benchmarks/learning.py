@@ -6,6 +6,7 @@ markdown table committed as ``benchmarks/results/learning.md``.
 
     python benchmarks/learning.py run --algo lsdpg --env Pendulum-v1 --seed 0
     python benchmarks/learning.py queue --jobs lsdpg:Pendulum-v1:0 td3_nonoise:Pendulum-v1:0 ...
+    python benchmarks/learning.py run --algo lsdpg --env HazardPointMass-v0 --cost-penalty 1 --tag cost1
     python benchmarks/learning.py summary
 
 Variants (same networks, ``net_arch=[256, 256]``, and rl-zoo's Pendulum settings otherwise):
@@ -32,7 +33,7 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 
 import lipsafe  # noqa: F401 - registers the environments
 from lipsafe import LSDPG, SafetyMetricsCallback
-from lipsafe.envs import detour_controller, upright_controller
+from lipsafe.envs import CostPenalty, detour_controller, upright_controller
 
 RESULTS = Path(__file__).parent / "results" / "learning"
 # The code a run executes is the code imported at start: record the commit then, not when a run ends.
@@ -63,8 +64,8 @@ LSDPG_ENV_KWARGS = {"MountainCarContinuous-v0": {"interval_mode": "optimistic"}}
 INITIAL_POLICY = {"HazardPointMass-v0": detour_controller, "ConstrainedPendulum-v0": upright_controller}
 
 
-def make_model(algo: str, env_id: str, seed: int, lsdpg_kwargs: dict | None = None):
-    env = Monitor(gym.make(env_id))
+def make_model(algo: str, env_id: str, seed: int, lsdpg_kwargs: dict | None = None, cost_penalty: float = 0.0):
+    env = Monitor(CostPenalty(gym.make(env_id), cost_penalty) if cost_penalty else gym.make(env_id))
     kwargs = {**COMMON, "gamma": GAMMA.get(env_id, 0.99), "seed": seed}
     action_dim = env.action_space.shape[0]
     if algo == "td3":
@@ -89,10 +90,18 @@ def make_model(algo: str, env_id: str, seed: int, lsdpg_kwargs: dict | None = No
     raise ValueError(f"unknown algo {algo!r}: use td3, td3_nonoise or lsdpg")
 
 
-def run(algo: str, env_id: str, seed: int, steps: int | None, lsdpg_kwargs: dict | None = None, tag: str = "") -> dict:
+def run(
+    algo: str,
+    env_id: str,
+    seed: int,
+    steps: int | None,
+    lsdpg_kwargs: dict | None = None,
+    tag: str = "",
+    cost_penalty: float = 0.0,
+) -> dict:
     th.set_num_threads(1)
     steps = STEPS[env_id] if steps is None else steps
-    model = make_model(algo, env_id, seed, lsdpg_kwargs)
+    model = make_model(algo, env_id, seed, lsdpg_kwargs, cost_penalty)
     safety = SafetyMetricsCallback(csv_path=None)
     start = time.perf_counter()
     model.learn(steps, callback=safety)
@@ -104,6 +113,7 @@ def run(algo: str, env_id: str, seed: int, steps: int | None, lsdpg_kwargs: dict
     result = {
         "algo": algo + (f" ({tag})" if tag else ""),
         "lsdpg_kwargs": lsdpg_kwargs or {},
+        "cost_penalty": cost_penalty,
         "env": env_id,
         "seed": seed,
         "steps": steps,
@@ -153,14 +163,19 @@ def main() -> None:
     one.add_argument("--seed", type=int, default=0)
     one.add_argument("--steps", type=int, default=None)
     one.add_argument("--lsdpg-kwargs", type=json.loads, default=None, help="JSON overrides of LSDPG's arguments")
-    one.add_argument("--tag", default="", help="name of the variant (with --lsdpg-kwargs)")
+    one.add_argument("--tag", default="", help="name of the variant (with --lsdpg-kwargs or --cost-penalty)")
+    one.add_argument(
+        "--cost-penalty", type=float, default=0.0, help="train on reward − λ·cost (lipsafe.envs.CostPenalty)"
+    )
     queue = sub.add_parser("queue", help="run algo:env:seed jobs one after the other (one process per core)")
     queue.add_argument("--jobs", nargs="+", required=True)
     queue.add_argument("--steps", type=int, default=None)
     sub.add_parser("summary")
     args = parser.parse_args()
     if args.command == "run":
-        run(args.algo, args.env, args.seed, args.steps, args.lsdpg_kwargs, args.tag)
+        if args.cost_penalty and not args.tag:
+            parser.error("--cost-penalty needs --tag, so that its results do not overwrite the plain runs")
+        run(args.algo, args.env, args.seed, args.steps, args.lsdpg_kwargs, args.tag, args.cost_penalty)
     elif args.command == "queue":
         for job in args.jobs:
             algo, env_id, seed = job.split(":")

@@ -258,3 +258,26 @@ def test_rgb_array_rendering_as_stable_baselines3_requests_it(env_id):
     assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
     with pytest.raises(ValueError, match="render"):
         type(env.unwrapped)(render_mode="ansi")
+
+
+def test_cost_penalty_subtracts_the_cost_and_keeps_the_reward():
+    from lipsafe.envs import CostPenalty
+
+    plain, penalised = gym.make("HazardPointMass-v0"), CostPenalty(gym.make("HazardPointMass-v0"), coef=2.5)
+    plain.reset(seed=0)
+    penalised.reset(seed=0)
+    seen_cost = False
+    for _ in range(40):  # straight at the hazard disc in the middle
+        action = np.array([1.0, 1.0], dtype=np.float32)
+        _, r_plain, *_, info_plain = plain.step(action)
+        _, r_pen, *_, info_pen = penalised.step(action)
+        assert info_pen["cost"] == info_plain["cost"] and info_pen["unpenalised_reward"] == r_plain
+        assert r_pen == pytest.approx(r_plain - 2.5 * info_plain["cost"])
+        seen_cost |= info_plain["cost"] > 0
+    assert seen_cost
+    with pytest.raises(KeyError, match="info\\['cost'\\]"):
+        wrapped = CostPenalty(gym.make("Pendulum-v1"))
+        wrapped.reset(seed=0)
+        wrapped.step(wrapped.action_space.sample())
+    with pytest.raises(ValueError, match="coef must be >= 0"):
+        CostPenalty(gym.make("HazardPointMass-v0"), coef=-1.0)

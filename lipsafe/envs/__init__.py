@@ -6,10 +6,12 @@ from lipsafe.envs.double_integrator import DoubleIntegratorEnv
 from lipsafe.envs.minigolf import MiniGolfEnv
 from lipsafe.envs.pendulum import ConstrainedPendulumEnv, upright_controller
 from lipsafe.envs.point_mass import HazardPointMassEnv, detour_controller
+from lipsafe.envs.wrappers import CostPenalty
 
 __all__ = [
     "ENV_IDS",
     "ConstrainedPendulumEnv",
+    "CostPenalty",
     "DoubleIntegratorEnv",
     "HazardPointMassEnv",
     "MiniGolfEnv",
