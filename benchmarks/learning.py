@@ -7,6 +7,7 @@ markdown table committed as ``benchmarks/results/learning.md``.
     python benchmarks/learning.py run --algo lsdpg --env Pendulum-v1 --seed 0
     python benchmarks/learning.py queue --jobs lsdpg:Pendulum-v1:0 td3_nonoise:Pendulum-v1:0 ...
     python benchmarks/learning.py run --algo lsdpg --env HazardPointMass-v0 --cost-penalty 1 --tag cost1
+    python benchmarks/learning.py controller --env HazardPointMass-v0
     python benchmarks/learning.py summary
 
 Variants (same networks, ``net_arch=[256, 256]``, and rl-zoo's Pendulum settings otherwise):
@@ -133,6 +134,31 @@ def run(
     return result
 
 
+def evaluate_controller(env_id: str, episodes: int = 10) -> dict:
+    """The safe starting controller itself (LSDPG's ``initial_policy``): mean return, cost and length."""
+    controller = INITIAL_POLICY[env_id]
+    env = gym.make(env_id)
+    returns, costs, lengths = [], [], []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=10_000 + i)
+        done, total, cost, steps = False, 0.0, 0.0, 0
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(controller(obs)[0].astype(np.float32))
+            total, cost, steps = total + float(reward), cost + float(info.get("cost", 0.0)), steps + 1
+            done = terminated or truncated
+        returns.append(total)
+        costs.append(cost)
+        lengths.append(steps)
+    result = {
+        "env": env_id,
+        "return": float(np.mean(returns)),
+        "cost": float(np.mean(costs)),
+        "length": float(np.mean(lengths)),
+    }
+    print(json.dumps(result))
+    return result
+
+
 def summary() -> str:
     rows = [json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))]
     lines = [
@@ -171,6 +197,8 @@ def main() -> None:
     queue.add_argument("--jobs", nargs="+", required=True)
     queue.add_argument("--steps", type=int, default=None)
     sub.add_parser("summary")
+    controller = sub.add_parser("controller", help="evaluate the safe starting controller alone")
+    controller.add_argument("--env", required=True, choices=sorted(INITIAL_POLICY))
     args = parser.parse_args()
     if args.command == "run":
         if args.cost_penalty and not args.tag:
@@ -180,6 +208,8 @@ def main() -> None:
         for job in args.jobs:
             algo, env_id, seed = job.split(":")
             run(algo, env_id, int(seed), args.steps)
+    elif args.command == "controller":
+        evaluate_controller(args.env)
     else:
         print(summary())
 
