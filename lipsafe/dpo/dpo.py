@@ -70,6 +70,8 @@ class DPO(EpisodicAlgorithm):
         model: pass it again to ``load`` (``DPO.load(path, reward_function=f)``).
     :param buffer_size: samples kept in memory (FIFO) to build the abstraction.
     :param max_eval_states: at most this many states ``s_j`` per macrostate evaluate each action.
+    :param max_actions_per_state: a macrostate's actions are its most recent executed actions, at most this
+        many (the abstract MDP's arrays grow with states² × actions).
     :param learning_rate: Adam step size of the projection.
     :param projection_steps: gradient steps of the projection per iteration.
     :param proximal_coef: ``λ`` of the L1 proximal term.
@@ -101,6 +103,7 @@ class DPO(EpisodicAlgorithm):
         reward_function: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
         buffer_size: int = 2_000,
         max_eval_states: int = 20,
+        max_actions_per_state: int = 128,
         learning_rate: float = 0.01,
         projection_steps: int = 100,
         proximal_coef: float = 1e-3,
@@ -122,6 +125,7 @@ class DPO(EpisodicAlgorithm):
             ("n_episodes", n_episodes),
             ("buffer_size", buffer_size),
             ("max_eval_states", max_eval_states),
+            ("max_actions_per_state", max_actions_per_state),
         ):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -144,6 +148,7 @@ class DPO(EpisodicAlgorithm):
         self.lipschitz_reward = float(lipschitz_reward)
         self.reward_function = reward_function
         self.buffer_size, self.max_eval_states = buffer_size, max_eval_states
+        self.max_actions_per_state = max_actions_per_state
         self.projection_steps, self.proximal_coef = projection_steps, float(proximal_coef)
         self.value_iterations = value_iterations
         self.random_actions = 0  # DPO never draws an action at random
@@ -273,11 +278,12 @@ class DPO(EpisodicAlgorithm):
     def build_abstraction(self) -> tuple[BoundedMDP, np.ndarray, np.ndarray]:
         """The bounded-parameter MDP over visited macrostates (+ unknown, + sink), DESIGN.md §4 steps 2–3.
 
-        Abstract state ``x`` is the ``x``-th visited cell; its actions are the actions executed there, in
-        memory order (``slot``). Each is evaluated (:meth:`_transfer`) at up to ``max_eval_states`` random
-        visited states of the cell and the bounds are averaged over them.
+        Abstract state ``x`` is the ``x``-th visited cell; its actions are the (at most
+        ``max_actions_per_state`` most recent) actions executed there, in memory order (``slot``). Each is
+        evaluated (:meth:`_transfer`) at up to ``max_eval_states`` random visited states of the cell and
+        the bounds are averaged over them.
 
-        :return: ``(bmdp, cell_of_sample, slot_of_sample)`` for every memory sample.
+        :return: ``(bmdp, cell_of_sample, slot_of_sample)`` for every memory sample (slot −1: not an action).
         """
         n_samples = len(self.memory["rewards"])
         visited, cell_of_sample = np.unique(self.grid.index(self.memory["obs"]), return_inverse=True)
@@ -287,26 +293,31 @@ class DPO(EpisodicAlgorithm):
         self._abstract_of_cell = np.full(self.grid.n_cells, unknown)
         self._abstract_of_cell[visited] = np.arange(n_visited)
 
-        # Slot of each sample among its cell's actions, and up to max_eval_states random evaluators per cell.
+        # A cell's actions are its max_actions_per_state most recent samples (slot -1: not an action);
+        # up to max_eval_states random samples of the cell evaluate each of them.
         counts = np.bincount(cell_of_sample, minlength=n_visited)
-        rank = np.arange(n_samples) - np.repeat(np.cumsum(counts) - counts, counts)
-        slot_of_sample = np.empty(n_samples, dtype=int)
-        slot_of_sample[np.argsort(cell_of_sample, kind="stable")] = rank
-        n_actions = int(counts.max())
+        rank = np.arange(n_samples) - np.repeat(np.cumsum(counts) - counts, counts)  # in cell order
+        rank_of_sample = np.empty(n_samples, dtype=int)
+        rank_of_sample[np.argsort(cell_of_sample, kind="stable")] = rank
+        kept = np.minimum(counts, self.max_actions_per_state)
+        slot_of_sample = rank_of_sample - (counts - kept)[cell_of_sample]
+        act = np.flatnonzero(slot_of_sample >= 0)
+        n_actions = int(kept.max())
         shuffled = np.lexsort((self.rng.random(n_samples), cell_of_sample))
         n_eval = np.minimum(counts, self.max_eval_states)
         evaluators = np.zeros((n_visited, int(n_eval.max())), dtype=int)
         keep = rank < self.max_eval_states
         evaluators[cell_of_sample[shuffled][keep], rank[keep]] = shuffled[keep]
-        at = evaluators[cell_of_sample]  # (N, E): where sample k's action is evaluated
-        weight = (np.arange(at.shape[1]) < n_eval[cell_of_sample][:, None]) / n_eval[cell_of_sample][:, None]
-        pairs = self._transfer(at, np.broadcast_to(np.arange(n_samples)[:, None], at.shape))
+        cell, slot = cell_of_sample[act], slot_of_sample[act]
+        at = evaluators[cell]  # (n_actions total, E): where each action is evaluated
+        weight = (np.arange(at.shape[1]) < n_eval[cell][:, None]) / n_eval[cell][:, None]
+        pairs = self._transfer(at, np.broadcast_to(act[:, None], at.shape))
 
         R_lo = np.zeros((n_states, n_actions))
         R_up = np.zeros((n_states, n_actions))
-        R_lo[cell_of_sample, slot_of_sample] = (weight * pairs["r_lo"]).sum(1)
-        R_up[cell_of_sample, slot_of_sample] = (weight * pairs["r_up"]).sum(1)
-        row = (cell_of_sample * n_actions + slot_of_sample)[:, None, None]
+        R_lo[cell, slot] = (weight * pairs["r_lo"]).sum(1)
+        R_up[cell, slot] = (weight * pairs["r_up"]).sum(1)
+        row = (cell * n_actions + slot)[:, None, None]
         flat = (row * n_states + pairs["successors"]).ravel()
         size = n_states * n_actions * n_states
         P_lo = np.bincount(flat, (weight[..., None] * pairs["p_lo"]).ravel(), size).reshape(
@@ -316,7 +327,7 @@ class DPO(EpisodicAlgorithm):
             n_states, n_actions, n_states
         )
         # Pad each state to the common action count with copies of its first action.
-        pad = np.arange(n_actions)[None, :] >= counts[:, None]
+        pad = np.arange(n_actions)[None, :] >= kept[:, None]
         for array in (P_lo, P_up, R_lo, R_up):
             array[:n_visited][pad] = np.broadcast_to(array[:n_visited, :1], array[:n_visited].shape)[pad]
         for absorbing in (unknown, sink) if self.sink else (unknown,):
@@ -344,9 +355,14 @@ class DPO(EpisodicAlgorithm):
 
     # ------------------------------------------------------------------ projection
     def projection_targets(
-        self, new: np.ndarray, cell_of_sample: np.ndarray, lower: np.ndarray, upper: np.ndarray
+        self,
+        new: np.ndarray,
+        cell_of_sample: np.ndarray,
+        slot_of_sample: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
     ) -> np.ndarray:
-        """Step 5's targets: at each new state, every action executed in its macrostate is evaluated
+        """Step 5's targets: at each new state, every action of its macrostate is evaluated
         (:meth:`_transfer`, one step ahead on the abstract values); the target is the state's own action
         if it is optimal under the pessimistic order, else the nearest optimal one.
 
@@ -354,26 +370,32 @@ class DPO(EpisodicAlgorithm):
         its states: one best action per cell would pull the policy toward a piecewise-constant one.
         """
         actions = self.memory["actions"]
-        counts = np.bincount(cell_of_sample)
-        members = np.zeros((len(counts), int(counts.max())), dtype=int)
-        order = np.argsort(cell_of_sample, kind="stable")
-        members[cell_of_sample[order], np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)] = order
-        of = members[cell_of_sample[new]]  # (n_new, M) candidate samples
-        valid = np.arange(of.shape[1]) < counts[cell_of_sample[new]][:, None]
-        pairs = self._transfer(np.broadcast_to(new[:, None], of.shape), of)
-        bounds = pairs["successors"], pairs["p_lo"], pairs["p_up"]
-        q_lo = pairs["r_lo"] + self.gamma * extremal_expectation(*bounds, lower, minimise=True)
-        q_up = pairs["r_up"] + self.gamma * extremal_expectation(*bounds, upper, minimise=False)
-        q_lo, q_up = np.where(valid, q_lo, -np.inf), np.where(valid, q_up, -np.inf)
-        rows = np.arange(len(new))
-        best = interval_argmax(th.as_tensor(q_lo), th.as_tensor(q_up), order="pessimistic").numpy()
-        tol = 1e-9 * (1.0 + np.abs(q_lo[rows, best]))[:, None]
-        optimal = valid & (q_lo >= q_lo[rows, best][:, None] - tol) & (q_up >= q_up[rows, best][:, None] - tol)
-        own = optimal & (of == new[:, None])
-        candidates = actions[of]  # (n_new, M, A)
-        distance = np.where(optimal, np.linalg.norm(candidates - actions[new][:, None], axis=-1), np.inf)
-        targets = candidates[rows, distance.argmin(axis=1)]
-        return np.where(own.any(axis=1)[:, None], actions[new], targets)
+        act = np.flatnonzero(slot_of_sample >= 0)
+        n_actions = int(slot_of_sample.max()) + 1
+        members = np.full((self._n_visited, n_actions), -1)
+        members[cell_of_sample[act], slot_of_sample[act]] = act
+        targets = actions[new].copy()
+        chunk = max(1, 50_000 // n_actions)  # bounds the memory of the pair arrays
+        for start in range(0, len(new), chunk):
+            rows_new = new[start : start + chunk]
+            of = members[cell_of_sample[rows_new]]  # (n, M) candidate samples, -1 = padding
+            valid = of >= 0
+            of = np.where(valid, of, rows_new[:, None])
+            pairs = self._transfer(np.broadcast_to(rows_new[:, None], of.shape), of)
+            bounds = pairs["successors"], pairs["p_lo"], pairs["p_up"]
+            q_lo = pairs["r_lo"] + self.gamma * extremal_expectation(*bounds, lower, minimise=True)
+            q_up = pairs["r_up"] + self.gamma * extremal_expectation(*bounds, upper, minimise=False)
+            q_lo, q_up = np.where(valid, q_lo, -np.inf), np.where(valid, q_up, -np.inf)
+            rows = np.arange(len(rows_new))
+            best = interval_argmax(th.as_tensor(q_lo), th.as_tensor(q_up), order="pessimistic").numpy()
+            tol = 1e-9 * (1.0 + np.abs(q_lo[rows, best]))[:, None]
+            optimal = valid & (q_lo >= q_lo[rows, best][:, None] - tol) & (q_up >= q_up[rows, best][:, None] - tol)
+            own = (optimal & (of == rows_new[:, None])).any(axis=1)
+            candidates = actions[of]  # (n, M, A)
+            distance = np.where(optimal, np.linalg.norm(candidates - actions[rows_new][:, None], axis=-1), np.inf)
+            nearest = candidates[rows, distance.argmin(axis=1)]
+            targets[start : start + chunk] = np.where(own[:, None], actions[rows_new], nearest)
+        return targets
 
     def _project(self, observations: np.ndarray, targets: np.ndarray) -> float:
         """Regress the policy onto the targets: squared error plus ``λ ‖θ − θ_old‖₁`` (Adam)."""
@@ -399,17 +421,17 @@ class DPO(EpisodicAlgorithm):
             return False
         new = self._remember(episodes)
         # 2–3. Macrostates and the Lipschitz transfer of executed actions: a bounded-parameter MDP.
-        bmdp, cell_of_sample, _ = self.build_abstraction()
+        bmdp, cell_of_sample, slot_of_sample = self.build_abstraction()
         # 4. Its pessimistic interval values.
         lower, upper = self.solve(bmdp)
         # 5. Targets at the new states, and the proximal regression onto them.
-        targets = self.projection_targets(new, cell_of_sample, lower, upper)
+        targets = self.projection_targets(new, cell_of_sample, slot_of_sample, lower, upper)
         changed = self.changed_targets = float(np.mean(np.any(targets != self.memory["actions"][new], axis=1)))
         loss = self._project(self.memory["obs"][new], targets)
         self._n_updates += 1
         n_visited = self._n_visited
         self.logger.record("train/abstract_states", n_visited)
-        self.logger.record("train/abstract_actions", len(cell_of_sample))
+        self.logger.record("train/abstract_actions", int((slot_of_sample >= 0).sum()))
         self.logger.record("train/interval_width", float((upper - lower)[:n_visited].mean()))
         self.logger.record("train/projection_loss", loss)
         self.logger.record("train/changed_targets", changed)
