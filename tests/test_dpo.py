@@ -126,7 +126,7 @@ def test_point_abstraction_by_hand():
 def test_a_macrostate_keeps_only_its_most_recent_actions():
     model = DPO("RBFPolicy", "MiniGolf-v0", bins=4, seed=0, max_actions_per_state=1)
     _with_memory(model, [[3.0], [4.0], [8.0]], [[1.0], [2.0], [3.0]], [-1.0, -2.0, -3.0], [[2.0], [1.5], [6.0]])
-    bmdp, cell, slot = model.build_abstraction()
+    bmdp, _, slot = model.build_abstraction()
     np.testing.assert_array_equal(slot, [-1, 0, 0])  # sample 0 still evaluates, but is no action
     assert bmdp.P_lo.shape == (4, 1, 4)
     np.testing.assert_allclose(bmdp.R_lo[:2, 0], [-2.0, -3.0])
