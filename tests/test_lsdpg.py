@@ -442,6 +442,40 @@ def test_initial_policy_is_executed_then_fitted():
     assert LSDPG.load("/tmp/lsdpg_initial_policy_test").initial_policy is None
 
 
+def test_anchor_keeps_the_actor_near_the_initial_policy(tmp_path):
+    """TrackingEnv's best policy is a = 0.8 s; from the controller a = 0, a strong anchor holds the actor
+    near 0 while the unanchored actor moves toward 0.8 s. The anchor is saved with the model."""
+
+    def still(obs):
+        return np.zeros((len(np.asarray(obs).reshape(-1, 1)), 1))
+
+    obs = th.linspace(-1, 1, 50)[:, None]
+    moved = {}
+    for coef in (0.0, 100.0):
+        model = LSDPG(
+            "MlpPolicy",
+            TrackingEnv(),
+            seed=0,
+            initial_policy=still,
+            initial_policy_fit_steps=200,
+            anchor_coef=coef,
+            proximal_coef=0.0,
+            **{**FAST, "learning_starts": 100},
+        )
+        model.learn(800)
+        with th.no_grad():
+            moved[coef] = float(model.actor(obs).abs().mean())
+    assert moved[0.0] > 0.2 and moved[100.0] < 0.25 * moved[0.0]
+    model.save(tmp_path / "anchored")
+    loaded = LSDPG.load(tmp_path / "anchored")
+    with th.no_grad():
+        np.testing.assert_allclose(loaded._anchor(obs).numpy(), model._anchor(obs).numpy())
+    with pytest.raises(ValueError, match="give initial_policy"):
+        LSDPG("MlpPolicy", TrackingEnv(), anchor_coef=1.0)
+    with pytest.raises(ValueError, match="anchor_coef must be"):
+        LSDPG("MlpPolicy", TrackingEnv(), anchor_coef=-1.0, initial_policy=still)
+
+
 def test_learns_the_tracking_task_without_noise():
     env = TrackingEnv()
     model = LSDPG(

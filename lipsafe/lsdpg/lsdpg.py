@@ -9,6 +9,7 @@ move the executed actions, and an optional monitor that keeps executed actions n
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import defaultdict
 from collections.abc import Callable
@@ -160,6 +161,10 @@ class LSDPG(TD3):
         the collected data (``initial_policy_fit_steps``) before the first update. For pretrained
         weights, load them instead: ``model.set_parameters("pretrained.zip", exact_match=False)``.
     :param initial_policy_fit_steps: regression steps that fit the actor to ``initial_policy``.
+    :param anchor_coef: weight of a pull toward the initial policy in the actor loss,
+        ``anchor_coef · mean ‖μ(s) − μ₀(s)‖²`` with ``μ₀`` a frozen copy of the actor as fitted to
+        ``initial_policy`` (TD3+BC-style behaviour regularisation: the actor leaves the safe controller
+        only where the critic's gain outweighs it). 0 turns it off; needs ``initial_policy``.
     :param action_noise: refused (must be ``None``): LSDPG never executes a random action.
     :param stats_window_size: episodes averaged by the rollout logger.
     :param tensorboard_log: tensorboard log folder (``None``: no tensorboard).
@@ -211,6 +216,7 @@ class LSDPG(TD3):
         safety_radius: float | None = None,
         initial_policy: InitialPolicy | None = None,
         initial_policy_fit_steps: int = 1000,
+        anchor_coef: float = 0.0,
         action_noise: None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -249,6 +255,10 @@ class LSDPG(TD3):
             raise ValueError(
                 f"lipschitz_quantile and lipschitz_ema must be in (0, 1], got {lipschitz_quantile} and {lipschitz_ema}"
             )
+        if not (isinstance(anchor_coef, (int, float)) and math.isfinite(anchor_coef) and anchor_coef >= 0):
+            raise ValueError(f"anchor_coef must be a finite number >= 0, got {anchor_coef!r}")
+        if anchor_coef > 0 and initial_policy is None:
+            raise ValueError("anchor_coef > 0 pulls the actor toward initial_policy: give initial_policy= as well")
         if initial_policy is not None and not (callable(initial_policy) or hasattr(initial_policy, "predict")):
             raise TypeError(
                 "initial_policy must be a callable observations -> actions or have a predict() method, "
@@ -304,6 +314,7 @@ class LSDPG(TD3):
         self.safety_radius = safety_radius
         self.initial_policy = initial_policy
         self.initial_policy_fit_steps = int(initial_policy_fit_steps)
+        self.anchor_coef = float(anchor_coef)
         # Executed actions drawn from a random source: LSDPG has none, and SafetyMetricsCallback reads this.
         self.random_actions = 0
         # Online estimates of L_R, L_Δs, L_Q (None until neighbours have been seen).
@@ -342,6 +353,16 @@ class LSDPG(TD3):
             )
         super()._setup_model()
         self._certified: dict[str, tuple[int, float]] = {}  # name -> (update it was computed at, bound)
+        # A loaded anchored model gets the anchor's structure here; its weights come with the policy's.
+        self._anchor = self._frozen_actor() if self.anchor_coef > 0 and self._initial_policy_fitted else None
+
+    def _frozen_actor(self) -> th.nn.Module:
+        return copy.deepcopy(self.actor).requires_grad_(False)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        # The spectral-norm parametrisation cannot be pickled: the anchor travels as a state dict.
+        return ([*state_dicts, "_anchor"] if self._anchor is not None else state_dicts), variables
 
     def _excluded_save_params(self) -> list[str]:
         # initial_policy is often a lambda (not picklable) and is only needed before the first update.
@@ -349,6 +370,7 @@ class LSDPG(TD3):
             *super()._excluded_save_params(),
             "initial_policy",
             "_certified",
+            "_anchor",
         ]
 
     def learn(
@@ -484,6 +506,8 @@ class LSDPG(TD3):
             losses.append(loss.item())
         self.actor_target.load_state_dict(self.actor.state_dict())
         self._initial_policy_fitted = True
+        if self.anchor_coef > 0:
+            self._anchor = self._frozen_actor()
         if losses:
             self.logger.record("train/initial_policy_fit_loss", losses[-1])
 
@@ -704,6 +728,12 @@ class LSDPG(TD3):
                     proximal = ((policy_actions[:n_queries] - best) ** 2).sum(dim=1).mean()
                     logs["train/proximal_loss"].append(proximal.item())
                     actor_loss = actor_loss + self.proximal_coef * proximal
+                if self._anchor is not None:
+                    with th.no_grad():
+                        anchor_actions = self._anchor(data.observations)
+                    anchor = ((policy_actions - anchor_actions) ** 2).sum(dim=1).mean()
+                    logs["train/anchor_loss"].append(anchor.item())
+                    actor_loss = actor_loss + self.anchor_coef * anchor
                 logs["train/actor_loss"].append(actor_loss.item())
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()
