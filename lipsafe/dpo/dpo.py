@@ -3,22 +3,20 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.type_aliases import GymEnv
 
 from lipsafe.dpo.abstraction import GridAbstraction
 from lipsafe.episodic import EpisodicAlgorithm, observations_tensor
 from lipsafe.lipschitz import interval_argmax
 from lipsafe.policies import DeterministicPolicy, LinearPolicy, RBFPolicy
 from lipsafe.tabular import BoundedMDP, extremal_expectation, interval_value_iteration
-
-SelfDPO = TypeVar("SelfDPO", bound="DPO")
 
 
 class DPO(EpisodicAlgorithm):
@@ -438,14 +436,3 @@ class DPO(EpisodicAlgorithm):
         self.logger.record("train/value_iterations", self._ivi_iterations)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         return True
-
-    def learn(
-        self: SelfDPO,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1,
-        tb_log_name: str = "DPO",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfDPO:
-        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)

@@ -2,19 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.type_aliases import GymEnv
 
 from lipsafe.episodic import EpisodicAlgorithm, observations_tensor
 from lipsafe.policies import DeterministicPolicy, LinearPolicy, MlpPolicy, RBFPolicy
 
-SelfPGPE = TypeVar("SelfPGPE", bound="PGPE")
 FitnessShaping = Literal["centered_ranks", "none"]
 Optimizer = Literal["clipup", "adam", "sgd"]
 
@@ -244,14 +243,3 @@ class PGPE(EpisodicAlgorithm):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("safety/perturbed_episodes", self.perturbed_episodes)
         return True
-
-    def learn(
-        self: SelfPGPE,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1,
-        tb_log_name: str = "PGPE",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfPGPE:
-        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)

@@ -2,22 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from torch.func import functional_call, grad, vmap
 
 from lipsafe.episodic import EpisodicAlgorithm, observations_tensor, pad_episodes
 from lipsafe.policies import gaussian_log_prob
 from lipsafe.reinforce.estimators import Baseline, gpomdp_gradient, reinforce_gradient
 from lipsafe.reinforce.policies import GaussianPolicy, LinearPolicy, MlpPolicy, RBFPolicy
-
-SelfREINFORCE = TypeVar("SelfREINFORCE", bound="REINFORCE")
 
 
 class REINFORCE(EpisodicAlgorithm):
@@ -171,14 +169,3 @@ class REINFORCE(EpisodicAlgorithm):
         self.logger.record("train/learning_rate", self.lr_schedule(self._current_progress_remaining))
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         return True
-
-    def learn(
-        self: SelfREINFORCE,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1,
-        tb_log_name: str = "REINFORCE",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfREINFORCE:
-        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
