@@ -155,11 +155,7 @@ class DPO(EpisodicAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        self._setup_lr_schedule()
-        self.set_random_seed(self.seed)
-        self.policy = self.policy_class(
-            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
-        ).to(self.device)
+        super()._setup_model()
         low = self.observation_space.low if self.clip_low is None else self.clip_low
         high = self.observation_space.high if self.clip_high is None else self.clip_high
         if not (np.isfinite(low).all() and np.isfinite(high).all()):
