@@ -236,6 +236,9 @@ def test_seeded_runs_are_identical_and_save_load_round_trips(tmp_path):
     model = runs[0]
     obs = np.random.default_rng(0).normal(size=(6, 2)).astype(np.float32)
     before, _ = model.predict(obs, deterministic=True)
+    single, _ = model.predict(obs[0])  # one observation in, one action out, as SB3 does
+    assert before.shape == (6, 1) and single.shape == (1,)
+    np.testing.assert_allclose(single, before[0], rtol=1e-6)
     model.save(tmp_path / "dpo")
     loaded = DPO.load(tmp_path / "dpo", env=gym.make("DoubleIntegrator-v0"))
     after, _ = loaded.predict(obs, deterministic=True)
