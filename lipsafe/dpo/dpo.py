@@ -220,7 +220,8 @@ class DPO(EpisodicAlgorithm):
         """
         obs, next_obs, actions = self.memory["obs"], self.memory["next_obs"], self.memory["actions"]
         unknown, sink = self._n_visited, self._n_visited + 1
-        gaps = np.linalg.norm(obs[at] - obs[of], axis=-1)
+        offsets = obs[at] - obs[of]
+        gaps = np.linalg.norm(offsets, axis=-1)
         shifted = obs[at] + (next_obs[of] - obs[of])
         if self.reward_function is not None:
             known = self.reward_function(
@@ -236,7 +237,7 @@ class DPO(EpisodicAlgorithm):
         if matrix is None:
             radius = (self.lipschitz_delta * gaps)[..., None]
         else:  # per coordinate: |Δ(s' − s)_r| ≤ Σ_c L[r, c] |Δs_c|
-            radius = np.abs(obs[at] - obs[of]) @ matrix.T
+            radius = np.abs(offsets) @ matrix.T
         lower_box, upper_box = shifted - radius, shifted + radius
         cells, w_lo, w_up = self.grid.interpolation(lower_box, upper_box)
         abstract = self._abstract_of_cell[cells]

@@ -70,7 +70,12 @@ def _successor_lists(P_lo: np.ndarray, P_up: np.ndarray) -> tuple[np.ndarray, np
 
 
 def extremal_expectation(
-    successors: np.ndarray, low: np.ndarray, up: np.ndarray, values: np.ndarray, minimise: bool
+    successors: np.ndarray,
+    low: np.ndarray,
+    up: np.ndarray,
+    values: np.ndarray,
+    minimise: bool,
+    point: bool | None = None,
 ) -> np.ndarray:
     """``min_p`` (or ``max_p``) ``Σ p V`` over the bounds, on successor lists (eq. 1.39).
 
@@ -79,8 +84,11 @@ def extremal_expectation(
     :param up: ``(..., m)`` upper bounds.
     :param values: ``(S,)`` state values.
     :param minimise: the pessimistic (``True``) or optimistic end.
+    :param point: whether ``low == up`` (an exact MDP: plain ``Σ p V``, no sorting); ``None``: check.
     """
     successor_values = values[successors]
+    if np.array_equal(low, up) if point is None else point:
+        return (low * successor_values).sum(axis=-1)
     order = np.argsort(successor_values if minimise else -successor_values, axis=-1, kind="stable")
     low_sorted = np.take_along_axis(low, order, axis=-1)
     p_sorted = _fill_in_order(low_sorted, np.take_along_axis(up, order, axis=-1) - low_sorted)
@@ -123,7 +131,7 @@ def interval_value_iteration(
     else:
         P_lo, P_up, R_lo, R_up = bmdp.P_lo, bmdp.P_up, bmdp.R_lo, bmdp.R_up
     successors, low, up = _successor_lists(P_lo, P_up)
-    point = bool(np.array_equal(low, up))  # exact MDP: the expectation needs no sorting (plain VI)
+    point = bool(np.array_equal(low, up))  # exact MDP: plain VI; checked once, not every iteration
     lower, upper = np.zeros(n_states), np.zeros(n_states)
     if initial is not None:
         lower, upper = (np.asarray(v, dtype=np.float64).reshape(n_states).copy() for v in initial)
@@ -131,12 +139,8 @@ def interval_value_iteration(
     residual, iterations = np.inf, 0
     while iterations < max_iterations:
         iterations += 1
-        if point:
-            q_lo = R_lo + bmdp.gamma * (low * lower[successors]).sum(axis=-1)
-            q_up = R_up + bmdp.gamma * (low * upper[successors]).sum(axis=-1)
-        else:
-            q_lo = R_lo + bmdp.gamma * extremal_expectation(successors, low, up, lower, minimise=True)
-            q_up = R_up + bmdp.gamma * extremal_expectation(successors, low, up, upper, minimise=False)
+        q_lo = R_lo + bmdp.gamma * extremal_expectation(successors, low, up, lower, minimise=True, point=point)
+        q_up = R_up + bmdp.gamma * extremal_expectation(successors, low, up, upper, minimise=False, point=point)
         chosen = interval_argmax(th.as_tensor(q_lo), th.as_tensor(q_up), order=order).numpy()
         new_lower, new_upper = q_lo[rows, chosen], q_up[rows, chosen]
         residual = float(max(np.abs(new_lower - lower).max(), np.abs(new_upper - upper).max()))
