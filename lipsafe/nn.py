@@ -3,11 +3,11 @@
 For an MLP ``f = W_n ∘ σ ∘ … ∘ σ ∘ W_1``, ``Lip(f) ≤ Π_l ‖W_l‖₂ · Π_l Lip(σ_l)``. Each layer of a
 :class:`LipschitzMLP` is spectral-normalised and scaled by ``L^(1/n)``, so the product targets ``L``.
 
-``torch.nn.utils.parametrizations.spectral_norm`` estimates ``σ_max(W)`` by power iteration, which
-*under*-estimates it and only updates in training mode, so the normalised weight can have a norm a
-little above 1. The number reported to users, :func:`certified_lipschitz`, is therefore never the
-target: it is recomputed from the exact spectral norm (``torch.linalg.matrix_norm(W, ord=2)``) of the
-weight the network really applies.
+Spectral normalisation (torch's ``spectral_norm`` scheme, computed by :class:`LipschitzLinear` itself
+for speed) estimates ``σ_max(W)`` by power iteration, which *under*-estimates it and only updates in
+training mode, so the normalised weight can have a norm a little above 1. The number reported to
+users, :func:`certified_lipschitz`, is therefore never the target: it is recomputed from the exact
+spectral norm (``torch.linalg.matrix_norm(W, ord=2)``) of the weight the network really applies.
 
 Units: a network's constant is in the units of its input and output tensors. For an actor those are
 the (normalised) observations the network sees and the actions in ``[-1, 1]`` before unscaling.
@@ -20,13 +20,15 @@ from collections.abc import Sequence
 
 import torch as th
 from torch import nn
-from torch.nn.utils.parametrizations import spectral_norm
+from torch.nn import functional as F
 
 # Lipschitz constants of element-wise activations (sup of |σ'|).
 # SiLU: max of d/dx[x·sigmoid(x)] = 1.099839… (at x ≈ 2.3994); GELU: max of d/dx[x·Φ(x)] = 1.128904…
 # (at x = √2). Both rounded *up*, so a bound built from them stays a bound.
 SILU_LIPSCHITZ = 1.09984
 GELU_LIPSCHITZ = 1.12891
+
+_EPS = 1e-12  # spectral_norm's eps in the normalisation of u and v
 
 _UNCERTIFIABLE = (
     nn.modules.batchnorm._BatchNorm,
@@ -62,6 +64,12 @@ def activation_lipschitz(module: nn.Module) -> float:
 class LipschitzLinear(nn.Module):
     """A spectral-normalised linear layer followed by a fixed scale: ``y = scale · (W/σ̂(W) x + b)``.
 
+    ``σ̂`` is the power-iteration estimate of torch's ``spectral_norm`` (same initialisation: 15 steps
+    from random ``u``, ``v``; ``n_power_iterations`` steps per training-mode forward, none in eval mode;
+    ``σ̂ = uᵀ W v`` with the gradient flowing through ``W`` only). The layer computes it itself instead
+    of through ``torch.nn.utils.parametrize``: the parametrisation's per-call overhead made a 256-256
+    actor's forward 2.2× as slow as a plain MLP's on a CPU (``benchmarks/update_cost.py``).
+
     :param in_features: input size.
     :param out_features: output size.
     :param scale: the layer's target Lipschitz constant (``L^(1/n)`` inside a :class:`LipschitzMLP`).
@@ -72,21 +80,53 @@ class LipschitzLinear(nn.Module):
         super().__init__()
         if not scale > 0:
             raise ValueError(f"scale must be > 0, got {scale}")
-        self.linear = spectral_norm(nn.Linear(in_features, out_features), n_power_iterations=n_power_iterations)
+        if n_power_iterations < 1:
+            raise ValueError(f"n_power_iterations must be >= 1, got {n_power_iterations}")
+        linear = nn.Linear(in_features, out_features)  # nn.Linear's initialisation
+        self.weight = nn.Parameter(linear.weight.detach().clone())
+        self.bias = nn.Parameter(linear.bias.detach().clone())
         self.scale = float(scale)
+        self.n_power_iterations = int(n_power_iterations)
+        self.register_buffer("_u", F.normalize(self.weight.new_empty(out_features).normal_(0, 1), dim=0, eps=_EPS))
+        self.register_buffer("_v", F.normalize(self.weight.new_empty(in_features).normal_(0, 1), dim=0, eps=_EPS))
+        self.power_iteration(15)
+
+    @property
+    def in_features(self) -> int:
+        return self.weight.shape[1]
+
+    @property
+    def out_features(self) -> int:
+        return self.weight.shape[0]
+
+    @th.no_grad()
+    def power_iteration(self, steps: int | None = None) -> None:
+        """Refine ``u``, ``v`` toward the top singular vectors of ``W`` (``n_power_iterations`` steps by default)."""
+        for _ in range(self.n_power_iterations if steps is None else steps):
+            F.normalize(th.mv(self.weight, self._v), dim=0, eps=_EPS, out=self._u)
+            F.normalize(th.mv(self.weight.t(), self._u), dim=0, eps=_EPS, out=self._v)
+
+    def _scaled(self) -> tuple[th.Tensor, th.Tensor]:
+        """``(scale · W/σ̂, scale · b)`` from the current ``u``, ``v``."""
+        u, v = self._u, self._v
+        if th.is_grad_enabled():  # autograd keeps u, v for the backward pass; later steps update them in place
+            u, v = u.clone(), v.clone()
+        sigma = th.dot(u, th.mv(self.weight, v))
+        return self.weight / (sigma / self.scale), self.bias * self.scale
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return self.scale * self.linear(x)
+        if self.training:
+            self.power_iteration()
+        weight, bias = self._scaled()
+        return F.linear(x, weight, bias)
 
     def effective_weight(self) -> th.Tensor:
         """The matrix this layer applies (normalised weight times scale), without a power-iteration step."""
-        was_training = self.linear.training
-        self.linear.eval()  # in eval mode the parametrisation reads σ̂ from (u, v) without updating them
-        try:
-            with th.no_grad():
-                return self.scale * self.linear.weight.detach().clone()
-        finally:
-            self.linear.train(was_training)
+        with th.no_grad():
+            return self._scaled()[0].clone()
+
+    def extra_repr(self) -> str:
+        return f"in_features={self.in_features}, out_features={self.out_features}, scale={self.scale:.4g}"
 
 
 class ScaledTanh(nn.Module):

@@ -152,7 +152,7 @@ def test_predict_accepts_every_input_form():
     batch, _ = model.predict(np.stack([obs, obs, obs]), deterministic=True)
     vec, _ = model.predict(model.env.reset(), deterministic=True)
     assert single.shape == (1,) and batch.shape == (3, 1) and vec.shape == (1, 1)
-    np.testing.assert_allclose(batch[0], single)
+    np.testing.assert_allclose(batch[0], single, rtol=1e-6)  # float32 gemm vs gemv rounding
     assert np.all(np.abs(batch) <= 2.0)
 
 

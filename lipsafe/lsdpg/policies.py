@@ -261,10 +261,7 @@ class LSDPGPolicy(TD3Policy):
         for network in (self.actor_target, self.critic_target):
             for module in network.modules():
                 if isinstance(module, LipschitzLinear):
-                    normaliser = module.linear.parametrizations.weight[0]
-                    normaliser.training = True  # only this module: the target stays in eval mode
-                    _ = module.linear.weight  # reading the weight in training mode runs one power iteration
-                    normaliser.training = False
+                    module.power_iteration()
 
 
 MlpPolicy = LSDPGPolicy
