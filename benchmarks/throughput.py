@@ -7,6 +7,7 @@ Throughput is measured **interleaved in one process** — TD3, LSDPG, TD3, LSDPG
 measured in one fresh subprocess per learner, since a process's peak never goes down.
 
     python benchmarks/throughput.py --env Pendulum-v1 --fill 10000 --rounds 5
+    python benchmarks/throughput.py --env Pendulum-v1 --lsdpg-kwargs '{}' '{"neighbour_update_freq": 4}'
     python benchmarks/throughput.py memory --env Pendulum-v1 --fill 1000000
 
 Results: ``benchmarks/results/throughput.md``.
@@ -99,34 +100,46 @@ def prefill(model, data: dict[str, np.ndarray]) -> None:
 
 
 def throughput(
-    env_id: str, fill: int, rounds: int, block: int, lsdpg_kwargs: dict | None = None, data_kind: str = "rollout"
-) -> dict:
+    env_id: str, fill: int, rounds: int, block: int, variants: list[dict] | None = None, data_kind: str = "rollout"
+) -> list[dict]:
+    """TD3 and one LSDPG per entry of ``variants`` (``None``: LSDPG's defaults), interleaved block by
+    block; one result per LSDPG variant, each against the same TD3 blocks."""
     th.set_num_threads(1)
+    variants = variants or [{}]
     data = rollout(env_id, fill) if data_kind == "rollout" else random_walk(env_id, fill)
-    models = {algo: make(algo, env_id, fill, lsdpg_kwargs=lsdpg_kwargs) for algo in ("td3", "lsdpg")}
+    models = {"td3": make("td3", env_id, fill)}
+    for number, kwargs in enumerate(variants):
+        models[f"lsdpg{number}"] = make("lsdpg", env_id, fill, lsdpg_kwargs=kwargs)
     for model in models.values():
         prefill(model, data)
         model.learn(50)  # warm-up: index build, first allocations
-    rates: dict[str, list[float]] = {algo: [] for algo in models}
+    rates: dict[str, list[float]] = {name: [] for name in models}
     for _ in range(rounds):
-        for algo, model in models.items():  # A B A B ...: both see the same machine noise
+        for name, model in models.items():  # A B C A B C ...: all see the same machine noise
             start = time.perf_counter()
             model.learn(block, reset_num_timesteps=False)
-            rates[algo].append(block / (time.perf_counter() - start))
-    medians = {algo: float(np.median(r)) for algo, r in rates.items()}
-    return {
-        "env": env_id,
-        "fill": fill,
-        "rounds": rounds,
-        "block": block,
-        "lsdpg_kwargs": lsdpg_kwargs or {},
-        "data": data_kind,
-        "td3_steps_per_s": medians["td3"],
-        "lsdpg_steps_per_s": medians["lsdpg"],
-        "ratio": medians["lsdpg"] / medians["td3"],
-        "td3_all": rates["td3"],
-        "lsdpg_all": rates["lsdpg"],
-    }
+            rates[name].append(block / (time.perf_counter() - start))
+    td3 = float(np.median(rates["td3"]))
+    results = []
+    for number, kwargs in enumerate(variants):
+        lsdpg = float(np.median(rates[f"lsdpg{number}"]))
+        results.append(
+            {
+                "env": env_id,
+                "fill": fill,
+                "rounds": rounds,
+                "block": block,
+                "lsdpg_kwargs": kwargs,
+                "interleaved_with": variants,
+                "data": data_kind,
+                "td3_steps_per_s": td3,
+                "lsdpg_steps_per_s": lsdpg,
+                "ratio": lsdpg / td3,
+                "td3_all": rates["td3"],
+                "lsdpg_all": rates[f"lsdpg{number}"],
+            }
+        )
+    return results
 
 
 def memory(env_id: str, fill: int, algo: str | None) -> dict:
@@ -164,14 +177,21 @@ def main() -> None:
     parser.add_argument("--block", type=int, default=200, help="environment steps per measured block")
     parser.add_argument("--algo", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--data", default="rollout", choices=["rollout", "random-walk"], help="pre-fill data")
-    parser.add_argument("--lsdpg-kwargs", type=json.loads, default=None, help="JSON overrides of LSDPG's arguments")
+    parser.add_argument(
+        "--lsdpg-kwargs",
+        type=json.loads,
+        nargs="+",
+        default=None,
+        help="JSON overrides of LSDPG's arguments; several: one LSDPG each, all interleaved with TD3",
+    )
     args = parser.parse_args()
     if args.command == "throughput":
-        result = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs, args.data)
+        results = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs, args.data)
     else:
-        result = memory(args.env, args.fill, args.algo)
-    result["machine"] = f"{platform.machine()}, {th.get_num_threads()} torch thread(s), torch {th.__version__}"
-    print(json.dumps(result))
+        results = [memory(args.env, args.fill, args.algo)]
+    machine = f"{platform.machine()}, {th.get_num_threads()} torch thread(s), torch {th.__version__}"
+    for result in results:
+        print(json.dumps({**result, "machine": machine}))
 
 
 if __name__ == "__main__":

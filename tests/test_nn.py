@@ -148,3 +148,30 @@ def test_bad_input():
         activation_lipschitz(nn.Softmax(dim=-1))
     with pytest.raises(ValueError, match=r"shape \(N, d\)"):
         empirical_lipschitz(nn.Linear(2, 2), th.zeros(3, 2), th.zeros(2, 2))
+
+
+@pytest.mark.parametrize("training", [True, False])
+def test_lipschitz_linear_equals_torch_spectral_norm(training):
+    """The layer computes torch's spectral normalisation itself (for speed): same outputs, gradients and
+    power-iteration vectors as ``scale · spectral_norm(nn.Linear)`` from the same state."""
+    th.manual_seed(5)
+    layer = LipschitzLinear(5, 4, scale=2.0, n_power_iterations=1)
+    reference = nn.utils.parametrizations.spectral_norm(nn.Linear(5, 4), n_power_iterations=1)
+    normaliser = reference.parametrizations.weight[0]
+    with th.no_grad():
+        reference.parametrizations.weight.original.copy_(layer.weight)
+        reference.bias.copy_(layer.bias)
+        normaliser._u.copy_(layer._u)
+        normaliser._v.copy_(layer._v)
+    layer.train(training)
+    reference.train(training)
+    x = th.randn(8, 5)
+    for _ in range(3):  # several forwards: the vectors move in training mode only
+        out, expected = layer(x), 2.0 * reference(x)
+        th.testing.assert_close(out, expected)
+    (out**2).sum().backward()
+    (expected**2).sum().backward()
+    th.testing.assert_close(layer.weight.grad, reference.parametrizations.weight.original.grad)
+    th.testing.assert_close(layer.bias.grad, reference.bias.grad)
+    th.testing.assert_close(layer._u, normaliser._u)
+    th.testing.assert_close(layer._v, normaliser._v)

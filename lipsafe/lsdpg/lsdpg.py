@@ -134,8 +134,9 @@ class LSDPG(TD3):
     :param virtual_batch_size: virtual transitions per update: neighbours are looked up for
         ``ceil(virtual_batch_size / n_neighbours)`` sampled transitions, bounding the extra cost.
     :param neighbour_update_freq: the neighbour terms (virtual transitions, proximal pull) enter every
-        ``neighbour_update_freq``-th gradient step; the default 2 matches ``policy_delay``, so they ride
-        on the actor's updates and their cost is paid on half of the steps.
+        ``neighbour_update_freq``-th gradient step (a multiple of ``policy_delay`` lets them ride on the
+        actor's updates). The default 4 pays their cost on a quarter of the steps; it learned as well as
+        2 on Pendulum-v1 and better on HalfCheetah-v5 (``benchmarks/results/learning.md``).
     :param virtual_weight: weight of the virtual critic loss (``0``: off).
     :param virtual_loss: ``"interval"`` (default): penalise the critic only where ``Q(s_i, a_j)`` leaves
         the interval between the pessimistic and optimistic targets; ``"target"``: regress it on the
@@ -201,7 +202,7 @@ class LSDPG(TD3):
         target_noise_clip: float = 0.5,
         n_neighbours: int = 4,
         virtual_batch_size: int = 64,
-        neighbour_update_freq: int = 2,
+        neighbour_update_freq: int = 4,
         virtual_weight: float = 0.5,
         virtual_loss: Literal["interval", "target"] = "interval",
         neighbour_radius: float = math.inf,
@@ -769,9 +770,14 @@ class LSDPG(TD3):
 
     @th.no_grad()
     def _empirical_actor_lipschitz(self, data: NeighbourReplayBufferSamples, n_queries: int) -> float:
-        """Largest ``‖μ(s_i) − μ(s_j)‖ / ‖s_i − s_j‖`` over the neighbour pairs (a lower bound of ``L_π``)."""
+        """Largest ``‖μ(s_i) − μ(s_j)‖ / ‖s_i − s_j‖`` over the neighbour pairs (a lower bound of ``L_π``),
+        of the actor as it acts (eval mode: no power-iteration step)."""
         obs_i = _map_obs(lambda o: o[:n_queries], data.observations)
-        actions = self.actor(_cat(obs_i, _merge_neighbours(data.neighbour_observations)))
+        self.actor.set_training_mode(False)
+        try:
+            actions = self.actor(_cat(obs_i, _merge_neighbours(data.neighbour_observations)))
+        finally:
+            self.actor.set_training_mode(True)
         actions_i = actions[:n_queries].unsqueeze(1)
         actions_j = actions[n_queries:].reshape(n_queries, self.n_neighbours, -1)
         state_gap = th.linalg.vector_norm(_flat(obs_i, 1).unsqueeze(1) - _flat(data.neighbour_observations, 2), dim=-1)
