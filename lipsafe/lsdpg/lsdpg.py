@@ -135,8 +135,8 @@ class LSDPG(TD3):
         ``ceil(virtual_batch_size / n_neighbours)`` sampled transitions, bounding the extra cost.
     :param neighbour_update_freq: the neighbour terms (virtual transitions, proximal pull) enter every
         ``neighbour_update_freq``-th gradient step (a multiple of ``policy_delay`` lets them ride on the
-        actor's updates). The default 4 pays their cost on a quarter of the steps; it learned as well as
-        2 on Pendulum-v1 and better on HalfCheetah-v5 (``benchmarks/results/learning.md``).
+        actor's updates). The default 4 pays their cost on a quarter of the steps; against 2 it learned
+        better on HalfCheetah-v5 and worse on Pendulum-v1 (``benchmarks/results/learning.md``).
     :param virtual_weight: weight of the virtual critic loss (``0``: off).
     :param virtual_loss: ``"interval"`` (default): penalise the critic only where ``Q(s_i, a_j)`` leaves
         the interval between the pessimistic and optimistic targets; ``"target"``: regress it on the
