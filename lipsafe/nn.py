@@ -67,8 +67,8 @@ class LipschitzLinear(nn.Module):
     ``σ̂`` is the power-iteration estimate of torch's ``spectral_norm`` (same initialisation: 15 steps
     from random ``u``, ``v``; ``n_power_iterations`` steps per training-mode forward, none in eval mode;
     ``σ̂ = uᵀ W v`` with the gradient flowing through ``W`` only). The layer computes it itself instead
-    of through ``torch.nn.utils.parametrize``: the parametrisation's per-call overhead made a 256-256
-    actor's forward 2.2× as slow as a plain MLP's on a CPU (``benchmarks/update_cost.py``).
+    of through ``torch.nn.utils.parametrize``, whose per-call overhead slowed every actor forward on a
+    CPU (the spectral-norm actor's remaining cost per update: ``benchmarks/update_cost.py``).
 
     :param in_features: input size.
     :param out_features: output size.
@@ -123,7 +123,7 @@ class LipschitzLinear(nn.Module):
     def effective_weight(self) -> th.Tensor:
         """The matrix this layer applies (normalised weight times scale), without a power-iteration step."""
         with th.no_grad():
-            return self._scaled()[0].clone()
+            return self._scaled()[0]  # a fresh tensor: W / (σ̂ / scale)
 
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, out_features={self.out_features}, scale={self.scale:.4g}"

@@ -773,11 +773,12 @@ class LSDPG(TD3):
         """Largest ``‖μ(s_i) − μ(s_j)‖ / ‖s_i − s_j‖`` over the neighbour pairs (a lower bound of ``L_π``),
         of the actor as it acts (eval mode: no power-iteration step)."""
         obs_i = _map_obs(lambda o: o[:n_queries], data.observations)
+        was_training = self.actor.training
         self.actor.set_training_mode(False)
         try:
             actions = self.actor(_cat(obs_i, _merge_neighbours(data.neighbour_observations)))
         finally:
-            self.actor.set_training_mode(True)
+            self.actor.set_training_mode(was_training)
         actions_i = actions[:n_queries].unsqueeze(1)
         actions_j = actions[n_queries:].reshape(n_queries, self.n_neighbours, -1)
         state_gap = th.linalg.vector_norm(_flat(obs_i, 1).unsqueeze(1) - _flat(data.neighbour_observations, 2), dim=-1)
