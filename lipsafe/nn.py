@@ -66,7 +66,8 @@ class LipschitzLinear(nn.Module):
 
     ``σ̂`` is the power-iteration estimate of torch's ``spectral_norm`` (same initialisation: 15 steps
     from random ``u``, ``v``; ``n_power_iterations`` steps per training-mode forward, none in eval mode;
-    ``σ̂ = uᵀ W v`` with the gradient flowing through ``W`` only). The layer computes it itself instead
+    ``σ̂ = uᵀ W v`` with the gradient flowing through ``W`` only); the bias starts as ``nn.Linear``'s divided
+    by the initial ``σ̂``, so the layer starts as ``nn.Linear`` rescaled. The layer computes it itself instead
     of through ``torch.nn.utils.parametrize``, whose per-call overhead slowed every actor forward on a
     CPU (the spectral-norm actor's remaining cost per update: ``benchmarks/update_cost.py``).
 
@@ -90,6 +91,11 @@ class LipschitzLinear(nn.Module):
         self.register_buffer("_u", F.normalize(self.weight.new_empty(out_features).normal_(0, 1), dim=0, eps=_EPS))
         self.register_buffer("_v", F.normalize(self.weight.new_empty(in_features).normal_(0, 1), dim=0, eps=_EPS))
         self.power_iteration(15)
+        # Start as nn.Linear rescaled to the target norm, (scale/σ̂)·(W x + b): dividing the weight alone
+        # would leave the bias dominant (σ̂ ≈ 6 for a 3→256 layer), and a ReLU whose bias outweighs its
+        # input is off everywhere (14 % of an L = 5 actor's first-layer units on Pendulum, against 0.1 %).
+        with th.no_grad():
+            self.bias.div_(th.dot(self._u, th.mv(self.weight, self._v)))
 
     @property
     def in_features(self) -> int:

@@ -175,3 +175,19 @@ def test_lipschitz_linear_equals_torch_spectral_norm(training):
     th.testing.assert_close(layer.bias.grad, reference.bias.grad)
     th.testing.assert_close(layer._u, normaliser._u)
     th.testing.assert_close(layer._v, normaliser._v)
+
+
+def test_lipschitz_linear_starts_as_rescaled_linear():
+    """At initialisation the layer is nn.Linear times scale/σ̂, bias included: the same ReLU sign pattern,
+    so spectral normalisation does not switch off the units whose bias outweighs the shrunk weight."""
+    th.manual_seed(3)
+    reference = nn.Linear(3, 256)
+    th.manual_seed(3)
+    layer = LipschitzLinear(3, 256, scale=1.7).eval()
+    th.testing.assert_close(layer.weight, reference.weight)  # nn.Linear's draw, then u and v
+    sigma = float(th.dot(layer._u, th.mv(layer.weight, layer._v)))
+    x = th.randn(500, 3) * th.tensor([1.0, 1.0, 8.0])  # Pendulum-like scales
+    with th.no_grad():
+        out, expected = layer(x), reference(x) * (1.7 / sigma)
+    th.testing.assert_close(out, expected)
+    assert th.equal(out > 0, expected > 0)
