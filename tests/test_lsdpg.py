@@ -245,16 +245,17 @@ def test_two_envs_with_vecnormalize_and_train_freq_variants():
 
 # ---------------------------------------------------------------- the Lipschitz machinery
 def test_target_networks_normalise_their_own_drifting_weights():
-    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **FAST)
+    # A bound of 0.1 (0.464 per layer) is below every layer's initial norm, so every cap binds.
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **{**FAST, "policy_kwargs": {**SMALL, "lipschitz_actor": 0.1}})
     _, target_buffers = model.policy.spectral_norm_buffers()
     initial = [b.clone() for b in target_buffers]
     model.learn(300)
     assert len(target_buffers) == 6  # u and v of the three actor layers (critics: unconstrained)
     # (u of the 1-output last layer is ±1 and cannot move)
     assert not any(th.equal(a, b) for a, b in zip(initial, target_buffers, strict=True) if a.numel() > 1)
-    # Both networks stay at the target constant 5 up to power iteration's small under-estimate.
-    assert model.actor.certified_lipschitz() == pytest.approx(5.0, rel=0.05)
-    assert model.actor_target.certified_lipschitz() == pytest.approx(5.0, rel=0.05)
+    # Both networks stay at their caps' product up to power iteration's small under-estimate.
+    assert model.actor.certified_lipschitz() == pytest.approx(0.1, rel=0.05)
+    assert model.actor_target.certified_lipschitz() == pytest.approx(0.1, rel=0.05)
 
 
 def test_spectral_norm_critic_supplies_lipschitz_q():
@@ -262,13 +263,14 @@ def test_spectral_norm_critic_supplies_lipschitz_q():
         "MlpPolicy",
         "Pendulum-v1",
         seed=0,
-        **{**FAST, "policy_kwargs": {**SMALL, "critic_spectral_norm": True, "lipschitz_critic": 20.0}},
+        # 0.1 (0.464 per layer) is below every layer's initial norm: the caps bind from the start
+        **{**FAST, "policy_kwargs": {**SMALL, "critic_spectral_norm": True, "lipschitz_critic": 0.1}},
     ).learn(100)
     online, _ = model.policy.spectral_norm_buffers()
     assert len(online) == 6 + 2 * 6
     used = model.logger.name_to_value["lipschitz/critic"]
     assert used == pytest.approx(model.critic.certified_lipschitz(), rel=0.05)
-    assert 15.0 < used < 25.0
+    assert 0.08 < used < 0.12
 
 
 def _fixed_samples(model, n_queries=2, k=3, seed=0):

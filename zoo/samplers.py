@@ -39,7 +39,7 @@ def sample_lsdpg(trial: Any) -> dict[str, Any]:
         virtual_weight=trial.suggest_float("virtual_weight", 0.1, 1.0),
         proximal_coef=trial.suggest_float("proximal_coef", 1e-3, 1.0, log=True),
     )
-    params["policy_kwargs"]["lipschitz_actor"] = trial.suggest_categorical("lipschitz_actor", [2.0, 5.0, 10.0])
+    params["policy_kwargs"]["lipschitz_actor"] = trial.suggest_categorical("lipschitz_actor", [5.0, 10.0, 20.0, 50.0])
     return params
 
 

@@ -9,7 +9,7 @@
   batch_size: 256
   buffer_size: 200000
   learning_starts: 0
-  policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 5.0}
+  policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 20.0}
 
 Pendulum-v1:
   <<: *base

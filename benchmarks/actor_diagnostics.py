@@ -1,0 +1,126 @@
+"""What LSDPG's Lipschitz actor looks like at initialisation and while it trains (issue 4's Pendulum gap).
+
+``init`` builds actors for several ``lipschitz_actor`` values (``none``: stable-baselines3's unconstrained
+MLP) and reports, over uniformly drawn Pendulum states, each layer's spectral norm, the fraction of
+hidden ReLU units that are off for every state ("dead"), and how much of the pre-tanh output is beyond
+±2 (saturated). ``train`` trains LSDPG on Pendulum-v1 as ``benchmarks/learning.py`` does and prints, every
+``--every`` steps, the same statistics on the latest stored states plus the actor's certified and
+empirical Lipschitz constants and a 3-episode deterministic return.
+
+    python benchmarks/actor_diagnostics.py init --lipschitz 5 20 none --seeds 5
+    python benchmarks/actor_diagnostics.py train --seed 0 --lsdpg-kwargs '{"policy_kwargs": {"lipschitz_actor": null}}'
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from learning import NET_ARCH, make_model
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from torch import nn
+
+from lipsafe import LSDPG
+from lipsafe.nn import certified_lipschitz
+
+
+def pendulum_states(n: int, seed: int = 0) -> th.Tensor:
+    """``n`` observations ``(cos θ, sin θ, θ̇)`` with θ uniform on the circle and θ̇ uniform on [−8, 8]."""
+    rng = np.random.default_rng(seed)
+    angle = rng.uniform(-np.pi, np.pi, n)
+    return th.tensor(np.stack([np.cos(angle), np.sin(angle), rng.uniform(-8, 8, n)], 1), dtype=th.float32)
+
+
+@th.no_grad()
+def actor_statistics(mu: nn.Sequential, obs: th.Tensor) -> dict:
+    """Layer norms, dead hidden units per layer, pre-tanh saturation and the empirical constant on ``obs``."""
+    was_training = mu.training
+    mu.eval()
+    layers = list(mu)
+    linear = [i for i, layer in enumerate(layers) if hasattr(layer, "weight")]
+    norms = [
+        float(th.linalg.matrix_norm(getattr(layers[i], "effective_weight", lambda i=i: layers[i].weight)(), ord=2))
+        for i in linear
+    ]
+    dead = [float((nn.Sequential(*layers[: i + 2])(obs) <= 0).all(0).float().mean()) for i in linear[:-1]]
+    pre_tanh = nn.Sequential(*layers[:-1])(obs)
+    step = th.randn_like(obs)
+    step = 0.01 * step / step.norm(dim=1, keepdim=True)
+    empirical = float(((mu(obs + step) - mu(obs)).norm(dim=1) / 0.01).max())
+    mu.train(was_training)
+    return {
+        "layer_norms": [round(x, 2) for x in norms],
+        "dead_units": [round(x, 3) for x in dead],
+        "saturated": round(float((pre_tanh.abs() > 2).float().mean()), 3),
+        "certified": round(certified_lipschitz(mu), 2),
+        "empirical": round(empirical, 2),
+    }
+
+
+def init(lipschitz: list[float | None], seeds: int) -> None:
+    obs = pendulum_states(2000)
+    env = gym.make("Pendulum-v1")
+    for value in lipschitz:
+        rows = []
+        for seed in range(seeds):
+            model = LSDPG("MlpPolicy", env, seed=seed, policy_kwargs={"net_arch": NET_ARCH, "lipschitz_actor": value})
+            rows.append(actor_statistics(model.actor.mu, obs))
+        print(
+            json.dumps(
+                {
+                    "lipschitz_actor": value,
+                    "seeds": seeds,
+                    "layer_norms": np.round(np.mean([r["layer_norms"] for r in rows], 0), 2).tolist(),
+                    "dead_units": np.round(np.mean([r["dead_units"] for r in rows], 0), 3).tolist(),
+                    "saturated": round(float(np.mean([r["saturated"] for r in rows])), 3),
+                    "saturated_per_seed": [r["saturated"] for r in rows],
+                }
+            )
+        )
+
+
+class _Trace(BaseCallback):
+    def __init__(self, every: int):
+        super().__init__()
+        self.every = every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % self.every:
+            return True
+        buffer = self.model.replay_buffer
+        n = buffer.size()
+        obs = th.as_tensor(buffer.observations[max(0, n - 2000) : n].reshape(-1, buffer.obs_shape[0]))
+        eval_env = gym.make("Pendulum-v1")
+        eval_env.reset(seed=999)
+        ret, _ = evaluate_policy(self.model, eval_env, n_eval_episodes=3, warn=False)
+        statistics = actor_statistics(self.model.actor.mu, obs)
+        print(json.dumps({"steps": self.num_timesteps, "return": round(ret, 1), **statistics}))
+        return True
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    one = sub.add_parser("init", help="statistics of freshly built actors")
+    one.add_argument("--lipschitz", nargs="+", default=["5", "none"], help="lipschitz_actor values; none: SB3's MLP")
+    one.add_argument("--seeds", type=int, default=5)
+    two = sub.add_parser("train", help="statistics while LSDPG trains on Pendulum-v1")
+    two.add_argument("--seed", type=int, default=0)
+    two.add_argument("--steps", type=int, default=20_000)
+    two.add_argument("--every", type=int, default=2_000)
+    two.add_argument("--lsdpg-kwargs", type=json.loads, default=None, help="JSON overrides of LSDPG's arguments")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    if args.command == "init":
+        init([None if v.lower() == "none" else float(v) for v in args.lipschitz], args.seeds)
+    else:
+        model = make_model("lsdpg", "Pendulum-v1", args.seed, args.lsdpg_kwargs)
+        model.learn(args.steps, callback=_Trace(args.every))
+
+
+if __name__ == "__main__":
+    main()
