@@ -1,18 +1,13 @@
 """Networks with a certified Lipschitz constant (DESIGN.md §2).
 
-For an MLP ``f = W_n ∘ σ ∘ … ∘ σ ∘ W_1``, ``Lip(f) ≤ Π_l ‖W_l‖₂ · Π_l Lip(σ_l)``. The spectral norm of
-each layer of a :class:`LipschitzMLP` is capped at ``L^(1/n)``, so the product is at most ``L``: a
-layer below its cap is an ordinary linear layer, one above it is divided by ``σ_max(W) / L^(1/n)``
-(the projection onto the spectral-norm ball of Gouk et al., 2021, applied in the forward pass as
-torch's ``spectral_norm`` does). A cap rather than a fixed norm lets a network start as small as
-``nn.Linear``'s initialisation (a fixed norm of ``L^(1/n)`` in every layer saturates the output tanh at
-initialisation for large ``L``) and stay smoother than its bound where the data allow.
+For an MLP ``f = W_n ∘ σ ∘ … ∘ σ ∘ W_1``, ``Lip(f) ≤ Π_l ‖W_l‖₂ · Π_l Lip(σ_l)``. Each layer of a
+:class:`LipschitzMLP` is spectral-normalised and scaled by ``L^(1/n)``, so the product targets ``L``.
 
-``σ_max(W)`` is estimated by power iteration (torch's ``spectral_norm`` scheme, computed by
-:class:`LipschitzLinear` itself for speed), which *under*-estimates it and only updates in training
-mode, so a capped weight can have a norm a little above its cap. The number reported to users,
-:func:`certified_lipschitz`, is therefore never the cap: it is recomputed from the exact spectral norm
-(``torch.linalg.matrix_norm(W, ord=2)``) of the weight the network really applies.
+Spectral normalisation (torch's ``spectral_norm`` scheme, computed by :class:`LipschitzLinear` itself
+for speed) estimates ``σ_max(W)`` by power iteration, which *under*-estimates it and only updates in
+training mode, so the normalised weight can have a norm a little above 1. The number reported to
+users, :func:`certified_lipschitz`, is therefore never the target: it is recomputed from the exact
+spectral norm (``torch.linalg.matrix_norm(W, ord=2)``) of the weight the network really applies.
 
 Units: a network's constant is in the units of its input and output tensors. For an actor those are
 the (normalised) observations the network sees and the actions in ``[-1, 1]`` before unscaling.
@@ -67,19 +62,18 @@ def activation_lipschitz(module: nn.Module) -> float:
 
 
 class LipschitzLinear(nn.Module):
-    """A linear layer whose spectral norm is capped at ``scale``: ``y = W / max(1, σ̂(W)/scale) x + b``.
+    """A spectral-normalised linear layer followed by a fixed scale: ``y = scale · (W/σ̂(W) x + b)``.
 
     ``σ̂`` is the power-iteration estimate of torch's ``spectral_norm`` (same initialisation: 15 steps
     from random ``u``, ``v``; ``n_power_iterations`` steps per training-mode forward, none in eval mode;
-    ``σ̂ = uᵀ W v`` with the gradient flowing through ``W`` only). Above the cap the layer equals
-    ``scale · spectral_norm(nn.Linear)`` with the bias ``b / scale``; below it, ``nn.Linear``. It starts
-    as ``nn.Linear``'s initialisation, rescaled (bias included) where that exceeds the cap. The layer
-    computes all this itself instead of through ``torch.nn.utils.parametrize``, whose per-call overhead
-    slowed every actor forward on a CPU (the remaining cost per update: ``benchmarks/update_cost.py``).
+    ``σ̂ = uᵀ W v`` with the gradient flowing through ``W`` only); the bias starts as ``nn.Linear``'s divided
+    by the initial ``σ̂``, so the layer starts as ``nn.Linear`` rescaled. The layer computes it itself instead
+    of through ``torch.nn.utils.parametrize``, whose per-call overhead slowed every actor forward on a
+    CPU (the spectral-norm actor's remaining cost per update: ``benchmarks/update_cost.py``).
 
     :param in_features: input size.
     :param out_features: output size.
-    :param scale: the cap on the layer's Lipschitz constant (``L^(1/n)`` inside a :class:`LipschitzMLP`).
+    :param scale: the layer's target Lipschitz constant (``L^(1/n)`` inside a :class:`LipschitzMLP`).
     :param n_power_iterations: power-iteration steps per training-mode forward pass.
     """
 
@@ -97,12 +91,11 @@ class LipschitzLinear(nn.Module):
         self.register_buffer("_u", F.normalize(self.weight.new_empty(out_features).normal_(0, 1), dim=0, eps=_EPS))
         self.register_buffer("_v", F.normalize(self.weight.new_empty(in_features).normal_(0, 1), dim=0, eps=_EPS))
         self.power_iteration(15)
-        # Where nn.Linear's draw exceeds the cap, start as it rescaled, bias included: dividing the weight
-        # alone would leave the bias dominant (σ̂ ≈ 6 for a 3→256 layer), and a ReLU whose bias outweighs
-        # its input is off everywhere (benchmarks/actor_diagnostics.py: 14 % of an L = 5 actor's first-layer
-        # units on Pendulum, against 0.1 % in stable-baselines3's).
+        # Start as nn.Linear rescaled to the target norm, (scale/σ̂)·(W x + b): dividing the weight alone
+        # would leave the bias dominant (σ̂ ≈ 6 for a 3→256 layer), and a ReLU whose bias outweighs its
+        # input is off everywhere (14 % of an L = 5 actor's first-layer units on Pendulum, against 0.1 %).
         with th.no_grad():
-            self.bias.div_(self._excess())
+            self.bias.div_(th.dot(self._u, th.mv(self.weight, self._v)))
 
     @property
     def in_features(self) -> int:
@@ -119,16 +112,13 @@ class LipschitzLinear(nn.Module):
             F.normalize(th.mv(self.weight, self._v), dim=0, eps=_EPS, out=self._u)
             F.normalize(th.mv(self.weight.t(), self._u), dim=0, eps=_EPS, out=self._v)
 
-    def _excess(self) -> th.Tensor:
-        """``max(1, σ̂/scale)`` from the current ``u``, ``v``: what the weight is divided by."""
+    def _scaled(self) -> tuple[th.Tensor, th.Tensor]:
+        """``(scale · W/σ̂, scale · b)`` from the current ``u``, ``v``."""
         u, v = self._u, self._v
         if th.is_grad_enabled():  # autograd keeps u, v for the backward pass; later steps update them in place
             u, v = u.clone(), v.clone()
-        return th.clamp(th.dot(u, th.mv(self.weight, v)) / self.scale, min=1.0)
-
-    def _scaled(self) -> tuple[th.Tensor, th.Tensor]:
-        """``(W / max(1, σ̂/scale), b)``: the weight and bias this layer applies."""
-        return self.weight / self._excess(), self.bias
+        sigma = th.dot(u, th.mv(self.weight, v))
+        return self.weight / (sigma / self.scale), self.bias * self.scale
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         if self.training:
@@ -137,9 +127,9 @@ class LipschitzLinear(nn.Module):
         return F.linear(x, weight, bias)
 
     def effective_weight(self) -> th.Tensor:
-        """The matrix this layer applies (the capped weight), without a power-iteration step."""
+        """The matrix this layer applies (normalised weight times scale), without a power-iteration step."""
         with th.no_grad():
-            return self._scaled()[0]  # a fresh tensor: W / max(1, σ̂/scale)
+            return self._scaled()[0]  # a fresh tensor: W / (σ̂ / scale)
 
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, out_features={self.out_features}, scale={self.scale:.4g}"
@@ -164,16 +154,16 @@ class ScaledTanh(nn.Module):
 
 
 class LipschitzMLP(nn.Sequential):
-    """An MLP whose Lipschitz constant (ℓ2 → ℓ2) is at most ``lipschitz``.
+    """An MLP whose Lipschitz constant (ℓ2 → ℓ2) targets ``lipschitz``.
 
-    Every linear layer's spectral norm is capped at ``lipschitz^(1/n_layers)``; activations must be
-    1-Lipschitz (ReLU, tanh, ELU with α ≤ 1, …) so the product of the caps bounds the network.
+    Every linear layer is spectral-normalised and scaled by ``lipschitz^(1/n_layers)``; activations
+    must be 1-Lipschitz (ReLU, tanh, ELU with α ≤ 1, …) so the product of the scales is the target.
     The certified bound of the current weights is :meth:`certified_lipschitz`.
 
     :param input_dim: input size.
     :param output_dim: output size.
     :param net_arch: hidden layer sizes.
-    :param lipschitz: bound on the Lipschitz constant of the whole network (before ``output_scale``).
+    :param lipschitz: target Lipschitz constant of the whole network (before ``output_scale``).
     :param activation_fn: hidden activation class; it must be 1-Lipschitz.
     :param squash_output: end with ``offset + output_scale ⊙ tanh(·)``.
     :param output_scale: ``h`` of the tanh output (its max multiplies the bound).

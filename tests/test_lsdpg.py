@@ -245,17 +245,16 @@ def test_two_envs_with_vecnormalize_and_train_freq_variants():
 
 # ---------------------------------------------------------------- the Lipschitz machinery
 def test_target_networks_normalise_their_own_drifting_weights():
-    # A bound of 0.1 (0.464 per layer) is below every layer's initial norm, so every cap binds.
-    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **{**FAST, "policy_kwargs": {**SMALL, "lipschitz_actor": 0.1}})
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **FAST)
     _, target_buffers = model.policy.spectral_norm_buffers()
     initial = [b.clone() for b in target_buffers]
     model.learn(300)
     assert len(target_buffers) == 6  # u and v of the three actor layers (critics: unconstrained)
     # (u of the 1-output last layer is ±1 and cannot move)
     assert not any(th.equal(a, b) for a, b in zip(initial, target_buffers, strict=True) if a.numel() > 1)
-    # Both networks stay at their caps' product up to power iteration's small under-estimate.
-    assert model.actor.certified_lipschitz() == pytest.approx(0.1, rel=0.05)
-    assert model.actor_target.certified_lipschitz() == pytest.approx(0.1, rel=0.05)
+    # Both networks stay at the default target constant 20 up to power iteration's small under-estimate.
+    assert model.actor.certified_lipschitz() == pytest.approx(20.0, rel=0.05)
+    assert model.actor_target.certified_lipschitz() == pytest.approx(20.0, rel=0.05)
 
 
 def test_spectral_norm_critic_supplies_lipschitz_q():
@@ -263,14 +262,13 @@ def test_spectral_norm_critic_supplies_lipschitz_q():
         "MlpPolicy",
         "Pendulum-v1",
         seed=0,
-        # 0.1 (0.464 per layer) is below every layer's initial norm: the caps bind from the start
-        **{**FAST, "policy_kwargs": {**SMALL, "critic_spectral_norm": True, "lipschitz_critic": 0.1}},
+        **{**FAST, "policy_kwargs": {**SMALL, "critic_spectral_norm": True, "lipschitz_critic": 20.0}},
     ).learn(100)
     online, _ = model.policy.spectral_norm_buffers()
     assert len(online) == 6 + 2 * 6
     used = model.logger.name_to_value["lipschitz/critic"]
     assert used == pytest.approx(model.critic.certified_lipschitz(), rel=0.05)
-    assert 0.08 < used < 0.12
+    assert 15.0 < used < 25.0
 
 
 def _fixed_samples(model, n_queries=2, k=3, seed=0):
@@ -480,9 +478,9 @@ def test_anchor_keeps_the_actor_near_the_initial_policy(tmp_path):
 
 def test_learns_the_tracking_task_without_noise():
     env = TrackingEnv()
-    model = LSDPG(
-        "MlpPolicy", env, seed=0, learning_rate=3e-3, gamma=0.5, **{**FAST, "policy_kwargs": {"net_arch": [16]}}
-    )
+    # L = 5: at the default 20 the fixed per-layer norm 20^(1/2) makes this 1-16-1 actor start saturated.
+    policy_kwargs = {"net_arch": [16], "lipschitz_actor": 5.0}
+    model = LSDPG("MlpPolicy", env, seed=0, learning_rate=3e-3, gamma=0.5, **{**FAST, "policy_kwargs": policy_kwargs})
     before, _ = evaluate_policy(model, env, n_eval_episodes=10)
     model.learn(1500)
     after, _ = evaluate_policy(model, env, n_eval_episodes=10)

@@ -36,8 +36,8 @@ def test_certified_bound_dominates_empirical_ratio_random_network(lipschitz, act
     bound = net.certified_lipschitz()
     x, y = random_pairs(20_000, 5)
     assert empirical_lipschitz(net, x, y) <= bound * (1 + 1e-6)
-    # Power iteration under-estimates σ, so the certificate can exceed the cap, but not by much.
-    assert bound < 1.1 * lipschitz
+    # Power iteration under-estimates σ, so the certificate is near the target, not below it by much.
+    assert 0.5 * lipschitz < bound < 1.5 * lipschitz
 
 
 def test_certified_bound_dominates_empirical_ratio_trained_network():
@@ -151,58 +151,41 @@ def test_bad_input():
 
 
 @pytest.mark.parametrize("training", [True, False])
-def test_capped_lipschitz_linear_equals_torch_spectral_norm(training):
-    """Above its cap the layer computes torch's spectral normalisation itself (for speed): same outputs,
-    gradients and power-iteration vectors as ``scale · spectral_norm(nn.Linear)`` (bias ``b / scale``)."""
+def test_lipschitz_linear_equals_torch_spectral_norm(training):
+    """The layer computes torch's spectral normalisation itself (for speed): same outputs, gradients and
+    power-iteration vectors as ``scale · spectral_norm(nn.Linear)`` from the same state."""
     th.manual_seed(5)
-    layer = LipschitzLinear(5, 4, scale=0.2, n_power_iterations=1)  # nn.Linear(5, 4)'s norm is ≈ 0.7
+    layer = LipschitzLinear(5, 4, scale=2.0, n_power_iterations=1)
     reference = nn.utils.parametrizations.spectral_norm(nn.Linear(5, 4), n_power_iterations=1)
     normaliser = reference.parametrizations.weight[0]
     with th.no_grad():
         reference.parametrizations.weight.original.copy_(layer.weight)
-        reference.bias.copy_(layer.bias / 0.2)
+        reference.bias.copy_(layer.bias)
         normaliser._u.copy_(layer._u)
         normaliser._v.copy_(layer._v)
     layer.train(training)
     reference.train(training)
     x = th.randn(8, 5)
     for _ in range(3):  # several forwards: the vectors move in training mode only
-        out, expected = layer(x), 0.2 * reference(x)
+        out, expected = layer(x), 2.0 * reference(x)
         th.testing.assert_close(out, expected)
-    assert layer._excess() > 1  # the cap binds throughout
     (out**2).sum().backward()
     (expected**2).sum().backward()
     th.testing.assert_close(layer.weight.grad, reference.parametrizations.weight.original.grad)
-    th.testing.assert_close(layer.bias.grad, reference.bias.grad / 0.2)
+    th.testing.assert_close(layer.bias.grad, reference.bias.grad)
     th.testing.assert_close(layer._u, normaliser._u)
     th.testing.assert_close(layer._v, normaliser._v)
 
 
-def test_lipschitz_linear_below_its_cap_is_nn_linear():
-    th.manual_seed(4)
-    reference = nn.Linear(5, 4)
-    th.manual_seed(4)
-    layer = LipschitzLinear(5, 4, scale=10.0)
-    th.testing.assert_close(layer.bias, reference.bias)  # no rescaling at initialisation either
-    x = th.randn(8, 5)
-    out, expected = layer(x), reference(x)
-    th.testing.assert_close(out, expected)
-    (out**2).sum().backward()
-    (expected**2).sum().backward()
-    th.testing.assert_close(layer.weight.grad, reference.weight.grad)
-
-
 def test_lipschitz_linear_starts_as_rescaled_linear():
-    """Where nn.Linear's draw exceeds the cap, the layer starts as nn.Linear times scale/σ̂, bias
-    included: the same ReLU sign pattern, so capping does not switch off the units whose bias outweighs
-    the shrunk weight."""
+    """At initialisation the layer is nn.Linear times scale/σ̂, bias included: the same ReLU sign pattern,
+    so spectral normalisation does not switch off the units whose bias outweighs the shrunk weight."""
     th.manual_seed(3)
     reference = nn.Linear(3, 256)
     th.manual_seed(3)
     layer = LipschitzLinear(3, 256, scale=1.7).eval()
     th.testing.assert_close(layer.weight, reference.weight)  # nn.Linear's draw, then u and v
     sigma = float(th.dot(layer._u, th.mv(layer.weight, layer._v)))
-    assert sigma > 3 * 1.7  # the cap binds
     x = th.randn(500, 3) * th.tensor([1.0, 1.0, 8.0])  # Pendulum-like scales
     with th.no_grad():
         out, expected = layer(x), reference(x) * (1.7 / sigma)

@@ -2,7 +2,7 @@
 
 The policy extends stable-baselines3's ``TD3Policy``: same constructor, same ``actor``/``critic``/
 targets, same ``predict``. What changes is the actor's ``mu`` (a :class:`~lipsafe.nn.LipschitzMLP`
-bounded by ``lipschitz_actor``) and, with ``critic_spectral_norm=True``, the critics' Q
+with target constant ``lipschitz_actor``) and, with ``critic_spectral_norm=True``, the critics' Q
 networks. Constants are in the units the networks see: (``VecNormalize``-)normalised observations
 and actions scaled to ``[-1, 1]``.
 """
@@ -51,7 +51,7 @@ def features_extractor_lipschitz(extractor: nn.Module) -> float:
 class LipschitzActor(Actor):
     """TD3's actor whose ``mu`` is a :class:`~lipsafe.nn.LipschitzMLP` ending in ``tanh``.
 
-    :param lipschitz_actor: bound on the Lipschitz constant of observation → scaled action; ``None`` keeps
+    :param lipschitz_actor: target Lipschitz constant of observation → scaled action; ``None`` keeps
         stable-baselines3's unconstrained MLP (then LSDPG with every term off is exactly TD3).
     :param n_power_iterations: spectral normalisation's power-iteration steps per training forward.
     (Other parameters: as stable-baselines3's ``Actor``.)
@@ -96,13 +96,13 @@ class LipschitzActor(Actor):
 
 
 class LipschitzCritic(ContinuousCritic):
-    """SB3's ``ContinuousCritic``, optionally with Q networks whose constant is capped at ``lipschitz_critic``.
+    """SB3's ``ContinuousCritic``, optionally with spectral-norm Q networks of target constant ``lipschitz_critic``.
 
     A Q network's constant is with respect to the concatenated ``(features, action)`` vector; since
     ``‖(Δs, Δa)‖₂ ≤ ‖Δs‖₂ + ‖Δa‖₂`` it also bounds ``Q`` with respect to ``d_SA`` (DESIGN.md §2).
 
     :param critic_spectral_norm: build the Q networks as :class:`~lipsafe.nn.LipschitzMLP`.
-    :param lipschitz_critic: their bound, in value units per unit of ``d_SA``.
+    :param lipschitz_critic: their target constant, in value units per unit of ``d_SA``.
     (Other parameters: as stable-baselines3's ``ContinuousCritic``.)
     """
 
@@ -158,13 +158,16 @@ class LipschitzCritic(ContinuousCritic):
 class LSDPGPolicy(TD3Policy):
     """Actor and twin critics for :class:`~lipsafe.LSDPG` (stable-baselines3's ``TD3Policy`` otherwise).
 
-    :param lipschitz_actor: bound on the actor's Lipschitz constant (normalised observation → action in
+    :param lipschitz_actor: target Lipschitz constant of the actor (normalised observation → action in
         ``[-1, 1]``); ``None``: stable-baselines3's unconstrained actor. The default 20 is the smallest of
-        5 / 10 / 20 that matched noise-free TD3 on Pendulum-v1 (``benchmarks/results/learning.md``; an
-        unconstrained actor's empirical constant grows past 30 there).
+        5 / 10 / 20 that matched noise-free TD3 on Pendulum-v1 (``benchmarks/results/learning.md``). Every
+        layer's norm is fixed at ``L^(1/n)``, so the initial network is steeper for a larger ``L``: on a
+        small network (``net_arch=[16]``) or low-dimensional observations, 20 can saturate the output
+        tanh at initialisation (``benchmarks/actor_diagnostics.py init`` measures it); choose a smaller
+        ``L`` there.
     :param critic_spectral_norm: spectral-normalise the Q networks too; their certified bound then
         supplies ``L_Q`` when LSDPG's ``lipschitz_q`` is ``"auto"``.
-    :param lipschitz_critic: bound on each Q network's constant (with ``critic_spectral_norm``).
+    :param lipschitz_critic: target constant of each Q network (with ``critic_spectral_norm``).
     :param n_power_iterations: spectral normalisation's power-iteration steps per training forward.
     (Other parameters: as stable-baselines3's ``TD3Policy``; ``net_arch`` defaults to ``[400, 300]``.)
     """
