@@ -478,7 +478,8 @@ def test_anchor_keeps_the_actor_near_the_initial_policy(tmp_path):
 
 def test_learns_the_tracking_task_without_noise():
     env = TrackingEnv()
-    # L = 5: at the default 20 the fixed per-layer norm 20^(1/2) makes this 1-16-1 actor start saturated.
+    # L = 5: at the default 20 the fixed per-layer norm 20^(1/2) makes this 1-16-1 actor start too steep
+    # to learn the task in this budget.
     policy_kwargs = {"net_arch": [16], "lipschitz_actor": 5.0}
     model = LSDPG("MlpPolicy", env, seed=0, learning_rate=3e-3, gamma=0.5, **{**FAST, "policy_kwargs": policy_kwargs})
     before, _ = evaluate_policy(model, env, n_eval_episodes=10)

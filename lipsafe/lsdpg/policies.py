@@ -162,8 +162,8 @@ class LSDPGPolicy(TD3Policy):
         ``[-1, 1]``); ``None``: stable-baselines3's unconstrained actor. The default 20 is the smallest of
         5 / 10 / 20 that matched noise-free TD3 on Pendulum-v1 (``benchmarks/results/learning.md``). Every
         layer's norm is fixed at ``L^(1/n)``, so the initial network is steeper for a larger ``L``: on a
-        small network (``net_arch=[16]``) or low-dimensional observations, 20 can saturate the output
-        tanh at initialisation (``benchmarks/actor_diagnostics.py init`` measures it); choose a smaller
+        small network (``net_arch=[16]``) or low-dimensional observations, 20 can start too steep to learn
+        (``benchmarks/actor_diagnostics.py init`` measures the initial tanh saturation); choose a smaller
         ``L`` there.
     :param critic_spectral_norm: spectral-normalise the Q networks too; their certified bound then
         supplies ``L_Q`` when LSDPG's ``lipschitz_q`` is ``"auto"``.
