@@ -42,15 +42,17 @@ def actor_statistics(mu: nn.Sequential, obs: th.Tensor) -> dict:
     mu.eval()
     layers = list(mu)
     linear = [i for i, layer in enumerate(layers) if hasattr(layer, "weight")]
-    norms = [
-        float(th.linalg.matrix_norm(getattr(layers[i], "effective_weight", lambda i=i: layers[i].weight)(), ord=2))
-        for i in linear
-    ]
-    dead = [float((nn.Sequential(*layers[: i + 2])(obs) <= 0).all(0).float().mean()) for i in linear[:-1]]
-    pre_tanh = nn.Sequential(*layers[:-1])(obs)
+    norms = [certified_lipschitz(layers[i]) for i in linear]  # exact spectral norm of the applied weight
+    outputs = []  # every layer's output, in one pass
+    h = obs
+    for layer in layers:
+        h = layer(h)
+        outputs.append(h)
+    dead = [float((outputs[i + 1] <= 0).all(0).float().mean()) for i in linear[:-1]]  # after each activation
+    pre_tanh = outputs[-2]
     step = th.randn_like(obs)
     step = 0.01 * step / step.norm(dim=1, keepdim=True)
-    empirical = float(((mu(obs + step) - mu(obs)).norm(dim=1) / 0.01).max())
+    empirical = float(((mu(obs + step) - outputs[-1]).norm(dim=1) / 0.01).max())
     mu.train(was_training)
     return {
         "layer_norms": [round(x, 2) for x in norms],
