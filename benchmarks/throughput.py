@@ -135,6 +135,9 @@ def throughput(
                 "td3_steps_per_s": td3,
                 "lsdpg_steps_per_s": lsdpg,
                 "ratio": lsdpg / td3,
+                # Each block against the TD3 block of its round (same machine state): the median of
+                # these pairs is less sensitive to a slow stretch than the ratio of the two medians.
+                "round_ratio_median": float(np.median(np.array(rates[f"lsdpg{number}"]) / np.array(rates["td3"]))),
                 "td3_all": rates["td3"],
                 "lsdpg_all": rates[f"lsdpg{number}"],
             }
@@ -190,8 +193,9 @@ def main() -> None:
     else:
         results = [memory(args.env, args.fill, args.algo)]
     machine = f"{platform.machine()}, {th.get_num_threads()} torch thread(s), torch {th.__version__}"
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     for result in results:
-        print(json.dumps({**result, "machine": machine}))
+        print(json.dumps({**result, "machine": machine, "commit": commit}))
 
 
 if __name__ == "__main__":

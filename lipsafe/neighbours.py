@@ -90,8 +90,9 @@ class RingNeighbourIndex:
         """Mask rows whose key changed (or died) out of the trees built before the change."""
         in_big = slots[slots < self._big_size]
         self._big_mask[in_big] = True
-        if len(self._small_slots):
-            self._small_mask |= np.isin(self._small_slots, slots)
+        if len(self._small_slots):  # sorted (np.unique): a binary search, not np.isin's sort per insert
+            at = np.minimum(np.searchsorted(self._small_slots, slots), len(self._small_slots) - 1)
+            self._small_mask[at[self._small_slots[at] == slots]] = True
 
     def insert(self, slots: np.ndarray) -> None:
         """Declare that ``keys[slots]`` were (over)written with live data."""

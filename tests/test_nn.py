@@ -177,6 +177,25 @@ def test_lipschitz_linear_equals_torch_spectral_norm(training):
     th.testing.assert_close(layer._v, normaliser._v)
 
 
+@pytest.mark.parametrize("training", [True, False])
+def test_lipschitz_linear_no_grad_path_applies_the_same_function(training):
+    """Without autograd (acting, target values) the layer takes a fused ``addmm`` path: the same outputs
+    as the differentiable path, for 2-d and batched 3-d inputs, and the same power-iteration step."""
+    th.manual_seed(6)
+    layer = LipschitzLinear(7, 5, scale=1.3).train(training)
+    twin = LipschitzLinear(7, 5, scale=1.3).train(training)
+    twin.load_state_dict(layer.state_dict())
+    x = th.randn(9, 7)
+    with th.no_grad():
+        fast = layer(x)
+    slow = twin(x).detach()
+    th.testing.assert_close(fast, slow)
+    th.testing.assert_close(layer._u, twin._u)
+    with th.no_grad():
+        batched = layer.eval()(x.reshape(3, 3, 7))
+        th.testing.assert_close(batched.reshape(9, 5), layer(x))
+
+
 def test_lipschitz_linear_starts_as_rescaled_linear():
     """At initialisation the layer is nn.Linear times scale/σ̂, bias included: the same ReLU sign pattern,
     so spectral normalisation does not switch off the units whose bias outweighs the shrunk weight."""
