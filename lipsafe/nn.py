@@ -113,23 +113,20 @@ class LipschitzLinear(nn.Module):
             F.normalize(th.mv(self.weight.t(), self._u), dim=0, eps=_EPS, out=self._v)
 
     def _sigma(self) -> th.Tensor:
-        """``σ̂ = uᵀ W v`` from the current vectors (a 0-d tensor)."""
-        return th.dot(self._u, th.mv(self.weight, self._v))
+        """``σ̂ = uᵀ W v`` from the current vectors (a 0-d tensor, differentiable through ``W``)."""
+        u, v = self._u, self._v
+        if th.is_grad_enabled():  # autograd keeps u, v for the backward pass; later steps update them in place
+            u, v = u.clone(), v.clone()
+        return th.dot(u, th.mv(self.weight, v))
 
     def _scaled(self) -> tuple[th.Tensor, th.Tensor]:
-        """``(scale · W/σ̂, scale · b)`` from the current ``u``, ``v``, without a graph."""
-        with th.no_grad():
-            return self.weight / (self._sigma() / self.scale), self.bias * self.scale
+        """``(scale · W/σ̂, scale · b)`` from the current ``u``, ``v``."""
+        return self.weight / (self._sigma() / self.scale), self.bias * self.scale
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         if self.training:
             self.power_iteration()
-        if th.is_grad_enabled():
-            # autograd keeps u, v for the backward pass; later training forwards update them in place
-            u, v = self._u.clone(), self._v.clone()
-            sigma = th.dot(u, th.mv(self.weight, v))
-            return F.linear(x, self.weight / (sigma / self.scale), self.bias * self.scale)
-        if x.dim() == 2 and x.device.type == "cpu":
+        if not th.is_grad_enabled() and x.dim() == 2 and x.device.type == "cpu":
             # Acting and target values: one fused op, scale·(x Wᵀ)/σ̂ + scale·b, without materialising W/σ̂
             # (σ̂ as a Python number costs no device sync on a CPU).
             alpha = self.scale / float(self._sigma())
@@ -139,7 +136,8 @@ class LipschitzLinear(nn.Module):
 
     def effective_weight(self) -> th.Tensor:
         """The matrix this layer applies (normalised weight times scale), without a power-iteration step."""
-        return self._scaled()[0]  # a fresh tensor: W / (σ̂ / scale)
+        with th.no_grad():
+            return self._scaled()[0]  # a fresh tensor: W / (σ̂ / scale)
 
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, out_features={self.out_features}, scale={self.scale:.4g}"
