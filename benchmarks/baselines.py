@@ -13,12 +13,12 @@ Results: ``benchmarks/results/baselines.md``.
 from __future__ import annotations
 
 import argparse
-import subprocess
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+from provenance import git_commit
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import lipsafe  # noqa: F401 - registers the environments
@@ -85,7 +85,7 @@ def main() -> None:
     env_id = "DoubleIntegrator-v0"
     lqr_gain = -gym.make(env_id).unwrapped.optimal_gain(0.99).reshape(-1)
     checkpoints = list(range(0, args.steps + 1, args.eval_every))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = git_commit()
     lines = [
         f"# Baselines on {env_id} (linear policy, start gain K = [0.2, 0.8])",
         "",

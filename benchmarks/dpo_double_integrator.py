@@ -14,13 +14,13 @@ Results: ``benchmarks/results/dpo_double_integrator.md``.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+from provenance import git_commit
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
@@ -48,7 +48,7 @@ def main() -> None:
     env = gym.make("DoubleIntegrator-v0").unwrapped
     lqr = -env.optimal_gain(0.99).reshape(-1)
     settings = {"L_Δs = 0": 0.0, "L_Δs = abs(A − I)": np.abs(env.A - np.eye(2)).tolist()}
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = git_commit()
     lines = [
         "# DPO on DoubleIntegrator-v0 (linear policy, start gain K = [0.2, 0.8])",
         "",

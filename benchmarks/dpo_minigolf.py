@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch as th
+from provenance import git_commit
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 
@@ -113,7 +113,7 @@ def run(learner: str, seed: int, steps: int, reinforce_kwargs: dict, dpo_kwargs:
 
 
 def table(rows: list[dict], command: str) -> str:
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = git_commit()
     lines = [
         "# DPO against REINFORCE on MiniGolf-v0 (RBF policy, 8 centres, same safe start)",
         "",

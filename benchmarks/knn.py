@@ -23,13 +23,13 @@ import argparse
 import multiprocessing
 import os
 import platform
-import subprocess
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 import torch as th
+from provenance import git_commit
 
 from lipsafe.neighbours import RingNeighbourIndex
 
@@ -156,7 +156,7 @@ def run_config(
 
 def describe_machine() -> str:
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+        commit = git_commit()
     except OSError:
         commit = "unknown"
     cpu = platform.processor() or platform.machine()

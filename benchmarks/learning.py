@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+from provenance import git_commit
 from stable_baselines3 import TD3
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
@@ -38,7 +38,7 @@ from lipsafe.envs import CostPenalty, detour_controller, upright_controller
 
 RESULTS = Path(__file__).parent / "results" / "learning"
 # The code a run executes is the code imported at start: record the commit then, not when a run ends.
-COMMIT = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+COMMIT = git_commit()
 NET_ARCH = [256, 256]
 COMMON = {"learning_rate": 1e-3, "buffer_size": 200_000, "batch_size": 256, "policy_kwargs": {"net_arch": NET_ARCH}}
 STEPS = {
@@ -124,9 +124,7 @@ def run(
         "training_cost": float(summary["cumulative_cost"]),
         "random_actions": float(summary["random_actions"]),
         "wall_s": wall,
-        "commit": subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-        ).stdout.strip(),
+        "commit": git_commit(),
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{algo}{'_' + tag if tag else ''}_{env_id}_{seed}.json").write_text(json.dumps(result, indent=1))

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import functools
-import subprocess
 import time
 from collections import defaultdict
 from collections.abc import Callable
 
 import torch as th
+from provenance import git_commit
 from stable_baselines3 import TD3
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.td3.policies import Actor
@@ -97,7 +97,7 @@ def main() -> None:
             model.learn(args.block, reset_num_timesteps=False)
             _totals[(name, "total")] += time.perf_counter() - start
     steps = args.rounds * args.block
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = git_commit()
     print(f"{args.env}, {args.fill} transitions, commit {commit}; ms per environment step ({steps} steps each)")
     print(f"{'part':55s} {'TD3':>8s} {'LSDPG':>8s} {'extra':>8s}")
     labels = ["total", *sorted({label for _, label in _totals} - {"total"})]

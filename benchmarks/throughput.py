@@ -26,6 +26,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch as th
+from provenance import git_commit
 from stable_baselines3 import TD3
 
 import lipsafe  # noqa: F401 - registers the environments
@@ -193,7 +194,7 @@ def main() -> None:
     else:
         results = [memory(args.env, args.fill, args.algo)]
     machine = f"{platform.machine()}, {th.get_num_threads()} torch thread(s), torch {th.__version__}"
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = git_commit()
     for result in results:
         print(json.dumps({**result, "machine": machine, "commit": commit}))
 

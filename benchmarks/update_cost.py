@@ -13,11 +13,11 @@ estimates) and the virtual transitions' rows in the critic's batch. One thread.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import time
 
 import numpy as np
 import torch as th
+from provenance import git_commit
 from throughput import make, prefill, rollout
 
 VARIANTS = {
@@ -51,7 +51,7 @@ def main() -> None:
             start = time.perf_counter()
             model.train(gradient_steps=args.updates, batch_size=256)
             rates[name].append(args.updates / (time.perf_counter() - start))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = git_commit()
     print(f"{args.env}, commit {commit}; medians of {args.blocks} blocks of {args.updates} updates, 10^4 transitions")
     base = float(np.median(rates["td3"]))
     for name, values in rates.items():
