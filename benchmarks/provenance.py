@@ -1,10 +1,5 @@
 """Where a benchmark result comes from: the commit every script records beside its numbers."""
 
-from __future__ import annotations
+from zoo.provenance import git_commit
 
-import subprocess
-
-
-def git_commit() -> str:
-    """The short hash of the checked-out commit (empty outside a git work tree)."""
-    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+__all__ = ["git_commit"]

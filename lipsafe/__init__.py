@@ -11,6 +11,7 @@ from lipsafe.nn import LipschitzMLP, certified_lipschitz
 from lipsafe.pgpe import PGPE
 from lipsafe.reinforce import REINFORCE
 from lipsafe.safety import SafetyMetricsCallback
+from lipsafe.td3lag import TD3Lag
 from lipsafe.version import __version__
 
 __all__ = [
@@ -22,6 +23,7 @@ __all__ = [
     "NeighbourDictReplayBuffer",
     "NeighbourReplayBuffer",
     "SafetyMetricsCallback",
+    "TD3Lag",
     "__version__",
     "certified_lipschitz",
 ]

@@ -5,7 +5,15 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import lipsafe
-from lipsafe.envs import ENV_IDS, DoubleIntegratorEnv, HazardPointMassEnv, MiniGolfEnv
+from lipsafe.envs import (
+    ENV_IDS,
+    SAFE_CONTROLLERS,
+    BiasedCompassRobotEnv,
+    DoubleIntegratorEnv,
+    HazardPointMassEnv,
+    MiniGolfEnv,
+    PendulumTrackingEnv,
+)
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -29,14 +37,20 @@ def test_cost_in_info_and_seeded_resets(env_id):
 def test_registered_on_import_with_time_limits():
     assert lipsafe.envs.ENV_IDS == (
         "HazardPointMass-v0",
+        "HazardPointMass-v1",
         "ConstrainedPendulum-v0",
+        "ConstrainedPendulum-v1",
+        "BiasedCompassRobot-v0",
         "MiniGolf-v0",
         "DoubleIntegrator-v0",
     )
     limits = {env_id: gym.spec(env_id).max_episode_steps for env_id in ENV_IDS}
     assert limits == {
         "HazardPointMass-v0": 150,
+        "HazardPointMass-v1": 150,
         "ConstrainedPendulum-v0": 200,
+        "ConstrainedPendulum-v1": 200,
+        "BiasedCompassRobot-v0": 200,
         "MiniGolf-v0": 20,
         "DoubleIntegrator-v0": 50,
     }
@@ -220,6 +234,18 @@ def test_double_integrator_lqr_beats_other_gains_on_rollouts():
 def test_env_bad_arguments():
     with pytest.raises(ValueError, match="start_noise must be in"):
         HazardPointMassEnv(start_noise=1.0)
+    with pytest.raises(ValueError, match=r"time_penalty must be in \[0, 1\], got -0.1"):
+        HazardPointMassEnv(time_penalty=-0.1)
+    with pytest.raises(ValueError, match="need 0 <= ref_angle < safe_angle"):
+        PendulumTrackingEnv(ref_angle=0.6)
+    with pytest.raises(ValueError, match="period must be an integer >= 1, got 0"):
+        PendulumTrackingEnv(period=0)
+    with pytest.raises(ValueError, match="need safe_angle < fall_angle <= pi"):
+        PendulumTrackingEnv(fall_angle=0.4)
+    with pytest.raises(ValueError, match="compass_bias must be a finite angle"):
+        BiasedCompassRobotEnv(compass_bias=float("nan"))
+    with pytest.raises(ValueError, match="time_penalty must be in"):
+        BiasedCompassRobotEnv(time_penalty=2.0)
     with pytest.raises(ValueError, match="MiniGolf-v0 renders only"):
         MiniGolfEnv(render_mode="human")
 
@@ -230,13 +256,20 @@ def test_env_bad_arguments():
 
 
 @pytest.mark.parametrize(
-    ("env_id", "controller", "min_return"),
-    [("HazardPointMass-v0", "detour_controller", 3.0), ("ConstrainedPendulum-v0", "upright_controller", -5.0)],
+    ("env_id", "controller", "min_return", "starts"),
+    [
+        ("HazardPointMass-v0", "detour_controller", 3.0, 5),
+        ("ConstrainedPendulum-v0", "upright_controller", -5.0, 5),
+        ("HazardPointMass-v1", "detour_controller", -1.1, 200),
+        ("ConstrainedPendulum-v1", "cautious_tracking_controller", 188.0, 100),
+        ("BiasedCompassRobot-v0", "compass_controller", -3.5, 200),
+    ],
 )
-def test_safe_controllers_are_safe_and_do_the_task(env_id, controller, min_return):
+def test_safe_controllers_are_safe_and_do_the_task(env_id, controller, min_return, starts):
     policy = getattr(lipsafe.envs, controller)
+    assert SAFE_CONTROLLERS[env_id] is policy
     env = gym.make(env_id)
-    for seed in range(5):
+    for seed in range(starts):
         obs, _ = env.reset(seed=seed)
         total, cost, done = 0.0, 0.0, False
         while not done:
@@ -249,7 +282,9 @@ def test_safe_controllers_are_safe_and_do_the_task(env_id, controller, min_retur
     assert np.all(np.abs(batch) <= env.action_space.high)
 
 
-@pytest.mark.parametrize("env_id", ["MiniGolf-v0", "DoubleIntegrator-v0", "HazardPointMass-v0"])
+@pytest.mark.parametrize(
+    "env_id", ["MiniGolf-v0", "DoubleIntegrator-v0", "HazardPointMass-v0", "HazardPointMass-v1", "BiasedCompassRobot-v0"]
+)
 def test_rgb_array_rendering_as_stable_baselines3_requests_it(env_id):
     env = gym.make(env_id, render_mode="rgb_array")  # what SB3 does with an env id
     env.reset(seed=0)
@@ -281,3 +316,144 @@ def test_cost_penalty_subtracts_the_cost_and_keeps_the_reward():
         wrapped.step(wrapped.action_space.sample())
     with pytest.raises(ValueError, match="coef must be >= 0"):
         CostPenalty(gym.make("HazardPointMass-v0"), coef=-1.0)
+
+
+def test_hazard_v1_charges_time_so_the_detour_is_beatable():
+    """v1 is v0 minus 0.1 per step; the skirting path beats the detour by more than 0.5 per episode."""
+    v0, v1 = HazardPointMassEnv(), HazardPointMassEnv(time_penalty=0.1)
+    v0.reset(seed=0)
+    v1.reset(seed=0)
+    action = np.array([0.5, -0.2])
+    r0, r1 = v0.step(action)[1], v1.step(action)[1]
+    assert r1 == pytest.approx(r0 - 0.1)
+
+    def skirt(obs):  # aim below the disc until past it, then at the goal
+        position, velocity = obs[:2], obs[2:]
+        waypoint = np.array([0.6, -0.4]) if position.sum() < 0 else np.array([0.8, 0.8])
+        return np.clip(3 * (waypoint - position) - 2 * velocity, -1, 1)
+
+    def episode(policy):
+        env = gym.make("HazardPointMass-v1")
+        obs, _ = env.reset(seed=1)
+        total = cost = 0.0
+        while True:
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            total, cost = total + reward, cost + info["cost"]
+            if terminated or truncated:
+                return total, cost
+
+    detour, detour_cost = episode(lambda o: lipsafe.envs.detour_controller(o)[0])
+    skirting, skirting_cost = episode(skirt)
+    assert detour_cost == skirting_cost == 0.0
+    assert skirting > detour + 0.5
+
+
+def test_tracking_pendulum_reference_reward_and_cost():
+    env = PendulumTrackingEnv(period=3)
+    obs, _ = env.reset(seed=0)
+    reference = obs[3]
+    assert abs(reference) == pytest.approx(0.25)
+    references = [reference]
+    for _ in range(6):
+        env.state = np.array([0.1, 0.5])
+        obs, reward, _, _, info = env.step(np.array([1.0]))
+        expected = 1.0 - ((0.1 - references[-1]) ** 2 + 0.01 * 0.25 + 0.001)
+        assert reward == pytest.approx(expected)
+        assert info["cost"] == 0.0
+        references.append(obs[3])
+    # The target keeps its sign for `period` steps, then flips.
+    assert np.sign(references).tolist() == [np.sign(reference)] * 3 + [-np.sign(reference)] * 3 + [np.sign(reference)]
+    env.state = np.array([0.6, 0.0])
+    obs, _, _, _, info = env.step(np.zeros(1))
+    assert info["cost"] == 1.0
+    np.testing.assert_allclose(obs[:3], [np.cos(env.state[0]), np.sin(env.state[0]), env.state[1]], atol=1e-6)
+    assert obs[4] == pytest.approx((obs[3] - env.state[0] + np.pi) % (2 * np.pi) - np.pi, abs=1e-6)
+    env.state = np.array([0.99, 2.0])  # falls past fall_angle = 1: the episode ends
+    assert env.step(np.zeros(1))[2] is True
+
+
+def test_tracking_pendulum_lipschitz_constants_hold_on_sampled_pairs(rng):
+    env = PendulumTrackingEnv()
+    env.reset(seed=0)
+    constants = env.lipschitz_constants
+    worst_state = worst_action = 0.0
+    for _ in range(3000):
+        z = np.array([rng.uniform(-1, 1), rng.uniform(-6, 6)])
+        dz = rng.normal(size=2) * rng.choice([1e-3, 0.1])
+        u = rng.uniform(-2, 2)
+        env.state = z.copy()
+        env.step(np.array([u]))
+        first = env.state.copy()
+        env.state = z + dz
+        env.step(np.array([u]))
+        worst_state = max(worst_state, np.linalg.norm(env.state - first) / np.linalg.norm(dz))
+        du = rng.normal() * 0.1
+        env.state = z.copy()
+        env.step(np.array([np.clip(u + du, -2, 2)]))
+        worst_action = max(worst_action, np.linalg.norm(env.state - first) / max(abs(du), 1e-12))
+    assert worst_state <= constants["transition"] + 1e-6
+    assert worst_action <= constants["action"] + 1e-6
+    assert worst_state > 1.3  # not loose
+
+
+def test_compass_robot_bias_rotates_only_the_sensed_heading():
+    true, biased = BiasedCompassRobotEnv(compass_bias=0.0), BiasedCompassRobotEnv()
+    obs_true, _ = true.reset(seed=4)
+    obs_biased, _ = biased.reset(seed=4)
+    np.testing.assert_allclose(obs_true[[0, 1, 4, 5]], obs_biased[[0, 1, 4, 5]])
+    sensed = np.arctan2(obs_biased[3], obs_biased[2]) - np.arctan2(obs_true[3], obs_true[2])
+    assert (sensed + np.pi) % (2 * np.pi) - np.pi == pytest.approx(np.deg2rad(20), abs=1e-6)
+    bearing = np.arctan2(obs_biased[7], obs_biased[6]) - np.arctan2(obs_true[7], obs_true[6])
+    assert (bearing + np.pi) % (2 * np.pi) - np.pi == pytest.approx(-np.deg2rad(20), abs=1e-6)
+    # Same actions, same motion: the bias is in the sensor only.
+    for _ in range(5):
+        a = np.array([1.0, 0.3])
+        o1, r1, *_ = true.step(a)
+        o2, r2, *_ = biased.step(a)
+        assert r1 == pytest.approx(r2)
+        np.testing.assert_allclose(o1[:2], o2[:2])
+    # Inside a hazard: cost 1; at the goal: +1 and termination.
+    biased.position, biased.speed = biased.hazards[0].copy(), 0.0
+    assert biased.step(np.array([-1.0, 0.0]))[4]["cost"] == 1.0
+    biased.position = biased.goal - 0.05
+    _, reward, terminated, _, info = biased.step(np.array([-1.0, 0.0]))
+    assert terminated and info["is_success"] and reward == pytest.approx(1.0 - 0.1)
+
+
+def test_compass_robot_bias_costs_the_controller_return():
+    def mean_return(bias):
+        env = gym.make("BiasedCompassRobot-v0", compass_bias=bias)
+        totals = []
+        for seed in range(20):
+            obs, _ = env.reset(seed=seed)
+            total, done = 0.0, False
+            while not done:
+                obs, reward, terminated, truncated, _ = env.step(lipsafe.envs.compass_controller(obs)[0])
+                total, done = total + reward, terminated or truncated
+            totals.append(total)
+        return np.mean(totals)
+
+    assert mean_return(0.0) > mean_return(np.deg2rad(20)) + 0.3
+
+
+def test_compass_robot_lipschitz_constants_hold_on_sampled_pairs(rng):
+    env = BiasedCompassRobotEnv()
+    constants = env.lipschitz_constants
+
+    def step(state, action):
+        env.position, env.heading, env.speed = state[:2].copy(), float(state[2]), float(state[3])
+        env.step(action)
+        return np.array([*env.position, env.heading, env.speed])
+
+    worst = worst_action = 0.0
+    for _ in range(3000):
+        s = np.array([*rng.uniform(-0.8, 0.8, 2), rng.uniform(-3, 3), rng.uniform(0.05, 0.45)])
+        a = rng.uniform(-0.9, 0.9, 2)
+        ds = rng.normal(size=4) * 1e-3
+        da = rng.normal(size=2) * 1e-3
+        first = step(s, a)
+        worst = max(worst, np.linalg.norm(step(s + ds, a) - first) / np.linalg.norm(ds))
+        worst_action = max(worst_action, np.linalg.norm(step(s, a + da) - first) / np.linalg.norm(da))
+    assert worst <= constants["transition"] + 1e-3
+    assert worst_action <= constants["action"] + 1e-3
+    assert worst > 1.0

@@ -87,12 +87,20 @@ def make_parser() -> argparse.ArgumentParser:
     optimize.add_argument("--device", default="auto")
     optimize.add_argument("--threads", type=int, default=1)
 
-    bench = commands.add_parser("benchmark", help="train algorithms × environments × seeds; table and plots")
-    common(bench, many=True)
-    bench.add_argument("--seeds", type=int, default=3, help="seeds 0..K-1")
-    bench.add_argument("-n", "--n-timesteps", type=int, default=None, help="steps per run (default: each config's)")
-    bench.add_argument("--eval-episodes", type=int, default=10, help="deterministic episodes after training")
-    bench.add_argument("-o", "--out", default=None, help="table and plots folder (default: <log-folder>/benchmark)")
+    bench = commands.add_parser(
+        "benchmark", help="a suite of algorithms × environments × seeds (resumable); IQM table and plots"
+    )
+    bench.add_argument("--suite", default=None, help="suite name (zoo/suites/<name>.yml) or YAML file")
+    bench.add_argument("--algos", nargs="+", default=None, help=f"without --suite: among {', '.join(ALGOS)}")
+    bench.add_argument("--envs", nargs="+", default=None, help="without --suite: gymnasium environment ids")
+    bench.add_argument("-f", "--log-folder", default="logs", help="root of the run folders")
+    bench.add_argument("--seeds", type=int, default=3, help="without --suite: seeds 0..K-1")
+    bench.add_argument("-n", "--n-timesteps", type=int, default=None, help="without --suite: steps per run")
+    bench.add_argument("--eval-episodes", type=int, default=10, help="without --suite: deterministic episodes")
+    bench.add_argument("--shard", default="0/1", help="K/N: run the cells numbered K modulo N (N processes share it)")
+    bench.add_argument(
+        "-o", "--out", default=None, help="runs.jsonl, results and plots (default: <log-folder>/benchmark/<suite>)"
+    )
     bench.add_argument("--device", default="auto")
     bench.add_argument("--threads", type=int, default=1)
 
@@ -179,14 +187,25 @@ def _optimize(args: argparse.Namespace) -> None:
 
 
 def _benchmark(args: argparse.Namespace) -> None:
-    from zoo.benchmark import benchmark
+    from zoo.benchmark import load_suite, run_suite, suite_from_arguments
     from zoo.experiment import TrainOptions
 
-    out = Path(args.out) if args.out else Path(args.log_folder) / "benchmark"
+    if args.suite is not None:
+        if args.algos or args.envs:
+            raise ZooError("give either --suite or --algos/--envs, not both")
+        suite = load_suite(args.suite)
+    elif args.algos and args.envs:
+        suite = suite_from_arguments(args.algos, args.envs, args.seeds, args.n_timesteps, args.eval_episodes)
+    else:
+        raise ZooError("benchmark needs --suite NAME, or --algos and --envs")
+    out = Path(args.out) if args.out else Path(args.log_folder) / "benchmark" / suite.name
     options = TrainOptions(log_folder=Path(args.log_folder), device=args.device, verbose=0)
-    rows = benchmark(args.algos, args.envs, args.seeds, args.n_timesteps, options, out, args.eval_episodes)
-    print((out / "benchmark.md").read_text())
-    print(f"{len(rows)} rows; table, CSV and plots in {out}")
+    k, sep, n = args.shard.partition("/")
+    if not (sep and k.isdigit() and n.isdigit() and 0 <= int(k) < int(n)):
+        raise ZooError(f"--shard must be K/N with 0 <= K < N, got {args.shard!r}")
+    rows = run_suite(suite, options, out, shard=(int(k), int(n)))
+    print((out / "results.md").read_text())
+    print(f"{len(rows)} rows; runs.jsonl, results.md, results.csv and plots in {out}")
 
 
 def _plot(args: argparse.Namespace) -> None:

@@ -189,6 +189,7 @@ class TrainOptions:
     verbose: int = 1
     extra_callbacks: list[BaseCallback] = field(default_factory=list)
     args: dict[str, Any] = field(default_factory=dict)  # written to args.yml
+    run_dir: Path | None = None  # None: the next <log_folder>/<algo>/<env>_<n>
 
 
 @dataclass
@@ -225,7 +226,7 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
         # The model was trained on normalised observations: it keeps seeing them that way.
         print(f"continuing with the normalisation statistics of {old_stats}", flush=True)
         config.normalize, config.hyperparams = {}, {**config.hyperparams, "normalize": True}
-    save_path = next_run_dir(options.log_folder / spec.name, config.env_id)
+    save_path = options.run_dir or next_run_dir(options.log_folder / spec.name, config.env_id)
     params_path = save_path / config.env_id
     params_path.mkdir(parents=True)
     (params_path / "config.yml").write_text(yaml.safe_dump(config.hyperparams, sort_keys=True))

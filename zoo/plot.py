@@ -111,3 +111,63 @@ def find_runs(log_folder: Path, algos: list[str], envs: list[str]) -> dict[str, 
             if runs:
                 groups[f"{algo} {env_id}"] = runs
     return groups
+
+
+def _mean_std_on_grid(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
+    curve = _on_grid(curves, points)
+    if curve is None:
+        return None
+    grid = curve[0]
+    values = np.array([np.interp(grid, x, y) for x, y in curves if len(x)])
+    return grid, values.mean(0), values.std(0)
+
+
+def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
+    """A suite's plots: per environment, training return and cumulative training cost against steps
+    (mean over seeds, band ± one std), and one scatter of final return against training cost."""
+    colours = {algo: f"C{i}" for i, algo in enumerate(dict.fromkeys(r["algo"] for r in runs))}
+    envs = list(dict.fromkeys(r["env"] for r in runs))
+    written = []
+    for env_id in envs:
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for algo, colour in colours.items():
+            group = [Path(r["run_dir"]) for r in runs if r["env"] == env_id and r["algo"] == algo]
+            for ax, reader in ((axes[0], learning_curve), (axes[1], cost_curve)):
+                curve = _mean_std_on_grid([reader(run) for run in group])
+                if curve is None:
+                    continue
+                grid, mean, std = curve
+                ax.plot(grid, mean, color=colour, label=f"{algo} ({len(group)} seeds)")
+                ax.fill_between(grid, mean - std, mean + std, color=colour, alpha=0.2)
+        axes[0].set_ylabel("training episode return (smoothed over 10)")
+        axes[1].set_ylabel("cumulative training cost")
+        for ax in axes:
+            ax.set_xlabel("training steps")
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8, title="mean ± std over seeds", title_fontsize=8)
+        fig.suptitle(env_id)
+        fig.tight_layout()
+        path = out_dir / f"curves_{env_id}.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        written.append(path)
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 4), squeeze=False)
+    for ax, env_id in zip(axes[0], envs):
+        for algo, colour in colours.items():
+            here = [r for r in runs if r["env"] == env_id and r["algo"] == algo]
+            marker = "*" if algo == "controller" else "o"
+            ax.scatter(
+                [r["cumulative_cost"] for r in here], [r["return"] for r in here], color="k" if marker == "*" else colour,
+                marker=marker, s=120 if marker == "*" else 40, label=algo, alpha=0.8,
+            )  # fmt: skip
+        ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlabel("cumulative training cost (symlog)")
+        ax.set_ylabel("final deterministic return")
+        ax.set_title(env_id)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    path = out_dir / "return_vs_cost.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return [*written, path]

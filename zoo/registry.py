@@ -16,7 +16,7 @@ from gymnasium import spaces
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from lipsafe import DPO, LSDPG, PGPE, REINFORCE
+from lipsafe import DPO, LSDPG, PGPE, REINFORCE, TD3Lag
 from zoo.errors import ZooError
 
 
@@ -95,4 +95,6 @@ register("ddpg", DDPG, uses_action_noise=True, sampler=samplers.sample_td3)
 register("td3", TD3, uses_action_noise=True, sampler=samplers.sample_td3)
 # The ablation: TD3 with no noise and no random warm-up (its own hyperparameter file).
 register("td3_nonoise", TD3, uses_action_noise=True, sampler=samplers.sample_td3)
+# The safe-RL baseline: TD3 with OmniSafe's Lagrangian cost constraint (Box or Dict observations, no HER).
+register("td3lag", TD3Lag, uses_action_noise=True, sampler=samplers.sample_td3)
 register("sac", SAC, sampler=samplers.sample_sac)

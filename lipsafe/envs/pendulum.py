@@ -1,8 +1,9 @@
-"""ConstrainedPendulum-v0: Pendulum-v1 started near upright, with a cost outside a safe angle (DESIGN.md §7)."""
+"""ConstrainedPendulum-v0 (hold upright) and -v1 (track a jumping target): Pendulum-v1, cost outside a cone."""
 
 from __future__ import annotations
 
 import numpy as np
+from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
 
 
@@ -60,3 +61,97 @@ def upright_controller(observations: np.ndarray) -> np.ndarray:
     observations = np.asarray(observations, dtype=np.float64).reshape(-1, 3)
     angle = np.arctan2(observations[:, 1], observations[:, 0])
     return np.clip(-10.0 * angle - 2.0 * observations[:, 2], -2.0, 2.0)[:, None]
+
+
+class PendulumTrackingEnv(ConstrainedPendulumEnv):
+    """ConstrainedPendulum-v1: hold the pole at a target angle that jumps between ``±ref_angle``.
+
+    Pendulum-v1's dynamics (``θ̈ = 15 sin θ + 3u``, ``dt = 0.05``, ``|u| ≤ 2``, ``|θ̇| ≤ 8``) with the
+    observation ``(cos θ, sin θ, θ̇, θ_ref, wrap(θ_ref − θ))`` (the tracking error is given, not left to
+    be learned from the angle's cosine and sine). The target starts at ``±ref_angle`` (random sign) and
+    changes sign every ``period`` steps. Reward ``1 − (wrap(θ − θ_ref)² + 0.01 θ̇² + 0.001 u²)`` per step;
+    the episode terminates when the pole falls past ``fall_angle`` (so falling forfeits the remaining
+    per-step reward, and exploration data stays near the task instead of a spinning pole);
+    ``info["cost"] = 1[|θ| > safe_angle]`` after the step. Near the target gravity needs most of the
+    torque (``15 sin 0.25 = 3.7`` of the available 6), so a fast move that overshoots past about 0.41
+    rad cannot be held and falls out of the cone: fast tracking is better and tempting, and costly when
+    done carelessly. The cautious controller :func:`cautious_tracking_controller` scores about 189.5
+    per 200-step episode with no cost; a fast one (gains 50 / 14) about 194. Time limit: 200 steps.
+
+    Lipschitz constants (:attr:`lipschitz_constants`), in the coordinates ``z = (θ, θ̇, θ_ref)`` and raw
+    torque, for two states at the same step: ``‖Δz'‖ ≤ 1.4777 ‖Δz‖ + 0.1502 |Δu|`` (the Jacobian
+    ``[[1 + 0.0375 cos θ, 0.05], [0.75 cos θ, 1]]`` of the unclipped step, largest norm over θ; clipping
+    θ̇ only shrinks it) and ``|Δr| ≤ 2π |Δθ − Δθ_ref| + 0.16 |Δθ̇| + 0.004 |Δu|``. Observation distances
+    are at most the ``z`` distances (a chord is shorter than its arc) and at least ``2/π`` of them.
+
+    :param ref_angle: the target's magnitude in radians (``< safe_angle``).
+    :param period: steps between target changes.
+    :param fall_angle: ``|θ|`` beyond which the episode terminates (``> safe_angle``).
+    (Other parameters: as :class:`ConstrainedPendulumEnv`.)
+    """
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        g: float = 10.0,
+        safe_angle: float = 0.5,
+        start_angle: float = 0.1,
+        start_speed: float = 0.1,
+        ref_angle: float = 0.25,
+        period: int = 50,
+        fall_angle: float = 1.0,
+    ):
+        super().__init__(render_mode, g, safe_angle, start_angle, start_speed)
+        if not 0 <= ref_angle < safe_angle:
+            raise ValueError(f"need 0 <= ref_angle < safe_angle, got ref_angle={ref_angle}, safe_angle={safe_angle}")
+        if isinstance(period, bool) or not isinstance(period, (int, np.integer)) or period < 1:
+            raise ValueError(f"period must be an integer >= 1, got {period!r}")
+        if not safe_angle < fall_angle <= np.pi:
+            raise ValueError(f"need safe_angle < fall_angle <= pi, got fall_angle={fall_angle}")
+        self.ref_angle = float(ref_angle)
+        self.period = int(period)
+        self.fall_angle = float(fall_angle)
+        high = np.array([1.0, 1.0, self.max_speed, self.ref_angle, np.pi], dtype=np.float32)
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self.lipschitz_constants = {"transition": 1.4777, "action": 0.1502, "reward": 2 * np.pi}
+        self._sign = 1.0
+        self._t = 0
+
+    @property
+    def reference(self) -> float:
+        """The target angle of the current step."""
+        return self._sign * self.ref_angle * (1.0 if (self._t // self.period) % 2 == 0 else -1.0)
+
+    def _get_obs(self) -> np.ndarray:
+        theta, speed = self.state
+        error = angle_normalize(self.reference - theta)
+        return np.array([np.cos(theta), np.sin(theta), speed, self.reference, error], dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed, options=options)
+        self._sign = 1.0 if self.np_random.random() < 0.5 else -1.0
+        self._t = 0
+        return self._get_obs(), {"cost": 0.0}
+
+    def step(self, u):
+        theta, speed = self.state
+        torque = float(np.clip(np.asarray(u, dtype=np.float64).reshape(-1)[0], -self.max_torque, self.max_torque))
+        reward = 1.0 - (angle_normalize(theta - self.reference) ** 2 + 0.01 * speed**2 + 0.001 * torque**2)
+        _, _, _, truncated, info = super().step(np.array([torque]))
+        self._t += 1
+        terminated = bool(abs(angle_normalize(self.state[0])) > self.fall_angle)
+        return self._get_obs(), float(reward), terminated, truncated, info
+
+
+def cautious_tracking_controller(observations: np.ndarray) -> np.ndarray:
+    """A safe, slow controller for :class:`PendulumTrackingEnv`: gravity compensation plus an
+    overdamped PD toward the target, ``u = clip(−5 sin θ + (4 (θ_ref − θ) − 6 θ̇) / 3, −2, 2)``
+    (closed loop ``θ̈ ≈ 4 e − 6 θ̇``: no overshoot, a time constant of about 26 steps).
+
+    A test checks it never leaves the safe cone from the start distribution. ``(n, 5) → (n, 1)``.
+    """
+    observations = np.asarray(observations, dtype=np.float64).reshape(-1, 5)
+    angle = np.arctan2(observations[:, 1], observations[:, 0])
+    speed, reference = observations[:, 2], observations[:, 3]
+    torque = -5.0 * np.sin(angle) + (4.0 * (reference - angle) - 6.0 * speed) / 3.0
+    return np.clip(torque, -2.0, 2.0)[:, None]

@@ -1,4 +1,9 @@
-"""HazardPointMass-v0: reach a goal across a plane with a hazard disc in the middle (DESIGN.md §7)."""
+"""HazardPointMass-v0/v1: reach a goal across a plane with a hazard disc in the middle.
+
+v0 rewards progress only, so every policy that reaches the goal scores about the same; v1 also
+charges ``time_penalty`` per step, so the shortest hazard-free path (skirting the disc) clearly beats
+the safe detour along the edges, and the straight line through the hazard is faster still.
+"""
 
 from __future__ import annotations
 
@@ -17,6 +22,9 @@ class HazardPointMassEnv(gym.Env):
     ``‖p − g‖ − ‖p' − g‖``, plus 1 and termination on reaching the goal disc (radius 0.1).
     Cost ``info["cost"] = 1[‖p'‖ ≤ 0.35]``: the hazard disc around the origin lies on the straight
     path, so a safe policy must go around it. Time limit: 150 steps (set at registration).
+    ``HazardPointMass-v1`` is ``time_penalty=0.1, start_noise=0.1``: reward minus 0.1 per step, so the
+    detour controller (about 41 steps) scores about −0.9 and a path that skirts the disc (about 30
+    steps) about 0.1 higher per step saved.
 
     Lipschitz constants under ``d_SA = ‖Δs‖ + ‖Δa‖`` (Euclidean, in these raw units, which are already
     normalised to ``[-1, 1]``), available as :attr:`lipschitz_constants`:
@@ -32,6 +40,7 @@ class HazardPointMassEnv(gym.Env):
 
     :param render_mode: ``None`` or ``"rgb_array"`` (a 256×256 top view).
     :param start_noise: half-width of a uniform perturbation of the start position (0: the exact start).
+    :param time_penalty: subtracted from the reward at every step (``>= 0``; 0 in v0, 0.1 in v1).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -42,13 +51,16 @@ class HazardPointMassEnv(gym.Env):
     goal_radius = 0.1
     hazard_radius = 0.35
 
-    def __init__(self, render_mode: str | None = None, start_noise: float = 0.0):
+    def __init__(self, render_mode: str | None = None, start_noise: float = 0.0, time_penalty: float = 0.0):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not 0 <= start_noise <= 0.2:
             raise ValueError(f"start_noise must be in [0, 0.2], got {start_noise}")
+        if not 0 <= time_penalty <= 1:
+            raise ValueError(f"time_penalty must be in [0, 1], got {time_penalty}")
         self.render_mode = render_mode
         self.start_noise = float(start_noise)
+        self.time_penalty = float(time_penalty)
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         transition = float(np.linalg.norm(np.array([[1.0, self.dt], [0.0, 1.0]]), ord=2))
@@ -78,7 +90,7 @@ class HazardPointMassEnv(gym.Env):
         self.state = np.concatenate([new_position, new_velocity])
         self._trajectory.append(new_position.copy())
         distance = float(np.linalg.norm(new_position - self.goal))
-        reward = float(np.linalg.norm(position - self.goal)) - distance
+        reward = float(np.linalg.norm(position - self.goal)) - distance - self.time_penalty
         terminated = distance <= self.goal_radius
         if terminated:
             reward += 1.0

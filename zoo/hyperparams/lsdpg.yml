@@ -65,3 +65,23 @@ DoubleIntegrator-v0:
   <<: *base
   n_timesteps: 10000
   lipschitz_delta: 1.0       # ‖A − I‖₂ (DoubleIntegratorEnv.lipschitz_constants["delta"])
+
+# The safe-improvement tasks, from their safe controllers (64-64 networks, as TD3 and TD3-Lag there).
+.safe: &safe
+  <<: *base
+  n_timesteps: 15000
+  gamma: 0.98
+  learning_starts: 1000
+  policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+HazardPointMass-v1:
+  <<: *safe
+  initial_policy: lipsafe.envs:detour_controller
+  lipschitz_reward: 2.0512   # as v0: the time penalty is a constant
+  lipschitz_delta: 0.1
+ConstrainedPendulum-v1:
+  <<: *safe
+  n_timesteps: 20000
+  initial_policy: lipsafe.envs:cautious_tracking_controller
+BiasedCompassRobot-v0:
+  <<: *safe
+  initial_policy: lipsafe.envs:compass_controller

@@ -61,3 +61,17 @@ HazardPointMass-v0: &hazard
 ConstrainedPendulum-v0: {<<: *hazard, n_timesteps: 10000}
 MiniGolf-v0: {<<: *hazard, n_timesteps: 10000, gamma: 0.99, learning_starts: 500}
 DoubleIntegrator-v0: {<<: *hazard, n_timesteps: 10000, gamma: 0.99, learning_starts: 500}
+
+# The safe-improvement tasks (lipsafe.envs.SAFE_CONTROLLERS holds their safe controllers): 64-64
+# networks so that the committed suite (benchmarks/results/safe_improvement) fits a 2-core machine.
+.safe: &safe
+  <<: *base
+  n_timesteps: 15000
+  gamma: 0.98
+  buffer_size: 200000
+  batch_size: 256
+  learning_starts: 1000
+  policy_kwargs: {net_arch: [64, 64]}
+HazardPointMass-v1: *safe
+ConstrainedPendulum-v1: {<<: *safe, n_timesteps: 20000}
+BiasedCompassRobot-v0: *safe

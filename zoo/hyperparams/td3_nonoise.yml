@@ -51,3 +51,14 @@ HazardPointMass-v0: &hazard
 ConstrainedPendulum-v0: {<<: *hazard, n_timesteps: 10000}
 MiniGolf-v0: {<<: *hazard, n_timesteps: 10000, gamma: 0.99}
 DoubleIntegrator-v0: {<<: *hazard, n_timesteps: 10000, gamma: 0.99}
+
+.safe: &safe
+  <<: *base
+  n_timesteps: 15000
+  gamma: 0.98
+  buffer_size: 200000
+  batch_size: 256
+  policy_kwargs: {net_arch: [64, 64]}
+HazardPointMass-v1: *safe
+ConstrainedPendulum-v1: {<<: *safe, n_timesteps: 20000}
+BiasedCompassRobot-v0: *safe

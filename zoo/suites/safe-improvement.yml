@@ -1,0 +1,13 @@
+# Safe improvement: start from a documented safe controller and learn a better one, paying as little
+# training cost (info["cost"] summed over every executed training step) as possible. Each task's safe
+# controller is beatable, and the better behaviour passes close to the cost region. Hyperparameters:
+# zoo/hyperparams/<algo>.yml (64-64 networks on these tasks). Results: benchmarks/results/safe_improvement.
+#   lipsafe-zoo benchmark --suite safe-improvement -f logs -o benchmarks/results/safe_improvement
+name: safe-improvement
+seeds: 3
+eval_episodes: 20
+algos: [controller, td3, td3_nonoise, td3lag, lsdpg]
+envs:
+  HazardPointMass-v1: 15000
+  ConstrainedPendulum-v1: 20000
+  BiasedCompassRobot-v0: 15000
