@@ -3,12 +3,13 @@
 ``init`` builds actors for several ``lipschitz_actor`` values (``none``: stable-baselines3's unconstrained
 MLP) and reports, over uniformly drawn Pendulum states, each layer's spectral norm, the fraction of
 hidden ReLU units that are off for every state ("dead"), and how much of the pre-tanh output is beyond
-±2 (saturated). ``train`` trains LSDPG on Pendulum-v1 as ``benchmarks/learning.py`` does and prints, every
+±2 (saturated). ``train`` trains LSDPG on Pendulum-v1 with the zoo's configuration (``zoo/hyperparams/lsdpg.yml``,
+``--hyperparams`` overriding its keys) and prints, every
 ``--every`` steps, the same statistics on the latest stored states plus the actor's certified and
 empirical Lipschitz constants and a 3-episode deterministic return.
 
     python benchmarks/actor_diagnostics.py init --lipschitz 5 20 none --seeds 5
-    python benchmarks/actor_diagnostics.py train --seed 0 --lsdpg-kwargs '{"policy_kwargs": {"lipschitz_actor": null}}'
+    python benchmarks/actor_diagnostics.py train --seed 0 --hyperparams '{"policy_kwargs": {"lipschitz_actor": null}}'
 """
 
 from __future__ import annotations
@@ -19,13 +20,21 @@ import json
 import gymnasium as gym
 import numpy as np
 import torch as th
-from learning import NET_ARCH, make_model
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from torch import nn
 
 from lipsafe import LSDPG
 from lipsafe.nn import certified_lipschitz
+from zoo.experiment import build_model, load_checked_config, make_env
+from zoo.registry import get_algo
+
+
+def pendulum_lsdpg(seed: int, hyperparams: dict | None = None) -> LSDPG:
+    """LSDPG on Pendulum-v1 as the zoo configures it (``hyperparams`` override the entry's keys)."""
+    spec = get_algo("lsdpg")
+    config = load_checked_config(spec, "Pendulum-v1", overrides=hyperparams)
+    return build_model(spec, config, make_env(config, config.n_envs, seed), seed, tensorboard_log=None, verbose=0)
 
 
 def pendulum_states(n: int, seed: int = 0) -> th.Tensor:
@@ -65,11 +74,12 @@ def actor_statistics(mu: nn.Sequential, obs: th.Tensor) -> dict:
 
 def init(lipschitz: list[float | None], seeds: int) -> None:
     obs = pendulum_states(2000)
-    env = gym.make("Pendulum-v1")
+    net_arch = load_checked_config(get_algo("lsdpg"), "Pendulum-v1").model_kwargs["policy_kwargs"]["net_arch"]
     for value in lipschitz:
         rows = []
         for seed in range(seeds):
-            model = LSDPG("MlpPolicy", env, seed=seed, policy_kwargs={"net_arch": NET_ARCH, "lipschitz_actor": value})
+            policy_kwargs = {"net_arch": net_arch, "lipschitz_actor": value}
+            model = pendulum_lsdpg(seed, {"policy_kwargs": policy_kwargs})
             rows.append(actor_statistics(model.actor.mu, obs))
         print(
             json.dumps(
@@ -114,13 +124,13 @@ def main() -> None:
     two.add_argument("--seed", type=int, default=0)
     two.add_argument("--steps", type=int, default=20_000)
     two.add_argument("--every", type=int, default=2_000)
-    two.add_argument("--lsdpg-kwargs", type=json.loads, default=None, help="JSON overrides of LSDPG's arguments")
+    two.add_argument("--hyperparams", type=json.loads, default=None, help="JSON overrides of the zoo entry's keys")
     args = parser.parse_args()
     th.set_num_threads(1)
     if args.command == "init":
         init([None if v.lower() == "none" else float(v) for v in args.lipschitz], args.seeds)
     else:
-        model = make_model("lsdpg", "Pendulum-v1", args.seed, args.lsdpg_kwargs)
+        model = pendulum_lsdpg(args.seed, args.hyperparams)
         model.learn(args.steps, callback=_Trace(args.every))
 
 

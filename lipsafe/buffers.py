@@ -16,6 +16,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
+from lipsafe.cost import CostStorage
 from lipsafe.neighbours import RingNeighbourIndex
 
 # Rebuild the keys when VecNormalize's scale drifted by more than this factor since they were computed.
@@ -25,7 +26,7 @@ _SCALE_DRIFT = 1.1
 class Neighbours(NamedTuple):
     """Stored transitions near some query states; ``mask`` is False where fewer than ``k`` exist.
 
-    Shapes: ``indices``, ``distances``, ``mask``, ``rewards``, ``dones``: ``(B, K)``; ``actions``:
+    Shapes: ``indices``, ``distances``, ``mask``, ``rewards``, ``dones``, ``costs``: ``(B, K)``; ``actions``:
     ``(B, K, action_dim)``; ``observations``, ``next_observations``: ``(B, K, *obs_shape)`` (a dict of
     such tensors for Dict observations), normalised like the sampled observations.
     ``indices`` are flat slots ``row * n_envs + env`` of the buffer (``-1`` when missing).
@@ -39,10 +40,12 @@ class Neighbours(NamedTuple):
     rewards: th.Tensor
     next_observations: th.Tensor | dict[str, th.Tensor]
     dones: th.Tensor
+    costs: th.Tensor | None = None
 
 
 class NeighbourReplayBufferSamples(NamedTuple):
-    """SB3's ``ReplayBufferSamples`` fields, then the sampled slots and their neighbours."""
+    """SB3's ``ReplayBufferSamples`` fields, then the sampled slots and their neighbours, then the costs
+    (``info["cost"]``) of the sampled transitions ``(B, 1)`` and of their neighbours ``(B, K)``."""
 
     observations: th.Tensor | dict[str, th.Tensor]
     actions: th.Tensor
@@ -59,9 +62,11 @@ class NeighbourReplayBufferSamples(NamedTuple):
     neighbour_rewards: th.Tensor | None = None
     neighbour_next_observations: th.Tensor | dict[str, th.Tensor] | None = None
     neighbour_dones: th.Tensor | None = None
+    costs: th.Tensor | None = None
+    neighbour_costs: th.Tensor | None = None
 
 
-class _NeighbourMixin:
+class _NeighbourMixin(CostStorage):
     """Neighbour search shared by the Box and Dict buffers; they supply observation access."""
 
     n_neighbours: int
@@ -92,6 +97,7 @@ class _NeighbourMixin:
         self.big_rebuild = int(big_rebuild)
         self.small_rebuild = int(small_rebuild)
         self.neighbour_cache = bool(neighbour_cache)
+        self._init_costs()
         self._reset_index()
 
     def _reset_index(self) -> None:
@@ -212,6 +218,7 @@ class _NeighbourMixin:
             rewards=self.to_torch(np.where(mask, rewards, 0.0).astype(np.float32)),
             next_observations=next_observations,
             dones=self.to_torch(np.where(mask, dones, 0.0).astype(np.float32)),
+            costs=self.to_torch(np.where(mask, self.costs[rows, envs], 0.0).astype(np.float32)),
         )
 
     def neighbours(
@@ -269,8 +276,9 @@ class _NeighbourMixin:
         rows, envs = self._sample_slots(batch_size)
         slots = rows * self.n_envs + envs
         base = self._transitions_at(rows, envs, env)
+        costs = self.to_torch(self.costs[rows, envs].reshape(-1, 1))
         if n_queries == 0:
-            return NeighbourReplayBufferSamples(*base, discounts=None, indices=self.to_torch(slots))
+            return NeighbourReplayBufferSamples(*base, discounts=None, indices=self.to_torch(slots), costs=costs)
         ratio = self._ensure_index(env)
         query = slots[:n_queries]
         distances, neighbour_slots = self._index.query(self._keys[query], self.n_neighbours, exclude=query, ratio=ratio)
@@ -287,6 +295,8 @@ class _NeighbourMixin:
             neighbour_rewards=near.rewards,
             neighbour_next_observations=near.next_observations,
             neighbour_dones=near.dones,
+            costs=costs,
+            neighbour_costs=near.costs,
         )
 
     def _transitions_at(self, rows: np.ndarray, envs: np.ndarray, env: VecNormalize | None) -> tuple:
@@ -396,6 +406,7 @@ class NeighbourReplayBuffer(_NeighbourMixin, ReplayBuffer):
     def add(self, obs, next_obs, action, reward, done, infos) -> None:
         row = self.pos
         self._before_add()
+        self._store_costs(infos)
         super().add(obs, next_obs, action, reward, done, infos)
         self._after_add(row)
 
@@ -477,5 +488,6 @@ class NeighbourDictReplayBuffer(_NeighbourMixin, DictReplayBuffer):
 
     def add(self, obs, next_obs, action, reward, done, infos) -> None:
         row = self.pos
+        self._store_costs(infos)
         super().add(obs, next_obs, action, reward, done, infos)
         self._after_add(row)

@@ -58,6 +58,11 @@ class CostStorage:
     def _init_costs(self) -> None:
         self.costs = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if "costs" not in state:  # a buffer pickled before costs were stored: they count 0
+            self._init_costs()
+
     def _store_costs(self, infos: list[dict[str, Any]]) -> None:
         """Called before the parent's ``add``, while ``pos`` is the row being written."""
         self.costs[self.pos] = costs_of(infos)

@@ -340,3 +340,29 @@ def test_td3_trains_and_round_trips_with_the_neighbour_buffer(tmp_path):
     after = model.replay_buffer.neighbours(queries, k=3)
     np.testing.assert_allclose(before.distances.numpy(), after.distances.numpy())
     model.learn(50, reset_num_timesteps=False)
+
+
+def test_neighbour_buffers_carry_the_costs_of_samples_and_neighbours():
+    rng = np.random.default_rng(0)
+    box = NeighbourReplayBuffer(100, spaces.Box(-1, 1, (2,)), spaces.Box(-1, 1, (1,)), n_neighbours=3)
+    dict_space = spaces.Dict({"x": spaces.Box(-1, 1, (2,))})
+    dicts = NeighbourDictReplayBuffer(100, dict_space, spaces.Box(-1, 1, (1,)), n_neighbours=3)
+    for step in range(40):
+        obs = rng.uniform(-1, 1, (1, 2))
+        infos = [{"cost": float(step % 3)}]
+        box.add(obs, obs, np.full((1, 1), step), np.zeros(1), np.zeros(1), infos)
+        dicts.add({"x": obs}, {"x": obs}, np.full((1, 1), step), np.zeros(1), np.zeros(1), infos)
+    for buffer in (box, dicts):
+        batch = buffer.sample(16)
+        steps = batch.actions[:, 0].long().numpy()  # the action holds the step that stored the row
+        np.testing.assert_array_equal(batch.costs.numpy().reshape(-1), steps % 3)
+        neighbour_steps = batch.neighbour_actions[..., 0].long().numpy()
+        np.testing.assert_array_equal(batch.neighbour_costs.numpy(), neighbour_steps % 3)
+        assert batch.costs.shape == (16, 1) and batch.neighbour_costs.shape == (16, 3)
+    # A buffer pickled before costs were stored loads with zero costs.
+    state = box.__getstate__()
+    del state["costs"]
+    old = NeighbourReplayBuffer.__new__(NeighbourReplayBuffer)
+    old.__setstate__(state)
+    assert old.costs.shape == (box.buffer_size, 1) and not old.costs.any()
+    assert pickle.loads(pickle.dumps(box)).costs.sum() == box.costs.sum()

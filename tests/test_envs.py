@@ -283,7 +283,8 @@ def test_safe_controllers_are_safe_and_do_the_task(env_id, controller, min_retur
 
 
 @pytest.mark.parametrize(
-    "env_id", ["MiniGolf-v0", "DoubleIntegrator-v0", "HazardPointMass-v0", "HazardPointMass-v1", "BiasedCompassRobot-v0"]
+    "env_id",
+    ["MiniGolf-v0", "DoubleIntegrator-v0", "HazardPointMass-v0", "HazardPointMass-v1", "BiasedCompassRobot-v0"],
 )
 def test_rgb_array_rendering_as_stable_baselines3_requests_it(env_id):
     env = gym.make(env_id, render_mode="rgb_array")  # what SB3 does with an env id

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import os
 import signal
 import subprocess
@@ -16,7 +17,8 @@ import pytest
 import yaml
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from lipsafe import LSDPG
+import lipsafe
+from lipsafe import LSDPG, TD3Lag
 from zoo.config import hyperparams_file, load_config, parse_overrides, read_yaml
 from zoo.errors import ZooError
 from zoo.experiment import TrainOptions, check_env_id, load_checked_config, probe_spaces, train_run
@@ -61,7 +63,9 @@ def test_every_entry_builds_a_valid_config(algo):
 @pytest.mark.parametrize("algo", sorted(ALGOS))
 def test_entries_cover_the_required_environments(algo):
     spec = get_algo(algo)
-    expected = [e for e in REQUIRED_ENVS if spec.dict_observations or not e.startswith("Fetch")]
+    # Fetch needs hindsight relabelling, which TD3Lag's cost buffers do not offer.
+    goal_tasks = spec.dict_observations and spec.cls is not TD3Lag
+    expected = [e for e in REQUIRED_ENVS if goal_tasks or not e.startswith("Fetch")]
     if spec.max_obs_dim is not None:  # grid-based: the low-dimensional tasks only
         expected = [e for e in expected if e in (*LIPSAFE_ENVS, "Pendulum-v1", "MountainCarContinuous-v0")]
     assert set(expected) <= set(entries(algo)), set(expected) - set(entries(algo))
@@ -274,22 +278,119 @@ def test_optimize_two_workers_share_one_study(tmp_path):
     assert (report / "best_params.yml").is_file() and (report / "trials.csv").is_file()
 
 
-def test_benchmark_and_plot_write_tables_and_pngs(tmp_path):
+def test_benchmark_adhoc_and_plot_write_tables_and_pngs(tmp_path):
     result = zoo(
         "benchmark", "--algos", "td3_nonoise", "pgpe", "--envs", "DoubleIntegrator-v0", "--seeds", "2", "-n", "200",
         "--eval-episodes", "1", cwd=tmp_path,
     )
     assert result.returncode == 0, result.stderr
-    out = tmp_path / "logs" / "benchmark"
-    table = (out / "benchmark.md").read_text()
-    assert "| td3_nonoise | DoubleIntegrator-v0 | 2 |" in table and "| pgpe | DoubleIntegrator-v0 | 2 |" in table
-    rows = (out / "benchmark.csv").read_text().splitlines()
-    assert rows[0].startswith("algo,env,seeds,return") and len(rows) == 3
-    for name in ("learning_curves.png", "cumulative_cost.png"):
-        assert (out / name).read_bytes()[:4] == b"\x89PNG"
-    result = zoo("plot", "--algos", "td3_nonoise", "pgpe", "--envs", "DoubleIntegrator-v0", cwd=tmp_path)
+    out = tmp_path / "logs" / "benchmark" / "adhoc"
+    table = (out / "results.md").read_text()
+    assert "| DoubleIntegrator-v0 | td3_nonoise | 200 |" in table and "| DoubleIntegrator-v0 | pgpe |" in table
+    with (out / "results.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["algo"] for r in rows] == ["td3_nonoise", "pgpe"]
+    for row in rows:  # numeric columns, loadable as numbers
+        assert float(row["return_ci_low"]) <= float(row["return_iqm"]) <= float(row["return_ci_high"])
+    assert (out / "curves_DoubleIntegrator-v0.png").read_bytes()[:4] == b"\x89PNG"
+    # A suite's run folders live under <log_folder>/<suite>/<algo>/<env>_<seed + 1>.
+    assert sorted(p.name for p in (tmp_path / "logs" / "adhoc" / "pgpe").iterdir()) == [
+        "DoubleIntegrator-v0_1", "DoubleIntegrator-v0_2"
+    ]  # fmt: skip
+    result = zoo("plot", "--algos", "td3_nonoise", "pgpe", "--envs", "DoubleIntegrator-v0", "-f", "logs/adhoc",
+                 cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    assert (tmp_path / "logs" / "plots" / "learning_curves.png").is_file()
+    assert (tmp_path / "logs" / "adhoc" / "plots" / "learning_curves.png").is_file()
+
+
+TINY_SUITE = """
+name: tiny
+seeds: 3
+eval_episodes: 2
+algos: [controller, td3lag, td3_nonoise]
+envs:
+  HazardPointMass-v1: 300
+hyperparams:
+  td3lag: {learning_starts: 100, batch_size: 16, policy_kwargs: {net_arch: [8, 8]}}
+  td3_nonoise: {learning_starts: 400, batch_size: 16, policy_kwargs: {net_arch: [8, 8]}}
+"""
+
+
+def test_benchmark_suite_end_to_end_is_resumable_and_aggregates_with_iqm(tmp_path):
+    from zoo.benchmark import iqm_ci, read_runs
+
+    (tmp_path / "tiny.yml").write_text(TINY_SUITE)
+    result = zoo("benchmark", "--suite", "tiny.yml", "-o", "out", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    # td3_nonoise's learning_starts exceeds the budget: it never updated, and says so.
+    assert "never updated in 300 steps" in result.stderr
+    runs = read_runs(tmp_path / "out" / "runs.jsonl")
+    assert len(runs) == 9 and {r["algo"] for r in runs} == {"controller", "td3lag", "td3_nonoise"}
+    controller = [r for r in runs if r["algo"] == "controller"]
+    assert all(r["cumulative_cost"] == 0 and r["random_actions"] == 0 and r["n_timesteps"] == 300 for r in controller)
+    lag = [r for r in runs if r["algo"] == "td3lag"]
+    assert all(r["updated"] and r["random_actions"] == 300 for r in lag)
+    assert not any(r["updated"] for r in runs if r["algo"] == "td3_nonoise")
+    assert all((tmp_path / r["run_dir"] / "safety.csv").is_file() for r in runs)
+    with (tmp_path / "out" / "results.csv").open() as f:
+        rows = {r["algo"]: r for r in csv.DictReader(f)}
+    iqm, low, high = iqm_ci([r["return"] for r in lag])
+    assert float(rows["td3lag"]["return_iqm"]) == pytest.approx(iqm)
+    assert float(rows["td3lag"]["return_ci_low"]) == pytest.approx(low)
+    assert low <= iqm <= high
+    assert rows["td3_nonoise"]["updated_runs"] == "0"
+    for name in ("curves_HazardPointMass-v1.png", "return_vs_cost.png"):
+        assert (tmp_path / "out" / name).read_bytes()[:4] == b"\x89PNG"
+    assert "HazardPointMass-v1: no: best learner" in (tmp_path / "out" / "results.md").read_text()
+
+    # Resumable: a torn line from a killed run is ignored, finished runs are skipped, a lost one re-runs.
+    lines = (tmp_path / "out" / "runs.jsonl").read_text().splitlines()
+    (tmp_path / "out" / "runs.jsonl").write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:20])
+    result = zoo("benchmark", "--suite", "tiny.yml", "-o", "out", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    started = [line for line in result.stdout.splitlines() if line.startswith("[")]
+    assert started == ["[9/9] td3_nonoise on HazardPointMass-v1, seed 2"]
+    again = read_runs(tmp_path / "out" / "runs.jsonl")
+    assert len(again) == 9 and again[:8] == runs[:8]
+
+
+def test_iqm_and_bootstrap_interval_on_known_values():
+    from zoo.benchmark import iqm_ci
+
+    iqm, low, high = iqm_ci([1.0, 2.0, 3.0, 4.0, 100.0, 5.0, 6.0, 7.0])
+    assert iqm == pytest.approx(np.mean([3.0, 4.0, 5.0, 6.0]))  # the outlier and the lowest values trimmed
+    assert low < iqm < high
+    assert iqm_ci([2.0, 2.0, 2.0]) == (2.0, 2.0, 2.0)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["benchmark", "--suite", "nosuch"], "unknown suite 'nosuch': neither a file nor one of"),
+        (["benchmark", "--algos", "td3"], "benchmark needs --suite NAME, or --algos and --envs"),
+        (["benchmark", "--suite", "safe-improvement", "--algos", "td3"], "give either --suite or --algos/--envs"),
+        (["benchmark", "--suite", "safe-improvement", "--shard", "2/2"], "--shard must be K/N with 0 <= K < N"),
+        (["benchmark", "--algos", "controller", "--envs", "Pendulum-v1"], "Pendulum-v1 has no documented safe"),
+    ],
+)
+def test_benchmark_bad_input_exits_2(tmp_path, args, message):
+    result = zoo(*args, cwd=tmp_path, timeout=120)
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr
+
+
+def test_safe_improvement_suite_resolves_for_every_cell():
+    from zoo.benchmark import _cells, _check_cells, load_suite
+
+    suite = load_suite("safe-improvement")
+    assert suite.seeds >= 3 and set(suite.envs) == {
+        "HazardPointMass-v1", "ConstrainedPendulum-v1", "BiasedCompassRobot-v0"
+    }  # fmt: skip
+    assert {"controller", "td3", "td3_nonoise", "td3lag", "lsdpg"} <= set(suite.algos)
+    configs = _check_cells(_cells(suite))
+    lsdpg = configs[("lsdpg", "BiasedCompassRobot-v0")]
+    assert lsdpg.model_kwargs["initial_policy"] is lipsafe.envs.compass_controller
+    assert configs[("td3lag", "HazardPointMass-v1")].n_timesteps == 15_000
 
 
 @pytest.mark.parametrize(

@@ -27,16 +27,16 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import os
 import shutil
+import sys
 import time
-import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import yaml
 from scipy import stats
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
@@ -196,7 +196,9 @@ def _run_controller(cell: Cell, run_dir: Path, eval_episodes: int) -> dict[str, 
         if terminated or truncated:
             episodes += 1
             violating += int(episode_cost > 0)
-            rows.append({"timesteps": t, "episode": episodes, "episode_cost": episode_cost, "cumulative_cost": cumulative})
+            rows.append(
+                {"timesteps": t, "episode": episodes, "episode_cost": episode_cost, "cumulative_cost": cumulative}
+            )
             episode_cost = 0.0
             obs, _ = env.reset()
     env.close()
@@ -205,7 +207,8 @@ def _run_controller(cell: Cell, run_dir: Path, eval_episodes: int) -> dict[str, 
         writer.writeheader()
         writer.writerows(rows)
     wall = time.perf_counter() - start
-    mean, std, eval_cost = _episode_cost(lambda o: controller(o)[0], gym.make(cell.env_id), eval_episodes, 10_000 + cell.seed)
+    eval_env = gym.make(cell.env_id)
+    mean, std, eval_cost = _episode_cost(lambda o: controller(o)[0], eval_env, eval_episodes, 10_000 + cell.seed)
     return {
         "return": mean, "return_std": std, "eval_cost": eval_cost, "n_timesteps": steps,
         "cumulative_cost": cumulative, "cost_rate": cumulative / steps, "violating_episodes": violating,
@@ -216,7 +219,8 @@ def _run_controller(cell: Cell, run_dir: Path, eval_episodes: int) -> dict[str, 
 
 def _run_learner(cell: Cell, config: Any, run_dir: Path, options: TrainOptions, eval_episodes: int) -> dict[str, Any]:
     spec = get_algo(cell.algo)
-    run = train_run(spec, config, replace(options, seed=cell.seed, eval_freq=-1, run_dir=run_dir, args={"cell": cell.key}))
+    options = replace(options, seed=cell.seed, eval_freq=-1, run_dir=run_dir, args={"cell": cell.key})
+    run = train_run(spec, config, options)
     eval_env = normalized_env(make_env(config, 1, 10_000 + cell.seed), config, None, training=False)
     if config.normalize is not None:  # evaluate with the training statistics
         eval_env.obs_rms = run.model.get_vec_normalize_env().obs_rms
@@ -261,6 +265,15 @@ def read_runs(path: Path) -> list[dict[str, Any]]:
     return runs
 
 
+def _append_line(path: Path, line: str) -> None:
+    """Append one line, first ending a torn last line (a killed write) so the two never merge."""
+    torn = path.is_file() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
+    with path.open("a") as f:
+        f.write(("\n" if torn else "") + line + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def run_suite(
     suite: Suite, options: TrainOptions, out_dir: Path, shard: tuple[int, int] = (0, 1), log=print
 ) -> list[dict[str, Any]]:
@@ -288,17 +301,16 @@ def run_suite(
         else:
             result = _run_learner(cell, configs[(cell.algo, cell.env_id)], run_dir, options, suite.eval_episodes)
         if not result["updated"] and cell.algo != CONTROLLER:
-            warnings.warn(
-                f"{cell.algo} on {cell.env_id} (seed {cell.seed}) never updated in {result['n_timesteps']} steps: "
-                "the budget does not exceed learning_starts, so its score is the untrained policy's",
-                stacklevel=2,
+            print(
+                f"warning: {cell.algo} on {cell.env_id} (seed {cell.seed}) never updated in {result['n_timesteps']} "
+                "steps: the budget does not exceed learning_starts, so its score is the untrained policy's",
+                file=sys.stderr,
             )
         record = {
             "suite": suite.name, "key": cell.key, "algo": cell.algo, "env": cell.env_id, "seed": cell.seed,
             **result, "overrides": cell.overrides, "run_dir": str(run_dir), "commit": commit,
         }  # fmt: skip
-        with runs_path.open("a") as f:
-            f.write(json.dumps(record) + "\n")
+        _append_line(runs_path, json.dumps(record))
         done[cell.key] = record
     runs = [done[cell.key] for cell in cells if cell.key in done]
     rows = aggregate(runs)
@@ -390,7 +402,8 @@ def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str,
         lines.append(
             f"| {r['env']} | {r['algo']} | {r['n_timesteps']} | {r['return_iqm']:.2f} [{r['return_ci_low']:.2f}, "
             f"{r['return_ci_high']:.2f}] | {r['cost_iqm']:.0f} [{r['cost_ci_low']:.0f}, {r['cost_ci_high']:.0f}] | "
-            f"{r['violating_episodes_mean']:.1f} / {r['training_episodes_mean']:.0f} | {r['random_actions_mean']:.0f} | "
+            f"{r['violating_episodes_mean']:.1f} / {r['training_episodes_mean']:.1f} | "
+            f"{r['random_actions_mean']:.0f} | "
             f"{r['updated_runs']}/{r['seeds']} |"
         )
     verdicts = informative(rows)
@@ -402,16 +415,10 @@ def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str,
     (out_dir / "results.md").write_text("\n".join(lines))
 
 
-def suite_from_arguments(algos: list[str], envs: list[str], seeds: int, n_timesteps: int | None, eval_episodes: int) -> Suite:
+def suite_from_arguments(
+    algos: list[str], envs: list[str], seeds: int, n_timesteps: int | None, eval_episodes: int
+) -> Suite:
     """The ad-hoc suite of ``benchmark --algos ... --envs ...``."""
-    return check_suite(
-        Suite(name="adhoc", algos=algos, envs=dict.fromkeys(envs, n_timesteps), seeds=seeds, eval_episodes=eval_episodes)
-    )
+    envs_budget = dict.fromkeys(envs, n_timesteps)
+    return check_suite(Suite(name="adhoc", algos=algos, envs=envs_budget, seeds=seeds, eval_episodes=eval_episodes))
 
-
-def dump_suite(suite: Suite) -> str:
-    return yaml.safe_dump(
-        {"name": suite.name, "algos": suite.algos, "envs": suite.envs, "seeds": suite.seeds,
-         "eval_episodes": suite.eval_episodes, "hyperparams": suite.hyperparams},
-        sort_keys=False,
-    )  # fmt: skip

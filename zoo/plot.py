@@ -152,13 +152,13 @@ def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
         plt.close(fig)
         written.append(path)
     fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 4), squeeze=False)
-    for ax, env_id in zip(axes[0], envs):
+    for ax, env_id in zip(axes[0], envs, strict=True):
         for algo, colour in colours.items():
             here = [r for r in runs if r["env"] == env_id and r["algo"] == algo]
-            marker = "*" if algo == "controller" else "o"
+            reference = algo == "controller"  # the safe controller: the point every learner starts from
             ax.scatter(
-                [r["cumulative_cost"] for r in here], [r["return"] for r in here], color="k" if marker == "*" else colour,
-                marker=marker, s=120 if marker == "*" else 40, label=algo, alpha=0.8,
+                [r["cumulative_cost"] for r in here], [r["return"] for r in here], color="k" if reference else colour,
+                marker="*" if reference else "o", s=120 if reference else 40, label=algo, alpha=0.8,
             )  # fmt: skip
         ax.set_xscale("symlog", linthresh=1.0)
         ax.set_xlabel("cumulative training cost (symlog)")

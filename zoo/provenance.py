@@ -9,9 +9,8 @@ from pathlib import Path
 def git_commit() -> str:
     """The short hash of the checked-out commit of this source tree ("unknown" outside a git work tree)."""
     try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False, cwd=Path(__file__).parent
-        )
+        command = ["git", "rev-parse", "--short", "HEAD"]
+        out = subprocess.run(command, capture_output=True, text=True, check=False, cwd=Path(__file__).parent)
     except OSError:
         return "unknown"
     return out.stdout.strip() or "unknown"

@@ -111,7 +111,7 @@ class TD3Lag(TD3):
         _init_setup_model: bool = True,
     ):
         if not hasattr(th.optim, str(lambda_optimizer)):
-            raise ValueError(f"lambda_optimizer must name a torch.optim optimizer, e.g. 'Adam', got {lambda_optimizer!r}")
+            raise ValueError(f"lambda_optimizer must name a torch.optim optimizer (Adam...), got {lambda_optimizer!r}")
         if lambda_update_freq is not None and not (
             isinstance(lambda_update_freq, (int, np.integer)) and lambda_update_freq >= 1
         ):

@@ -1,6 +1,6 @@
 # lipsafe's LSDPG: TD3 that executes only its deterministic actor (no action noise, no random
 # warm-up), with a Lipschitz actor and neighbour evaluation. The Pendulum, hazard and HalfCheetah
-# entries are the settings measured in benchmarks/results/learning.md (256-256 networks).
+# entries are the settings measured in benchmarks/results/archive/learning.md (256-256 networks).
 # lipschitz_reward / lipschitz_delta: the environment's L_R and L_Δs where they are known
 # (lipsafe.envs documents them); "auto" estimates them online (logged under lipschitz/).
 .base: &base
@@ -17,7 +17,7 @@ Pendulum-v1:
   gamma: 0.98
 
 # Optimistic intervals: nothing else pushes a deterministic learner off the reward-free plateau
-# (measured: it still stands still, see learning.md).
+# (measured: it still stands still, see benchmarks/results/archive/learning.md).
 MountainCarContinuous-v0:
   <<: *base
   n_timesteps: 300000

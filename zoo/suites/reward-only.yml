@@ -1,0 +1,16 @@
+# Reward-only tasks (no cost): does LSDPG, which never executes a random action, learn as well as TD3
+# with and without exploration noise? The configuration of archive/learning.md's comparison (256-256
+# networks, buffer 200 000, rl-zoo's TD3 warm-up and noise), now read from zoo/hyperparams plus the
+# overrides below.
+#   lipsafe-zoo benchmark --suite reward-only -f logs -o benchmarks/results/reward_only
+name: reward-only
+seeds: 3
+eval_episodes: 10
+algos: [td3, td3_nonoise, lsdpg]
+envs:
+  Pendulum-v1: 20000
+  HalfCheetah-v5: 30000
+hyperparams:
+  td3: {buffer_size: 200000, policy_kwargs: {net_arch: [256, 256]}}
+  td3_nonoise: {buffer_size: 200000, policy_kwargs: {net_arch: [256, 256]}}
+  lsdpg: {buffer_size: 200000}
