@@ -497,3 +497,37 @@ def test_dummy_vec_env_and_policy_certified_bound_reach_safety_metrics():
     model.learn(100, callback=safety)
     assert model.policy.certified_lipschitz() == pytest.approx(model.actor.certified_lipschitz())
     assert safety.summary()["random_actions"] == 0
+
+
+# ---------------------------------------------------------------- the two semantic slips (issue 17)
+def test_interval_comparison_uses_one_critic_for_both_sides(monkeypatch):
+    """The neighbours' Q₁(s_j, a_j) in the proximal comparison come from the critic after its step, as
+    the policy's own Q₁(s_i, μ(s_i)) does (the critic is not changed again before the actor step)."""
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, policy_delay=1, neighbour_update_freq=1, **FAST).learn(80)
+    seen = {}
+    original = model._best_neighbour_actions
+
+    def spy(data, n_queries, own_actions, own_q, neighbour_q):
+        seen.update(data=data, own_q=own_q.clone(), neighbour_q=neighbour_q.clone(), actions=own_actions.clone())
+        return original(data, n_queries, own_actions, own_q, neighbour_q)
+
+    monkeypatch.setattr(model, "_best_neighbour_actions", spy)
+    model.train(gradient_steps=1, batch_size=32)
+    data, n = seen["data"], seen["neighbour_q"].shape[0]
+    with th.no_grad():  # the critic now is the critic of the actor step (only its target moved since)
+        after = model.critic.q1_forward(
+            data.neighbour_observations.reshape(-1, 3), data.neighbour_actions.reshape(-1, 1)
+        ).reshape(n, -1)
+        own = model.critic.q1_forward(data.observations[:n], seen["actions"])
+    th.testing.assert_close(seen["neighbour_q"], after)
+    th.testing.assert_close(seen["own_q"], own)
+
+
+def test_max_action_change_that_never_binds_leaves_training_identical():
+    """The backtracking's forwards run as the actor acts: they take no power-iteration step, so a cap
+    that never binds changes nothing, normalisation vectors included."""
+    runs = []
+    for cap in (None, 1e9):
+        model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, max_action_change=cap, **FAST).learn(120)
+        runs.append(th.cat([b.flatten() for b in model.actor.state_dict().values()]))
+    assert th.equal(runs[0], runs[1])

@@ -121,11 +121,12 @@ class Cell:
     seed: int
     n_timesteps: int | None
     overrides: dict[str, Any]
+    settings: dict[str, Any] = field(default_factory=dict)  # the resolved configuration (set by _check_cells)
 
     @property
     def key(self) -> str:
-        """Identifies the run's configuration: a changed budget or override is a new run."""
-        blob = json.dumps([self.algo, self.env_id, self.seed, self.n_timesteps, self.overrides], sort_keys=True)
+        """Identifies the run's configuration: a changed budget, override or zoo entry is a new run."""
+        blob = json.dumps([self.algo, self.env_id, self.seed, self.n_timesteps, self.settings], sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
 
@@ -140,20 +141,24 @@ def _cells(suite: Suite) -> list[Cell]:
 
 def _check_cells(cells: list[Cell]) -> dict[tuple[str, str], Any]:
     """Every config resolved (and every controller found) before anything trains."""
-    configs = {}
+    configs, settings = {}, {}
     for cell in cells:
-        if (cell.algo, cell.env_id) in configs:
-            continue
-        check_env_id(cell.env_id)
-        if cell.algo == CONTROLLER:
-            if cell.env_id not in SAFE_CONTROLLERS:
-                raise ZooError(f"{cell.env_id} has no documented safe controller (lipsafe.envs.SAFE_CONTROLLERS)")
-            configs[(cell.algo, cell.env_id)] = None
-            continue
-        overrides = dict(cell.overrides)
-        if cell.n_timesteps is not None:
-            overrides["n_timesteps"] = cell.n_timesteps
-        configs[(cell.algo, cell.env_id)] = load_checked_config(get_algo(cell.algo), cell.env_id, overrides=overrides)
+        if (cell.algo, cell.env_id) not in configs:
+            check_env_id(cell.env_id)
+            if cell.algo == CONTROLLER:
+                controller = SAFE_CONTROLLERS.get(cell.env_id)
+                if controller is None:
+                    raise ZooError(f"{cell.env_id} has no documented safe controller (lipsafe.envs.SAFE_CONTROLLERS)")
+                configs[(cell.algo, cell.env_id)] = None
+                settings[(cell.algo, cell.env_id)] = {"controller": f"{controller.__module__}:{controller.__name__}"}
+            else:
+                overrides = dict(cell.overrides)
+                if cell.n_timesteps is not None:
+                    overrides["n_timesteps"] = cell.n_timesteps
+                config = load_checked_config(get_algo(cell.algo), cell.env_id, overrides=overrides)
+                configs[(cell.algo, cell.env_id)] = config
+                settings[(cell.algo, cell.env_id)] = dict(config.hyperparams)  # no path: keys move with the tree
+        cell.settings = settings[(cell.algo, cell.env_id)]
     return configs
 
 
@@ -308,7 +313,8 @@ def run_suite(
             )
         record = {
             "suite": suite.name, "key": cell.key, "algo": cell.algo, "env": cell.env_id, "seed": cell.seed,
-            **result, "overrides": cell.overrides, "run_dir": str(run_dir), "commit": commit,
+            **result, "overrides": cell.overrides, "settings": cell.settings, "run_dir": str(run_dir),
+            "commit": commit,
         }  # fmt: skip
         _append_line(runs_path, json.dumps(record))
         done[cell.key] = record

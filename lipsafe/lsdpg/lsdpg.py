@@ -13,6 +13,7 @@ import copy
 import math
 from collections import defaultdict
 from collections.abc import Callable
+from contextlib import contextmanager
 from typing import Any, ClassVar, Literal, NamedTuple, TypeVar
 
 import numpy as np
@@ -62,6 +63,17 @@ class VirtualTransitions(NamedTuple):
     dones: th.Tensor  # done_j (time-limit truncation is not termination), (rows, 1)
     distances: th.Tensor  # δ_ij in the buffer's metric, 0 where unused, (rows, 1)
     use: th.Tensor  # 1.0 where the neighbour exists and δ_ij <= neighbour_radius, (rows, 1)
+
+
+@contextmanager
+def _acting(module: th.nn.Module):
+    """Evaluate ``module`` as it acts (eval mode: no power-iteration step, no dropout), then restore."""
+    was_training = module.training
+    module.train(False)
+    try:
+        yield module
+    finally:
+        module.train(was_training)
 
 
 def _map_obs(fn: Callable[..., th.Tensor], *observations: Observation) -> Observation:
@@ -626,11 +638,21 @@ class LSDPG(TD3):
         candidates = th.cat([own_actions.unsqueeze(1), data.neighbour_actions], dim=1)
         return candidates[th.arange(n_queries, device=candidates.device), best]
 
+    @th.no_grad()
+    def _neighbour_values(self, data: NeighbourReplayBufferSamples, n_queries: int) -> th.Tensor:
+        """The neighbours' own values ``Q₁(s_j, a_j)``, ``(n_queries, K)``, from the critic as it is now."""
+        return self.critic.q1_forward(
+            _merge_neighbours(data.neighbour_observations),
+            data.neighbour_actions.reshape(-1, data.neighbour_actions.shape[-1]),
+        ).reshape(n_queries, self.n_neighbours)
+
     def _limit_action_change(self, observations: Observation, old_params: th.Tensor, old_actions: th.Tensor) -> float:
-        """Backtrack the actor step until ``max_batch ‖μ_new(s) − μ_old(s)‖_∞ ≤ max_action_change``."""
+        """Backtrack the actor step until ``max_batch ‖μ_new(s) − μ_old(s)‖_∞ ≤ max_action_change``, measured
+        on the actor as it acts (eval mode: the forwards take no power-iteration step, so the backtracking
+        compares one function with itself)."""
         new_params = parameters_to_vector(self.actor.parameters()).detach()
         fraction = 1.0
-        with th.no_grad():
+        with th.no_grad(), _acting(self.actor):
             change = float((self.actor(observations) - old_actions).abs().max())
             for _ in range(_MAX_BACKTRACKS):
                 if change <= self.max_action_change:
@@ -662,21 +684,15 @@ class LSDPG(TD3):
                 actions = th.cat([actions, virtual.actions])
                 next_observations = _cat(next_observations, virtual.next_observations)
 
-            # 1. Critic values of real and virtual pairs; the neighbours' own values Q₁(s_j, a_j).
+            # 1. Critic values of real and virtual pairs.
             current_q = self.critic(observations, actions)
-            neighbour_q = None
             if n_queries:
-                with th.no_grad():
-                    neighbour_q = self.critic.q1_forward(
-                        _merge_neighbours(data.neighbour_observations),
-                        data.neighbour_actions.reshape(-1, data.neighbour_actions.shape[-1]),
-                    ).reshape(n_queries, self.n_neighbours)
                 # Estimates are moving averages: refreshing them every few neighbour updates is enough.
                 if self._n_updates % (_ESTIMATE_EVERY * self.neighbour_update_freq) == 0 or None in (
                     self.lipschitz_estimates.values()
                 ):
                     crossed = self._update_lipschitz_estimates(
-                        data, n_queries, current_q[0][:n_queries].detach(), neighbour_q
+                        data, n_queries, current_q[0][:n_queries].detach(), self._neighbour_values(data, n_queries)
                     )
                     logs["safety/crossed_intervals"].append(crossed)
                 logs["knn/mean_distance"].append(float(data.neighbour_distances[data.neighbour_mask].mean()))
@@ -713,18 +729,20 @@ class LSDPG(TD3):
             if self._n_updates % self.policy_delay == 0:
                 if self.max_action_change is not None:
                     old_params = parameters_to_vector(self.actor.parameters()).detach().clone()
-                    with th.no_grad():
+                    with th.no_grad(), _acting(self.actor):
                         old_actions = self.actor(data.observations)
                 policy_actions = self.actor(data.observations)
                 q_values = self.critic.q1_forward(data.observations, policy_actions)
                 actor_loss = -q_values.mean()
-                if neighbour_q is not None and self.proximal_coef > 0:
+                if n_queries and self.proximal_coef > 0:
+                    # Both sides of the interval comparison from the critic after its step: Q₁(s_i, μ(s_i))
+                    # above and the neighbours' Q₁(s_j, a_j) here.
                     best = self._best_neighbour_actions(
                         data,
                         n_queries,
                         policy_actions[:n_queries].detach(),
                         q_values[:n_queries].detach(),
-                        neighbour_q,
+                        self._neighbour_values(data, n_queries),
                     )
                     proximal = ((policy_actions[:n_queries] - best) ** 2).sum(dim=1).mean()
                     logs["train/proximal_loss"].append(proximal.item())
@@ -773,12 +791,8 @@ class LSDPG(TD3):
         """Largest ``‖μ(s_i) − μ(s_j)‖ / ‖s_i − s_j‖`` over the neighbour pairs (a lower bound of ``L_π``),
         of the actor as it acts (eval mode: no power-iteration step)."""
         obs_i = _map_obs(lambda o: o[:n_queries], data.observations)
-        was_training = self.actor.training
-        self.actor.set_training_mode(False)
-        try:
+        with _acting(self.actor):
             actions = self.actor(_cat(obs_i, _merge_neighbours(data.neighbour_observations)))
-        finally:
-            self.actor.set_training_mode(was_training)
         actions_i = actions[:n_queries].unsqueeze(1)
         actions_j = actions[n_queries:].reshape(n_queries, self.n_neighbours, -1)
         state_gap = th.linalg.vector_norm(_flat(obs_i, 1).unsqueeze(1) - _flat(data.neighbour_observations, 2), dim=-1)
