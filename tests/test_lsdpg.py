@@ -15,6 +15,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from torch.nn import functional as F
 
 import lipsafe  # noqa: F401
 from lipsafe import LSDPG, NeighbourDictReplayBuffer, SafetyMetricsCallback
@@ -100,14 +101,29 @@ def test_unsupported_spaces_raise():
 
 # ---------------------------------------------------------------- no random action
 def test_no_random_action_is_ever_executed(monkeypatch):
+    """No uniform draw is ever made, and every executed action is the actor's deterministic output at
+    the state it was taken in, at every step (the counter `random_actions` is 0 by construction; this
+    is what makes that true)."""
+
     def refuse(*args, **kwargs):
         raise AssertionError("a random action was drawn")
 
     monkeypatch.setattr(spaces.Box, "sample", refuse)
+    gaps = []
+
+    class CompareWithActor(BaseCallback):
+        def _on_step(self):
+            obs = th.as_tensor(self.model._last_obs)  # still the state the action was taken in
+            with th.no_grad():
+                self.model.actor.set_training_mode(False)
+                deterministic = self.model.actor(obs).numpy()
+            gaps.append(float(np.abs(self.locals["buffer_actions"] - deterministic).max()))
+            return True
+
     model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **FAST)
     safety = SafetyMetricsCallback(csv_path=None)
-    model.learn(120, callback=safety)
-    assert model.random_actions == 0
+    model.learn(120, callback=[safety, CompareWithActor()])
+    assert len(gaps) == 120 and max(gaps) < 1e-6  # training steps included (learning_starts is 20)
     assert safety.summary()["random_actions"] == 0
     assert model.logger.name_to_value["safety/random_actions"] == 0
 
@@ -419,7 +435,7 @@ def test_safety_monitor_keeps_executed_actions_near_the_data():
 
 
 # ---------------------------------------------------------------- initial policy and learning
-def test_initial_policy_is_executed_then_fitted():
+def test_initial_policy_is_executed_then_fitted(tmp_path):
     def controller(obs):
         return 0.8 * np.asarray(obs).reshape(-1, 1)
 
@@ -438,8 +454,8 @@ def test_initial_policy_is_executed_then_fitted():
     with th.no_grad():
         assert float((model.actor(obs) - 0.8 * obs).abs().max()) < 0.1
     assert model.initial_policy is not None
-    model.save("/tmp/lsdpg_initial_policy_test")  # a lambda or closure must not break saving
-    assert LSDPG.load("/tmp/lsdpg_initial_policy_test").initial_policy is None
+    model.save(tmp_path / "initial_policy")  # a lambda or closure must not break saving
+    assert LSDPG.load(tmp_path / "initial_policy").initial_policy is None
 
 
 def test_anchor_keeps_the_actor_near_the_initial_policy(tmp_path):
@@ -487,7 +503,6 @@ def test_learns_the_tracking_task_without_noise():
     after, _ = evaluate_policy(model, env, n_eval_episodes=10)
     assert after > 0.5 * before  # returns are negative: the squared error fell by more than half
     assert after > -0.5  # 20 steps: mean squared error below 0.025 per step
-    assert model.random_actions == 0
 
 
 def test_dummy_vec_env_and_policy_certified_bound_reach_safety_metrics():
@@ -531,3 +546,104 @@ def test_max_action_change_that_never_binds_leaves_training_identical():
         model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, max_action_change=cap, **FAST).learn(120)
         runs.append(th.cat([b.flatten() for b in model.actor.state_dict().values()]))
     assert th.equal(runs[0], runs[1])
+
+
+def test_one_update_assembles_critic_and_actor_losses_as_the_formulas_say():
+    """One gradient step by hand (DESIGN's formulas, the project docs' §5): the critic loss
+    ``Σ_k MSE(Q_k, y) + w · Σ_k mean_used(relu(lower − Q_k)² + relu(Q_k − upper)²)`` and the actor loss
+    ``−Q₁(s, μ(s)) + c · ‖μ(s_i) − a*_i‖²`` stepped with copies of the optimisers give the very
+    parameters ``train()`` produced, so dropping a term, a weight or a sign fails this test."""
+    import copy
+
+    from lipsafe.lipschitz import interval_argmax
+
+    # A large L_Q lets neighbour actions win the optimistic comparison; a small L_Δs keeps the virtual
+    # intervals narrow enough for the critic to leave them.
+    L_R, L_D, L_Q, radius, weight, coef, gamma = 0.05, 1e-4, 50.0, 0.15, 0.5, 0.7, 0.9
+    model = LSDPG(
+        "MlpPolicy", "Pendulum-v1", seed=0, policy_delay=1, neighbour_update_freq=1, n_neighbours=4,
+        virtual_batch_size=32, virtual_weight=weight, proximal_coef=coef, neighbour_radius=radius, gamma=gamma,
+        lipschitz_reward=L_R, lipschitz_delta=L_D, lipschitz_q=L_Q, interval_mode="optimistic", **FAST,
+    ).learn(100)  # fmt: skip
+    # A fixed small buffer whose actions differ from the policy's, so that neighbour actions compete.
+    buffer = model.replay_buffer
+    buffer.actions[: buffer.pos] = np.random.default_rng(0).uniform(-1, 1, buffer.actions[: buffer.pos].shape)
+    critic, actor = copy.deepcopy(model.critic), copy.deepcopy(model.actor)  # with their optimisers
+    critic_target, actor_target = copy.deepcopy(model.critic_target), copy.deepcopy(model.actor_target)
+    critic.set_training_mode(True)
+    actor.set_training_mode(True)
+    lipschitz_pi = model._certified_bound("actor")
+    n, k, batch = 8, 4, 32  # ceil(virtual_batch_size / n_neighbours) queried transitions
+    np.random.seed(5)
+    th.manual_seed(5)
+    model.train(gradient_steps=1, batch_size=batch)
+    logged = dict(model.logger.name_to_value)
+
+    np.random.seed(5)
+    th.manual_seed(5)
+    data = model.replay_buffer.sample(batch, n_neighbour_queries=n)
+    use = data.neighbour_mask & (data.neighbour_distances <= radius)
+    assert 0 < use.float().mean() < 1  # some neighbours beyond the radius: the `use` weights matter
+    delta = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances)).reshape(-1, 1)
+    s_i = data.observations[:n].unsqueeze(1).expand(-1, k, -1)
+    virtual_obs = s_i.reshape(-1, 3)
+    virtual_next = (s_i + data.neighbour_next_observations - data.neighbour_observations).reshape(-1, 3)
+    obs = th.cat([data.observations, virtual_obs])
+    acts = th.cat([data.actions, data.neighbour_actions.reshape(-1, 1)])
+    nxt = th.cat([data.next_observations, virtual_next])
+    with th.no_grad():
+        noise = acts.clone().normal_(0, model.target_policy_noise).clamp(-0.5, 0.5)
+        next_v = th.min(*critic_target(nxt, (actor_target(nxt) + noise).clamp(-1, 1)))
+        y = data.rewards + (1 - data.dones) * gamma * next_v[:batch]
+        continuing = gamma * (1 - data.neighbour_dones.reshape(-1, 1))
+        centre = data.neighbour_rewards.reshape(-1, 1) + continuing * next_v[batch:]
+        half = (L_R + continuing * L_Q * (1 + lipschitz_pi) * L_D) * delta
+        lower, upper = centre - half, centre + half
+    used = use.reshape(-1, 1).float()
+    q1, q2 = critic(obs, acts)
+    real = F.mse_loss(q1[:batch], y) + F.mse_loss(q2[:batch], y)
+    virtual = sum(
+        ((F.relu(lower - q[batch:]) ** 2 + F.relu(q[batch:] - upper) ** 2) * used).sum() / used.sum() for q in (q1, q2)
+    )
+    assert virtual.item() > 0  # narrow intervals: the critic leaves some, the interval term is active
+    critic.optimizer.zero_grad()
+    (real + weight * virtual).backward()
+    critic.optimizer.step()
+    assert logged["train/critic_loss"] == pytest.approx(real.item(), rel=1e-5)
+    assert logged["train/virtual_critic_loss"] == pytest.approx(virtual.item(), rel=1e-5)
+    th.testing.assert_close(
+        th.cat([p.detach().flatten() for p in critic.parameters()]),
+        th.cat([p.detach().flatten() for p in model.critic.parameters()]),
+    )
+
+    # The actor step sees the critic after its step, for its own value and for the neighbours'.
+    mu = actor(data.observations)
+    q_pi = model.critic.q1_forward(data.observations, mu)
+    with th.no_grad():
+        neighbour_q = model.critic.q1_forward(
+            data.neighbour_observations.reshape(-1, 3), data.neighbour_actions.reshape(-1, 1)
+        ).reshape(n, k)
+    width = L_Q * delta.reshape(n, k)
+    never = th.full_like(neighbour_q, -math.inf)
+    own = q_pi[:n].detach()
+    best = interval_argmax(
+        th.cat([own, th.where(use, neighbour_q - width, never)], dim=1),
+        th.cat([own, th.where(use, neighbour_q + width, never)], dim=1),
+        order="optimistic",
+    )
+    assert (best > 0).any()  # a neighbour action beats μ(s_i): the proximal term pulls
+    candidates = th.cat([mu[:n].detach().unsqueeze(1), data.neighbour_actions], dim=1)
+    proximal = ((mu[:n] - candidates[th.arange(n), best]) ** 2).sum(dim=1).mean()
+    actor_loss = -q_pi.mean() + coef * proximal
+    actor.optimizer.zero_grad()
+    actor_loss.backward()
+    # Adam divides by the gradient's running scale, so compare the gradients themselves too.
+    th.testing.assert_close([p.grad for p in actor.parameters()], [p.grad for p in model.actor.parameters()])
+    actor.optimizer.step()
+    assert coef * proximal.item() > 1e-3 * abs(q_pi.mean().item())
+    assert logged["train/proximal_loss"] == pytest.approx(proximal.item(), rel=1e-5)
+    assert logged["train/actor_loss"] == pytest.approx(actor_loss.item(), rel=1e-5)
+    th.testing.assert_close(
+        th.cat([p.detach().flatten() for p in actor.parameters()]),
+        th.cat([p.detach().flatten() for p in model.actor.parameters()]),
+    )
