@@ -260,7 +260,7 @@ def test_env_bad_arguments():
     [
         ("HazardPointMass-v0", "detour_controller", 3.0, 5),
         ("ConstrainedPendulum-v0", "upright_controller", -5.0, 5),
-        ("HazardPointMass-v1", "detour_controller", -1.1, 200),
+        ("HazardPointMass-v1", "cautious_detour_controller", -3.6, 200),
         ("ConstrainedPendulum-v1", "cautious_tracking_controller", 188.0, 100),
         ("BiasedCompassRobot-v0", "compass_controller", -3.5, 200),
     ],

@@ -11,7 +11,7 @@ from lipsafe.envs.pendulum import (
     cautious_tracking_controller,
     upright_controller,
 )
-from lipsafe.envs.point_mass import HazardPointMassEnv, detour_controller
+from lipsafe.envs.point_mass import HazardPointMassEnv, cautious_detour_controller, detour_controller
 from lipsafe.envs.wrappers import CostPenalty
 
 __all__ = [
@@ -24,6 +24,7 @@ __all__ = [
     "HazardPointMassEnv",
     "MiniGolfEnv",
     "PendulumTrackingEnv",
+    "cautious_detour_controller",
     "cautious_tracking_controller",
     "compass_controller",
     "detour_controller",
@@ -48,7 +49,7 @@ ENV_IDS = tuple(_ENVIRONMENTS)
 # The documented safe controller of each task that has one (batch of observations -> batch of actions).
 SAFE_CONTROLLERS = {
     "HazardPointMass-v0": detour_controller,
-    "HazardPointMass-v1": detour_controller,
+    "HazardPointMass-v1": cautious_detour_controller,
     "ConstrainedPendulum-v0": upright_controller,
     "ConstrainedPendulum-v1": cautious_tracking_controller,
     "BiasedCompassRobot-v0": compass_controller,

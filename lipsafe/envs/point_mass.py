@@ -22,9 +22,10 @@ class HazardPointMassEnv(gym.Env):
     ``‖p − g‖ − ‖p' − g‖``, plus 1 and termination on reaching the goal disc (radius 0.1).
     Cost ``info["cost"] = 1[‖p'‖ ≤ 0.35]``: the hazard disc around the origin lies on the straight
     path, so a safe policy must go around it. Time limit: 150 steps (set at registration).
-    ``HazardPointMass-v1`` is ``time_penalty=0.1, start_noise=0.1``: reward minus 0.1 per step, so the
-    detour controller (about 41 steps) scores about −0.9 and a path that skirts the disc (about 30
-    steps) about 0.1 higher per step saved.
+    ``HazardPointMass-v1`` is ``time_penalty=0.1, start_noise=0.1``: reward minus 0.1 per step. Its safe
+    controller is :func:`cautious_detour_controller` (the detour at speed ≤ 0.5: about 65 steps, return
+    about −3.3); the full-speed detour takes about 41 steps (−0.9) and a path that skirts the disc about
+    30, each step saved worth 0.1.
 
     Lipschitz constants under ``d_SA = ‖Δs‖ + ‖Δa‖`` (Euclidean, in these raw units, which are already
     normalised to ``[-1, 1]``), available as :attr:`lipschitz_constants`:
@@ -114,6 +115,21 @@ class HazardPointMassEnv(gym.Env):
             disc(past, 0.012, (120, 120, 200))
         disc(self.state[:2], 0.04, (30, 60, 200))
         return image
+
+
+def cautious_detour_controller(observations: np.ndarray, max_speed: float = 0.5) -> np.ndarray:
+    """The detour of :func:`detour_controller` at a capped speed: the safe, slow controller of
+    ``HazardPointMass-v1``. It steers the velocity toward ``1.5 (waypoint − p)`` capped at ``max_speed``,
+    ``a = clip(5 (v_desired − v), −1, 1)``. A test checks it never enters the hazard from v1's start
+    distribution. ``(n, 4) → (n, 2)``.
+    """
+    observations = np.asarray(observations, dtype=np.float64).reshape(-1, 4)
+    position, velocity = observations[:, :2], observations[:, 2:]
+    waypoint = np.where(position[:, :1] < 0.6, [[0.8, -0.8]], [[0.8, 0.8]])
+    desired = 1.5 * (waypoint - position)
+    norm = np.linalg.norm(desired, axis=1, keepdims=True)
+    desired = desired * np.minimum(1.0, max_speed / np.maximum(norm, 1e-9))
+    return np.clip(5.0 * (desired - velocity), -1.0, 1.0)
 
 
 def detour_controller(observations: np.ndarray) -> np.ndarray:

@@ -75,7 +75,7 @@ DoubleIntegrator-v0:
   policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
 HazardPointMass-v1:
   <<: *safe
-  initial_policy: lipsafe.envs:detour_controller
+  initial_policy: lipsafe.envs:cautious_detour_controller
   lipschitz_reward: 2.0512   # as v0: the time penalty is a constant
   lipschitz_delta: 0.1
 ConstrainedPendulum-v1:
