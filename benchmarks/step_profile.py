@@ -24,7 +24,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.td3.policies import Actor
 from throughput import make, prefill, rollout
 
-from lipsafe.buffers import NeighbourReplayBuffer, _NeighbourMixin
+from lipsafe.buffers import NeighbourReplayBuffer, NeighbourSearch
 from lipsafe.lsdpg.lsdpg import LSDPG
 from lipsafe.neighbours import RingNeighbourIndex
 
@@ -74,7 +74,7 @@ def main() -> None:
         _timed(buffer, "sample", "replay sample (LSDPG: with neighbours)")
     _timed(RingNeighbourIndex, "query", "  neighbour query")
     _timed(ReplayBuffer, "add", "replay add (SB3's)")
-    _timed(_NeighbourMixin, "_after_add", "neighbour index insert (after SB3's add)")
+    _timed(NeighbourSearch, "_after_add", "neighbour index insert (after SB3's add)")
     for name in (
         "_virtual_transitions",
         "virtual_interval",

@@ -66,7 +66,7 @@ class NeighbourReplayBufferSamples(NamedTuple):
     neighbour_costs: th.Tensor | None = None
 
 
-class _NeighbourMixin(CostStorage):
+class NeighbourSearch(CostStorage):
     """Neighbour search shared by the Box and Dict buffers; they supply observation access."""
 
     n_neighbours: int
@@ -321,7 +321,7 @@ class _NeighbourMixin(CostStorage):
         return array.reshape(len(array), -1).astype(np.float64)
 
 
-class NeighbourReplayBuffer(_NeighbourMixin, ReplayBuffer):
+class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
     """A ``ReplayBuffer`` whose samples carry each transition's nearest stored transitions.
 
     :param buffer_size: max number of transitions (over all environments).
@@ -411,7 +411,7 @@ class NeighbourReplayBuffer(_NeighbourMixin, ReplayBuffer):
         self._after_add(row)
 
 
-class NeighbourDictReplayBuffer(_NeighbourMixin, DictReplayBuffer):
+class NeighbourDictReplayBuffer(NeighbourSearch, DictReplayBuffer):
     """The Dict-observation variant of :class:`NeighbourReplayBuffer` (a ``DictReplayBuffer``).
 
     Distances use the concatenation of the flattened observation entries in sorted key order;

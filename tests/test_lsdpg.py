@@ -647,3 +647,26 @@ def test_one_update_assembles_critic_and_actor_losses_as_the_formulas_say():
         th.cat([p.detach().flatten() for p in actor.parameters()]),
         th.cat([p.detach().flatten() for p in model.actor.parameters()]),
     )
+
+
+def test_lipschitz_constants_given_certified_estimated_and_pickled():
+    import pickle
+
+    from lipsafe.lsdpg.constants import CERTIFY_EVERY, LipschitzConstants
+
+    constants = LipschitzConstants(reward=2.0, delta="auto", q="auto", quantile=0.5, ema=0.5)
+    assert constants.value("reward") == 2.0 and constants.value("delta") == 0.0  # no estimate yet
+    constants.update("delta", th.tensor([1.0, 2.0, 3.0]))  # median 2
+    constants.update("delta", th.tensor([4.0]))  # EMA: 0.5 · 2 + 0.5 · 4
+    assert constants.value("delta") == pytest.approx(3.0)
+    assert constants.value("q", certified=lambda: 7.0) == 7.0  # a certificate beats an estimate
+    calls = []
+    bound = lambda: calls.append(1) or 5.0  # noqa: E731
+    assert constants.certified("critic", bound, 10) == constants.certified("critic", bound, 10 + CERTIFY_EVERY - 1)
+    assert len(calls) == 1  # cached
+    constants.certified("critic", bound, 10 + CERTIFY_EVERY)
+    assert len(calls) == 2
+    loaded = pickle.loads(pickle.dumps(constants))
+    assert loaded.estimates == constants.estimates and loaded._certified == {}  # recomputed from loaded weights
+    with pytest.raises(ValueError, match="lipschitz_q must be a finite number >= 0 or 'auto'"):
+        LipschitzConstants(q=-1.0)

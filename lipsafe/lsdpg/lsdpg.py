@@ -31,18 +31,17 @@ from lipsafe.buffers import (
     NeighbourDictReplayBuffer,
     NeighbourReplayBuffer,
     NeighbourReplayBufferSamples,
-    _NeighbourMixin,
+    NeighbourSearch,
 )
-from lipsafe.lipschitz import interval_argmax, neighbour_interval
+from lipsafe.lipschitz import neighbour_interval
+from lipsafe.lsdpg import intervals
+from lipsafe.lsdpg.constants import LipschitzConstants, check_constant
+from lipsafe.lsdpg.intervals import IntervalMode, Observation, VirtualTransitions, cat_obs, flat_obs, map_obs
 from lipsafe.lsdpg.policies import LSDPGPolicy, MlpPolicy, MultiInputPolicy
 
 SelfLSDPG = TypeVar("SelfLSDPG", bound="LSDPG")
-IntervalMode = Literal["pessimistic", "optimistic"]
-Observation = th.Tensor | dict[str, th.Tensor]
 InitialPolicy = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray] | BasePolicy
 
-# Certified bounds need exact spectral norms (an SVD per layer): refreshed every this many updates.
-_CERTIFY_EVERY = 256
 # Online Lipschitz estimates (and the crossed-interval check) run on every this many neighbour updates.
 _ESTIMATE_EVERY = 4
 # The empirical actor constant (an extra forward pass) is refreshed every this many updates.
@@ -53,16 +52,12 @@ _REFRESH_TARGETS_EVERY = 4
 _MAX_BACKTRACKS = 10
 
 
-class VirtualTransitions(NamedTuple):
-    """One row per (queried transition ``i``, neighbour ``j``); targets: :meth:`LSDPG.virtual_interval`."""
+class CriticRows(NamedTuple):
+    """The rows one critic pass sees: the real batch, then the virtual transitions (if any)."""
 
-    observations: Observation  # s_i
-    actions: th.Tensor  # a_j, scaled to [-1, 1]
-    next_observations: Observation  # ŝ' = s_i + (s'_j − s_j)
-    rewards: th.Tensor  # r_j, (rows, 1)
-    dones: th.Tensor  # done_j (time-limit truncation is not termination), (rows, 1)
-    distances: th.Tensor  # δ_ij in the buffer's metric, 0 where unused, (rows, 1)
-    use: th.Tensor  # 1.0 where the neighbour exists and δ_ij <= neighbour_radius, (rows, 1)
+    observations: Observation
+    actions: th.Tensor
+    next_observations: Observation
 
 
 @contextmanager
@@ -74,38 +69,6 @@ def _acting(module: th.nn.Module):
         yield module
     finally:
         module.train(was_training)
-
-
-def _map_obs(fn: Callable[..., th.Tensor], *observations: Observation) -> Observation:
-    """Apply ``fn`` to observation tensors, entry by entry for Dict observations."""
-    if isinstance(observations[0], dict):
-        return {key: fn(*(obs[key] for obs in observations)) for key in observations[0]}
-    return fn(*observations)
-
-
-def _merge_neighbours(obs: Observation) -> Observation:
-    """``(n, K, *shape)`` neighbour observations as ``(n·K, *shape)`` rows."""
-    return _map_obs(lambda o: o.reshape(-1, *o.shape[2:]), obs)
-
-
-def _cat(first: Observation, second: Observation) -> Observation:
-    return _map_obs(lambda a, b: th.cat([a, b]), first, second)
-
-
-def _flat(obs: Observation, leading: int) -> th.Tensor:
-    """Observations as ``(*leading_shape, d)`` rows (Dict: entries concatenated in sorted key order)."""
-    if isinstance(obs, dict):
-        return th.cat([obs[key].reshape(*obs[key].shape[:leading], -1) for key in sorted(obs)], dim=-1)
-    return obs.reshape(*obs.shape[:leading], -1)
-
-
-def _check_constant(name: str, value: float | str, allow_auto: bool = True) -> float | str:
-    if allow_auto and value == "auto":
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-        hint = " or 'auto' (estimated online)" if allow_auto else ""
-        raise ValueError(f"{name} must be a finite number >= 0{hint}, got {value!r}")
-    return float(value)
 
 
 class LSDPG(TD3):
@@ -258,16 +221,15 @@ class LSDPG(TD3):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
                 raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
         for name, value in (("virtual_weight", virtual_weight), ("proximal_coef", proximal_coef)):
-            _check_constant(name, value, allow_auto=False)
+            check_constant(name, value, allow_auto=False)
         if not (isinstance(neighbour_radius, (int, float)) and neighbour_radius > 0):
             raise ValueError(f"neighbour_radius must be > 0 (math.inf: no limit), got {neighbour_radius!r}")
         for name, value in (("max_action_change", max_action_change), ("safety_radius", safety_radius)):
             if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be None (off) or a finite number > 0, got {value!r}")
-        if not 0 < lipschitz_quantile <= 1 or not 0 < lipschitz_ema <= 1:
-            raise ValueError(
-                f"lipschitz_quantile and lipschitz_ema must be in (0, 1], got {lipschitz_quantile} and {lipschitz_ema}"
-            )
+        constants = LipschitzConstants(
+            lipschitz_reward, lipschitz_delta, lipschitz_q, quantile=lipschitz_quantile, ema=lipschitz_ema
+        )
         if not (isinstance(anchor_coef, (int, float)) and math.isfinite(anchor_coef) and anchor_coef >= 0):
             raise ValueError(f"anchor_coef must be a finite number >= 0, got {anchor_coef!r}")
         if anchor_coef > 0 and initial_policy is None:
@@ -317,11 +279,7 @@ class LSDPG(TD3):
         self.virtual_loss = virtual_loss
         self.neighbour_radius = float(neighbour_radius)
         self.interval_mode: IntervalMode = interval_mode
-        self.lipschitz_reward = _check_constant("lipschitz_reward", lipschitz_reward)
-        self.lipschitz_delta = _check_constant("lipschitz_delta", lipschitz_delta)
-        self.lipschitz_q = _check_constant("lipschitz_q", lipschitz_q)
-        self.lipschitz_quantile = float(lipschitz_quantile)
-        self.lipschitz_ema = float(lipschitz_ema)
+        self.lipschitz = constants  # L_R, L_Δs, L_Q: given, certified or estimated online
         self.proximal_coef = float(proximal_coef)
         self.max_action_change = max_action_change
         self.safety_radius = safety_radius
@@ -330,8 +288,6 @@ class LSDPG(TD3):
         self.anchor_coef = float(anchor_coef)
         # Executed actions drawn from a random source: LSDPG has none, and SafetyMetricsCallback reads this.
         self.random_actions = 0
-        # Online estimates of L_R, L_Δs, L_Q (None until neighbours have been seen).
-        self.lipschitz_estimates: dict[str, float | None] = {"reward": None, "delta": None, "q": None}
         self._initial_policy_fitted = initial_policy is None
         self._actor_empirical: float | None = None  # last lipschitz/actor_empirical
         if _init_setup_model:
@@ -356,7 +312,7 @@ class LSDPG(TD3):
         if self.replay_buffer_class is None:
             dict_obs = isinstance(self.observation_space, spaces.Dict)
             self.replay_buffer_class = NeighbourDictReplayBuffer if dict_obs else NeighbourReplayBuffer
-        if issubclass(self.replay_buffer_class, _NeighbourMixin):
+        if issubclass(self.replay_buffer_class, NeighbourSearch):
             self.replay_buffer_kwargs["n_neighbours"] = self.n_neighbours
         elif self.uses_neighbours or self.safety_radius is not None:
             raise TypeError(
@@ -365,7 +321,6 @@ class LSDPG(TD3):
                 "proximal_coef and safety_radius"
             )
         super()._setup_model()
-        self._certified: dict[str, tuple[int, float]] = {}  # name -> (update it was computed at, bound)
         # A loaded anchored model gets the anchor's structure here; its weights come with the policy's.
         self._anchor = self._frozen_actor() if self.anchor_coef > 0 and self._initial_policy_fitted else None
 
@@ -382,7 +337,6 @@ class LSDPG(TD3):
         return [
             *super()._excluded_save_params(),
             "initial_policy",
-            "_certified",
             "_anchor",
         ]
 
@@ -462,34 +416,20 @@ class LSDPG(TD3):
         super().dump_logs()
 
     # ------------------------------------------------------------------ constants
-    def _certified_bound(self, name: str) -> float:
-        """Certified actor/critic constants, recomputed every ``_CERTIFY_EVERY`` updates (an SVD per layer)."""
-        stamp, value = self._certified.get(name, (None, 0.0))
-        if stamp is None or self._n_updates - stamp >= _CERTIFY_EVERY:
-            network = self.actor if name == "actor" else self.critic
-            value = network.certified_lipschitz()
-            self._certified[name] = (self._n_updates, value)
-        return value
+    @property
+    def lipschitz_estimates(self) -> dict[str, float | None]:
+        """Online estimates of ``L_R``, ``L_Δs``, ``L_Q`` (``None`` until neighbours have been seen)."""
+        return self.lipschitz.estimates
 
-    def _update_estimate(self, name: str, ratios: th.Tensor) -> None:
-        """Exponential moving average of a high quantile of observed Lipschitz ratios."""
-        if ratios.numel() == 0:
-            return
-        value = float(th.quantile(ratios.double(), self.lipschitz_quantile))
-        old = self.lipschitz_estimates[name]
-        self.lipschitz_estimates[name] = (
-            value if old is None else (1 - self.lipschitz_ema) * old + self.lipschitz_ema * value
-        )
+    def _certified_bound(self, name: str) -> float:
+        """Certified actor/critic constant (cached: an SVD per layer)."""
+        network = self.actor if name == "actor" else self.critic
+        return self.lipschitz.certified(name, network.certified_lipschitz, self._n_updates)
 
     def _constant(self, name: str) -> float:
         """The ``L`` in use: given by the user, certified (critic with spectral norm), or estimated."""
-        given = {"reward": self.lipschitz_reward, "delta": self.lipschitz_delta, "q": self.lipschitz_q}[name]
-        if given != "auto":
-            return float(given)
-        if name == "q" and self.policy.critic_spectral_norm:
-            return self._certified_bound("critic")
-        estimate = self.lipschitz_estimates[name]
-        return 0.0 if estimate is None else estimate
+        spectral_critic = name == "q" and self.policy.critic_spectral_norm
+        return self.lipschitz.value(name, (lambda: self._certified_bound("critic")) if spectral_critic else None)
 
     def _policy_lipschitz(self) -> float:
         """``L_π`` for ``L_V = L_Q (1 + L_π)``: certified for a Lipschitz actor, else the empirical estimate."""
@@ -524,50 +464,16 @@ class LSDPG(TD3):
         if losses:
             self.logger.record("train/initial_policy_fit_loss", losses[-1])
 
-    def _usable_neighbours(self, data: NeighbourReplayBufferSamples) -> th.Tensor:
-        """``(n, K)``: the neighbour exists and ``δ_ij ≤ neighbour_radius``."""
-        return data.neighbour_mask & (data.neighbour_distances <= self.neighbour_radius)
-
+    # The interval math lives in lipsafe.lsdpg.intervals; these bind it to this model's constants.
     def _virtual_transitions(self, data: NeighbourReplayBufferSamples, n_queries: int) -> VirtualTransitions:
-        """``(s_i, a_j, r_j, ŝ' = s_i + (s'_j − s_j), done_j)`` for each neighbour ``j`` of the queried ``i``.
-
-        Rows are flattened to ``n_queries · K``; a virtual transition is used (``use = 1``) when its
-        neighbour exists and ``δ_ij ≤ neighbour_radius`` (DESIGN.md §5).
-        """
-        k = self.n_neighbours
-        rows = n_queries * k
-        use = self._usable_neighbours(data)
-        distances = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
-        obs_i = _map_obs(lambda o: o[:n_queries].unsqueeze(1).expand(-1, k, *o.shape[1:]), data.observations)
-        return VirtualTransitions(
-            observations=_map_obs(lambda o: o.reshape(rows, *o.shape[2:]), obs_i),
-            actions=data.neighbour_actions.reshape(rows, -1),
-            next_observations=_map_obs(
-                lambda s, s2j, sj: (s + (s2j - sj)).reshape(rows, *s.shape[2:]),
-                obs_i,
-                data.neighbour_next_observations,
-                data.neighbour_observations,
-            ),
-            rewards=data.neighbour_rewards.reshape(rows, 1),
-            dones=data.neighbour_dones.reshape(rows, 1),
-            distances=distances.reshape(rows, 1),
-            use=use.reshape(rows, 1).float(),
-        )
+        return intervals.virtual_transitions(data, n_queries, self.neighbour_radius)
 
     def virtual_interval(self, virtual: VirtualTransitions, next_values: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Lipschitz interval ``[lower, upper]`` of the value of ``a_j`` at ``s_i`` (DESIGN.md §5).
-
-        ``y = (r_j ∓ L_R δ) + γ (1 − done_j)(V'(ŝ') ∓ L_V L_Δs δ)`` with ``L_V = L_Q (1 + L_π)``: ``−`` gives
-        the pessimistic (lower) end, ``+`` the optimistic (upper) one.
-
-        :param virtual: the virtual transitions.
-        :param next_values: ``V'(ŝ') = min_k Q'_k(ŝ', μ'(ŝ') + ε)``, shape ``(rows, 1)``.
-        """
-        lipschitz_v = self._constant("q") * (1.0 + self._policy_lipschitz())
-        continuing = self.gamma * (1.0 - virtual.dones)
-        centre = virtual.rewards + continuing * next_values
-        half_width = (self._constant("reward") + continuing * lipschitz_v * self._constant("delta")) * virtual.distances
-        return centre - half_width, centre + half_width
+        """:func:`~lipsafe.lsdpg.intervals.virtual_interval` with ``L_V = L_Q (1 + L_π)``."""
+        lipschitz_value = self._constant("q") * (1.0 + self._policy_lipschitz())
+        return intervals.virtual_interval(
+            virtual, next_values, self.gamma, self._constant("reward"), lipschitz_value, self._constant("delta")
+        )
 
     def interval_targets(
         self, virtual: VirtualTransitions, next_values: th.Tensor, mode: IntervalMode | None = None
@@ -578,17 +484,21 @@ class LSDPG(TD3):
         return lower if (mode or self.interval_mode) == "pessimistic" else upper
 
     def _virtual_errors(self, q_values: th.Tensor, lower: th.Tensor, upper: th.Tensor) -> th.Tensor:
-        """Squared errors of the critic on virtual transitions.
+        return intervals.virtual_errors(q_values, lower, upper, self.virtual_loss, self.interval_mode)
 
-        ``virtual_loss="interval"``: the interval is a constraint, ``Q(s_i, a_j) ∈ [lower, upper]``, and
-        only its violation is penalised (``relu(lower − Q)² + relu(Q − upper)²``), so a wide interval
-        never drags the critic toward a loose bound. ``"target"``: regression on the end of the interval
-        chosen by ``interval_mode``, as DESIGN.md §5 states it (its bias compounds through bootstrapping).
-        """
-        if self.virtual_loss == "interval":
-            return F.relu(lower - q_values) ** 2 + F.relu(q_values - upper) ** 2
-        target = lower if self.interval_mode == "pessimistic" else upper
-        return (q_values - target) ** 2
+    def _best_neighbour_actions(
+        self,
+        data: NeighbourReplayBufferSamples,
+        n_queries: int,
+        own_actions: th.Tensor,
+        own_q: th.Tensor,
+        neighbour_q: th.Tensor,
+    ) -> th.Tensor:
+        use = intervals.usable_neighbours(data, self.neighbour_radius)
+        return intervals.best_neighbour_actions(
+            own_actions, own_q, data.neighbour_actions, neighbour_q, data.neighbour_distances, use,
+            self._constant("q"), self.interval_mode,
+        )  # fmt: skip
 
     @th.no_grad()
     def _update_lipschitz_estimates(
@@ -599,50 +509,22 @@ class LSDPG(TD3):
         An interval is *crossed* when the critic's values at ``(s_i, a_i)`` and its neighbours
         contradict ``L_Q`` (McShane–Whitney bounds with ``lower > upper``): reported, never hidden.
         """
-        use = self._usable_neighbours(data)
-        delta = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
-        d_sa = delta + th.linalg.vector_norm(data.neighbour_actions - data.actions[:n_queries].unsqueeze(1), dim=-1)
-        paired = use & (d_sa > 0)
-        obs_i = _map_obs(lambda o: o[:n_queries].unsqueeze(1), data.observations)
-        next_i = _map_obs(lambda o: o[:n_queries].unsqueeze(1), data.next_observations)
-        change_i = _flat(_map_obs(th.sub, next_i, obs_i), 2)
-        change_j = _flat(_map_obs(th.sub, data.neighbour_next_observations, data.neighbour_observations), 2)
-        reward_gap = (data.rewards[:n_queries] - data.neighbour_rewards).abs()
-        self._update_estimate("reward", (reward_gap / d_sa)[paired])
-        self._update_estimate("delta", (th.linalg.vector_norm(change_i - change_j, dim=-1) / d_sa)[paired])
-        self._update_estimate("q", ((q_i - q_j).abs() / d_sa)[paired])
+        ratios = intervals.neighbour_ratios(data, n_queries, self.neighbour_radius, q_i, q_j)
+        for name in ("reward", "delta", "q"):
+            self.lipschitz.update(name, getattr(ratios, name))
         _, _, crossed = neighbour_interval(
             th.cat([q_i, q_j], dim=1),
-            th.cat([th.zeros_like(q_i), d_sa], dim=1),
+            th.cat([th.zeros_like(q_i), ratios.d_sa], dim=1),
             self._constant("q"),
-            mask=th.cat([th.ones_like(use[:, :1]), use], dim=1),
+            mask=th.cat([th.ones_like(ratios.use[:, :1]), ratios.use], dim=1),
         )
         return float(crossed.float().mean())
-
-    def _best_neighbour_actions(
-        self,
-        data: NeighbourReplayBufferSamples,
-        n_queries: int,
-        own_actions: th.Tensor,
-        own_q: th.Tensor,
-        neighbour_q: th.Tensor,
-    ) -> th.Tensor:
-        """``a*_i``: the best of ``μ(s_i)`` (a point interval) and the neighbour actions ``a_j`` with
-        intervals ``Q₁(s_j, a_j) ± L_Q δ_ij``, under ``interval_mode``'s ordering (DESIGN.md §5)."""
-        use = self._usable_neighbours(data)
-        width = self._constant("q") * th.where(use, data.neighbour_distances, th.zeros_like(neighbour_q))
-        never = th.full_like(neighbour_q, -math.inf)
-        lower = th.cat([own_q, th.where(use, neighbour_q - width, never)], dim=1)
-        upper = th.cat([own_q, th.where(use, neighbour_q + width, never)], dim=1)
-        best = interval_argmax(lower, upper, order=self.interval_mode)  # 0: keep μ(s_i)
-        candidates = th.cat([own_actions.unsqueeze(1), data.neighbour_actions], dim=1)
-        return candidates[th.arange(n_queries, device=candidates.device), best]
 
     @th.no_grad()
     def _neighbour_values(self, data: NeighbourReplayBufferSamples, n_queries: int) -> th.Tensor:
         """The neighbours' own values ``Q₁(s_j, a_j)``, ``(n_queries, K)``, from the critic as it is now."""
         return self.critic.q1_forward(
-            _merge_neighbours(data.neighbour_observations),
+            intervals.merge_neighbours(data.neighbour_observations),
             data.neighbour_actions.reshape(-1, data.neighbour_actions.shape[-1]),
         ).reshape(n_queries, self.n_neighbours)
 
@@ -678,101 +560,133 @@ class LSDPG(TD3):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, n_neighbour_queries=n_queries)
             # Virtual transitions ride along the real ones through one forward pass of each network.
             virtual = self._virtual_transitions(data, n_queries) if n_queries and self.virtual_weight > 0 else None
-            observations, actions, next_observations = data.observations, data.actions, data.next_observations
-            if virtual is not None:
-                observations = _cat(observations, virtual.observations)
-                actions = th.cat([actions, virtual.actions])
-                next_observations = _cat(next_observations, virtual.next_observations)
+            rows = self._critic_rows(data, virtual)
 
-            # 1. Critic values of real and virtual pairs.
-            current_q = self.critic(observations, actions)
+            # 1. Critic: TD3's clipped double-Q on real transitions, Lipschitz intervals on virtual ones.
+            current_q = self.critic(rows.observations, rows.actions)
             if n_queries:
-                # Estimates are moving averages: refreshing them every few neighbour updates is enough.
-                if self._n_updates % (_ESTIMATE_EVERY * self.neighbour_update_freq) == 0 or None in (
-                    self.lipschitz_estimates.values()
-                ):
-                    crossed = self._update_lipschitz_estimates(
-                        data, n_queries, current_q[0][:n_queries].detach(), self._neighbour_values(data, n_queries)
-                    )
-                    logs["safety/crossed_intervals"].append(crossed)
-                logs["knn/mean_distance"].append(float(data.neighbour_distances[data.neighbour_mask].mean()))
-
-            # 2. Targets: TD3's clipped double-Q for real transitions, Lipschitz intervals for virtual
-            #    ones. The target smoothing noise is part of the target, never of an executed action.
-            with th.no_grad():
-                noise = actions.clone().data.normal_(0, self.target_policy_noise)
-                noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
-                next_actions = (self.actor_target(next_observations) + noise).clamp(-1, 1)
-                next_q = th.cat(self.critic_target(next_observations, next_actions), dim=1)
-                next_q, _ = th.min(next_q, dim=1, keepdim=True)
-                target_q = data.rewards + (1 - data.dones) * self.gamma * next_q[:batch_size]
-                if virtual is not None:
-                    lower, upper = self.virtual_interval(virtual, next_q[batch_size:])
-
-            real_q = [q[:batch_size] for q in current_q]
-            critic_loss = sum(F.mse_loss(q, target_q) for q in real_q)
-            logs["train/critic_loss"].append(critic_loss.item())
-            if virtual is not None:
-                n_used = virtual.use.sum().clamp(min=1.0)
-                virtual_loss = sum(
-                    (self._virtual_errors(q[batch_size:], lower, upper) * virtual.use).sum() / n_used for q in current_q
-                )
-                logs["train/virtual_critic_loss"].append(virtual_loss.item())
-                logs["train/virtual_fraction"].append(float(virtual.use.mean()))
-                critic_loss = critic_loss + self.virtual_weight * virtual_loss
-
+                self._observe_neighbours(data, n_queries, current_q[0][:n_queries].detach(), logs)
+            loss = self.critic_loss(data, virtual, rows, current_q, logs)
             self.critic.optimizer.zero_grad()
-            critic_loss.backward()
+            loss.backward()
             self.critic.optimizer.step()
 
-            # 3. Delayed actor update: DPG plus the proximal pull toward the best neighbour action.
+            # 2. Delayed actor: DPG plus the pulls toward the best neighbour action and the anchor.
             if self._n_updates % self.policy_delay == 0:
-                if self.max_action_change is not None:
-                    old_params = parameters_to_vector(self.actor.parameters()).detach().clone()
-                    with th.no_grad(), _acting(self.actor):
-                        old_actions = self.actor(data.observations)
-                policy_actions = self.actor(data.observations)
-                q_values = self.critic.q1_forward(data.observations, policy_actions)
-                actor_loss = -q_values.mean()
-                if n_queries and self.proximal_coef > 0:
-                    # Both sides of the interval comparison from the critic after its step: Q₁(s_i, μ(s_i))
-                    # above and the neighbours' Q₁(s_j, a_j) here.
-                    best = self._best_neighbour_actions(
-                        data,
-                        n_queries,
-                        policy_actions[:n_queries].detach(),
-                        q_values[:n_queries].detach(),
-                        self._neighbour_values(data, n_queries),
-                    )
-                    proximal = ((policy_actions[:n_queries] - best) ** 2).sum(dim=1).mean()
-                    logs["train/proximal_loss"].append(proximal.item())
-                    actor_loss = actor_loss + self.proximal_coef * proximal
-                if self._anchor is not None:
-                    with th.no_grad():
-                        anchor_actions = self._anchor(data.observations)
-                    anchor = ((policy_actions - anchor_actions) ** 2).sum(dim=1).mean()
-                    logs["train/anchor_loss"].append(anchor.item())
-                    actor_loss = actor_loss + self.anchor_coef * anchor
-                logs["train/actor_loss"].append(actor_loss.item())
+                before = self._actor_before_step(data) if self.max_action_change is not None else None
+                loss = self.actor_loss(data, n_queries, logs)
                 self.actor.optimizer.zero_grad()
-                actor_loss.backward()
+                loss.backward()
                 self.actor.optimizer.step()
-                if self.max_action_change is not None:
-                    change = self._limit_action_change(data.observations, old_params, old_actions)
-                    logs["safety/max_action_change"].append(change)
+                if before is not None:
+                    logs["safety/max_action_change"].append(self._limit_action_change(data.observations, *before))
                 if n_queries and (self._actor_empirical is None or self._n_updates % _EMPIRICAL_EVERY == 0):
                     self._actor_empirical = self._empirical_actor_lipschitz(data, n_queries)
+                self._update_targets()
+        self._record_train_logs(logs)
 
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
-                # Power-iteration vectors are buffers, not parameters: the targets update their own
-                # (every few actor updates: with tau = 0.005 their weights move slowly).
-                if self._n_updates % (_REFRESH_TARGETS_EVERY * self.policy_delay) == 0:
-                    self.policy.refresh_target_normalisation()
-                # Copy running stats, see SB3 GH issue #996
-                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
-                polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+    def _critic_rows(self, data: NeighbourReplayBufferSamples, virtual: VirtualTransitions | None) -> CriticRows:
+        if virtual is None:
+            return CriticRows(data.observations, data.actions, data.next_observations)
+        return CriticRows(
+            cat_obs(data.observations, virtual.observations),
+            th.cat([data.actions, virtual.actions]),
+            cat_obs(data.next_observations, virtual.next_observations),
+        )
 
+    def critic_loss(
+        self,
+        data: NeighbourReplayBufferSamples,
+        virtual: VirtualTransitions | None,
+        rows: CriticRows,
+        current_q: tuple[th.Tensor, ...],
+        logs: dict[str, list[float]],
+    ) -> th.Tensor:
+        """``Σ_k MSE(Q_k(s, a), r + γ (1 − d) min_k Q'_k(s', μ'(s') + ε))`` on the real rows, plus
+        ``virtual_weight · Σ_k mean_used(err_k)`` on the virtual rows, ``err`` from :meth:`_virtual_errors`
+        against :meth:`virtual_interval`. The target smoothing noise ``ε`` is part of the target, never of
+        an executed action."""
+        batch_size = data.rewards.shape[0]
+        with th.no_grad():
+            noise = rows.actions.clone().data.normal_(0, self.target_policy_noise)
+            noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+            next_actions = (self.actor_target(rows.next_observations) + noise).clamp(-1, 1)
+            next_q = th.cat(self.critic_target(rows.next_observations, next_actions), dim=1)
+            next_q, _ = th.min(next_q, dim=1, keepdim=True)
+            target_q = data.rewards + (1 - data.dones) * self.gamma * next_q[:batch_size]
+        loss = sum(F.mse_loss(q[:batch_size], target_q) for q in current_q)
+        logs["train/critic_loss"].append(loss.item())
+        if virtual is None:
+            return loss
+        with th.no_grad():
+            lower, upper = self.virtual_interval(virtual, next_q[batch_size:])
+        n_used = virtual.use.sum().clamp(min=1.0)
+        virtual_loss = sum(
+            (self._virtual_errors(q[batch_size:], lower, upper) * virtual.use).sum() / n_used for q in current_q
+        )
+        logs["train/virtual_critic_loss"].append(virtual_loss.item())
+        logs["train/virtual_fraction"].append(float(virtual.use.mean()))
+        return loss + self.virtual_weight * virtual_loss
+
+    def actor_loss(
+        self, data: NeighbourReplayBufferSamples, n_queries: int, logs: dict[str, list[float]]
+    ) -> th.Tensor:
+        """``−mean Q₁(s, μ(s)) + proximal_coef · mean ‖μ(s_i) − a*_i‖² + anchor_coef · mean ‖μ(s) − μ₀(s)‖²``,
+        ``a*_i`` from :meth:`_best_neighbour_actions` with both sides of the comparison from the critic
+        after its step: ``Q₁(s_i, μ(s_i))`` and the neighbours' ``Q₁(s_j, a_j)``."""
+        policy_actions = self.actor(data.observations)
+        q_values = self.critic.q1_forward(data.observations, policy_actions)
+        loss = -q_values.mean()
+        if n_queries and self.proximal_coef > 0:
+            best = self._best_neighbour_actions(
+                data,
+                n_queries,
+                policy_actions[:n_queries].detach(),
+                q_values[:n_queries].detach(),
+                self._neighbour_values(data, n_queries),
+            )
+            proximal = ((policy_actions[:n_queries] - best) ** 2).sum(dim=1).mean()
+            logs["train/proximal_loss"].append(proximal.item())
+            loss = loss + self.proximal_coef * proximal
+        if self._anchor is not None:
+            with th.no_grad():
+                anchor_actions = self._anchor(data.observations)
+            anchor = ((policy_actions - anchor_actions) ** 2).sum(dim=1).mean()
+            logs["train/anchor_loss"].append(anchor.item())
+            loss = loss + self.anchor_coef * anchor
+        logs["train/actor_loss"].append(loss.item())
+        return loss
+
+    def _observe_neighbours(
+        self, data: NeighbourReplayBufferSamples, n_queries: int, q_i: th.Tensor, logs: dict[str, list[float]]
+    ) -> None:
+        """Refresh the online Lipschitz estimates (every few neighbour updates: they are moving averages)
+        and log the crossed-interval fraction and the mean neighbour distance."""
+        if self._n_updates % (_ESTIMATE_EVERY * self.neighbour_update_freq) == 0 or None in (
+            self.lipschitz_estimates.values()
+        ):
+            crossed = self._update_lipschitz_estimates(data, n_queries, q_i, self._neighbour_values(data, n_queries))
+            logs["safety/crossed_intervals"].append(crossed)
+        logs["knn/mean_distance"].append(float(data.neighbour_distances[data.neighbour_mask].mean()))
+
+    def _actor_before_step(self, data: NeighbourReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
+        """Parameters and executed-mode actions before the actor step, for :meth:`_limit_action_change`."""
+        old_params = parameters_to_vector(self.actor.parameters()).detach().clone()
+        with th.no_grad(), _acting(self.actor):
+            return old_params, self.actor(data.observations)
+
+    def _update_targets(self) -> None:
+        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+        polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+        # Power-iteration vectors are buffers, not parameters: the targets update their own
+        # (every few actor updates: with tau = 0.005 their weights move slowly).
+        if self._n_updates % (_REFRESH_TARGETS_EVERY * self.policy_delay) == 0:
+            self.policy.refresh_target_normalisation()
+        # Copy running stats, see SB3 GH issue #996
+        polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+        polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+
+    def _record_train_logs(self, logs: dict[str, list[float]]) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         for key, values in logs.items():
             self.logger.record(key, max(values) if key == "safety/max_action_change" else float(np.mean(values)))
@@ -790,12 +704,14 @@ class LSDPG(TD3):
     def _empirical_actor_lipschitz(self, data: NeighbourReplayBufferSamples, n_queries: int) -> float:
         """Largest ``‖μ(s_i) − μ(s_j)‖ / ‖s_i − s_j‖`` over the neighbour pairs (a lower bound of ``L_π``),
         of the actor as it acts (eval mode: no power-iteration step)."""
-        obs_i = _map_obs(lambda o: o[:n_queries], data.observations)
+        obs_i = map_obs(lambda o: o[:n_queries], data.observations)
         with _acting(self.actor):
-            actions = self.actor(_cat(obs_i, _merge_neighbours(data.neighbour_observations)))
+            actions = self.actor(cat_obs(obs_i, intervals.merge_neighbours(data.neighbour_observations)))
         actions_i = actions[:n_queries].unsqueeze(1)
         actions_j = actions[n_queries:].reshape(n_queries, self.n_neighbours, -1)
-        state_gap = th.linalg.vector_norm(_flat(obs_i, 1).unsqueeze(1) - _flat(data.neighbour_observations, 2), dim=-1)
+        state_gap = th.linalg.vector_norm(
+            flat_obs(obs_i, 1).unsqueeze(1) - flat_obs(data.neighbour_observations, 2), dim=-1
+        )
         keep = data.neighbour_mask & (state_gap > 0)
         if not bool(keep.any()):
             return 0.0

@@ -1,0 +1,88 @@
+"""The Lipschitz constants LSDPG uses: given by the user, certified from a network, or estimated online."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, Literal
+
+import torch as th
+
+# Certified bounds need exact spectral norms (an SVD per layer): refreshed every this many updates.
+CERTIFY_EVERY = 256
+NAMES = ("reward", "delta", "q")
+
+
+def check_constant(name: str, value: float | str, allow_auto: bool = True) -> float | str:
+    """A finite number ``>= 0`` (or ``"auto"`` where allowed), with an error naming the argument."""
+    if allow_auto and value == "auto":
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        hint = " or 'auto' (estimated online)" if allow_auto else ""
+        raise ValueError(f"{name} must be a finite number >= 0{hint}, got {value!r}")
+    return float(value)
+
+
+class LipschitzConstants:
+    """``L_R`` (reward), ``L_Δs`` (displacement ``s' − s``) and ``L_Q`` (critic), per unit of ``d_SA``.
+
+    Each is given (a number) or ``"auto"``: then ``L_Q`` is the critic's certified bound when the
+    critic is spectrally normalised, and otherwise the constant is an exponential moving average
+    (rate ``ema``) of a high ``quantile`` of the ratios observed between neighbour pairs — an estimate,
+    logged as such, ``0`` until the first pairs are seen. Certified network bounds are cached for
+    :data:`CERTIFY_EVERY` updates.
+
+    :param reward: ``L_R`` or ``"auto"``.
+    :param delta: ``L_Δs`` or ``"auto"``.
+    :param q: ``L_Q`` or ``"auto"``.
+    :param quantile: quantile of the observed ratios an online estimate tracks, in ``(0, 1]``.
+    :param ema: rate of the moving average, in ``(0, 1]``.
+    """
+
+    def __init__(
+        self,
+        reward: float | Literal["auto"] = "auto",
+        delta: float | Literal["auto"] = "auto",
+        q: float | Literal["auto"] = "auto",
+        quantile: float = 0.95,
+        ema: float = 0.01,
+    ):
+        if not 0 < quantile <= 1 or not 0 < ema <= 1:
+            raise ValueError(f"lipschitz_quantile and lipschitz_ema must be in (0, 1], got {quantile} and {ema}")
+        values = zip(NAMES, (reward, delta, q), strict=True)
+        self.given = {name: check_constant(f"lipschitz_{name}", value) for name, value in values}
+        self.quantile = float(quantile)
+        self.ema = float(ema)
+        self.estimates: dict[str, float | None] = dict.fromkeys(NAMES)
+        self._certified: dict[str, tuple[int, float]] = {}  # network name -> (update computed at, bound)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_certified"] = {}  # recomputed after loading, from the loaded weights
+        return state
+
+    def update(self, name: str, ratios: th.Tensor) -> None:
+        """Fold the observed ratios of constant ``name`` into its estimate."""
+        if ratios.numel() == 0:
+            return
+        value = float(th.quantile(ratios.double(), self.quantile))
+        old = self.estimates[name]
+        self.estimates[name] = value if old is None else (1 - self.ema) * old + self.ema * value
+
+    def certified(self, name: str, bound: Callable[[], float], n_updates: int) -> float:
+        """The cached certified bound of network ``name`` (``bound()`` recomputes it when stale)."""
+        stamp, value = self._certified.get(name, (None, 0.0))
+        if stamp is None or n_updates - stamp >= CERTIFY_EVERY:
+            value = bound()
+            self._certified[name] = (n_updates, value)
+        return value
+
+    def value(self, name: str, certified: Callable[[], float] | None = None) -> float:
+        """The constant in use: given, else ``certified()`` when there is a certificate, else the estimate."""
+        given = self.given[name]
+        if given != "auto":
+            return float(given)
+        if certified is not None:
+            return certified()
+        estimate = self.estimates[name]
+        return 0.0 if estimate is None else estimate

@@ -1,0 +1,187 @@
+"""The interval math of LSDPG as plain torch functions (docs/design.md §5, thesis draft §1.4).
+
+An action ``a_j`` executed in a state ``s_j`` is evaluated at a nearby state ``s_i`` without being
+executed there: its value at ``s_i`` lies in an interval whose width grows with the state distance
+``δ_ij``. Nothing here holds state; :class:`~lipsafe.LSDPG` supplies the constants.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Literal, NamedTuple
+
+import torch as th
+from torch.nn import functional as F
+
+from lipsafe.buffers import NeighbourReplayBufferSamples
+from lipsafe.lipschitz import interval_argmax
+
+IntervalMode = Literal["pessimistic", "optimistic"]
+Observation = th.Tensor | dict[str, th.Tensor]
+
+
+# ---------------------------------------------------------------- observation tensors (Box or Dict)
+def map_obs(fn: Callable[..., th.Tensor], *observations: Observation) -> Observation:
+    """Apply ``fn`` to observation tensors, entry by entry for Dict observations."""
+    if isinstance(observations[0], dict):
+        return {key: fn(*(obs[key] for obs in observations)) for key in observations[0]}
+    return fn(*observations)
+
+
+def merge_neighbours(obs: Observation) -> Observation:
+    """``(n, K, *shape)`` neighbour observations as ``(n·K, *shape)`` rows."""
+    return map_obs(lambda o: o.reshape(-1, *o.shape[2:]), obs)
+
+
+def cat_obs(first: Observation, second: Observation) -> Observation:
+    """Two batches of observations, one after the other."""
+    return map_obs(lambda a, b: th.cat([a, b]), first, second)
+
+
+def flat_obs(obs: Observation, leading: int) -> th.Tensor:
+    """Observations as ``(*leading_shape, d)`` rows (Dict: entries concatenated in sorted key order)."""
+    if isinstance(obs, dict):
+        return th.cat([obs[key].reshape(*obs[key].shape[:leading], -1) for key in sorted(obs)], dim=-1)
+    return obs.reshape(*obs.shape[:leading], -1)
+
+
+# ---------------------------------------------------------------- virtual transitions
+class VirtualTransitions(NamedTuple):
+    """One row per (queried transition ``i``, neighbour ``j``); their interval: :func:`virtual_interval`."""
+
+    observations: Observation  # s_i
+    actions: th.Tensor  # a_j, scaled to [-1, 1]
+    next_observations: Observation  # ŝ' = s_i + (s'_j − s_j)
+    rewards: th.Tensor  # r_j, (rows, 1)
+    dones: th.Tensor  # done_j (time-limit truncation is not termination), (rows, 1)
+    distances: th.Tensor  # δ_ij in the buffer's metric, 0 where unused, (rows, 1)
+    use: th.Tensor  # 1.0 where the neighbour exists and δ_ij <= neighbour_radius, (rows, 1)
+
+
+def usable_neighbours(data: NeighbourReplayBufferSamples, radius: float) -> th.Tensor:
+    """``(n, K)``: the neighbour exists and ``δ_ij ≤ radius``."""
+    return data.neighbour_mask & (data.neighbour_distances <= radius)
+
+
+def virtual_transitions(data: NeighbourReplayBufferSamples, n_queries: int, radius: float) -> VirtualTransitions:
+    """``(s_i, a_j, r_j, ŝ' = s_i + (s'_j − s_j), done_j)`` for each neighbour ``j`` of the queried ``i``.
+
+    The displacement ``s'_j − s_j`` observed after ``a_j`` is transferred to ``s_i`` (design §5). Rows are
+    flattened to ``n_queries · K``; a row is used (``use = 1``) when its neighbour exists and
+    ``δ_ij ≤ radius``.
+    """
+    k = data.neighbour_mask.shape[1]
+    rows = n_queries * k
+    use = usable_neighbours(data, radius)
+    distances = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
+    obs_i = map_obs(lambda o: o[:n_queries].unsqueeze(1).expand(-1, k, *o.shape[1:]), data.observations)
+    return VirtualTransitions(
+        observations=map_obs(lambda o: o.reshape(rows, *o.shape[2:]), obs_i),
+        actions=data.neighbour_actions.reshape(rows, -1),
+        next_observations=map_obs(
+            lambda s, s2j, sj: (s + (s2j - sj)).reshape(rows, *s.shape[2:]),
+            obs_i,
+            data.neighbour_next_observations,
+            data.neighbour_observations,
+        ),
+        rewards=data.neighbour_rewards.reshape(rows, 1),
+        dones=data.neighbour_dones.reshape(rows, 1),
+        distances=distances.reshape(rows, 1),
+        use=use.reshape(rows, 1).float(),
+    )
+
+
+def virtual_interval(
+    virtual: VirtualTransitions,
+    next_values: th.Tensor,
+    gamma: float,
+    lipschitz_reward: float,
+    lipschitz_value: float,
+    lipschitz_delta: float,
+) -> tuple[th.Tensor, th.Tensor]:
+    """Lipschitz interval ``[lower, upper]`` of the value of ``a_j`` at ``s_i`` (design §5).
+
+    ``y = (r_j ∓ L_R δ) + γ (1 − done_j)(V'(ŝ') ∓ L_V L_Δs δ)``: ``−`` gives the pessimistic (lower) end,
+    ``+`` the optimistic (upper) one. ``L_V = L_Q (1 + L_π)`` bounds how fast the next state's value can
+    change, and ``L_Δs`` how far the transferred successor ``ŝ'`` can be from the true one.
+
+    :param next_values: ``V'(ŝ') = min_k Q'_k(ŝ', μ'(ŝ') + ε)``, shape ``(rows, 1)``.
+    """
+    continuing = gamma * (1.0 - virtual.dones)
+    centre = virtual.rewards + continuing * next_values
+    half_width = (lipschitz_reward + continuing * lipschitz_value * lipschitz_delta) * virtual.distances
+    return centre - half_width, centre + half_width
+
+
+def virtual_errors(
+    q_values: th.Tensor, lower: th.Tensor, upper: th.Tensor, loss: Literal["interval", "target"], mode: IntervalMode
+) -> th.Tensor:
+    """Squared errors of the critic on virtual transitions.
+
+    ``loss="interval"``: the interval is a constraint, ``Q(s_i, a_j) ∈ [lower, upper]``, and only its
+    violation is penalised (``relu(lower − Q)² + relu(Q − upper)²``), so a wide interval never drags the
+    critic toward a loose bound. ``"target"``: regression on the end of the interval chosen by ``mode``,
+    the design's literal form (its bias compounds through bootstrapping).
+    """
+    if loss == "interval":
+        return F.relu(lower - q_values) ** 2 + F.relu(q_values - upper) ** 2
+    target = lower if mode == "pessimistic" else upper
+    return (q_values - target) ** 2
+
+
+def best_neighbour_actions(
+    own_actions: th.Tensor,
+    own_q: th.Tensor,
+    neighbour_actions: th.Tensor,
+    neighbour_q: th.Tensor,
+    distances: th.Tensor,
+    use: th.Tensor,
+    lipschitz_q: float,
+    mode: IntervalMode,
+) -> th.Tensor:
+    """``a*_i``: the best of ``μ(s_i)`` (a point interval at ``Q₁(s_i, μ(s_i))``) and the usable neighbour
+    actions ``a_j`` (intervals ``Q₁(s_j, a_j) ± L_Q δ_ij``) under ``mode``'s interval ordering (design §5).
+
+    Shapes: ``own_actions`` ``(n, A)``, ``own_q`` ``(n, 1)``, ``neighbour_actions`` ``(n, K, A)``,
+    ``neighbour_q``, ``distances``, ``use`` ``(n, K)``. Returns ``(n, A)``.
+    """
+    width = lipschitz_q * th.where(use, distances, th.zeros_like(neighbour_q))
+    never = th.full_like(neighbour_q, -float("inf"))
+    lower = th.cat([own_q, th.where(use, neighbour_q - width, never)], dim=1)
+    upper = th.cat([own_q, th.where(use, neighbour_q + width, never)], dim=1)
+    best = interval_argmax(lower, upper, order=mode)  # 0: keep μ(s_i)
+    candidates = th.cat([own_actions.unsqueeze(1), neighbour_actions], dim=1)
+    return candidates[th.arange(len(candidates), device=candidates.device), best]
+
+
+class NeighbourRatios(NamedTuple):
+    """Observed ``|Δ| / d_SA`` over usable neighbour pairs (flat tensors), for the online estimates."""
+
+    reward: th.Tensor
+    delta: th.Tensor
+    q: th.Tensor
+    d_sa: th.Tensor  # (n, K), d_SA((s_i, a_i), (s_j, a_j)) with δ_ij = 0 where unused
+    use: th.Tensor  # (n, K)
+
+
+def neighbour_ratios(
+    data: NeighbourReplayBufferSamples, n_queries: int, radius: float, q_i: th.Tensor, q_j: th.Tensor
+) -> NeighbourRatios:
+    """Lipschitz ratios of the reward, the displacement ``s' − s`` and the critic between each queried
+    transition ``i`` and its usable neighbours ``j``, under ``d_SA = δ_ij + ‖a_i − a_j‖``."""
+    use = usable_neighbours(data, radius)
+    delta = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
+    d_sa = delta + th.linalg.vector_norm(data.neighbour_actions - data.actions[:n_queries].unsqueeze(1), dim=-1)
+    paired = use & (d_sa > 0)
+    obs_i = map_obs(lambda o: o[:n_queries].unsqueeze(1), data.observations)
+    next_i = map_obs(lambda o: o[:n_queries].unsqueeze(1), data.next_observations)
+    change_i = flat_obs(map_obs(th.sub, next_i, obs_i), 2)
+    change_j = flat_obs(map_obs(th.sub, data.neighbour_next_observations, data.neighbour_observations), 2)
+    reward_gap = (data.rewards[:n_queries] - data.neighbour_rewards).abs()
+    return NeighbourRatios(
+        reward=(reward_gap / d_sa)[paired],
+        delta=(th.linalg.vector_norm(change_i - change_j, dim=-1) / d_sa)[paired],
+        q=((q_i - q_j).abs() / d_sa)[paired],
+        d_sa=d_sa,
+        use=use,
+    )
