@@ -1,4 +1,4 @@
-"""Replay buffers that return, with every sampled transition, its nearest stored transitions (DESIGN.md §5).
+"""Replay buffers that return, with every sampled transition, its nearest stored transitions (docs/design.md §5).
 
 Distances are Euclidean between observations *in the space the networks see*: flattened (Dict
 observations: keys in sorted order), divided by ``VecNormalize``'s running standard deviation when a

@@ -1,4 +1,4 @@
-"""Lipschitz constants of value functions, neighbour intervals, interval orderings (DESIGN.md §2).
+"""Lipschitz constants of value functions, neighbour intervals, interval orderings (docs/design.md §2).
 
 Distances on state–action pairs are the taxicab combination of Euclidean norms used by the thesis,
 ``d_SA((s, a), (s', a')) = ‖s − s'‖ + ‖a − a'‖`` (thesis, below eq. 1.43), measured in the units the
@@ -144,7 +144,7 @@ def neighbour_interval(
     errors: th.Tensor | float = 0.0,
     mask: th.Tensor | None = None,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """McShane–Whitney bounds of a Lipschitz function from neighbouring estimates (DESIGN.md §2).
+    """McShane–Whitney bounds of a Lipschitz function from neighbouring estimates (docs/design.md §2).
 
     For neighbours ``i`` with estimates ``Q̂_i ± ε_i`` at distance ``d_i`` from the query point:
     ``lower = max_i [Q̂_i − ε_i − L d_i]`` and ``upper = min_i [Q̂_i + ε_i + L d_i]``.

@@ -1,4 +1,4 @@
-"""Networks with a certified Lipschitz constant (DESIGN.md §2).
+"""Networks with a certified Lipschitz constant (docs/design.md §2).
 
 For an MLP ``f = W_n ∘ σ ∘ … ∘ σ ∘ W_1``, ``Lip(f) ≤ Π_l ‖W_l‖₂ · Π_l Lip(σ_l)``. Each layer of a
 :class:`LipschitzMLP` is spectral-normalised and scaled by ``L^(1/n)``, so the product targets ``L``.
@@ -258,7 +258,7 @@ def _layer_bound(module: nn.Module, name: str) -> float:
 
 
 def certified_lipschitz(module: nn.Module) -> float:
-    """Certified ℓ2 Lipschitz bound ``Π_l ‖W_l‖₂ · Π_l Lip(σ_l)`` of a sequential network (DESIGN.md §2).
+    """Certified ℓ2 Lipschitz bound ``Π_l ‖W_l‖₂ · Π_l Lip(σ_l)`` of a sequential network (docs/design.md §2).
 
     Singular values are computed exactly (``torch.linalg.matrix_norm(W, ord=2)`` in float64), never
     taken from spectral normalisation's power-iteration estimate, and no power-iteration step is taken.

@@ -1,4 +1,4 @@
-"""Parametric policies of the thesis (DESIGN.md §6, thesis §1.3): linear, RBF and MLP, plus a Gaussian wrapper.
+"""Parametric policies of the thesis (docs/design.md §6, thesis §1.3): linear, RBF and MLP, plus a Gaussian wrapper.
 
 All are stable-baselines3 ``BasePolicy`` subclasses acting in the environment's own action units
 (not scaled to ``[-1, 1]``): ``predict`` clips to the action Box. Their parameters can be read and

@@ -1,4 +1,4 @@
-"""Safety metrics of training for any stable-baselines3 algorithm (DESIGN.md §8).
+"""Safety metrics of training for any stable-baselines3 algorithm (docs/design.md §8).
 
 Everything is counted over *executed training steps* (evaluation episodes are not seen by a training
 callback). Distances are measured in the units the policy sees: observations as the model receives

@@ -1,4 +1,4 @@
-"""Exact out-of-support distances over a growing set of executed state–action pairs (DESIGN.md §8).
+"""Exact out-of-support distances over a growing set of executed state–action pairs (docs/design.md §8).
 
 ``δ_t = min_{i<t} d_SA((s_t, a_t), (s_i, a_i))`` with ``d_SA = ‖Δs‖₂ + ‖Δa‖₂``. That sum of two
 Euclidean norms is not a norm a KD-tree indexes, but it is sandwiched by the Euclidean norm of the

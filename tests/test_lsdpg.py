@@ -549,7 +549,7 @@ def test_max_action_change_that_never_binds_leaves_training_identical():
 
 
 def test_one_update_assembles_critic_and_actor_losses_as_the_formulas_say():
-    """One gradient step by hand (DESIGN's formulas, the project docs' §5): the critic loss
+    """One gradient step by hand (docs/design.md §5): the critic loss
     ``Σ_k MSE(Q_k, y) + w · Σ_k mean_used(relu(lower − Q_k)² + relu(Q_k − upper)²)`` and the actor loss
     ``−Q₁(s, μ(s)) + c · ‖μ(s_i) − a*_i‖²`` stepped with copies of the optimisers give the very
     parameters ``train()`` produced, so dropping a term, a weight or a sign fails this test."""

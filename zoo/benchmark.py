@@ -383,6 +383,14 @@ def informative(rows: list[dict[str, Any]]) -> dict[str, str]:
     return verdicts
 
 
+def _display_path(source: str) -> str:
+    """A suite file's path relative to the working directory when it is below it (results are committed)."""
+    try:
+        return str(Path(source).resolve().relative_to(Path.cwd()))
+    except ValueError:
+        return source
+
+
 def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str, Any]], out_dir: Path) -> None:
     from zoo.plot import plot_suite
 
@@ -394,7 +402,8 @@ def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str,
     lines = [
         f"# Benchmark suite `{suite.name}`",
         "",
-        f"From `{suite.source}`; {suite.seeds} seed(s) per cell; commit(s) {', '.join(commits)}. Return: mean over "
+        f"From `{_display_path(suite.source)}`; {suite.seeds} seed(s) per cell; commit(s) {', '.join(commits)}. "
+        f"Return: mean over "
         f"{suite.eval_episodes} deterministic evaluation episodes after training, then the interquartile mean "
         "(IQM) over seeds with a 95 % percentile bootstrap CI; training cost: `info[\"cost\"]` summed over every "
         "executed training step (IQM and CI over seeds). Re-run (resumable): "

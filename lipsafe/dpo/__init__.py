@@ -1,4 +1,4 @@
-"""DPO: the thesis algorithm — grid abstraction, bounded-parameter MDP, IVI, projection (DESIGN.md §4)."""
+"""DPO: the thesis algorithm — grid abstraction, bounded-parameter MDP, IVI, projection (docs/design.md §4)."""
 
 from lipsafe.dpo.abstraction import GridAbstraction
 from lipsafe.dpo.dpo import DPO

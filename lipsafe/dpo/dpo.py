@@ -1,4 +1,4 @@
-"""DPO: deterministic policy optimisation through a bounded-parameter abstraction (DESIGN.md §4; thesis §1.4)."""
+"""DPO: deterministic policy optimisation through a bounded-parameter abstraction (docs/design.md §4; thesis §1.4)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from lipsafe.tabular import BoundedMDP, extremal_expectation, interval_value_ite
 
 
 class DPO(EpisodicAlgorithm):
-    """DPO: learn a linear or RBF policy while executing it deterministically (DESIGN.md §4; thesis draft §1.4).
+    """DPO: learn a linear or RBF policy while executing it deterministically (docs/design.md §4; thesis draft §1.4).
 
     Each iteration:
 
@@ -271,7 +271,7 @@ class DPO(EpisodicAlgorithm):
         return {"r_lo": r_lo, "r_up": r_up, "successors": successors, "p_lo": p_lo, "p_up": p_up}
 
     def build_abstraction(self) -> tuple[BoundedMDP, np.ndarray, np.ndarray]:
-        """The bounded-parameter MDP over visited macrostates (+ unknown, + sink), DESIGN.md §4 steps 2–3.
+        """The bounded-parameter MDP over visited macrostates (+ unknown, + sink), docs/design.md §4 steps 2–3.
 
         Abstract state ``x`` is the ``x``-th visited cell; its actions are the (at most
         ``max_actions_per_state`` most recent) actions executed there, in memory order (``slot``). Each is

@@ -1,4 +1,4 @@
-"""DoubleIntegrator-v0: linear dynamics with quadratic cost and a known LQR optimum (DESIGN.md §7)."""
+"""DoubleIntegrator-v0: linear dynamics with quadratic cost and a known LQR optimum (docs/design.md §7)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""MiniGolf-v0, the thesis task: putt a ball into a hole without overshooting it (DESIGN.md §7)."""
+"""MiniGolf-v0, the thesis task: putt a ball into a hole without overshooting it (docs/design.md §7)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""LSDPG: Lipschitz-safe deterministic policy gradient (DESIGN.md §5)."""
+"""LSDPG: Lipschitz-safe deterministic policy gradient (docs/design.md §5)."""
 
 from lipsafe.lsdpg.lsdpg import LSDPG
 from lipsafe.lsdpg.policies import LipschitzActor, LipschitzCritic, LSDPGPolicy, MlpPolicy, MultiInputPolicy

@@ -1,4 +1,4 @@
-"""LSDPG: Lipschitz-safe deterministic policy gradient (DESIGN.md §5).
+"""LSDPG: Lipschitz-safe deterministic policy gradient (docs/design.md §5).
 
 TD3 (Fujimoto et al. 2018, https://arxiv.org/abs/1802.09477) without exploration noise, plus what
 the Lipschitz regularity of the environment lets an agent learn from the actions it executed in
@@ -75,7 +75,7 @@ class LSDPG(TD3):
     """Lipschitz-safe deterministic policy gradient: TD3 that executes only its deterministic policy.
 
     Exploration comes from evaluating, in each visited state, the actions already executed in nearby
-    states (DESIGN.md §5; thesis draft §1.4). For every sampled transition ``i`` and each of its
+    states (docs/design.md §5; thesis draft §1.4). For every sampled transition ``i`` and each of its
     ``n_neighbours`` nearest stored transitions ``j`` (state distance ``δ_ij`` in the normalised
     observation space), the *virtual transition* ``(s_i, a_j, r_j, ŝ' = s_i + (s'_j − s_j), done_j)``
     gets the pessimistic target ``y = (r_j − L_R δ) + γ (1 − done_j)(min_k Q'_k(ŝ', μ'(ŝ')) − L_V L_Δs δ)``
@@ -115,7 +115,7 @@ class LSDPG(TD3):
     :param virtual_weight: weight of the virtual critic loss (``0``: off).
     :param virtual_loss: ``"interval"`` (default): penalise the critic only where ``Q(s_i, a_j)`` leaves
         the interval between the pessimistic and optimistic targets; ``"target"``: regress it on the
-        ``interval_mode`` end (DESIGN.md's literal form; see ``benchmarks/results/learning.md``).
+        ``interval_mode`` end (docs/design.md's literal form; see ``benchmarks/results/learning.md``).
     :param neighbour_radius: virtual transitions and neighbour actions farther than this (``δ_ij``,
         normalised units) are not used.
     :param interval_mode: ``"pessimistic"`` (lower-bound targets, safe choice of neighbour action) or

@@ -1,4 +1,4 @@
-"""LSDPG's policy: a spectral-norm Lipschitz actor and twin critics (optionally Lipschitz too), DESIGN.md §5.
+"""LSDPG's policy: a spectral-norm Lipschitz actor and twin critics (optionally Lipschitz too), docs/design.md §5.
 
 The policy extends stable-baselines3's ``TD3Policy``: same constructor, same ``actor``/``critic``/
 targets, same ``predict``. What changes is the actor's ``mu`` (a :class:`~lipsafe.nn.LipschitzMLP`
@@ -91,7 +91,7 @@ class LipschitzActor(Actor):
         return data
 
     def certified_lipschitz(self) -> float:
-        """Certified bound of observation → scaled action (exact spectral norms, DESIGN.md §2)."""
+        """Certified bound of observation → scaled action (exact spectral norms, docs/design.md §2)."""
         return features_extractor_lipschitz(self.features_extractor) * certified_lipschitz(self.mu)
 
 
@@ -99,7 +99,7 @@ class LipschitzCritic(ContinuousCritic):
     """SB3's ``ContinuousCritic``, optionally with spectral-norm Q networks of target constant ``lipschitz_critic``.
 
     A Q network's constant is with respect to the concatenated ``(features, action)`` vector; since
-    ``‖(Δs, Δa)‖₂ ≤ ‖Δs‖₂ + ‖Δa‖₂`` it also bounds ``Q`` with respect to ``d_SA`` (DESIGN.md §2).
+    ``‖(Δs, Δa)‖₂ ≤ ‖Δs‖₂ + ‖Δa‖₂`` it also bounds ``Q`` with respect to ``d_SA`` (docs/design.md §2).
 
     :param critic_spectral_norm: build the Q networks as :class:`~lipsafe.nn.LipschitzMLP`.
     :param lipschitz_critic: their target constant, in value units per unit of ``d_SA``.

@@ -1,4 +1,4 @@
-"""PGPE: policy gradients with parameter-based exploration (DESIGN.md §6)."""
+"""PGPE: policy gradients with parameter-based exploration (docs/design.md §6)."""
 
 from lipsafe.pgpe.pgpe import PGPE, centered_ranks, pgpe_gradients
 

@@ -1,4 +1,4 @@
-"""PGPE: policy gradients with parameter-based exploration (DESIGN.md §6; thesis §1.3.5)."""
+"""PGPE: policy gradients with parameter-based exploration (docs/design.md §6; thesis §1.3.5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""REINFORCE / GPOMDP with the Peters–Schaal baseline (DESIGN.md §6)."""
+"""REINFORCE / GPOMDP with the Peters–Schaal baseline (docs/design.md §6)."""
 
 from lipsafe.reinforce.estimators import gpomdp_gradient, reinforce_gradient
 from lipsafe.reinforce.policies import GaussianLinearPolicy, GaussianMlpPolicy, GaussianRBFPolicy

@@ -1,4 +1,4 @@
-"""Policy-gradient estimators on padded episodes (thesis §1.3.4; DESIGN.md §6).
+"""Policy-gradient estimators on padded episodes (thesis §1.3.4; docs/design.md §6).
 
 Inputs, for ``N`` episodes padded to ``H`` steps and ``P`` policy parameters:
 ``step_grads (N, H, P)`` = ``∇_θ log π(a_t | s_t)``, ``rewards (N, H)``, ``mask (N, H)`` (1 on real

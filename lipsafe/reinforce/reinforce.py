@@ -1,4 +1,4 @@
-"""REINFORCE with the GPOMDP estimator and the Peters–Schaal baseline (DESIGN.md §6; thesis §1.3.4)."""
+"""REINFORCE with the GPOMDP estimator and the Peters–Schaal baseline (docs/design.md §6; thesis §1.3.4)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Finite MDPs: dynamic programming and Interval Value Iteration on bounded-parameter MDPs (DESIGN.md §3)."""
+"""Finite MDPs: dynamic programming and Interval Value Iteration on bounded-parameter MDPs (docs/design.md §3)."""
 
 from lipsafe.tabular.dp import DPResult, policy_evaluation, policy_iteration, q_values, value_iteration
 from lipsafe.tabular.ivi import (

@@ -1,4 +1,4 @@
-"""Dynamic programming on finite MDPs (thesis eqs. 1.14–1.17; DESIGN.md §3)."""
+"""Dynamic programming on finite MDPs (thesis eqs. 1.14–1.17; docs/design.md §3)."""
 
 from __future__ import annotations
 

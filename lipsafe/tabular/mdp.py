@@ -1,4 +1,4 @@
-"""Finite MDPs and bounded-parameter MDPs as arrays, with validation (DESIGN.md §3; thesis §1.2, §1.4)."""
+"""Finite MDPs and bounded-parameter MDPs as arrays, with validation (docs/design.md §3; thesis §1.2, §1.4)."""
 
 from __future__ import annotations
 

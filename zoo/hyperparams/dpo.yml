@@ -1,4 +1,4 @@
-# lipsafe's DPO (DESIGN.md §4): deterministic execution, a grid of macrostates, pessimistic IVI on the
+# lipsafe's DPO (docs/design.md §4): deterministic execution, a grid of macrostates, pessimistic IVI on the
 # transferred actions, projected regression. Grid-based, so only low-dimensional tasks (at most 4
 # observation dimensions) are listed. L_Δs bounds how much the displacement s' − s of one action
 # changes across states: MiniGolf's is about 0.3 (friction varies with distance); the double
