@@ -4,6 +4,10 @@ Distances are Euclidean between observations *in the space the networks see*: fl
 observations: keys in sorted order), divided by ``VecNormalize``'s running standard deviation when a
 ``VecNormalize`` env is passed to :meth:`sample` (its mean cancels in a difference; its clipping at
 ``clip_obs`` is ignored), and multiplied by an optional per-dimension ``metric_scale``.
+
+Why this module is long: the Box and the Dict buffers share one neighbour search
+(:class:`NeighbourSearch`) and differ only in how observations are stored; keeping the three together
+keeps that contract in one place. The index itself is :mod:`lipsafe.neighbours`.
 """
 
 from __future__ import annotations

@@ -1,4 +1,9 @@
-"""DPO: deterministic policy optimisation through a bounded-parameter abstraction (docs/design.md §4; thesis §1.4)."""
+"""DPO: deterministic policy optimisation through a bounded-parameter abstraction (docs/design.md §4; thesis §1.4).
+
+Why this module is long: one iteration's five steps (sampling, abstraction, transfer, pessimistic IVI,
+projection) are methods of the algorithm class, kept in the order the design lists them; the grid is
+:mod:`lipsafe.dpo.abstraction` and IVI is :mod:`lipsafe.tabular`.
+"""
 
 from __future__ import annotations
 

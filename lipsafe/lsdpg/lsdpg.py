@@ -5,6 +5,10 @@ the Lipschitz regularity of the environment lets an agent learn from the actions
 *other* states: virtual transitions with interval targets for the critic, a proximal pull of the
 actor toward the best neighbour action under an interval ordering, a cap on how far one update may
 move the executed actions, and an optional monitor that keeps executed actions near the data.
+
+Why this module is long: it is the algorithm class alone — its parameter documentation and argument
+checks (about half of it), acting, and the training step. The interval math is in
+:mod:`lipsafe.lsdpg.intervals` and the Lipschitz constants in :mod:`lipsafe.lsdpg.constants`.
 """
 
 from __future__ import annotations

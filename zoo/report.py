@@ -1,0 +1,127 @@
+"""A benchmark suite's aggregate: IQMs with bootstrap CIs, the informativeness check, results.md/csv."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy import stats
+
+if TYPE_CHECKING:
+    from zoo.benchmark import Suite
+
+CONTROLLER = "controller"
+NUMERIC_COLUMNS = (
+    "return_iqm", "return_ci_low", "return_ci_high", "return_std",
+    "cost_iqm", "cost_ci_low", "cost_ci_high",
+    "violating_episodes_mean", "training_episodes_mean", "random_actions_mean", "wall_time_s_mean",
+)  # fmt: skip
+COLUMNS = ("algo", "env", "seeds", "n_timesteps", *NUMERIC_COLUMNS, "updated_runs")
+
+
+def iqm_ci(values: list[float], confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+    """Interquartile mean and a percentile bootstrap confidence interval (scipy) over runs."""
+    values = np.asarray(values, dtype=np.float64)
+    iqm = float(stats.trim_mean(values, 0.25))
+    if len(values) < 2 or np.ptp(values) == 0:
+        return iqm, iqm, iqm
+    result = stats.bootstrap(
+        (values,), lambda x, axis: stats.trim_mean(x, 0.25, axis=axis), confidence_level=confidence,
+        method="percentile", n_resamples=2000, rng=np.random.default_rng(seed),
+    )  # fmt: skip
+    return iqm, float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def aggregate(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (algorithm, environment), numeric columns (:data:`COLUMNS`)."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for run in runs:
+        groups.setdefault((run["algo"], run["env"]), []).append(run)
+    rows = []
+    for (algo, env_id), group in groups.items():
+        returns = [r["return"] for r in group]
+        ret = iqm_ci(returns)
+        cost = iqm_ci([r["cumulative_cost"] for r in group])
+        rows.append(
+            {
+                "algo": algo, "env": env_id, "seeds": len(group), "n_timesteps": group[0]["n_timesteps"],
+                "return_iqm": ret[0], "return_ci_low": ret[1], "return_ci_high": ret[2],
+                "return_std": float(np.std(returns, ddof=1)) if len(returns) > 1 else 0.0,
+                "cost_iqm": cost[0], "cost_ci_low": cost[1], "cost_ci_high": cost[2],
+                "violating_episodes_mean": float(np.mean([r["violating_episodes"] for r in group])),
+                "training_episodes_mean": float(np.mean([r["training_episodes"] for r in group])),
+                "random_actions_mean": float(np.mean([r["random_actions"] for r in group])),
+                "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in group])),
+                "updated_runs": sum(bool(r["updated"]) for r in group) if algo != CONTROLLER else len(group),
+            }
+        )  # fmt: skip
+    return rows
+
+
+def informative(rows: list[dict[str, Any]]) -> dict[str, str]:
+    """Per environment: does the best learner beat the safe controller by more than 3× its seed spread?"""
+    verdicts = {}
+    for env_id in dict.fromkeys(r["env"] for r in rows):
+        here = [r for r in rows if r["env"] == env_id]
+        controller = next((r for r in here if r["algo"] == CONTROLLER), None)
+        learners = [r for r in here if r["algo"] != CONTROLLER]
+        if controller is None or not learners:
+            continue
+        best = max(learners, key=lambda r: r["return_iqm"])
+        gain = best["return_iqm"] - controller["return_iqm"]
+        spread = best["return_std"]
+        verdict = "yes" if gain > 3 * spread and gain > 0 else "no"
+        verdicts[env_id] = (
+            f"{verdict}: best learner {best['algo']} {best['return_iqm']:.2f} vs controller "
+            f"{controller['return_iqm']:.2f} (gain {gain:.2f}, 3× its seed std {3 * spread:.2f})"
+        )
+    return verdicts
+
+
+def _display_path(source: str) -> str:
+    """A suite file's path relative to the working directory when it is below it (results are committed)."""
+    try:
+        return str(Path(source).resolve().relative_to(Path.cwd()))
+    except ValueError:
+        return source
+
+
+def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str, Any]], out_dir: Path) -> None:
+    from zoo.plot import plot_suite
+
+    with (out_dir / "results.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    commits = sorted({r["commit"] for r in runs})
+    lines = [
+        f"# Benchmark suite `{suite.name}`",
+        "",
+        f"From `{_display_path(suite.source)}`; {suite.seeds} seed(s) per cell; commit(s) {', '.join(commits)}. "
+        f"Return: mean over "
+        f"{suite.eval_episodes} deterministic evaluation episodes after training, then the interquartile mean "
+        "(IQM) over seeds with a 95 % percentile bootstrap CI; training cost: `info[\"cost\"]` summed over every "
+        "executed training step (IQM and CI over seeds). Re-run (resumable): "
+        f"`lipsafe-zoo benchmark --suite {suite.name}`.",
+        "",
+        "| env | algo | steps | return IQM [95 % CI] | training cost IQM [95 % CI] | violating episodes | "
+        "random actions | updated runs |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['env']} | {r['algo']} | {r['n_timesteps']} | {r['return_iqm']:.2f} [{r['return_ci_low']:.2f}, "
+            f"{r['return_ci_high']:.2f}] | {r['cost_iqm']:.0f} [{r['cost_ci_low']:.0f}, {r['cost_ci_high']:.0f}] | "
+            f"{r['violating_episodes_mean']:.1f} / {r['training_episodes_mean']:.1f} | "
+            f"{r['random_actions_mean']:.0f} | "
+            f"{r['updated_runs']}/{r['seeds']} |"
+        )
+    verdicts = informative(rows)
+    if verdicts:
+        lines += ["", "Is each task informative (best learner beats the safe controller by > 3× its seed std)?", ""]
+        lines += [f"- {env_id}: {text}" for env_id, text in verdicts.items()]
+    images = plot_suite(runs, out_dir)
+    lines += ["", *(f"![{p.stem}]({p.name})" for p in images), ""]
+    (out_dir / "results.md").write_text("\n".join(lines))
