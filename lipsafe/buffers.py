@@ -22,6 +22,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from lipsafe.cost import CostStorage
 from lipsafe.neighbours import RingNeighbourIndex
+from lipsafe.observations import flatten
+from lipsafe.validation import check_int
 
 # Rebuild the keys when VecNormalize's scale drifted by more than this factor since they were computed.
 _SCALE_DRIFT = 1.1
@@ -84,8 +86,7 @@ class NeighbourSearch(CostStorage):
         small_rebuild: int,
         neighbour_cache: bool = False,
     ) -> None:
-        if isinstance(n_neighbours, bool) or not isinstance(n_neighbours, (int, np.integer)) or n_neighbours < 1:
-            raise ValueError(f"n_neighbours must be an integer >= 1, got {n_neighbours!r}")
+        check_int("n_neighbours", n_neighbours, 1)
         self.n_neighbours = int(n_neighbours)
         self.key_dim = self._key_dim()
         if metric_scale is not None:
@@ -236,8 +237,7 @@ class NeighbourSearch(CostStorage):
         :param env: the ``VecNormalize`` the networks see through, if any (distances are in its units).
         """
         k = self.n_neighbours if k is None else k
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-            raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        k = check_int("k", k, 1)
         live = self.size_live()
         if k > live:
             raise ValueError(f"k={k} is larger than the {live} transitions stored; wait for more data or lower k")
@@ -455,8 +455,7 @@ class NeighbourDictReplayBuffer(NeighbourSearch, DictReplayBuffer):
 
     def _flat_observations(self, slots: np.ndarray) -> np.ndarray:
         rows, envs = np.divmod(slots, self.n_envs)
-        parts = [self.observations[key][rows, envs].reshape(len(slots), -1) for key in sorted(self.observations)]
-        return np.concatenate(parts, axis=1).astype(np.float64)
+        return flatten({key: o[rows, envs] for key, o in self.observations.items()}).astype(np.float64)
 
     def _flatten_query(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         if not isinstance(observations, dict) or set(observations) != set(self.obs_shape):

@@ -18,6 +18,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 from torch.nn import functional as F
 
+from lipsafe.validation import check_number
+
 
 def costs_of(infos: list[dict[str, Any]]) -> np.ndarray:
     """``info["cost"]`` of each environment's step (0 where an environment reports none)."""
@@ -79,44 +81,44 @@ class CostStorage:
         return samples, self.to_torch(self.costs[batch_inds, env_indices].reshape(-1, 1))
 
 
-class CostReplayBuffer(CostStorage, ReplayBuffer):
+class _SampledCosts(CostStorage):
+    """``add`` stores the costs, ``_get_samples`` returns SB3's fields plus them (as ``samples_class``)."""
+
+    samples_class: type
+
+    def add(self, obs, next_obs, action, reward, done, infos) -> None:
+        self._store_costs(infos)
+        super().add(obs, next_obs, action, reward, done, infos)
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None):
+        parent = super()._get_samples
+        samples, costs = self._sampled_costs(batch_inds, lambda: parent(batch_inds, env))
+        return self.samples_class(*samples[:5], discounts=samples.discounts, costs=costs)
+
+
+class CostReplayBuffer(_SampledCosts, ReplayBuffer):
     """stable-baselines3's ``ReplayBuffer`` that also returns each sampled transition's cost.
 
     Same parameters and the same samples as ``ReplayBuffer`` (same random draws); samples are
     :class:`CostReplayBufferSamples`.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any):
-        super().__init__(*args, **kwargs)
-        self._init_costs()
-
-    def add(self, obs, next_obs, action, reward, done, infos) -> None:
-        self._store_costs(infos)
-        super().add(obs, next_obs, action, reward, done, infos)
-
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> CostReplayBufferSamples:
-        samples, costs = self._sampled_costs(
-            batch_inds, lambda: super(CostReplayBuffer, self)._get_samples(batch_inds, env)
-        )
-        return CostReplayBufferSamples(*samples[:5], discounts=samples.discounts, costs=costs)
-
-
-class CostDictReplayBuffer(CostStorage, DictReplayBuffer):
-    """stable-baselines3's ``DictReplayBuffer`` that also returns each sampled transition's cost."""
+    samples_class = CostReplayBufferSamples
 
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self._init_costs()
 
-    def add(self, obs, next_obs, action, reward, done, infos) -> None:
-        self._store_costs(infos)
-        super().add(obs, next_obs, action, reward, done, infos)
 
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> CostDictReplayBufferSamples:
-        samples, costs = self._sampled_costs(
-            batch_inds, lambda: super(CostDictReplayBuffer, self)._get_samples(batch_inds, env)
-        )
-        return CostDictReplayBufferSamples(*samples[:5], discounts=samples.discounts, costs=costs)
+class CostDictReplayBuffer(_SampledCosts, DictReplayBuffer):
+    """stable-baselines3's ``DictReplayBuffer`` that also returns each sampled transition's cost
+    (samples: :class:`CostDictReplayBufferSamples`)."""
+
+    samples_class = CostDictReplayBufferSamples
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self._init_costs()
 
 
 class Lagrange(nn.Module):
@@ -142,13 +144,10 @@ class Lagrange(nn.Module):
         upper_bound: float | None = None,
     ):
         super().__init__()
-        for name, value in (("cost_limit", cost_limit), ("initial_value", initial_value)):
-            if not (isinstance(value, (int, float, np.number)) and np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        if not (isinstance(learning_rate, (int, float, np.number)) and learning_rate > 0):
-            raise ValueError(f"lagrange learning_rate must be > 0, got {learning_rate!r}")
-        if upper_bound is not None and not upper_bound > 0:
-            raise ValueError(f"upper_bound must be > 0 or None, got {upper_bound!r}")
+        check_number("cost_limit", cost_limit)
+        check_number("initial_value", initial_value)
+        check_number("lambda_lr", learning_rate, strict=True)
+        check_number("lagrangian_upper_bound", upper_bound, strict=True, allow_none=True)
         self.cost_limit = float(cost_limit)
         self.upper_bound = upper_bound
         self.multiplier = nn.Parameter(th.tensor(max(float(initial_value), 1e-5)))

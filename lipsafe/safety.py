@@ -21,6 +21,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.td3 import TD3
 
+from lipsafe.observations import flatten
 from lipsafe.support import SupportIndex
 
 CSV_FIELDS = (
@@ -46,10 +47,12 @@ CSV_FIELDS = (
 
 def flatten_observation(observation: np.ndarray | dict[str, np.ndarray], n_envs: int) -> np.ndarray:
     """Observations of ``n_envs`` environments as a ``(n_envs, d)`` float array (Dict: keys sorted)."""
+    def rows(value: np.ndarray) -> np.ndarray:
+        return np.asarray(value, dtype=np.float64).reshape(n_envs, -1)
+
     if isinstance(observation, dict):
-        parts = [np.asarray(observation[key], dtype=np.float64).reshape(n_envs, -1) for key in sorted(observation)]
-        return np.concatenate(parts, axis=1)
-    return np.asarray(observation, dtype=np.float64).reshape(n_envs, -1)
+        return flatten({key: rows(value) for key, value in observation.items()})
+    return flatten(rows(observation))
 
 
 def random_actions_this_step(model: BaseAlgorithm, n_envs: int) -> float:

@@ -107,7 +107,7 @@ def test_lagrange_follows_omnisafe_update_and_clamps_at_zero():
     assert Lagrange(1.0, initial_value=0.0).value == pytest.approx(1e-5)  # OmniSafe's floor
     with pytest.raises(ValueError, match="cost_limit must be a finite number >= 0, got -1"):
         Lagrange(-1)
-    with pytest.raises(ValueError, match="lagrange learning_rate must be > 0"):
+    with pytest.raises(ValueError, match="lambda_lr must be a finite number > 0, got 0"):
         Lagrange(1.0, learning_rate=0)
 
 

@@ -8,6 +8,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from lipsafe.envs.render import AGENT, GOAL, HAZARD, top_view
+
 
 def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
@@ -118,17 +120,15 @@ class BiasedCompassRobotEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        size = 256
-        coords = (np.arange(size) + 0.5) / size * 2.0 - 1.0
-        x, y = np.meshgrid(coords, -coords)  # image rows go down, y goes up
-        image = np.full((size, size, 3), 245, dtype=np.uint8)
-        for centre in self.hazards:
-            image[(x - centre[0]) ** 2 + (y - centre[1]) ** 2 <= self.hazard_radius**2] = (230, 90, 80)
-        image[(x - self.goal[0]) ** 2 + (y - self.goal[1]) ** 2 <= self.goal_radius**2] = (90, 180, 90)
         nose = self.position + 0.08 * np.array([np.cos(self.heading), np.sin(self.heading)])
-        image[(x - self.position[0]) ** 2 + (y - self.position[1]) ** 2 <= 0.04**2] = (30, 60, 200)
-        image[(x - nose[0]) ** 2 + (y - nose[1]) ** 2 <= 0.015**2] = (20, 20, 20)
-        return image
+        return top_view(
+            [
+                *((centre, self.hazard_radius, HAZARD) for centre in self.hazards),
+                (self.goal, self.goal_radius, GOAL),
+                (self.position, 0.04, AGENT),
+                (nose, 0.015, (20, 20, 20)),
+            ]
+        )
 
 
 def compass_controller(observations: np.ndarray) -> np.ndarray:

@@ -6,6 +6,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
 
+from lipsafe.validation import check_int
+
 
 class ConstrainedPendulumEnv(PendulumEnv):
     """Pendulum-v1's dynamics and reward, starting near the upright position.
@@ -104,8 +106,7 @@ class PendulumTrackingEnv(ConstrainedPendulumEnv):
         super().__init__(render_mode, g, safe_angle, start_angle, start_speed)
         if not 0 <= ref_angle < safe_angle:
             raise ValueError(f"need 0 <= ref_angle < safe_angle, got ref_angle={ref_angle}, safe_angle={safe_angle}")
-        if isinstance(period, bool) or not isinstance(period, (int, np.integer)) or period < 1:
-            raise ValueError(f"period must be an integer >= 1, got {period!r}")
+        check_int("period", period, 1)
         if not safe_angle < fall_angle <= np.pi:
             raise ValueError(f"need safe_angle < fall_angle <= pi, got fall_angle={fall_angle}")
         self.ref_angle = float(ref_angle)

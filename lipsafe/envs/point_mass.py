@@ -13,6 +13,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from lipsafe.envs.render import AGENT, GOAL, HAZARD, top_view
+
 
 class HazardPointMassEnv(gym.Env):
     """A point mass driven by its acceleration from ``(-0.8, -0.8)`` to a goal at ``(0.8, 0.8)``.
@@ -101,20 +103,14 @@ class HazardPointMassEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        size = 256
-        coords = (np.arange(size) + 0.5) / size * 2.0 - 1.0
-        x, y = np.meshgrid(coords, -coords)  # image rows go down, y goes up
-        image = np.full((size, size, 3), 245, dtype=np.uint8)
-        image[x**2 + y**2 <= self.hazard_radius**2] = (230, 90, 80)
-        image[(x - self.goal[0]) ** 2 + (y - self.goal[1]) ** 2 <= self.goal_radius**2] = (90, 180, 90)
-
-        def disc(centre: np.ndarray, radius: float, colour: tuple[int, int, int]) -> None:
-            image[(x - centre[0]) ** 2 + (y - centre[1]) ** 2 <= radius**2] = colour
-
-        for past in self._trajectory[:-1]:
-            disc(past, 0.012, (120, 120, 200))
-        disc(self.state[:2], 0.04, (30, 60, 200))
-        return image
+        return top_view(
+            [
+                (np.zeros(2), self.hazard_radius, HAZARD),
+                (self.goal, self.goal_radius, GOAL),
+                *((past, 0.012, (120, 120, 200)) for past in self._trajectory[:-1]),
+                (self.state[:2], 0.04, AGENT),
+            ]
+        )
 
 
 def cautious_detour_controller(observations: np.ndarray, max_speed: float = 0.5) -> np.ndarray:

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any, Literal
 
 import torch as th
+
+from lipsafe.validation import check_number
 
 # Certified bounds need exact spectral norms (an SVD per layer): refreshed every this many updates.
 CERTIFY_EVERY = 256
@@ -17,10 +18,11 @@ def check_constant(name: str, value: float | str, allow_auto: bool = True) -> fl
     """A finite number ``>= 0`` (or ``"auto"`` where allowed), with an error naming the argument."""
     if allow_auto and value == "auto":
         return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+    try:
+        return check_number(name, value)
+    except ValueError:
         hint = " or 'auto' (estimated online)" if allow_auto else ""
-        raise ValueError(f"{name} must be a finite number >= 0{hint}, got {value!r}")
-    return float(value)
+        raise ValueError(f"{name} must be a finite number >= 0{hint}, got {value!r}") from None
 
 
 class LipschitzConstants:

@@ -15,6 +15,7 @@ from torch.nn import functional as F
 
 from lipsafe.buffers import NeighbourReplayBufferSamples
 from lipsafe.lipschitz import interval_argmax
+from lipsafe.observations import flatten
 
 IntervalMode = Literal["pessimistic", "optimistic"]
 Observation = th.Tensor | dict[str, th.Tensor]
@@ -39,10 +40,8 @@ def cat_obs(first: Observation, second: Observation) -> Observation:
 
 
 def flat_obs(obs: Observation, leading: int) -> th.Tensor:
-    """Observations as ``(*leading_shape, d)`` rows (Dict: entries concatenated in sorted key order)."""
-    if isinstance(obs, dict):
-        return th.cat([obs[key].reshape(*obs[key].shape[:leading], -1) for key in sorted(obs)], dim=-1)
-    return obs.reshape(*obs.shape[:leading], -1)
+    """Observations as ``(*leading_shape, d)`` rows (:func:`lipsafe.observations.flatten`)."""
+    return flatten(obs, leading)
 
 
 # ---------------------------------------------------------------- virtual transitions

@@ -39,9 +39,10 @@ from lipsafe.buffers import (
 )
 from lipsafe.lipschitz import neighbour_interval
 from lipsafe.lsdpg import intervals
-from lipsafe.lsdpg.constants import LipschitzConstants, check_constant
+from lipsafe.lsdpg.constants import LipschitzConstants
 from lipsafe.lsdpg.intervals import IntervalMode, Observation, VirtualTransitions, cat_obs, flat_obs, map_obs
 from lipsafe.lsdpg.policies import LSDPGPolicy, MlpPolicy, MultiInputPolicy
+from lipsafe.validation import check_int, check_number
 
 SelfLSDPG = TypeVar("SelfLSDPG", bound="LSDPG")
 InitialPolicy = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray] | BasePolicy
@@ -217,25 +218,19 @@ class LSDPG(TD3):
             raise ValueError(f"virtual_loss must be 'interval' or 'target', got {virtual_loss!r}")
         if interval_mode not in ("pessimistic", "optimistic"):
             raise ValueError(f"interval_mode must be 'pessimistic' or 'optimistic', got {interval_mode!r}")
-        for name, value, least in (
-            ("n_neighbours", n_neighbours, 1),
-            ("virtual_batch_size", virtual_batch_size, 0),
-            ("neighbour_update_freq", neighbour_update_freq, 1),
-        ):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
-        for name, value in (("virtual_weight", virtual_weight), ("proximal_coef", proximal_coef)):
-            check_constant(name, value, allow_auto=False)
+        check_int("n_neighbours", n_neighbours, 1)
+        check_int("virtual_batch_size", virtual_batch_size, 0)
+        check_int("neighbour_update_freq", neighbour_update_freq, 1)
+        check_number("virtual_weight", virtual_weight)
+        check_number("proximal_coef", proximal_coef)
         if not (isinstance(neighbour_radius, (int, float)) and neighbour_radius > 0):
             raise ValueError(f"neighbour_radius must be > 0 (math.inf: no limit), got {neighbour_radius!r}")
-        for name, value in (("max_action_change", max_action_change), ("safety_radius", safety_radius)):
-            if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be None (off) or a finite number > 0, got {value!r}")
+        check_number("max_action_change", max_action_change, strict=True, allow_none=True)
+        check_number("safety_radius", safety_radius, strict=True, allow_none=True)
         constants = LipschitzConstants(
             lipschitz_reward, lipschitz_delta, lipschitz_q, quantile=lipschitz_quantile, ema=lipschitz_ema
         )
-        if not (isinstance(anchor_coef, (int, float)) and math.isfinite(anchor_coef) and anchor_coef >= 0):
-            raise ValueError(f"anchor_coef must be a finite number >= 0, got {anchor_coef!r}")
+        check_number("anchor_coef", anchor_coef)
         if anchor_coef > 0 and initial_policy is None:
             raise ValueError("anchor_coef > 0 pulls the actor toward initial_policy: give initial_policy= as well")
         if initial_policy is not None and not (callable(initial_policy) or hasattr(initial_policy, "predict")):

@@ -17,6 +17,7 @@ from torch.nn import functional as F
 
 from lipsafe.cost import CostDictReplayBuffer, CostReplayBuffer, CostStorage, EpisodeCosts, Lagrange, cost_critic_loss
 from lipsafe.td3lag.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TD3LagPolicy
+from lipsafe.validation import check_int
 
 SelfTD3Lag = TypeVar("SelfTD3Lag", bound="TD3Lag")
 
@@ -112,12 +113,8 @@ class TD3Lag(TD3):
     ):
         if not hasattr(th.optim, str(lambda_optimizer)):
             raise ValueError(f"lambda_optimizer must name a torch.optim optimizer (Adam...), got {lambda_optimizer!r}")
-        if lambda_update_freq is not None and not (
-            isinstance(lambda_update_freq, (int, np.integer)) and lambda_update_freq >= 1
-        ):
-            raise ValueError(f"lambda_update_freq must be an integer >= 1 or None, got {lambda_update_freq!r}")
-        if not (isinstance(cost_window, (int, np.integer)) and cost_window >= 1):
-            raise ValueError(f"cost_window must be an integer >= 1, got {cost_window!r}")
+        check_int("lambda_update_freq", lambda_update_freq, 1, allow_none=True)
+        check_int("cost_window", cost_window, 1)
         if cost_gamma is not None and not 0 <= cost_gamma <= 1:
             raise ValueError(f"cost_gamma must be in [0, 1] or None, got {cost_gamma!r}")
         self.cost_limit = cost_limit

@@ -1,0 +1,21 @@
+"""Top views of the planar tasks: discs on a light background over the square ``[-1, 1]²``."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+HAZARD = (230, 90, 80)
+GOAL = (90, 180, 90)
+AGENT = (30, 60, 200)
+
+
+def top_view(discs: Iterable[tuple[np.ndarray, float, tuple[int, int, int]]], size: int = 256) -> np.ndarray:
+    """A ``(size, size, 3)`` uint8 image with each ``(centre, radius, colour)`` disc drawn in order."""
+    coords = (np.arange(size) + 0.5) / size * 2.0 - 1.0
+    x, y = np.meshgrid(coords, -coords)  # image rows go down, y goes up
+    image = np.full((size, size, 3), 245, dtype=np.uint8)
+    for centre, radius, colour in discs:
+        image[(x - centre[0]) ** 2 + (y - centre[1]) ** 2 <= radius**2] = colour
+    return image

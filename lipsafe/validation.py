@@ -1,0 +1,41 @@
+"""Argument checks shared by every lipsafe class: one wording, one rule for numpy scalars.
+
+Each returns the value converted (``int`` / ``float``) or raises a ``ValueError`` that names the
+argument, the rule and the value. Booleans are refused where a number is expected (``True`` is an
+``int`` to Python, never a count to a user); numpy integers and floats are accepted.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+
+def check_int(name: str, value: Any, least: int = 0, allow_none: bool = False) -> int | None:
+    """An integer ``>= least`` (or ``None`` where allowed)."""
+    if allow_none and value is None:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < least:
+        none = " or None" if allow_none else ""
+        raise ValueError(f"{name} must be an integer >= {least}{none}, got {value!r}")
+    return int(value)
+
+
+def check_number(
+    name: str, value: Any, least: float = 0.0, strict: bool = False, allow_none: bool = False
+) -> float | None:
+    """A finite number ``>= least`` (``> least`` when ``strict``), or ``None`` (off) where allowed."""
+    if allow_none and value is None:
+        return None
+    ok = (
+        not isinstance(value, (bool, np.bool_))
+        and isinstance(value, (int, float, np.integer, np.floating))
+        and math.isfinite(value)
+        and (value > least if strict else value >= least)
+    )
+    if not ok:
+        off = "None (off) or " if allow_none else ""
+        raise ValueError(f"{name} must be {off}a finite number {'>' if strict else '>='} {least:g}, got {value!r}")
+    return float(value)
