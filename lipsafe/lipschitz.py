@@ -14,24 +14,23 @@ import numpy as np
 import torch as th
 from scipy import optimize, stats
 
+from lipsafe.validation import check_number
+
 IntervalOrder = Literal["pessimistic", "optimistic"]
 
 
-def _check_constant(name: str, value: float, *, positive: bool = False) -> float:
+def _real_constant(name: str, value: float, *, positive: bool = False) -> float:
+    """A Lipschitz constant or discount: a real number (``TypeError`` otherwise), finite and ``>= 0``."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value) or value < 0 or (positive and value == 0):
-        bound = "> 0" if positive else ">= 0"
-        raise ValueError(f"{name} must be a finite number {bound}, got {value}")
-    return value
+    return check_number(name, float(value), strict=positive)
 
 
 def _contraction(transition_lipschitz: float, policy_lipschitz: float, gamma: float) -> float:
     """``γ L_P (1 + L_π)``, the factor whose powers propagate a state gap through the dynamics."""
-    lp = _check_constant("transition_lipschitz", transition_lipschitz)
-    lpi = _check_constant("policy_lipschitz", policy_lipschitz)
-    gamma = _check_constant("gamma", gamma)
+    lp = _real_constant("transition_lipschitz", transition_lipschitz)
+    lpi = _real_constant("policy_lipschitz", policy_lipschitz)
+    gamma = _real_constant("gamma", gamma)
     if gamma > 1:
         raise ValueError(f"gamma must be in [0, 1], got {gamma}")
     return gamma * lp * (1.0 + lpi)
@@ -74,7 +73,7 @@ def q_lipschitz(
     :raises ValueError: for negative or non-finite constants, and for ``horizon=None`` when
         ``γ L_P (1 + L_π) >= 1``.
     """
-    lr = _check_constant("reward_lipschitz", reward_lipschitz)
+    lr = _real_constant("reward_lipschitz", reward_lipschitz)
     ratio = _contraction(transition_lipschitz, policy_lipschitz, gamma)
     return lr * _geometric_sum(ratio, horizon, "Q Lipschitz constant")
 
@@ -159,7 +158,7 @@ def neighbour_interval(
         neighbour get ``(-inf, +inf)``.
     :return: ``(lower, upper, crossed)``, each of shape ``(...)``.
     """
-    lipschitz = _check_constant("lipschitz", lipschitz)
+    lipschitz = _real_constant("lipschitz", lipschitz)
     values = _as_float_tensor("values", values)
     distances = _as_float_tensor("distances", distances).to(values.dtype)
     if values.dim() == 0:
