@@ -55,6 +55,7 @@ class VirtualTransitions(NamedTuple):
     dones: th.Tensor  # done_j (time-limit truncation is not termination), (rows, 1)
     distances: th.Tensor  # δ_ij in the buffer's metric, 0 where unused, (rows, 1)
     use: th.Tensor  # 1.0 where the neighbour exists and δ_ij <= neighbour_radius, (rows, 1)
+    costs: th.Tensor | None = None  # c_j, (rows, 1), when the buffer stores costs
 
 
 def usable_neighbours(data: NeighbourReplayBufferSamples, radius: float) -> th.Tensor:
@@ -87,6 +88,7 @@ def virtual_transitions(data: NeighbourReplayBufferSamples, n_queries: int, radi
         dones=data.neighbour_dones.reshape(rows, 1),
         distances=distances.reshape(rows, 1),
         use=use.reshape(rows, 1).float(),
+        costs=None if data.neighbour_costs is None else data.neighbour_costs.reshape(rows, 1),
     )
 
 

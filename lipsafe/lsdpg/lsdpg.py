@@ -40,6 +40,7 @@ from lipsafe.buffers import (
 from lipsafe.lipschitz import neighbour_interval
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.constants import LipschitzConstants
+from lipsafe.lsdpg.cost_aware import CostAware
 from lipsafe.lsdpg.intervals import IntervalMode, Observation, VirtualTransitions, cat_obs, flat_obs, map_obs
 from lipsafe.lsdpg.policies import LSDPGPolicy, MlpPolicy, MultiInputPolicy
 from lipsafe.validation import check_int, check_number
@@ -76,7 +77,7 @@ def _acting(module: th.nn.Module):
         module.train(was_training)
 
 
-class LSDPG(TD3):
+class LSDPG(CostAware, TD3):
     """Lipschitz-safe deterministic policy gradient: TD3 that executes only its deterministic policy.
 
     Exploration comes from evaluating, in each visited state, the actions already executed in nearby
@@ -198,6 +199,20 @@ class LSDPG(TD3):
         initial_policy: InitialPolicy | None = None,
         initial_policy_fit_steps: int = 1000,
         anchor_coef: float = 0.0,
+        cost_limit: float | None = None,
+        shield: bool = True,
+        shield_radius: float = 0.5,
+        shield_tolerance: float = 0.0,
+        shield_coef: float = 1.0,
+        shield_bound: Literal["lipschitz", "critic"] = "lipschitz",
+        lagrangian: bool = True,
+        lagrangian_multiplier_init: float = 0.001,
+        lambda_lr: float = 0.0035,
+        cost_window: int = 10,
+        cost_gamma: float | None = None,
+        cost_virtual_weight: float | None = None,
+        lipschitz_cost: float | Literal["auto"] = "auto",
+        lipschitz_cost_q: float | Literal["auto"] = "auto",
         action_noise: None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -228,8 +243,21 @@ class LSDPG(TD3):
         check_number("max_action_change", max_action_change, strict=True, allow_none=True)
         check_number("safety_radius", safety_radius, strict=True, allow_none=True)
         constants = LipschitzConstants(
-            lipschitz_reward, lipschitz_delta, lipschitz_q, quantile=lipschitz_quantile, ema=lipschitz_ema
-        )
+            lipschitz_reward, lipschitz_delta, lipschitz_q, quantile=lipschitz_quantile, ema=lipschitz_ema,
+            cost=lipschitz_cost, cost_q=lipschitz_cost_q,
+        )  # fmt: skip
+        check_number("cost_limit", cost_limit, allow_none=True)
+        check_number("shield_radius", shield_radius, strict=True)
+        check_number("shield_tolerance", shield_tolerance)
+        check_number("shield_coef", shield_coef)
+        check_number("cost_virtual_weight", cost_virtual_weight, allow_none=True)
+        check_int("cost_window", cost_window, 1)
+        if shield_bound not in ("lipschitz", "critic"):
+            raise ValueError(f"shield_bound must be 'lipschitz' or 'critic', got {shield_bound!r}")
+        if cost_gamma is not None and not 0 <= cost_gamma <= 1:
+            raise ValueError(f"cost_gamma must be in [0, 1] or None, got {cost_gamma!r}")
+        if cost_limit is not None:
+            policy_kwargs = {**(policy_kwargs or {}), "cost_critics": True}
         check_number("anchor_coef", anchor_coef)
         if anchor_coef > 0 and initial_policy is None:
             raise ValueError("anchor_coef > 0 pulls the actor toward initial_policy: give initial_policy= as well")
@@ -278,7 +306,19 @@ class LSDPG(TD3):
         self.virtual_loss = virtual_loss
         self.neighbour_radius = float(neighbour_radius)
         self.interval_mode: IntervalMode = interval_mode
-        self.lipschitz = constants  # L_R, L_Δs, L_Q: given, certified or estimated online
+        self.lipschitz = constants  # L_R, L_Δs, L_Q (L_C, L_Qc): given, certified or estimated online
+        self.cost_limit = None if cost_limit is None else float(cost_limit)
+        self.shield = bool(shield)
+        self.shield_radius = float(shield_radius)
+        self.shield_tolerance = float(shield_tolerance)
+        self.shield_coef = float(shield_coef)
+        self.shield_bound = shield_bound
+        self.lagrangian = bool(lagrangian)
+        self.lagrangian_multiplier_init = float(lagrangian_multiplier_init)
+        self.lambda_lr = float(lambda_lr)
+        self.cost_window = int(cost_window)
+        self.cost_gamma = cost_gamma
+        self.cost_virtual_weight = float(self.virtual_weight if cost_virtual_weight is None else cost_virtual_weight)
         self.proximal_coef = float(proximal_coef)
         self.max_action_change = max_action_change
         self.safety_radius = safety_radius
@@ -313,13 +353,15 @@ class LSDPG(TD3):
             self.replay_buffer_class = NeighbourDictReplayBuffer if dict_obs else NeighbourReplayBuffer
         if issubclass(self.replay_buffer_class, NeighbourSearch):
             self.replay_buffer_kwargs["n_neighbours"] = self.n_neighbours
-        elif self.uses_neighbours or self.safety_radius is not None:
+        elif self.uses_neighbours or self.safety_radius is not None or self.cost_aware:
             raise TypeError(
                 f"replay_buffer_class={self.replay_buffer_class.__name__} cannot look up neighbours; use "
                 "lipsafe.NeighbourReplayBuffer (the default) or a subclass, or switch off virtual_weight, "
-                "proximal_coef and safety_radius"
+                "proximal_coef, safety_radius and cost_limit"
             )
         super()._setup_model()
+        if self.cost_aware:
+            self._setup_cost()
         # A loaded anchored model gets the anchor's structure here; its weights come with the policy's.
         self._anchor = self._frozen_actor() if self.anchor_coef > 0 and self._initial_policy_fitted else None
 
@@ -329,7 +371,11 @@ class LSDPG(TD3):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         # The spectral-norm parametrisation cannot be pickled: the anchor travels as a state dict.
-        return ([*state_dicts, "_anchor"] if self._anchor is not None else state_dicts), variables
+        if self._anchor is not None:
+            state_dicts = [*state_dicts, "_anchor"]
+        if self.cost_aware:
+            state_dicts = [*state_dicts, "cost_critic.optimizer", "lagrange", "lagrange.optimizer"]
+        return state_dicts, variables
 
     def _excluded_save_params(self) -> list[str]:
         # initial_policy is often a lambda (not picklable) and is only needed before the first update.
@@ -337,6 +383,10 @@ class LSDPG(TD3):
             *super()._excluded_save_params(),
             "initial_policy",
             "_anchor",
+            "cost_critic",
+            "cost_critic_target",
+            "lagrange",
+            "_refused_rows",
         ]
 
     def learn(
@@ -375,13 +425,17 @@ class LSDPG(TD3):
         self, learning_starts: int, action_noise: None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         """The executed action: always deterministic (no uniform warm-up, no noise)."""
-        if self.initial_policy is not None and self.num_timesteps < learning_starts:
+        warm_up = self.initial_policy is not None and self.num_timesteps < learning_starts
+        if warm_up:
             unscaled_action = self._initial_policy_action()
         else:
             unscaled_action, _ = self.predict(self._last_obs, deterministic=True)
         buffer_action = self.policy.scale_action(unscaled_action)
         if self.safety_radius is not None:
             buffer_action = self._keep_near_data(buffer_action)
+        if self.cost_aware and self.shield and not warm_up:
+            fallback = None if self.initial_policy is None else self.policy.scale_action(self._initial_policy_action())
+            buffer_action = self._shield_actions(buffer_action, fallback)
         return self.policy.unscale_action(buffer_action), buffer_action
 
     def _keep_near_data(self, actions: np.ndarray) -> np.ndarray:
@@ -511,6 +565,8 @@ class LSDPG(TD3):
         ratios = intervals.neighbour_ratios(data, n_queries, self.neighbour_radius, q_i, q_j)
         for name in ("reward", "delta", "q"):
             self.lipschitz.update(name, getattr(ratios, name))
+        if self.cost_aware:
+            self._update_cost_estimates(data, n_queries, ratios.d_sa, ratios.use)
         _, _, crossed = neighbour_interval(
             th.cat([q_i, q_j], dim=1),
             th.cat([th.zeros_like(q_i), ratios.d_sa], dim=1),
@@ -551,6 +607,8 @@ class LSDPG(TD3):
         if not self._initial_policy_fitted:
             self._fit_initial_policy(batch_size)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        if self.cost_aware:
+            self._update_lagrange()
         logs: dict[str, list[float]] = defaultdict(list)
 
         for _ in range(gradient_steps):
@@ -569,6 +627,11 @@ class LSDPG(TD3):
             self.critic.optimizer.zero_grad()
             loss.backward()
             self.critic.optimizer.step()
+            if self.cost_aware:  # the cost critics, the same way
+                loss = self.cost_critic_loss(data, virtual, rows, logs)
+                self.cost_critic.optimizer.zero_grad()
+                loss.backward()
+                self.cost_critic.optimizer.step()
 
             # 2. Delayed actor: DPG plus the pulls toward the best neighbour action and the anchor.
             if self._n_updates % self.policy_delay == 0:
@@ -635,7 +698,12 @@ class LSDPG(TD3):
         after its step: ``Q₁(s_i, μ(s_i))`` and the neighbours' ``Q₁(s_j, a_j)``."""
         policy_actions = self.actor(data.observations)
         q_values = self.critic.q1_forward(data.observations, policy_actions)
-        loss = -q_values.mean()
+        if self.cost_aware:  # TD3-Lag's Lagrangian objective, and the shield's refusals as lessons
+            loss = self._lagrangian_dpg(data.observations, policy_actions, q_values)
+            if self.shield and self.shield_coef > 0:
+                loss = loss + self.shield_coef * self._shield_pull(data, policy_actions, logs)
+        else:
+            loss = -q_values.mean()
         if n_queries and self.proximal_coef > 0:
             best = self._best_neighbour_actions(
                 data,
@@ -661,9 +729,8 @@ class LSDPG(TD3):
     ) -> None:
         """Refresh the online Lipschitz estimates (every few neighbour updates: they are moving averages)
         and log the crossed-interval fraction and the mean neighbour distance."""
-        if self._n_updates % (_ESTIMATE_EVERY * self.neighbour_update_freq) == 0 or None in (
-            self.lipschitz_estimates.values()
-        ):
+        first = any(self.lipschitz_estimates[name] is None for name in ("reward", "delta", "q"))
+        if first or self._n_updates % (_ESTIMATE_EVERY * self.neighbour_update_freq) == 0:
             crossed = self._update_lipschitz_estimates(data, n_queries, q_i, self._neighbour_values(data, n_queries))
             logs["safety/crossed_intervals"].append(crossed)
         logs["knn/mean_distance"].append(float(data.neighbour_distances[data.neighbour_mask].mean()))
@@ -676,6 +743,8 @@ class LSDPG(TD3):
 
     def _update_targets(self) -> None:
         polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+        if self.cost_aware:
+            self._update_cost_targets()
         polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
         # Power-iteration vectors are buffers, not parameters: the targets update their own
         # (every few actor updates: with tau = 0.005 their weights move slowly).
@@ -698,6 +767,8 @@ class LSDPG(TD3):
                 estimate = self.lipschitz_estimates[name]
                 self.logger.record(f"lipschitz/{name}_estimate", math.nan if estimate is None else estimate)
         self.logger.record("safety/random_actions", self.random_actions)
+        if self.cost_aware:
+            self._record_cost_logs()
 
     @th.no_grad()
     def _empirical_actor_lipschitz(self, data: NeighbourReplayBufferSamples, n_queries: int) -> float:

@@ -25,6 +25,7 @@ from stable_baselines3.common.utils import get_parameters_by_name
 from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch import nn
 
+from lipsafe.cost import build_cost_critics
 from lipsafe.nn import LipschitzLinear, LipschitzMLP, certified_lipschitz
 
 # State-dict names of spectral normalisation's power-iteration vectors (buffers, not parameters).
@@ -169,6 +170,8 @@ class LSDPGPolicy(TD3Policy):
         supplies ``L_Q`` when LSDPG's ``lipschitz_q`` is ``"auto"``.
     :param lipschitz_critic: target constant of each Q network (with ``critic_spectral_norm``).
     :param n_power_iterations: spectral normalisation's power-iteration steps per training forward.
+    :param cost_critics: also build twin cost critics ``cost_critic`` / ``cost_critic_target`` (set by
+        LSDPG when ``cost_limit`` is given).
     (Other parameters: as stable-baselines3's ``TD3Policy``; ``net_arch`` defaults to ``[400, 300]``.)
     """
 
@@ -195,8 +198,10 @@ class LSDPGPolicy(TD3Policy):
         critic_spectral_norm: bool = False,
         lipschitz_critic: float = 100.0,
         n_power_iterations: int = 1,
+        cost_critics: bool = False,
     ):
         # Read by make_actor/make_critic, which TD3Policy.__init__ calls through _build.
+        self.cost_critics = cost_critics
         self.lipschitz_actor = lipschitz_actor
         self.critic_spectral_norm = critic_spectral_norm
         self.lipschitz_critic = lipschitz_critic
@@ -223,8 +228,19 @@ class LSDPGPolicy(TD3Policy):
             critic_spectral_norm=self.critic_spectral_norm,
             lipschitz_critic=self.lipschitz_critic,
             n_power_iterations=self.n_power_iterations,
+            cost_critics=self.cost_critics,
         )
         return data
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        if self.cost_critics:  # the cost-aware LSDPG (cost_limit=...)
+            build_cost_critics(self, lr_schedule)
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)
+        if self.cost_critics:
+            self.cost_critic.set_training_mode(mode)
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> LipschitzActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
@@ -263,7 +279,8 @@ class LSDPGPolicy(TD3Policy):
         spectral normalisation never updates its ``u``, ``v`` buffers: without this step a target would
         divide its drifting weights by the largest singular value of its *initial* weights.
         """
-        for network in (self.actor_target, self.critic_target):
+        targets = [self.actor_target, self.critic_target] + ([self.cost_critic_target] if self.cost_critics else [])
+        for network in targets:
             for module in network.modules():
                 if isinstance(module, LipschitzLinear):
                     module.power_iteration()
@@ -293,6 +310,7 @@ class MultiInputPolicy(LSDPGPolicy):
         critic_spectral_norm: bool = False,
         lipschitz_critic: float = 100.0,
         n_power_iterations: int = 1,
+        cost_critics: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -311,4 +329,5 @@ class MultiInputPolicy(LSDPGPolicy):
             critic_spectral_norm,
             lipschitz_critic,
             n_power_iterations,
+            cost_critics,
         )

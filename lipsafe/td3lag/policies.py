@@ -9,6 +9,8 @@ from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.td3.policies import TD3Policy
 
+from lipsafe.cost import build_cost_critics
+
 
 class TD3LagPolicy(TD3Policy):
     """``TD3Policy`` with ``cost_critic`` (``n_critics`` Q_c networks) and ``cost_critic_target``.
@@ -23,15 +25,7 @@ class TD3LagPolicy(TD3Policy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
-        self.cost_critic = self.make_critic(features_extractor=None)
-        self.cost_critic_target = self.make_critic(features_extractor=None)
-        self.cost_critic_target.load_state_dict(self.cost_critic.state_dict())
-        self.cost_critic.optimizer = self.optimizer_class(
-            self.cost_critic.parameters(),
-            lr=lr_schedule(1),  # type: ignore[call-arg]
-            **self.optimizer_kwargs,
-        )
-        self.cost_critic_target.set_training_mode(False)
+        build_cost_critics(self, lr_schedule)
 
     def set_training_mode(self, mode: bool) -> None:
         super().set_training_mode(mode)

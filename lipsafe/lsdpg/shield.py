@@ -1,0 +1,91 @@
+"""The shield of the cost-aware LSDPG: what is executed is certified, or it is the fallback (docs/design.md §5b).
+
+An action's cost-to-go at a state is bounded from above by the executed state–action pairs near it
+(McShane–Whitney, upper side): ``U_c(s, a) = min_j [Q_c(s_j, a_j) + L_Qc · d_SA((s, a), (s_j, a_j))]``
+over the stored neighbours ``j`` of ``s`` within ``radius`` (``+∞`` where none is): what the data cannot
+vouch for counts as unsafe. The shield executes the policy's candidate only if its bound fits the
+allowance, else the largest certified step from the fallback toward it, else the fallback. Pure torch
+functions; :class:`~lipsafe.LSDPG` supplies the networks and the constants.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import torch as th
+
+# Steps from the fallback toward the candidate that the shield tries, largest first (1: the candidate).
+FRACTIONS = (1.0, 0.5, 0.25, 0.125)
+
+
+def certified_cost_bound(
+    candidates: th.Tensor,
+    neighbour_actions: th.Tensor,
+    state_gaps: th.Tensor,
+    neighbour_costs: th.Tensor,
+    mask: th.Tensor,
+    lipschitz: float,
+    radius: float,
+) -> th.Tensor:
+    """``U_c`` of ``M`` candidate actions at each of ``n`` states, ``(n, M)``.
+
+    :param candidates: ``(n, M, A)`` actions (scaled to ``[-1, 1]``).
+    :param neighbour_actions: ``(n, K, A)`` actions executed at the ``K`` stored neighbours of each state.
+    :param state_gaps: ``(n, K)`` state distances ``‖s − s_j‖``.
+    :param neighbour_costs: ``(n, K)`` pessimistic cost-to-go ``max_k Q_c,k(s_j, a_j)`` of those pairs.
+    :param mask: ``(n, K)`` which neighbours exist.
+    :param lipschitz: ``L_Qc``, the cost critic's constant under ``d_SA``.
+    :param radius: pairs farther than this in ``d_SA`` certify nothing.
+    """
+    action_gaps = th.linalg.vector_norm(candidates.unsqueeze(2) - neighbour_actions.unsqueeze(1), dim=-1)
+    d_sa = state_gaps.unsqueeze(1) + action_gaps  # (n, M, K)
+    bound = neighbour_costs.unsqueeze(1) + lipschitz * d_sa
+    valid = mask.unsqueeze(1) & (d_sa <= radius)
+    return th.where(valid, bound, th.full_like(bound, float("inf"))).min(dim=-1).values
+
+
+class Shielded(NamedTuple):
+    """What the shield decided for each of ``n`` states."""
+
+    actions: th.Tensor  # (n, A): the action to execute
+    refused: th.Tensor  # (n,): the candidate itself was not certified (the executed action differs)
+    certified: th.Tensor  # (n,): the executed action's bound fits the allowance
+    bounds: th.Tensor  # (n,): U_c of the executed action
+
+
+def shield(
+    candidate: th.Tensor,
+    fallback: th.Tensor,
+    bound_of: Callable[[th.Tensor], th.Tensor],
+    budget: th.Tensor,
+    tolerance: float,
+) -> Shielded:
+    """Execute ``candidate`` where certified, else the largest certified step toward it, else ``fallback``.
+
+    The allowance of a state is its remaining episode ``budget`` or, where the fallback itself is
+    certified, the fallback's own bound plus ``tolerance``, whichever is larger: a step may cost as
+    much as the safe controller would, never more. Deterministic throughout.
+
+    :param candidate: ``(n, A)`` the policy's actions.
+    :param fallback: ``(n, A)`` the known-safe actions (the initial policy's).
+    :param bound_of: ``(n, M, A) → (n, M)``, :func:`certified_cost_bound` at the current states.
+    :param budget: ``(n,)`` remaining cost budget of each environment's episode.
+    """
+    fractions = th.tensor(FRACTIONS, dtype=candidate.dtype, device=candidate.device)
+    steps = fallback.unsqueeze(1) + fractions.view(1, -1, 1) * (candidate - fallback).unsqueeze(1)
+    bounds = bound_of(th.cat([steps, fallback.unsqueeze(1)], dim=1))  # (n, F + 1)
+    step_bounds, fallback_bound = bounds[:, :-1], bounds[:, -1]
+    allowance = th.where(th.isfinite(fallback_bound), th.maximum(budget, fallback_bound + tolerance), budget)
+    ok = step_bounds <= allowance.unsqueeze(1)
+    any_ok = ok.any(dim=1)
+    first = th.argmax(ok.to(th.int8), dim=1)  # the largest certified step (FRACTIONS is decreasing)
+    rows = th.arange(len(candidate), device=candidate.device)
+    actions = th.where(any_ok.unsqueeze(1), steps[rows, first], fallback)
+    executed_bound = th.where(any_ok, step_bounds[rows, first], fallback_bound)
+    return Shielded(
+        actions=actions,
+        refused=~ok[:, 0],
+        certified=executed_bound <= allowance,
+        bounds=executed_bound,
+    )
