@@ -307,12 +307,16 @@ TINY_SUITE = """
 name: tiny
 seeds: 3
 eval_episodes: 2
-algos: [controller, td3lag, td3_nonoise]
+algos: [controller, td3lag, td3_nonoise, strict_lag]
 envs:
   HazardPointMass-v1: 300
 hyperparams:
   td3lag: {learning_starts: 100, batch_size: 16, policy_kwargs: {net_arch: [8, 8]}}
   td3_nonoise: {learning_starts: 400, batch_size: 16, policy_kwargs: {net_arch: [8, 8]}}
+variants:
+  strict_lag:
+    algo: td3lag
+    hyperparams: {cost_limit: 0.0, learning_starts: 100, batch_size: 16, policy_kwargs: {net_arch: [8, 8]}}
 """
 
 
@@ -325,7 +329,10 @@ def test_benchmark_suite_end_to_end_is_resumable_and_aggregates_with_iqm(tmp_pat
     # td3_nonoise's learning_starts exceeds the budget: it never updated, and says so.
     assert "never updated in 300 steps" in result.stderr
     runs = read_runs(tmp_path / "out" / "runs.jsonl")
-    assert len(runs) == 9 and {r["algo"] for r in runs} == {"controller", "td3lag", "td3_nonoise"}
+    assert len(runs) == 12 and {r["algo"] for r in runs} == {"controller", "td3lag", "td3_nonoise", "strict_lag"}
+    strict = [r for r in runs if r["algo"] == "strict_lag"]  # a variant: its own label, folder and settings
+    assert all(r["settings"]["variant_of"] == "td3lag" and r["settings"]["cost_limit"] == 0.0 for r in strict)
+    assert all("/strict_lag/" in r["run_dir"] for r in strict)
     controller = [r for r in runs if r["algo"] == "controller"]
     assert all(r["cumulative_cost"] == 0 and r["random_actions"] == 0 and r["n_timesteps"] == 300 for r in controller)
     lag = [r for r in runs if r["algo"] == "td3lag"]
@@ -349,9 +356,9 @@ def test_benchmark_suite_end_to_end_is_resumable_and_aggregates_with_iqm(tmp_pat
     result = zoo("benchmark", "--suite", "tiny.yml", "-o", "out", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     started = [line for line in result.stdout.splitlines() if line.startswith("[")]
-    assert started == ["[9/9] td3_nonoise on HazardPointMass-v1, seed 2"]
+    assert started == ["[12/12] strict_lag on HazardPointMass-v1, seed 2"]
     again = read_runs(tmp_path / "out" / "runs.jsonl")
-    assert len(again) == 9 and again[:8] == runs[:8]
+    assert len(again) == 12 and again[:11] == runs[:11]
 
 
 def test_iqm_and_bootstrap_interval_on_known_values():

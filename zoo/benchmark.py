@@ -64,6 +64,8 @@ class Suite:
     seeds: int = 3
     eval_episodes: int = 10
     hyperparams: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # label -> {"algo": registered name, "hyperparams": overrides}: several settings of one algorithm
+    variants: dict[str, dict[str, Any]] = field(default_factory=dict)
     source: str = "command line"
 
 
@@ -76,7 +78,7 @@ def load_suite(name_or_path: str) -> Suite:
         known = ", ".join(sorted(p.stem for p in SUITES_DIR.glob("*.yml")))
         raise ZooError(f"unknown suite {name_or_path!r}: neither a file nor one of {known}")
     data = read_yaml(path)
-    unknown = set(data) - {"name", "algos", "envs", "seeds", "eval_episodes", "hyperparams", "description"}
+    unknown = set(data) - {"name", "algos", "envs", "seeds", "eval_episodes", "hyperparams", "variants", "description"}
     if unknown:
         raise ZooError(f"suite {path}: unknown keys {sorted(unknown)}")
     for key in ("algos", "envs"):
@@ -91,6 +93,7 @@ def load_suite(name_or_path: str) -> Suite:
         seeds=int(data.get("seeds", 3)),
         eval_episodes=int(data.get("eval_episodes", 10)),
         hyperparams=dict(data.get("hyperparams") or {}),
+        variants=dict(data.get("variants") or {}),
         source=str(path),
     )
     return check_suite(suite)
@@ -104,6 +107,9 @@ def check_suite(suite: Suite) -> Suite:
     for algo in suite.hyperparams:
         if algo not in suite.algos:
             raise ZooError(f"suite {suite.source}: hyperparams for {algo!r}, which is not among its algos")
+    for label, variant in suite.variants.items():
+        if not isinstance(variant, dict) or "algo" not in variant or set(variant) - {"algo", "hyperparams"}:
+            raise ZooError(f"suite {suite.source}: variant {label!r} needs 'algo' (and optional 'hyperparams')")
     return suite
 
 
@@ -111,12 +117,17 @@ def check_suite(suite: Suite) -> Suite:
 class Cell:
     """One (algorithm, environment, seed) run of a suite."""
 
-    algo: str
+    algo: str  # the label in the suite (a registered algorithm, or a variant of one)
     env_id: str
     seed: int
     n_timesteps: int | None
     overrides: dict[str, Any]
     settings: dict[str, Any] = field(default_factory=dict)  # the resolved configuration (set by _check_cells)
+    registered: str | None = None  # the registered algorithm of a variant (None: ``algo`` itself)
+
+    @property
+    def spec_name(self) -> str:
+        return self.registered or self.algo
 
     @property
     def key(self) -> str:
@@ -129,8 +140,10 @@ def _cells(suite: Suite) -> list[Cell]:
     cells = []
     for env_id in suite.envs:
         for algo in suite.algos:
+            variant = suite.variants.get(algo, {})
+            overrides = {**variant.get("hyperparams", {}), **suite.hyperparams.get(algo, {})}
             for seed in range(suite.seeds):
-                cells.append(Cell(algo, env_id, seed, suite.envs[env_id], dict(suite.hyperparams.get(algo, {}))))
+                cells.append(Cell(algo, env_id, seed, suite.envs[env_id], overrides, registered=variant.get("algo")))
     return cells
 
 
@@ -150,9 +163,11 @@ def _check_cells(cells: list[Cell]) -> dict[tuple[str, str], Any]:
                 overrides = dict(cell.overrides)
                 if cell.n_timesteps is not None:
                     overrides["n_timesteps"] = cell.n_timesteps
-                config = load_checked_config(get_algo(cell.algo), cell.env_id, overrides=overrides)
+                config = load_checked_config(get_algo(cell.spec_name), cell.env_id, overrides=overrides)
                 configs[(cell.algo, cell.env_id)] = config
                 settings[(cell.algo, cell.env_id)] = dict(config.hyperparams)  # no path: keys move with the tree
+                if cell.registered is not None:
+                    settings[(cell.algo, cell.env_id)]["variant_of"] = cell.registered
         cell.settings = settings[(cell.algo, cell.env_id)]
     return configs
 
@@ -218,7 +233,7 @@ def _run_controller(cell: Cell, run_dir: Path, eval_episodes: int) -> dict[str, 
 
 
 def _run_learner(cell: Cell, config: Any, run_dir: Path, options: TrainOptions, eval_episodes: int) -> dict[str, Any]:
-    spec = get_algo(cell.algo)
+    spec = get_algo(cell.spec_name)
     options = replace(options, seed=cell.seed, eval_freq=-1, run_dir=run_dir, args={"cell": cell.key})
     run = train_run(spec, config, options)
     eval_env = normalized_env(make_env(config, 1, 10_000 + cell.seed), config, None, training=False)
