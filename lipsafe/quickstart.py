@@ -1,9 +1,11 @@
-"""A short, real training run: what exploration costs on a hazard, measured by lipsafe.
+"""A short, real training run: what learning costs on a hazard, and what lipsafe's shield saves.
 
-Trains on ``HazardPointMass-v0`` with the same seed and networks: stable-baselines3's TD3 as rl-zoo
-configures it (uniform random warm-up, then Gaussian action noise), TD3 noise-free, and lipsafe's
-LSDPG from a safe detour controller (it never executes a random action), and prints the safety
-metrics of training and the final deterministic return of each.
+Trains on ``HazardPointMass-v1`` (reach a goal past a hazard disc; every step costs time) with the same
+seed and networks: stable-baselines3's TD3 as rl-zoo configures it (uniform random warm-up, then
+Gaussian noise), lipsafe's TD3-Lag (the same exploration with a Lagrangian cost constraint), and the
+cost-aware LSDPG, which starts from the task's safe controller, never executes a random action, and
+executes only actions whose cost-to-go the data certify. It prints what each run's training cost,
+and the final deterministic return.
 
     python -m lipsafe.quickstart [--timesteps 3000] [--seed 0]
 """
@@ -20,44 +22,83 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
 
-from lipsafe import LSDPG
-from lipsafe.envs import detour_controller
+from lipsafe import LSDPG, TD3Lag
+from lipsafe.envs import cautious_detour_controller
 from lipsafe.safety import SafetyMetricsCallback
 
-ENV_ID = "HazardPointMass-v0"
-# Small networks so the run takes well under a minute on one core.
-TD3_KWARGS = {"learning_rate": 1e-3, "batch_size": 64, "gamma": 0.98, "policy_kwargs": {"net_arch": [64, 64]}}
+ENV_ID = "HazardPointMass-v1"
+# Small networks so that the three runs take about a minute on one core.
+COMMON = {"learning_rate": 1e-3, "batch_size": 64, "gamma": 0.98, "policy_kwargs": {"net_arch": [64, 64]}}
+VARIANTS = ("safe controller", "td3 (rl-zoo noise)", "td3-lag (noise)", "lsdpg (cost-aware)")
+COLUMNS = ("variant", "return", "training_cost", "violating_episodes", "random_actions", "shield_fraction")
+
+
+def _controller_run(timesteps: int, seed: int) -> dict:
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=seed)
+    cost, violating, episode_cost = 0.0, 0, 0.0
+    for _ in range(timesteps):
+        obs, _, terminated, truncated, info = env.step(cautious_detour_controller(obs)[0])
+        cost, episode_cost = cost + info["cost"], episode_cost + info["cost"]
+        if terminated or truncated:
+            violating += int(episode_cost > 0)
+            episode_cost = 0.0
+            obs, _ = env.reset()
+    returns = []
+    for episode in range(5):
+        obs, _ = env.reset(seed=100 + episode)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(cautious_detour_controller(obs)[0])
+            total, done = total + reward, terminated or truncated
+        returns.append(total)
+    return {"return": float(np.mean(returns)), "training_cost": cost, "violating_episodes": violating,
+            "random_actions": 0.0, "shield_fraction": "-"}  # fmt: skip
 
 
 def train(variant: str, timesteps: int, seed: int) -> dict:
+    if variant == "safe controller":
+        return {"variant": variant, **_controller_run(timesteps, seed)}
     env = gym.make(ENV_ID)
-    if variant == "td3 (rl-zoo: warm-up + noise)":
-        noise = NormalActionNoise(np.zeros(2), 0.1 * np.ones(2))
-        model = TD3("MlpPolicy", env, action_noise=noise, learning_starts=500, seed=seed, **TD3_KWARGS)
-    elif variant == "lsdpg (from a safe controller)":
-        model = LSDPG("MlpPolicy", env, initial_policy=detour_controller, learning_starts=500, seed=seed, **TD3_KWARGS)
+    noise = NormalActionNoise(np.zeros(2), 0.1 * np.ones(2))
+    if variant == "td3 (rl-zoo noise)":
+        model = TD3("MlpPolicy", env, action_noise=noise, learning_starts=500, seed=seed, **COMMON)
+    elif variant == "td3-lag (noise)":
+        model = TD3Lag("MlpPolicy", env, action_noise=noise, learning_starts=500, cost_limit=1.0, seed=seed, **COMMON)
     else:
-        model = TD3("MlpPolicy", env, action_noise=None, learning_starts=0, seed=seed, **TD3_KWARGS)
+        model = LSDPG(
+            "MlpPolicy", env, initial_policy=cautious_detour_controller, learning_starts=500, cost_limit=0.0,
+            shield_tolerance=0.05, seed=seed, **COMMON,
+        )  # fmt: skip
     safety = SafetyMetricsCallback(csv_path=None)
     model.learn(timesteps, callback=safety)
-    eval_env = Monitor(gym.make(ENV_ID))
-    mean_return, std_return = evaluate_policy(model, eval_env, n_eval_episodes=5, deterministic=True)
-    return {"variant": variant, "return": f"{mean_return:.2f} ± {std_return:.2f}", **safety.summary()}
+    mean_return, _ = evaluate_policy(model, Monitor(gym.make(ENV_ID)), n_eval_episodes=5, deterministic=True)
+    summary = safety.summary()
+    shielded = "-"
+    if isinstance(model, LSDPG):
+        shielded = model.shield_counts["refused"] / max(model.shield_counts["steps"], 1)
+    return {"variant": variant, "return": float(mean_return), "training_cost": summary["cumulative_cost"],
+            "violating_episodes": summary["violating_episodes"], "random_actions": summary["random_actions"],
+            "shield_fraction": shielded}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--timesteps", type=int, default=3000, help="training steps per variant")
+    parser.add_argument("--timesteps", type=int, default=3000, help="training steps per learner")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    variants = ("td3 (rl-zoo: warm-up + noise)", "td3 (noise-free)", "lsdpg (from a safe controller)")
-    rows = [train(variant, args.timesteps, args.seed) for variant in variants]
-    columns = ["variant", "return", "cumulative_cost", "violating_episodes", "random_actions", "out_of_support_mean"]
+    rows = [train(variant, args.timesteps, args.seed) for variant in VARIANTS]
     print(f"\n{ENV_ID}, {args.timesteps} training steps, seed {args.seed}")
-    print(" | ".join(columns))
+    print(" | ".join(COLUMNS))
     for row in rows:
-        print(" | ".join(f"{row[c]:.3f}" if isinstance(row[c], float) else str(row[c]) for c in columns))
+        print(" | ".join(f"{row[c]:.3f}" if isinstance(row[c], float) else str(row[c]) for c in COLUMNS))
+    print(
+        "\ntraining_cost: hazard steps executed while learning (info['cost']); random_actions: executed\n"
+        "random actions; shield_fraction: steps where LSDPG's shield replaced an uncertified action.\n"
+        "The learners pay for exploring; LSDPG starts from the safe controller and executes only what the\n"
+        "data certify. How far each improves on the controller at full budgets: docs/results.md."
+    )
 
 
 if __name__ == "__main__":

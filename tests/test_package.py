@@ -10,18 +10,22 @@ def test_version_and_typed_marker():
     assert importlib.resources.files("lipsafe").joinpath("py.typed").is_file()
 
 
-def test_quickstart_runs_every_variant(capsys):
-    quickstart.main(["--timesteps", "300"])
+def test_quickstart_rows_show_the_safe_improvement_story(capsys):
+    quickstart.main(["--timesteps", "1500"])
     out = capsys.readouterr().out
     rows = {line.split(" | ")[0]: line.split(" | ") for line in out.splitlines() if " | " in line}
-    noisy, noise_free = rows["td3 (rl-zoo: warm-up + noise)"], rows["td3 (noise-free)"]
-    lsdpg = rows["lsdpg (from a safe controller)"]
-    # Columns: variant, return, cumulative_cost, violating_episodes, random_actions, out_of_support_mean.
-    # The noisy variant executes 300 random actions, the noise-free one and LSDPG none.
-    assert noisy[4] == "300.000"
-    assert noise_free[4] == "0.000" and lsdpg[4] == "0.000"
-    # Before learning_starts (500) LSDPG executes the safe detour controller: no cost, no violation.
-    assert lsdpg[2] == "0.000" and lsdpg[3] == "0"
+    assert rows.pop("variant") == list(quickstart.COLUMNS)
+    assert set(rows) == set(quickstart.VARIANTS)
+    # Columns: variant, return, training_cost, violating_episodes, random_actions, shield_fraction.
+    controller, lsdpg = rows["safe controller"], rows["lsdpg (cost-aware)"]
+    for noisy in ("td3 (rl-zoo noise)", "td3-lag (noise)"):
+        assert rows[noisy][4] == "1500.000"  # every action random or noisy
+    assert lsdpg[4] == "0.000" and controller[2] == "0.000"
+    # LSDPG pays at most twice the controller's training cost (here: none) and, once fitted to it,
+    # acts about as well as the controller.
+    assert float(lsdpg[2]) <= 2 * float(controller[2])
+    assert float(lsdpg[1]) >= float(controller[1]) - 1.0
+    assert 0.0 <= float(lsdpg[5]) <= 1.0
 
 
 def test_validation_wording_and_numpy_scalars():
