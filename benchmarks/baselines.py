@@ -7,7 +7,7 @@ With the MuJoCo extra installed, PGPE also runs on ``InvertedPendulum-v5`` (retu
 
     python benchmarks/baselines.py [--steps 20000] [--seeds 3]
 
-Results: ``benchmarks/results/baselines.md``.
+Settings: ``benchmarks/configs/baselines.yml``. Results: ``benchmarks/results/baselines.md``.
 """
 
 from __future__ import annotations
@@ -19,33 +19,23 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from provenance import git_commit
+from settings import load
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import lipsafe  # noqa: F401 - registers the environments
 from lipsafe import PGPE, REINFORCE
 
 RESULTS = Path(__file__).parent / "results" / "baselines.md"
-GAIN = {"initial_gain": [[-0.2, -0.8]], "bias": False}
-VARIANTS = {
-    "REINFORCE gpomdp + peters": lambda env, seed: REINFORCE(
-        "LinearPolicy",
-        env,
-        seed=seed,
-        learning_rate=0.01,
-        policy_kwargs={"mean_policy_kwargs": GAIN, "log_std_init": -1.0},
-    ),
-    "REINFORCE gpomdp, no baseline": lambda env, seed: REINFORCE(
-        "LinearPolicy",
-        env,
-        seed=seed,
-        learning_rate=0.01,
-        baseline="none",
-        policy_kwargs={"mean_policy_kwargs": GAIN, "log_std_init": -1.0},
-    ),
-    "PGPE symmetric, ClipUp": lambda env, seed: PGPE(
-        "LinearPolicy", env, seed=seed, policy_kwargs=GAIN, center_learning_rate=0.01, stdev_init=0.05
-    ),
-}
+SETTINGS = load("baselines")  # benchmarks/configs/baselines.yml
+GAIN = SETTINGS["start_gain"]
+
+
+def make(variant: dict, env_id: str, seed: int):
+    """A learner of ``benchmarks/configs/baselines.yml`` starting from the gain ``GAIN``."""
+    if variant["algo"] == "REINFORCE":
+        policy_kwargs = {"mean_policy_kwargs": GAIN, **variant.get("policy_kwargs", {})}
+        return REINFORCE("LinearPolicy", env_id, seed=seed, policy_kwargs=policy_kwargs, **variant["kwargs"])
+    return PGPE("LinearPolicy", env_id, seed=seed, policy_kwargs=GAIN, **variant["kwargs"])
 
 
 def evaluate(model, env_id: str, n: int = 30) -> float:
@@ -96,10 +86,10 @@ def main() -> None:
         "| learner | " + " | ".join(f"return @ {c}" for c in checkpoints) + " | ‖θ − θ_LQR‖ start → end |",
         "|---|" + "---|" * (len(checkpoints) + 1),
     ]
-    for name, make in VARIANTS.items():
+    for name, variant in SETTINGS["variants"].items():
         curves, gaps = [], []
         for seed in range(args.seeds):
-            model = make(env_id, seed)
+            model = make(variant, env_id, seed)
             start_gap = float(np.linalg.norm(gain_of(model) - lqr_gain))
             curve = [evaluate(model, env_id)]
             for _ in checkpoints[1:]:
@@ -121,7 +111,7 @@ def main() -> None:
         ]
         lines += ["| seed | return before | return after " + f"{args.steps} steps |", "|---|---|---|"]
         for seed in range(args.seeds):
-            model = PGPE("LinearPolicy", "InvertedPendulum-v5", seed=seed, center_learning_rate=0.05, stdev_init=0.1)
+            model = PGPE("LinearPolicy", "InvertedPendulum-v5", seed=seed, **SETTINGS["inverted_pendulum"])
             before = evaluate(model, "InvertedPendulum-v5", n=5)
             model.learn(args.steps)
             after = evaluate(model, "InvertedPendulum-v5", n=5)

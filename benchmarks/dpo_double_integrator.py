@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from provenance import git_commit
+from settings import load
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
@@ -28,8 +29,9 @@ import lipsafe  # noqa: F401 - registers the environments
 from lipsafe.dpo import DPO
 
 RESULTS = Path(__file__).parent / "results" / "dpo_double_integrator.md"
-START = {"initial_gain": [[-0.2, -0.8]], "bias": False}
-COMMON = {"n_episodes": 5, "bins": 10, "clip_low": [-5, -5], "clip_high": [5, 5], "gamma": 0.99}
+SETTINGS = load("dpo_double_integrator")  # benchmarks/configs/dpo_double_integrator.yml
+START = SETTINGS["start_gain"]
+COMMON = SETTINGS["dpo"]
 
 
 def evaluate(model) -> float:

@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from provenance import git_commit
+from settings import load
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 
@@ -35,9 +36,10 @@ from lipsafe import REINFORCE
 from lipsafe.dpo import DPO
 
 RESULTS = Path(__file__).parent / "results" / "dpo_minigolf.md"
-RBF = {"n_centres": 8}
-DPO_KWARGS = {"n_episodes": 20, "bins": 10, "lipschitz_delta": 0.3, "learning_rate": 0.01}
-REINFORCE_KWARGS = {"n_episodes": 20, "learning_rate": 0.01, "log_std": -1.0}
+SETTINGS = load("dpo_minigolf")  # benchmarks/configs/dpo_minigolf.yml
+RBF = SETTINGS["rbf"]
+DPO_KWARGS = SETTINGS["dpo"]
+REINFORCE_KWARGS = SETTINGS["reinforce"]
 
 
 def safe_start(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
