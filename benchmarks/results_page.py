@@ -73,6 +73,10 @@ def page() -> str:
         rel = folder.relative_to(ROOT)
         lines += [f"## Suite `{folder.name}`", "", *suite_table(folder), ""]
         lines += [f"Full table, informativeness check and plots: [{rel}/results.md](../{rel}/results.md).", ""]
+        if (folder / "shield.md").is_file():
+            lines += [f"What the shield did in each cost-aware run: [{rel}/shield.md](../{rel}/shield.md).", ""]
+        if (folder / "notes.md").is_file():  # the analysis written beside the generated numbers
+            lines += [(folder / "notes.md").read_text().strip(), ""]
         if (folder / "return_vs_cost.png").is_file():
             lines += [f"![return against training cost](../{rel}/return_vs_cost.png)", ""]
     lines += ["## Other measurements", ""]

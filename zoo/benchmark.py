@@ -249,7 +249,9 @@ def _run_learner(cell: Cell, config: Any, run_dir: Path, options: TrainOptions, 
         eval_cost = float("nan")
     n_updates = int(getattr(run.model, "_n_updates", 0))
     safety = run.safety
+    shield = dict(getattr(run.model, "shield_counts", None) or {})  # the cost-aware LSDPG's shield
     return {
+        **({"shield": shield} if shield else {}),
         "return": float(mean), "return_std": float(std), "eval_cost": eval_cost,
         "n_timesteps": int(run.model.num_timesteps), "cumulative_cost": safety["cumulative_cost"],
         "cost_rate": safety["cost_rate"], "violating_episodes": safety["violating_episodes"],
