@@ -683,11 +683,12 @@ class LSDPG(CostAware, TD3):
         with th.no_grad():
             lower, upper = self.virtual_interval(virtual, next_q[batch_size:])
         n_used = virtual.use.sum().clamp(min=1.0)
-        virtual_loss = sum(
-            (self._virtual_errors(q[batch_size:], lower, upper) * virtual.use).sum() / n_used for q in current_q
-        )
+        errors = [self._virtual_errors(q[batch_size:], lower, upper) for q in current_q]
+        virtual_loss = sum((error * virtual.use).sum() / n_used for error in errors)
         logs["train/virtual_critic_loss"].append(virtual_loss.item())
         logs["train/virtual_fraction"].append(float(virtual.use.mean()))
+        # How often the interval term acts at all: used rows where the first critic leaves its interval.
+        logs["train/virtual_active_fraction"].append(float(((errors[0] > 0).float() * virtual.use).sum() / n_used))
         return loss + self.virtual_weight * virtual_loss
 
     def actor_loss(
@@ -714,6 +715,9 @@ class LSDPG(CostAware, TD3):
             )
             proximal = ((policy_actions[:n_queries] - best) ** 2).sum(dim=1).mean()
             logs["train/proximal_loss"].append(proximal.item())
+            # How often a neighbour's action beats μ(s_i), i.e. the pull acts at all.
+            moved = (best != policy_actions[:n_queries].detach()).any(dim=1)
+            logs["train/proximal_active_fraction"].append(float(moved.float().mean()))
             loss = loss + self.proximal_coef * proximal
         if self._anchor is not None:
             with th.no_grad():
