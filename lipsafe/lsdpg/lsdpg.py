@@ -18,14 +18,14 @@ import math
 from collections import defaultdict
 from collections.abc import Callable
 from contextlib import contextmanager
-from typing import Any, ClassVar, Literal, NamedTuple, TypeVar
+from typing import Any, ClassVar, Literal, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3 import TD3
 from torch.nn import functional as F
@@ -43,9 +43,9 @@ from lipsafe.lsdpg.constants import LipschitzConstants
 from lipsafe.lsdpg.cost_aware import CostAware
 from lipsafe.lsdpg.intervals import IntervalMode, Observation, VirtualTransitions, cat_obs, flat_obs, map_obs
 from lipsafe.lsdpg.policies import LSDPGPolicy, MlpPolicy, MultiInputPolicy
+from lipsafe.runs import ClassNamedRuns
 from lipsafe.validation import check_int, check_number
 
-SelfLSDPG = TypeVar("SelfLSDPG", bound="LSDPG")
 InitialPolicy = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray] | BasePolicy
 
 # Online Lipschitz estimates (and the crossed-interval check) run on every this many neighbour updates.
@@ -77,7 +77,7 @@ def _acting(module: th.nn.Module):
         module.train(was_training)
 
 
-class LSDPG(CostAware, TD3):
+class LSDPG(CostAware, ClassNamedRuns, TD3):
     """Lipschitz-safe deterministic policy gradient: TD3 that executes only its deterministic policy.
 
     Exploration comes from evaluating, in each visited state, the actions already executed in nearby
@@ -389,25 +389,6 @@ class LSDPG(CostAware, TD3):
             "_refused_rows",
         ]
 
-    def learn(
-        self: SelfLSDPG,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "LSDPG",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfLSDPG:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
-    # ------------------------------------------------------------------ acting
     def _stored_observation(self) -> np.ndarray | dict[str, np.ndarray]:
         """The last observation in the env's own units (what the replay buffer stores)."""
         return self._last_original_obs if self._vec_normalize_env is not None else self._last_obs

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -11,15 +11,14 @@ from stable_baselines3 import TD3
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from lipsafe.cost import CostDictReplayBuffer, CostReplayBuffer, CostStorage, EpisodeCosts, Lagrange, cost_critic_loss
+from lipsafe.runs import ClassNamedRuns
 from lipsafe.td3lag.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TD3LagPolicy
 from lipsafe.validation import check_int
-
-SelfTD3Lag = TypeVar("SelfTD3Lag", bound="TD3Lag")
 
 
 def critic_loss(current_q: tuple[th.Tensor, ...], rewards, dones, next_q: tuple[th.Tensor, ...], gamma) -> th.Tensor:
@@ -34,7 +33,7 @@ def lagrangian_actor_loss(q_values: th.Tensor, cost_values: th.Tensor, multiplie
     return ((-q_values + multiplier * cost_values) / (1.0 + multiplier)).mean()
 
 
-class TD3Lag(TD3):
+class TD3Lag(ClassNamedRuns, TD3):
     """TD3 with a Lagrangian cost constraint, as OmniSafe's ``TD3Lag``.
 
     The safe-RL baseline a user would pick instead of lipsafe: it maximises return subject to
@@ -258,24 +257,6 @@ class TD3Lag(TD3):
         mean_cost = self.episode_costs.mean()
         if mean_cost is not None:
             self.logger.record("rollout/ep_cost_mean", mean_cost)
-
-    def learn(
-        self: SelfTD3Lag,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "TD3Lag",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfTD3Lag:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "cost_critic", "cost_critic_target", "lagrange"]
