@@ -410,9 +410,19 @@ def test_safe_improvement_suite_resolves_for_every_cell():
         (["train", "--algo", "lsdpg", "--env", "CartPole-v1"], "lsdpg cannot run CartPole-v1: its action space"),
         (["enjoy", "--algo", "sac", "--env", "Pendulum-v1", "--no-render"], "no sac run for Pendulum-v1"),
         (["train", "--algo", "td3", "--env", "Pendulum-v1", "--bogus"], "unrecognized arguments: --bogus"),
+        (["train", "--algo", "td3", "--env", "Pendulum-v1", "--hyperparams", "batch_size:abc"],
+         "batch_size must be a number (its default is 256), got 'abc'"),
     ],
 )
 def test_errors_exit_2_with_their_message(tmp_path, args, message):
     result = zoo(*args, cwd=tmp_path, timeout=120)
     assert result.returncode == 2
     assert message in result.stderr
+
+
+def test_train_warns_when_the_budget_never_reaches_learning_starts_and_version(tmp_path):
+    result = zoo("train", "--algo", "td3", "--env", "Pendulum-v1", "-n", "50", "--eval-freq", "-1", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "warning: 50 steps do not exceed learning_starts=10000: td3 will never update" in result.stderr
+    version = zoo("--version", cwd=tmp_path, timeout=60)
+    assert version.returncode == 0 and version.stdout.startswith("lipsafe-zoo (lipsafe ")

@@ -34,6 +34,9 @@ def make_parser() -> argparse.ArgumentParser:
         prog="lipsafe-zoo",
         description="Train, evaluate, tune, benchmark and plot lipsafe's and stable-baselines3's algorithms.",
     )
+    from lipsafe import __version__
+
+    parser.add_argument("--version", action="version", version=f"lipsafe-zoo (lipsafe {__version__})")
     commands = parser.add_subparsers(dest="command", required=True)
 
     def common(sub: argparse.ArgumentParser, many: bool = False) -> None:
@@ -144,6 +147,14 @@ def _train(args: argparse.Namespace) -> None:
         args={k: v for k, v in vars(args).items() if isinstance(v, (str, int, float, bool, list, type(None)))},
     )
     print(f"training {spec.name} on {args.env} ({config.source}), seed {seed}", flush=True)
+    starts = config.model_kwargs.get("learning_starts")
+    if spec.off_policy and args.trained_agent is None and isinstance(starts, int) and config.n_timesteps <= starts:
+        print(
+            f"warning: {config.n_timesteps} steps do not exceed learning_starts={starts}: {spec.name} will never "
+            f"update and the saved model is the untrained one; raise -n or pass --hyperparams learning_starts:N",
+            file=sys.stderr,
+            flush=True,
+        )
     result = train_run(spec, config, options)
     safety = result.safety
     print(

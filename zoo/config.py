@@ -285,6 +285,10 @@ def build_config(spec: AlgoSpec, env_id: str, source: str, hyperparams: dict[str
         if key in ZOO_KEYS:
             continue
         value = _number(value, defaults[key])
+        default = defaults[key]
+        numeric_default = isinstance(default, (int, float)) and not isinstance(default, bool)
+        if numeric_default and isinstance(value, str) and key != "learning_rate":
+            raise ZooError(f"{source}: {key} must be a number (its default is {default!r}), got {value!r}")
         if key == "policy_kwargs":
             value = _policy_kwargs(value, source)
         elif key == "learning_rate" and isinstance(value, str):
