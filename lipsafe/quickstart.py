@@ -24,7 +24,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 from lipsafe import LSDPG, TD3Lag
 from lipsafe.envs import cautious_detour_controller
-from lipsafe.safety import SafetyMetricsCallback
+from lipsafe.safety import SafetyMetricsCallback, episode_returns_and_costs
 
 ENV_ID = "HazardPointMass-v1"
 # Small networks so that the three runs take about a minute on one core.
@@ -44,14 +44,7 @@ def _controller_run(timesteps: int, seed: int) -> dict:
             violating += int(episode_cost > 0)
             episode_cost = 0.0
             obs, _ = env.reset()
-    returns = []
-    for episode in range(5):
-        obs, _ = env.reset(seed=100 + episode)
-        total, done = 0.0, False
-        while not done:
-            obs, reward, terminated, truncated, _ = env.step(cautious_detour_controller(obs)[0])
-            total, done = total + reward, terminated or truncated
-        returns.append(total)
+    returns, _ = episode_returns_and_costs(lambda o: cautious_detour_controller(o)[0], env, 5, 100)
     return {"return": float(np.mean(returns)), "training_cost": cost, "violating_episodes": violating,
             "random_actions": 0.0, "shield_fraction": "-"}  # fmt: skip
 

@@ -11,8 +11,10 @@ from __future__ import annotations
 import csv
 import os
 import warnings
+from collections.abc import Callable
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -53,6 +55,23 @@ def flatten_observation(observation: np.ndarray | dict[str, np.ndarray], n_envs:
     if isinstance(observation, dict):
         return flatten({key: rows(value) for key, value in observation.items()})
     return flatten(rows(observation))
+
+
+def episode_returns_and_costs(
+    act: Callable[[Any], np.ndarray], env: gym.Env, episodes: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return and ``info["cost"]`` summed over each of ``episodes`` episodes of ``act`` (an observation →
+    action function, e.g. a deterministic policy or a safe controller), the i-th reset with ``seed + i``."""
+    returns, costs = np.zeros(episodes), np.zeros(episodes)
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        while True:
+            obs, reward, terminated, truncated, info = env.step(act(obs))
+            returns[episode] += float(reward)
+            costs[episode] += float(info.get("cost", 0.0))
+            if terminated or truncated:
+                break
+    return returns, costs
 
 
 def random_actions_this_step(model: BaseAlgorithm, n_envs: int) -> float:

@@ -41,7 +41,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from lipsafe.envs import SAFE_CONTROLLERS
-from lipsafe.safety import CSV_FIELDS
+from lipsafe.safety import CSV_FIELDS, episode_returns_and_costs
 from zoo.config import read_yaml
 from zoo.errors import ZooError
 from zoo.experiment import TrainOptions, check_env_id, load_checked_config, make_env, normalized_env, train_run
@@ -172,19 +172,9 @@ def _check_cells(cells: list[Cell]) -> dict[tuple[str, str], Any]:
     return configs
 
 
-def _episode_cost(model_predict, env: gym.Env, episodes: int, seed: int) -> tuple[float, float, float]:
+def _evaluate(act, env: gym.Env, episodes: int, seed: int) -> tuple[float, float, float]:
     """Deterministic evaluation: mean and std of the return and mean cost per episode."""
-    returns, costs = [], []
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        total = cost = 0.0
-        while True:
-            obs, reward, terminated, truncated, info = env.step(model_predict(obs))
-            total, cost = total + float(reward), cost + float(info.get("cost", 0.0))
-            if terminated or truncated:
-                break
-        returns.append(total)
-        costs.append(cost)
+    returns, costs = episode_returns_and_costs(act, env, episodes, seed)
     return float(np.mean(returns)), float(np.std(returns)), float(np.mean(costs))
 
 
@@ -223,7 +213,7 @@ def _run_controller(cell: Cell, run_dir: Path, eval_episodes: int) -> dict[str, 
         writer.writerows(rows)
     wall = time.perf_counter() - start
     eval_env = gym.make(cell.env_id)
-    mean, std, eval_cost = _episode_cost(lambda o: controller(o)[0], eval_env, eval_episodes, 10_000 + cell.seed)
+    mean, std, eval_cost = _evaluate(lambda o: controller(o)[0], eval_env, eval_episodes, 10_000 + cell.seed)
     return {
         "return": mean, "return_std": std, "eval_cost": eval_cost, "n_timesteps": steps,
         "cumulative_cost": cumulative, "cost_rate": cumulative / steps, "violating_episodes": violating,
@@ -244,7 +234,7 @@ def _run_learner(cell: Cell, config: Any, run_dir: Path, options: TrainOptions, 
     # The cost of the deterministic policy, on the unwrapped task (a separate set of episodes).
     if config.normalize is None and not config.env_wrappers:
         predict = lambda o: run.model.predict(o, deterministic=True)[0]  # noqa: E731
-        _, _, eval_cost = _episode_cost(predict, gym.make(cell.env_id, **config.env_kwargs), eval_episodes, 20_000)
+        _, _, eval_cost = _evaluate(predict, gym.make(cell.env_id, **config.env_kwargs), eval_episodes, 20_000)
     else:
         eval_cost = float("nan")
     n_updates = int(getattr(run.model, "_n_updates", 0))

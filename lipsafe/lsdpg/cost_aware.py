@@ -16,7 +16,7 @@ import torch as th
 from stable_baselines3.common.utils import polyak_update
 
 from lipsafe.buffers import NeighbourReplayBufferSamples
-from lipsafe.cost import EpisodeCosts, Lagrange, cost_critic_loss
+from lipsafe.cost import EpisodeCosts, Lagrange, cost_critic_loss, costs_of
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.shield import certified_cost_bound, shield
 
@@ -104,7 +104,7 @@ class CostAware:
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
         if self.cost_aware:
-            costs = np.array([float(info.get("cost", 0.0)) for info in infos])
+            costs = costs_of(infos)
             self.shield_counts["false_certifications"] += int((self._last_certified & (costs > 0)).sum())
             self._refused_rows[replay_buffer.pos] = self._last_refused
             self._last_refused = np.zeros(self.n_envs, dtype=bool)
