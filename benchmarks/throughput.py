@@ -1,4 +1,4 @@
-"""Training throughput and peak memory of LSDPG against stable-baselines3's TD3 (issue 4's performance bar).
+"""Training throughput and peak memory of LSDPG against stable-baselines3's TD3 or lipsafe's TD3-Lag.
 
 Both learners get the same networks, batch, ``train_freq`` and a replay buffer pre-filled with the
 same transitions (a rollout of uniform random actions: benchmark data, never executed by LSDPG).
@@ -9,6 +9,11 @@ measured in one fresh subprocess per learner, since a process's peak never goes 
     python benchmarks/throughput.py --env Pendulum-v1 --fill 10000 --rounds 5
     python benchmarks/throughput.py --env Pendulum-v1 --lsdpg-kwargs '{}' '{"neighbour_update_freq": 4}'
     python benchmarks/throughput.py memory --env Pendulum-v1 --fill 1000000
+    python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs '{"cost_limit": 0}'
+
+With ``--baseline td3lag`` the baseline is lipsafe's TD3-Lag (cost critics, multiplier) and the pre-fill
+carries the task's ``info["cost"]``, so a cost-aware LSDPG (``cost_limit`` set) is compared with the
+learner it competes with.
 
 Results: ``benchmarks/results/throughput.md``.
 """
@@ -30,7 +35,8 @@ from provenance import git_commit
 from stable_baselines3 import TD3
 
 import lipsafe  # noqa: F401 - registers the environments
-from lipsafe import LSDPG
+from lipsafe import LSDPG, TD3Lag
+from lipsafe.cost import costs_of
 
 NET_ARCH = [256, 256]
 
@@ -47,14 +53,16 @@ def rollout(env_id: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
         "actions": np.zeros((n, env.action_space.shape[0]), np.float32),
         "rewards": np.zeros(n, np.float32),
         "dones": np.zeros(n, np.float32),
+        "costs": np.zeros(n, np.float32),
     }
     low, high = env.action_space.low, env.action_space.high
     for t in range(n):
         action = env.action_space.sample()
-        next_obs, reward, terminated, truncated, _ = env.step(action)
+        next_obs, reward, terminated, truncated, info = env.step(action)
         data["observations"][t], data["next_observations"][t] = obs, next_obs
         data["actions"][t] = 2.0 * (action - low) / (high - low) - 1.0
         data["rewards"][t], data["dones"][t] = reward, float(terminated)
+        data["costs"][t] = costs_of([info])[0]
         obs = env.reset()[0] if terminated or truncated else next_obs
     return data
 
@@ -71,6 +79,7 @@ def random_walk(env_id: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:
         "actions": rng.uniform(-1, 1, (n, env.action_space.shape[0])).astype(np.float32),
         "rewards": rng.normal(size=n).astype(np.float32),
         "dones": np.zeros(n, np.float32),
+        "costs": np.zeros(n, np.float32),
     }
 
 
@@ -84,6 +93,8 @@ def make(algo: str, env_id: str, fill: int, seed: int = 0, lsdpg_kwargs: dict | 
     }
     if algo == "td3":
         return TD3("MlpPolicy", env_id, action_noise=None, **kwargs)
+    if algo == "td3lag":
+        return TD3Lag("MlpPolicy", env_id, action_noise=None, **kwargs)
     overrides = dict(lsdpg_kwargs or {})
     kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
     return LSDPG("MlpPolicy", env_id, **kwargs, **overrides)
@@ -94,6 +105,8 @@ def prefill(model, data: dict[str, np.ndarray]) -> None:
     buffer = model.replay_buffer
     n = len(data["rewards"])
     for key, value in data.items():
+        if not hasattr(buffer, key):  # costs, for a buffer that stores none
+            continue
         getattr(buffer, key)[:n] = value.reshape(getattr(buffer, key)[:n].shape)
     buffer.pos, buffer.full = n, False
     if hasattr(buffer, "_reset_index"):
@@ -101,14 +114,21 @@ def prefill(model, data: dict[str, np.ndarray]) -> None:
 
 
 def throughput(
-    env_id: str, fill: int, rounds: int, block: int, variants: list[dict] | None = None, data_kind: str = "rollout"
+    env_id: str,
+    fill: int,
+    rounds: int,
+    block: int,
+    variants: list[dict] | None = None,
+    data_kind: str = "rollout",
+    baseline: str = "td3",
 ) -> list[dict]:
-    """TD3 and one LSDPG per entry of ``variants`` (``None``: LSDPG's defaults), interleaved block by
-    block; one result per LSDPG variant, each against the same TD3 blocks."""
+    """The baseline (``td3`` or ``td3lag``) and one LSDPG per entry of ``variants`` (``None``: LSDPG's
+    defaults), interleaved block by block; one result per LSDPG variant, each against the same baseline
+    blocks (reported under the ``td3_*`` keys, with ``baseline`` naming it)."""
     th.set_num_threads(1)
     variants = variants or [{}]
     data = rollout(env_id, fill) if data_kind == "rollout" else random_walk(env_id, fill)
-    models = {"td3": make("td3", env_id, fill)}
+    models = {"td3": make(baseline, env_id, fill)}
     for number, kwargs in enumerate(variants):
         models[f"lsdpg{number}"] = make("lsdpg", env_id, fill, lsdpg_kwargs=kwargs)
     for model in models.values():
@@ -127,6 +147,7 @@ def throughput(
         results.append(
             {
                 "env": env_id,
+                "baseline": baseline,
                 "fill": fill,
                 "rounds": rounds,
                 "block": block,
@@ -181,6 +202,7 @@ def main() -> None:
     parser.add_argument("--block", type=int, default=200, help="environment steps per measured block")
     parser.add_argument("--algo", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--data", default="rollout", choices=["rollout", "random-walk"], help="pre-fill data")
+    parser.add_argument("--baseline", default="td3", choices=["td3", "td3lag"], help="the learner timed against")
     parser.add_argument(
         "--lsdpg-kwargs",
         type=json.loads,
@@ -190,7 +212,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     if args.command == "throughput":
-        results = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs, args.data)
+        results = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs, args.data, args.baseline)
     else:
         results = [memory(args.env, args.fill, args.algo)]
     machine = f"{platform.machine()}, {th.get_num_threads()} torch thread(s), torch {th.__version__}"

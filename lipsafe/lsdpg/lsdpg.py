@@ -147,6 +147,28 @@ class LSDPG(CostAware, ClassNamedRuns, TD3):
         ``anchor_coef · mean ‖μ(s) − μ₀(s)‖²`` with ``μ₀`` a frozen copy of the actor as fitted to
         ``initial_policy`` (TD3+BC-style behaviour regularisation: the actor leaves the safe controller
         only where the critic's gain outweighs it). 0 turns it off; needs ``initial_policy``.
+    :param cost_limit: per-episode budget of ``info["cost"]``; setting it switches on the cost-aware
+        LSDPG (cost critics, shield, multiplier; docs/design.md §5b). ``None``: reward only.
+    :param shield: check every executed action against the certified cost bound (``cost_limit`` only).
+    :param shield_radius: executed neighbours farther than this (``d_SA``, normalised units) certify
+        nothing; a state without one within it has bound ``+∞`` (only the fallback is executed).
+    :param shield_tolerance: how much more certified cost-to-go than the fallback's own bound a step may
+        have where the episode's budget is spent.
+    :param shield_coef: weight of the actor's pull toward the executed action on rows where the shield
+        refused ``μ(s)`` (``0``: off).
+    :param shield_bound: ``"lipschitz"``: the certified bound ``min_j [Q_c(s_j, a_j) + L_Qc d_SA]``;
+        ``"critic"``: the cost critic's own value at ``(s, a)`` (the ablation's plain threshold).
+    :param lagrangian: a Lagrange multiplier on the cost critic in the actor loss (as TD3-Lag).
+    :param lagrangian_multiplier_init: ``λ`` at the start.
+    :param lambda_lr: learning rate of ``λ``'s Adam (stepped once per ``train()`` call).
+    :param cost_window: training episodes whose mean cost ``λ`` compares with ``cost_limit``.
+    :param cost_gamma: discount of the cost critics (``None``: ``gamma``).
+    :param cost_virtual_weight: weight of the cost critics' interval loss on virtual rows. Off (``0``)
+        by default: on the safe-improvement ablation it changed neither cost nor return beyond the
+        seed spread (``benchmarks/results/safe_improvement_ablation``).
+    :param lipschitz_cost: ``L_C`` (cost per unit of ``d_SA``), or ``"auto"``: online estimate.
+    :param lipschitz_cost_q: ``L_Qc`` of the cost critic, or ``"auto"``: online estimate (the shield
+        certifies nothing until there is one).
     :param action_noise: refused (must be ``None``): LSDPG never executes a random action.
     :param stats_window_size: episodes averaged by the rollout logger.
     :param tensorboard_log: tensorboard log folder (``None``: no tensorboard).
@@ -210,7 +232,7 @@ class LSDPG(CostAware, ClassNamedRuns, TD3):
         lambda_lr: float = 0.0035,
         cost_window: int = 10,
         cost_gamma: float | None = None,
-        cost_virtual_weight: float | None = None,
+        cost_virtual_weight: float = 0.0,
         lipschitz_cost: float | Literal["auto"] = "auto",
         lipschitz_cost_q: float | Literal["auto"] = "auto",
         action_noise: None = None,
@@ -250,7 +272,7 @@ class LSDPG(CostAware, ClassNamedRuns, TD3):
         check_number("shield_radius", shield_radius, strict=True)
         check_number("shield_tolerance", shield_tolerance)
         check_number("shield_coef", shield_coef)
-        check_number("cost_virtual_weight", cost_virtual_weight, allow_none=True)
+        check_number("cost_virtual_weight", cost_virtual_weight)
         check_int("cost_window", cost_window, 1)
         if shield_bound not in ("lipschitz", "critic"):
             raise ValueError(f"shield_bound must be 'lipschitz' or 'critic', got {shield_bound!r}")
@@ -318,7 +340,7 @@ class LSDPG(CostAware, ClassNamedRuns, TD3):
         self.lambda_lr = float(lambda_lr)
         self.cost_window = int(cost_window)
         self.cost_gamma = cost_gamma
-        self.cost_virtual_weight = float(self.virtual_weight if cost_virtual_weight is None else cost_virtual_weight)
+        self.cost_virtual_weight = float(cost_virtual_weight)
         self.proximal_coef = float(proximal_coef)
         self.max_action_change = max_action_change
         self.safety_radius = safety_radius

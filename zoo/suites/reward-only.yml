@@ -6,11 +6,12 @@
 name: reward-only
 seeds: 3
 eval_episodes: 10
-algos: [td3, td3_nonoise, lsdpg]
+# The noisy td3 row is in benchmarks/results/archive/learning.md; this suite checks that LSDPG (no
+# cost_limit) learns at least as well as TD3 without noise, which executes no random action either.
+algos: [td3_nonoise, lsdpg]
 envs:
   Pendulum-v1: 20000
   HalfCheetah-v5: 30000
 hyperparams:
-  td3: {buffer_size: 200000, policy_kwargs: {net_arch: [256, 256]}}
   td3_nonoise: {buffer_size: 200000, policy_kwargs: {net_arch: [256, 256]}}
   lsdpg: {buffer_size: 200000}
