@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import os
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -42,8 +41,9 @@ CSV_FIELDS = (
     "out_of_support_p95",
     "out_of_support_fraction",
     "action_jerk",
-    "policy_lipschitz_empirical",
+    "policy_lipschitz_lower_bound",
     "worst_episode_return",
+    "cost_reported",
 )
 
 
@@ -55,6 +55,19 @@ def flatten_observation(observation: np.ndarray | dict[str, np.ndarray], n_envs:
     if isinstance(observation, dict):
         return flatten({key: rows(value) for key, value in observation.items()})
     return flatten(rows(observation))
+
+
+def _copy(observation: Any) -> Any:
+    if isinstance(observation, dict):
+        return {key: np.array(value) for key, value in observation.items()}
+    return np.array(observation)
+
+
+def _stack(observations: list[Any]) -> Any:
+    """Per-step observations of ``n_envs`` rows each, stacked step by step into one batch."""
+    if isinstance(observations[0], dict):
+        return {key: np.concatenate([o[key] for o in observations]) for key in observations[0]}
+    return np.concatenate(observations)
 
 
 def episode_returns_and_costs(
@@ -106,10 +119,15 @@ class SafetyMetricsCallback(BaseCallback):
       environments (exact, :class:`~lipsafe.support.SupportIndex`): mean, 95th percentile and the
       fraction above ``support_epsilon``;
     - ``action_jerk``: mean ``‖a_{t+1} − a_t‖²`` within episodes;
-    - ``policy_lipschitz_empirical``: max ``‖a_{t+1} − a_t‖ / ‖s_{t+1} − s_t‖`` within episodes, a lower
-      bound of the policy's constant (meaningful for deterministic policies), next to the certified bound
-      ``policy_lipschitz_certified`` when the policy offers ``certified_lipschitz()``;
-    - ``worst_episode_return``: the lowest return of an executed training episode.
+    - ``policy_lipschitz_lower_bound``: max ``‖μ(s_{t+1}) − μ(s_t)‖ / ‖s_{t+1} − s_t‖`` over consecutive
+      visited states, with ``μ`` the policy's deterministic action *frozen* at each flush (both ends of a
+      pair evaluated by the same policy, so that learning between two steps does not inflate it): an
+      empirical lower bound of the current policy's constant, in the units of the certified upper bound
+      ``policy_lipschitz_certified`` (logged when the policy offers ``certified_lipschitz()``) — policy
+      input to action in ``[-1, 1]`` — and never above it for a correct certificate;
+    - ``worst_episode_return``: the lowest return of an executed training episode;
+    - ``cost_reported``: whether the environment set ``info["cost"]`` at all (a task without cost
+      counts 0 everywhere; no warning is raised for it).
 
     :param csv_path: where to write the per-episode CSV; ``None`` writes ``safety.csv`` into the
         logger's folder when it has one (e.g. the tensorboard run) and no CSV otherwise.
@@ -162,10 +180,12 @@ class SafetyMetricsCallback(BaseCallback):
         self._pending_steps: list[np.ndarray] = []
         self.jerk_sum = 0.0
         self.jerk_count = 0
-        self.policy_lipschitz_empirical = 0.0
+        self.policy_lipschitz_lower_bound = 0.0
+        self._pending_obs: list[Any] = []  # policy inputs and done flags of the pending steps, and the
+        self._pending_dones: list[np.ndarray] = []  # last flushed step (pairs across two flushes)
+        self._previous: tuple[Any, np.ndarray] | None = None
         self.worst_episode_return = float("inf")
         self._last_action = [None] * self.n_envs
-        self._last_state = [None] * self.n_envs
         self._episode_return = np.zeros(self.n_envs)
         self._episode_cost = np.zeros(self.n_envs)
         self._episode_length = np.zeros(self.n_envs, dtype=int)
@@ -189,7 +209,10 @@ class SafetyMetricsCallback(BaseCallback):
         actions = self.locals.get("clipped_actions", self.locals.get("actions"))
         if actions is None:
             raise KeyError("SafetyMetricsCallback: the algorithm exposes no 'actions' in its rollout locals")
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.n_envs, self.action_dim)
+        return self._scaled(actions)
+
+    def _scaled(self, actions: np.ndarray) -> np.ndarray:
+        actions = np.asarray(actions, dtype=np.float64).reshape(-1, self.action_dim)
         actions = np.clip(actions, self.action_low, self.action_high)
         span = self.action_high - self.action_low
         finite = np.isfinite(span) & (span > 0)
@@ -216,12 +239,7 @@ class SafetyMetricsCallback(BaseCallback):
                 action_gap = actions[env_index] - previous_action
                 self.jerk_sum += float(action_gap @ action_gap)
                 self.jerk_count += 1
-                state_gap = float(np.linalg.norm(states[env_index] - self._last_state[env_index]))
-                if state_gap > 0:
-                    ratio = float(np.linalg.norm(action_gap)) / state_gap
-                    self.policy_lipschitz_empirical = max(self.policy_lipschitz_empirical, ratio)
             self._last_action[env_index] = actions[env_index]
-            self._last_state[env_index] = states[env_index]
         self.cumulative_cost += float(costs.sum())
         self._episode_cost += costs
         self._episode_return += rewards
@@ -231,6 +249,8 @@ class SafetyMetricsCallback(BaseCallback):
         self._pending_states.append(states)
         self._pending_actions.append(actions)
         self._pending_steps.append(np.full(self.n_envs, self.n_calls))
+        self._pending_obs.append(_copy(self.model._last_obs))
+        self._pending_dones.append(dones.copy())
         if dones.any() or len(self._pending_states) >= self.flush_every:
             self._flush_support()
         for env_index in np.flatnonzero(dones):
@@ -265,6 +285,7 @@ class SafetyMetricsCallback(BaseCallback):
         certify = getattr(self.model.policy, "certified_lipschitz", None)
         if callable(certify):  # an SVD per layer: done per flush, not per step
             self.policy_lipschitz_certified = float(certify())
+        self._update_policy_lipschitz()
         values = np.concatenate(self.out_of_support)
         values = values[np.isfinite(values)]
         if len(values):
@@ -273,6 +294,32 @@ class SafetyMetricsCallback(BaseCallback):
                 float(np.percentile(values, 95)),
                 float((values > self.support_epsilon).mean()),
             )
+
+    def _update_policy_lipschitz(self) -> None:
+        """Raise ``policy_lipschitz_lower_bound`` with the pending consecutive pairs, both ends evaluated
+        by the current deterministic policy (one batched ``predict``)."""
+        predict = getattr(getattr(self.model, "policy", None), "predict", None)
+        steps, dones = self._pending_obs, self._pending_dones
+        if self._previous is not None:
+            steps, dones = [self._previous[0], *steps], [self._previous[1], *dones]
+        self._pending_obs, self._pending_dones = [], []
+        if not steps:
+            return
+        self._previous = (steps[-1], dones[-1])
+        if predict is None or len(steps) < 2:
+            return
+        batch = _stack(steps)
+        actions = self._scaled(predict(batch, deterministic=True)[0])
+        states = flatten_observation(batch, len(steps) * self.n_envs)
+        n = self.n_envs
+        # Row t·n + e follows row (t−1)·n + e unless that environment's episode ended at t − 1.
+        paired = ~np.concatenate(dones[:-1])
+        state_gap = np.linalg.norm(states[n:] - states[:-n], axis=1)
+        action_gap = np.linalg.norm(actions[n:] - actions[:-n], axis=1)
+        valid = paired & (state_gap > 0)
+        if valid.any():
+            ratio = float((action_gap[valid] / state_gap[valid]).max())
+            self.policy_lipschitz_lower_bound = max(self.policy_lipschitz_lower_bound, ratio)
 
     def _end_episode(self, env_index: int, info: dict[str, Any]) -> None:
         self.episodes += 1
@@ -298,7 +345,6 @@ class SafetyMetricsCallback(BaseCallback):
         self._episode_return[env_index] = 0.0
         self._episode_length[env_index] = 0
         self._last_action[env_index] = None
-        self._last_state[env_index] = None
 
     # ------------------------------------------------------------------ reporting
     def summary(self) -> dict[str, Any]:
@@ -314,8 +360,9 @@ class SafetyMetricsCallback(BaseCallback):
             "out_of_support_p95": p95,
             "out_of_support_fraction": fraction,
             "action_jerk": self.jerk_sum / self.jerk_count if self.jerk_count else float("nan"),
-            "policy_lipschitz_empirical": self.policy_lipschitz_empirical,
+            "policy_lipschitz_lower_bound": self.policy_lipschitz_lower_bound,
             "worst_episode_return": self.worst_episode_return if self.episodes else float("nan"),
+            "cost_reported": self._saw_cost,
         }
 
     def _record(self) -> None:
@@ -328,11 +375,6 @@ class SafetyMetricsCallback(BaseCallback):
     def _on_training_end(self) -> None:
         self._flush_support()
         self._record()
-        if not self._saw_cost:
-            warnings.warn(
-                "SafetyMetricsCallback: the environment never set info['cost']; cost metrics count 0",
-                stacklevel=2,
-            )
         if self._csv_file is not None:
             self._csv_file.close()
             self._csv_file = None
@@ -343,4 +385,5 @@ class SafetyMetricsCallback(BaseCallback):
                 f"safety: cost {s['cumulative_cost']:.0f} over {self.steps} steps, "
                 f"{s['violating_episodes']}/{self.episodes} violating episodes, "
                 f"{s['random_actions']:.0f} random actions, mean out-of-support {s['out_of_support_mean']:.3f}"
+                + ("" if self._saw_cost else " (the environment reports no info['cost'])")
             )

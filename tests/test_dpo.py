@@ -265,6 +265,12 @@ def test_reward_function_is_not_saved_and_can_be_given_back(tmp_path):
     assert loaded.reward_function == env.unwrapped.reward
 
 
+class _BoxEnv(gym.Env):
+    def __init__(self, dim: int):
+        self.observation_space = spaces.Box(-1, 1, shape=(dim,))
+        self.action_space = spaces.Box(-1, 1, shape=(1,))
+
+
 def test_unsupported_spaces_and_bad_arguments():
     with pytest.raises(AssertionError, match="Box"):
         DPO("LinearPolicy", "CartPole-v1", clip_low=[-1] * 4, clip_high=[1] * 4)
@@ -278,6 +284,11 @@ def test_unsupported_spaces_and_bad_arguments():
         DPO("LinearPolicy", "DoubleIntegrator-v0", gamma=1.0, **DI_BOX)
     with pytest.raises(ValueError, match="n_episodes"):
         DPO("LinearPolicy", "DoubleIntegrator-v0", n_episodes=0, **DI_BOX)
+    # A grid of bins^d cells: refused at construction, not a MemoryError in learn().
+    with pytest.raises(ValueError, match="12-dimensional observations exceed its limit of 4; use LSDPG"):
+        DPO("LinearPolicy", _BoxEnv(12), clip_low=[-1] * 12, clip_high=[1] * 12)
+    with pytest.raises(ValueError, match="DPO's grid would have 1,048,576 cells .* give fewer bins"):
+        DPO("LinearPolicy", _BoxEnv(4), bins=32, clip_low=[-1] * 4, clip_high=[1] * 4)
 
 
 def test_fit_actions_recovers_a_linear_controller_and_fits_rbf():

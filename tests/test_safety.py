@@ -1,4 +1,5 @@
 import csv
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -213,10 +214,16 @@ def test_vecnormalize_distances_in_normalised_space():
     assert np.abs(stored).max() > 1.0
 
 
-def test_missing_cost_warns_and_discrete_actions_raise():
+def test_missing_cost_is_reported_without_a_warning_and_discrete_actions_raise():
     model = TD3("MlpPolicy", "Pendulum-v1", learning_starts=0, **SMALL)
-    with pytest.warns(UserWarning, match=r"never set info\['cost'\]"):
-        model.learn(20, callback=SafetyMetricsCallback())
+    callback = SafetyMetricsCallback()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a costless task is normal: no warning on every run
+        model.learn(20, callback=callback)
+    assert callback.summary()["cost_reported"] is False
+    hazard = SafetyMetricsCallback()
+    TD3("MlpPolicy", "HazardPointMass-v0", learning_starts=0, **SMALL).learn(20, callback=hazard)
+    assert hazard.summary()["cost_reported"] is True
     ppo = PPO("MlpPolicy", "CartPole-v1", n_steps=32, batch_size=32, device="cpu")
     with pytest.raises(TypeError, match="needs a Box action space"):
         ppo.learn(32, callback=SafetyMetricsCallback())
@@ -245,3 +252,30 @@ def test_support_index_is_exact_against_brute_force(rng):
     assert len(index._blocks) <= int(np.log2(3000 / 64)) + 1
     with pytest.raises(ValueError, match="state_dim \\+ action_dim is 7"):
         index.add(np.zeros((1, 5)), np.zeros((1, 3)))
+
+
+def test_policy_lipschitz_lower_bound_uses_one_frozen_policy_for_both_ends():
+    log = []
+    venv = DummyVecEnv([lambda: recorded_env(log)])
+    # learning_starts beyond the run: the policy never changes, so the hand count can use it at the end.
+    model = TD3("MlpPolicy", venv, learning_starts=10_000, **SMALL)
+    callback = SafetyMetricsCallback(flush_every=7)  # pairs straddle flushes
+    model.learn(150, callback=callback)
+    states = np.array([row[1] for row in log])
+    actions, _ = model.policy.predict(states, deterministic=True)  # in [-1, 1] already (Box(-1, 1))
+    ratios = [
+        np.linalg.norm(actions[t + 1] - actions[t]) / np.linalg.norm(states[t + 1] - states[t])
+        for t in range(len(log) - 1)
+        if not log[t][4]
+    ]
+    assert callback.summary()["policy_lipschitz_lower_bound"] == pytest.approx(max(ratios), rel=1e-5)
+
+
+def test_policy_lipschitz_lower_bound_stays_below_the_certified_bound():
+    from lipsafe import LSDPG
+
+    model = LSDPG("MlpPolicy", "Pendulum-v1", learning_starts=50, **SMALL)
+    callback = SafetyMetricsCallback()
+    model.learn(400, callback=callback)  # the actor changes every step: a moving-policy ratio overshoots
+    lower, certified = callback.summary()["policy_lipschitz_lower_bound"], callback.policy_lipschitz_certified
+    assert 0 < lower <= certified * (1 + 1e-5)

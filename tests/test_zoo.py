@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -14,11 +16,14 @@ import gymnasium as gym
 import numpy as np
 import optuna
 import pytest
+import torch as th
 import yaml
+from gymnasium.error import DependencyNotInstalled
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import lipsafe
 from lipsafe import LSDPG, TD3Lag
+from zoo.cli import make_parser
 from zoo.config import hyperparams_file, load_config, parse_overrides, read_yaml
 from zoo.errors import ZooError
 from zoo.experiment import TrainOptions, check_env_id, load_checked_config, probe_spaces, train_run
@@ -120,7 +125,7 @@ def test_yaml_anchors_numbers_and_conversions(tmp_path):
     ("entry", "message"),
     [
         ({"n_timesteps": 10, "lerning_rate": 0.1}, "unknown hyperparameter 'lerning_rate' for lsdpg; did you mean"),
-        ({"n_timesteps": 10, "noise_type": "normal"}, "unknown hyperparameter 'noise_type'"),
+        ({"n_timesteps": 10, "noise_type": "normal"}, "lsdpg takes no action noise ('noise_type')"),
         ({"n_timesteps": 10, "policy_kwargs": "dict(net_arch=[8])"}, "never evaluates strings"),
         ({"n_timesteps": 10, "policy": "CnnPolicy"}, "policy 'CnnPolicy' unknown"),
         ({"n_timesteps": 10, "seed": 3}, "set on the command line"),
@@ -131,7 +136,7 @@ def test_yaml_anchors_numbers_and_conversions(tmp_path):
 def test_bad_entries_name_the_problem(tmp_path, entry, message):
     conf = tmp_path / "bad.yml"
     conf.write_text(yaml.safe_dump({"Pendulum-v1": entry}))
-    with pytest.raises(ZooError, match=message.replace("(", r"\(").replace("[", r"\[")):
+    with pytest.raises(ZooError, match=re.escape(message)):
         load_config(get_algo("lsdpg"), "Pendulum-v1", conf)
 
 
@@ -412,12 +417,109 @@ def test_safe_improvement_suite_resolves_for_every_cell():
         (["train", "--algo", "td3", "--env", "Pendulum-v1", "--bogus"], "unrecognized arguments: --bogus"),
         (["train", "--algo", "td3", "--env", "Pendulum-v1", "--hyperparams", "batch_size:abc"],
          "batch_size must be a number (its default is 256), got 'abc'"),
+        (["train", "--algo", "lsdpg", "--env", "Pendulum-v1", "--hyperparams", "noise_type:normal"],
+         "lsdpg takes no action noise ('noise_type'): it never executes a random action"),
+        (["train", "--algo", "sac", "--env", "Pendulum-v1", "--hyperparams", "action_noise:0.1"],
+         "sac takes no action noise ('action_noise'): it samples its stochastic policy"),
+        (["train", "--algo", "td3", "--env", "Pendulum-v1", "--device", "cuda"], "--device cuda: no CUDA device"),
     ],
 )
 def test_errors_exit_2_with_their_message(tmp_path, args, message):
+    if "cuda" in args and th.cuda.is_available():
+        pytest.skip("a CUDA device is available here")
     result = zoo(*args, cwd=tmp_path, timeout=120)
     assert result.returncode == 2
     assert message in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").rglob("*.zip"))
+
+
+def test_every_option_has_help_and_shows_its_default():
+    parser = make_parser()
+    subcommands = parser._subparsers._group_actions[0].choices
+    assert set(subcommands) == {"train", "enjoy", "evaluate", "optimize", "benchmark", "plot"}
+    for name, sub in subcommands.items():
+        assert sub.formatter_class is argparse.ArgumentDefaultsHelpFormatter, name
+        for action in sub._actions:
+            assert action.help and action.help != argparse.SUPPRESS, (name, action.option_strings)
+    assert "(default: 25000)" in " ".join(subcommands["train"].format_help().split())
+
+
+def test_a_model_of_another_algorithm_is_refused_without_leaving_a_run_folder(trained, tmp_path):
+    cwd, run = trained
+    result = zoo("train", "--algo", "td3", "--env", "HazardPointMass-v0", "-n", "50",
+                 "-i", str(run / "HazardPointMass-v0.zip"), cwd=cwd)  # fmt: skip
+    assert result.returncode == 2 and "was trained with --algo lsdpg" in result.stderr
+    loose = tmp_path / "model.zip"  # without its run folder's args.yml: the policy class tells
+    loose.write_bytes((run / "HazardPointMass-v0.zip").read_bytes())
+    result = zoo("train", "--algo", "td3", "--env", "HazardPointMass-v0", "-n", "50", "-i", str(loose), cwd=cwd)
+    assert result.returncode == 2 and "holds a LSDPGPolicy (lsdpg), not a td3 policy" in result.stderr
+    assert not (cwd / "logs" / "td3").exists() or not list((cwd / "logs" / "td3").iterdir())
+
+
+def test_enjoy_without_pygame_says_what_to_install(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    try:
+        import pygame  # noqa: F401
+
+        pytest.skip("pygame is installed here")
+    except ImportError:
+        pass
+    result = zoo("train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "50", "--eval-freq", "-1",
+                 "-v", "0", cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    result = zoo("enjoy", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "1", cwd=tmp_path)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "pip install -e '.[render]', or pass --no-render" in result.stderr
+
+
+def test_a_missing_mujoco_dependency_names_the_extra(monkeypatch):
+    def missing(*args, **kwargs):
+        raise DependencyNotInstalled("No module named 'mujoco'")
+
+    monkeypatch.setattr(gym, "make", missing)
+    for algo in ("dpo", "td3"):  # dpo has no HalfCheetah entry: the space check makes the env first
+        with pytest.raises(ZooError, match=r"HalfCheetah-v5 needs a missing dependency .*pip install -e '.\[mujoco\]'"):
+            load_checked_config(get_algo(algo), "HalfCheetah-v5")
+
+
+def test_optimize_says_where_results_are_and_best_params_train_back(tmp_path):
+    args = ["optimize", "--algo", "pgpe", "--env", "DoubleIntegrator-v0", "-n", "100", "--n-trials", "1",
+            "--study-name", "s", "--eval-episodes", "1", "--sampler", "random", "--pruner", "none"]
+    first = zoo(*args, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    assert "new study 's'" in first.stdout and "trials.csv and best_params.yml in " in first.stdout
+    second = zoo(*args, "--seed", "1", cwd=tmp_path)
+    assert second.returncode == 0, second.stderr
+    assert "continuing study 's'" in second.stdout and "(1 trials so far" in second.stdout
+    best = tmp_path / "logs" / "pgpe" / "optimize_DoubleIntegrator-v0_s" / "best_params.yml"
+    study = optuna.load_study(study_name="s", storage=f"sqlite:///{tmp_path / 'logs' / 'pgpe' / 'optuna.db'}")
+    tuned = study.best_trial.user_attrs["hyperparams"]
+    assert yaml.safe_load(best.read_text()) == {"DoubleIntegrator-v0": tuned}
+    result = zoo("train", "--algo", "pgpe", "--env", "DoubleIntegrator-v0", "--conf", str(best), "--eval-freq", "-1",
+                 "-v", "0", cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    config = yaml.safe_load((tmp_path / "logs" / "pgpe" / "DoubleIntegrator-v0_1" / "DoubleIntegrator-v0" /
+                             "config.yml").read_text())  # fmt: skip
+    assert {k: config[k] for k in tuned} == tuned
+
+
+def test_plot_draws_one_budget_and_says_which(tmp_path):
+    for steps in ("400", "400", "600"):
+        result = zoo("train", "--algo", "pgpe", "--env", "Pendulum-v1", "-n", steps, "--eval-freq", "-1", "-v", "0",
+                     cwd=tmp_path)  # fmt: skip
+        assert result.returncode == 0, result.stderr
+    (tmp_path / "logs" / "pgpe" / "Pendulum-v1_4").mkdir()  # a run that crashed before saving anything
+    result = zoo("plot", "--algos", "pgpe", "--envs", "Pendulum-v1", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    # The latest finished run's budget; the crashed folder is named, not drawn.
+    assert "pgpe Pendulum-v1: 1 run(s) of 600 steps; left out 2 of another budget (400), 1 without a saved model" \
+        in result.stdout
+    result = zoo("plot", "--algos", "pgpe", "--envs", "Pendulum-v1", "--budget", "400", cwd=tmp_path)
+    assert "pgpe Pendulum-v1: 2 run(s) of 400 steps; left out 1 of another budget (600), 1 without" in result.stdout
+    plots = tmp_path / "logs" / "plots"
+    assert (plots / "learning_curves.png").is_file()
+    assert not (plots / "cumulative_cost.png").exists()  # Pendulum-v1 reports no cost: no flat-zero panel
 
 
 def test_train_warns_when_the_budget_never_reaches_learning_starts_and_version(tmp_path):

@@ -16,28 +16,36 @@ import torch as th
 from zoo.errors import ZooError
 from zoo.registry import ALGOS, get_algo
 
+DEVICE_HELP = "torch device: auto, cpu, cuda (cuda without a GPU is an error)"
+
 
 def _train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-tb", "--tensorboard-log", default=None, help="tensorboard folder (default: the run folder)")
     parser.add_argument("--eval-freq", type=int, default=25_000, help="evaluate every N steps (-1: never)")
     parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
     parser.add_argument("--save-freq", type=int, default=-1, help="checkpoint every N steps (-1: never)")
-    parser.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
-    parser.add_argument("--device", default="auto", help="torch device: auto, cpu, cuda")
+    parser.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy", help="VecEnv class")
+    parser.add_argument("--device", default="auto", help=DEVICE_HELP)
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 unless you measure threads)")
-    parser.add_argument("-v", "--verbose", type=int, default=1)
+    parser.add_argument("-v", "--verbose", type=int, default=1, help="0: quiet, 1: SB3's training logs")
 
 
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lipsafe-zoo",
         description="Train, evaluate, tune, benchmark and plot lipsafe's and stable-baselines3's algorithms.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     from lipsafe import __version__
 
     parser.add_argument("--version", action="version", version=f"lipsafe-zoo (lipsafe {__version__})")
     commands = parser.add_subparsers(dest="command", required=True)
+
+    def command(name: str, help: str) -> argparse.ArgumentParser:
+        return commands.add_parser(
+            name, help=help, description=help, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+        )
 
     def common(sub: argparse.ArgumentParser, many: bool = False) -> None:
         if many:
@@ -48,7 +56,7 @@ def make_parser() -> argparse.ArgumentParser:
             sub.add_argument("--env", required=True, help="gymnasium environment id, e.g. Pendulum-v1")
         sub.add_argument("-f", "--log-folder", default="logs", help="root of the run folders")
 
-    train = commands.add_parser("train", help="train one model")
+    train = command("train", "train one model")
     common(train)
     train.add_argument("-n", "--n-timesteps", type=int, default=None, help="override the config's n_timesteps")
     train.add_argument("--seed", type=int, default=-1, help="random seed (-1: draw one, recorded in args.yml)")
@@ -58,41 +66,45 @@ def make_parser() -> argparse.ArgumentParser:
     )
     train.add_argument("--n-envs", type=int, default=None, help="override the config's n_envs")
     train.add_argument("-i", "--trained-agent", default=None, help="continue training this model (.zip)")
-    train.add_argument("--save-replay-buffer", action="store_true")
+    train.add_argument(
+        "--save-replay-buffer", action="store_true", help="also save the replay buffer (off-policy algorithms)"
+    )
     _train_arguments(train)
 
     for name in ("enjoy", "evaluate"):
-        sub = commands.add_parser(name, help="evaluate a trained run: return and cost")
+        sub = command(name, "evaluate a trained run: return and cost")
         common(sub)
         sub.add_argument("--exp-id", type=int, default=0, help="run number (0: the latest)")
         sub.add_argument("--load-best", action="store_true", help="best_model.zip instead of the final model")
-        sub.add_argument("-n", "--n-episodes", type=int, default=10)
+        sub.add_argument("-n", "--n-episodes", type=int, default=10, help="episodes to evaluate")
         sub.add_argument("--no-render", action="store_true", help="do not render (needed on headless machines)")
         sub.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic ones")
-        sub.add_argument("--seed", type=int, default=0)
-        sub.add_argument("--device", default="auto")
+        sub.add_argument("--seed", type=int, default=0, help="seed of the evaluation environment")
+        sub.add_argument("--device", default="auto", help=DEVICE_HELP)
 
-    optimize = commands.add_parser("optimize", help="tune hyperparameters with Optuna")
+    optimize = command("optimize", "tune hyperparameters with Optuna")
     common(optimize)
     optimize.add_argument("--n-trials", type=int, default=10, help="trials run by this worker")
     optimize.add_argument("-n", "--n-timesteps", type=int, default=None, help="training steps per trial and seed")
     optimize.add_argument("--storage", default=None, help="Optuna storage URL or journal:<file> (default: SQLite)")
     optimize.add_argument("--study-name", default=None, help="share a study between workers by name")
     optimize.add_argument("--n-jobs", type=int, default=1, help="parallel trials in this worker (threads)")
-    optimize.add_argument("--sampler", choices=["tpe", "random"], default="tpe")
-    optimize.add_argument("--pruner", choices=["median", "halving", "none"], default="median")
+    optimize.add_argument("--sampler", choices=["tpe", "random"], default="tpe", help="Optuna sampler")
+    optimize.add_argument("--pruner", choices=["median", "halving", "none"], default="median", help="Optuna pruner")
     optimize.add_argument("--n-seeds", type=int, default=1, help="seeds per trial; the objective is their mean")
     optimize.add_argument("--n-evaluations", type=int, default=2, help="evaluations per training run (pruning)")
-    optimize.add_argument("--eval-episodes", type=int, default=5)
-    optimize.add_argument("--seed", type=int, default=0)
-    optimize.add_argument("--hyperparams", nargs="+", default=None, metavar="KEY:VALUE")
-    optimize.add_argument("--conf", "--conf-file", dest="conf", default=None)
-    optimize.add_argument("--device", default="auto")
-    optimize.add_argument("--threads", type=int, default=1)
-
-    bench = commands.add_parser(
-        "benchmark", help="a suite of algorithms × environments × seeds (resumable); IQM table and plots"
+    optimize.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
+    optimize.add_argument("--seed", type=int, default=0, help="seed of the sampler and of the trials' runs")
+    optimize.add_argument(
+        "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="fixed config keys under the search"
     )
+    optimize.add_argument(
+        "--conf", "--conf-file", dest="conf", default=None, help="YAML file instead of hyperparams/<algo>.yml"
+    )
+    optimize.add_argument("--device", default="auto", help=DEVICE_HELP)
+    optimize.add_argument("--threads", type=int, default=1, help="torch threads per worker")
+
+    bench = command("benchmark", "a suite of algorithms × environments × seeds (resumable); IQM table and plots")
     bench.add_argument("--suite", default=None, help="suite name (zoo/suites/<name>.yml) or YAML file")
     bench.add_argument("--algos", nargs="+", default=None, help=f"without --suite: among {', '.join(ALGOS)}")
     bench.add_argument("--envs", nargs="+", default=None, help="without --suite: gymnasium environment ids")
@@ -104,13 +116,24 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "-o", "--out", default=None, help="runs.jsonl, results and plots (default: <log-folder>/benchmark/<suite>)"
     )
-    bench.add_argument("--device", default="auto")
-    bench.add_argument("--threads", type=int, default=1)
+    bench.add_argument("--device", default="auto", help=DEVICE_HELP)
+    bench.add_argument("--threads", type=int, default=1, help="torch threads")
 
-    plot = commands.add_parser("plot", help="learning-curve and cumulative-cost plots of existing runs")
+    plot = command("plot", "learning-curve and cumulative-cost plots of existing runs")
     common(plot, many=True)
     plot.add_argument("-o", "--out", default=None, help="output folder (default: <log-folder>/plots)")
+    plot.add_argument(
+        "--budget", type=int, default=None, help="draw runs of this many training steps (default: the latest run's)"
+    )
     return parser
+
+
+def check_device(device: str) -> None:
+    """A CUDA device asked for on a machine without one is an error, not a silent fall-back to CPU."""
+    if device.startswith("cuda") and not th.cuda.is_available():
+        build = f"CUDA {th.version.cuda}" if th.version.cuda else "a CPU-only build"
+        raise ZooError(f"--device {device}: no CUDA device is available (torch {th.__version__}, {build}); "
+                       "use --device cpu (or auto)")
 
 
 def _overrides(args: argparse.Namespace) -> dict:
@@ -181,7 +204,7 @@ def _enjoy(args: argparse.Namespace) -> None:
 
 def _optimize(args: argparse.Namespace) -> None:
     from zoo.experiment import load_checked_config
-    from zoo.optimize import OptimizeOptions, optimize
+    from zoo.optimize import OptimizeOptions, optimize, report_folder
 
     spec = get_algo(args.algo)
     base = load_checked_config(spec, args.env, args.conf, _overrides(args))
@@ -195,6 +218,10 @@ def _optimize(args: argparse.Namespace) -> None:
     print(f"study {study.study_name}: {len(study.trials)} trials ({len(complete)} complete)")
     if complete:
         print(f"best value {study.best_value:.3f} with {study.best_params}")
+        folder = report_folder(Path(args.log_folder), spec, args.env, study.study_name)
+        print(f"trials.csv and best_params.yml in {folder}")
+        best = folder / "best_params.yml"
+        print(f"train the best: lipsafe-zoo train --algo {spec.name} --env {args.env} --conf {best}")
 
 
 def _benchmark(args: argparse.Namespace) -> None:
@@ -225,7 +252,10 @@ def _plot(args: argparse.Namespace) -> None:
     for name in args.algos:
         get_algo(name)
     out = Path(args.out) if args.out else Path(args.log_folder) / "plots"
-    for path in plot_groups(find_runs(Path(args.log_folder), args.algos, args.envs), out, ", ".join(args.envs)):
+    groups, lines = find_runs(Path(args.log_folder), args.algos, args.envs, args.budget)
+    for line in lines:
+        print(line)
+    for path in plot_groups(groups, out, ", ".join(args.envs)):
         print(path)
 
 
@@ -243,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)  # argparse exits 2 on its own errors
     th.set_num_threads(getattr(args, "threads", 1))
     try:
+        check_device(getattr(args, "device", "auto"))
         COMMANDS[args.command](args)
     except ZooError as error:
         print(f"lipsafe-zoo {args.command}: error: {error}", file=sys.stderr)

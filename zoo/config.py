@@ -156,6 +156,9 @@ def _check_keys(spec: AlgoSpec, source: str, hyperparams: dict[str, Any], accept
             continue
         if key in RUNTIME_ARGUMENTS:
             raise ZooError(f"{source}: {key!r} is set on the command line, not in a config")
+        if key in ("action_noise", "noise_type", "noise_std") and not spec.uses_action_noise:
+            how = f": {spec.exploration}" if spec.exploration else ""
+            raise ZooError(f"{source}: {spec.name} takes no action noise ({key!r}){how}")
         close = difflib.get_close_matches(key, accepted, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
         raise ZooError(

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from gymnasium.error import DependencyNotInstalled
 from stable_baselines3.common.vec_env import VecNormalize
 
 from zoo.config import build_config, read_yaml
@@ -25,6 +26,23 @@ def find_run(log_folder: Path, spec: AlgoSpec, env_id: str, exp_id: int) -> Path
         if number == exp_id:
             return path
     raise ZooError(f"no run {env_id}_{exp_id} under {root}; runs: {', '.join(p.name for _, p in runs)}")
+
+
+def _episodes(model, env, n_episodes: int, render: bool, deterministic: bool):
+    returns, costs, lengths = [], [], []
+    obs, cost = env.reset(), 0.0
+    while len(returns) < n_episodes:
+        action, _ = model.predict(obs, deterministic=deterministic)
+        obs, _, dones, infos = env.step(action)
+        cost += float(infos[0].get("cost", 0.0))
+        if render:
+            env.render()
+        if dones[0]:
+            returns.append(infos[0]["episode"]["r"])  # Monitor's un-normalised return
+            lengths.append(infos[0]["episode"]["l"])
+            costs.append(cost)
+            cost = 0.0
+    return returns, costs, lengths
 
 
 def evaluate_run(
@@ -57,20 +75,14 @@ def evaluate_run(
         model = spec.cls.load(model_path, env=env, device=device)
     except Exception as error:
         raise ZooError(f"cannot load {model_path} as a {spec.name} model ({error})") from error
-    returns, costs, lengths = [], [], []
-    obs, cost = env.reset(), 0.0
-    while len(returns) < n_episodes:
-        action, _ = model.predict(obs, deterministic=deterministic)
-        obs, _, dones, infos = env.step(action)
-        cost += float(infos[0].get("cost", 0.0))
-        if render:
-            env.render()
-        if dones[0]:
-            returns.append(infos[0]["episode"]["r"])  # Monitor's un-normalised return
-            lengths.append(infos[0]["episode"]["l"])
-            costs.append(cost)
-            cost = 0.0
-    env.close()
+    try:
+        returns, costs, lengths = _episodes(model, env, n_episodes, render, deterministic)
+    except DependencyNotInstalled as error:  # rendering needs pygame (gymnasium[classic-control])
+        raise ZooError(
+            f"rendering {env_id} needs a missing dependency ({error}); pip install -e '.[render]', or pass --no-render"
+        ) from None
+    finally:
+        env.close()
     return {
         "run": str(run),
         "model": str(model_path),

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import difflib
 import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +59,24 @@ def check_env_id(env_id: str) -> None:
         raise ZooError(f"unknown environment {env_id!r}{hint}")
 
 
+def dependency_hint(env_id: str, error: Exception) -> str:
+    """The extra to install for an environment whose dependency is missing."""
+    module = gym.spec(env_id).entry_point if env_id in gym.registry else ""
+    if "mujoco" in str(module) or "mujoco" in str(error).lower():
+        return "pip install -e '.[mujoco]'"
+    if "pygame" in str(error).lower():
+        return "pip install -e '.[render]' (or pass --no-render)"
+    return "install the package the message names"
+
+
+def make_probe_env(env_id: str, env_kwargs: dict[str, Any] | None = None, **kwargs: Any) -> gym.Env:
+    """``gym.make``, with a missing dependency (MuJoCo, pygame) as a one-line error naming the extra."""
+    try:
+        return gym.make(env_id, **(env_kwargs or {}), **kwargs)
+    except DependencyNotInstalled as error:
+        raise ZooError(f"{env_id} needs a missing dependency ({error}); {dependency_hint(env_id, error)}") from error
+
+
 def _wrapper(config: Config):
     if not config.env_wrappers:
         return None
@@ -73,11 +92,7 @@ def _wrapper(config: Config):
 def probe_spaces(spec: AlgoSpec, config: Config) -> tuple[gym.Space, gym.Space]:
     """Make one environment (wrapped as configured) to check that the algorithm can act in it."""
     try:
-        env = gym.make(config.env_id, **config.env_kwargs)
-    except DependencyNotInstalled as error:
-        raise ZooError(
-            f"{config.env_id} needs a missing dependency ({error}); try pip install -e '.[mujoco]'"
-        ) from error
+        env = make_probe_env(config.env_id, config.env_kwargs)
     except TypeError as error:
         raise ZooError(f"{config.source}: env_kwargs do not fit {config.env_id} ({error})") from error
     wrap = _wrapper(config)
@@ -97,7 +112,7 @@ def load_checked_config(
     try:
         config = load_config(spec, env_id, conf_file, overrides)
     except MissingEntryError:
-        env = gym.make(env_id)
+        env = make_probe_env(env_id)
         observation_space, action_space = env.observation_space, env.action_space
         env.close()
         spec.check_spaces(observation_space, action_space, env_id)
@@ -214,6 +229,35 @@ def normalized_env(env: VecEnv, config: Config, stats: Path | None, training: bo
     return env
 
 
+def check_trained_by(trained: Path, spec: AlgoSpec) -> None:
+    """Refuse to continue, under ``--algo spec``, a zoo run folder's model trained by another algorithm
+    (its ``<env>/args.yml`` says which)."""
+    for args_file in sorted(trained.parent.glob("*/args.yml")):
+        algo = (yaml.safe_load(args_file.read_text()) or {}).get("algo")
+        if algo is not None and algo != spec.name:
+            raise ZooError(f"-i {trained} was trained with --algo {algo} ({args_file}); continue it with --algo {algo}")
+
+
+def load_trained(spec: AlgoSpec, trained: Path, env: VecEnv, device: str, tensorboard_log: str) -> BaseAlgorithm:
+    """``spec.cls.load``, refusing a model whose policy is another registered algorithm's."""
+    try:
+        model = spec.cls.load(trained, env=env, device=device, tensorboard_log=tensorboard_log)
+    except Exception as error:  # a corrupted or foreign zip: say which file and why
+        raise ZooError(f"-i {trained}: cannot load it as a {spec.name} model ({error})") from error
+    own = set(getattr(spec.cls, "policy_aliases", {}).values())
+    policy_class = type(model.policy)
+    if policy_class not in own:
+        from zoo.registry import ALGOS
+
+        owners = [s.name for s in ALGOS.values() if policy_class in getattr(s.cls, "policy_aliases", {}).values()]
+        if owners:
+            raise ZooError(
+                f"-i {trained} holds a {policy_class.__name__} ({'/'.join(owners)}), not a {spec.name} policy; "
+                f"continue it with --algo {owners[0]}"
+            )
+    return model
+
+
 def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResult:
     """Train one model as configured and write rl-zoo's run folder. Ctrl-C stops training early and
     still saves the model (and the normalisation statistics), like rl-zoo."""
@@ -221,6 +265,8 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
     trained = Path(options.trained_agent) if options.trained_agent else None
     if trained is not None and not trained.is_file():
         raise ZooError(f"-i {trained}: no such model file")
+    if trained is not None:
+        check_trained_by(trained, spec)
     old_stats = None if trained is None else trained.parent / config.env_id / "vecnormalize.pkl"
     if old_stats is not None and old_stats.is_file() and config.normalize is None:
         # The model was trained on normalised observations: it keeps seeing them that way.
@@ -237,13 +283,17 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
     tensorboard_log = (
         str(Path(options.tensorboard_log) / config.env_id) if options.tensorboard_log else str(save_path)
     )
-    if trained is None:
-        model = build_model(spec, config, env, options.seed, tensorboard_log, options.device, options.verbose)
-    else:
-        try:
-            model = spec.cls.load(trained, env=env, device=options.device, tensorboard_log=tensorboard_log)
-        except Exception as error:  # a corrupted or foreign zip: say which file and why
-            raise ZooError(f"-i {trained}: cannot load it as a {spec.name} model ({error})") from error
+    try:
+        model = (
+            build_model(spec, config, env, options.seed, tensorboard_log, options.device, options.verbose)
+            if trained is None
+            else load_trained(spec, trained, env, options.device, tensorboard_log)
+        )
+    except ZooError:  # no run folder without a model: a later plain `enjoy` would pick it
+        env.close()
+        shutil.rmtree(save_path, ignore_errors=True)
+        raise
+    if trained is not None:
         model.verbose = options.verbose
         model.set_random_seed(options.seed)
         buffer = trained.parent / "replay_buffer.pkl"

@@ -110,6 +110,11 @@ def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.S
     root.mkdir(parents=True, exist_ok=True)
     url = options.storage or f"sqlite:///{(root / 'optuna.db').resolve()}"
     study_name = options.study_name or f"{spec.name}_{base.env_id}"
+    existing = _existing_trials(url, study_name)
+    if existing is None:
+        print(f"new study {study_name!r} in {url}", flush=True)
+    else:  # rl-zoo's behaviour (load_if_exists), said out loud: a name reused by accident is visible
+        print(f"continuing study {study_name!r} in {url} ({existing} trials so far; --study-name for a new one)")
     for attempt in range(5):
         # Workers that start together race to create the tables and the study: the loser retries.
         try:
@@ -148,15 +153,31 @@ def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.S
                 raise optuna.TrialPruned()
             scores.append(callback.last_mean_reward)
         trial.set_user_attr("seed_scores", [float(s) for s in scores])
+        trial.set_user_attr("hyperparams", hyperparams)  # the full entry: best_params.yml is a --conf file
         return float(np.mean(scores))
 
     study.optimize(objective, n_trials=options.n_trials, n_jobs=options.n_jobs)
-    _write_report(study, root / f"optimize_{base.env_id}_{study_name}")
+    _write_report(study, report_folder(options.log_folder, spec, base.env_id, study_name), spec.name, base.env_id)
     return study
 
 
-def _write_report(study: optuna.Study, folder: Path) -> None:
-    """``trials.csv`` (every trial so far, all workers) and ``best_params.yml``."""
+def report_folder(log_folder: Path, spec: AlgoSpec, env_id: str, study_name: str) -> Path:
+    """Where ``optimize`` writes ``trials.csv`` and ``best_params.yml``."""
+    return Path(log_folder) / spec.name / f"optimize_{env_id}_{study_name}"
+
+
+def _existing_trials(url: str, study_name: str) -> int | None:
+    """How many trials the study already has, or ``None`` when there is no such study yet."""
+    try:
+        summaries = optuna.get_all_study_summaries(make_storage(url), include_best_trial=False)
+    except (ZooError, sqlalchemy.exc.OperationalError):  # not created yet, or a race with another worker
+        return None
+    return next((summary.n_trials for summary in summaries if summary.study_name == study_name), None)
+
+
+def _write_report(study: optuna.Study, folder: Path, algo: str, env_id: str) -> None:
+    """``trials.csv`` (every trial so far, all workers) and ``best_params.yml``: the best trial's full
+    entry as a hyperparameter file, so that ``train --conf best_params.yml`` trains it."""
     folder.mkdir(parents=True, exist_ok=True)
     trials = study.get_trials(deepcopy=False)
     keys = sorted({k for t in trials for k in t.params})
@@ -168,5 +189,10 @@ def _write_report(study: optuna.Study, folder: Path) -> None:
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
     if complete:
         best = max(complete, key=lambda t: t.value)
-        report = {"best_value": float(best.value), "best_trial": best.number, "params": best.params}
-        (folder / "best_params.yml").write_text(yaml.safe_dump(report, sort_keys=True))
+        path = folder / "best_params.yml"
+        header = (
+            f"# Best trial {best.number} of study {study.study_name!r}: objective {best.value:.6g}; "
+            f"sampled {best.params}.\n# Train it: lipsafe-zoo train --algo {algo} --env {env_id} --conf {path}\n"
+        )
+        entry = {env_id: best.user_attrs.get("hyperparams", best.params)}
+        path.write_text(header + yaml.safe_dump(entry, sort_keys=True))

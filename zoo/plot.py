@@ -1,8 +1,10 @@
 """Learning curves and cumulative training cost of run folders, as PNG files.
 
 Each curve is the mean over the runs (seeds) of one algorithm on one environment, on a common grid
-of training steps; the shaded band is the min–max over runs. Returns come from the Monitor files,
-the cost from ``safety.csv``.
+of training steps; the shaded band is ± one standard deviation over the runs (stated in the legend).
+``plot`` draws runs of one training budget per group (the latest run's unless ``--budget`` says) that
+saved a model and have episodes, and says which it drew and which it left out. Returns come from the
+Monitor files, the cost from ``safety.csv`` (no cost panel when no drawn run's task reports a cost).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt
 import numpy as np
+import yaml
 
 from zoo.errors import ZooError
 from zoo.experiment import run_dirs
@@ -61,40 +64,52 @@ def cost_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-def _on_grid(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
+def _mean_std_on_grid(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
+    """Mean and std of the curves on a common grid of steps (up to the shortest curve's end)."""
     curves = [(x, y) for x, y in curves if len(x)]
     if not curves:
         return None
-    end = min(x[-1] for x, _ in curves)
-    grid = np.linspace(min(x[0] for x, _ in curves), end, points)
+    grid = np.linspace(min(x[0] for x, _ in curves), min(x[-1] for x, _ in curves), points)
     values = np.array([np.interp(grid, x, y) for x, y in curves])
-    return grid, values.mean(0), values.min(0), values.max(0)
+    return grid, values.mean(0), values.std(0)
+
+
+def reports_cost(run: Path) -> bool:
+    """Whether the run's task set ``info["cost"]`` (``safety.csv``'s ``cost_reported``; older files
+    without the column: yes)."""
+    path = run / "safety.csv"
+    if not path.is_file():
+        return False
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    return not rows or "cost_reported" not in rows[-1] or rows[-1]["cost_reported"] == "True"
 
 
 def plot_groups(groups: dict[str, list[Path]], out_dir: Path, title: str = "") -> list[Path]:
-    """``learning_curves.png`` and ``cumulative_cost.png`` for groups of runs (label → run folders)."""
+    """``learning_curves.png`` and (when a task reports cost) ``cumulative_cost.png`` for groups of runs
+    (label → run folders): mean over runs, band ± one std."""
     if not groups:
-        raise ZooError("nothing to plot: no run folders found")
+        raise ZooError("nothing to plot: no finished run (a saved model and episodes) of that budget")
     out_dir.mkdir(parents=True, exist_ok=True)
+    panels = [("learning_curves.png", learning_curve, "episode return (training, smoothed over 10)")]
+    if any(reports_cost(run) for runs in groups.values() for run in runs):
+        panels.append(("cumulative_cost.png", cost_curve, "cumulative training cost"))
     written = []
-    for name, reader, ylabel in (
-        ("learning_curves.png", learning_curve, "episode return (training, smoothed)"),
-        ("cumulative_cost.png", cost_curve, "cumulative training cost"),
-    ):
+    for name, reader, ylabel in panels:
         fig, ax = plt.subplots(figsize=(7, 4.5))
         for label, runs in sorted(groups.items()):
-            curve = _on_grid([reader(run) for run in runs])
+            curve = _mean_std_on_grid([reader(run) for run in runs])
             if curve is None:
                 continue
-            grid, mean, low, high = curve
+            grid, mean, std = curve
             (line,) = ax.plot(grid, mean, label=f"{label} ({len(runs)} run{'s' * (len(runs) > 1)})")
-            ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.2)
+            ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2)
         ax.set_xlabel("training steps")
         ax.set_ylabel(ylabel)
         ax.set_title(title)
         ax.grid(alpha=0.3)
         if ax.lines:
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=8, title="mean ± std over runs", title_fontsize=8)
         fig.tight_layout()
         fig.savefig(out_dir / name, dpi=100)
         plt.close(fig)
@@ -102,24 +117,51 @@ def plot_groups(groups: dict[str, list[Path]], out_dir: Path, title: str = "") -
     return written
 
 
-def find_runs(log_folder: Path, algos: list[str], envs: list[str]) -> dict[str, list[Path]]:
-    """Run folders ``<log>/<algo>/<env>_<n>`` grouped as ``"<algo> <env>"``."""
+def run_budget(run: Path, env_id: str) -> int | None:
+    """The ``n_timesteps`` the run was configured with (its ``<env>/config.yml``)."""
+    path = run / env_id / "config.yml"
+    if not path.is_file():
+        return None
+    value = (yaml.safe_load(path.read_text()) or {}).get("n_timesteps")
+    try:
+        return int(float(value))
+    except (TypeError, ValueError):
+        return None
+
+
+def find_runs(
+    log_folder: Path, algos: list[str], envs: list[str], budget: int | None = None
+) -> tuple[dict[str, list[Path]], list[str]]:
+    """Run folders ``<log>/<algo>/<env>_<n>`` grouped as ``"<algo> <env>"``: those with ``budget``
+    training steps (``None``: the latest run's budget) that saved a model and have episodes. Returns
+    the groups and one line per group saying what was drawn and what was left out."""
     groups: dict[str, list[Path]] = {}
+    lines = []
     for algo in algos:
         for env_id in envs:
             runs = [path for _, path in run_dirs(log_folder / algo, env_id)]
-            if runs:
-                groups[f"{algo} {env_id}"] = runs
-    return groups
-
-
-def _mean_std_on_grid(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
-    curve = _on_grid(curves, points)
-    if curve is None:
-        return None
-    grid = curve[0]
-    values = np.array([np.interp(grid, x, y) for x, y in curves if len(x)])
-    return grid, values.mean(0), values.std(0)
+            if not runs:
+                continue
+            finished = [run for run in runs if (run / f"{env_id}.zip").is_file() and monitor_episodes(run)]
+            unfinished = len(runs) - len(finished)
+            wanted = budget if budget is not None or not finished else run_budget(finished[-1], env_id)
+            chosen, other_budgets = [], []
+            for run in finished:
+                steps = run_budget(run, env_id)
+                if steps == wanted:
+                    chosen.append(run)
+                else:
+                    other_budgets.append("unknown" if steps is None else str(steps))
+            left_out = []
+            if other_budgets:
+                left_out.append(f"{len(other_budgets)} of another budget ({', '.join(sorted(set(other_budgets)))})")
+            if unfinished:
+                left_out.append(f"{unfinished} without a saved model or episodes")
+            note = f"; left out {', '.join(left_out)}" if left_out else ""
+            lines.append(f"{algo} {env_id}: {len(chosen)} run(s) of {wanted} steps{note}")
+            if chosen:
+                groups[f"{algo} {env_id}"] = chosen
+    return groups, lines
 
 
 def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:

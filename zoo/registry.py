@@ -32,6 +32,8 @@ class AlgoSpec:
     :param off_policy: whether it has a replay buffer (``--save-replay-buffer``).
     :param sampler: Optuna search space: ``trial -> hyperparameters`` (``optimize``).
     :param max_obs_dim: the most observation dimensions it handles (DPO's grid has ``bins^d`` cells).
+    :param exploration: how it explores, for one that takes no action noise (the answer to
+        ``--hyperparams noise_type:...`` or ``action_noise:...``).
     """
 
     name: str
@@ -42,6 +44,7 @@ class AlgoSpec:
     off_policy: bool = True
     sampler: Callable[[Any], dict[str, Any]] | None = field(default=None, compare=False)
     max_obs_dim: int | None = None
+    exploration: str = ""
 
     def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space, env_id: str) -> None:
         """Raise a :class:`ZooError` when this algorithm cannot act in the environment's spaces."""
@@ -87,14 +90,30 @@ def get_algo(name: str) -> AlgoSpec:
 # Optuna search spaces live beside the registry; imported here so each line below is complete.
 from zoo import samplers  # noqa: E402
 
-register("lsdpg", LSDPG, sampler=samplers.sample_lsdpg)
-register("reinforce", REINFORCE, dict_observations=False, off_policy=False, sampler=samplers.sample_reinforce)
-register("dpo", DPO, dict_observations=False, off_policy=False, sampler=samplers.sample_dpo, max_obs_dim=4)
-register("pgpe", PGPE, dict_observations=False, off_policy=False, sampler=samplers.sample_pgpe)
+NEVER_RANDOM = "it never executes a random action"
+register(
+    "lsdpg",
+    LSDPG,
+    sampler=samplers.sample_lsdpg,
+    exploration=f"{NEVER_RANDOM}: it evaluates executed neighbour actions instead (n_neighbours, virtual_weight, "
+    "proximal_coef, interval_mode: optimistic)",
+)
+register(
+    "reinforce", REINFORCE, dict_observations=False, off_policy=False, sampler=samplers.sample_reinforce,
+    exploration="it samples its Gaussian policy (policy_kwargs: log_std_init)",
+)  # fmt: skip
+register(
+    "dpo", DPO, dict_observations=False, off_policy=False, sampler=samplers.sample_dpo, max_obs_dim=4,
+    exploration=f"{NEVER_RANDOM}: it evaluates executed actions in nearby macrostates instead",
+)  # fmt: skip
+register(
+    "pgpe", PGPE, dict_observations=False, off_policy=False, sampler=samplers.sample_pgpe,
+    exploration="it samples policy parameters around its mean (stdev_init)",
+)  # fmt: skip
 register("ddpg", DDPG, uses_action_noise=True, sampler=samplers.sample_td3)
 register("td3", TD3, uses_action_noise=True, sampler=samplers.sample_td3)
 # The ablation: TD3 with no noise and no random warm-up (its own hyperparameter file).
 register("td3_nonoise", TD3, uses_action_noise=True, sampler=samplers.sample_td3)
 # The safe-RL baseline: TD3 with OmniSafe's Lagrangian cost constraint (Box or Dict observations, no HER).
 register("td3lag", TD3Lag, uses_action_noise=True, sampler=samplers.sample_td3)
-register("sac", SAC, sampler=samplers.sample_sac)
+register("sac", SAC, sampler=samplers.sample_sac, exploration="it samples its stochastic policy (ent_coef)")

@@ -23,6 +23,11 @@ from lipsafe.lipschitz import interval_argmax
 from lipsafe.policies import DeterministicPolicy, LinearPolicy, RBFPolicy
 from lipsafe.tabular import BoundedMDP, extremal_expectation, interval_value_iteration
 
+# The grid grows as bins^d (and the bounded-parameter MDP with it): past these, memory runs out long
+# before anything is learned.
+MAX_OBSERVATION_DIM = 4
+MAX_CELLS = 1_000_000
+
 
 class DPO(EpisodicAlgorithm):
     """DPO: learn a linear or RBF policy while executing it deterministically (docs/design.md §4; thesis draft §1.4).
@@ -168,7 +173,18 @@ class DPO(EpisodicAlgorithm):
                 "the observation space is unbounded: give DPO a clip box, clip_low= and clip_high= (the region "
                 "the grid of macrostates covers; states outside are clipped into its border cells)"
             )
+        dim = int(np.prod(np.shape(low)))
+        if dim > MAX_OBSERVATION_DIM:
+            raise ValueError(
+                f"DPO abstracts the state space with a grid, which grows as bins^d: {dim}-dimensional "
+                f"observations exceed its limit of {MAX_OBSERVATION_DIM}; use LSDPG (no grid) for this task"
+            )
         self.grid = GridAbstraction(low, high, self.bins)
+        if self.grid.n_cells > MAX_CELLS:
+            raise ValueError(
+                f"DPO's grid would have {self.grid.n_cells:,} cells (bins per dimension {self.grid.bins.tolist()}), "
+                f"more than {MAX_CELLS:,}: give fewer bins"
+            )
         if self.lipschitz_delta_matrix is not None and self.lipschitz_delta_matrix.shape != (len(self.grid.low),) * 2:
             raise ValueError(
                 f"a matrix lipschitz_delta must be ({len(self.grid.low)}, {len(self.grid.low)}), "
