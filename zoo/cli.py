@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch as th
 
-from zoo.errors import ZooError
+from zoo.errors import TrainingFailed, ZooError
 from zoo.registry import ALGOS, get_algo
 
 DEVICE_HELP = "torch device: auto, cpu, cuda (cuda without a GPU is an error)"
@@ -88,6 +88,10 @@ def make_parser() -> argparse.ArgumentParser:
     optimize.add_argument("-n", "--n-timesteps", type=int, default=None, help="training steps per trial and seed")
     optimize.add_argument("--storage", default=None, help="Optuna storage URL or journal:<file> (default: SQLite)")
     optimize.add_argument("--study-name", default=None, help="share a study between workers by name")
+    optimize.add_argument(
+        "--heartbeat", type=float, default=60.0,
+        help="seconds between a running trial's heartbeats (databases); a killed worker's trial fails after 2x, 0: off",
+    )  # fmt: skip
     optimize.add_argument("--n-jobs", type=int, default=1, help="parallel trials in this worker (threads)")
     optimize.add_argument("--sampler", choices=["tpe", "random"], default="tpe", help="Optuna sampler")
     optimize.add_argument("--pruner", choices=["median", "halving", "none"], default="median", help="Optuna pruner")
@@ -212,6 +216,7 @@ def _optimize(args: argparse.Namespace) -> None:
         log_folder=Path(args.log_folder), n_trials=args.n_trials, storage=args.storage, study_name=args.study_name,
         n_jobs=args.n_jobs, sampler=args.sampler, pruner=args.pruner, n_seeds=args.n_seeds,
         n_evaluations=args.n_evaluations, eval_episodes=args.eval_episodes, seed=args.seed, device=args.device,
+        heartbeat=args.heartbeat or None,
     )
     study = optimize(spec, base, options)
     complete = [t for t in study.trials if t.value is not None]
@@ -277,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         COMMANDS[args.command](args)
     except ZooError as error:
         print(f"lipsafe-zoo {args.command}: error: {error}", file=sys.stderr)
-        return 2
+        return 1 if isinstance(error, TrainingFailed) else 2
     return 0
 
 

@@ -17,9 +17,13 @@ Output layout (rl-baselines3-zoo's)::
 from __future__ import annotations
 
 import difflib
-import os
+import re
 import shutil
+import signal
+import sys
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,14 +32,16 @@ import gymnasium as gym
 import yaml
 from gymnasium.error import DependencyNotInstalled
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecCheckNan, VecEnv, VecNormalize
 
 import lipsafe  # noqa: F401  (registers the lipsafe environments)
+from lipsafe.finite import CheckedTransitions
 from lipsafe.safety import SafetyMetricsCallback
+from zoo.callbacks import AtomicCheckpointCallback, AtomicEvalCallback, atomic_save, atomic_write_text
 from zoo.config import Config, load_config
-from zoo.errors import MissingEntryError, ZooError
+from zoo.errors import MissingEntryError, TrainingFailed, ZooError
 from zoo.registry import AlgoSpec
 
 VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
@@ -77,11 +83,16 @@ def make_probe_env(env_id: str, env_kwargs: dict[str, Any] | None = None, **kwar
         raise ZooError(f"{env_id} needs a missing dependency ({error}); {dependency_hint(env_id, error)}") from error
 
 
-def _wrapper(config: Config):
-    if not config.env_wrappers:
+def _wrapper(config: Config, subprocess_worker: bool = False):
+    """The configured wrappers as a ``wrapper_class``. In a SubprocVecEnv worker it also makes the worker
+    ignore Ctrl-C: the main process stops training and closes the workers itself (otherwise each worker
+    dies on the same SIGINT with a traceback, and the main process's ``close()`` on a broken pipe)."""
+    if not config.env_wrappers and not subprocess_worker:
         return None
 
     def wrap(env: gym.Env) -> gym.Env:
+        if subprocess_worker:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         for cls, kwargs in config.env_wrappers:
             env = cls(env, **kwargs)
         return env
@@ -138,7 +149,7 @@ def make_env(
         n_envs=n_envs,
         seed=seed,
         monitor_dir=None if monitor_dir is None else str(monitor_dir),
-        wrapper_class=_wrapper(config),
+        wrapper_class=_wrapper(config, subprocess_worker=vec_env == "subproc"),
         env_kwargs=env_kwargs,
         vec_env_cls=VEC_ENVS[vec_env],
     )
@@ -162,13 +173,6 @@ def build_model(
         )
     except (ValueError, TypeError) as error:  # the algorithms' own argument checks name the problem
         raise ZooError(f"{config.source}: {spec.name} rejected the configuration: {error}") from error
-
-
-def atomic_save(save, path: Path) -> None:
-    """``save(tmp)`` then rename over ``path``: a failed save never destroys the previous file."""
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    save(tmp)
-    os.replace(tmp, path)
 
 
 def run_dirs(log_root: Path, env_id: str) -> list[tuple[int, Path]]:
@@ -258,27 +262,104 @@ def load_trained(spec: AlgoSpec, trained: Path, env: VecEnv, device: str, tensor
     return model
 
 
+CHECKPOINT = re.compile(r"(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip")
+
+
+@dataclass
+class Companions:
+    """The replay buffer and normalisation statistics that belong to a model file."""
+
+    buffer: Path
+    stats: Path
+    step: int | None  # a checkpoint's step; None for a final model
+
+
+def companions(trained: Path, env_id: str) -> Companions:
+    """A checkpoint's own files of the same step (``rl_model_replay_buffer_<N>_steps.pkl``,
+    ``rl_model_vecnormalize_<N>_steps.pkl``); a final model's ``replay_buffer.pkl`` and
+    ``<env>/vecnormalize.pkl`` beside it."""
+    match = CHECKPOINT.fullmatch(trained.name)
+    if match is None:
+        return Companions(trained.parent / "replay_buffer.pkl", trained.parent / env_id / "vecnormalize.pkl", None)
+    prefix, steps = match["prefix"], match["steps"]
+    return Companions(
+        trained.parent / f"{prefix}_replay_buffer_{steps}_steps.pkl",
+        trained.parent / f"{prefix}_vecnormalize_{steps}_steps.pkl",
+        int(steps),
+    )
+
+
+def warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def restore_buffer(model: BaseAlgorithm, trained: Path, found: Companions) -> None:
+    """Load the replay buffer of ``trained``'s own step, or say that training resumes without one."""
+    if not found.buffer.is_file():
+        warn(f"-i {trained}: no {found.buffer.name} beside it, so training resumes at step {model.num_timesteps} "
+             "with an empty replay buffer (train with --save-replay-buffer to save one with every model)")
+        return
+    model.load_replay_buffer(found.buffer)
+    rows = model.replay_buffer.size()
+    expected = min(model.num_timesteps // max(model.n_envs, 1), model.replay_buffer.buffer_size)
+    # A checkpoint is written between a step and the storing of its transition: one row short.
+    if not expected - 1 <= rows <= expected:
+        warn(f"{found.buffer} holds {rows} rows per environment but the model is at step {model.num_timesteps} "
+             f"({expected} expected): it belongs to another step")
+
+
+@contextmanager
+def sigterm_as_interrupt():
+    """SIGTERM (what a scheduler sends) stops training like Ctrl-C: the model so far is saved."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def close_quietly(env: VecEnv) -> None:
+    """``env.close()``; after Ctrl-C the subprocess workers got the signal too and are already gone."""
+    try:
+        env.close()
+    except (BrokenPipeError, EOFError, ConnectionResetError):
+        pass
+
+
 def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResult:
-    """Train one model as configured and write rl-zoo's run folder. Ctrl-C stops training early and
-    still saves the model (and the normalisation statistics), like rl-zoo."""
+    """Train one model as configured and write rl-zoo's run folder. Ctrl-C or SIGTERM stops training
+    early and still saves the model (and buffer and normalisation statistics), like rl-zoo; an exception
+    saves the model so far as ``<env>.partial.zip`` and fails with :class:`TrainingFailed`."""
     probe_spaces(spec, config)
     trained = Path(options.trained_agent) if options.trained_agent else None
     if trained is not None and not trained.is_file():
         raise ZooError(f"-i {trained}: no such model file")
     if trained is not None:
         check_trained_by(trained, spec)
-    old_stats = None if trained is None else trained.parent / config.env_id / "vecnormalize.pkl"
+    found = None if trained is None else companions(trained, config.env_id)
+    old_stats = None if found is None else found.stats
     if old_stats is not None and old_stats.is_file() and config.normalize is None:
         # The model was trained on normalised observations: it keeps seeing them that way.
         print(f"continuing with the normalisation statistics of {old_stats}", flush=True)
         config.normalize, config.hyperparams = {}, {**config.hyperparams, "normalize": True}
+    elif old_stats is not None and config.normalize is not None and not old_stats.is_file():
+        warn(f"-i {trained}: no {old_stats.name} for it, so observations are normalised with fresh statistics")
     save_path = options.run_dir or next_run_dir(options.log_folder / spec.name, config.env_id)
     params_path = save_path / config.env_id
     params_path.mkdir(parents=True)
-    (params_path / "config.yml").write_text(yaml.safe_dump(config.hyperparams, sort_keys=True))
-    (params_path / "args.yml").write_text(yaml.safe_dump(options.args, sort_keys=True))
+    atomic_write_text(params_path / "config.yml", yaml.safe_dump(config.hyperparams, sort_keys=True))
+    atomic_write_text(params_path / "args.yml", yaml.safe_dump(options.args, sort_keys=True))
 
     env = make_env(config, config.n_envs, options.seed, monitor_dir=save_path, vec_env=options.vec_env)
+    if not issubclass(spec.cls, CheckedTransitions):  # lipsafe's algorithms check what they store themselves
+        env = VecCheckNan(env, raise_exception=True)
     env = normalized_env(env, config, old_stats, training=True)
     tensorboard_log = (
         str(Path(options.tensorboard_log) / config.env_id) if options.tensorboard_log else str(save_path)
@@ -290,52 +371,70 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
             else load_trained(spec, trained, env, options.device, tensorboard_log)
         )
     except ZooError:  # no run folder without a model: a later plain `enjoy` would pick it
-        env.close()
+        close_quietly(env)
         shutil.rmtree(save_path, ignore_errors=True)
         raise
     if trained is not None:
         model.verbose = options.verbose
         model.set_random_seed(options.seed)
-        buffer = trained.parent / "replay_buffer.pkl"
-        if spec.off_policy and buffer.is_file():
-            model.load_replay_buffer(buffer)
+        if spec.off_policy:
+            restore_buffer(model, trained, found)
 
     safety = SafetyMetricsCallback(csv_path=save_path / "safety.csv")
     callbacks: list[BaseCallback] = [safety, *options.extra_callbacks]
     callbacks += [cls(**kwargs) for cls, kwargs in config.callbacks]
+    eval_env = None
     if options.eval_freq > 0:
         eval_env = normalized_env(make_env(config, 1, options.seed + 10_000), config, None, training=False)
         callbacks.append(
-            EvalCallback(
+            AtomicEvalCallback(
                 eval_env,
+                save_path,
                 n_eval_episodes=options.eval_episodes,
                 eval_freq=max(options.eval_freq // config.n_envs, 1),
-                best_model_save_path=str(save_path),
-                log_path=str(save_path),
                 deterministic=True,
                 verbose=options.verbose,
             )
         )
-    if options.save_freq > 0:
-        callbacks.append(CheckpointCallback(max(options.save_freq // config.n_envs, 1), str(save_path), verbose=0))
+    if options.save_freq > 0:  # each checkpoint with the buffer (if asked) and statistics of its own step
+        callbacks.append(
+            AtomicCheckpointCallback(
+                max(options.save_freq // config.n_envs, 1), str(save_path),
+                save_replay_buffer=options.save_replay_buffer and spec.off_policy, save_vecnormalize=True,
+            )
+        )  # fmt: skip
 
     start, interrupted = time.perf_counter(), False
     try:
-        model.learn(
-            config.n_timesteps,
-            callback=callbacks,
-            tb_log_name=spec.name,
-            reset_num_timesteps=trained is None,
-            progress_bar=options.progress,
-        )
+        with sigterm_as_interrupt():
+            model.learn(
+                config.n_timesteps,
+                callback=callbacks,
+                tb_log_name=spec.name,
+                reset_num_timesteps=trained is None,
+                progress_bar=options.progress,
+            )
     except KeyboardInterrupt:
         interrupted = True
         print(f"interrupted at {model.num_timesteps} steps: saving the model so far", flush=True)
+    except Exception as error:  # keep what was learned, then fail in one line
+        partial = save_path / f"{config.env_id}.partial.zip"
+        atomic_save(model.save, partial)
+        for e in (env, eval_env):
+            if e is not None:
+                close_quietly(e)
+        reason = " ".join(str(error).split())
+        raise TrainingFailed(
+            f"training failed at step {model.num_timesteps}: {type(error).__name__}: {reason}; "
+            f"the model so far is in {partial}"
+        ) from error
     wall_time = time.perf_counter() - start
     atomic_save(model.save, save_path / f"{config.env_id}.zip")
     if options.save_replay_buffer and spec.off_policy:
         atomic_save(model.save_replay_buffer, save_path / "replay_buffer.pkl")
     if isinstance(model.get_vec_normalize_env(), VecNormalize):
         atomic_save(model.get_vec_normalize_env().save, params_path / "vecnormalize.pkl")
-    env.close()
+    for e in (env, eval_env):
+        if e is not None:
+            close_quietly(e)
     return RunResult(save_path, model, safety.summary(), wall_time, interrupted)

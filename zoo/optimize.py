@@ -3,14 +3,20 @@
 The study lives in an Optuna storage: by default an SQLite file under the log folder; any SQLAlchemy
 URL (``postgresql://user:pass@host/db``) or a journal file (``journal:<path>``, for file systems
 shared between machines) lets workers on many machines run ``optimize`` on the same
-``--study-name`` at once. Each trial trains ``--n-seeds`` models and its objective is the mean of
-their final evaluations; intermediate evaluations feed the pruner.
+``--study-name`` at once. Each worker's sampler seed mixes ``--seed`` with its host and process
+(:func:`worker_seed`), so that workers do not repeat each other's trials. On a database, running
+trials send a heartbeat (``--heartbeat``): a killed worker's trial is marked failed after twice that
+and retried once by the next worker. Each trial trains ``--n-seeds`` models and its objective is the
+mean of their final evaluations; intermediate evaluations feed the pruner.
 """
 
 from __future__ import annotations
 
+import os
 import random
+import socket
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +29,7 @@ from optuna.storages import JournalStorage, RDBStorage
 from optuna.storages.journal import JournalFileBackend
 from stable_baselines3.common.callbacks import EvalCallback
 
+from zoo.callbacks import atomic_write_text
 from zoo.config import Config, build_config
 from zoo.errors import ZooError
 from zoo.experiment import build_model, make_env, normalized_env, probe_spaces
@@ -43,17 +50,34 @@ class OptimizeOptions:
     eval_episodes: int = 5
     seed: int = 0
     device: str = "auto"
+    heartbeat: float | None = 60.0
 
 
-def make_storage(url: str):
-    """An Optuna storage from a URL: ``journal:<file>`` or any SQLAlchemy URL (SQLite waits for locks)."""
+def make_storage(url: str, heartbeat: float | None = None):
+    """An Optuna storage from a URL: ``journal:<file>`` or any SQLAlchemy URL (SQLite waits for locks).
+    With ``heartbeat`` seconds (databases only), a trial whose worker stopped beating for twice that is
+    marked failed and retried once (Optuna's ``RetryFailedTrialCallback``)."""
     if url.startswith("journal:"):
         return JournalStorage(JournalFileBackend(url.removeprefix("journal:")))
     engine_kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
+    beat = {}
+    if heartbeat:
+        beat = {
+            "heartbeat_interval": int(max(heartbeat, 1)),
+            "grace_period": int(max(2 * heartbeat, 2)),
+            "failed_trial_callback": optuna.storages.RetryFailedTrialCallback(max_retry=1),
+        }
     try:
-        return RDBStorage(url, engine_kwargs=engine_kwargs)
+        return RDBStorage(url, engine_kwargs=engine_kwargs, **beat)
     except Exception as error:  # bad URL, missing driver, unreachable server
         raise ZooError(f"--storage {url}: cannot open the Optuna storage ({error})") from error
+
+
+def worker_seed(seed: int) -> int:
+    """This worker's sampler seed: ``--seed`` mixed with the host name and process id, so that workers
+    started with the same command on one study do not propose the same trials (with one seed, two
+    random-sampler workers repeat each other's every trial, and TPE workers their start-up trials)."""
+    return zlib.crc32(f"{seed}:{socket.gethostname()}:{os.getpid()}".encode())
 
 
 def _sampler(name: str, seed: int):
@@ -111,17 +135,22 @@ def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.S
     url = options.storage or f"sqlite:///{(root / 'optuna.db').resolve()}"
     study_name = options.study_name or f"{spec.name}_{base.env_id}"
     existing = _existing_trials(url, study_name)
+    sampler_seed = worker_seed(options.seed)
     if existing is None:
-        print(f"new study {study_name!r} in {url}", flush=True)
+        print(f"new study {study_name!r} in {url}; sampler seed {sampler_seed}", flush=True)
     else:  # rl-zoo's behaviour (load_if_exists), said out loud: a name reused by accident is visible
-        print(f"continuing study {study_name!r} in {url} ({existing} trials so far; --study-name for a new one)")
+        print(
+            f"continuing study {study_name!r} in {url} ({existing} trials so far; --study-name for a new one); "
+            f"sampler seed {sampler_seed}",
+            flush=True,
+        )
     for attempt in range(5):
         # Workers that start together race to create the tables and the study: the loser retries.
         try:
             study = optuna.create_study(
-                storage=make_storage(url),
+                storage=make_storage(url, options.heartbeat),
                 study_name=study_name,
-                sampler=_sampler(options.sampler, options.seed),
+                sampler=_sampler(options.sampler, sampler_seed),
                 pruner=_pruner(options.pruner, options.n_evaluations),
                 direction="maximize",
                 load_if_exists=True,  # the other workers' study
@@ -185,7 +214,7 @@ def _write_report(study: optuna.Study, folder: Path, algo: str, env_id: str) -> 
     for t in trials:
         values = [str(t.params.get(k, "")) for k in keys]
         lines.append(",".join([str(t.number), t.state.name, "" if t.value is None else f"{t.value:.6g}", *values]))
-    (folder / "trials.csv").write_text("\n".join(lines) + "\n")
+    atomic_write_text(folder / "trials.csv", "\n".join(lines) + "\n")
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
     if complete:
         best = max(complete, key=lambda t: t.value)
@@ -195,4 +224,4 @@ def _write_report(study: optuna.Study, folder: Path, algo: str, env_id: str) -> 
             f"sampled {best.params}.\n# Train it: lipsafe-zoo train --algo {algo} --env {env_id} --conf {path}\n"
         )
         entry = {env_id: best.user_attrs.get("hyperparams", best.params)}
-        path.write_text(header + yaml.safe_dump(entry, sort_keys=True))
+        atomic_write_text(path, header + yaml.safe_dump(entry, sort_keys=True))

@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import yaml
 
+from zoo.callbacks import atomic_save
 from zoo.errors import ZooError
 from zoo.experiment import run_dirs
 
@@ -111,7 +112,7 @@ def plot_groups(groups: dict[str, list[Path]], out_dir: Path, title: str = "") -
         if ax.lines:
             ax.legend(fontsize=8, title="mean ± std over runs", title_fontsize=8)
         fig.tight_layout()
-        fig.savefig(out_dir / name, dpi=100)
+        atomic_save(lambda tmp: fig.savefig(tmp, dpi=100), out_dir / name)  # noqa: B023 - called at once
         plt.close(fig)
         written.append(out_dir / name)
     return written
@@ -190,7 +191,7 @@ def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
         fig.suptitle(env_id)
         fig.tight_layout()
         path = out_dir / f"curves_{env_id}.png"
-        fig.savefig(path, dpi=90)
+        atomic_save(lambda tmp: fig.savefig(tmp, dpi=90), path)  # noqa: B023 - called at once
         plt.close(fig)
         written.append(path)
     fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 4), squeeze=False)
@@ -210,6 +211,6 @@ def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     path = out_dir / "return_vs_cost.png"
-    fig.savefig(path, dpi=90)
+    atomic_save(lambda tmp: fig.savefig(tmp, dpi=90), path)
     plt.close(fig)
     return [*written, path]

@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy import stats
 
+from zoo.callbacks import atomic_save, atomic_write_text
+
 if TYPE_CHECKING:
     from zoo.benchmark import Suite
 
@@ -91,10 +93,13 @@ def _display_path(source: str) -> str:
 def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str, Any]], out_dir: Path) -> None:
     from zoo.plot import plot_suite
 
-    with (out_dir / "results.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
+    def write_csv(tmp: Path) -> None:
+        with Path(tmp).open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+
+    atomic_save(write_csv, out_dir / "results.csv")
     commits = sorted({r["commit"] for r in runs})
     lines = [
         f"# Benchmark suite `{suite.name}`",
@@ -124,4 +129,4 @@ def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str,
         lines += [f"- {env_id}: {text}" for env_id, text in verdicts.items()]
     images = plot_suite(runs, out_dir)
     lines += ["", *(f"![{p.stem}]({p.name})" for p in images), ""]
-    (out_dir / "results.md").write_text("\n".join(lines))
+    atomic_write_text(out_dir / "results.md", "\n".join(lines))

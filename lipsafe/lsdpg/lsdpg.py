@@ -37,6 +37,7 @@ from lipsafe.buffers import (
     NeighbourReplayBufferSamples,
     NeighbourSearch,
 )
+from lipsafe.finite import CheckedTransitions, NonFinite, check_nonfinite
 from lipsafe.lipschitz import neighbour_interval
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.constants import LipschitzConstants
@@ -77,7 +78,7 @@ def _acting(module: th.nn.Module):
         module.train(was_training)
 
 
-class LSDPG(CostAware, ClassNamedRuns, TD3):
+class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
     """Lipschitz-safe deterministic policy gradient: TD3 that executes only its deterministic policy.
 
     Exploration comes from evaluating, in each visited state, the actions already executed in nearby
@@ -169,6 +170,9 @@ class LSDPG(CostAware, ClassNamedRuns, TD3):
     :param lipschitz_cost: ``L_C`` (cost per unit of ``d_SA``), or ``"auto"``: online estimate.
     :param lipschitz_cost_q: ``L_Qc`` of the cost critic, or ``"auto"``: online estimate (the shield
         certifies nothing until there is one).
+    :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
+        ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
+        in ``nonfinite_skipped``).
     :param action_noise: refused (must be ``None``): LSDPG never executes a random action.
     :param stats_window_size: episodes averaged by the rollout logger.
     :param tensorboard_log: tensorboard log folder (``None``: no tensorboard).
@@ -235,6 +239,7 @@ class LSDPG(CostAware, ClassNamedRuns, TD3):
         cost_virtual_weight: float = 0.0,
         lipschitz_cost: float | Literal["auto"] = "auto",
         lipschitz_cost_q: float | Literal["auto"] = "auto",
+        nonfinite: NonFinite = "raise",
         action_noise: None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -347,6 +352,8 @@ class LSDPG(CostAware, ClassNamedRuns, TD3):
         self.initial_policy = initial_policy
         self.initial_policy_fit_steps = int(initial_policy_fit_steps)
         self.anchor_coef = float(anchor_coef)
+        self.nonfinite = check_nonfinite(nonfinite)
+        self.nonfinite_skipped = 0
         # Executed actions drawn from a random source: LSDPG has none, and SafetyMetricsCallback reads this.
         self.random_actions = 0
         self._initial_policy_fitted = initial_policy is None

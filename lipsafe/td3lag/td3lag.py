@@ -16,6 +16,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from lipsafe.cost import CostDictReplayBuffer, CostReplayBuffer, CostStorage, EpisodeCosts, Lagrange, cost_critic_loss
+from lipsafe.finite import CheckedTransitions, NonFinite, check_nonfinite
 from lipsafe.runs import ClassNamedRuns
 from lipsafe.td3lag.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TD3LagPolicy
 from lipsafe.validation import check_int
@@ -33,7 +34,7 @@ def lagrangian_actor_loss(q_values: th.Tensor, cost_values: th.Tensor, multiplie
     return ((-q_values + multiplier * cost_values) / (1.0 + multiplier)).mean()
 
 
-class TD3Lag(ClassNamedRuns, TD3):
+class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
     """TD3 with a Lagrangian cost constraint, as OmniSafe's ``TD3Lag``.
 
     The safe-RL baseline a user would pick instead of lipsafe: it maximises return subject to
@@ -64,6 +65,9 @@ class TD3Lag(ClassNamedRuns, TD3):
     :param lambda_update_freq: environment steps between ``λ`` updates (``None``: every ``train()`` call).
     :param cost_window: finished training episodes whose mean cost is ``J_c``.
     :param cost_gamma: discount of the cost critics (``None``: ``gamma``).
+    :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
+        ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
+        in ``nonfinite_skipped``).
     (Every other parameter: as stable-baselines3's ``TD3``.)
     """
 
@@ -102,6 +106,7 @@ class TD3Lag(ClassNamedRuns, TD3):
         lambda_update_freq: int | None = None,
         cost_window: int = 10,
         cost_gamma: float | None = None,
+        nonfinite: NonFinite = "raise",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -124,6 +129,8 @@ class TD3Lag(ClassNamedRuns, TD3):
         self.lambda_update_freq = lambda_update_freq
         self.cost_window = int(cost_window)
         self.cost_gamma = cost_gamma
+        self.nonfinite = check_nonfinite(nonfinite)
+        self.nonfinite_skipped = 0
         super().__init__(
             policy,
             env,

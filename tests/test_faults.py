@@ -1,0 +1,204 @@
+"""Nothing lost, nothing silently wrong: kills inside every kind of save and at random points of
+training leave only loadable files; every checkpoint resumes at its own step; SIGTERM and a group
+Ctrl-C save and exit cleanly; non-finite data fails in one line with the model so far kept."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import load_from_pkl
+from stable_baselines3.common.vec_env import VecNormalize
+
+from lipsafe import LSDPG
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+TRAIN = ["train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "400", "--seed", "0", "--save-freq", "100",
+         "--eval-freq", "100", "--eval-episodes", "1", "--save-replay-buffer", "-v", "0", "--hyperparams",
+         "learning_starts:50", "normalize:true", "policy_kwargs:{net_arch: [16]}"]  # fmt: skip
+RUN = Path("logs") / "lsdpg" / "HazardPointMass-v0_1"
+
+# Imported by the child before the zoo: the AT-th call of one writer writes half its bytes, then the
+# process dies as under kill -9 (no cleanup, no finally blocks).
+KILLER = '''
+import io, os, pickle
+from stable_baselines3.common import base_class, off_policy_algorithm
+from stable_baselines3.common.vec_env import VecNormalize
+
+WRITER, AT = os.environ["KILL_WRITER"], int(os.environ["KILL_AT"])
+calls = 0
+
+def torn(path, payload):
+    global calls
+    calls += 1
+    if calls < AT:
+        with open(path, "wb") as f:
+            f.write(payload)
+        return
+    with open(path, "wb") as f:
+        f.write(payload[: len(payload) // 2])
+    os._exit(137)
+
+def buffered(original):
+    def write(path, *args, **kwargs):
+        buffer = io.BytesIO()
+        original(buffer, *args, **kwargs)
+        torn(path, buffer.getvalue())
+    return write
+
+if WRITER == "zip":
+    base_class.save_to_zip_file = buffered(base_class.save_to_zip_file)
+elif WRITER == "pkl":
+    off_policy_algorithm.save_to_pkl = buffered(off_policy_algorithm.save_to_pkl)
+else:
+    VecNormalize.save = lambda self, path: torn(path, pickle.dumps(self))
+'''
+
+
+def run_zoo(cwd: Path, *args: str, **env: str) -> subprocess.CompletedProcess:
+    code = "import sys, killer; from zoo.cli import main; sys.exit(main(sys.argv[1:]))" if env else None
+    command = [sys.executable, "-c", code, *args] if code else [sys.executable, "-m", "zoo", *args]
+    return subprocess.run(command, cwd=cwd, env={**ENV, **env}, capture_output=True, text=True, timeout=300)
+
+
+def check_every_file_loads(run: Path) -> int:
+    """Open every file a user (or ``-i``) would read; return how many were checked."""
+    venv = make_vec_env("HazardPointMass-v0", n_envs=1)
+    checked = 0
+    for path in sorted(p for p in run.rglob("*") if p.is_file() and not p.name.startswith(".")):
+        if path.suffix == ".zip":
+            LSDPG.load(path)
+        elif "vecnormalize" in path.name:
+            VecNormalize.load(str(path), venv)
+        elif path.suffix == ".pkl":
+            load_from_pkl(path)
+        elif path.suffix == ".npz":
+            np.load(path)["timesteps"]
+        elif path.suffix == ".yml":
+            yaml.safe_load(path.read_text())
+        else:
+            continue
+        checked += 1
+    return checked
+
+
+@pytest.mark.parametrize(("writer", "at"), [("zip", 1), ("zip", 2), ("zip", 3), ("pkl", 1), ("pkl", 2), ("vec", 1),
+                                            ("vec", 2)])  # fmt: skip
+def test_a_kill_inside_any_save_leaves_every_file_loadable(tmp_path, writer, at):
+    (tmp_path / "killer.py").write_text(KILLER)
+    result = run_zoo(tmp_path, *TRAIN, KILL_WRITER=writer, KILL_AT=str(at))
+    assert result.returncode == 137, result.stderr  # the kill happened inside a save
+    assert check_every_file_loads(tmp_path / RUN) >= 2  # at least config.yml and args.yml
+
+
+def test_kills_at_random_points_of_training_leave_every_file_loadable(tmp_path):
+    rng = random.Random(0)
+    for attempt in range(3):
+        cwd = tmp_path / str(attempt)
+        cwd.mkdir()
+        process = subprocess.Popen([sys.executable, "-m", "zoo", *TRAIN[:6], "100000", *TRAIN[7:]], cwd=cwd,
+                                   env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        time.sleep(rng.uniform(6.0, 14.0))  # import and set-up take a few seconds; then saves every 100 steps
+        process.kill()
+        process.wait(timeout=60)
+        check_every_file_loads(cwd / RUN)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("finished")
+    result = run_zoo(cwd, *TRAIN)
+    assert result.returncode == 0, result.stderr
+    return cwd, cwd / RUN
+
+
+def test_every_checkpoint_carries_the_buffer_and_statistics_of_its_own_step(finished):
+    _, run = finished
+    steps = sorted(int(p.name.split("_")[2]) for p in run.glob("rl_model_*_steps.zip"))
+    assert steps == [100, 200, 300, 400]
+    venv = make_vec_env("HazardPointMass-v0", n_envs=1)
+    for step in steps:
+        assert LSDPG.load(run / f"rl_model_{step}_steps.zip").num_timesteps == step
+        # SB3 calls callbacks between env.step and storing that step's transition: a checkpoint of step N
+        # holds the N − 1 transitions before it (resuming starts a fresh episode either way).
+        assert load_from_pkl(run / f"rl_model_replay_buffer_{step}_steps.pkl").size() == step - 1
+        stats = VecNormalize.load(str(run / f"rl_model_vecnormalize_{step}_steps.pkl"), venv)
+        assert stats.ret_rms.count == pytest.approx(step + 1e-4)  # one reward update per step
+
+
+def test_resuming_a_checkpoint_continues_at_its_step_and_warns_when_a_companion_is_missing(finished):
+    cwd, run = finished
+    result = run_zoo(cwd, "train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "50", "--eval-freq", "-1",
+                     "-v", "0", "-i", str(run / "rl_model_200_steps.zip"))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "warning" not in result.stderr
+    resumed = cwd / "logs" / "lsdpg" / "HazardPointMass-v0_2"
+    assert LSDPG.load(resumed / "HazardPointMass-v0.zip").num_timesteps == 250
+    (run / "rl_model_replay_buffer_300_steps.pkl").unlink()
+    result = run_zoo(cwd, "train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "50", "--eval-freq", "-1",
+                     "-v", "0", "-i", str(run / "rl_model_300_steps.zip"))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "no rl_model_replay_buffer_300_steps.pkl beside it, so training resumes at step 300" in result.stderr
+
+
+@pytest.mark.parametrize(("sig", "vec_env"), [(signal.SIGTERM, "dummy"), (signal.SIGINT, "subproc")])
+def test_sigterm_and_a_terminal_ctrl_c_save_and_exit_cleanly(tmp_path, sig, vec_env):
+    process = subprocess.Popen(
+        [sys.executable, "-m", "zoo", "train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "1000000",
+         "--n-envs", "2", "--vec-env", vec_env, "--eval-freq", "-1", "-v", "0"],
+        cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    monitor = tmp_path / "logs" / "td3_nonoise" / "Pendulum-v1_1" / "0.monitor.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not monitor.is_file() or len(monitor.read_text().splitlines()) < 3):
+        time.sleep(0.5)
+    os.killpg(process.pid, sig)  # the whole process group, as a terminal's Ctrl-C or a scheduler does
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 0, err
+    assert "interrupted" in out and "Traceback" not in err
+    assert (monitor.parent / "Pendulum-v1.zip").is_file()
+
+
+NAN_WRAPPER = '''
+import gymnasium as gym
+import numpy as np
+
+class NaNReward(gym.Wrapper):
+    """The 30th step's reward is NaN."""
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps = getattr(self, "steps", 0) + 1
+        return obs, (np.nan if self.steps == 30 else reward), terminated, truncated, info
+'''
+
+
+@pytest.mark.parametrize("algo", ["lsdpg", "td3_nonoise"])
+def test_a_nan_reward_fails_in_one_line_naming_it_and_keeps_the_model_so_far(tmp_path, algo):
+    (tmp_path / "nanwrap.py").write_text(NAN_WRAPPER)
+    result = run_zoo(tmp_path, "train", "--algo", algo, "--env", "Pendulum-v1", "-n", "200", "--eval-freq", "-1",
+                     "-v", "0", "--hyperparams", "learning_starts:10", "env_wrapper:nanwrap.NaNReward")  # fmt: skip
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr
+    assert "training failed at step" in lines[0] and "nan" in lines[0].lower() and "reward" in lines[0]
+    partial = tmp_path / "logs" / algo / "Pendulum-v1_1" / "Pendulum-v1.partial.zip"
+    assert partial.is_file()
+    if algo == "lsdpg":
+        assert "non-finite reward at step 30, env 0" in lines[0]
+        assert np.isfinite(np.concatenate([p.detach().ravel() for p in LSDPG.load(partial).policy.parameters()])).all()
+
+
+def test_pickle_of_a_checkpoint_buffer_is_complete(finished):
+    _, run = finished
+    with (run / "replay_buffer.pkl").open("rb") as f:
+        assert pickle.load(f).size() == 400
