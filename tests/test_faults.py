@@ -7,20 +7,23 @@ from __future__ import annotations
 import os
 import pickle
 import random
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.vec_env import VecNormalize
 
-from lipsafe import LSDPG
+from lipsafe import LSDPG, TD3Lag
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 TRAIN = ["train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "400", "--seed", "0", "--save-freq", "100",
@@ -202,3 +205,58 @@ def test_pickle_of_a_checkpoint_buffer_is_complete(finished):
     _, run = finished
     with (run / "replay_buffer.pkl").open("rb") as f:
         assert pickle.load(f).size() == 400
+
+
+class _NaNAt(gym.Wrapper):
+    """``field`` is NaN at the 20th step."""
+
+    def __init__(self, env, field: str):
+        super().__init__(env)
+        self.field, self.steps = field, 0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        if self.steps == 20:
+            if self.field == "observation":
+                obs = np.full_like(obs, np.nan)
+            elif self.field == "reward":
+                reward = float("inf")
+            else:
+                info = {**info, "cost": float("nan")}
+        return obs, reward, terminated, truncated, info
+
+
+@pytest.mark.parametrize("cls", [LSDPG, TD3Lag])
+@pytest.mark.parametrize(("field", "named"), [("observation", "observation"), ("reward", "reward"),
+                                              ("cost", "info['cost']")])  # fmt: skip
+def test_non_finite_transitions_are_refused_or_skipped_where_they_are_stored(cls, field, named):
+    small = {"learning_starts": 5, "batch_size": 8, "policy_kwargs": {"net_arch": [8]}, "seed": 0}
+    model = cls("MlpPolicy", _NaNAt(gym.make("HazardPointMass-v0"), field), **small)
+    with pytest.raises(ValueError, match=re.escape(f"non-finite {named} at step 20, env 0: not stored")):
+        model.learn(40)
+    assert model.replay_buffer.size() == 19  # nothing after the refused step
+    model = cls("MlpPolicy", _NaNAt(gym.make("HazardPointMass-v0"), field), nonfinite="skip", **small)
+    model.learn(40)
+    rows = model.replay_buffer.size()
+    assert np.isfinite(model.replay_buffer.rewards[:rows]).all()
+    assert np.isfinite(model.replay_buffer.next_observations[:rows]).all()
+    assert model.nonfinite_skipped + rows == 40
+    # A NaN observation is also what the policy acts on next: that episode's later steps are skipped too.
+    assert model.nonfinite_skipped == 1 if field != "observation" else model.nonfinite_skipped >= 1
+    with pytest.raises(ValueError, match="nonfinite must be 'raise' or 'skip'"):
+        cls("MlpPolicy", "HazardPointMass-v0", nonfinite="ignore")
+
+
+def test_constant_action_dimensions_are_refused_at_construction():
+    class Constant(gym.ActionWrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.action_space = spaces.Box(np.array([-1, -1, 0.5], np.float32), np.array([1, 1, 0.5], np.float32))
+
+        def action(self, action):
+            return action[:2]
+
+    for cls in (LSDPG, TD3Lag):
+        with pytest.raises(ValueError, match=r"action dimension\(s\) \[2\] have low == high"):
+            cls("MlpPolicy", Constant(gym.make("HazardPointMass-v0")))

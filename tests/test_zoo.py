@@ -265,11 +265,12 @@ def test_interrupting_train_saves_the_model(tmp_path):
 def test_optimize_two_workers_share_one_study(tmp_path):
     storage = f"sqlite:///{tmp_path / 'study.db'}"
     args = ["optimize", "--algo", "pgpe", "--env", "DoubleIntegrator-v0", "-n", "300", "--n-trials", "1",
-            "--storage", storage, "--study-name", "shared", "--n-seeds", "2", "--eval-episodes", "1"]
-    workers = [
-        subprocess.Popen([sys.executable, "-m", "zoo", *args, "--seed", str(seed)], cwd=tmp_path, env=ENV,
+            "--storage", storage, "--study-name", "shared", "--n-seeds", "2", "--eval-episodes", "1",
+            "--sampler", "random", "--seed", "0"]
+    workers = [  # the same command twice, as a user starts workers
+        subprocess.Popen([sys.executable, "-m", "zoo", *args], cwd=tmp_path, env=ENV,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for seed in (1, 2)
+        for _ in range(2)
     ]
     for worker in workers:
         _, err = worker.communicate(timeout=240)
@@ -279,6 +280,7 @@ def test_optimize_two_workers_share_one_study(tmp_path):
     assert len(complete) == 2
     assert all(len(t.user_attrs["seed_scores"]) == 2 for t in complete)  # the objective averaged two seeds
     assert all(t.value == pytest.approx(np.mean(t.user_attrs["seed_scores"])) for t in complete)
+    assert complete[0].params != complete[1].params  # each worker's sampler has its own seed
     report = tmp_path / "logs" / "pgpe" / "optimize_DoubleIntegrator-v0_shared"
     assert (report / "best_params.yml").is_file() and (report / "trials.csv").is_file()
 
