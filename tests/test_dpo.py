@@ -11,6 +11,7 @@ from stable_baselines3.common.logger import configure
 
 import lipsafe  # noqa: F401 - registers the environments
 from lipsafe.dpo import DPO, GridAbstraction
+from lipsafe.dpo.regression import DisplacementModel
 from lipsafe.policies import LinearPolicy, RBFPolicy
 from lipsafe.tabular import BoundedMDP
 
@@ -184,6 +185,56 @@ def test_transfer_bounds_contain_the_true_successor_on_linear_dynamics(rng):
         up = dense(pairs["successors"][i], pairs["p_up"][i], n)
         visited = slice(0, model._n_visited)
         assert np.all(exact[visited] >= lo[visited] - 1e-9) and np.all(exact[visited] <= up[visited] + 1e-9)
+
+
+def test_displacement_model_recovers_linear_dynamics_and_bounds_its_residuals(rng):
+    A, B = np.array([[1.0, 0.1], [-0.2, 0.9]]), np.array([[0.0], [0.5]])
+    s, a = rng.uniform(-2, 2, size=(300, 2)), rng.uniform(-1, 1, size=(300, 1))
+    exact = DisplacementModel(degree=1, ridge=0.0).fit(s, a, s @ A.T + a @ B.T)
+    # Features [1, s1, s2, a]: the weights are (A − I)ᵀ and Bᵀ below a zero intercept.
+    np.testing.assert_allclose(exact.weights, np.vstack([np.zeros((1, 2)), (A - np.eye(2)).T, B.T]), atol=1e-10)
+    assert np.all(exact.residual_bound < 1e-10)
+    noisy_next = s @ A.T + a @ B.T + 0.1 * np.sin(5 * s)  # outside the model class
+    model = DisplacementModel(degree=2, ridge=1e-3).fit(s, a, noisy_next)
+    residuals = np.abs(noisy_next - s - model.predict(s, a))
+    np.testing.assert_allclose(model.residual_bound, residuals.max(axis=0))
+    assert model.features(s, a).shape == (300, 1 + 3 + 6)  # 1, (s1, s2, a), their 6 products
+    median = DisplacementModel(degree=2, ridge=1e-3, residual_quantile=0.5).fit(s, a, noisy_next)
+    np.testing.assert_allclose(median.residual_bound, np.quantile(residuals, 0.5, axis=0), rtol=1e-9)
+    for kwargs, message in (({"degree": 0}, "regression_degree must be an integer >= 1"),
+                            ({"ridge": -1.0}, "regression_ridge must be"),
+                            ({"residual_quantile": 0.0}, "residual_quantile must be in")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            DisplacementModel(**kwargs)
+
+
+def test_estimated_transfer_is_exact_on_a_linear_system_with_enough_data(rng):
+    """DoubleIntegrator with varied actions: the estimated successor of a_k at s_j is the true one,
+    with a box of width ≈ 0 (L_Δs = 0 and no residual); the plain displacement is off by (A − I)(s_j − s_k)."""
+    env = gym.make("DoubleIntegrator-v0").unwrapped
+    A, B = env.A, env.B
+    box = {"bins": 4, "clip_low": [-4, -4], "clip_high": [4, 4], "seed": 0}
+    model = DPO("LinearPolicy", "DoubleIntegrator-v0", transfer="estimated", regression_ridge=0.0, **box)
+    obs, actions = rng.uniform(-3, 3, size=(400, 2)), rng.uniform(-1, 1, size=(400, 1))
+    _with_memory(model, obs, actions, -np.ones(400), obs @ A.T + actions @ B.T)
+    model.build_abstraction()
+    at, of = rng.integers(0, 400, size=50), rng.integers(0, 400, size=50)
+    truth = obs[at] @ A.T + actions[of] @ B.T
+    estimated = obs[at] + model.displacement_model.predict(obs[at], actions[of])
+    np.testing.assert_allclose(estimated, truth, atol=1e-6)
+    assert np.all(model.displacement_model.residual_bound < 1e-6)
+    plain = obs[at] + obs[of] @ A.T + actions[of] @ B.T - obs[of]
+    assert np.abs(plain - truth).max() > 0.5
+    inside = np.all(np.abs(truth) <= 3.9, axis=1)
+    pairs = model._transfer(at[inside], of[inside])
+    t_cells, t_w, _ = model.grid.interpolation(truth[inside], truth[inside])
+    n = model._n_visited + 2
+    for i in range(int(inside.sum())):  # point intervals on the true successor's interpolation weights
+        exact = dense(model._abstract_of_cell[t_cells[i]], t_w[i], n)
+        np.testing.assert_allclose(dense(pairs["successors"][i], pairs["p_lo"][i], n), exact, atol=1e-5)
+        np.testing.assert_allclose(dense(pairs["successors"][i], pairs["p_up"][i], n), exact, atol=1e-5)
+    with pytest.raises(ValueError, match="transfer must be 'displacement' or 'estimated'"):
+        DPO("LinearPolicy", "DoubleIntegrator-v0", transfer="model", **box)
 
 
 def test_interval_abstraction_is_a_well_formed_bounded_mdp():

@@ -30,7 +30,7 @@ def test_cost_in_info_and_seeded_resets(env_id):
     again, _ = env.reset(seed=3)
     np.testing.assert_array_equal(first, again)
     _, _, _, _, info = env.step(env.action_space.sample())
-    assert info["cost"] in (0.0, 1.0) or env_id == "DoubleIntegrator-v0"
+    assert info["cost"] in (0.0, 1.0) or env_id in ("DoubleIntegrator-v0", "LQG1D-v0")
     assert isinstance(info["cost"], float)
 
 
@@ -43,6 +43,7 @@ def test_registered_on_import_with_time_limits():
         "BiasedCompassRobot-v0",
         "MiniGolf-v0",
         "DoubleIntegrator-v0",
+        "LQG1D-v0",
     )
     limits = {env_id: gym.spec(env_id).max_episode_steps for env_id in ENV_IDS}
     assert limits == {
@@ -53,6 +54,7 @@ def test_registered_on_import_with_time_limits():
         "BiasedCompassRobot-v0": 200,
         "MiniGolf-v0": 20,
         "DoubleIntegrator-v0": 50,
+        "LQG1D-v0": 20,
     }
 
 
@@ -458,3 +460,22 @@ def test_compass_robot_lipschitz_constants_hold_on_sampled_pairs(rng):
     assert worst <= constants["transition"] + 1e-3
     assert worst_action <= constants["action"] + 1e-3
     assert worst > 1.0
+
+
+def test_lqg1d_optimal_gain_minimises_the_discounted_cost_of_linear_gains():
+    env = gym.make("LQG1D-v0").unwrapped
+    q, r, gamma = 0.5, 0.5, 0.9
+    # a = θ s gives s_t = (1 + θ)^t s_0 and a discounted cost (q + rθ²) s_0² / (1 − γ (1 + θ)²).
+    thetas = np.linspace(-1.5, 0.0, 15001)
+    stable = gamma * (1 + thetas) ** 2 < 1
+    costs = np.where(stable, (q + r * thetas**2) / (1 - gamma * (1 + thetas) ** 2), np.inf)
+    assert -env.optimal_gain(gamma)[0, 0] == pytest.approx(thetas[np.argmin(costs)], abs=2e-4)
+    obs, _ = env.reset(seed=0)
+    state = float(obs[0])
+    obs, reward, terminated, truncated, info = env.step(np.array([0.5], np.float32))
+    assert float(obs[0]) == pytest.approx(np.clip(state + 0.5, -2, 2), abs=1e-6)
+    assert reward == pytest.approx(-(0.5 * state**2 + 0.5 * 0.25)) and info["cost"] == pytest.approx(-reward)
+    assert not terminated and not truncated
+    np.testing.assert_allclose(env.reward(np.array([[1.0]]), np.array([[3.0]]), None), [-(0.5 + 0.5 * 4)])
+    with pytest.raises(ValueError, match="noise_std must be >= 0"):
+        gym.make("LQG1D-v0", noise_std=-1)

@@ -8,7 +8,7 @@ projection) are methods of the algorithm class, kept in the order the design lis
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
@@ -18,6 +18,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
 from lipsafe.dpo.abstraction import GridAbstraction
+from lipsafe.dpo.regression import DisplacementModel
 from lipsafe.episodic import EpisodicAlgorithm, observations_tensor
 from lipsafe.lipschitz import interval_argmax
 from lipsafe.policies import DeterministicPolicy, LinearPolicy, RBFPolicy
@@ -56,11 +57,19 @@ class DPO(EpisodicAlgorithm):
     its cell look best) and targets chosen per state (one best action per macrostate pulls the policy
     toward a piecewise-constant one and shrinks a linear gain).
 
-    Limitation, measured (``benchmarks/dpo_double_integrator.py``): the displacement transfer cannot
-    separate an action's effect from the state's own drift when the data come from one deterministic
-    policy. On ``DoubleIntegrator-v0`` the drift ``(v, 0)`` varies as fast as the actions of a
-    stabilising gain, so the targets are biased: with ``L_Δs = 0`` the gain moves away from LQR until
-    the closed loop is unstable, and with the honest ``L_Δs = |A − I|`` it still drifts away, slowly.
+    Step 3 has two forms (``transfer``). ``"displacement"`` (the default; the thesis draft's) shifts the
+    observed displacement as above; it assumes the displacement does not depend on the state, and
+    with one deterministic linear policy the data cannot separate an action's effect from the drift
+    ``(A − I)s`` (``benchmarks/dpo_double_integrator.py``: on ``DoubleIntegrator-v0`` the gain drifts
+    away from LQR). ``"estimated"`` fits a ridge least-squares model ``Δ̂(s, a)`` of the displacement
+    on the memory (:class:`~lipsafe.dpo.regression.DisplacementModel`, monomials up to
+    ``regression_degree``) and evaluates it where the action is evaluated, ``ŝ' = s_j + Δ̂(s_j, a_k)``,
+    within ``± (L_Δs ‖s_j − s_k‖ + ε̂)`` per coordinate, ``ε̂`` the regression's residual bound on the
+    memory (``residual_quantile``; 1: the maximum) and ``L_Δs`` now a bound on how fast the *model's
+    error* changes with the state (0 when the model class contains the dynamics); at ``s_j = s_k``
+    the observed successor itself. The thesis code fits the same features (``1, s, a, s·a, s², a²``)
+    but transfers ``s_j + Δ̂(s_k, a_k)``, the model at the *executed* state, with the Lipschitz box;
+    evaluating the model at ``s_j`` and adding the residual bound is ours.
 
     :param policy: ``"LinearPolicy"``, ``"RBFPolicy"`` or a :class:`~lipsafe.policies.DeterministicPolicy`.
     :param env: the environment (1-D Box observations and actions, one env) or its id.
@@ -72,6 +81,11 @@ class DPO(EpisodicAlgorithm):
     :param sink: send terminal transitions to an absorbing sink macrostate of value 0.
     :param lipschitz_delta: ``L_Δs`` of the displacement transfer (0: point estimates): a number, or a
         ``(d, d)`` matrix of per-coordinate bounds ``|∂(s' − s)_r / ∂s_c|`` (``|A − I|`` for ``s' = As + Ba``).
+        With ``transfer="estimated"``: the bound on the model error's change with the state.
+    :param transfer: ``"displacement"`` or ``"estimated"`` (step 3 above).
+    :param regression_degree: degree of the monomials of the estimated displacement model.
+    :param regression_ridge: its L2 penalty (per sample).
+    :param residual_quantile: quantile of its absolute residuals on the memory taken as ``ε̂``.
     :param lipschitz_reward: ``L_R``: a transferred reward lies in ``r_k ± L_R ‖s_j − s_k‖``.
     :param reward_function: optional known reward ``f(states, actions, next_states) -> rewards`` (rows), used
         instead of the ``L_R`` interval at the states where an action is evaluated. Not saved with the
@@ -107,6 +121,10 @@ class DPO(EpisodicAlgorithm):
         clip_high: Sequence[float] | None = None,
         sink: bool = True,
         lipschitz_delta: float = 0.0,
+        transfer: Literal["displacement", "estimated"] = "displacement",
+        regression_degree: int = 1,
+        regression_ridge: float = 1e-6,
+        residual_quantile: float = 1.0,
         lipschitz_reward: float = 0.0,
         reward_function: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
         buffer_size: int = 2_000,
@@ -129,6 +147,10 @@ class DPO(EpisodicAlgorithm):
                 raise ValueError(f"{name} must be >= 0, got {value}")
         if not 0 <= gamma < 1:
             raise ValueError(f"gamma must be in [0, 1), got {gamma}")
+        if transfer not in ("displacement", "estimated"):
+            raise ValueError(f"transfer must be 'displacement' or 'estimated', got {transfer!r}")
+        self.transfer = transfer
+        self.displacement_model = DisplacementModel(regression_degree, regression_ridge, residual_quantile)
         for name, value in (
             ("n_episodes", n_episodes),
             ("buffer_size", buffer_size),
@@ -243,7 +265,11 @@ class DPO(EpisodicAlgorithm):
         unknown, sink = self._n_visited, self._n_visited + 1
         offsets = obs[at] - obs[of]
         gaps = np.linalg.norm(offsets, axis=-1)
-        shifted = obs[at] + (next_obs[of] - obs[of])
+        if self.transfer == "estimated":  # the model where the action is evaluated; the data where it was executed
+            estimated = obs[at] + self.displacement_model.predict(obs[at], actions[of])
+            shifted = np.where((gaps > 0)[..., None], estimated, next_obs[of])
+        else:
+            shifted = obs[at] + (next_obs[of] - obs[of])
         if self.reward_function is not None:
             known = self.reward_function(
                 obs[at].reshape(-1, obs.shape[1]),
@@ -259,6 +285,8 @@ class DPO(EpisodicAlgorithm):
             radius = (self.lipschitz_delta * gaps)[..., None]
         else:  # per coordinate: |Δ(s' − s)_r| ≤ Σ_c L[r, c] |Δs_c|
             radius = np.abs(offsets) @ matrix.T
+        if self.transfer == "estimated":  # the model's error on the memory, where it is used
+            radius = radius + np.where((gaps > 0)[..., None], self.displacement_model.residual_bound, 0.0)
         lower_box, upper_box = shifted - radius, shifted + radius
         cells, w_lo, w_up = self.grid.interpolation(lower_box, upper_box)
         abstract = self._abstract_of_cell[cells]
@@ -302,6 +330,8 @@ class DPO(EpisodicAlgorithm):
         :return: ``(bmdp, cell_of_sample, slot_of_sample)`` for every memory sample (slot −1: not an action).
         """
         n_samples = len(self.memory["rewards"])
+        if self.transfer == "estimated":
+            self.displacement_model.fit(self.memory["obs"], self.memory["actions"], self.memory["next_obs"])
         visited, cell_of_sample = np.unique(self.grid.index(self.memory["obs"]), return_inverse=True)
         n_visited = self._n_visited = len(visited)
         unknown, sink = n_visited, n_visited + 1

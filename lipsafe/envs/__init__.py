@@ -4,6 +4,7 @@ from gymnasium.envs.registration import register, registry
 
 from lipsafe.envs.compass_robot import BiasedCompassRobotEnv, compass_controller
 from lipsafe.envs.double_integrator import DoubleIntegratorEnv
+from lipsafe.envs.lqg1d import LQG1DEnv
 from lipsafe.envs.minigolf import MiniGolfEnv
 from lipsafe.envs.pendulum import (
     ConstrainedPendulumEnv,
@@ -22,6 +23,7 @@ __all__ = [
     "CostPenalty",
     "DoubleIntegratorEnv",
     "HazardPointMassEnv",
+    "LQG1DEnv",
     "MiniGolfEnv",
     "PendulumTrackingEnv",
     "cautious_detour_controller",
@@ -44,6 +46,7 @@ _ENVIRONMENTS = {
     "BiasedCompassRobot-v0": ("lipsafe.envs.compass_robot:BiasedCompassRobotEnv", 200, {}),
     "MiniGolf-v0": ("lipsafe.envs.minigolf:MiniGolfEnv", 20, {}),
     "DoubleIntegrator-v0": ("lipsafe.envs.double_integrator:DoubleIntegratorEnv", 50, {}),
+    "LQG1D-v0": ("lipsafe.envs.lqg1d:LQG1DEnv", 20, {}),
 }
 ENV_IDS = tuple(_ENVIRONMENTS)
 # The documented safe controller of each task that has one (batch of observations -> batch of actions).
