@@ -70,7 +70,10 @@ def make_storage(url: str, heartbeat: float | None = None):
     try:
         return RDBStorage(url, engine_kwargs=engine_kwargs, **beat)
     except Exception as error:  # bad URL, missing driver, unreachable server
-        raise ZooError(f"--storage {url}: cannot open the Optuna storage ({error})") from error
+        hint = ""
+        if url.startswith("postgresql") and "import" in str(error).lower():
+            hint = "; install the PostgreSQL driver: pip install -e '.[postgres]'"
+        raise ZooError(f"--storage {url}: cannot open the Optuna storage ({error}){hint}") from error
 
 
 def worker_seed(seed: int) -> int:

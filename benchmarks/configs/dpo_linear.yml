@@ -1,0 +1,33 @@
+# benchmarks/dpo_linear.py: DPO's two transfers on linear-quadratic tasks with a known optimal gain.
+# displacement: the observed displacement shifted to the evaluating state, with the honest per-coordinate
+#   L_Δs = |A − I| on the double integrator (0 on LQG1D, where A = 1 makes it exact);
+# estimated: a ridge least-squares model of the displacement (degree 1: the model class contains the
+#   dynamics, so L_Δs = 0 and the box is the residual bound).
+double_integrator:
+  env: DoubleIntegrator-v0
+  steps: 6000
+  iteration_steps: 250          # one DPO iteration: 5 episodes of 50 steps
+  seeds: 3
+  optimal_gamma: 0.99           # the discount of the LQR gain the distance is measured to
+  eval_episodes: 30
+  starts:
+    "K=[0.2, 0.8]": {initial_gain: [[-0.2, -0.8]], bias: false}
+    "K=[0.6, 1.8]": {initial_gain: [[-0.6, -1.8]], bias: false}
+  dpo: {n_episodes: 5, bins: 10, clip_low: [-5, -5], clip_high: [5, 5], gamma: 0.99}
+  transfers:
+    displacement: {transfer: displacement, lipschitz_delta: [[0, 1], [0, 0]]}
+    estimated: {transfer: estimated, lipschitz_delta: 0.0}
+lqg1d:
+  env: LQG1D-v0
+  steps: 4000
+  iteration_steps: 100          # 5 episodes of 20 steps
+  seeds: 3
+  optimal_gamma: 0.9
+  eval_episodes: 30
+  starts:
+    "θ=-0.9": {initial_gain: [[-0.9]], bias: false}
+    "θ=-0.2": {initial_gain: [[-0.2]], bias: false}
+  dpo: {n_episodes: 5, bins: 10, gamma: 0.9}
+  transfers:
+    displacement: {transfer: displacement, lipschitz_delta: 0.0}
+    estimated: {transfer: estimated, lipschitz_delta: 0.0}

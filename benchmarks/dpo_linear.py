@@ -1,0 +1,182 @@
+"""DPO on linear-quadratic tasks with a known optimal gain: the gain's path toward it, per transfer.
+
+For each task of ``benchmarks/configs/dpo_linear.yml`` (``DoubleIntegrator-v0``: LQR; ``LQG1D-v0``: the
+thesis code's scalar LQG), each start gain, each transfer (``displacement``, ``estimated``) and each
+seed: DPO with the env's known reward, one line per run in ``paths.jsonl`` holding the gain, its
+distance to the optimal gain and the deterministic return (``eval_episodes`` fixed starts) after every
+iteration. ``report`` writes ``<task>.md`` (before → after per run) and ``gain_paths_<task>.png``.
+Resumable; ``--shard K/N`` splits the runs between N processes.
+
+    python benchmarks/dpo_linear.py run [--task double_integrator] [--shard 0/2]
+    python benchmarks/dpo_linear.py report
+
+Results: ``benchmarks/results/dpo_linear/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import torch as th
+from provenance import git_commit
+from settings import load
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+
+import lipsafe  # noqa: F401 - registers the environments
+from lipsafe.dpo import DPO
+
+OUT = Path(__file__).parent / "results" / "dpo_linear"
+SETTINGS = load("dpo_linear")  # benchmarks/configs/dpo_linear.yml
+
+
+def optimal_gain(task: dict) -> np.ndarray:
+    """The optimal ``θ*`` of ``a = θ* s`` (``−K`` of the env's Riccati gain)."""
+    return -gym.make(task["env"]).unwrapped.optimal_gain(task["optimal_gamma"]).reshape(-1)
+
+
+def evaluate(model: DPO, task: dict) -> float:
+    env = Monitor(gym.make(task["env"]))
+    env.reset(seed=5)
+    return float(evaluate_policy(model, env, n_eval_episodes=task["eval_episodes"])[0])
+
+
+def run_one(name: str, task: dict, start: str, transfer: str, seed: int) -> dict:
+    env = gym.make(task["env"]).unwrapped
+    optimum = optimal_gain(task)
+    model = DPO(
+        "LinearPolicy", task["env"], seed=seed, reward_function=env.reward, policy_kwargs=task["starts"][start],
+        **task["dpo"], **task["transfers"][transfer],
+    )  # fmt: skip
+    gains, returns = [model.policy.get_flat().tolist()], [evaluate(model, task)]
+    began = time.perf_counter()
+    while model.num_timesteps < task["steps"]:
+        model.learn(task["iteration_steps"], reset_num_timesteps=False)
+        gains.append(model.policy.get_flat().tolist())
+        returns.append(evaluate(model, task))
+    distances = [float(np.linalg.norm(np.array(g) - optimum)) for g in gains]
+    return {
+        "task": name, "env": task["env"], "start": start, "transfer": transfer, "seed": seed,
+        "steps": model.num_timesteps, "optimal_gain": optimum.tolist(), "gains": gains, "distances": distances,
+        "returns": returns, "random_actions": model.random_actions, "wall_s": time.perf_counter() - began,
+        "commit": git_commit(),
+    }  # fmt: skip
+
+
+def runs(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+
+
+def run(task_names: list[str], shard: tuple[int, int]) -> None:
+    th.set_num_threads(1)
+    path = OUT / "paths.jsonl"
+    done = {(r["task"], r["start"], r["transfer"], r["seed"]) for r in runs(path)}
+    cells = [
+        (name, start, transfer, seed)
+        for name in task_names
+        for start in SETTINGS[name]["starts"]
+        for transfer in SETTINGS[name]["transfers"]
+        for seed in range(SETTINGS[name]["seeds"])
+    ]
+    for number, cell in enumerate(cells):
+        if number % shard[1] != shard[0] or cell in done:
+            continue
+        result = run_one(cell[0], SETTINGS[cell[0]], *cell[1:])
+        print(f"{cell}: distance {result['distances'][0]:.3f} -> {result['distances'][-1]:.3f}, "
+              f"return {result['returns'][0]:.2f} -> {result['returns'][-1]:.2f}", flush=True)  # fmt: skip
+        with path.open("a") as f:
+            f.write(json.dumps(result) + "\n")
+
+
+def report() -> None:
+    all_runs = runs(OUT / "paths.jsonl")
+    for name, task in SETTINGS.items():
+        here = [r for r in all_runs if r["task"] == name]
+        if not here:
+            continue
+        optimum = np.array(here[0]["optimal_gain"])
+        commits = ", ".join(sorted({r["commit"] for r in here}))
+        lines = [
+            f"# DPO on {task['env']}: the gain against the optimal gain θ* = {np.round(optimum, 3).tolist()}",
+            "",
+            f"Commit(s) {commits}; one torch thread; {task['steps']} steps per run, one iteration every "
+            f"{task['iteration_steps']} steps; the env's known reward; return: mean over {task['eval_episodes']} "
+            f"deterministic episodes from fixed starts. DPO settings: `{task['dpo']}`; transfers: "
+            f"`{task['transfers']}` (`benchmarks/configs/dpo_linear.yml`). Every executed action is the "
+            "deterministic policy's: random actions 0 in every run.",
+            "Command: `python benchmarks/dpo_linear.py run && python benchmarks/dpo_linear.py report`",
+            "",
+            "| start | transfer | seed | ‖θ − θ*‖ before → after | best on the path | return before → after "
+            "| θ after | halved? | wall (s) |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in here:
+            d = r["distances"]
+            halved = "yes" if d[-1] <= d[0] / 2 else "no"
+            lines.append(
+                f"| {r['start']} | {r['transfer']} | {r['seed']} | {d[0]:.3f} → {d[-1]:.3f} | {min(d):.3f} | "
+                f"{r['returns'][0]:.2f} → {r['returns'][-1]:.2f} | {np.round(r['gains'][-1], 3).tolist()} | "
+                f"{halved} | {r['wall_s']:.0f} |"
+            )
+        (OUT / f"{name}.md").write_text("\n".join(lines) + "\n")
+        plot(name, task, here, optimum)
+
+
+def plot(name: str, task: dict, here: list[dict], optimum: np.ndarray) -> None:
+    transfers = list(task["transfers"])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for r in here:
+        colour = f"C{transfers.index(r['transfer'])}"
+        gains = np.array(r["gains"])
+        label = f"{r['transfer']}" if r["seed"] == 0 and r["start"] == next(iter(task["starts"])) else None
+        if gains.shape[1] >= 2:
+            axes[0].plot(gains[:, 0], gains[:, 1], "-", color=colour, alpha=0.7, label=label)
+            axes[0].plot(gains[0, 0], gains[0, 1], "o", color="k", ms=4)
+        else:
+            axes[0].plot(np.arange(len(gains)) * task["iteration_steps"], gains[:, 0], color=colour, alpha=0.7,
+                         label=label)  # fmt: skip
+        steps = np.arange(len(r["distances"])) * task["iteration_steps"]
+        axes[1].plot(steps, r["distances"], color=colour, alpha=0.7, label=label)
+    if len(optimum) >= 2:
+        axes[0].plot(*optimum[:2], "*", color="red", ms=14, label="LQR gain")
+        axes[0].set_xlabel("θ₁ (position gain)")
+        axes[0].set_ylabel("θ₂ (velocity gain)")
+    else:
+        axes[0].axhline(optimum[0], color="red", ls="--", label="optimal gain")
+        axes[0].set_xlabel("training steps")
+        axes[0].set_ylabel("θ")
+    axes[1].set_xlabel("training steps")
+    axes[1].set_ylabel("‖θ − θ*‖")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"DPO on {task['env']}: every seed and start gain, one colour per transfer")
+    fig.tight_layout()
+    fig.savefig(OUT / f"gain_paths_{name}.png", dpi=90)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("command", choices=["run", "report"])
+    parser.add_argument("--task", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    parser.add_argument("--shard", default="0/1", help="K/N: this process runs the cells numbered K modulo N")
+    args = parser.parse_args()
+    k, n = (int(x) for x in args.shard.split("/"))
+    if args.command == "run":
+        run(args.task, (k, n))
+    else:
+        report()
+
+
+if __name__ == "__main__":
+    main()
