@@ -189,13 +189,15 @@ class NaNReward(gym.Wrapper):
 def test_a_nan_reward_fails_in_one_line_naming_it_and_keeps_the_model_so_far(tmp_path, algo):
     (tmp_path / "nanwrap.py").write_text(NAN_WRAPPER)
     result = run_zoo(tmp_path, "train", "--algo", algo, "--env", "Pendulum-v1", "-n", "200", "--eval-freq", "-1",
-                     "-v", "0", "--hyperparams", "learning_starts:10", "env_wrapper:nanwrap.NaNReward")  # fmt: skip
+                     "-v", "0", "--save-replay-buffer", "--hyperparams", "learning_starts:10",
+                     "env_wrapper:nanwrap.NaNReward")  # fmt: skip
     assert result.returncode == 1
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in result.stderr
     assert "training failed at step" in lines[0] and "nan" in lines[0].lower() and "reward" in lines[0]
     partial = tmp_path / "logs" / algo / "Pendulum-v1_1" / "Pendulum-v1.partial.zip"
     assert partial.is_file()
+    assert load_from_pkl(partial.parent / "replay_buffer.partial.pkl").size() == 29  # the steps before the NaN
     if algo == "lsdpg":
         assert "non-finite reward at step 30, env 0" in lines[0]
         assert np.isfinite(np.concatenate([p.detach().ravel() for p in LSDPG.load(partial).policy.parameters()])).all()

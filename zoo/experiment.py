@@ -420,6 +420,8 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
     except Exception as error:  # keep what was learned, then fail in one line
         partial = save_path / f"{config.env_id}.partial.zip"
         atomic_save(model.save, partial)
+        if options.save_replay_buffer and spec.off_policy:
+            atomic_save(model.save_replay_buffer, save_path / "replay_buffer.partial.pkl")
         for e in (env, eval_env):
             if e is not None:
                 close_quietly(e)
