@@ -111,10 +111,14 @@ def test_kills_at_random_points_of_training_leave_every_file_loadable(tmp_path):
         cwd.mkdir()
         process = subprocess.Popen([sys.executable, "-m", "zoo", *TRAIN[:6], "100000", *TRAIN[7:]], cwd=cwd,
                                    env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-        time.sleep(rng.uniform(6.0, 14.0))  # import and set-up take a few seconds; then saves every 100 steps
+        first = cwd / RUN / "rl_model_100_steps.zip"
+        deadline = time.time() + 120
+        while time.time() < deadline and not first.is_file():
+            time.sleep(0.2)
+        time.sleep(rng.uniform(0.0, 3.0))  # saves every 100 steps: the kill lands among steps and saves
         process.kill()
         process.wait(timeout=60)
-        check_every_file_loads(cwd / RUN)
+        assert check_every_file_loads(cwd / RUN) >= 4  # configs and at least one complete checkpoint
 
 
 @pytest.fixture(scope="module")
