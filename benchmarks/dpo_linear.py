@@ -115,15 +115,16 @@ def report() -> None:
             "deterministic policy's: random actions 0 in every run.",
             "Command: `python benchmarks/dpo_linear.py run && python benchmarks/dpo_linear.py report`",
             "",
-            "| start | transfer | seed | ‖θ − θ*‖ before → after | best on the path | return before → after "
-            "| θ after | halved? | wall (s) |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| start | transfer | seed | ‖θ − θ*‖ before → after | after / ‖θ*‖ | best on the path "
+            "| return before → after | θ after | halved? | wall (s) |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
-        for r in here:
+        for r in sorted(here, key=lambda r: (list(task["starts"]).index(r["start"]), r["transfer"], r["seed"])):
             d = r["distances"]
             halved = "yes" if d[-1] <= d[0] / 2 else "no"
             lines.append(
-                f"| {r['start']} | {r['transfer']} | {r['seed']} | {d[0]:.3f} → {d[-1]:.3f} | {min(d):.3f} | "
+                f"| {r['start']} | {r['transfer']} | {r['seed']} | {d[0]:.3f} → {d[-1]:.3f} | "
+                f"{d[-1] / np.linalg.norm(optimum):.1%} | {min(d):.3f} | "
                 f"{r['returns'][0]:.2f} → {r['returns'][-1]:.2f} | {np.round(r['gains'][-1], 3).tolist()} | "
                 f"{halved} | {r['wall_s']:.0f} |"
             )

@@ -26,7 +26,7 @@ OTHER_PAGES = [
     ("actor_diagnostics.md", "the Lipschitz actor at initialisation and while it trains (dead units, saturation)"),
     ("baselines.md", "REINFORCE/GPOMDP and PGPE on the double integrator (gain against LQR)"),
     ("dpo_minigolf.md", "DPO against REINFORCE on MiniGolf (shots, overshoots in training)"),
-    ("dpo_double_integrator.md", "DPO on the double integrator (gain against LQR)"),
+    ("dpo_linear/README.md", "DPO's two transfers on DoubleIntegrator-v0 and LQG1D-v0 (gain against the optimum)"),
     ("zoo_hazard/README.md", "a zoo benchmark run on HazardPointMass-v0 at the configs' own budgets"),
     ("archive/README.md", "results measured before the benchmark suites (kept as measured)"),
 ]

@@ -60,8 +60,7 @@ class DPO(EpisodicAlgorithm):
     Step 3 has two forms (``transfer``). ``"displacement"`` (the default; the thesis draft's) shifts the
     observed displacement as above; it assumes the displacement does not depend on the state, and
     with one deterministic linear policy the data cannot separate an action's effect from the drift
-    ``(A − I)s`` (``benchmarks/dpo_double_integrator.py``: on ``DoubleIntegrator-v0`` the gain drifts
-    away from LQR). ``"estimated"`` fits a ridge least-squares model ``Δ̂(s, a)`` of the displacement
+    ``(A − I)s``. ``"estimated"`` fits a ridge least-squares model ``Δ̂(s, a)`` of the displacement
     on the memory (:class:`~lipsafe.dpo.regression.DisplacementModel`, monomials up to
     ``regression_degree``) and evaluates it where the action is evaluated, ``ŝ' = s_j + Δ̂(s_j, a_k)``,
     within ``± (L_Δs ‖s_j − s_k‖ + ε̂)`` per coordinate, ``ε̂`` the regression's residual bound on the
@@ -69,7 +68,9 @@ class DPO(EpisodicAlgorithm):
     error* changes with the state (0 when the model class contains the dynamics); at ``s_j = s_k``
     the observed successor itself. The thesis code fits the same features (``1, s, a, s·a, s², a²``)
     but transfers ``s_j + Δ̂(s_k, a_k)``, the model at the *executed* state, with the Lipschitz box;
-    evaluating the model at ``s_j`` and adding the residual bound is ours.
+    evaluating the model at ``s_j`` and adding the residual bound is ours. Measured
+    (``benchmarks/dpo_linear.py``): both reach ``LQG1D-v0``'s optimal gain; on ``DoubleIntegrator-v0``
+    neither reaches LQR — every run ends near one gain of the grid abstraction's own.
 
     :param policy: ``"LinearPolicy"``, ``"RBFPolicy"`` or a :class:`~lipsafe.policies.DeterministicPolicy`.
     :param env: the environment (1-D Box observations and actions, one env) or its id.

@@ -3,7 +3,7 @@
 # observation dimensions) are listed. L_Δs bounds how much the displacement s' − s of one action
 # changes across states: MiniGolf's is about 0.3 (friction varies with distance); the double
 # integrator's is |A − I| per coordinate. The MiniGolf and DoubleIntegrator entries follow
-# benchmarks/dpo_minigolf.py and benchmarks/dpo_double_integrator.py; the others are untuned.
+# benchmarks/dpo_minigolf.py and benchmarks/dpo_linear.py; the others are untuned.
 .base: &base
   policy: LinearPolicy
   n_episodes: 10
