@@ -55,8 +55,13 @@ def suite_table(folder: Path) -> list[str]:
     return lines
 
 
+# The headline suites first, then the rest alphabetically.
+FIRST = ("safe_improvement", "safe_improvement_ablation", "reward_only")
+
+
 def suites() -> list[Path]:
-    return sorted(p.parent for p in RESULTS.glob("*/results.csv"))
+    folders = sorted(p.parent for p in RESULTS.glob("*/results.csv"))
+    return sorted(folders, key=lambda f: (FIRST.index(f.name) if f.name in FIRST else len(FIRST), f.name))
 
 
 def page() -> str:
