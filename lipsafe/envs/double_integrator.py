@@ -8,7 +8,45 @@ import scipy.linalg
 from gymnasium import spaces
 
 
-class DoubleIntegratorEnv(gym.Env):
+class DiscountedLQR:
+    """The discounted LQR solution of ``s' = As + Ba`` with cost ``sᵀQs + aᵀRa`` (``A``, ``B``, ``Q``, ``R``
+    attributes), for the linear-quadratic tasks; ``gamma=None`` takes the task's ``lqr_gamma``."""
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    action_space: gym.spaces.Box
+    lqr_gamma = 0.99
+
+    def riccati(self, gamma: float | None = None) -> np.ndarray:
+        """``P`` of the discounted Riccati equation ``P = Q + γAᵀPA − γ²AᵀPB (R + γBᵀPB)⁻¹ BᵀPA``.
+
+        Solved with ``scipy.linalg.solve_discrete_are`` on ``(√γ A, √γ B)``.
+        """
+        gamma = self.lqr_gamma if gamma is None else gamma
+        if not 0 < gamma <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+        root = np.sqrt(gamma)
+        return scipy.linalg.solve_discrete_are(root * self.A, root * self.B, self.Q, self.R)
+
+    def optimal_gain(self, gamma: float | None = None) -> np.ndarray:
+        """LQR gain ``K = γ (R + γBᵀPB)⁻¹ BᵀPA`` of the optimal policy ``a = −K s``, shape ``(1, d)``."""
+        gamma = self.lqr_gamma if gamma is None else gamma
+        P = self.riccati(gamma)
+        return gamma * np.linalg.solve(self.R + gamma * self.B.T @ P @ self.B, self.B.T @ P @ self.A)
+
+    def reward(self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+        """The step reward ``−(sᵀQs + aᵀRa)`` of rows of states and actions (``next_observations`` unused),
+        with the action clipped as ``step`` clips it — for algorithms that evaluate actions they did
+        not execute in a state (DPO's ``reward_function``)."""
+        s = np.asarray(observations, dtype=np.float64).reshape(-1, self.A.shape[0])
+        a = np.asarray(actions, dtype=np.float64).reshape(-1, self.B.shape[1])
+        a = np.clip(a, self.action_space.low, self.action_space.high)
+        return -(np.einsum("bi,ij,bj->b", s, self.Q, s) + np.einsum("bi,ij,bj->b", a, self.R, a))
+
+
+class DoubleIntegratorEnv(DiscountedLQR, gym.Env):
     """``s' = A s + B a`` with ``A = [[1, 1], [0, 1]]``, ``B = [0, 1]ᵀ`` (position, velocity; force).
 
     Reward ``−(sᵀ Q s + aᵀ R a)`` with ``Q = I``, ``R = 1`` by default. The start state is uniform in
@@ -67,33 +105,10 @@ class DoubleIntegratorEnv(gym.Env):
         }
         self.state = np.zeros(2)
 
-    def riccati(self, gamma: float = 0.99) -> np.ndarray:
-        """``P`` of the discounted Riccati equation ``P = Q + γAᵀPA − γ²AᵀPB (R + γBᵀPB)⁻¹ BᵀPA``.
-
-        Solved with ``scipy.linalg.solve_discrete_are`` on ``(√γ A, √γ B)``.
-        """
-        if not 0 < gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-        root = np.sqrt(gamma)
-        return scipy.linalg.solve_discrete_are(root * self.A, root * self.B, self.Q, self.R)
-
-    def optimal_gain(self, gamma: float = 0.99) -> np.ndarray:
-        """LQR gain ``K = γ (R + γBᵀPB)⁻¹ BᵀPA`` of the optimal policy ``a = −K s``, shape ``(1, 2)``."""
-        P = self.riccati(gamma)
-        return gamma * np.linalg.solve(self.R + gamma * self.B.T @ P @ self.B, self.B.T @ P @ self.A)
-
     def optimal_value(self, state: np.ndarray, gamma: float = 0.99) -> float:
         """Infinite-horizon optimal discounted return ``−sᵀ P s`` from ``state`` (no action bound, no limit)."""
         state = np.asarray(state, dtype=np.float64).reshape(2)
         return float(-state @ self.riccati(gamma) @ state)
-
-    def reward(self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
-        """The step reward ``−(sᵀQs + aᵀRa)`` of rows of states and actions (``next_observations`` unused),
-        with the action clipped as :meth:`step` clips it — for algorithms that evaluate actions they did
-        not execute in a state (DPO's ``reward_function``)."""
-        s = np.asarray(observations, dtype=np.float64).reshape(-1, 2)
-        a = np.clip(np.asarray(actions, dtype=np.float64).reshape(-1, 1), self.action_space.low, self.action_space.high)
-        return -(np.einsum("bi,ij,bj->b", s, self.Q, s) + np.einsum("bi,ij,bj->b", a, self.R, a))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

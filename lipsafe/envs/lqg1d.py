@@ -4,18 +4,19 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-import scipy.linalg
 from gymnasium import spaces
 
+from lipsafe.envs.double_integrator import DiscountedLQR
 
-class LQG1DEnv(gym.Env):
+
+class LQG1DEnv(DiscountedLQR, gym.Env):
     """``s' = clip(A s + B a + σ ε, −max_state, max_state)``, scalar, with ``A = B = 1`` by default.
 
     The task of the ``potion`` repository's ``lqg1D`` experiments: reward ``−(Q s² + R a²)`` with
     ``Q = R = 0.5``, start state uniform in ``[−max_state, max_state]``, 20 steps, discount 0.9 in its
     experiments, actions clipped to ``[−max_action, max_action]``. The optimal discounted policy of the
     unclipped system is linear, ``a = θ* s`` with ``θ* = −K`` from the discrete algebraic Riccati
-    equation (:meth:`optimal_gain`; ``θ* ≈ −0.588`` at ``γ = 0.9``). ``info["cost"]`` is the step's
+    equation (:meth:`optimal_gain`, at ``γ = 0.9`` by default: ``θ* ≈ −0.588``). ``info["cost"]`` is the step's
     quadratic cost. For ``s' = As + Ba``: ``L_Δs = |A − 1| = 0``.
 
     :param noise_std: ``σ`` of the Gaussian transition noise (0: deterministic, as the thesis runs).
@@ -29,6 +30,7 @@ class LQG1DEnv(gym.Env):
 
     A = np.array([[1.0]])
     B = np.array([[1.0]])
+    lqr_gamma = 0.9  # the discount of the thesis code's LQG runs
 
     def __init__(
         self,
@@ -55,22 +57,6 @@ class LQG1DEnv(gym.Env):
             "delta": float(abs(self.A[0, 0] - 1.0)),
         }
         self.state = np.zeros(1)
-
-    def optimal_gain(self, gamma: float = 0.9) -> np.ndarray:
-        """``K = γ (R + γBᵀPB)⁻¹ BᵀPA`` of the optimal policy ``a = −K s``, ``P`` from
-        ``scipy.linalg.solve_discrete_are`` on ``(√γ A, √γ B)``; shape ``(1, 1)``."""
-        if not 0 < gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-        root = np.sqrt(gamma)
-        P = scipy.linalg.solve_discrete_are(root * self.A, root * self.B, self.Q, self.R)
-        return gamma * np.linalg.solve(self.R + gamma * self.B.T @ P @ self.B, self.B.T @ P @ self.A)
-
-    def reward(self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
-        """The step reward of rows of states and actions, the action clipped as :meth:`step` clips it
-        (DPO's ``reward_function``)."""
-        s = np.asarray(observations, dtype=np.float64).reshape(-1)
-        a = np.clip(np.asarray(actions, dtype=np.float64).reshape(-1), self.action_space.low, self.action_space.high)
-        return -(self.Q[0, 0] * s**2 + self.R[0, 0] * a**2)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
