@@ -3,7 +3,7 @@
 name: halfcheetah-diagnosis
 seeds: 1
 eval_episodes: 10
-algos: [lsdpg_noprox, lsdpg_noterms]
+algos: [lsdpg_noprox, lsdpg_noterms, lsdpg_as_td3]
 variants:
   lsdpg_noprox:
     algo: lsdpg
@@ -11,5 +11,9 @@ variants:
   lsdpg_noterms:
     algo: lsdpg
     hyperparams: {buffer_size: 200000, proximal_coef: 0.0, virtual_weight: 0.0}
+  # Every term off and an unconstrained actor: LSDPG is then noise-free TD3 (a test checks the parameters).
+  lsdpg_as_td3:
+    algo: lsdpg
+    hyperparams: {buffer_size: 200000, proximal_coef: 0.0, virtual_weight: 0.0, policy_kwargs: {net_arch: [256, 256], lipschitz_actor: null}}
 envs:
   HalfCheetah-v5: 30000
