@@ -68,6 +68,12 @@ else:
 '''
 
 
+def interruptible() -> None:
+    """In the child before exec: SIGINT handled as a terminal's Ctrl-C (a background job of a shell
+    without job control inherits it ignored, and Python then installs no handler for it)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def run_zoo(cwd: Path, *args: str, **env: str) -> subprocess.CompletedProcess:
     code = "import sys, killer; from zoo.cli import main; sys.exit(main(sys.argv[1:]))" if env else None
     command = [sys.executable, "-c", code, *args] if code else [sys.executable, "-m", "zoo", *args]
@@ -164,6 +170,7 @@ def test_sigterm_and_a_terminal_ctrl_c_save_and_exit_cleanly(tmp_path, sig, vec_
         [sys.executable, "-m", "zoo", "train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "1000000",
          "--n-envs", "2", "--vec-env", vec_env, "--eval-freq", "-1", "-v", "0"],
         cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=interruptible,
     )  # fmt: skip
     monitor = tmp_path / "logs" / "td3_nonoise" / "Pendulum-v1_1" / "0.monitor.csv"
     deadline = time.time() + 120

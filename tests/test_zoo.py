@@ -45,6 +45,12 @@ REQUIRED_ENVS = (
 )
 
 
+def interruptible() -> None:
+    """In the child before exec: Ctrl-C as a terminal delivers it. A job started in the background by
+    a shell without job control inherits SIGINT ignored, and Python then installs no handler for it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def zoo(*args: str, cwd: Path, timeout: float = 240) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "zoo", *args], cwd=cwd, env=ENV, capture_output=True, text=True, timeout=timeout
@@ -250,6 +256,7 @@ def test_interrupting_train_saves_the_model(tmp_path):
         [sys.executable, "-m", "zoo", "train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "1000000",
          "--eval-freq", "-1", "--seed", "0", "-v", "0", "--hyperparams", "policy_kwargs:{net_arch: [16]}"],
         cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=interruptible,
     )
     monitor = tmp_path / "logs" / "td3_nonoise" / "Pendulum-v1_1" / "0.monitor.csv"
     deadline = time.time() + 120
