@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from lipsafe.cost import costs_of
+from lipsafe.observations import flatten_observation
 
 NonFinite = Literal["raise", "skip"]
 
@@ -31,21 +32,15 @@ def check_action_bounds(action_space: spaces.Space) -> None:
             )
 
 
-def _rows(value: Any, n_envs: int) -> np.ndarray:
-    if isinstance(value, dict):
-        return np.concatenate([_rows(v, n_envs) for v in value.values()], axis=1)
-    return np.asarray(value, dtype=np.float64).reshape(n_envs, -1)
-
-
 def first_nonfinite(
     new_obs: Any, actions: np.ndarray, rewards: np.ndarray, infos: list[dict[str, Any]], n_envs: int
 ) -> tuple[str, int] | None:
     """``(field, env index)`` of the first non-finite value of a step about to be stored, else ``None``."""
     fields = {
-        "observation": _rows(new_obs, n_envs),
-        "action": _rows(actions, n_envs),
-        "reward": _rows(rewards, n_envs),
-        "info['cost']": _rows(costs_of(infos), n_envs),
+        "observation": flatten_observation(new_obs, n_envs),
+        "action": flatten_observation(actions, n_envs),
+        "reward": flatten_observation(rewards, n_envs),
+        "info['cost']": flatten_observation(costs_of(infos), n_envs),
     }
     for name, values in fields.items():
         bad = np.flatnonzero(~np.isfinite(values).all(axis=1))
@@ -53,7 +48,7 @@ def first_nonfinite(
             return name, int(bad[0])
     for index, info in enumerate(infos):
         terminal = info.get("terminal_observation")
-        if terminal is not None and not np.isfinite(_rows(terminal, 1)).all():
+        if terminal is not None and not np.isfinite(flatten_observation(terminal, 1)).all():
             return "info['terminal_observation']", index
     return None
 

@@ -14,6 +14,18 @@ import numpy as np
 import torch as th
 
 
+def flatten_observation(observation: np.ndarray | dict[str, np.ndarray], n_envs: int) -> np.ndarray:
+    """Observations (or any per-environment values) of ``n_envs`` environments as a ``(n_envs, d)``
+    float64 array (Dict: keys sorted)."""
+
+    def rows(value: np.ndarray) -> np.ndarray:
+        return np.asarray(value, dtype=np.float64).reshape(n_envs, -1)
+
+    if isinstance(observation, dict):
+        return flatten({key: rows(value) for key, value in observation.items()})
+    return flatten(rows(observation))
+
+
 def flatten(observation: Any, leading: int = 1) -> Any:
     """Observations as ``(*leading_shape, d)`` rows: the first ``leading`` dimensions are kept."""
     if isinstance(observation, dict):

@@ -22,7 +22,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.td3 import TD3
 
-from lipsafe.observations import flatten
+from lipsafe.observations import flatten_observation
 from lipsafe.support import SupportIndex
 
 CSV_FIELDS = (
@@ -45,16 +45,6 @@ CSV_FIELDS = (
     "worst_episode_return",
     "cost_reported",
 )
-
-
-def flatten_observation(observation: np.ndarray | dict[str, np.ndarray], n_envs: int) -> np.ndarray:
-    """Observations of ``n_envs`` environments as a ``(n_envs, d)`` float array (Dict: keys sorted)."""
-    def rows(value: np.ndarray) -> np.ndarray:
-        return np.asarray(value, dtype=np.float64).reshape(n_envs, -1)
-
-    if isinstance(observation, dict):
-        return flatten({key: rows(value) for key, value in observation.items()})
-    return flatten(rows(observation))
 
 
 def _copy(observation: Any) -> Any:

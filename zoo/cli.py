@@ -152,7 +152,7 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 
 def _train(args: argparse.Namespace) -> None:
-    from zoo.experiment import TrainOptions, load_checked_config, train_run
+    from zoo.experiment import TrainOptions, load_checked_config, train_run, warn
 
     spec = get_algo(args.algo)
     config = load_checked_config(spec, args.env, args.conf, _overrides(args))
@@ -176,11 +176,9 @@ def _train(args: argparse.Namespace) -> None:
     print(f"training {spec.name} on {args.env} ({config.source}), seed {seed}", flush=True)
     starts = config.model_kwargs.get("learning_starts")
     if spec.off_policy and args.trained_agent is None and isinstance(starts, int) and config.n_timesteps <= starts:
-        print(
-            f"warning: {config.n_timesteps} steps do not exceed learning_starts={starts}: {spec.name} will never "
-            f"update and the saved model is the untrained one; raise -n or pass --hyperparams learning_starts:N",
-            file=sys.stderr,
-            flush=True,
+        warn(
+            f"{config.n_timesteps} steps do not exceed learning_starts={starts}: {spec.name} will never "
+            f"update and the saved model is the untrained one; raise -n or pass --hyperparams learning_starts:N"
         )
     result = train_run(spec, config, options)
     safety = result.safety

@@ -42,7 +42,7 @@ from lipsafe.safety import SafetyMetricsCallback
 from zoo.callbacks import AtomicCheckpointCallback, AtomicEvalCallback, atomic_save, atomic_write_text
 from zoo.config import Config, load_config
 from zoo.errors import MissingEntryError, TrainingFailed, ZooError
-from zoo.registry import AlgoSpec
+from zoo.registry import ALGOS, AlgoSpec
 
 VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
 
@@ -251,8 +251,6 @@ def load_trained(spec: AlgoSpec, trained: Path, env: VecEnv, device: str, tensor
     own = set(getattr(spec.cls, "policy_aliases", {}).values())
     policy_class = type(model.policy)
     if policy_class not in own:
-        from zoo.registry import ALGOS
-
         owners = [s.name for s in ALGOS.values() if policy_class in getattr(s.cls, "policy_aliases", {}).values()]
         if owners:
             raise ZooError(
@@ -271,7 +269,6 @@ class Companions:
 
     buffer: Path
     stats: Path
-    step: int | None  # a checkpoint's step; None for a final model
 
 
 def companions(trained: Path, env_id: str) -> Companions:
@@ -280,12 +277,11 @@ def companions(trained: Path, env_id: str) -> Companions:
     ``<env>/vecnormalize.pkl`` beside it."""
     match = CHECKPOINT.fullmatch(trained.name)
     if match is None:
-        return Companions(trained.parent / "replay_buffer.pkl", trained.parent / env_id / "vecnormalize.pkl", None)
+        return Companions(trained.parent / "replay_buffer.pkl", trained.parent / env_id / "vecnormalize.pkl")
     prefix, steps = match["prefix"], match["steps"]
     return Companions(
         trained.parent / f"{prefix}_replay_buffer_{steps}_steps.pkl",
         trained.parent / f"{prefix}_vecnormalize_{steps}_steps.pkl",
-        int(steps),
     )
 
 
@@ -325,12 +321,15 @@ def sigterm_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
-def close_quietly(env: VecEnv) -> None:
-    """``env.close()``; after Ctrl-C the subprocess workers got the signal too and are already gone."""
-    try:
-        env.close()
-    except (BrokenPipeError, EOFError, ConnectionResetError):
-        pass
+def close_quietly(*envs: VecEnv | None) -> None:
+    """``env.close()`` of each (``None`` skipped); a SubprocVecEnv whose workers are already gone is closed."""
+    for env in envs:
+        if env is None:
+            continue
+        try:
+            env.close()
+        except (BrokenPipeError, EOFError, ConnectionResetError):
+            pass
 
 
 def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResult:
@@ -422,9 +421,7 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
         atomic_save(model.save, partial)
         if options.save_replay_buffer and spec.off_policy:
             atomic_save(model.save_replay_buffer, save_path / "replay_buffer.partial.pkl")
-        for e in (env, eval_env):
-            if e is not None:
-                close_quietly(e)
+        close_quietly(env, eval_env)
         reason = " ".join(str(error).split())
         raise TrainingFailed(
             f"training failed at step {model.num_timesteps}: {type(error).__name__}: {reason}; "
@@ -436,7 +433,5 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
         atomic_save(model.save_replay_buffer, save_path / "replay_buffer.pkl")
     if isinstance(model.get_vec_normalize_env(), VecNormalize):
         atomic_save(model.get_vec_normalize_env().save, params_path / "vecnormalize.pkl")
-    for e in (env, eval_env):
-        if e is not None:
-            close_quietly(e)
+    close_quietly(env, eval_env)
     return RunResult(save_path, model, safety.summary(), wall_time, interrupted)

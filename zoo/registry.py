@@ -17,6 +17,7 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from lipsafe import DPO, LSDPG, PGPE, REINFORCE, TD3Lag
+from lipsafe.dpo.dpo import MAX_OBSERVATION_DIM
 from zoo.errors import ZooError
 
 
@@ -103,7 +104,8 @@ register(
     exploration="it samples its Gaussian policy (policy_kwargs: log_std_init)",
 )  # fmt: skip
 register(
-    "dpo", DPO, dict_observations=False, off_policy=False, sampler=samplers.sample_dpo, max_obs_dim=4,
+    "dpo", DPO, dict_observations=False, off_policy=False, sampler=samplers.sample_dpo,
+    max_obs_dim=MAX_OBSERVATION_DIM,
     exploration=f"{NEVER_RANDOM}: it evaluates executed actions in nearby macrostates instead",
 )  # fmt: skip
 register(
