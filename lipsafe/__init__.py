@@ -6,6 +6,7 @@ Importing lipsafe registers its environments with gymnasium (``gym.make("HazardP
 import lipsafe.envs  # noqa: F401 - registers the environments
 from lipsafe.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
 from lipsafe.dpo import DPO
+from lipsafe.her import NeighbourHerReplayBuffer
 from lipsafe.lsdpg import LSDPG
 from lipsafe.nn import LipschitzMLP, certified_lipschitz
 from lipsafe.pgpe import PGPE
@@ -21,6 +22,7 @@ __all__ = [
     "REINFORCE",
     "LipschitzMLP",
     "NeighbourDictReplayBuffer",
+    "NeighbourHerReplayBuffer",
     "NeighbourReplayBuffer",
     "SafetyMetricsCallback",
     "TD3Lag",

@@ -415,7 +415,63 @@ class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
         self._after_add(row)
 
 
-class NeighbourDictReplayBuffer(NeighbourSearch, DictReplayBuffer):
+class DictObservations:
+    """Observation access of the Dict buffers: distances on the concatenation of the flattened entries
+    named by :meth:`_distance_keys` (all of them, sorted, unless a subclass says otherwise)."""
+
+    observations: dict[str, np.ndarray]
+    next_observations: dict[str, np.ndarray]
+    obs_shape: dict[str, tuple[int, ...]]
+    n_envs: int
+
+    def _distance_keys(self) -> list[str]:
+        return sorted(self.obs_shape)
+
+    def _key_dim(self) -> int:
+        return sum(int(np.prod(self.obs_shape[key])) for key in self._distance_keys())
+
+    def _zero_copy_keys(self) -> None:
+        return None  # entries live in separate arrays: keys are always a concatenated copy
+
+    def _flat_observations(self, slots: np.ndarray) -> np.ndarray:
+        rows, envs = np.divmod(slots, self.n_envs)
+        return flatten({key: self.observations[key][rows, envs] for key in self._distance_keys()}).astype(np.float64)
+
+    def _flatten_query(self, observations: dict[str, np.ndarray]) -> np.ndarray:
+        if not isinstance(observations, dict) or set(observations) != set(self.obs_shape):
+            got = sorted(observations) if isinstance(observations, dict) else type(observations).__name__
+            raise ValueError(f"observations must be a dict with keys {sorted(self.obs_shape)}, got {got}")
+        parts = [
+            self._check_query_array(f"observations[{key!r}]", observations[key], self.obs_shape[key])
+            for key in sorted(self.obs_shape)
+        ]
+        if len({len(p) for p in parts}) != 1:
+            raise ValueError("all observation entries must have the same batch size")
+        keep = set(self._distance_keys())
+        return np.concatenate([p for key, p in zip(sorted(self.obs_shape), parts, strict=True) if key in keep], axis=1)
+
+    def _vecnormalize_scale(self, env: VecNormalize) -> np.ndarray:
+        parts = []
+        for key in self._distance_keys():
+            size = int(np.prod(self.obs_shape[key]))
+            if key in (env.norm_obs_keys or []):
+                parts.append(
+                    1.0 / np.sqrt(np.asarray(env.obs_rms[key].var, dtype=np.float64).reshape(-1) + env.epsilon)
+                )
+            else:
+                parts.append(np.ones(size))
+        return np.concatenate(parts)
+
+    def _observations_at(self, rows, envs, env, shape) -> dict[str, th.Tensor]:
+        obs = self._normalize_obs({key: o[rows, envs] for key, o in self.observations.items()}, env)
+        return {key: self.to_torch(v.reshape(*shape, *self.obs_shape[key])) for key, v in obs.items()}
+
+    def _next_observations_at(self, rows, envs, env, shape) -> dict[str, th.Tensor]:
+        obs = self._normalize_obs({key: o[rows, envs] for key, o in self.next_observations.items()}, env)
+        return {key: self.to_torch(v.reshape(*shape, *self.obs_shape[key])) for key, v in obs.items()}
+
+
+class NeighbourDictReplayBuffer(DictObservations, NeighbourSearch, DictReplayBuffer):
     """The Dict-observation variant of :class:`NeighbourReplayBuffer` (a ``DictReplayBuffer``).
 
     Distances use the concatenation of the flattened observation entries in sorted key order;
@@ -446,48 +502,6 @@ class NeighbourDictReplayBuffer(NeighbourSearch, DictReplayBuffer):
             buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination
         )
         self._init_neighbours(n_neighbours, metric_scale, big_rebuild, small_rebuild, neighbour_cache)
-
-    def _key_dim(self) -> int:
-        return sum(int(np.prod(shape)) for shape in self.obs_shape.values())
-
-    def _zero_copy_keys(self) -> None:
-        return None  # entries live in separate arrays: keys are always a concatenated copy
-
-    def _flat_observations(self, slots: np.ndarray) -> np.ndarray:
-        rows, envs = np.divmod(slots, self.n_envs)
-        return flatten({key: o[rows, envs] for key, o in self.observations.items()}).astype(np.float64)
-
-    def _flatten_query(self, observations: dict[str, np.ndarray]) -> np.ndarray:
-        if not isinstance(observations, dict) or set(observations) != set(self.obs_shape):
-            got = sorted(observations) if isinstance(observations, dict) else type(observations).__name__
-            raise ValueError(f"observations must be a dict with keys {sorted(self.obs_shape)}, got {got}")
-        parts = [
-            self._check_query_array(f"observations[{key!r}]", observations[key], self.obs_shape[key])
-            for key in sorted(self.obs_shape)
-        ]
-        if len({len(p) for p in parts}) != 1:
-            raise ValueError("all observation entries must have the same batch size")
-        return np.concatenate(parts, axis=1)
-
-    def _vecnormalize_scale(self, env: VecNormalize) -> np.ndarray:
-        parts = []
-        for key in sorted(self.obs_shape):
-            size = int(np.prod(self.obs_shape[key]))
-            if key in (env.norm_obs_keys or []):
-                parts.append(
-                    1.0 / np.sqrt(np.asarray(env.obs_rms[key].var, dtype=np.float64).reshape(-1) + env.epsilon)
-                )
-            else:
-                parts.append(np.ones(size))
-        return np.concatenate(parts)
-
-    def _observations_at(self, rows, envs, env, shape) -> dict[str, th.Tensor]:
-        obs = self._normalize_obs({key: o[rows, envs] for key, o in self.observations.items()}, env)
-        return {key: self.to_torch(v.reshape(*shape, *self.obs_shape[key])) for key, v in obs.items()}
-
-    def _next_observations_at(self, rows, envs, env, shape) -> dict[str, th.Tensor]:
-        obs = self._normalize_obs({key: o[rows, envs] for key, o in self.next_observations.items()}, env)
-        return {key: self.to_torch(v.reshape(*shape, *self.obs_shape[key])) for key, v in obs.items()}
 
     def add(self, obs, next_obs, action, reward, done, infos) -> None:
         row = self.pos

@@ -94,10 +94,10 @@ def test_mujoco_and_robotics_entries_fit_their_spaces(algo):
     pytest.importorskip("mujoco")  # the `mujoco` extra; CI's fresh environment skips this
     spec = get_algo(algo)
     for env_id in entries(algo):
-        if env_id.startswith("Fetch"):
+        if env_id.startswith(("Fetch", "PointMaze")):
             pytest.importorskip("gymnasium_robotics")
             check_env_id(env_id)
-        if env_id.endswith("-v5") or env_id.startswith("Fetch"):
+        if env_id.endswith("-v5") or env_id.startswith(("Fetch", "PointMaze")):
             probe_spaces(spec, load_config(spec, env_id))
 
 
@@ -398,6 +398,39 @@ def test_benchmark_bad_input_exits_2(tmp_path, args, message):
     result = zoo(*args, cwd=tmp_path, timeout=120)
     assert result.returncode == 2, result.stderr
     assert message in result.stderr
+
+
+def test_goal_suite_records_success_rates_curves_and_random_actions(tmp_path):
+    from zoo.benchmark import Suite, first_step_reaching, run_suite
+
+    small = {"learning_starts": 60, "batch_size": 32, "policy_kwargs": {"net_arch": [16]}}
+    suite = Suite(
+        name="goals", algos=["td3", "lsdpg"], envs={"GoalPoint-v0": 180}, seeds=1, eval_episodes=3, eval_freq=90,
+        hyperparams={"td3": small, "lsdpg": small},
+    )  # fmt: skip
+    rows = run_suite(suite, TrainOptions(log_folder=tmp_path / "logs", verbose=0), tmp_path / "out", log=lambda *a, **k: None)
+    runs = {r["algo"]: r for r in (yaml.safe_load(line) for line in (tmp_path / "out" / "runs.jsonl").open())}
+    for algo, run in runs.items():
+        assert 0.0 <= run["success_rate"] <= 1.0, algo
+        assert run["curve"]["timesteps"] == [90, 180] and len(run["curve"]["success"]) == 2
+        assert run["steps_to_success_0.9"] == first_step_reaching(run["curve"])
+    assert runs["lsdpg"]["random_actions"] == 0 and runs["td3"]["random_actions"] >= 60
+    row = next(r for r in rows if r["algo"] == "lsdpg")
+    assert row["success_iqm"] == pytest.approx(runs["lsdpg"]["success_rate"])
+    assert "Goal tasks: success rate" in (tmp_path / "out" / "results.md").read_text()
+    assert (tmp_path / "out" / "curves_GoalPoint-v0.png").read_bytes()[:4] == b"\x89PNG"
+    assert first_step_reaching({"timesteps": [10, 20, 30], "success": [0.5, 0.95, 1.0]}) == 20
+    assert first_step_reaching({"timesteps": [10], "success": None}) is None
+
+
+def test_goal_conditioned_suite_resolves_for_every_cell():
+    pytest.importorskip("gymnasium_robotics")
+    from zoo.benchmark import _cells, _check_cells, load_suite
+
+    configs = _check_cells(_cells(load_suite("goal-conditioned")))
+    lsdpg = configs[("lsdpg", "FetchReach-v4")]
+    assert lsdpg.model_kwargs["replay_buffer_class"] is lipsafe.NeighbourHerReplayBuffer
+    assert configs[("td3", "PointMaze_UMaze-v3")].model_kwargs["replay_buffer_class"].__name__ == "HerReplayBuffer"
 
 
 def test_safe_improvement_suite_resolves_for_every_cell():

@@ -10,6 +10,7 @@ A suite is a YAML file (``zoo/suites/<name>.yml``, or any path) holding::
       HazardPointMass-v1: 15000
     hyperparams:                    # optional overrides per algorithm (the rest: zoo/hyperparams)
       lsdpg: {learning_starts: 1000}
+    eval_freq: 1000                 # optional: evaluate every N training steps (curves, success rate)
 
 ``controller`` is not a learner: it executes the environment's documented safe controller
 (:data:`lipsafe.envs.SAFE_CONTROLLERS`) for the same number of steps, the reference every learner is
@@ -20,6 +21,11 @@ interrupted run's folder is removed and the run started again. The aggregate (``
 bootstrap confidence interval (scipy) of the final return and of the cumulative training cost, and the
 plots: learning curves and cumulative training cost per environment (mean over seeds, band: ± one
 standard deviation over seeds), and final return against training cost (one point per run).
+
+Goal tasks (an ``info["is_success"]``, as gymnasium-robotics reports): each run also records the
+final success rate over its evaluation episodes, and with ``eval_freq`` the evaluation curve (steps,
+mean return, success rate) and the first step at which the success rate reached 0.9; the aggregate
+adds the success rate's IQM and CI and the plots a success-rate panel.
 """
 
 from __future__ import annotations
@@ -66,6 +72,7 @@ class Suite:
     hyperparams: dict[str, dict[str, Any]] = field(default_factory=dict)
     # label -> {"algo": registered name, "hyperparams": overrides}: several settings of one algorithm
     variants: dict[str, dict[str, Any]] = field(default_factory=dict)
+    eval_freq: int = 0  # evaluate every N training steps (0: only after training)
     source: str = "command line"
 
 
@@ -78,7 +85,17 @@ def load_suite(name_or_path: str) -> Suite:
         known = ", ".join(sorted(p.stem for p in SUITES_DIR.glob("*.yml")))
         raise ZooError(f"unknown suite {name_or_path!r}: neither a file nor one of {known}")
     data = read_yaml(path)
-    unknown = set(data) - {"name", "algos", "envs", "seeds", "eval_episodes", "hyperparams", "variants", "description"}
+    unknown = set(data) - {
+        "name",
+        "algos",
+        "envs",
+        "seeds",
+        "eval_episodes",
+        "hyperparams",
+        "variants",
+        "description",
+        "eval_freq",
+    }
     if unknown:
         raise ZooError(f"suite {path}: unknown keys {sorted(unknown)}")
     for key in ("algos", "envs"):
@@ -94,6 +111,7 @@ def load_suite(name_or_path: str) -> Suite:
         eval_episodes=int(data.get("eval_episodes", 10)),
         hyperparams=dict(data.get("hyperparams") or {}),
         variants=dict(data.get("variants") or {}),
+        eval_freq=int(float(data.get("eval_freq", 0))),
         source=str(path),
     )
     return check_suite(suite)
@@ -104,6 +122,10 @@ def check_suite(suite: Suite) -> Suite:
         raise ZooError(f"suite {suite.source}: seeds must be >= 1, got {suite.seeds}")
     if suite.eval_episodes < 1:
         raise ZooError(f"suite {suite.source}: eval_episodes must be >= 1, got {suite.eval_episodes}")
+    if suite.eval_freq < 0:
+        raise ZooError(
+            f"suite {suite.source}: eval_freq must be >= 0 (0: evaluate only after training), got {suite.eval_freq}"
+        )
     for algo in suite.hyperparams:
         if algo not in suite.algos:
             raise ZooError(f"suite {suite.source}: hyperparams for {algo!r}, which is not among its algos")
@@ -222,15 +244,51 @@ def _run_controller(cell: Cell, run_dir: Path, eval_episodes: int) -> dict[str, 
     }  # fmt: skip
 
 
-def _run_learner(cell: Cell, config: Any, run_dir: Path, options: TrainOptions, eval_episodes: int) -> dict[str, Any]:
+def _evaluation_curve(run_dir: Path) -> dict[str, Any] | None:
+    """The training-time evaluations (``evaluations.npz``): steps, mean return, success rate (or None)."""
+    path = run_dir / "evaluations.npz"
+    if not path.is_file():
+        return None
+    with np.load(path) as data:
+        successes = data["successes"] if "successes" in data.files and data["successes"].size else None
+        curve = {
+            "timesteps": data["timesteps"].astype(int).tolist(),
+            "return": data["results"].mean(axis=1).astype(float).tolist(),
+            "success": None if successes is None else successes.mean(axis=1).astype(float).tolist(),
+        }
+    return curve
+
+
+def first_step_reaching(curve: dict[str, Any] | None, level: float = 0.9) -> int | None:
+    """The first evaluated step whose success rate is at least ``level`` (None: never, or no curve)."""
+    if not curve or curve.get("success") is None:
+        return None
+    return next((t for t, rate in zip(curve["timesteps"], curve["success"], strict=True) if rate >= level), None)
+
+
+def _run_learner(
+    cell: Cell, config: Any, run_dir: Path, options: TrainOptions, eval_episodes: int, eval_freq: int = 0
+) -> dict[str, Any]:
     spec = get_algo(cell.spec_name)
-    options = replace(options, seed=cell.seed, eval_freq=-1, run_dir=run_dir, args={"cell": cell.key})
+    options = replace(
+        options, seed=cell.seed, eval_freq=eval_freq or -1, eval_episodes=eval_episodes, run_dir=run_dir,
+        args={"cell": cell.key},
+    )  # fmt: skip
     run = train_run(spec, config, options)
     eval_env = normalized_env(make_env(config, 1, 10_000 + cell.seed), config, None, training=False)
     if config.normalize is not None:  # evaluate with the training statistics
         eval_env.obs_rms = run.model.get_vec_normalize_env().obs_rms
-    mean, std = evaluate_policy(run.model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
+    successes: list[float] = []
+
+    def record_success(local: dict[str, Any], _: dict[str, Any]) -> None:
+        if local["done"] and "is_success" in local["info"]:
+            successes.append(float(local["info"]["is_success"]))
+
+    mean, std = evaluate_policy(
+        run.model, eval_env, n_eval_episodes=eval_episodes, deterministic=True, callback=record_success
+    )
     eval_env.close()
+    curve = _evaluation_curve(run_dir)
     # The cost of the deterministic policy, on the unwrapped task (a separate set of episodes).
     if config.normalize is None and not config.env_wrappers:
         predict = lambda o: run.model.predict(o, deterministic=True)[0]  # noqa: E731
@@ -242,6 +300,8 @@ def _run_learner(cell: Cell, config: Any, run_dir: Path, options: TrainOptions, 
     shield = dict(getattr(run.model, "shield_counts", None) or {})  # the cost-aware LSDPG's shield
     return {
         **({"shield": shield} if shield else {}),
+        **({"success_rate": float(np.mean(successes))} if successes else {}),
+        **({"curve": curve, "steps_to_success_0.9": first_step_reaching(curve)} if curve else {}),
         "return": float(mean), "return_std": float(std), "eval_cost": eval_cost,
         "n_timesteps": int(run.model.num_timesteps), "cumulative_cost": safety["cumulative_cost"],
         "cost_rate": safety["cost_rate"], "violating_episodes": safety["violating_episodes"],
@@ -306,7 +366,8 @@ def run_suite(
         if cell.algo == CONTROLLER:
             result = _run_controller(cell, run_dir, suite.eval_episodes)
         else:
-            result = _run_learner(cell, configs[(cell.algo, cell.env_id)], run_dir, options, suite.eval_episodes)
+            config = configs[(cell.algo, cell.env_id)]
+            result = _run_learner(cell, config, run_dir, options, suite.eval_episodes, suite.eval_freq)
         if not result["updated"] and cell.algo != CONTROLLER:
             print(
                 f"warning: {cell.algo} on {cell.env_id} (seed {cell.seed}) never updated in {result['n_timesteps']} "
@@ -332,4 +393,3 @@ def suite_from_arguments(
     """The ad-hoc suite of ``benchmark --algos ... --envs ...``."""
     envs_budget = dict.fromkeys(envs, n_timesteps)
     return check_suite(Suite(name="adhoc", algos=algos, envs=envs_budget, seeds=seeds, eval_episodes=eval_episodes))
-

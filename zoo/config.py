@@ -57,6 +57,7 @@ KNOWN_CLASSES = {
     "DictReplayBuffer": "stable_baselines3.common.buffers:DictReplayBuffer",
     "NeighbourReplayBuffer": "lipsafe.buffers:NeighbourReplayBuffer",
     "NeighbourDictReplayBuffer": "lipsafe.buffers:NeighbourDictReplayBuffer",
+    "NeighbourHerReplayBuffer": "lipsafe.her:NeighbourHerReplayBuffer",
 }
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 

@@ -384,7 +384,10 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
     callbacks += [cls(**kwargs) for cls, kwargs in config.callbacks]
     eval_env = None
     if options.eval_freq > 0:
-        eval_env = normalized_env(make_env(config, 1, options.seed + 10_000), config, None, training=False)
+        eval_env = make_env(config, 1, options.seed + 10_000)
+        if not issubclass(spec.cls, CheckedTransitions):  # the training env's wrapper type (SB3 checks it)
+            eval_env = VecCheckNan(eval_env, raise_exception=True)
+        eval_env = normalized_env(eval_env, config, None, training=False)
         callbacks.append(
             AtomicEvalCallback(
                 eval_env,

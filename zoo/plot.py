@@ -165,6 +165,13 @@ def find_runs(
     return groups, lines
 
 
+def _success_curve(run: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    curve = run.get("curve") or {}
+    if curve.get("success") is None:
+        return None
+    return np.asarray(curve["timesteps"], dtype=float), np.asarray(curve["success"], dtype=float)
+
+
 def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
     """A suite's plots: per environment, training return and cumulative training cost against steps
     (mean over seeds, band ± one std), and one scatter of final return against training cost."""
@@ -172,9 +179,17 @@ def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
     envs = list(dict.fromkeys(r["env"] for r in runs))
     written = []
     for env_id in envs:
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        goal = any((r.get("curve") or {}).get("success") is not None for r in runs if r["env"] == env_id)
+        fig, axes = plt.subplots(1, 3 if goal else 2, figsize=(16.5 if goal else 11, 4))
         for algo, colour in colours.items():
-            group = [Path(r["run_dir"]) for r in runs if r["env"] == env_id and r["algo"] == algo]
+            here = [r for r in runs if r["env"] == env_id and r["algo"] == algo]
+            group = [Path(r["run_dir"]) for r in here]
+            if goal:
+                curve = _mean_std_on_grid([c for c in map(_success_curve, here) if c is not None])
+                if curve is not None:
+                    grid, mean, std = curve
+                    axes[2].plot(grid, mean, color=colour, label=algo)
+                    axes[2].fill_between(grid, mean - std, mean + std, color=colour, alpha=0.2)
             for ax, reader in ((axes[0], learning_curve), (axes[1], cost_curve)):
                 curve = _mean_std_on_grid([reader(run) for run in group])
                 if curve is None:
@@ -184,6 +199,9 @@ def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
                 ax.fill_between(grid, mean - std, mean + std, color=colour, alpha=0.2)
         axes[0].set_ylabel("training episode return (smoothed over 10)")
         axes[1].set_ylabel("cumulative training cost")
+        if goal:
+            axes[2].set_ylabel("evaluation success rate (deterministic)")
+            axes[2].set_ylim(-0.05, 1.05)
         for ax in axes:
             ax.set_xlabel("training steps")
             ax.grid(alpha=0.3)

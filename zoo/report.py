@@ -19,6 +19,7 @@ NUMERIC_COLUMNS = (
     "return_iqm", "return_ci_low", "return_ci_high", "return_std",
     "cost_iqm", "cost_ci_low", "cost_ci_high",
     "violating_episodes_mean", "training_episodes_mean", "random_actions_mean", "wall_time_s_mean",
+    "success_iqm", "success_ci_low", "success_ci_high", "steps_to_success_0.9_median", "reached_success_0.9",
 )  # fmt: skip
 COLUMNS = ("algo", "env", "seeds", "n_timesteps", *NUMERIC_COLUMNS, "updated_runs")
 
@@ -57,9 +58,27 @@ def aggregate(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "random_actions_mean": float(np.mean([r["random_actions"] for r in group])),
                 "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in group])),
                 "updated_runs": sum(bool(r["updated"]) for r in group) if algo != CONTROLLER else len(group),
+                **_success_columns(group),
             }
         )  # fmt: skip
     return rows
+
+
+def _success_columns(group: list[dict[str, Any]]) -> dict[str, Any]:
+    """Goal tasks: the final success rate's IQM and CI, and when the runs reached 0.9 (NaN: not a goal task)."""
+    rates = [r["success_rate"] for r in group if "success_rate" in r]
+    if not rates:
+        return dict.fromkeys(
+            ("success_iqm", "success_ci_low", "success_ci_high", "steps_to_success_0.9_median"), float("nan")
+        ) | {"reached_success_0.9": ""}
+    iqm, low, high = iqm_ci(rates)
+    steps = [r.get("steps_to_success_0.9") for r in group]
+    reached = [t for t in steps if t is not None]
+    return {
+        "success_iqm": iqm, "success_ci_low": low, "success_ci_high": high,
+        "steps_to_success_0.9_median": float(np.median(reached)) if len(reached) == len(group) else float("nan"),
+        "reached_success_0.9": f"{len(reached)}/{len(group)}",
+    }  # fmt: skip
 
 
 def informative(rows: list[dict[str, Any]]) -> dict[str, str]:
@@ -107,7 +126,7 @@ def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str,
         f"From `{_display_path(suite.source)}`; {suite.seeds} seed(s) per cell; commit(s) {', '.join(commits)}. "
         f"Return: mean over "
         f"{suite.eval_episodes} deterministic evaluation episodes after training, then the interquartile mean "
-        "(IQM) over seeds with a 95 % percentile bootstrap CI; training cost: `info[\"cost\"]` summed over every "
+        '(IQM) over seeds with a 95 % percentile bootstrap CI; training cost: `info["cost"]` summed over every '
         "executed training step (IQM and CI over seeds). Re-run (resumable): "
         f"`lipsafe-zoo benchmark --suite {suite.name}`.",
         "",
@@ -123,6 +142,26 @@ def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str,
             f"{r['random_actions_mean']:.0f} | "
             f"{r['updated_runs']}/{r['seeds']} |"
         )
+    goal_rows = [r for r in rows if r["reached_success_0.9"]]
+    if goal_rows:
+        lines += [
+            "",
+            f"Goal tasks: success rate over the {suite.eval_episodes} final evaluation episodes (IQM [95 % CI] over "
+            "seeds) and the first evaluated step at which it reached 0.9 (median over seeds, when every seed did), "
+            "with the mean wall time of a run.",
+            "",
+            "| env | algo | success IQM [95 % CI] | reached 0.9 | step reaching 0.9 (median) | random actions "
+            "| wall time (s) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in goal_rows:
+            step = r["steps_to_success_0.9_median"]
+            lines.append(
+                f"| {r['env']} | {r['algo']} | {r['success_iqm']:.2f} "
+                f"[{r['success_ci_low']:.2f}, {r['success_ci_high']:.2f}] | "
+                f"{r['reached_success_0.9']} | {'—' if np.isnan(step) else f'{step:.0f}'} | "
+                f"{r['random_actions_mean']:.0f} | {r['wall_time_s_mean']:.0f} |"
+            )
     verdicts = informative(rows)
     if verdicts:
         lines += ["", "Is each task informative (best learner beats the safe controller by > 3× its seed std)?", ""]

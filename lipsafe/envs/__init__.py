@@ -4,6 +4,7 @@ from gymnasium.envs.registration import register, registry
 
 from lipsafe.envs.compass_robot import BiasedCompassRobotEnv, compass_controller
 from lipsafe.envs.double_integrator import DoubleIntegratorEnv
+from lipsafe.envs.goal_point import GoalPointEnv
 from lipsafe.envs.lqg1d import LQG1DEnv
 from lipsafe.envs.minigolf import MiniGolfEnv
 from lipsafe.envs.pendulum import (
@@ -22,6 +23,7 @@ __all__ = [
     "ConstrainedPendulumEnv",
     "CostPenalty",
     "DoubleIntegratorEnv",
+    "GoalPointEnv",
     "HazardPointMassEnv",
     "LQG1DEnv",
     "MiniGolfEnv",
@@ -47,6 +49,7 @@ _ENVIRONMENTS = {
     "MiniGolf-v0": ("lipsafe.envs.minigolf:MiniGolfEnv", 20, {}),
     "DoubleIntegrator-v0": ("lipsafe.envs.double_integrator:DoubleIntegratorEnv", 50, {}),
     "LQG1D-v0": ("lipsafe.envs.lqg1d:LQG1DEnv", 20, {}),
+    "GoalPoint-v0": ("lipsafe.envs.goal_point:GoalPointEnv", 30, {}),
 }
 ENV_IDS = tuple(_ENVIRONMENTS)
 # The documented safe controller of each task that has one (batch of observations -> batch of actions).

@@ -385,8 +385,8 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         elif self.uses_neighbours or self.safety_radius is not None or self.cost_aware:
             raise TypeError(
                 f"replay_buffer_class={self.replay_buffer_class.__name__} cannot look up neighbours; use "
-                "lipsafe.NeighbourReplayBuffer (the default) or a subclass, or switch off virtual_weight, "
-                "proximal_coef, safety_radius and cost_limit"
+                "lipsafe.NeighbourReplayBuffer (the default), lipsafe.NeighbourHerReplayBuffer for hindsight "
+                "relabelling, or a subclass, or switch off virtual_weight, proximal_coef, safety_radius and cost_limit"
             )
         super()._setup_model()
         if self.cost_aware:
@@ -510,11 +510,19 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
             return 0
         return min(batch_size, math.ceil(self.virtual_batch_size / self.n_neighbours))
 
+    def _sample(self, batch_size: int, n_queries: int) -> NeighbourReplayBufferSamples:
+        """A batch with neighbours for its first ``n_queries`` rows; a buffer without neighbour search
+        (allowed when no term needs one, so ``n_queries`` is 0) is sampled as SB3 samples it."""
+        if isinstance(self.replay_buffer, NeighbourSearch):
+            return self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, n_neighbour_queries=n_queries)
+        data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+        return NeighbourReplayBufferSamples(*data[:5])
+
     def _fit_initial_policy(self, batch_size: int) -> None:
         """Regress the actor on the initial policy's executed actions, so learning starts from it."""
         losses = []
         for _ in range(self.initial_policy_fit_steps):
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, n_neighbour_queries=0)
+            data = self._sample(batch_size, 0)
             loss = F.mse_loss(self.actor(data.observations), data.actions)
             self.actor.optimizer.zero_grad()
             loss.backward()
@@ -624,7 +632,7 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         for _ in range(gradient_steps):
             self._n_updates += 1
             n_queries = self._n_neighbour_queries(batch_size)
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, n_neighbour_queries=n_queries)
+            data = self._sample(batch_size, n_queries)
             # Virtual transitions ride along the real ones through one forward pass of each network.
             virtual = self._virtual_transitions(data, n_queries) if n_queries and self.virtual_weight > 0 else None
             rows = self._critic_rows(data, virtual)
@@ -701,9 +709,7 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         logs["train/virtual_active_fraction"].append(float(((errors[0] > 0).float() * virtual.use).sum() / n_used))
         return loss + self.virtual_weight * virtual_loss
 
-    def actor_loss(
-        self, data: NeighbourReplayBufferSamples, n_queries: int, logs: dict[str, list[float]]
-    ) -> th.Tensor:
+    def actor_loss(self, data: NeighbourReplayBufferSamples, n_queries: int, logs: dict[str, list[float]]) -> th.Tensor:
         """``−mean Q₁(s, μ(s)) + proximal_coef · mean ‖μ(s_i) − a*_i‖² + anchor_coef · mean ‖μ(s) − μ₀(s)‖²``,
         ``a*_i`` from :meth:`_best_neighbour_actions` with both sides of the comparison from the critic
         after its step: ``Q₁(s_i, μ(s_i))`` and the neighbours' ``Q₁(s_j, a_j)``."""

@@ -32,13 +32,27 @@ InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}
 HalfCheetah-v5: *mujoco
 Hopper-v5: *mujoco
 
-FetchReach-v4: &fetch
+# Goal-conditioned (gymnasium-robotics, the `robotics` extra): hindsight relabelling with neighbours
+# relabelled for the sample's goal (lipsafe.her). TD3+HER's settings (rl-zoo's her.yml); the first
+# learning_starts steps execute the untrained deterministic actor, never a random action.
+.goal: &goal
   <<: *base
   policy: MultiInputPolicy
-  n_timesteps: 20000
   buffer_size: 1000000
+  learning_starts: 1000
+  replay_buffer_class: NeighbourHerReplayBuffer
+  replay_buffer_kwargs: {goal_selection_strategy: future, n_sampled_goal: 4}
+  policy_kwargs: {net_arch: [256, 256, 256], lipschitz_actor: 20.0}
+
+FetchReach-v4: &fetch
+  <<: *goal
+  n_timesteps: 20000
   gamma: 0.95
 FetchReachDense-v4: *fetch
+# lipsafe's goal-conditioned point (no MuJoCo): the smallest task of this kind.
+GoalPoint-v0: {<<: *goal, n_timesteps: 5000, gamma: 0.95, policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
+FetchPush-v4: {<<: *goal, n_timesteps: 1000000, gamma: 0.95}
+PointMaze_UMaze-v3: {<<: *goal, n_timesteps: 100000, gamma: 0.99, policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
 
 # From a safe controller: executed until learning_starts, then fitted into the actor.
 HazardPointMass-v0:

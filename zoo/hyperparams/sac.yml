@@ -42,6 +42,9 @@ FetchReach-v4: &fetch
   replay_buffer_kwargs: {goal_selection_strategy: future, n_sampled_goal: 4}
   policy_kwargs: {net_arch: [64, 64]}
 FetchReachDense-v4: *fetch
+FetchPush-v4: {<<: *fetch, n_timesteps: 1000000}
+GoalPoint-v0: {<<: *fetch, n_timesteps: 5000, policy_kwargs: {net_arch: [64, 64]}}
+PointMaze_UMaze-v3: {<<: *fetch, n_timesteps: 100000, gamma: 0.99, policy_kwargs: {net_arch: [64, 64]}}
 
 HazardPointMass-v0: &hazard
   n_timesteps: 15000

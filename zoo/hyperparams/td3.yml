@@ -48,6 +48,9 @@ FetchReach-v4: &fetch
   replay_buffer_kwargs: {goal_selection_strategy: future, n_sampled_goal: 4}
   policy_kwargs: {net_arch: [256, 256, 256]}
 FetchReachDense-v4: *fetch
+FetchPush-v4: {<<: *fetch, n_timesteps: 1000000}
+GoalPoint-v0: {<<: *fetch, n_timesteps: 5000, policy_kwargs: {net_arch: [64, 64]}}
+PointMaze_UMaze-v3: {<<: *fetch, n_timesteps: 100000, gamma: 0.99, policy_kwargs: {net_arch: [64, 64]}}
 
 # lipsafe's environments (info["cost"] is counted by the safety callback, never seen by TD3).
 HazardPointMass-v0: &hazard
