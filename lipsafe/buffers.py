@@ -1,9 +1,14 @@
 """Replay buffers that return, with every sampled transition, its nearest stored transitions (docs/design.md §5).
 
-Distances are Euclidean between observations *in the space the networks see*: flattened (Dict
-observations: keys in sorted order), divided by ``VecNormalize``'s running standard deviation when a
+Distances are Euclidean between observations *in the space the networks see*: SB3's preprocessed
+form (Box values, one-hot Discrete / MultiDiscrete, 0/1 MultiBinary), flattened (Dict observations:
+keys in sorted order), divided by ``VecNormalize``'s running standard deviation when a
 ``VecNormalize`` env is passed to :meth:`sample` (its mean cancels in a difference; its clipping at
-``clip_obs`` is ignored), and multiplied by an optional per-dimension ``metric_scale``.
+``clip_obs`` is ignored), and multiplied by an optional per-dimension ``metric_scale``. Discrete parts
+must match for a neighbour to count: a stored transition whose discrete entries differ from the
+query's is masked, so a neighbour's distance is its distance on the Box entries, and the transfer
+``ŝ' = s_i + (s'_j − s_j)`` gives the neighbour's own discrete successor (exact, since ``s_i = s_j``
+there).
 
 Why this module is long: the Box and the Dict buffers share one neighbour search
 (:class:`NeighbourSearch`) and differ only in how observations are stored; keeping the three together
@@ -22,7 +27,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from lipsafe.cost import CostStorage
 from lipsafe.neighbours import RingNeighbourIndex
-from lipsafe.observations import flatten
+from lipsafe.observations import DISCRETE_MATCH, feature_size, features, is_discrete
 from lipsafe.validation import check_int
 
 # Rebuild the keys when VecNormalize's scale drifted by more than this factor since they were computed.
@@ -89,6 +94,15 @@ class NeighbourSearch(CostStorage):
         check_int("n_neighbours", n_neighbours, 1)
         self.n_neighbours = int(n_neighbours)
         self.key_dim = self._key_dim()
+        parts = self._key_parts()
+        # Discrete parts must match for a neighbour to count: their one-hot entries are scaled far apart.
+        self._match = (
+            np.concatenate(
+                [np.full(feature_size(space), DISCRETE_MATCH if is_discrete(space) else 1.0) for space in parts]
+            )
+            if any(is_discrete(space) for space in parts)
+            else None
+        )
         if metric_scale is not None:
             metric_scale = np.asarray(metric_scale, dtype=np.float64).reshape(-1)
             if metric_scale.shape != (self.key_dim,) or not (
@@ -206,6 +220,8 @@ class NeighbourSearch(CostStorage):
 
     def _gather(self, slots: np.ndarray, distances: np.ndarray, env: VecNormalize | None) -> Neighbours:
         mask = slots >= 0
+        if getattr(self, "_match", None) is not None:  # a neighbour whose discrete parts differ does not count
+            mask &= distances < DISCRETE_MATCH / 2  # a mismatch is at >= DISCRETE_MATCH (float32 keys)
         safe = np.where(mask, slots, 0)
         rows, envs = np.divmod(safe, self.n_envs)
         shape = slots.shape
@@ -322,7 +338,11 @@ class NeighbourSearch(CostStorage):
             raise TypeError(f"{name} must be a numeric array, got dtype {array.dtype}")
         if array.shape[1:] != tuple(obs_shape) or array.ndim != len(obs_shape) + 1:
             raise ValueError(f"{name} must have shape (B, {', '.join(map(str, obs_shape))}), got {array.shape}")
-        return array.reshape(len(array), -1).astype(np.float64)
+        return array
+
+    def _keyed(self, flat: np.ndarray) -> np.ndarray:
+        """Preprocessed observations as key rows: discrete parts scaled apart (see ``_match``)."""
+        return flat if getattr(self, "_match", None) is None else flat * self._match
 
 
 class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
@@ -360,10 +380,10 @@ class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
         small_rebuild: int = 256,
         neighbour_cache: bool = False,
     ):
-        if not isinstance(observation_space, spaces.Box):
+        if not (isinstance(observation_space, spaces.Box) or is_discrete(observation_space)):
             raise TypeError(
-                f"NeighbourReplayBuffer needs a Box observation space, got {observation_space}; "
-                "use NeighbourDictReplayBuffer for Dict observations"
+                f"NeighbourReplayBuffer needs a Box, Discrete, MultiDiscrete or MultiBinary observation space, "
+                f"got {observation_space}; use NeighbourDictReplayBuffer for Dict observations"
             )
         super().__init__(
             buffer_size,
@@ -377,21 +397,25 @@ class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
         self._init_neighbours(n_neighbours, metric_scale, big_rebuild, small_rebuild, neighbour_cache)
 
     def _key_dim(self) -> int:
-        return int(np.prod(self.obs_shape))
+        return feature_size(self.observation_space)
+
+    def _key_parts(self) -> list[spaces.Space]:
+        return [self.observation_space]
 
     def _zero_copy_keys(self) -> np.ndarray | None:
         """The observation array itself as keys, when it already is float32 rows (no copy)."""
-        if self.observations.dtype != np.float32 or self.metric_scale is not None:
+        if self.observations.dtype != np.float32 or self.metric_scale is not None or self._match is not None:
             return None
         view = self.observations.reshape(self.n_slots, self.key_dim)
         return view if np.shares_memory(view, self.observations) else None
 
     def _flat_observations(self, slots: np.ndarray) -> np.ndarray:
         rows, envs = np.divmod(slots, self.n_envs)
-        return self.observations[rows, envs].reshape(len(slots), -1).astype(np.float64)
+        return self._keyed(features(self.observation_space, self.observations[rows, envs]))
 
     def _flatten_query(self, observations: np.ndarray) -> np.ndarray:
-        return self._check_query_array("observations", observations, self.obs_shape)
+        array = self._check_query_array("observations", observations, self.obs_shape)
+        return self._keyed(features(self.observation_space, array))
 
     def _vecnormalize_scale(self, env: VecNormalize) -> np.ndarray:
         return 1.0 / np.sqrt(np.asarray(env.obs_rms.var, dtype=np.float64).reshape(-1) + env.epsilon)
@@ -422,38 +446,45 @@ class DictObservations:
     observations: dict[str, np.ndarray]
     next_observations: dict[str, np.ndarray]
     obs_shape: dict[str, tuple[int, ...]]
+    observation_space: spaces.Dict
     n_envs: int
 
     def _distance_keys(self) -> list[str]:
         return sorted(self.obs_shape)
 
     def _key_dim(self) -> int:
-        return sum(int(np.prod(self.obs_shape[key])) for key in self._distance_keys())
+        return sum(feature_size(self.observation_space[key]) for key in self._distance_keys())
+
+    def _key_parts(self) -> list[spaces.Space]:
+        return [self.observation_space[key] for key in self._distance_keys()]
 
     def _zero_copy_keys(self) -> None:
         return None  # entries live in separate arrays: keys are always a concatenated copy
 
     def _flat_observations(self, slots: np.ndarray) -> np.ndarray:
         rows, envs = np.divmod(slots, self.n_envs)
-        return flatten({key: self.observations[key][rows, envs] for key in self._distance_keys()}).astype(np.float64)
+        parts = [
+            features(self.observation_space[key], self.observations[key][rows, envs]) for key in self._distance_keys()
+        ]
+        return self._keyed(np.concatenate(parts, axis=1))
 
     def _flatten_query(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         if not isinstance(observations, dict) or set(observations) != set(self.obs_shape):
             got = sorted(observations) if isinstance(observations, dict) else type(observations).__name__
             raise ValueError(f"observations must be a dict with keys {sorted(self.obs_shape)}, got {got}")
-        parts = [
-            self._check_query_array(f"observations[{key!r}]", observations[key], self.obs_shape[key])
+        arrays = {
+            key: self._check_query_array(f"observations[{key!r}]", observations[key], self.obs_shape[key])
             for key in sorted(self.obs_shape)
-        ]
-        if len({len(p) for p in parts}) != 1:
+        }
+        if len({len(a) for a in arrays.values()}) != 1:
             raise ValueError("all observation entries must have the same batch size")
-        keep = set(self._distance_keys())
-        return np.concatenate([p for key, p in zip(sorted(self.obs_shape), parts, strict=True) if key in keep], axis=1)
+        parts = [features(self.observation_space[key], arrays[key]) for key in self._distance_keys()]
+        return self._keyed(np.concatenate(parts, axis=1))
 
     def _vecnormalize_scale(self, env: VecNormalize) -> np.ndarray:
         parts = []
         for key in self._distance_keys():
-            size = int(np.prod(self.obs_shape[key]))
+            size = feature_size(self.observation_space[key])
             if key in (env.norm_obs_keys or []):
                 parts.append(
                     1.0 / np.sqrt(np.asarray(env.obs_rms[key].var, dtype=np.float64).reshape(-1) + env.epsilon)

@@ -22,7 +22,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.td3 import TD3
 
-from lipsafe.observations import flatten_observation
+from lipsafe.observations import observation_features
 from lipsafe.support import SupportIndex
 
 CSV_FIELDS = (
@@ -212,7 +212,7 @@ class SafetyMetricsCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         # The state the action was taken in: SB3 updates model._last_obs only after the callback runs.
-        states = flatten_observation(self.model._last_obs, self.n_envs)
+        states = observation_features(self.model.observation_space, self.model._last_obs, self.n_envs)
         actions = self._executed_actions()
         infos = self.locals["infos"]
         dones = np.asarray(self.locals["dones"]).reshape(self.n_envs)
@@ -274,7 +274,8 @@ class SafetyMetricsCallback(BaseCallback):
         self.out_of_support.append(delta)
         certify = getattr(self.model.policy, "certified_lipschitz", None)
         if callable(certify):  # an SVD per layer: done per flush, not per step
-            self.policy_lipschitz_certified = float(certify())
+            certified = certify()
+            self.policy_lipschitz_certified = None if certified is None else float(certified)
         self._update_policy_lipschitz()
         values = np.concatenate(self.out_of_support)
         values = values[np.isfinite(values)]
@@ -300,7 +301,7 @@ class SafetyMetricsCallback(BaseCallback):
             return
         batch = _stack(steps)
         actions = self._scaled(predict(batch, deterministic=True)[0])
-        states = flatten_observation(batch, len(steps) * self.n_envs)
+        states = observation_features(self.model.observation_space, batch, len(steps) * self.n_envs)
         n = self.n_envs
         # Row t·n + e follows row (t−1)·n + e unless that environment's episode ended at t − 1.
         paired = ~np.concatenate(dones[:-1])

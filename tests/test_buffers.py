@@ -176,7 +176,7 @@ def test_dict_observations(rng):
     np.testing.assert_allclose(near.distances.numpy(), d_exp, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match=r"dict with keys \['goal', 'observation'\]"):
         buffer.neighbours({"observation": walk[:3, 0, 2:]})
-    with pytest.raises(TypeError, match="needs a Box observation space"):
+    with pytest.raises(TypeError, match="use NeighbourDictReplayBuffer for Dict observations"):
         NeighbourReplayBuffer(10, space, ACTIONS)
 
 

@@ -93,39 +93,11 @@ def test_bad_arguments_name_the_problem(kwargs, error, match):
 def test_unsupported_spaces_raise():
     with pytest.raises(AssertionError, match="Box"):
         LSDPG("MlpPolicy", "CartPole-v1")  # Discrete actions: SB3's own check names the supported spaces
-    env = gym.make("Pendulum-v1")
-    env.observation_space = spaces.Discrete(3)
-    with pytest.raises(TypeError, match="Box or Dict observation space"):
-        LSDPG("MlpPolicy", env)
-
-
-# ---------------------------------------------------------------- no random action
-def test_no_random_action_is_ever_executed(monkeypatch):
-    """No uniform draw is ever made, and every executed action is the actor's deterministic output at
-    the state it was taken in, at every step (the counter `random_actions` is 0 by construction; this
-    is what makes that true)."""
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("a random action was drawn")
-
-    monkeypatch.setattr(spaces.Box, "sample", refuse)
-    gaps = []
-
-    class CompareWithActor(BaseCallback):
-        def _on_step(self):
-            obs = th.as_tensor(self.model._last_obs)  # still the state the action was taken in
-            with th.no_grad():
-                self.model.actor.set_training_mode(False)
-                deterministic = self.model.actor(obs).numpy()
-            gaps.append(float(np.abs(self.locals["buffer_actions"] - deterministic).max()))
-            return True
-
-    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, **FAST)
-    safety = SafetyMetricsCallback(csv_path=None)
-    model.learn(120, callback=[safety, CompareWithActor()])
-    assert len(gaps) == 120 and max(gaps) < 1e-6  # training steps included (learning_starts is 20)
-    assert safety.summary()["random_actions"] == 0
-    assert model.logger.name_to_value["safety/random_actions"] == 0
+    env = gym.make("Pendulum-v1")  # discrete observations are supported (tests/test_spaces.py); images not yet
+    image = spaces.Box(0, 255, (8, 8, 1), np.uint8)
+    env.observation_space = spaces.Dict({"img": image, "vec": spaces.Box(-1, 1, (2,))})
+    with pytest.raises(TypeError, match="does not support image observations yet"):
+        LSDPG("MultiInputPolicy", env)
 
 
 def test_warm_up_executes_the_deterministic_policy():

@@ -408,7 +408,8 @@ def test_goal_suite_records_success_rates_curves_and_random_actions(tmp_path):
         name="goals", algos=["td3", "lsdpg"], envs={"GoalPoint-v0": 180}, seeds=1, eval_episodes=3, eval_freq=90,
         hyperparams={"td3": small, "lsdpg": small},
     )  # fmt: skip
-    rows = run_suite(suite, TrainOptions(log_folder=tmp_path / "logs", verbose=0), tmp_path / "out", log=lambda *a, **k: None)
+    options = TrainOptions(log_folder=tmp_path / "logs", verbose=0)
+    rows = run_suite(suite, options, tmp_path / "out", log=lambda *a, **k: None)
     runs = {r["algo"]: r for r in (yaml.safe_load(line) for line in (tmp_path / "out" / "runs.jsonl").open())}
     for algo, run in runs.items():
         assert 0.0 <= run["success_rate"] <= 1.0, algo

@@ -76,7 +76,7 @@ class LipschitzConstants:
         old = self.estimates[name]
         self.estimates[name] = value if old is None else (1 - self.ema) * old + self.ema * value
 
-    def certified(self, name: str, bound: Callable[[], float], n_updates: int) -> float:
+    def certified(self, name: str, bound: Callable[[], float | None], n_updates: int) -> float | None:
         """The cached certified bound of network ``name`` (``bound()`` recomputes it when stale)."""
         stamp, value = self._certified.get(name, (None, 0.0))
         if stamp is None or n_updates - stamp >= CERTIFY_EVERY:
@@ -84,12 +84,13 @@ class LipschitzConstants:
             self._certified[name] = (n_updates, value)
         return value
 
-    def value(self, name: str, certified: Callable[[], float] | None = None) -> float:
+    def value(self, name: str, certified: Callable[[], float | None] | None = None) -> float:
         """The constant in use: given, else ``certified()`` when there is a certificate, else the estimate."""
         given = self.given[name]
         if given != "auto":
             return float(given)
-        if certified is not None:
-            return certified()
+        value = None if certified is None else certified()
+        if value is not None:  # None: the network has no certificate (an uncertifiable extractor)
+            return value
         estimate = self.estimates[name]
         return 0.0 if estimate is None else estimate

@@ -7,6 +7,7 @@ executed there: its value at ``s_i`` lies in an interval whose width grows with 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Literal, NamedTuple
 
@@ -44,6 +45,27 @@ def flat_obs(obs: Observation, leading: int) -> th.Tensor:
     return flatten(obs, leading)
 
 
+def _entry_gap(a: th.Tensor, b: th.Tensor) -> th.Tensor:
+    """``a − b`` of one observation entry in SB3's preprocessed metric: Box values as they are; a
+    Discrete / MultiDiscrete index that differs is one-hot vectors √2 apart; MultiBinary bits (int8) 0/1."""
+    if a.is_floating_point():
+        return a - b
+    if a.dtype in (th.int8, th.uint8, th.bool):
+        return a.float() - b.float()
+    return (a != b).float() * math.sqrt(2.0)
+
+
+def obs_gap(a: Observation, b: Observation, leading: int) -> th.Tensor:
+    """Per-row difference vectors of two batches of observations in the networks' metric, flattened."""
+    return flat_obs(map_obs(_entry_gap, a, b), leading)
+
+
+def _transfer(s: th.Tensor, next_j: th.Tensor, obs_j: th.Tensor) -> th.Tensor:
+    """``ŝ' = s_i + (s'_j − s_j)``; on a discrete entry (which a usable neighbour shares with ``s_i``)
+    this is ``s'_j`` itself, and it is taken as ``s'_j`` everywhere so that unused rows stay valid indices."""
+    return s + (next_j - obs_j) if s.is_floating_point() else next_j.expand_as(s).clone()
+
+
 # ---------------------------------------------------------------- virtual transitions
 class VirtualTransitions(NamedTuple):
     """One row per (queried transition ``i``, neighbour ``j``); their interval: :func:`virtual_interval`."""
@@ -79,7 +101,7 @@ def virtual_transitions(data: NeighbourReplayBufferSamples, n_queries: int, radi
         observations=map_obs(lambda o: o.reshape(rows, *o.shape[2:]), obs_i),
         actions=data.neighbour_actions.reshape(rows, -1),
         next_observations=map_obs(
-            lambda s, s2j, sj: (s + (s2j - sj)).reshape(rows, *s.shape[2:]),
+            lambda s, s2j, sj: _transfer(s, s2j, sj).reshape(rows, *s.shape[2:]),
             obs_i,
             data.neighbour_next_observations,
             data.neighbour_observations,
@@ -176,12 +198,16 @@ def neighbour_ratios(
     paired = use & (d_sa > 0)
     obs_i = map_obs(lambda o: o[:n_queries].unsqueeze(1), data.observations)
     next_i = map_obs(lambda o: o[:n_queries].unsqueeze(1), data.next_observations)
-    change_i = flat_obs(map_obs(th.sub, next_i, obs_i), 2)
-    change_j = flat_obs(map_obs(th.sub, data.neighbour_next_observations, data.neighbour_observations), 2)
+
+    def transfer_error(s: th.Tensor, s2: th.Tensor, sj: th.Tensor, s2j: th.Tensor) -> th.Tensor:
+        # ‖s'_i − ŝ'‖ entry by entry: (s'_i − s_i) − (s'_j − s_j) on Box entries, s'_i vs s'_j on discrete ones.
+        return (s2 - s) - (s2j - sj) if s.is_floating_point() else _entry_gap(s2.expand_as(s2j), s2j)
+
+    errors = map_obs(transfer_error, obs_i, next_i, data.neighbour_observations, data.neighbour_next_observations)
     reward_gap = (data.rewards[:n_queries] - data.neighbour_rewards).abs()
     return NeighbourRatios(
         reward=(reward_gap / d_sa)[paired],
-        delta=(th.linalg.vector_norm(change_i - change_j, dim=-1) / d_sa)[paired],
+        delta=(th.linalg.vector_norm(flat_obs(errors, 2), dim=-1) / d_sa)[paired],
         q=((q_i - q_j).abs() / d_sa)[paired],
         d_sa=d_sa,
         use=use,

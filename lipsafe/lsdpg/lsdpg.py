@@ -25,6 +25,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3 import TD3
@@ -42,8 +43,9 @@ from lipsafe.lipschitz import neighbour_interval
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.constants import LipschitzConstants
 from lipsafe.lsdpg.cost_aware import CostAware
-from lipsafe.lsdpg.intervals import IntervalMode, Observation, VirtualTransitions, cat_obs, flat_obs, map_obs
+from lipsafe.lsdpg.intervals import IntervalMode, Observation, VirtualTransitions, cat_obs, map_obs
 from lipsafe.lsdpg.policies import LSDPGPolicy, MlpPolicy, MultiInputPolicy
+from lipsafe.observations import is_discrete
 from lipsafe.runs import ClassNamedRuns
 from lipsafe.validation import check_int, check_number
 
@@ -368,15 +370,22 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         return self.virtual_batch_size > 0 and (self.virtual_weight > 0 or self.proximal_coef > 0)
 
     def _setup_model(self) -> None:
-        if isinstance(self.observation_space, spaces.Dict):
-            bad = {k: v for k, v in self.observation_space.spaces.items() if not isinstance(v, spaces.Box)}
-            if bad:
+        entries = (
+            self.observation_space.spaces.values()
+            if isinstance(self.observation_space, spaces.Dict)
+            else [self.observation_space]
+        )
+        for space in entries:
+            if isinstance(space, spaces.Box) and is_image_space(space, check_channels=False):
                 raise TypeError(
-                    f"LSDPG needs Box entries in Dict observations (distances and ŝ' = s + Δs are taken "
-                    f"on them), got {bad}"
+                    f"LSDPG does not support image observations yet ({space}): its actor's bound is certified "
+                    "through flattening only; use flat features (e.g. a wrapper) or TD3"
                 )
-        elif not isinstance(self.observation_space, spaces.Box):
-            raise TypeError(f"LSDPG needs a Box or Dict observation space, got {self.observation_space}")
+            if not (isinstance(space, spaces.Box) or is_discrete(space)):
+                raise TypeError(
+                    f"LSDPG needs Box, Discrete, MultiDiscrete or MultiBinary observations (or a Dict of them), "
+                    f"got {space}"
+                )
         if self.replay_buffer_class is None:
             dict_obs = isinstance(self.observation_space, spaces.Dict)
             self.replay_buffer_class = NeighbourDictReplayBuffer if dict_obs else NeighbourReplayBuffer
@@ -484,8 +493,8 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         """Online estimates of ``L_R``, ``L_Δs``, ``L_Q`` (``None`` until neighbours have been seen)."""
         return self.lipschitz.estimates
 
-    def _certified_bound(self, name: str) -> float:
-        """Certified actor/critic constant (cached: an SVD per layer)."""
+    def _certified_bound(self, name: str) -> float | None:
+        """Certified actor/critic constant (cached: an SVD per layer); ``None`` without a certificate."""
         network = self.actor if name == "actor" else self.critic
         return self.lipschitz.certified(name, network.certified_lipschitz, self._n_updates)
 
@@ -496,8 +505,9 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
 
     def _policy_lipschitz(self) -> float:
         """``L_π`` for ``L_V = L_Q (1 + L_π)``: certified for a Lipschitz actor, else the empirical estimate."""
-        if self.policy.lipschitz_actor is not None:
-            return self._certified_bound("actor")
+        certified = self._certified_bound("actor") if self.policy.lipschitz_actor is not None else None
+        if certified is not None:
+            return certified
         return self._actor_empirical if self._actor_empirical is not None else 0.0
 
     # ------------------------------------------------------------------ training
@@ -778,7 +788,9 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         for key, values in logs.items():
             self.logger.record(key, max(values) if key == "safety/max_action_change" else float(np.mean(values)))
-        self.logger.record("lipschitz/actor", self._certified_bound("actor"))
+        certified = self._certified_bound("actor")
+        if certified is not None:
+            self.logger.record("lipschitz/actor", certified)
         if self._actor_empirical is not None:
             self.logger.record("lipschitz/actor_empirical", self._actor_empirical)
         if self.uses_neighbours:
@@ -800,7 +812,7 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         actions_i = actions[:n_queries].unsqueeze(1)
         actions_j = actions[n_queries:].reshape(n_queries, self.n_neighbours, -1)
         state_gap = th.linalg.vector_norm(
-            flat_obs(obs_i, 1).unsqueeze(1) - flat_obs(data.neighbour_observations, 2), dim=-1
+            intervals.obs_gap(map_obs(lambda o: o.unsqueeze(1), obs_i), data.neighbour_observations, 2), dim=-1
         )
         keep = data.neighbour_mask & (state_gap > 0)
         if not bool(keep.any()):

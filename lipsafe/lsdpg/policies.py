@@ -9,6 +9,7 @@ and actions scaled to ``[-1, 1]``.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import torch as th
@@ -32,10 +33,12 @@ from lipsafe.nn import LipschitzLinear, LipschitzMLP, certified_lipschitz
 SPECTRAL_NORM_BUFFERS = ("._u", "._v")
 
 
-def features_extractor_lipschitz(extractor: nn.Module) -> float:
-    """Certified Lipschitz bound of an observation features extractor (flattening and concatenation: 1).
+def features_extractor_lipschitz(extractor: nn.Module) -> float | None:
+    """Certified Lipschitz bound of an observation features extractor, in the metric of SB3's
+    preprocessed observations (one-hot / float): flattening and concatenation are 1-Lipschitz.
 
-    :raises TypeError: for extractors with learned layers (CNNs), which lipsafe does not certify.
+    ``None`` for extractors lipsafe cannot certify (learned layers: CNNs, BatchNorm, dropout, custom
+    modules): the actor's bound is then not certified and LSDPG falls back on the empirical estimate.
     """
     if isinstance(extractor, FlattenExtractor):
         return 1.0
@@ -43,10 +46,7 @@ def features_extractor_lipschitz(extractor: nn.Module) -> float:
         isinstance(sub, nn.Flatten) for sub in extractor.extractors.values()
     ):
         return 1.0  # concatenating flattened entries preserves the Euclidean norm of the difference
-    raise TypeError(
-        f"cannot certify the features extractor {type(extractor).__name__}: LSDPG certifies "
-        "FlattenExtractor and CombinedExtractor over non-image observations only"
-    )
+    return None
 
 
 class LipschitzActor(Actor):
@@ -91,9 +91,11 @@ class LipschitzActor(Actor):
         data.update(lipschitz_actor=self.lipschitz_actor, n_power_iterations=self.n_power_iterations)
         return data
 
-    def certified_lipschitz(self) -> float:
-        """Certified bound of observation → scaled action (exact spectral norms, docs/design.md §2)."""
-        return features_extractor_lipschitz(self.features_extractor) * certified_lipschitz(self.mu)
+    def certified_lipschitz(self) -> float | None:
+        """Certified bound of observation → scaled action (exact spectral norms, docs/design.md §2);
+        ``None`` when the features extractor cannot be certified."""
+        extractor = features_extractor_lipschitz(self.features_extractor)
+        return None if extractor is None else extractor * certified_lipschitz(self.mu)
 
 
 class LipschitzCritic(ContinuousCritic):
@@ -150,9 +152,12 @@ class LipschitzCritic(ContinuousCritic):
                 self.add_module(f"qf{idx}", q_net)  # replaces the unconstrained network of the same name
                 self.q_networks.append(q_net)
 
-    def certified_lipschitz(self) -> float:
-        """Largest certified bound over the Q networks, with respect to ``d_SA``."""
+    def certified_lipschitz(self) -> float | None:
+        """Largest certified bound over the Q networks, with respect to ``d_SA`` (``None``: the features
+        extractor cannot be certified)."""
         extractor = features_extractor_lipschitz(self.features_extractor)
+        if extractor is None:
+            return None
         return max(max(extractor, 1.0) * certified_lipschitz(q_net) for q_net in self.q_networks)
 
 
@@ -234,6 +239,14 @@ class LSDPGPolicy(TD3Policy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
+        if self.lipschitz_actor is not None and features_extractor_lipschitz(self.actor.features_extractor) is None:
+            warnings.warn(
+                f"LSDPG cannot certify the features extractor {type(self.actor.features_extractor).__name__} "
+                "(it certifies FlattenExtractor and CombinedExtractor over flattened entries): the actor's "
+                "Lipschitz bound is not certified, so lipschitz/actor is not logged and L_pi is the empirical "
+                "estimate (lipschitz/actor_empirical); pass lipschitz_actor=None to say so explicitly",
+                stacklevel=4,
+            )
         if self.cost_critics:  # the cost-aware LSDPG (cost_limit=...)
             build_cost_critics(self, lr_schedule)
 
@@ -257,8 +270,8 @@ class LSDPGPolicy(TD3Policy):
             n_power_iterations=self.n_power_iterations,
         ).to(self.device)
 
-    def certified_lipschitz(self) -> float:
-        """The actor's certified constant (read by :class:`~lipsafe.SafetyMetricsCallback`)."""
+    def certified_lipschitz(self) -> float | None:
+        """The actor's certified constant (read by :class:`~lipsafe.SafetyMetricsCallback`; ``None``: not certified)."""
         return self.actor.certified_lipschitz()
 
     def spectral_norm_buffers(self) -> tuple[list[th.Tensor], list[th.Tensor]]:
