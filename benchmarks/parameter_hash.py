@@ -1,0 +1,41 @@
+"""A fingerprint of LSDPG's arithmetic: SHA-1 of the actor's and critics' parameters after a short
+seeded run on HalfCheetah-v5 (the settings of benchmarks/seed_by_commit.sh). Two commits with the same
+fingerprint compute the same thing; run it with PYTHONPATH pointing at a checkout of any commit.
+
+    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.monitor import Monitor
+
+import lipsafe
+from lipsafe import LSDPG
+
+
+def fingerprint(module: th.nn.Module) -> str:
+    values = th.cat([p.detach().flatten() for p in module.parameters()]).numpy()
+    return hashlib.sha1(values.tobytes()).hexdigest()[:10]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("steps", type=int, nargs="?", default=600)
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    model = LSDPG(
+        "MlpPolicy", Monitor(gym.make(args.env)), learning_rate=1e-3, buffer_size=200_000, batch_size=256,
+        gamma=0.99, seed=0, learning_starts=0, policy_kwargs={"net_arch": [256, 256], "lipschitz_actor": 20},
+    )  # fmt: skip
+    model.learn(args.steps)
+    print(f"{lipsafe.__file__}: actor {fingerprint(model.actor)} critic {fingerprint(model.critic)}")
+
+
+if __name__ == "__main__":
+    main()
