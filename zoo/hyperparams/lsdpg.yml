@@ -33,13 +33,15 @@ HalfCheetah-v5: *mujoco
 Hopper-v5: *mujoco
 
 # Goal-conditioned (gymnasium-robotics, the `robotics` extra): hindsight relabelling with neighbours
-# relabelled for the sample's goal (lipsafe.her). TD3+HER's settings (rl-zoo's her.yml); the first
-# learning_starts steps execute the untrained deterministic actor, never a random action.
+# relabelled for the sample's goal (lipsafe.her). TD3+HER's settings (rl-zoo's her.yml) except the
+# warm-up: LSDPG's warm-up executes the untrained deterministic actor, which only repeats itself, so it
+# lasts the two episodes HER needs before it can sample (a 1000-step warm-up left LSDPG at a success
+# rate of 0.0-0.3 on GoalPoint-v0: benchmarks/results/goal_conditioned/notes.md).
 .goal: &goal
   <<: *base
   policy: MultiInputPolicy
   buffer_size: 1000000
-  learning_starts: 1000
+  learning_starts: 100
   replay_buffer_class: NeighbourHerReplayBuffer
   replay_buffer_kwargs: {goal_selection_strategy: future, n_sampled_goal: 4}
   policy_kwargs: {net_arch: [256, 256, 256], lipschitz_actor: 20.0}
@@ -50,9 +52,9 @@ FetchReach-v4: &fetch
   gamma: 0.95
 FetchReachDense-v4: *fetch
 # lipsafe's goal-conditioned point (no MuJoCo): the smallest task of this kind.
-GoalPoint-v0: {<<: *goal, n_timesteps: 5000, gamma: 0.95, policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
+GoalPoint-v0: {<<: *goal, n_timesteps: 5000, gamma: 0.95, learning_starts: 60, policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
 FetchPush-v4: {<<: *goal, n_timesteps: 1000000, gamma: 0.95}
-PointMaze_UMaze-v3: {<<: *goal, n_timesteps: 100000, gamma: 0.99, policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
+PointMaze_UMaze-v3: {<<: *goal, n_timesteps: 100000, gamma: 0.99, learning_starts: 600, policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
 
 # From a safe controller: executed until learning_starts, then fitted into the actor.
 HazardPointMass-v0:
