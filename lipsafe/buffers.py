@@ -298,26 +298,23 @@ class NeighbourSearch(CostStorage):
         base = self._transitions_at(rows, envs, env)
         costs = self.to_torch(self.costs[rows, envs].reshape(-1, 1))
         if n_queries == 0:
-            return NeighbourReplayBufferSamples(*base, discounts=None, indices=self.to_torch(slots), costs=costs)
+            return self._samples(base, slots, costs, None)
+        distances, neighbour_slots = self._query_sampled(slots[:n_queries], env)
+        return self._samples(base, slots, costs, self._gather(neighbour_slots, distances, env))
+
+    def _query_sampled(self, query: np.ndarray, env: VecNormalize | None) -> tuple[np.ndarray, np.ndarray]:
+        """``(distances, neighbour slots)`` of sampled slots, never themselves."""
         ratio = self._ensure_index(env)
-        query = slots[:n_queries]
-        distances, neighbour_slots = self._index.query(self._keys[query], self.n_neighbours, exclude=query, ratio=ratio)
-        near = self._gather(neighbour_slots, distances, env)
-        return NeighbourReplayBufferSamples(
-            *base,
-            discounts=None,
-            indices=self.to_torch(slots),
-            neighbour_indices=near.indices,
-            neighbour_distances=near.distances,
-            neighbour_mask=near.mask,
-            neighbour_observations=near.observations,
-            neighbour_actions=near.actions,
-            neighbour_rewards=near.rewards,
-            neighbour_next_observations=near.next_observations,
-            neighbour_dones=near.dones,
-            costs=costs,
-            neighbour_costs=near.costs,
-        )
+        return self._index.query(self._keys[query], self.n_neighbours, exclude=query, ratio=ratio)
+
+    def _samples(
+        self, base: Any, slots: np.ndarray, costs: th.Tensor, near: Neighbours | None
+    ) -> NeighbourReplayBufferSamples:
+        """SB3's five fields ``base``, the sampled slots and costs, and the neighbours (if queried)."""
+        fields: dict[str, Any] = dict(discounts=None, indices=self.to_torch(slots), costs=costs)
+        if near is not None:
+            fields |= {f"neighbour_{name}": getattr(near, name) for name in Neighbours._fields}
+        return NeighbourReplayBufferSamples(*base, **fields)
 
     def _transitions_at(self, rows: np.ndarray, envs: np.ndarray, env: VecNormalize | None) -> tuple:
         """``(obs, actions, next_obs, dones, rewards)`` of the given transitions, as SB3 returns them."""

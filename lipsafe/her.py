@@ -178,26 +178,11 @@ class NeighbourHerReplayBuffer(DictObservations, NeighbourSearch, HerReplayBuffe
             fields = [_take(field, order) for field in fields]
         slots = rows * self.n_envs + envs
         costs = self.to_torch(self.costs[rows, envs].reshape(-1, 1))
-        base = dict(discounts=None, indices=self.to_torch(slots), costs=costs)
         if n_queries == 0:
-            return NeighbourReplayBufferSamples(*fields, **base)
-        ratio = self._ensure_index(env)
-        query = slots[:n_queries]
-        distances, neighbour_slots = self._index.query(self._keys[query], self.n_neighbours, exclude=query, ratio=ratio)
+            return self._samples(fields, slots, costs, None)
+        distances, neighbour_slots = self._query_sampled(slots[:n_queries], env)
         near = self._relabelled(neighbour_slots, distances, goals[:n_queries], env)
-        return NeighbourReplayBufferSamples(
-            *fields,
-            **base,
-            neighbour_indices=near.indices,
-            neighbour_distances=near.distances,
-            neighbour_mask=near.mask,
-            neighbour_observations=near.observations,
-            neighbour_actions=near.actions,
-            neighbour_rewards=near.rewards,
-            neighbour_next_observations=near.next_observations,
-            neighbour_dones=near.dones,
-            neighbour_costs=near.costs,
-        )
+        return self._samples(fields, slots, costs, near)
 
     def neighbours(
         self, observations: dict[str, np.ndarray], k: int | None = None, env: VecNormalize | None = None
