@@ -74,11 +74,11 @@ def test_trains_saves_loads_and_predicts_on_every_space(name, tmp_path):
     loaded.load_replay_buffer(tmp_path / "buffer")
     np.testing.assert_allclose(loaded.predict(batch, deterministic=True)[0], actions, atol=1e-6)
     loaded.learn(60, reset_num_timesteps=False)
-    # Determinism: the same seed gives the same parameters.
-    again = model_for(space)
-    again.learn(150)
-    for a, b in zip(model.actor.parameters(), again.actor.parameters(), strict=True):
-        assert th.equal(a, b)
+    if name == "mixed_dict":  # determinism (once: each space shares the code path): same seed, same parameters
+        again = model_for(space)
+        again.learn(150)
+        for a, b in zip(model.actor.parameters(), again.actor.parameters(), strict=True):
+            assert th.equal(a, b)
 
 
 def fill(buffer, space, n, rng):
