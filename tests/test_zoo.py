@@ -424,6 +424,13 @@ def test_goal_suite_records_success_rates_curves_and_random_actions(tmp_path):
     assert first_step_reaching({"timesteps": [10], "success": None}) is None
 
 
+def test_a_robotics_task_without_the_extra_names_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "gymnasium_robotics", None)  # as if the extra were not installed
+    monkeypatch.delitem(gym.registry, "PointMaze_UMaze-v3", raising=False)
+    with pytest.raises(ZooError, match=r"PointMaze_UMaze-v3 needs gymnasium-robotics: pip install -e '\.\[robotics\]'"):
+        check_env_id("PointMaze_UMaze-v3")
+
+
 def test_goal_conditioned_suite_resolves_for_every_cell():
     pytest.importorskip("gymnasium_robotics")
     from zoo.benchmark import _cells, _check_cells, load_suite
