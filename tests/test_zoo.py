@@ -424,6 +424,22 @@ def test_goal_suite_records_success_rates_curves_and_random_actions(tmp_path):
     assert first_step_reaching({"timesteps": [10], "success": None}) is None
 
 
+def test_an_interrupted_suite_run_is_not_recorded(tmp_path, monkeypatch):
+    import zoo.benchmark
+    from zoo.benchmark import Suite, run_suite
+    from zoo.experiment import RunResult
+
+    def interrupted(spec, config, options):
+        return RunResult(options.run_dir, None, {}, 0.0, True)
+
+    monkeypatch.setattr(zoo.benchmark, "train_run", interrupted)
+    suite = Suite(name="cut", algos=["td3"], envs={"Pendulum-v1": 100}, seeds=1)
+    options = TrainOptions(log_folder=tmp_path / "logs", verbose=0)
+    with pytest.raises(KeyboardInterrupt):
+        run_suite(suite, options, tmp_path / "out", log=lambda *a, **k: None)
+    assert not (tmp_path / "out" / "runs.jsonl").exists() or not (tmp_path / "out" / "runs.jsonl").read_text()
+
+
 def test_a_robotics_task_without_the_extra_names_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "gymnasium_robotics", None)  # as if the extra were not installed
     monkeypatch.delitem(gym.registry, "PointMaze_UMaze-v3", raising=False)

@@ -275,6 +275,8 @@ def _run_learner(
         args={"cell": cell.key},
     )  # fmt: skip
     run = train_run(spec, config, options)
+    if run.interrupted:  # Ctrl-C / SIGTERM: a cut-short run is not a result; stop the suite (it resumes)
+        raise KeyboardInterrupt
     eval_env = normalized_env(make_env(config, 1, 10_000 + cell.seed), config, None, training=False)
     if config.normalize is not None:  # evaluate with the training statistics
         eval_env.obs_rms = run.model.get_vec_normalize_env().obs_rms

@@ -244,7 +244,12 @@ def _benchmark(args: argparse.Namespace) -> None:
     k, sep, n = args.shard.partition("/")
     if not (sep and k.isdigit() and n.isdigit() and 0 <= int(k) < int(n)):
         raise ZooError(f"--shard must be K/N with 0 <= K < N, got {args.shard!r}")
-    rows = run_suite(suite, options, out, shard=(int(k), int(n)))
+    try:
+        rows = run_suite(suite, options, out, shard=(int(k), int(n)))
+    except KeyboardInterrupt:
+        message = f"interrupted: the unfinished run is not recorded; the same command resumes {suite.name}"
+        print(message, file=sys.stderr)
+        raise SystemExit(130) from None
     print((out / "results.md").read_text())
     print(f"{len(rows)} rows; runs.jsonl, results.md, results.csv and plots in {out}")
 
