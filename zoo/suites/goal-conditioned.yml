@@ -17,4 +17,4 @@ variants:
 envs:
   GoalPoint-v0: 3000
   FetchReach-v4: 6000
-  PointMaze_UMaze-v3: 20000
+  PointMaze_UMaze-v3: 10000
