@@ -383,6 +383,8 @@ def run_suite(
         }  # fmt: skip
         _append_line(runs_path, json.dumps(record))
         done[cell.key] = record
+    # Read the file again: other shards appended their cells while this one ran.
+    done = {run["key"]: run for run in read_runs(runs_path)} | done
     runs = [done[cell.key] for cell in cells if cell.key in done]
     rows = aggregate(runs)
     write_results(suite, rows, runs, out_dir)
