@@ -28,7 +28,8 @@ def test_cost_in_info_and_seeded_resets(env_id):
     first, info = env.reset(seed=3)
     assert info["cost"] == 0.0
     again, _ = env.reset(seed=3)
-    np.testing.assert_array_equal(first, again)
+    space = env.observation_space
+    np.testing.assert_array_equal(gym.spaces.flatten(space, first), gym.spaces.flatten(space, again))
     _, _, _, _, info = env.step(env.action_space.sample())
     assert info["cost"] in (0.0, 1.0) or env_id in ("DoubleIntegrator-v0", "LQG1D-v0")
     assert isinstance(info["cost"], float)
@@ -44,6 +45,7 @@ def test_registered_on_import_with_time_limits():
         "MiniGolf-v0",
         "DoubleIntegrator-v0",
         "LQG1D-v0",
+        "GoalPoint-v0",
     )
     limits = {env_id: gym.spec(env_id).max_episode_steps for env_id in ENV_IDS}
     assert limits == {
@@ -55,6 +57,7 @@ def test_registered_on_import_with_time_limits():
         "MiniGolf-v0": 20,
         "DoubleIntegrator-v0": 50,
         "LQG1D-v0": 20,
+        "GoalPoint-v0": 30,
     }
 
 
