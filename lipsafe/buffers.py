@@ -252,6 +252,13 @@ class NeighbourSearch(CostStorage):
         :param k: neighbours per query (default ``n_neighbours``); at most the number stored.
         :param env: the ``VecNormalize`` the networks see through, if any (distances are in its units).
         """
+        distances, slots = self._query_states(observations, k, env)
+        return self._gather(slots, distances, env)
+
+    def _query_states(
+        self, observations: np.ndarray | dict[str, np.ndarray], k: int | None, env: VecNormalize | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(distances, slots)`` of the ``k`` stored transitions nearest to arbitrary query states."""
         k = self.n_neighbours if k is None else k
         k = check_int("k", k, 1)
         live = self.size_live()
@@ -260,8 +267,7 @@ class NeighbourSearch(CostStorage):
         flat = self._flatten_query(observations)
         ratio = self._ensure_index(env)
         query_keys = flat * (1.0 if self._key_scale is None else self._key_scale)
-        distances, slots = self._index.query(query_keys, k, ratio=ratio)
-        return self._gather(slots, distances, env)
+        return self._index.query(query_keys, k, ratio=ratio)
 
     def _sample_slots(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
         # The global numpy generator, as SB3's buffers use: seeded by the algorithm's set_random_seed.

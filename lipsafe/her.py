@@ -189,9 +189,8 @@ class NeighbourHerReplayBuffer(DictObservations, NeighbourSearch, HerReplayBuffe
     ) -> Neighbours:
         """The ``k`` stored transitions nearest to the query states (goal excluded from the distance),
         relabelled with each query's ``desired_goal``; ``observations`` in the stored units."""
-        near = super().neighbours(observations, k, env)
-        slots = near.indices.cpu().numpy()
-        return self._relabelled(slots, near.distances.cpu().numpy(), np.asarray(observations["desired_goal"]), env)
+        distances, slots = self._query_states(observations, k, env)  # one gather: the relabelled one
+        return self._relabelled(slots, distances, np.asarray(observations["desired_goal"]), env)
 
     def _relabelled(
         self, slots: np.ndarray, distances: np.ndarray, goals: np.ndarray, env: VecNormalize | None
