@@ -10,6 +10,8 @@ measured in one fresh subprocess per learner, since a process's peak never goes 
     python benchmarks/throughput.py --env Pendulum-v1 --lsdpg-kwargs '{}' '{"neighbour_update_freq": 4}'
     python benchmarks/throughput.py memory --env Pendulum-v1 --fill 1000000
     python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs '{"cost_limit": 0}'
+    python benchmarks/throughput.py table --env HalfCheetah-v5 --fill 10000 --rounds 24   # all four learners
+    python benchmarks/throughput.py memory --all --env HalfCheetah-v5 --fill 1000000
 
 With ``--baseline td3lag`` the baseline is lipsafe's TD3-Lag (cost critics, multiplier) and the pre-fill
 carries the task's ``info["cost"]``, so a cost-aware LSDPG (``cost_limit`` set) is compared with the
@@ -113,6 +115,20 @@ def prefill(model, data: dict[str, np.ndarray]) -> None:
         buffer._reset_index()
 
 
+def interleaved(models: dict, data: dict[str, np.ndarray], rounds: int, block: int) -> dict[str, list[float]]:
+    """Steps/s of each model per round, pre-filled with ``data`` and run A B C A B C ... in ``block`` s."""
+    for model in models.values():
+        prefill(model, data)
+        model.learn(50)  # warm-up: index build, first allocations
+    rates: dict[str, list[float]] = {name: [] for name in models}
+    for _ in range(rounds):
+        for name, model in models.items():  # interleaved: all see the same machine noise
+            start = time.perf_counter()
+            model.learn(block, reset_num_timesteps=False)
+            rates[name].append(block / (time.perf_counter() - start))
+    return rates
+
+
 def throughput(
     env_id: str,
     fill: int,
@@ -131,15 +147,7 @@ def throughput(
     models = {"td3": make(baseline, env_id, fill)}
     for number, kwargs in enumerate(variants):
         models[f"lsdpg{number}"] = make("lsdpg", env_id, fill, lsdpg_kwargs=kwargs)
-    for model in models.values():
-        prefill(model, data)
-        model.learn(50)  # warm-up: index build, first allocations
-    rates: dict[str, list[float]] = {name: [] for name in models}
-    for _ in range(rounds):
-        for name, model in models.items():  # A B C A B C ...: all see the same machine noise
-            start = time.perf_counter()
-            model.learn(block, reset_num_timesteps=False)
-            rates[name].append(block / (time.perf_counter() - start))
+    rates = interleaved(models, data, rounds, block)
     td3 = float(np.median(rates["td3"]))
     results = []
     for number, kwargs in enumerate(variants):
@@ -167,10 +175,46 @@ def throughput(
     return results
 
 
-def memory(env_id: str, fill: int, algo: str | None) -> dict:
+# The four learners of `table`: each LSDPG against the peer a user would otherwise pick.
+TABLE = {
+    "td3": ("td3", {}),
+    "lsdpg": ("lsdpg", {}),
+    "td3lag": ("td3lag", {}),
+    "lsdpg_cost": ("lsdpg", {"cost_limit": 0, "shield_tolerance": 0.05}),  # the safe-improvement suite's
+}
+PAIRS = {"lsdpg": "td3", "lsdpg_cost": "td3lag"}
+
+
+def table(env_id: str, fill: int, rounds: int, block: int) -> dict:
+    """SB3's TD3, LSDPG, lipsafe's TD3-Lag and the cost-aware LSDPG on one pre-filled buffer (the same
+    transitions, with the task's ``info["cost"]``; 0 where it reports none), interleaved block by block
+    in one process; each LSDPG's ratio to its peer (median of each, and median of the per-round ratios)."""
+    th.set_num_threads(1)
+    data = rollout(env_id, fill)
+    models = {name: make(algo, env_id, fill, lsdpg_kwargs=kwargs) for name, (algo, kwargs) in TABLE.items()}
+    rates = interleaved(models, data, rounds, block)
+    medians = {name: float(np.median(values)) for name, values in rates.items()}
+    ratios = {}
+    for name, peer in PAIRS.items():
+        ratios[f"{name}/{peer}"] = medians[name] / medians[peer]
+        ratios[f"{name}/{peer} round median"] = float(np.median(np.array(rates[name]) / np.array(rates[peer])))
+    return {
+        "command": "table",
+        "env": env_id,
+        "fill": fill,
+        "rounds": rounds,
+        "block": block,
+        "learners": {name: [algo, kwargs] for name, (algo, kwargs) in TABLE.items()},
+        "steps_per_s": medians,
+        "ratios": ratios,
+        "all": rates,
+    }
+
+
+def memory(env_id: str, fill: int, algo: str | None, names: tuple[str, ...] = ("td3", "lsdpg")) -> dict:
     if algo is None:  # parent: one fresh process per learner
         results = {}
-        for name in ("td3", "lsdpg"):
+        for name in names:
             out = subprocess.run(
                 [sys.executable, __file__, "memory", "--env", env_id, "--fill", str(fill), "--algo", name],
                 capture_output=True,
@@ -178,6 +222,9 @@ def memory(env_id: str, fill: int, algo: str | None) -> dict:
                 check=True,
             )
             results[name] = json.loads(out.stdout.strip().splitlines()[-1])["peak_rss_mib"]
+        if names != ("td3", "lsdpg"):
+            ratios = {f"{name}/{peer}": results[name] / results[peer] for name, peer in PAIRS.items()}
+            return {"command": "memory", "env": env_id, "fill": fill, "peak_mib": results, "ratios": ratios}
         return {
             "env": env_id,
             "fill": fill,
@@ -186,7 +233,8 @@ def memory(env_id: str, fill: int, algo: str | None) -> dict:
             "ratio": results["lsdpg"] / results["td3"],
         }
     th.set_num_threads(1)
-    model = make(algo, env_id, fill)
+    learner, kwargs = TABLE[algo]
+    model = make(learner, env_id, fill, lsdpg_kwargs=kwargs)
     prefill(model, rollout(env_id, fill))
     model.learn(200)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
@@ -195,8 +243,11 @@ def memory(env_id: str, fill: int, algo: str | None) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("command", nargs="?", default="throughput", choices=["throughput", "memory"])
+    parser.add_argument("command", nargs="?", default="throughput", choices=["throughput", "memory", "table"])
     parser.add_argument("--env", default="Pendulum-v1")
+    parser.add_argument(
+        "--all", action="store_true", help="memory: the four learners of `table` (default: TD3 and LSDPG)"
+    )
     parser.add_argument("--fill", type=int, default=10_000)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--block", type=int, default=200, help="environment steps per measured block")
@@ -213,8 +264,11 @@ def main() -> None:
     args = parser.parse_args()
     if args.command == "throughput":
         results = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs, args.data, args.baseline)
+    elif args.command == "table":
+        results = [table(args.env, args.fill, args.rounds, args.block)]
     else:
-        results = [memory(args.env, args.fill, args.algo)]
+        names = tuple(TABLE) if args.all else ("td3", "lsdpg")
+        results = [memory(args.env, args.fill, args.algo, names)]
     machine = f"{platform.machine()}, {th.get_num_threads()} torch thread(s), torch {th.__version__}"
     commit = git_commit()
     for result in results:

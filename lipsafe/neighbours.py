@@ -248,9 +248,7 @@ class RingNeighbourIndex:
             if d.shape[1] == k:
                 bounds = np.sqrt(d[:, -1])
         if self._small is not None:
-            d, i = self._query_tree_within(
-                self._small, len(self._small_slots), queries, k, self._small_mask, bounds
-            )
+            d, i = self._query_tree_within(self._small, len(self._small_slots), queries, k, self._small_mask, bounds)
             parts_d.append(d)
             parts_i.append(np.where(i >= 0, self._small_slots[np.maximum(i, 0)], -1))
         if self._tail:

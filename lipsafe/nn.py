@@ -16,7 +16,8 @@ the (normalised) observations the network sees and the actions in ``[-1, 1]`` be
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from contextlib import contextmanager
 
 import torch as th
 from torch import nn
@@ -290,3 +291,32 @@ def empirical_lipschitz(module: nn.Module, x: th.Tensor, y: th.Tensor) -> float:
         raise ValueError("all pairs are identical: the ratio is undefined")
     output_gap = th.linalg.vector_norm(module(x) - module(y), dim=1)
     return float((output_gap[keep] / input_gap[keep]).max())
+
+
+@th.no_grad()
+def polyak_update(params: Iterable[th.Tensor], targets: Iterable[th.Tensor], tau: float) -> None:
+    """Stable-baselines3's ``polyak_update`` (``target ← (1 − τ) target + τ param``, the same two operations,
+    so bit-identical), as two ``foreach`` calls instead of a Python loop of two ops per tensor."""
+    params, targets = list(params), list(targets)
+    if len(params) != len(targets):
+        raise ValueError(f"polyak_update needs as many targets as parameters, got {len(targets)} and {len(params)}")
+    if targets:
+        th._foreach_mul_(targets, 1.0 - tau)
+        th._foreach_add_(targets, params, alpha=tau)
+
+
+@contextmanager
+def frozen(module: nn.Module):
+    """Evaluate ``module`` without gradients for its own parameters (gradients still flow to its inputs).
+
+    The actor's loss differentiates through the critic only for ``∂Q/∂a``; stable-baselines3 also fills the
+    critic's parameter gradients there, which its next critic step discards (``zero_grad``): skipping
+    them removes half of that backward pass and changes no update."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield module
+    finally:
+        for p in params:
+            p.requires_grad_(True)

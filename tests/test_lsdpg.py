@@ -113,13 +113,21 @@ def test_warm_up_executes_the_deterministic_policy():
 
 # ---------------------------------------------------------------- equivalence with TD3
 def test_all_terms_off_is_noise_free_td3():
-    off = {"virtual_weight": 0.0, "proximal_coef": 0.0, "policy_kwargs": {**SMALL, "lipschitz_actor": None}}
+    """Bit for bit, with stable-baselines3's critic layout and optimizer loop (the defaults batch the critics
+    and fuse Adam: equal up to rounding, ``tests/test_ensemble.py``)."""
+    sb3_layout = {"batched_critics": False, "optimizer_kwargs": {"foreach": False}}
+    off = {
+        "virtual_weight": 0.0,
+        "proximal_coef": 0.0,
+        "policy_kwargs": {**SMALL, "lipschitz_actor": None, **sb3_layout},
+    }
     common = {"batch_size": 32, "learning_starts": 0, "buffer_size": 5_000, "seed": 3}
     lsdpg = LSDPG("MlpPolicy", "Pendulum-v1", **common, **off).learn(150)
     td3 = TD3("MlpPolicy", "Pendulum-v1", action_noise=None, policy_kwargs=SMALL, **common).learn(150)
     assert th.equal(parameters(lsdpg), parameters(td3))
     # ... and with the terms on, the learner really is different.
-    on = LSDPG("MlpPolicy", "Pendulum-v1", **common, policy_kwargs={**SMALL, "lipschitz_actor": None}).learn(150)
+    on = LSDPG("MlpPolicy", "Pendulum-v1", **common, policy_kwargs={**SMALL, "lipschitz_actor": None, **sb3_layout})
+    on.learn(150)
     assert not th.equal(parameters(on), parameters(td3))
 
 

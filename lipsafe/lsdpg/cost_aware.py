@@ -13,12 +13,12 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.utils import polyak_update
 
 from lipsafe.buffers import NeighbourReplayBufferSamples
 from lipsafe.cost import EpisodeCosts, Lagrange, cost_critic_loss, costs_of
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.shield import certified_cost_bound, shield
+from lipsafe.nn import frozen, polyak_update
 
 
 class CostAware:
@@ -151,7 +151,8 @@ class CostAware:
     def _lagrangian_dpg(self, observations: Any, policy_actions: th.Tensor, q_values: th.Tensor) -> th.Tensor:
         """TD3-Lag's ``(−Q_r + λ Q_c) / (1 + λ)`` (first cost critic), batch mean."""
         multiplier = self.lagrange.value if self.lagrangian else 0.0
-        cost_values = self.cost_critic.q1_forward(observations, policy_actions)
+        with frozen(self.cost_critic):
+            cost_values = self.cost_critic.q1_forward(observations, policy_actions)
         return ((-q_values + multiplier * cost_values) / (1.0 + multiplier)).mean()
 
     def _shield_pull(self, data: NeighbourReplayBufferSamples, policy_actions: th.Tensor, logs: dict) -> th.Tensor:

@@ -26,8 +26,8 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3 import TD3
 from torch.nn import functional as F
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
@@ -38,6 +38,7 @@ from lipsafe.buffers import (
     NeighbourReplayBufferSamples,
     NeighbourSearch,
 )
+from lipsafe.ensemble import stack_separate_critics
 from lipsafe.finite import CheckedTransitions, NonFinite, check_nonfinite
 from lipsafe.lipschitz import neighbour_interval
 from lipsafe.lsdpg import intervals
@@ -45,6 +46,7 @@ from lipsafe.lsdpg.constants import LipschitzConstants
 from lipsafe.lsdpg.cost_aware import CostAware
 from lipsafe.lsdpg.intervals import IntervalMode, Observation, VirtualTransitions, cat_obs, map_obs
 from lipsafe.lsdpg.policies import LSDPGPolicy, MlpPolicy, MultiInputPolicy
+from lipsafe.nn import frozen, polyak_update
 from lipsafe.observations import is_discrete
 from lipsafe.runs import ClassNamedRuns
 from lipsafe.validation import check_int, check_number
@@ -406,6 +408,14 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
     def _frozen_actor(self) -> th.nn.Module:
         return copy.deepcopy(self.actor).requires_grad_(False)
 
+    def set_parameters(
+        self, load_path_or_dict: str | dict[str, Any], exact_match: bool = True, device: th.device | str = "auto"
+    ) -> None:
+        if not isinstance(load_path_or_dict, dict):
+            _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device)
+        # A model saved with separate critics loads into batched ones (weights and optimizer moments stacked).
+        super().set_parameters(stack_separate_critics(load_path_or_dict, self.policy), exact_match, device)
+
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         # The spectral-norm parametrisation cannot be pickled: the anchor travels as a state dict.
@@ -724,7 +734,8 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         ``a*_i`` from :meth:`_best_neighbour_actions` with both sides of the comparison from the critic
         after its step: ``Q₁(s_i, μ(s_i))`` and the neighbours' ``Q₁(s_j, a_j)``."""
         policy_actions = self.actor(data.observations)
-        q_values = self.critic.q1_forward(data.observations, policy_actions)
+        with frozen(self.critic):  # ∂Q/∂a only: the critic's own gradients would be discarded
+            q_values = self.critic.q1_forward(data.observations, policy_actions)
         if self.cost_aware:  # TD3-Lag's Lagrangian objective, and the shield's refusals as lessons
             loss = self._lagrangian_dpg(data.observations, policy_actions, q_values)
             if self.shield and self.shield_coef > 0:

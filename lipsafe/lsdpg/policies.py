@@ -27,6 +27,7 @@ from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch import nn
 
 from lipsafe.cost import build_cost_critics
+from lipsafe.ensemble import EnsembleCritic
 from lipsafe.nn import LipschitzLinear, LipschitzMLP, certified_lipschitz
 
 # State-dict names of spectral normalisation's power-iteration vectors (buffers, not parameters).
@@ -47,6 +48,17 @@ def features_extractor_lipschitz(extractor: nn.Module) -> float | None:
     ):
         return 1.0  # concatenating flattened entries preserves the Euclidean norm of the difference
     return None
+
+
+def fused_optimizer_kwargs(
+    optimizer_class: type[th.optim.Optimizer], optimizer_kwargs: dict[str, Any] | None
+) -> dict[str, Any]:
+    """``optimizer_kwargs`` with ``fused=True`` added for Adam / AdamW when the user chose no implementation
+    (stable-baselines3's default runs torch's per-tensor loop on a CPU: a few dozen small ops per tensor)."""
+    kwargs = dict(optimizer_kwargs or {})
+    if optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & kwargs.keys():
+        kwargs["fused"] = True
+    return kwargs
 
 
 class LipschitzActor(Actor):
@@ -177,13 +189,20 @@ class LSDPGPolicy(TD3Policy):
     :param n_power_iterations: spectral normalisation's power-iteration steps per training forward.
     :param cost_critics: also build twin cost critics ``cost_critic`` / ``cost_critic_target`` (set by
         LSDPG when ``cost_limit`` is given).
-    (Other parameters: as stable-baselines3's ``TD3Policy``; ``net_arch`` defaults to ``[400, 300]``.)
+    :param batched_critics: run the twin critics (and cost critics) as one
+        :class:`~lipsafe.ensemble.EnsembleCritic` (one batched matmul per layer for both); ``False`` keeps
+        stable-baselines3's separate networks. Spectral-norm critics are always separate.
+    (Other parameters: as stable-baselines3's ``TD3Policy``; ``net_arch`` defaults to ``[400, 300]``.
+    With ``th.optim.Adam`` / ``AdamW`` and neither ``fused`` nor ``foreach`` in ``optimizer_kwargs``, the
+    optimizers are built with ``fused=True``: one kernel per step instead of a Python loop over the
+    tensors — the same update up to floating-point rounding, and the largest single saving per update on
+    a CPU, ``benchmarks/results/throughput.md``.)
     """
 
     actor: LipschitzActor
     actor_target: LipschitzActor
-    critic: LipschitzCritic
-    critic_target: LipschitzCritic
+    critic: LipschitzCritic | EnsembleCritic
+    critic_target: LipschitzCritic | EnsembleCritic
 
     def __init__(
         self,
@@ -204,9 +223,12 @@ class LSDPGPolicy(TD3Policy):
         lipschitz_critic: float = 100.0,
         n_power_iterations: int = 1,
         cost_critics: bool = False,
+        batched_critics: bool = True,
     ):
         # Read by make_actor/make_critic, which TD3Policy.__init__ calls through _build.
         self.cost_critics = cost_critics
+        self.batched_critics = batched_critics
+        optimizer_kwargs = fused_optimizer_kwargs(optimizer_class, optimizer_kwargs)
         self.lipschitz_actor = lipschitz_actor
         self.critic_spectral_norm = critic_spectral_norm
         self.lipschitz_critic = lipschitz_critic
@@ -234,6 +256,7 @@ class LSDPGPolicy(TD3Policy):
             lipschitz_critic=self.lipschitz_critic,
             n_power_iterations=self.n_power_iterations,
             cost_critics=self.cost_critics,
+            batched_critics=self.batched_critics,
         )
         return data
 
@@ -261,8 +284,10 @@ class LSDPGPolicy(TD3Policy):
             **actor_kwargs, lipschitz_actor=self.lipschitz_actor, n_power_iterations=self.n_power_iterations
         ).to(self.device)
 
-    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> LipschitzCritic:
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> ContinuousCritic:
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        if self.batched_critics and not self.critic_spectral_norm:
+            return EnsembleCritic(**critic_kwargs).to(self.device)
         return LipschitzCritic(
             **critic_kwargs,
             critic_spectral_norm=self.critic_spectral_norm,
@@ -324,6 +349,7 @@ class MultiInputPolicy(LSDPGPolicy):
         lipschitz_critic: float = 100.0,
         n_power_iterations: int = 1,
         cost_critics: bool = False,
+        batched_critics: bool = True,
     ):
         super().__init__(
             observation_space,
@@ -343,4 +369,5 @@ class MultiInputPolicy(LSDPGPolicy):
             lipschitz_critic,
             n_power_iterations,
             cost_critics,
+            batched_critics,
         )
