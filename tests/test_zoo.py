@@ -176,13 +176,8 @@ def test_optimize_with_a_journal_file(tmp_path):
     spec = get_algo("pgpe")
     base = load_checked_config(spec, "DoubleIntegrator-v0", overrides={"n_timesteps": 200})
     options = OptimizeOptions(
-        log_folder=tmp_path,
-        n_trials=2,
-        storage=f"journal:{tmp_path / 'journal.log'}",
-        study_name="j",
-        sampler="random",
-        pruner="none",
-        eval_episodes=1,
+        log_folder=tmp_path, n_trials=2, storage=f"journal:{tmp_path / 'journal.log'}", study_name="j",
+        sampler="random", pruner="none", eval_episodes=1,
     )
     study = optimize(spec, base, options)
     assert len(study.trials) == 2 and (tmp_path / "journal.log").stat().st_size > 0
@@ -215,28 +210,9 @@ def trained(tmp_path_factory):
     """One LSDPG run with every output switched on: evaluation, checkpoints, normalisation, buffer."""
     cwd = tmp_path_factory.mktemp("zoo")
     result = zoo(
-        "train",
-        "--algo",
-        "lsdpg",
-        "--env",
-        "HazardPointMass-v0",
-        "-n",
-        "320",
-        "--seed",
-        "0",
-        "--eval-freq",
-        "160",
-        "--eval-episodes",
-        "1",
-        "--save-freq",
-        "160",
-        "--save-replay-buffer",
-        "--hyperparams",
-        "learning_starts:100",
-        "normalize:true",
-        "policy_kwargs:{net_arch: [16, 16]}",
-        "-v",
-        "0",
+        "train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "320", "--seed", "0",
+        "--eval-freq", "160", "--eval-episodes", "1", "--save-freq", "160", "--save-replay-buffer",
+        "--hyperparams", "learning_starts:100", "normalize:true", "policy_kwargs:{net_arch: [16, 16]}", "-v", "0",
         cwd=cwd,
     )
     assert result.returncode == 0, result.stderr
@@ -246,16 +222,9 @@ def trained(tmp_path_factory):
 def test_train_writes_the_rl_zoo_layout(trained):
     _, run = trained
     for name in (
-        "HazardPointMass-v0.zip",
-        "best_model.zip",
-        "evaluations.npz",
-        "0.monitor.csv",
-        "safety.csv",
-        "replay_buffer.pkl",
-        "rl_model_160_steps.zip",
-        "HazardPointMass-v0/config.yml",
-        "HazardPointMass-v0/args.yml",
-        "HazardPointMass-v0/vecnormalize.pkl",
+        "HazardPointMass-v0.zip", "best_model.zip", "evaluations.npz", "0.monitor.csv", "safety.csv",
+        "replay_buffer.pkl", "rl_model_160_steps.zip", "HazardPointMass-v0/config.yml",
+        "HazardPointMass-v0/args.yml", "HazardPointMass-v0/vecnormalize.pkl",
     ):
         assert (run / name).is_file(), name
     config = yaml.safe_load((run / "HazardPointMass-v0" / "config.yml").read_text())
@@ -274,22 +243,8 @@ def test_train_writes_the_rl_zoo_layout(trained):
 def test_trained_agent_continues_training(trained):
     cwd, run = trained
     result = zoo(
-        "train",
-        "--algo",
-        "lsdpg",
-        "--env",
-        "HazardPointMass-v0",
-        "-n",
-        "80",
-        "--seed",
-        "1",
-        "--eval-freq",
-        "-1",
-        "-i",
-        str(run / "HazardPointMass-v0.zip"),
-        "-v",
-        "0",
-        cwd=cwd,
+        "train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "80", "--seed", "1", "--eval-freq", "-1",
+        "-i", str(run / "HazardPointMass-v0.zip"), "-v", "0", cwd=cwd,
     )
     assert result.returncode == 0, result.stderr
     continued = cwd / "logs" / "lsdpg" / "HazardPointMass-v0_2"
@@ -310,31 +265,9 @@ def test_enjoy_loads_and_evaluates(trained):
 
 def test_interrupting_train_saves_the_model(tmp_path):
     process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "zoo",
-            "train",
-            "--algo",
-            "td3_nonoise",
-            "--env",
-            "Pendulum-v1",
-            "-n",
-            "1000000",
-            "--eval-freq",
-            "-1",
-            "--seed",
-            "0",
-            "-v",
-            "0",
-            "--hyperparams",
-            "policy_kwargs:{net_arch: [16]}",
-        ],
-        cwd=tmp_path,
-        env=ENV,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+        [sys.executable, "-m", "zoo", "train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "1000000",
+         "--eval-freq", "-1", "--seed", "0", "-v", "0", "--hyperparams", "policy_kwargs:{net_arch: [16]}"],
+        cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=interruptible,
     )
     monitor = tmp_path / "logs" / "td3_nonoise" / "Pendulum-v1_1" / "0.monitor.csv"
@@ -350,38 +283,12 @@ def test_interrupting_train_saves_the_model(tmp_path):
 
 def test_optimize_two_workers_share_one_study(tmp_path):
     storage = f"sqlite:///{tmp_path / 'study.db'}"
-    args = [
-        "optimize",
-        "--algo",
-        "pgpe",
-        "--env",
-        "DoubleIntegrator-v0",
-        "-n",
-        "300",
-        "--n-trials",
-        "1",
-        "--storage",
-        storage,
-        "--study-name",
-        "shared",
-        "--n-seeds",
-        "2",
-        "--eval-episodes",
-        "1",
-        "--sampler",
-        "random",
-        "--seed",
-        "0",
-    ]
+    args = ["optimize", "--algo", "pgpe", "--env", "DoubleIntegrator-v0", "-n", "300", "--n-trials", "1",
+            "--storage", storage, "--study-name", "shared", "--n-seeds", "2", "--eval-episodes", "1",
+            "--sampler", "random", "--seed", "0"]
     workers = [  # the same command twice, as a user starts workers
-        subprocess.Popen(
-            [sys.executable, "-m", "zoo", *args],
-            cwd=tmp_path,
-            env=ENV,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+        subprocess.Popen([sys.executable, "-m", "zoo", *args], cwd=tmp_path, env=ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for _ in range(2)
     ]
     for worker in workers:
@@ -399,19 +306,8 @@ def test_optimize_two_workers_share_one_study(tmp_path):
 
 def test_benchmark_adhoc_and_plot_write_tables_and_pngs(tmp_path):
     result = zoo(
-        "benchmark",
-        "--algos",
-        "td3_nonoise",
-        "pgpe",
-        "--envs",
-        "DoubleIntegrator-v0",
-        "--seeds",
-        "2",
-        "-n",
-        "200",
-        "--eval-episodes",
-        "1",
-        cwd=tmp_path,
+        "benchmark", "--algos", "td3_nonoise", "pgpe", "--envs", "DoubleIntegrator-v0", "--seeds", "2", "-n", "200",
+        "--eval-episodes", "1", cwd=tmp_path,
     )
     assert result.returncode == 0, result.stderr
     out = tmp_path / "logs" / "benchmark" / "adhoc"
@@ -427,9 +323,8 @@ def test_benchmark_adhoc_and_plot_write_tables_and_pngs(tmp_path):
     assert sorted(p.name for p in (tmp_path / "logs" / "adhoc" / "pgpe").iterdir()) == [
         "DoubleIntegrator-v0_1", "DoubleIntegrator-v0_2"
     ]  # fmt: skip
-    result = zoo(
-        "plot", "--algos", "td3_nonoise", "pgpe", "--envs", "DoubleIntegrator-v0", "-f", "logs/adhoc", cwd=tmp_path
-    )
+    result = zoo("plot", "--algos", "td3_nonoise", "pgpe", "--envs", "DoubleIntegrator-v0", "-f", "logs/adhoc",
+                 cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "logs" / "adhoc" / "plots" / "learning_curves.png").is_file()
 
@@ -593,25 +488,17 @@ def test_safe_improvement_suite_resolves_for_every_cell():
     [
         (["train", "--algo", "tdd3", "--env", "Pendulum-v1"], "unknown algorithm 'tdd3'; did you mean 'td3'?"),
         (["train", "--algo", "td3", "--env", "Pendulm-v1"], "unknown environment 'Pendulm-v1'; did you mean"),
-        (
-            ["train", "--algo", "td3", "--env", "Pendulum-v1", "--hyperparams", "lerning_rate:0.1"],
-            "unknown hyperparameter 'lerning_rate' for td3; did you mean 'learning_rate'? Valid keys:",
-        ),
+        (["train", "--algo", "td3", "--env", "Pendulum-v1", "--hyperparams", "lerning_rate:0.1"],
+         "unknown hyperparameter 'lerning_rate' for td3; did you mean 'learning_rate'? Valid keys:"),
         (["train", "--algo", "lsdpg", "--env", "CartPole-v1"], "lsdpg cannot run CartPole-v1: its action space"),
         (["enjoy", "--algo", "sac", "--env", "Pendulum-v1", "--no-render"], "no sac run for Pendulum-v1"),
         (["train", "--algo", "td3", "--env", "Pendulum-v1", "--bogus"], "unrecognized arguments: --bogus"),
-        (
-            ["train", "--algo", "td3", "--env", "Pendulum-v1", "--hyperparams", "batch_size:abc"],
-            "batch_size must be a number (its default is 256), got 'abc'",
-        ),
-        (
-            ["train", "--algo", "lsdpg", "--env", "Pendulum-v1", "--hyperparams", "noise_type:normal"],
-            "lsdpg takes no action noise ('noise_type'): it never executes a random action",
-        ),
-        (
-            ["train", "--algo", "sac", "--env", "Pendulum-v1", "--hyperparams", "action_noise:0.1"],
-            "sac takes no action noise ('action_noise'): it samples its stochastic policy",
-        ),
+        (["train", "--algo", "td3", "--env", "Pendulum-v1", "--hyperparams", "batch_size:abc"],
+         "batch_size must be a number (its default is 256), got 'abc'"),
+        (["train", "--algo", "lsdpg", "--env", "Pendulum-v1", "--hyperparams", "noise_type:normal"],
+         "lsdpg takes no action noise ('noise_type'): it never executes a random action"),
+        (["train", "--algo", "sac", "--env", "Pendulum-v1", "--hyperparams", "action_noise:0.1"],
+         "sac takes no action noise ('action_noise'): it samples its stochastic policy"),
         (["train", "--algo", "td3", "--env", "Pendulum-v1", "--device", "cuda"], "--device cuda: no CUDA device"),
     ],
 )
@@ -684,25 +571,8 @@ def test_a_missing_mujoco_dependency_names_the_extra(monkeypatch):
 
 
 def test_optimize_says_where_results_are_and_best_params_train_back(tmp_path):
-    args = [
-        "optimize",
-        "--algo",
-        "pgpe",
-        "--env",
-        "DoubleIntegrator-v0",
-        "-n",
-        "100",
-        "--n-trials",
-        "1",
-        "--study-name",
-        "s",
-        "--eval-episodes",
-        "1",
-        "--sampler",
-        "random",
-        "--pruner",
-        "none",
-    ]
+    args = ["optimize", "--algo", "pgpe", "--env", "DoubleIntegrator-v0", "-n", "100", "--n-trials", "1",
+            "--study-name", "s", "--eval-episodes", "1", "--sampler", "random", "--pruner", "none"]
     first = zoo(*args, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
     assert "new study 's'" in first.stdout and "trials.csv and best_params.yml in " in first.stdout
@@ -730,10 +600,8 @@ def test_plot_draws_one_budget_and_says_which(tmp_path):
     result = zoo("plot", "--algos", "pgpe", "--envs", "Pendulum-v1", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     # The latest finished run's budget; the crashed folder is named, not drawn.
-    assert (
-        "pgpe Pendulum-v1: 1 run(s) of 600 steps; left out 2 of another budget (400), 1 without a saved model"
+    assert "pgpe Pendulum-v1: 1 run(s) of 600 steps; left out 2 of another budget (400), 1 without a saved model" \
         in result.stdout
-    )
     result = zoo("plot", "--algos", "pgpe", "--envs", "Pendulum-v1", "--budget", "400", cwd=tmp_path)
     assert "pgpe Pendulum-v1: 2 run(s) of 400 steps; left out 1 of another budget (600), 1 without" in result.stdout
     plots = tmp_path / "logs" / "plots"
