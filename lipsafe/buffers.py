@@ -218,18 +218,18 @@ class NeighbourSearch(CostStorage):
 
     # ---------------------------------------------------------------- queries
 
-    def _gather(self, slots: np.ndarray, distances: np.ndarray, env: VecNormalize | None) -> Neighbours:
+    def _gather(
+        self, slots: np.ndarray, distances: np.ndarray, env: VecNormalize | None, goals: np.ndarray | None = None
+    ) -> Neighbours:
+        """The stored transitions at ``slots`` ``(B, K)`` (``-1``: none); ``goals`` ``(B, ...)``: relabel them
+        for these goals (:class:`~lipsafe.NeighbourHerReplayBuffer`)."""
         mask = slots >= 0
         if getattr(self, "_match", None) is not None:  # a neighbour whose discrete parts differ does not count
             mask &= distances < DISCRETE_MATCH / 2  # a mismatch is at >= DISCRETE_MATCH (float32 keys)
         safe = np.where(mask, slots, 0)
         rows, envs = np.divmod(safe, self.n_envs)
-        shape = slots.shape
-        flat_rows, flat_envs = rows.reshape(-1), envs.reshape(-1)
-        observations = self._observations_at(flat_rows, flat_envs, env, shape)
-        next_observations = self._next_observations_at(flat_rows, flat_envs, env, shape)
+        observations, next_observations, rewards = self._neighbour_transitions(rows, envs, env, goals)
         dones = self.dones[rows, envs] * (1 - self.timeouts[rows, envs])
-        rewards = self._normalize_reward(self.rewards[rows, envs], env)
         return Neighbours(
             indices=self.to_torch(slots),
             distances=self.to_torch(np.where(mask, distances, np.inf).astype(np.float32)),
@@ -240,6 +240,17 @@ class NeighbourSearch(CostStorage):
             next_observations=next_observations,
             dones=self.to_torch(np.where(mask, dones, 0.0).astype(np.float32)),
             costs=self.to_torch(np.where(mask, self.costs[rows, envs], 0.0).astype(np.float32)),
+        )
+
+    def _neighbour_transitions(
+        self, rows: np.ndarray, envs: np.ndarray, env: VecNormalize | None, goals: np.ndarray | None
+    ) -> tuple[Any, Any, np.ndarray]:
+        """Observations, next observations (tensors, networks' units) and rewards (array) at ``(rows, envs)``."""
+        flat_rows, flat_envs = rows.reshape(-1), envs.reshape(-1)
+        return (
+            self._observations_at(flat_rows, flat_envs, env, rows.shape),
+            self._next_observations_at(flat_rows, flat_envs, env, rows.shape),
+            self._normalize_reward(self.rewards[rows, envs], env),
         )
 
     def neighbours(

@@ -181,7 +181,7 @@ class NeighbourHerReplayBuffer(DictObservations, NeighbourSearch, HerReplayBuffe
         if n_queries == 0:
             return self._samples(fields, slots, costs, None)
         distances, neighbour_slots = self._query_sampled(slots[:n_queries], env)
-        near = self._relabelled(neighbour_slots, distances, goals[:n_queries], env)
+        near = self._gather(neighbour_slots, distances, env, goals=goals[:n_queries])
         return self._samples(fields, slots, costs, near)
 
     def neighbours(
@@ -189,40 +189,35 @@ class NeighbourHerReplayBuffer(DictObservations, NeighbourSearch, HerReplayBuffe
     ) -> Neighbours:
         """The ``k`` stored transitions nearest to the query states (goal excluded from the distance),
         relabelled with each query's ``desired_goal``; ``observations`` in the stored units."""
-        distances, slots = self._query_states(observations, k, env)  # one gather: the relabelled one
-        return self._relabelled(slots, distances, np.asarray(observations["desired_goal"]), env)
+        distances, slots = self._query_states(observations, k, env)
+        return self._gather(slots, distances, env, goals=np.asarray(observations["desired_goal"]))
 
-    def _relabelled(
-        self, slots: np.ndarray, distances: np.ndarray, goals: np.ndarray, env: VecNormalize | None
-    ) -> Neighbours:
-        """:meth:`_gather` of ``slots`` ``(B, K)`` with ``desired_goal`` set to ``goals[b]`` and the
-        rewards recomputed for it."""
-        near = self._gather(slots, distances, env)
-        mask = slots >= 0
-        rows, envs = np.divmod(np.where(mask, slots, 0).reshape(-1), self.n_envs)
-        goal = np.repeat(np.asarray(goals, dtype=self.observations["desired_goal"].dtype), slots.shape[1], axis=0)
-        shape = slots.shape
-
-        def relabel(stored: dict[str, np.ndarray]) -> dict[str, th.Tensor]:
-            raw = {key: o[rows, envs] for key, o in stored.items()}
-            raw["desired_goal"] = goal
-            normalised = self._normalize_obs(raw, env)
-            return {key: self.to_torch(v.reshape(*shape, *self.obs_shape[key])) for key, v in normalised.items()}
-
-        infos = copy.deepcopy(self.infos[rows, envs]) if self.copy_info_dict else [{} for _ in range(len(rows))]
+    def _neighbour_transitions(
+        self, rows: np.ndarray, envs: np.ndarray, env: VecNormalize | None, goals: np.ndarray | None
+    ) -> tuple[dict[str, th.Tensor], dict[str, th.Tensor], np.ndarray]:
+        """The stored transitions with ``desired_goal`` set to their query's goal (``goals[b]`` for row ``b``)
+        and the rewards recomputed for it by ``compute_reward`` (never the stored ones)."""
+        if goals is None:
+            return super()._neighbour_transitions(rows, envs, env, goals)
         if self.env is None:
             raise RuntimeError(
                 "NeighbourHerReplayBuffer needs its env to relabel rewards: call set_env(env) after loading"
             )
-        rewards = self.env.env_method(
-            "compute_reward", self.next_observations["achieved_goal"][rows, envs], goal, infos, indices=[0]
-        )[0]
+        shape = rows.shape
+        flat_rows, flat_envs = rows.reshape(-1), envs.reshape(-1)
+        goal = np.repeat(np.asarray(goals, dtype=self.observations["desired_goal"].dtype), shape[1], axis=0)
+
+        def relabel(stored: dict[str, np.ndarray]) -> dict[str, th.Tensor]:
+            raw = {key: o[flat_rows, flat_envs] for key, o in stored.items()}
+            raw["desired_goal"] = goal
+            normalised = self._normalize_obs(raw, env)
+            return {key: self.to_torch(v.reshape(*shape, *self.obs_shape[key])) for key, v in normalised.items()}
+
+        infos = copy.deepcopy(self.infos[flat_rows, flat_envs]) if self.copy_info_dict else [{} for _ in flat_rows]
+        achieved = self.next_observations["achieved_goal"][flat_rows, flat_envs]
+        rewards = self.env.env_method("compute_reward", achieved, goal, infos, indices=[0])[0]
         rewards = self._normalize_reward(np.asarray(rewards, dtype=np.float32).reshape(shape), env)
-        return near._replace(
-            observations=relabel(self.observations),
-            next_observations=relabel(self.next_observations),
-            rewards=self.to_torch(np.where(mask, rewards, 0.0).astype(np.float32)),
-        )
+        return relabel(self.observations), relabel(self.next_observations), rewards
 
 
 def _interleaved(n_real: int, n_virtual: int) -> np.ndarray:
