@@ -237,6 +237,8 @@ def _layer_bound(module: nn.Module, name: str) -> float:
         finally:
             module.train(was_training)
         return float(th.linalg.matrix_norm(weight, ord=2))
+    if isinstance(module, nn.Conv2d):
+        return conv2d_lipschitz(module)
     if isinstance(module, ScaledTanh):
         return float(module.scale.abs().max())
     if isinstance(module, (nn.Flatten, nn.Dropout)):
@@ -253,9 +255,64 @@ def _layer_bound(module: nn.Module, name: str) -> float:
     except TypeError:
         raise TypeError(
             f"cannot certify layer '{name}' ({type(module).__name__}): certified_lipschitz supports "
-            "Linear, LipschitzLinear, element-wise activations, ScaledTanh, Flatten, Dropout and "
+            "Linear, LipschitzLinear, Conv2d, element-wise activations, ScaledTanh, Flatten, Dropout and "
             "nn.Sequential of these"
         ) from None
+
+
+def _max_reads(kernel: int, stride: int, dilation: int) -> int:
+    """Most kernel offsets ``p`` that read one input position along an axis (``i·stride + p·dilation = t``)."""
+    residues = [(p * dilation) % stride for p in range(kernel)]
+    return max(residues.count(r) for r in set(residues))
+
+
+@th.no_grad()
+def conv2d_lipschitz(conv: nn.Conv2d) -> float:
+    """Certified ℓ2 bound of a 2-D convolution (bias excluded: it does not change differences), the
+    smaller of two bounds valid for every input size (zero padding reads zeros, so it only drops terms):
+
+    - ``Σ_{p,q} ‖K[:, :, p, q]‖₂``: for one kernel offset the convolution mixes channels at input pixels
+      that no two output pixels share, and the convolution is the sum over offsets;
+    - ``√(r_h r_w) ‖K_mat‖₂``: the convolution is ``K_mat`` (``out × in·kh·kw``) applied to the patches of
+      the input, which repeat each pixel at most ``r_h r_w`` times (``r``: offsets reading one position,
+      ``⌈k/stride⌉`` without dilation).
+
+    With ``groups > 1`` the matrices are block diagonal: the largest block's norm.
+    :func:`conv2d_operator_norm` estimates the exact norm for one input size (a check, not a certificate).
+
+    :raises TypeError: for padding modes other than ``"zeros"`` (reflection repeats pixels).
+    """
+    if conv.padding_mode != "zeros":
+        raise TypeError(f"cannot certify a Conv2d with padding_mode={conv.padding_mode!r}: use 'zeros'")
+    weight = conv.weight.detach().double()  # (out, in / groups, kh, kw)
+    blocks = weight.reshape(conv.groups, -1, *weight.shape[1:])  # (groups, out / groups, in / groups, kh, kw)
+    per_offset = th.linalg.matrix_norm(blocks.permute(3, 4, 0, 1, 2), ord=2).amax(dim=-1).sum()
+    patches = th.linalg.matrix_norm(blocks.flatten(start_dim=2), ord=2).amax()
+    (kh, kw), (sh, sw), (dh, dw) = conv.kernel_size, conv.stride, conv.dilation
+    repeats = _max_reads(kh, sh, dh) * _max_reads(kw, sw, dw)
+    return float(min(per_offset, math.sqrt(repeats) * patches))
+
+
+@th.no_grad()
+def conv2d_operator_norm(conv: nn.Conv2d, input_shape: tuple[int, int, int], n_iterations: int = 200) -> float:
+    """Power-iteration estimate of a convolution's exact operator norm (bias excluded) for inputs of
+    ``input_shape`` ``(channels, height, width)``: iterate ``x ← Aᵀ A x`` with the convolution ``A`` and its
+    transpose (autograd's vector–Jacobian product). A *lower* estimate of the norm, converging to it —
+    a check of :func:`conv2d_lipschitz`, never a certificate."""
+    x = th.randn(1, *input_shape, dtype=conv.weight.dtype, device=conv.weight.device)
+
+    def apply(v: th.Tensor) -> th.Tensor:
+        return F.conv2d(v, conv.weight, None, conv.stride, conv.padding, conv.dilation, conv.groups)
+
+    norm = 0.0
+    for _ in range(n_iterations):
+        x = x / th.linalg.vector_norm(x)
+        with th.enable_grad():
+            v = x.detach().requires_grad_()
+            y = apply(v)
+            (x,) = th.autograd.grad(y, v, grad_outputs=y)  # Aᵀ A x
+        norm = float(th.linalg.vector_norm(y))
+    return norm
 
 
 def certified_lipschitz(module: nn.Module) -> float:
@@ -267,8 +324,8 @@ def certified_lipschitz(module: nn.Module) -> float:
     :param module: an ``nn.Sequential`` (e.g. :class:`LipschitzMLP` or SB3's ``actor.mu``), a linear
         layer or an activation.
     :return: ``L`` such that ``‖f(x) − f(y)‖₂ ≤ L ‖x − y‖₂`` for all inputs.
-    :raises TypeError: naming the first layer that cannot be certified (normalisation layers,
-        convolutions, custom modules).
+    :raises TypeError: naming the first layer that cannot be certified (normalisation layers, pooling,
+        custom modules). Convolutions use :func:`conv2d_lipschitz`.
     """
     if not isinstance(module, nn.Module):
         raise TypeError(f"certified_lipschitz expects a torch.nn.Module, got {type(module).__name__}")

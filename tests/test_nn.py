@@ -15,6 +15,8 @@ from lipsafe.nn import (
     ScaledTanh,
     activation_lipschitz,
     certified_lipschitz,
+    conv2d_lipschitz,
+    conv2d_operator_norm,
     empirical_lipschitz,
 )
 
@@ -210,3 +212,56 @@ def test_lipschitz_linear_starts_as_rescaled_linear():
         out, expected = layer(x), reference(x) * (1.7 / sigma)
     th.testing.assert_close(out, expected)
     assert th.equal(out > 0, expected > 0)
+
+
+# ---------------------------------------------------------------- convolutions (issue 24, images)
+CONVS = [
+    {"kernel_size": 3},
+    {"kernel_size": 3, "padding": 1},
+    {"kernel_size": 8, "stride": 4},  # NatureCNN's layers
+    {"kernel_size": 4, "stride": 2},
+    {"kernel_size": 3, "dilation": 2},
+    {"kernel_size": (3, 2), "stride": (1, 2)},
+    {"kernel_size": 3, "padding": 1, "groups": 2},
+]
+
+
+@pytest.mark.parametrize("kwargs", CONVS)
+def test_conv_bound_dominates_the_exact_operator_norm(kwargs):
+    th.manual_seed(0)
+    conv = nn.Conv2d(4, 6, **kwargs)
+    bound = conv2d_lipschitz(conv)
+    exact = conv2d_operator_norm(conv, (4, 21, 19), n_iterations=300)
+    assert exact <= bound * (1 + 1e-6)
+    assert bound <= 3.0 * exact  # not vacuous: within the √(kh·kw) worst case here
+
+
+@pytest.mark.parametrize("kwargs", [{"kernel_size": 1}, {"kernel_size": 2, "stride": 2}])
+def test_conv_bound_is_exact_without_overlapping_patches(kwargs):
+    th.manual_seed(1)
+    conv = nn.Conv2d(3, 5, **kwargs)
+    exact = conv2d_operator_norm(conv, (3, 16, 16), n_iterations=300)
+    assert conv2d_lipschitz(conv) == pytest.approx(exact, rel=1e-4)
+
+
+def test_a_convolutional_network_bound_dominates_its_empirical_ratio_and_natures_cnn_is_certified():
+    from gymnasium import spaces
+    from stable_baselines3.common.torch_layers import NatureCNN
+
+    from lipsafe.lsdpg.policies import features_extractor_lipschitz
+
+    th.manual_seed(2)
+    net = nn.Sequential(
+        nn.Conv2d(3, 8, 3, stride=2), nn.ReLU(), nn.Conv2d(8, 4, 3), nn.Flatten(), nn.Linear(4 * 4 * 4, 2)
+    )
+    x, y = th.rand(64, 3, 13, 13), th.rand(64, 3, 13, 13)
+    ratio = empirical_lipschitz(lambda v: net(v.reshape(-1, 3, 13, 13)), x.flatten(1), y.flatten(1))
+    assert 0 < ratio <= certified_lipschitz(net)
+    extractor = NatureCNN(spaces.Box(0, 255, (3, 36, 36), np.uint8), features_dim=16)
+    expected = certified_lipschitz(extractor.cnn) * certified_lipschitz(extractor.linear)
+    assert features_extractor_lipschitz(extractor) == pytest.approx(expected) and expected > 0
+
+
+def test_a_reflecting_convolution_is_refused():
+    with pytest.raises(TypeError, match="padding_mode='reflect': use 'zeros'"):
+        conv2d_lipschitz(nn.Conv2d(1, 1, 3, padding=1, padding_mode="reflect"))

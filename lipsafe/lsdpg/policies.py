@@ -20,6 +20,7 @@ from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
     FlattenExtractor,
+    NatureCNN,
 )
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.utils import get_parameters_by_name
@@ -36,13 +37,17 @@ SPECTRAL_NORM_BUFFERS = ("._u", "._v")
 
 def features_extractor_lipschitz(extractor: nn.Module) -> float | None:
     """Certified Lipschitz bound of an observation features extractor, in the metric of SB3's
-    preprocessed observations (one-hot / float): flattening and concatenation are 1-Lipschitz.
+    preprocessed observations (one-hot / float, images scaled to ``[0, 1]``): flattening and concatenation
+    are 1-Lipschitz; SB3's ``NatureCNN`` is bounded layer by layer (:func:`~lipsafe.nn.conv2d_lipschitz`
+    for its convolutions), from its current weights.
 
-    ``None`` for extractors lipsafe cannot certify (learned layers: CNNs, BatchNorm, dropout, custom
-    modules): the actor's bound is then not certified and LSDPG falls back on the empirical estimate.
+    ``None`` for extractors lipsafe cannot certify (BatchNorm, dropout, custom modules): the actor's bound
+    is then not certified and LSDPG falls back on the empirical estimate.
     """
     if isinstance(extractor, FlattenExtractor):
         return 1.0
+    if isinstance(extractor, NatureCNN):  # convolutions, ReLU, flatten, then a linear layer and ReLU
+        return certified_lipschitz(extractor.cnn) * certified_lipschitz(extractor.linear)
     if isinstance(extractor, CombinedExtractor) and all(
         isinstance(sub, nn.Flatten) for sub in extractor.extractors.values()
     ):
