@@ -27,11 +27,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("steps", type=int, nargs="?", default=600)
     parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument(
+        "--sb3-layout", action="store_true", help="separate critics and loop Adam (the arithmetic before issue 23)"
+    )
     args = parser.parse_args()
     th.set_num_threads(1)
+    policy_kwargs = {"net_arch": [256, 256], "lipschitz_actor": 20}
+    if args.sb3_layout:
+        policy_kwargs.update(batched_critics=False, optimizer_kwargs={"foreach": False})
     model = LSDPG(
         "MlpPolicy", Monitor(gym.make(args.env)), learning_rate=1e-3, buffer_size=200_000, batch_size=256,
-        gamma=0.99, seed=0, learning_starts=0, policy_kwargs={"net_arch": [256, 256], "lipschitz_actor": 20},
+        gamma=0.99, seed=0, learning_starts=0, policy_kwargs=policy_kwargs,
     )  # fmt: skip
     model.learn(args.steps)
     print(f"{lipsafe.__file__}: actor {fingerprint(model.actor)} critic {fingerprint(model.critic)}")
