@@ -2,7 +2,7 @@
 # LSDPG rows (same configuration, earlier commit: benchmarks/results/reward_only/).
 #   lipsafe-zoo benchmark --suite benchmarks/configs/fast_update_halfcheetah.yml -f logs -o benchmarks/results/fast_update/halfcheetah
 name: fast-update-halfcheetah
-seeds: 2
+seeds: 3
 eval_episodes: 10
 algos: [lsdpg]
 envs:
