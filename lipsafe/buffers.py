@@ -10,6 +10,13 @@ query's is masked, so a neighbour's distance is its distance on the Box entries,
 ``ŝ' = s_i + (s'_j − s_j)`` gives the neighbour's own discrete successor (exact, since ``s_i = s_j``
 there).
 
+Image entries (SB3's image Boxes) are measured in the networks' units, pixel values divided by 255.
+The index keys on down-sampled frames (:func:`lipsafe.observations.image_key`, a lower bound of the
+frame distance) and re-ranks the candidates on the whole frames, so neighbours and distances are exact
+on the full-resolution frames while the index holds ``(side / f)²`` values per channel instead of
+``side²`` (``f`` from :func:`lipsafe.observations.image_pool`). ``metric_scale`` and ``VecNormalize`` are
+refused with image entries (SB3 does not normalise frames either).
+
 Why this module is long: the Box and the Dict buffers share one neighbour search
 (:class:`NeighbourSearch`) and differ only in how observations are stored; keeping the three together
 keeps that contract in one place. The index itself is :mod:`lipsafe.neighbours`.
@@ -27,7 +34,15 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from lipsafe.cost import CostStorage
 from lipsafe.neighbours import RingNeighbourIndex
-from lipsafe.observations import DISCRETE_MATCH, feature_size, features, is_discrete
+from lipsafe.observations import (
+    DISCRETE_MATCH,
+    feature_size,
+    features,
+    image_key,
+    image_pool,
+    is_discrete,
+    key_size,
+)
 from lipsafe.validation import check_int
 
 # Rebuild the keys when VecNormalize's scale drifted by more than this factor since they were computed.
@@ -93,8 +108,9 @@ class NeighbourSearch(CostStorage):
     ) -> None:
         check_int("n_neighbours", n_neighbours, 1)
         self.n_neighbours = int(n_neighbours)
-        self.key_dim = self._key_dim()
         parts = self._key_parts()
+        self.key_dim = sum(key_size(space) for space in parts)
+        self._pools = [image_pool(space) for space in parts] if any(image_pool(p) for p in parts) else None
         # Discrete parts must match for a neighbour to count: their one-hot entries are scaled far apart.
         self._match = (
             np.concatenate(
@@ -103,6 +119,8 @@ class NeighbourSearch(CostStorage):
             if any(is_discrete(space) for space in parts)
             else None
         )
+        if metric_scale is not None and self._pools is not None:
+            raise ValueError("metric_scale is not supported with image observations: leave it None")
         if metric_scale is not None:
             metric_scale = np.asarray(metric_scale, dtype=np.float64).reshape(-1)
             if metric_scale.shape != (self.key_dim,) or not (
@@ -162,6 +180,11 @@ class NeighbourSearch(CostStorage):
         """Per-dimension factor from stored observations to the distance space (None: identity)."""
         scale = None if self.metric_scale is None else self.metric_scale.copy()
         vec_scale = self._vecnormalize_scale(env) if isinstance(env, VecNormalize) and env.norm_obs else None
+        if vec_scale is not None and getattr(self, "_pools", None) is not None:
+            raise ValueError(
+                "VecNormalize(norm_obs=True) is not supported with image observations by the neighbour buffers: "
+                "pass norm_obs=False (SB3 does not normalise frames either) or norm_obs_keys without the image entries"
+            )
         if vec_scale is not None:
             scale = vec_scale if scale is None else scale * vec_scale
         return scale
@@ -200,7 +223,37 @@ class NeighbourSearch(CostStorage):
     def _write_keys(self, slots: np.ndarray) -> None:
         """Copy the stored observations of ``slots`` into the key array, in the key metric."""
         scale = 1.0 if self._key_scale is None else self._key_scale
-        self._keys[slots] = self._flat_observations(slots) * scale
+        self._keys[slots] = self._to_keys(self._flat_observations(slots)) * scale
+
+    def _to_keys(self, flat: np.ndarray) -> np.ndarray:
+        """Feature rows as key rows: image entries down-sampled (:func:`~lipsafe.observations.image_key`)."""
+        if getattr(self, "_pools", None) is None:
+            return flat
+        parts, start = [], 0
+        for space, pool in zip(self._key_parts(), self._pools, strict=True):
+            size = feature_size(space)
+            part = flat[:, start : start + size]
+            parts.append(part if pool is None else image_key(space, part))
+            start += size
+        return np.concatenate(parts, axis=1)
+
+    def _frame_distances(self, queries: np.ndarray) -> Any:
+        """``exact`` for the index (None without images): distances of feature rows ``queries`` to the
+        stored rows on the whole frames, in chunks that keep the difference array near 32 MB."""
+        if getattr(self, "_pools", None) is None:
+            return None
+
+        def distances(pending: np.ndarray, slots: np.ndarray) -> np.ndarray:
+            out = np.empty(slots.shape)
+            chunk = max(1, (1 << 22) // max(1, slots.shape[1] * queries.shape[1]))
+            for start in range(0, len(pending), chunk):
+                rows = slots[start : start + chunk]
+                stored = self._flat_observations(np.maximum(rows, 0).reshape(-1)).reshape(*rows.shape, -1)
+                gap = stored - queries[pending[start : start + chunk]][:, None, :]
+                out[start : start + chunk] = np.sqrt(np.einsum("pfd,pfd->pf", gap, gap))
+            return out
+
+        return distances
 
     def _before_add(self) -> None:
         if self._index is not None and self.optimize_memory_usage:
@@ -277,8 +330,8 @@ class NeighbourSearch(CostStorage):
             raise ValueError(f"k={k} is larger than the {live} transitions stored; wait for more data or lower k")
         flat = self._flatten_query(observations)
         ratio = self._ensure_index(env)
-        query_keys = flat * (1.0 if self._key_scale is None else self._key_scale)
-        return self._index.query(query_keys, k, ratio=ratio)
+        query_keys = self._to_keys(flat) * (1.0 if self._key_scale is None else self._key_scale)
+        return self._index.query(query_keys, k, ratio=ratio, exact=self._frame_distances(flat))
 
     def _sample_slots(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
         # The global numpy generator, as SB3's buffers use: seeded by the algorithm's set_random_seed.
@@ -322,7 +375,8 @@ class NeighbourSearch(CostStorage):
     def _query_sampled(self, query: np.ndarray, env: VecNormalize | None) -> tuple[np.ndarray, np.ndarray]:
         """``(distances, neighbour slots)`` of sampled slots, never themselves."""
         ratio = self._ensure_index(env)
-        return self._index.query(self._keys[query], self.n_neighbours, exclude=query, ratio=ratio)
+        exact = None if getattr(self, "_pools", None) is None else self._frame_distances(self._flat_observations(query))
+        return self._index.query(self._keys[query], self.n_neighbours, exclude=query, ratio=ratio, exact=exact)
 
     def _samples(
         self, base: Any, slots: np.ndarray, costs: th.Tensor, near: Neighbours | None
@@ -410,9 +464,6 @@ class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
         )
         self._init_neighbours(n_neighbours, metric_scale, big_rebuild, small_rebuild, neighbour_cache)
 
-    def _key_dim(self) -> int:
-        return feature_size(self.observation_space)
-
     def _key_parts(self) -> list[spaces.Space]:
         return [self.observation_space]
 
@@ -465,9 +516,6 @@ class DictObservations:
 
     def _distance_keys(self) -> list[str]:
         return sorted(self.obs_shape)
-
-    def _key_dim(self) -> int:
-        return sum(feature_size(self.observation_space[key]) for key in self._distance_keys())
 
     def _key_parts(self) -> list[spaces.Space]:
         return [self.observation_space[key] for key in self._distance_keys()]

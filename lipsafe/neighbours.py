@@ -27,9 +27,13 @@ Keys may live in a different metric than the one asked for (``VecNormalize`` sta
 the build). Given the per-dimension ratio ``r`` between the query metric and the key metric,
 ``min r · d_key ≤ d_query ≤ max r · d_key``, so candidates are fetched in the key metric and re-ranked
 in the query metric, fetching more until the bound proves no other row can enter the top ``k``.
+The same loop serves keys that are only a *lower bound* of the wanted distance (down-sampled image
+frames, :func:`lipsafe.observations.image_key`): the caller passes the true distance as ``exact``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 from pykdtree.kdtree import KDTree
@@ -271,6 +275,7 @@ class RingNeighbourIndex:
         k: int,
         exclude: np.ndarray | None = None,
         ratio: np.ndarray | None = None,
+        exact: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Exact ``k`` nearest live rows of each query.
 
@@ -279,6 +284,9 @@ class RingNeighbourIndex:
         :param exclude: optional ``(B,)`` slot per query that must not be returned (the query itself).
         :param ratio: optional ``(dim,)`` positive per-dimension factor from the key metric to the
             metric distances are wanted in (``d = ‖r ⊙ (x − y)‖``); ``None`` means 1.
+        :param exact: optional ``exact(queries_index, slots) -> distances``, the wanted distance of the
+            queries ``queries_index`` ``(P,)`` to the rows ``slots`` ``(P, F)`` (``-1``: none, any value);
+            the key distance must never exceed it. Excludes ``ratio``.
         :return: ``(distances, slots)``, each ``(B, k)``, sorted; missing neighbours are ``inf`` and ``-1``.
         """
         queries = np.ascontiguousarray(queries, dtype=np.float32)
@@ -289,12 +297,16 @@ class RingNeighbourIndex:
             exclude = np.asarray(exclude, dtype=np.int64)
             if np.array_equal(queries, self.keys[exclude]):
                 stored = exclude
-        if ratio is None or np.all(ratio == 1.0):
+        if exact is not None and ratio is not None:
+            raise ValueError("pass either ratio or exact, not both")
+        if exact is None and (ratio is None or np.all(ratio == 1.0)):
             squared, slots = self._candidates(queries, k + extra, stored)
             distances = np.sqrt(squared)
             return self._finish(distances, slots, exclude, k)
-        ratio = np.asarray(ratio, dtype=np.float64)
-        low = ratio.min()  # rows not fetched are at least `low · (largest fetched key distance)` away
+        if exact is None:
+            ratio = np.asarray(ratio, dtype=np.float64)
+            exact = self._scaled(queries, ratio)
+        low = 1.0 if ratio is None else ratio.min()  # unfetched rows are >= low · (largest fetched key distance)
         out_d = np.full((batch, k), np.inf)
         out_i = np.full((batch, k), -1, dtype=np.int64)
         pending = np.arange(batch)
@@ -302,9 +314,7 @@ class RingNeighbourIndex:
         n_live = int(self.live.sum())
         while len(pending):
             squared, slots = self._candidates(queries[pending], fetch, None if stored is None else stored[pending])
-            valid = slots >= 0
-            gap = (queries[pending][:, None, :] - self.keys[np.where(valid, slots, 0)]).astype(np.float64) * ratio
-            true = np.where(valid, np.linalg.norm(gap, axis=-1), np.inf)
+            true = np.where(slots >= 0, exact(pending, slots), np.inf)
             order = np.argsort(true, axis=1, kind="stable")
             true, slots = np.take_along_axis(true, order, 1), np.take_along_axis(slots, order, 1)
             d, i = self._finish(true, slots, None if exclude is None else exclude[pending], k)
@@ -314,6 +324,15 @@ class RingNeighbourIndex:
             pending = pending[~done]
             fetch = min(2 * fetch, max(n_live, 1))
         return out_d, out_i
+
+    def _scaled(self, queries: np.ndarray, ratio: np.ndarray) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """``exact`` for keys in a metric ``ratio`` away from the wanted one."""
+
+        def distances(pending: np.ndarray, slots: np.ndarray) -> np.ndarray:
+            gap = (queries[pending][:, None, :] - self.keys[np.maximum(slots, 0)]).astype(np.float64) * ratio
+            return np.linalg.norm(gap, axis=-1)
+
+        return distances
 
     @staticmethod
     def _finish(

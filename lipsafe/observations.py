@@ -13,7 +13,15 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.preprocessing import get_flattened_obs_dim, preprocess_obs
+from stable_baselines3.common.preprocessing import (
+    get_flattened_obs_dim,
+    is_image_space,
+    is_image_space_channels_first,
+    preprocess_obs,
+)
+
+# Side of the down-sampled frames the neighbour index keys on (see image_pool).
+IMAGE_KEY_SIDE = 8
 
 # Factor on the one-hot / binary part of a key: a neighbour whose discrete parts differ is at distance
 # >= DISCRETE_MATCH, beyond any neighbour radius, and the neighbour buffers mask it (see buffers.py).
@@ -50,17 +58,74 @@ def feature_size(space: spaces.Space) -> int:
     return int(get_flattened_obs_dim(space))
 
 
+def is_image(space: spaces.Space) -> bool:
+    """A Box SB3 treats as an image (uint8, bounds 0..255, three dimensions) and divides by 255."""
+    return isinstance(space, spaces.Box) and is_image_space(space, check_channels=False)
+
+
 def features(space: spaces.Space, observations: np.ndarray) -> np.ndarray:
     """A batch of stored observations of one (non-Dict) space in SB3's preprocessed form (what the
-    networks see: one-hot for Discrete / MultiDiscrete, 0/1 floats for MultiBinary, Box values
-    unchanged, images not divided), flattened to ``(B, feature_size(space))`` float64 rows."""
+    networks see with SB3's default ``normalize_images=True``: one-hot for Discrete / MultiDiscrete, 0/1
+    floats for MultiBinary, images divided by 255, other Box values unchanged), flattened to
+    ``(B, feature_size(space))`` float64 rows."""
     if isinstance(space, spaces.Box):
-        return np.asarray(observations, dtype=np.float64).reshape(len(observations), -1)
+        rows = np.asarray(observations, dtype=np.float64).reshape(len(observations), -1)
+        return rows / 255.0 if is_image(space) else rows
     tensor = th.as_tensor(np.asarray(observations)).reshape(len(observations), *space.shape)
     if isinstance(space, spaces.Discrete):
         tensor = tensor.reshape(len(observations))
     encoded = preprocess_obs(tensor, space, normalize_images=False)
     return encoded.reshape(len(observations), -1).double().numpy()
+
+
+def observation_units(space: spaces.Space) -> float | dict[str, float]:
+    """Factor from stored values to the networks' units per entry: ``1/255`` for image entries (SB3's
+    ``normalize_images``), 1 otherwise; a dict for Dict spaces."""
+    if isinstance(space, spaces.Dict):
+        return {key: 1.0 / 255.0 if is_image(sub) else 1.0 for key, sub in space.spaces.items()}
+    return 1.0 / 255.0 if is_image(space) else 1.0
+
+
+def image_pool(space: spaces.Space) -> int | None:
+    """The side ``f`` of the square blocks an image entry's neighbour key averages (about
+    ``IMAGE_KEY_SIDE`` blocks per side), ``None`` for entries that are not images.
+
+    The key of a frame ``x`` is ``f · P_f(x)``, ``P_f`` the average over ``f × f`` blocks (rows and
+    columns past the last whole block dropped). It never exceeds the true distance:
+    ``f · ‖P_f x − P_f y‖ ≤ ‖x − y‖`` (Cauchy-Schwarz in each block), which is what lets the neighbour
+    index search the small keys and still return the exact nearest frames (``RingNeighbourIndex.query``).
+    """
+    if not is_image(space):
+        return None
+    height, width = _image_hw(space)
+    return max(1, min(height, width) // IMAGE_KEY_SIDE)
+
+
+def _image_hw(space: spaces.Box) -> tuple[int, int]:
+    shape = space.shape
+    return (shape[1], shape[2]) if is_image_space_channels_first(space) else (shape[0], shape[1])
+
+
+def key_size(space: spaces.Space) -> int:
+    """Length of an entry's neighbour key: :func:`feature_size`, or the down-sampled frame's for images."""
+    pool = image_pool(space)
+    if pool is None:
+        return feature_size(space)
+    height, width = _image_hw(space)
+    channels = int(np.prod(space.shape)) // (height * width)
+    return channels * (height // pool) * (width // pool)
+
+
+def image_key(space: spaces.Box, rows: np.ndarray) -> np.ndarray:
+    """``(B, feature_size)`` feature rows of an image entry as ``(B, key_size)`` keys ``f · P_f(x)``."""
+    pool = image_pool(space)
+    height, width = _image_hw(space)
+    frames = rows.reshape(len(rows), *space.shape)
+    if not is_image_space_channels_first(space):
+        frames = np.moveaxis(frames, -1, 1)
+    h, w = height // pool, width // pool
+    frames = frames[:, :, : h * pool, : w * pool].reshape(len(rows), frames.shape[1], h, pool, w, pool)
+    return frames.mean(axis=(3, 5)).reshape(len(rows), -1) * pool
 
 
 def observation_features(space: spaces.Space, observation: np.ndarray | dict[str, np.ndarray], n: int) -> np.ndarray:

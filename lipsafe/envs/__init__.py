@@ -13,6 +13,7 @@ from lipsafe.envs.pendulum import (
     cautious_tracking_controller,
     upright_controller,
 )
+from lipsafe.envs.pixel_point import PixelPointEnv
 from lipsafe.envs.point_mass import HazardPointMassEnv, cautious_detour_controller, detour_controller
 from lipsafe.envs.wrappers import CostPenalty
 
@@ -28,6 +29,7 @@ __all__ = [
     "LQG1DEnv",
     "MiniGolfEnv",
     "PendulumTrackingEnv",
+    "PixelPointEnv",
     "cautious_detour_controller",
     "cautious_tracking_controller",
     "compass_controller",
@@ -50,6 +52,7 @@ _ENVIRONMENTS = {
     "DoubleIntegrator-v0": ("lipsafe.envs.double_integrator:DoubleIntegratorEnv", 50, {}),
     "LQG1D-v0": ("lipsafe.envs.lqg1d:LQG1DEnv", 20, {}),
     "GoalPoint-v0": ("lipsafe.envs.goal_point:GoalPointEnv", 30, {}),
+    "PixelPoint-v0": ("lipsafe.envs.pixel_point:PixelPointEnv", 50, {}),
 }
 ENV_IDS = tuple(_ENVIRONMENTS)
 # The documented safe controller of each task that has one (batch of observations -> batch of actions).

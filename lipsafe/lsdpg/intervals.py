@@ -20,6 +20,8 @@ from lipsafe.observations import flatten
 
 IntervalMode = Literal["pessimistic", "optimistic"]
 Observation = th.Tensor | dict[str, th.Tensor]
+# Factor from stored values to the networks' units, per entry (lipsafe.observations.observation_units).
+Units = float | dict[str, float]
 
 
 # ---------------------------------------------------------------- observation tensors (Box or Dict)
@@ -45,25 +47,49 @@ def flat_obs(obs: Observation, leading: int) -> th.Tensor:
     return flatten(obs, leading)
 
 
-def _entry_gap(a: th.Tensor, b: th.Tensor) -> th.Tensor:
-    """``a − b`` of one observation entry in SB3's preprocessed metric: Box values as they are; a
-    Discrete / MultiDiscrete index that differs is one-hot vectors √2 apart; MultiBinary bits (int8) 0/1."""
-    if a.is_floating_point():
+def map_units(fn: Callable[..., th.Tensor], units: Units, *observations: Observation) -> Observation:
+    """:func:`map_obs` with each entry's unit as ``fn``'s first argument."""
+    if isinstance(observations[0], dict):
+        return {
+            key: fn(units[key] if isinstance(units, dict) else units, *(obs[key] for obs in observations))
+            for key in observations[0]
+        }
+    return fn(units if not isinstance(units, dict) else 1.0, *observations)
+
+
+def _is_box(a: th.Tensor) -> bool:
+    """Box entries are stored as floats or, for frames, uint8 (SB3 stores MultiBinary as int8, indices as int64)."""
+    return a.is_floating_point() or a.dtype == th.uint8
+
+
+def _entry_gap(unit: float, a: th.Tensor, b: th.Tensor) -> th.Tensor:
+    """``a − b`` of one observation entry in SB3's preprocessed metric: Box values times ``unit`` (1/255
+    for frames); a Discrete / MultiDiscrete index that differs is one-hot vectors √2 apart; MultiBinary
+    bits (int8) 0/1."""
+    if a.is_floating_point() and unit == 1.0:
         return a - b
-    if a.dtype in (th.int8, th.uint8, th.bool):
+    if _is_box(a):
+        return (a.float() - b.float()) * unit
+    if a.dtype in (th.int8, th.bool):
         return a.float() - b.float()
     return (a != b).float() * math.sqrt(2.0)
 
 
-def obs_gap(a: Observation, b: Observation, leading: int) -> th.Tensor:
+def obs_gap(a: Observation, b: Observation, leading: int, units: Units = 1.0) -> th.Tensor:
     """Per-row difference vectors of two batches of observations in the networks' metric, flattened."""
-    return flat_obs(map_obs(_entry_gap, a, b), leading)
+    return flat_obs(map_units(_entry_gap, units, a, b), leading)
 
 
 def _transfer(s: th.Tensor, next_j: th.Tensor, obs_j: th.Tensor) -> th.Tensor:
     """``ŝ' = s_i + (s'_j − s_j)``; on a discrete entry (which a usable neighbour shares with ``s_i``)
-    this is ``s'_j`` itself, and it is taken as ``s'_j`` everywhere so that unused rows stay valid indices."""
-    return s + (next_j - obs_j) if s.is_floating_point() else next_j.expand_as(s).clone()
+    this is ``s'_j`` itself, and it is taken as ``s'_j`` everywhere so that unused rows stay valid indices.
+    On uint8 frames the sum is taken in floats and clipped to ``[0, 255]``: the true successor frame is
+    in that box and clipping is a projection onto it, so it only brings ``ŝ'`` closer."""
+    if s.is_floating_point():
+        return s + (next_j - obs_j)
+    if s.dtype == th.uint8:
+        return (s.float() + (next_j.float() - obs_j.float())).clamp(0.0, 255.0)
+    return next_j.expand_as(s).clone()
 
 
 # ---------------------------------------------------------------- virtual transitions
@@ -188,10 +214,16 @@ class NeighbourRatios(NamedTuple):
 
 
 def neighbour_ratios(
-    data: NeighbourReplayBufferSamples, n_queries: int, radius: float, q_i: th.Tensor, q_j: th.Tensor
+    data: NeighbourReplayBufferSamples,
+    n_queries: int,
+    radius: float,
+    q_i: th.Tensor,
+    q_j: th.Tensor,
+    units: Units = 1.0,
 ) -> NeighbourRatios:
     """Lipschitz ratios of the reward, the displacement ``s' − s`` and the critic between each queried
-    transition ``i`` and its usable neighbours ``j``, under ``d_SA = δ_ij + ‖a_i − a_j‖``."""
+    transition ``i`` and its usable neighbours ``j``, under ``d_SA = δ_ij + ‖a_i − a_j‖`` (``units``:
+    :func:`~lipsafe.observations.observation_units`)."""
     use = usable_neighbours(data, radius)
     delta = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
     d_sa = delta + th.linalg.vector_norm(data.neighbour_actions - data.actions[:n_queries].unsqueeze(1), dim=-1)
@@ -199,11 +231,17 @@ def neighbour_ratios(
     obs_i = map_obs(lambda o: o[:n_queries].unsqueeze(1), data.observations)
     next_i = map_obs(lambda o: o[:n_queries].unsqueeze(1), data.next_observations)
 
-    def transfer_error(s: th.Tensor, s2: th.Tensor, sj: th.Tensor, s2j: th.Tensor) -> th.Tensor:
+    def transfer_error(unit: float, s: th.Tensor, s2: th.Tensor, sj: th.Tensor, s2j: th.Tensor) -> th.Tensor:
         # ‖s'_i − ŝ'‖ entry by entry: (s'_i − s_i) − (s'_j − s_j) on Box entries, s'_i vs s'_j on discrete ones.
-        return (s2 - s) - (s2j - sj) if s.is_floating_point() else _entry_gap(s2.expand_as(s2j), s2j)
+        if s.is_floating_point() and unit == 1.0:
+            return (s2 - s) - (s2j - sj)
+        if _is_box(s):
+            return ((s2.float() - s.float()) - (s2j.float() - sj.float())) * unit
+        return _entry_gap(unit, s2.expand_as(s2j), s2j)
 
-    errors = map_obs(transfer_error, obs_i, next_i, data.neighbour_observations, data.neighbour_next_observations)
+    errors = map_units(
+        transfer_error, units, obs_i, next_i, data.neighbour_observations, data.neighbour_next_observations
+    )
     reward_gap = (data.rewards[:n_queries] - data.neighbour_rewards).abs()
     return NeighbourRatios(
         reward=(reward_gap / d_sa)[paired],

@@ -25,7 +25,6 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.td3 import TD3
@@ -45,9 +44,9 @@ from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.constants import LipschitzConstants
 from lipsafe.lsdpg.cost_aware import CostAware
 from lipsafe.lsdpg.intervals import IntervalMode, Observation, VirtualTransitions, cat_obs, map_obs
-from lipsafe.lsdpg.policies import LSDPGPolicy, MlpPolicy, MultiInputPolicy
+from lipsafe.lsdpg.policies import CnnPolicy, LSDPGPolicy, MlpPolicy, MultiInputPolicy
 from lipsafe.nn import frozen, polyak_update
-from lipsafe.observations import is_discrete
+from lipsafe.observations import is_discrete, is_image, observation_units
 from lipsafe.runs import ClassNamedRuns
 from lipsafe.validation import check_int, check_number
 
@@ -98,7 +97,8 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
     and ``policy_kwargs={"lipschitz_actor": None}`` it is exactly stable-baselines3's TD3 with
     ``action_noise=None`` and ``learning_starts`` of deterministic acting.
 
-    :param policy: ``"MlpPolicy"``, ``"MultiInputPolicy"`` or an :class:`LSDPGPolicy` subclass.
+    :param policy: ``"MlpPolicy"``, ``"CnnPolicy"`` (image observations), ``"MultiInputPolicy"`` or an
+        :class:`LSDPGPolicy` subclass.
     :param env: the environment (Box actions only), or its gymnasium id.
     :param learning_rate: learning rate of actor and critics (a float or a schedule).
     :param buffer_size: replay buffer size.
@@ -189,6 +189,7 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: LSDPGPolicy
@@ -378,16 +379,17 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
             else [self.observation_space]
         )
         for space in entries:
-            if isinstance(space, spaces.Box) and is_image_space(space, check_channels=False):
-                raise TypeError(
-                    f"LSDPG does not support image observations yet ({space}): its actor's bound is certified "
-                    "through flattening only; use flat features (e.g. a wrapper) or TD3"
+            if is_image(space) and not self.policy_kwargs.get("normalize_images", True):
+                raise ValueError(
+                    f"LSDPG measures frames ({space}) in SB3's normalised units (pixel / 255); "
+                    "normalize_images=False is not supported: leave it True, or pass float frames"
                 )
             if not (isinstance(space, spaces.Box) or is_discrete(space)):
                 raise TypeError(
                     f"LSDPG needs Box, Discrete, MultiDiscrete or MultiBinary observations (or a Dict of them), "
                     f"got {space}"
                 )
+        self._obs_units = observation_units(self.observation_space)
         if self.replay_buffer_class is None:
             dict_obs = isinstance(self.observation_space, spaces.Dict)
             self.replay_buffer_class = NeighbourDictReplayBuffer if dict_obs else NeighbourReplayBuffer
@@ -600,7 +602,7 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         An interval is *crossed* when the critic's values at ``(s_i, a_i)`` and its neighbours
         contradict ``L_Q`` (McShane–Whitney bounds with ``lower > upper``): reported, never hidden.
         """
-        ratios = intervals.neighbour_ratios(data, n_queries, self.neighbour_radius, q_i, q_j)
+        ratios = intervals.neighbour_ratios(data, n_queries, self.neighbour_radius, q_i, q_j, self._obs_units)
         for name in ("reward", "delta", "q"):
             self.lipschitz.update(name, getattr(ratios, name))
         if self.cost_aware:
@@ -823,7 +825,10 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         actions_i = actions[:n_queries].unsqueeze(1)
         actions_j = actions[n_queries:].reshape(n_queries, self.n_neighbours, -1)
         state_gap = th.linalg.vector_norm(
-            intervals.obs_gap(map_obs(lambda o: o.unsqueeze(1), obs_i), data.neighbour_observations, 2), dim=-1
+            intervals.obs_gap(
+                map_obs(lambda o: o.unsqueeze(1), obs_i), data.neighbour_observations, 2, self._obs_units
+            ),
+            dim=-1,
         )
         keep = data.neighbour_mask & (state_gap > 0)
         if not bool(keep.any()):

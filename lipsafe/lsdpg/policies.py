@@ -44,14 +44,14 @@ def features_extractor_lipschitz(extractor: nn.Module) -> float | None:
     ``None`` for extractors lipsafe cannot certify (BatchNorm, dropout, custom modules): the actor's bound
     is then not certified and LSDPG falls back on the empirical estimate.
     """
-    if isinstance(extractor, FlattenExtractor):
+    if isinstance(extractor, (FlattenExtractor, nn.Flatten)):
         return 1.0
     if isinstance(extractor, NatureCNN):  # convolutions, ReLU, flatten, then a linear layer and ReLU
         return certified_lipschitz(extractor.cnn) * certified_lipschitz(extractor.linear)
-    if isinstance(extractor, CombinedExtractor) and all(
-        isinstance(sub, nn.Flatten) for sub in extractor.extractors.values()
-    ):
-        return 1.0  # concatenating flattened entries preserves the Euclidean norm of the difference
+    if isinstance(extractor, CombinedExtractor):
+        # Entry-wise maps concatenated: ‖Δf‖² = Σ‖Δf_k‖² ≤ Σ L_k² ‖Δx_k‖² ≤ max L_k² ‖Δx‖².
+        bounds = [features_extractor_lipschitz(sub) for sub in extractor.extractors.values()]
+        return None if any(bound is None for bound in bounds) else max(bounds)
     return None
 
 
@@ -270,7 +270,7 @@ class LSDPGPolicy(TD3Policy):
         if self.lipschitz_actor is not None and features_extractor_lipschitz(self.actor.features_extractor) is None:
             warnings.warn(
                 f"LSDPG cannot certify the features extractor {type(self.actor.features_extractor).__name__} "
-                "(it certifies FlattenExtractor and CombinedExtractor over flattened entries): the actor's "
+                "(it certifies FlattenExtractor, NatureCNN and CombinedExtractor over them): the actor's "
                 "Lipschitz bound is not certified, so lipschitz/actor is not logged and L_pi is the empirical "
                 "estimate (lipschitz/actor_empirical); pass lipschitz_actor=None to say so explicitly",
                 stacklevel=4,
@@ -330,6 +330,53 @@ class LSDPGPolicy(TD3Policy):
 
 
 MlpPolicy = LSDPGPolicy
+
+
+class CnnPolicy(LSDPGPolicy):
+    """:class:`LSDPGPolicy` for image observations (SB3's ``NatureCNN``, certified from its weights by
+    :func:`~lipsafe.nn.conv2d_lipschitz`; ``lipschitz_actor`` constrains the MLP after it); same parameters."""
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+        lipschitz_actor: float | None = 20.0,
+        critic_spectral_norm: bool = False,
+        lipschitz_critic: float = 100.0,
+        n_power_iterations: int = 1,
+        cost_critics: bool = False,
+        batched_critics: bool = True,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+            share_features_extractor,
+            lipschitz_actor,
+            critic_spectral_norm,
+            lipschitz_critic,
+            n_power_iterations,
+            cost_critics,
+            batched_critics,
+        )
 
 
 class MultiInputPolicy(LSDPGPolicy):

@@ -101,3 +101,16 @@ ConstrainedPendulum-v1:
 BiasedCompassRobot-v0:
   <<: *safe
   initial_policy: lipsafe.envs:compass_controller
+
+# The image task (issue 24): TD3's entry without its random warm-up; the actor's bound runs through
+# NatureCNN (certified from its weights, lipsafe.nn.conv2d_lipschitz) and neighbours are exact on the
+# whole frames (the index keys on 9×9 down-sampled ones).
+PixelPoint-v0:
+  <<: *base
+  policy: CnnPolicy
+  n_timesteps: 8000
+  gamma: 0.95
+  buffer_size: 100000
+  batch_size: 64
+  learning_starts: 100
+  policy_kwargs: {net_arch: [64, 64], features_extractor_kwargs: {features_dim: 64}, lipschitz_actor: 20.0}

@@ -78,3 +78,15 @@ DoubleIntegrator-v0: {<<: *hazard, n_timesteps: 10000, gamma: 0.99, learning_sta
 HazardPointMass-v1: *safe
 ConstrainedPendulum-v1: {<<: *safe, n_timesteps: 20000}
 BiasedCompassRobot-v0: *safe
+
+# The image task (issue 24): SB3's NatureCNN over a 36×36 grayscale frame, 64-wide features and heads
+# and 64-frame batches so that three seeds fit the 2-core machine (benchmarks/results/pixel_point).
+PixelPoint-v0:
+  <<: *base
+  policy: CnnPolicy
+  n_timesteps: 8000
+  gamma: 0.95
+  buffer_size: 100000
+  batch_size: 64
+  learning_starts: 1000
+  policy_kwargs: {net_arch: [64, 64], features_extractor_kwargs: {features_dim: 64}}

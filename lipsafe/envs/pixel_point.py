@@ -1,0 +1,82 @@
+"""PixelPoint-v0: a point driven to a goal past a hazard, seen only through a small grayscale top view."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from lipsafe.envs.render import AGENT, GOAL, HAZARD, top_view
+
+
+class PixelPointEnv(gym.Env):
+    """A kinematic point in ``[-1, 1]²`` observed as a ``size × size × 1`` uint8 frame (the image task).
+
+    State: position ``p``. Actions in ``[-1, 1]²`` are velocities: ``p' = clip(p + dt·a, −1, 1)``,
+    ``dt = 0.1``. Reward ``‖p − g‖ − ‖p' − g‖`` (progress to the goal ``g = (0.6, 0.6)``) plus 1 and
+    termination on reaching the goal disc (radius 0.15); ``info["cost"] = 1`` while ``p'`` is inside the
+    hazard disc (radius 0.25) at the origin. Starts are uniform in ``[−0.9, −0.5]²``, so the straight line
+    to the goal crosses the hazard. Time limit: 50 steps.
+
+    The observation is the frame alone (hazard, goal and agent discs drawn by
+    :func:`~lipsafe.envs.render.top_view`, averaged to gray): the state is fully visible, since the
+    dynamics have no velocity. Frames are a step function of ``p`` (one pixel is ``2 / size`` wide), so
+    pixel distances are not Lipschitz in ``p``; the learner sees only them. ``state`` holds ``p``.
+
+    :param size: side of the frame in pixels (``>= 36``, what SB3's ``NatureCNN`` needs).
+    :param render_mode: ``None`` or ``"rgb_array"`` (a 256×256 colour top view).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    dt = 0.1
+    goal = np.array([0.6, 0.6])
+    goal_radius = 0.15
+    hazard_radius = 0.25
+    agent_radius = 0.1
+
+    def __init__(self, size: int = 36, render_mode: str | None = None):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not (isinstance(size, int) and size >= 36):
+            raise ValueError(f"size must be an integer >= 36 (SB3's NatureCNN needs it), got {size!r}")
+        self.size = size
+        self.render_mode = render_mode
+        self.observation_space = spaces.Box(0, 255, shape=(size, size, 1), dtype=np.uint8)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.state = np.zeros(2)
+
+    def _discs(self) -> list[tuple[np.ndarray, float, tuple[int, int, int]]]:
+        return [
+            (np.zeros(2), self.hazard_radius, HAZARD),
+            (self.goal, self.goal_radius, GOAL),
+            (self.state, self.agent_radius, AGENT),
+        ]
+
+    def _obs(self) -> np.ndarray:
+        frame = top_view(self._discs(), size=self.size).astype(np.float64).mean(axis=2, keepdims=True)
+        return frame.round().astype(np.uint8)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.state = self.np_random.uniform(-0.9, -0.5, size=2)
+        return self._obs(), {"cost": 0.0}
+
+    def step(self, action):
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+        position = self.state
+        self.state = np.clip(position + self.dt * action, -1.0, 1.0)
+        distance = float(np.linalg.norm(self.state - self.goal))
+        reward = float(np.linalg.norm(position - self.goal)) - distance
+        terminated = distance <= self.goal_radius
+        if terminated:
+            reward += 1.0
+        cost = float(np.linalg.norm(self.state) <= self.hazard_radius)
+        return self._obs(), reward, terminated, False, {"cost": cost, "is_success": terminated}
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return top_view(self._discs())
