@@ -12,10 +12,13 @@ there).
 
 Image entries (SB3's image Boxes) are measured in the networks' units, pixel values divided by 255.
 The index keys on down-sampled frames (:func:`lipsafe.observations.image_key`, a lower bound of the
-frame distance) and re-ranks the candidates on the whole frames, so neighbours and distances are exact
-on the full-resolution frames while the index holds ``(side / f)²`` values per channel instead of
-``side²`` (``f`` from :func:`lipsafe.observations.image_pool`). ``metric_scale`` and ``VecNormalize`` are
-refused with image entries (SB3 does not normalise frames either).
+frame distance, ``(side / f)²`` values per channel instead of ``side²``) and re-ranks
+``FRAME_CANDIDATES · k`` candidates on the whole frames: a neighbour's distance ``δ_ij`` is always its
+exact frame distance (what the intervals need to stay sound), while the neighbour *set* is the exact
+``k`` nearest only where the lower bound proves it — frames of small objects on a fixed background are
+nearly equidistant, and proving it would mean scanning the ring. The share proven is
+:attr:`NeighbourSearch.exact_fraction` (LSDPG logs it as ``knn/exact_fraction``). ``metric_scale`` and
+``VecNormalize`` are refused with image entries (SB3 does not normalise frames either).
 
 Why this module is long: the Box and the Dict buffers share one neighbour search
 (:class:`NeighbourSearch`) and differ only in how observations are stored; keeping the three together
@@ -44,6 +47,9 @@ from lipsafe.observations import (
     key_size,
 )
 from lipsafe.validation import check_int
+
+# With image entries, neighbours are the nearest frames among this many times k candidates by key.
+FRAME_CANDIDATES = 4
 
 # Rebuild the keys when VecNormalize's scale drifted by more than this factor since they were computed.
 _SCALE_DRIFT = 1.1
@@ -246,10 +252,10 @@ class NeighbourSearch(CostStorage):
         def distances(pending: np.ndarray, slots: np.ndarray) -> np.ndarray:
             out = np.empty(slots.shape)
             chunk = max(1, (1 << 22) // max(1, slots.shape[1] * queries.shape[1]))
-            for start in range(0, len(pending), chunk):
+            for start in range(0, len(pending), chunk):  # float32: frames are k/255, sums of ~10⁴ terms
                 rows = slots[start : start + chunk]
-                stored = self._flat_observations(np.maximum(rows, 0).reshape(-1)).reshape(*rows.shape, -1)
-                gap = stored - queries[pending[start : start + chunk]][:, None, :]
+                stored = self._flat_observations(np.maximum(rows, 0).reshape(-1), np.float32).reshape(*rows.shape, -1)
+                gap = stored - queries[pending[start : start + chunk]][:, None, :].astype(np.float32)
                 out[start : start + chunk] = np.sqrt(np.einsum("pfd,pfd->pf", gap, gap))
             return out
 
@@ -331,7 +337,16 @@ class NeighbourSearch(CostStorage):
         flat = self._flatten_query(observations)
         ratio = self._ensure_index(env)
         query_keys = self._to_keys(flat) * (1.0 if self._key_scale is None else self._key_scale)
-        return self._index.query(query_keys, k, ratio=ratio, exact=self._frame_distances(flat))
+        return self._index.query(query_keys, k, ratio=ratio, exact=self._frame_distances(flat), max_fetch=self._cap(k))
+
+    def _cap(self, k: int) -> int | None:
+        return None if getattr(self, "_pools", None) is None else FRAME_CANDIDATES * (k + 1)
+
+    @property
+    def exact_fraction(self) -> float | None:
+        """Share of the last neighbour query's answers proven to be the exact ``k`` nearest (1.0 without
+        image entries; ``None`` before the first query)."""
+        return None if self._index is None else self._index.last_proven
 
     def _sample_slots(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
         # The global numpy generator, as SB3's buffers use: seeded by the algorithm's set_random_seed.
@@ -376,7 +391,8 @@ class NeighbourSearch(CostStorage):
         """``(distances, neighbour slots)`` of sampled slots, never themselves."""
         ratio = self._ensure_index(env)
         exact = None if getattr(self, "_pools", None) is None else self._frame_distances(self._flat_observations(query))
-        return self._index.query(self._keys[query], self.n_neighbours, exclude=query, ratio=ratio, exact=exact)
+        k, cap = self.n_neighbours, self._cap(self.n_neighbours)
+        return self._index.query(self._keys[query], k, exclude=query, ratio=ratio, exact=exact, max_fetch=cap)
 
     def _samples(
         self, base: Any, slots: np.ndarray, costs: th.Tensor, near: Neighbours | None
@@ -474,9 +490,9 @@ class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
         view = self.observations.reshape(self.n_slots, self.key_dim)
         return view if np.shares_memory(view, self.observations) else None
 
-    def _flat_observations(self, slots: np.ndarray) -> np.ndarray:
+    def _flat_observations(self, slots: np.ndarray, dtype: type = np.float64) -> np.ndarray:
         rows, envs = np.divmod(slots, self.n_envs)
-        return self._keyed(features(self.observation_space, self.observations[rows, envs]))
+        return self._keyed(features(self.observation_space, self.observations[rows, envs], dtype))
 
     def _flatten_query(self, observations: np.ndarray) -> np.ndarray:
         array = self._check_query_array("observations", observations, self.obs_shape)
@@ -523,10 +539,11 @@ class DictObservations:
     def _zero_copy_keys(self) -> None:
         return None  # entries live in separate arrays: keys are always a concatenated copy
 
-    def _flat_observations(self, slots: np.ndarray) -> np.ndarray:
+    def _flat_observations(self, slots: np.ndarray, dtype: type = np.float64) -> np.ndarray:
         rows, envs = np.divmod(slots, self.n_envs)
         parts = [
-            features(self.observation_space[key], self.observations[key][rows, envs]) for key in self._distance_keys()
+            features(self.observation_space[key], self.observations[key][rows, envs], dtype)
+            for key in self._distance_keys()
         ]
         return self._keyed(np.concatenate(parts, axis=1))
 

@@ -28,7 +28,10 @@ the build). Given the per-dimension ratio ``r`` between the query metric and the
 ``min r · d_key ≤ d_query ≤ max r · d_key``, so candidates are fetched in the key metric and re-ranked
 in the query metric, fetching more until the bound proves no other row can enter the top ``k``.
 The same loop serves keys that are only a *lower bound* of the wanted distance (down-sampled image
-frames, :func:`lipsafe.observations.image_key`): the caller passes the true distance as ``exact``.
+frames, :func:`lipsafe.observations.image_key`): the caller passes the true distance as ``exact``, and
+may cap the fetch (``max_fetch``): the answer is then the ``k`` truly nearest among the candidates,
+with their true distances; :attr:`RingNeighbourIndex.last_proven` says for which share of the queries
+the bound proved it the exact answer.
 """
 
 from __future__ import annotations
@@ -82,6 +85,7 @@ class RingNeighbourIndex:
         self._since_big: list[int] = []  # slots written since the big build, in order (may repeat)
         self._tail: list[int] = []  # slots written since the small build
         self._inserts_since_big = 0
+        self.last_proven = 1.0  # share of the last query's answers proven exact (see ``max_fetch``)
         self._inserts_since_small = 0
         self.cache = bool(cache)
         self._epoch = 0  # big builds so far: a cached list is valid only within its build
@@ -276,6 +280,7 @@ class RingNeighbourIndex:
         exclude: np.ndarray | None = None,
         ratio: np.ndarray | None = None,
         exact: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+        max_fetch: int | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Exact ``k`` nearest live rows of each query.
 
@@ -287,6 +292,8 @@ class RingNeighbourIndex:
         :param exact: optional ``exact(queries_index, slots) -> distances``, the wanted distance of the
             queries ``queries_index`` ``(P,)`` to the rows ``slots`` ``(P, F)`` (``-1``: none, any value);
             the key distance must never exceed it. Excludes ``ratio``.
+        :param max_fetch: with ``exact``, fetch at most this many candidates per query (``None``: as many
+            as the proof of exactness needs, up to every live row).
         :return: ``(distances, slots)``, each ``(B, k)``, sorted; missing neighbours are ``inf`` and ``-1``.
         """
         queries = np.ascontiguousarray(queries, dtype=np.float32)
@@ -302,6 +309,7 @@ class RingNeighbourIndex:
         if exact is None and (ratio is None or np.all(ratio == 1.0)):
             squared, slots = self._candidates(queries, k + extra, stored)
             distances = np.sqrt(squared)
+            self.last_proven = 1.0
             return self._finish(distances, slots, exclude, k)
         if exact is None:
             ratio = np.asarray(ratio, dtype=np.float64)
@@ -312,6 +320,10 @@ class RingNeighbourIndex:
         pending = np.arange(batch)
         fetch = k + extra
         n_live = int(self.live.sum())
+        cap = max(n_live, 1) if max_fetch is None else max(fetch, min(int(max_fetch), max(n_live, 1)))
+        if max_fetch is not None:  # a capped fetch rarely proves itself early: fetch the cap at once
+            fetch = cap
+        proven = 0
         while len(pending):
             squared, slots = self._candidates(queries[pending], fetch, None if stored is None else stored[pending])
             true = np.where(slots >= 0, exact(pending, slots), np.inf)
@@ -319,10 +331,14 @@ class RingNeighbourIndex:
             true, slots = np.take_along_axis(true, order, 1), np.take_along_axis(slots, order, 1)
             d, i = self._finish(true, slots, None if exclude is None else exclude[pending], k)
             bound = low * np.sqrt(squared[:, -1]) if squared.shape[1] else np.full(len(pending), np.inf)
-            done = (bound >= d[:, -1]) | (fetch >= n_live) | ~np.isfinite(squared[:, -1])
+            exhausted = (fetch >= n_live) | ~np.isfinite(squared[:, -1]) if squared.shape[1] else np.ones(len(d), bool)
+            proof = (bound >= d[:, -1]) | exhausted
+            done = proof | (fetch >= cap)
+            proven += int(proof.sum())
             out_d[pending[done]], out_i[pending[done]] = d[done], i[done]
             pending = pending[~done]
-            fetch = min(2 * fetch, max(n_live, 1))
+            fetch = min(2 * fetch, cap)
+        self.last_proven = proven / max(batch, 1)
         return out_d, out_i
 
     def _scaled(self, queries: np.ndarray, ratio: np.ndarray) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:

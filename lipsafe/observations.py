@@ -23,6 +23,9 @@ from stable_baselines3.common.preprocessing import (
 # Side of the down-sampled frames the neighbour index keys on (see image_pool).
 IMAGE_KEY_SIDE = 8
 
+# A pixel's value in the networks' units (SB3's normalize_images).
+_PIXEL_VALUES = np.arange(256, dtype=np.float64) / 255.0
+
 # Factor on the one-hot / binary part of a key: a neighbour whose discrete parts differ is at distance
 # >= DISCRETE_MATCH, beyond any neighbour radius, and the neighbour buffers mask it (see buffers.py).
 DISCRETE_MATCH = 1.0e6
@@ -63,19 +66,23 @@ def is_image(space: spaces.Space) -> bool:
     return isinstance(space, spaces.Box) and is_image_space(space, check_channels=False)
 
 
-def features(space: spaces.Space, observations: np.ndarray) -> np.ndarray:
+def features(space: spaces.Space, observations: np.ndarray, dtype: type = np.float64) -> np.ndarray:
     """A batch of stored observations of one (non-Dict) space in SB3's preprocessed form (what the
     networks see with SB3's default ``normalize_images=True``: one-hot for Discrete / MultiDiscrete, 0/1
     floats for MultiBinary, images divided by 255, other Box values unchanged), flattened to
-    ``(B, feature_size(space))`` float64 rows."""
+    ``(B, feature_size(space))`` rows of ``dtype``."""
+    if isinstance(space, spaces.Box) and is_image(space):
+        rows = np.asarray(observations).reshape(len(observations), -1)
+        if rows.dtype == np.uint8:  # a table: the rounding of k / 255 computed in float64, at any dtype
+            return _PIXEL_VALUES.astype(dtype, copy=False)[rows]
+        return (rows.astype(np.float64) / 255.0).astype(dtype, copy=False)
     if isinstance(space, spaces.Box):
-        rows = np.asarray(observations, dtype=np.float64).reshape(len(observations), -1)
-        return rows / 255.0 if is_image(space) else rows
+        return np.asarray(observations, dtype=dtype).reshape(len(observations), -1)
     tensor = th.as_tensor(np.asarray(observations)).reshape(len(observations), *space.shape)
     if isinstance(space, spaces.Discrete):
         tensor = tensor.reshape(len(observations))
     encoded = preprocess_obs(tensor, space, normalize_images=False)
-    return encoded.reshape(len(observations), -1).double().numpy()
+    return encoded.reshape(len(observations), -1).numpy().astype(dtype, copy=False)
 
 
 def observation_units(space: spaces.Space) -> float | dict[str, float]:

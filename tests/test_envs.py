@@ -46,6 +46,7 @@ def test_registered_on_import_with_time_limits():
         "DoubleIntegrator-v0",
         "LQG1D-v0",
         "GoalPoint-v0",
+        "PixelPoint-v0",
     )
     limits = {env_id: gym.spec(env_id).max_episode_steps for env_id in ENV_IDS}
     assert limits == {
@@ -58,6 +59,7 @@ def test_registered_on_import_with_time_limits():
         "DoubleIntegrator-v0": 50,
         "LQG1D-v0": 20,
         "GoalPoint-v0": 30,
+        "PixelPoint-v0": 50,
     }
 
 
@@ -482,3 +484,24 @@ def test_lqg1d_optimal_gain_minimises_the_discounted_cost_of_linear_gains():
     np.testing.assert_allclose(env.reward(np.array([[1.0]]), np.array([[3.0]]), None), [-(0.5 + 0.5 * 4)])
     with pytest.raises(ValueError, match="noise_std must be >= 0"):
         gym.make("LQG1D-v0", noise_std=-1)
+
+
+def test_pixel_point_frames_show_the_position_and_the_dynamics_are_kinematic():
+    env = gym.make("PixelPoint-v0").unwrapped
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (36, 36, 1) and obs.dtype == np.uint8
+    start = env.state.copy()
+    assert ((start >= -0.9) & (start <= -0.5)).all()
+    moved, reward, terminated, _, info = env.step(np.array([1.0, 1.0]))
+    np.testing.assert_allclose(env.state, start + 0.1)
+    goal = np.array([0.6, 0.6])
+    assert reward == pytest.approx(np.linalg.norm(start - goal) - np.linalg.norm(env.state - goal))
+    assert not terminated and info["cost"] == 0.0
+    assert not np.array_equal(moved, obs)  # the agent's disc moved in the frame
+    env.state = np.array([0.05, 0.0])
+    assert env.step(np.zeros(2))[4]["cost"] == 1.0  # inside the hazard at the origin
+    env.state = goal.copy()
+    _, reward, terminated, _, info = env.step(np.zeros(2))
+    assert terminated and info["is_success"] and reward == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="size must be an integer >= 36"):
+        lipsafe.envs.PixelPointEnv(size=16)

@@ -1,5 +1,6 @@
 """Every observation space TD3 accepts, LSDPG accepts (in the style of SB3's test_spaces.py,
-test_dict_env.py and test_save_load.py): discrete, multi-discrete, binary and mixed Dict observations."""
+test_dict_env.py and test_save_load.py): discrete, multi-discrete, binary and mixed Dict observations
+(images: tests/test_images.py)."""
 
 import warnings
 
@@ -163,7 +164,3 @@ def test_an_uncertifiable_extractor_warns_and_falls_back_on_the_empirical_estima
         LSDPG("MlpPolicy", env, policy_kwargs={**kwargs, "lipschitz_actor": None})
 
 
-def test_images_are_refused_with_a_clear_message():
-    image = spaces.Box(0, 255, (16, 16, 3), np.uint8)
-    with pytest.raises(TypeError, match="does not support image observations yet"):
-        LSDPG("MlpPolicy", ObservationEnv(image))

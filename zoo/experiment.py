@@ -34,7 +34,14 @@ from gymnasium.error import DependencyNotInstalled
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecCheckNan, VecEnv, VecNormalize
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    SubprocVecEnv,
+    VecCheckNan,
+    VecEnv,
+    VecNormalize,
+    VecTransposeImage,
+)
 
 import lipsafe  # noqa: F401  (registers the lipsafe environments)
 from lipsafe.finite import CheckedTransitions
@@ -388,6 +395,8 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
         if not issubclass(spec.cls, CheckedTransitions):  # the training env's wrapper type (SB3 checks it)
             eval_env = VecCheckNan(eval_env, raise_exception=True)
         eval_env = normalized_env(eval_env, config, None, training=False)
+        if isinstance(model.get_env(), VecTransposeImage):  # SB3 wrapped the training env's frames: same type
+            eval_env = VecTransposeImage(eval_env)
         callbacks.append(
             AtomicEvalCallback(
                 eval_env,
