@@ -51,6 +51,9 @@ from lipsafe.validation import check_int
 # With image entries, neighbours are the nearest frames among this many times k candidates by key.
 FRAME_CANDIDATES = 4
 
+# Feature values expanded at a time when keys are (re)written (8 MB of float64).
+_KEY_CHUNK = 1 << 20
+
 # Rebuild the keys when VecNormalize's scale drifted by more than this factor since they were computed.
 _SCALE_DRIFT = 1.1
 
@@ -117,6 +120,7 @@ class NeighbourSearch(CostStorage):
         parts = self._key_parts()
         self.key_dim = sum(key_size(space) for space in parts)
         self._pools = [image_pool(space) for space in parts] if any(image_pool(p) for p in parts) else None
+        self._frame_size = sum(feature_size(space) for space in parts)  # values of one observation's features
         # Discrete parts must match for a neighbour to count: their one-hot entries are scaled far apart.
         self._match = (
             np.concatenate(
@@ -229,7 +233,10 @@ class NeighbourSearch(CostStorage):
     def _write_keys(self, slots: np.ndarray) -> None:
         """Copy the stored observations of ``slots`` into the key array, in the key metric."""
         scale = 1.0 if self._key_scale is None else self._key_scale
-        self._keys[slots] = self._to_keys(self._flat_observations(slots)) * scale
+        step = max(1, _KEY_CHUNK // max(1, getattr(self, "_frame_size", self.key_dim)))
+        for start in range(0, len(slots), step):  # in chunks: a full rebuild would expand every frame at once
+            chunk = slots[start : start + step]
+            self._keys[chunk] = self._to_keys(self._flat_observations(chunk)) * scale
 
     def _to_keys(self, flat: np.ndarray) -> np.ndarray:
         """Feature rows as key rows: image entries down-sampled (:func:`~lipsafe.observations.image_key`)."""

@@ -20,8 +20,9 @@ from stable_baselines3.common.preprocessing import (
     preprocess_obs,
 )
 
-# Side of the down-sampled frames the neighbour index keys on (see image_pool).
-IMAGE_KEY_SIDE = 8
+# Values per image entry in a neighbour key, at most (see image_pool): the index's KD-trees take up to
+# 127 dimensions and prune best far below that.
+IMAGE_KEY_VALUES = 64
 
 # A pixel's value in the networks' units (SB3's normalize_images).
 _PIXEL_VALUES = np.arange(256, dtype=np.float64) / 255.0
@@ -94,8 +95,9 @@ def observation_units(space: spaces.Space) -> float | dict[str, float]:
 
 
 def image_pool(space: spaces.Space) -> int | None:
-    """The side ``f`` of the square blocks an image entry's neighbour key averages (about
-    ``IMAGE_KEY_SIDE`` blocks per side), ``None`` for entries that are not images.
+    """The side ``f`` of the square blocks an image entry's neighbour key averages (the smallest that
+    leaves at most ``IMAGE_KEY_VALUES`` block averages over all channels), ``None`` for entries that
+    are not images.
 
     The key of a frame ``x`` is ``f · P_f(x)``, ``P_f`` the average over ``f × f`` blocks (rows and
     columns past the last whole block dropped). It never exceeds the true distance:
@@ -105,7 +107,11 @@ def image_pool(space: spaces.Space) -> int | None:
     if not is_image(space):
         return None
     height, width = _image_hw(space)
-    return max(1, min(height, width) // IMAGE_KEY_SIDE)
+    channels = int(np.prod(space.shape)) // (height * width)
+    pool = 1
+    while channels * (height // pool) * (width // pool) > IMAGE_KEY_VALUES:
+        pool += 1
+    return pool
 
 
 def _image_hw(space: spaces.Box) -> tuple[int, int]:

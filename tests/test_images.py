@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.envs import FakeImageEnv, SimpleMultiObsEnv
 from stable_baselines3.common.torch_layers import NatureCNN
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -43,14 +44,14 @@ def filled_buffer(n: int = 300, k: int = 6) -> tuple[NeighbourReplayBuffer, np.n
 
 
 def test_the_down_sampled_key_is_a_lower_bound_of_the_frame_distance():
-    assert image_pool(FRAME) == 4 and key_size(FRAME) == 81
-    assert image_pool(spaces.Box(0, 255, (3, 84, 84), np.uint8)) == 10  # channels first: 3 × 8 × 8 keys
-    assert key_size(spaces.Box(0, 255, (3, 84, 84), np.uint8)) == 192
+    assert image_pool(FRAME) == 5 and key_size(FRAME) == 49  # 7 × 7 blocks of 5 × 5 (the last pixel dropped)
+    assert image_pool(spaces.Box(0, 255, (3, 84, 84), np.uint8)) == 17  # channels first: 3 × 4 × 4 keys
+    assert key_size(spaces.Box(0, 255, (3, 84, 84), np.uint8)) == 48
     assert image_pool(spaces.Box(-1, 1, (36, 36, 1), np.float32)) is None  # not an image for SB3
     rows = np.random.default_rng(0).integers(0, 256, (50, 36 * 36)) / 255.0
     keys = image_key(FRAME, rows)
-    assert keys.shape == (50, 81)
-    np.testing.assert_allclose(keys[0, 0], rows[0].reshape(36, 36)[:4, :4].mean() * 4)
+    assert keys.shape == (50, 49)
+    np.testing.assert_allclose(keys[0, 0], rows[0].reshape(36, 36)[:5, :5].mean() * 5)
     true = np.linalg.norm(rows[:, None] - rows[None], axis=-1)
     key = np.linalg.norm(keys[:, None] - keys[None], axis=-1)
     assert (key <= true + 1e-9).all() and (key < true).any()
@@ -72,7 +73,7 @@ def test_neighbour_distances_are_exact_frame_distances_in_normalised_units():
     near = buffer.neighbours(frames[:3], k=2)  # arbitrary query frames: themselves first, at distance 0
     np.testing.assert_array_equal(near.indices[:, 0].numpy(), [0, 1, 2])
     assert float(near.distances[:, 0].abs().max()) == 0.0
-    assert buffer._keys.shape == (300, 81)
+    assert buffer._keys.shape == (300, 49)
 
 
 def test_neighbours_are_the_exact_nearest_frames_when_the_candidates_cover_the_ring():
@@ -89,7 +90,7 @@ def test_neighbours_are_the_exact_nearest_frames_when_the_candidates_cover_the_r
 
 def test_image_buffers_refuse_metric_scale_and_frame_normalisation():
     with pytest.raises(ValueError, match="metric_scale is not supported with image observations"):
-        NeighbourReplayBuffer(10, FRAME, ACTION, metric_scale=np.ones(81))
+        NeighbourReplayBuffer(10, FRAME, ACTION, metric_scale=np.ones(49))
     buffer, _ = filled_buffer(20, k=2)
     env = VecNormalize(DummyVecEnv([lambda: gym.make("PixelPoint-v0")]), norm_obs=True, norm_reward=False)
     with pytest.raises(ValueError, match="VecNormalize.norm_obs=True. is not supported with image"):
@@ -168,14 +169,40 @@ def test_a_dict_buffer_measures_frames_and_vectors_together():
     for frame, nxt, vec in zip(frames, nexts, vecs, strict=True):
         obs = {"frame": frame[None], "vec": vec[None]}
         buffer.add(obs, {"frame": nxt[None], "vec": vec[None]}, np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
-    assert buffer.key_dim == 81 + 2
+    assert buffer.key_dim == 49 + 2
     flat = np.concatenate([frames.reshape(60, -1) / 255.0, vecs], axis=1)
-    near = buffer.neighbours({"frame": frames[:5], "vec": vecs[:5]}, k=3)
+    near = buffer.neighbours({"frame": frames[:5], "vec": vecs[:5]}, k=15)  # 4 (k + 1) candidates: all 60 rows
     for row in range(5):
-        true = np.sort(np.linalg.norm(flat - flat[row], axis=1))[:3]
+        true = np.sort(np.linalg.norm(flat - flat[row], axis=1))[:15]
         np.testing.assert_allclose(near.distances[row].numpy(), true, rtol=1e-5, atol=1e-6)
 
 
 def test_normalize_images_false_is_refused_for_frames():
     with pytest.raises(ValueError, match="normalize_images=False is not supported"):
         LSDPG("CnnPolicy", FrameEnv(), policy_kwargs=tiny_cnn_kwargs(normalize_images=False))
+
+
+@pytest.mark.parametrize(
+    "make_env",
+    [
+        lambda: FakeImageEnv(action_dim=2, screen_height=36, screen_width=36, n_channels=3, discrete=False),
+        lambda: FakeImageEnv(action_dim=2, screen_height=40, screen_width=36, discrete=False, channel_first=True),
+        lambda: SimpleMultiObsEnv(discrete_actions=False),  # SB3's test_dict_env task: an image and a vector
+    ],
+    ids=["channels_last_rgb", "channels_first_gray", "sb3_multi_obs"],
+)
+def test_sb3s_own_image_envs(make_env, tmp_path):
+    env = make_env()
+    policy = "MultiInputPolicy" if isinstance(env.observation_space, spaces.Dict) else "CnnPolicy"
+    model = LSDPG(
+        policy, env, learning_starts=30, batch_size=8, virtual_batch_size=8, n_neighbours=3, buffer_size=200,
+        policy_kwargs=tiny_cnn_kwargs(policy == "MultiInputPolicy"), seed=0,
+    )  # fmt: skip
+    model.learn(50)
+    assert model._n_updates > 0 and model.random_actions == 0
+    obs, _ = make_env().reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == env.action_space.shape
+    model.save(tmp_path / "model")
+    loaded = LSDPG.load(tmp_path / "model", env=make_env())
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)

@@ -104,7 +104,7 @@ BiasedCompassRobot-v0:
 
 # The image task (issue 24): TD3's entry without its random warm-up; the actor's bound runs through
 # NatureCNN (certified from its weights, lipsafe.nn.conv2d_lipschitz) and neighbours are exact on the
-# whole frames (the index keys on 9×9 down-sampled ones).
+# whole frames (the index keys on 7×7 down-sampled ones).
 PixelPoint-v0:
   <<: *base
   policy: CnnPolicy
