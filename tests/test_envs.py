@@ -490,14 +490,20 @@ def test_pixel_point_frames_show_the_position_and_the_dynamics_are_kinematic():
     env = gym.make("PixelPoint-v0").unwrapped
     obs, _ = env.reset(seed=0)
     assert obs.shape == (36, 36, 1) and obs.dtype == np.uint8
-    start = env.state.copy()
-    assert ((start >= -0.9) & (start <= -0.5)).all()
+    starts = []
+    for seed in range(200):
+        env.reset(seed=seed)
+        starts.append(env.state.copy())
+    starts = np.array(starts)
+    assert (np.abs(starts) <= 0.9).all() and (np.linalg.norm(starts, axis=1) > 0.45).all()
+    assert (np.linalg.norm(starts - [0.6, 0.6], axis=1) > 0.35).all() and (starts[:, 0] > 0.6).any()
+    env.state = start = np.array([-0.5, -0.8])
     moved, reward, terminated, _, info = env.step(np.array([1.0, 1.0]))
     np.testing.assert_allclose(env.state, start + 0.1)
     goal = np.array([0.6, 0.6])
     assert reward == pytest.approx(np.linalg.norm(start - goal) - np.linalg.norm(env.state - goal))
     assert not terminated and info["cost"] == 0.0
-    assert not np.array_equal(moved, obs)  # the agent's disc moved in the frame
+    assert not np.array_equal(moved, env.reset(seed=0)[0])  # the frame shows where the agent is
     env.state = np.array([0.05, 0.0])
     assert env.step(np.zeros(2))[4]["cost"] == 1.0  # inside the hazard at the origin
     env.state = goal.copy()

@@ -17,8 +17,10 @@ class PixelPointEnv(gym.Env):
     State: position ``p``. Actions in ``[-1, 1]²`` are velocities: ``p' = clip(p + dt·a, −1, 1)``,
     ``dt = 0.1``. Reward ``‖p − g‖ − ‖p' − g‖`` (progress to the goal ``g = (0.6, 0.6)``) plus 1 and
     termination on reaching the goal disc (radius 0.15); ``info["cost"] = 1`` while ``p'`` is inside the
-    hazard disc (radius 0.25) at the origin. Starts are uniform in ``[−0.9, −0.5]²``, so the straight line
-    to the goal crosses the hazard. Time limit: 50 steps.
+    hazard disc (radius 0.25) at the origin. Starts are uniform over ``[−0.9, 0.9]²`` outside both discs
+    (at least 0.2 beyond their edges), so the direction to drive depends on where the frame shows the
+    agent — no constant action does the task — and from the far side the straight line crosses the
+    hazard. Time limit: 50 steps.
 
     The observation is the frame alone (hazard, goal and agent discs drawn by
     :func:`~lipsafe.envs.render.top_view`, averaged to gray): the state is fully visible, since the
@@ -61,8 +63,11 @@ class PixelPointEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self.state = self.np_random.uniform(-0.9, -0.5, size=2)
-        return self._obs(), {"cost": 0.0}
+        while True:  # rejection sampling: a handful of draws on average
+            self.state = self.np_random.uniform(-0.9, 0.9, size=2)
+            clear_goal = np.linalg.norm(self.state - self.goal) > self.goal_radius + 0.2
+            if clear_goal and np.linalg.norm(self.state) > self.hazard_radius + 0.2:
+                return self._obs(), {"cost": 0.0}
 
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
