@@ -12,13 +12,14 @@ there).
 
 Image entries (SB3's image Boxes) are measured in the networks' units, pixel values divided by 255.
 The index keys on down-sampled frames (:func:`lipsafe.observations.image_key`, a lower bound of the
-frame distance, ``(side / f)²`` values per channel instead of ``side²``) and re-ranks
-``FRAME_CANDIDATES · k`` candidates on the whole frames: a neighbour's distance ``δ_ij`` is always its
-exact frame distance (what the intervals need to stay sound), while the neighbour *set* is the exact
-``k`` nearest only where the lower bound proves it — frames of small objects on a fixed background are
-nearly equidistant, and proving it would mean scanning the ring. The share proven is
-:attr:`NeighbourSearch.exact_fraction` (LSDPG logs it as ``knn/exact_fraction``). ``metric_scale`` and
-``VecNormalize`` are refused with image entries (SB3 does not normalise frames either).
+frame distance, at most 64 values per entry) and re-ranks ``REDUCED_CANDIDATES · (k + 1)`` candidates
+on the whole observations: a neighbour's distance ``δ_ij`` is always its exact distance (what the
+intervals need to stay sound), while the neighbour *set* is the exact ``k`` nearest only where the lower
+bound proves it — frames of small objects on a fixed background are nearly equidistant, and proving it
+would mean scanning the ring. The share proven is :attr:`NeighbourSearch.exact_fraction` (LSDPG logs it
+as ``knn/exact_fraction``). Vector observations wider than the index's KD-trees take (127 values) are
+keyed the same way (:func:`lipsafe.observations.group_key`); narrower ones stay exact. ``metric_scale``
+and ``VecNormalize`` are refused with image entries (SB3 does not normalise frames either).
 
 Why this module is long: the Box and the Dict buffers share one neighbour search
 (:class:`NeighbourSearch`) and differ only in how observations are stored; keeping the three together
@@ -37,19 +38,11 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from lipsafe.cost import CostStorage
 from lipsafe.neighbours import RingNeighbourIndex
-from lipsafe.observations import (
-    DISCRETE_MATCH,
-    feature_size,
-    features,
-    image_key,
-    image_pool,
-    is_discrete,
-    key_size,
-)
+from lipsafe.observations import DISCRETE_MATCH, feature_size, features, is_discrete, is_image, key_reductions
 from lipsafe.validation import check_int
 
-# With image entries, neighbours are the nearest frames among this many times k candidates by key.
-FRAME_CANDIDATES = 4
+# With reduced keys (frames, wide vectors), neighbours are the nearest of this many times k + 1 candidates.
+REDUCED_CANDIDATES = 4
 
 # Feature values expanded at a time when keys are (re)written (8 MB of float64).
 _KEY_CHUNK = 1 << 20
@@ -118,9 +111,10 @@ class NeighbourSearch(CostStorage):
         check_int("n_neighbours", n_neighbours, 1)
         self.n_neighbours = int(n_neighbours)
         parts = self._key_parts()
-        self.key_dim = sum(key_size(space) for space in parts)
-        self._pools = [image_pool(space) for space in parts] if any(image_pool(p) for p in parts) else None
+        self._reducers, sizes = key_reductions(parts)
+        self.key_dim = sum(sizes)
         self._frame_size = sum(feature_size(space) for space in parts)  # values of one observation's features
+        self._has_images = any(is_image(space) for space in parts)
         # Discrete parts must match for a neighbour to count: their one-hot entries are scaled far apart.
         self._match = (
             np.concatenate(
@@ -129,15 +123,15 @@ class NeighbourSearch(CostStorage):
             if any(is_discrete(space) for space in parts)
             else None
         )
-        if metric_scale is not None and self._pools is not None:
+        if metric_scale is not None and self._has_images:
             raise ValueError("metric_scale is not supported with image observations: leave it None")
         if metric_scale is not None:
             metric_scale = np.asarray(metric_scale, dtype=np.float64).reshape(-1)
-            if metric_scale.shape != (self.key_dim,) or not (
+            if metric_scale.shape != (self._frame_size,) or not (
                 np.isfinite(metric_scale).all() and (metric_scale > 0).all()
             ):
                 raise ValueError(
-                    f"metric_scale must hold {self.key_dim} finite positive values (one per flattened "
+                    f"metric_scale must hold {self._frame_size} finite positive values (one per flattened "
                     f"observation dimension), got {metric_scale}"
                 )
         self.metric_scale = metric_scale
@@ -148,6 +142,7 @@ class NeighbourSearch(CostStorage):
         self._reset_index()
 
     def _reset_index(self) -> None:
+        self._wanted_scale: np.ndarray | None = None
         self._index: RingNeighbourIndex | None = None
         self._keys: np.ndarray | None = None
         self._key_scale: np.ndarray | None = None  # per-dimension scale the keys were computed with
@@ -190,7 +185,7 @@ class NeighbourSearch(CostStorage):
         """Per-dimension factor from stored observations to the distance space (None: identity)."""
         scale = None if self.metric_scale is None else self.metric_scale.copy()
         vec_scale = self._vecnormalize_scale(env) if isinstance(env, VecNormalize) and env.norm_obs else None
-        if vec_scale is not None and getattr(self, "_pools", None) is not None:
+        if vec_scale is not None and getattr(self, "_has_images", False):
             raise ValueError(
                 "VecNormalize(norm_obs=True) is not supported with image observations by the neighbour buffers: "
                 "pass norm_obs=False (SB3 does not normalise frames either) or norm_obs_keys without the image entries"
@@ -202,12 +197,13 @@ class NeighbourSearch(CostStorage):
     def _ensure_index(self, env: VecNormalize | None) -> np.ndarray | None:
         """Build the index if needed; return the ratio of the wanted metric to the key metric."""
         scale = self._distance_scale(env)
+        self._wanted_scale = scale  # the metric of this request (the exact re-ranking of reduced keys uses it)
         if self._index is not None:
             if scale is None and self._key_scale is None:
                 return None
-            ratio = (np.ones(self.key_dim) if scale is None else scale) / (
-                np.ones(self.key_dim) if self._key_scale is None else self._key_scale
-            )
+            dim = getattr(self, "_frame_size", self.key_dim)
+            wanted = np.ones(dim) if scale is None else scale
+            ratio = wanted / (np.ones(dim) if self._key_scale is None else self._key_scale)
             if ratio.max() / ratio.min() <= _SCALE_DRIFT:
                 return ratio
         self._build_index(scale)
@@ -236,25 +232,32 @@ class NeighbourSearch(CostStorage):
         step = max(1, _KEY_CHUNK // max(1, getattr(self, "_frame_size", self.key_dim)))
         for start in range(0, len(slots), step):  # in chunks: a full rebuild would expand every frame at once
             chunk = slots[start : start + step]
-            self._keys[chunk] = self._to_keys(self._flat_observations(chunk)) * scale
+            self._keys[chunk] = self._to_keys(self._flat_observations(chunk) * scale)
+
+    @property
+    def _reduced(self) -> bool:
+        """Whether some entries' keys are reduced (frames, wide vectors): answers are then re-ranked."""
+        return getattr(self, "_reducers", None) is not None
 
     def _to_keys(self, flat: np.ndarray) -> np.ndarray:
-        """Feature rows as key rows: image entries down-sampled (:func:`~lipsafe.observations.image_key`)."""
-        if getattr(self, "_pools", None) is None:
+        """Feature rows (in the key metric) as key rows: reduced entries through their lower-bound keys
+        (:func:`~lipsafe.observations.key_reductions`), the others as they are."""
+        if not self._reduced:
             return flat
         parts, start = [], 0
-        for space, pool in zip(self._key_parts(), self._pools, strict=True):
+        for space, reduce in zip(self._key_parts(), self._reducers, strict=True):
             size = feature_size(space)
             part = flat[:, start : start + size]
-            parts.append(part if pool is None else image_key(space, part))
+            parts.append(part if reduce is None else reduce(part))
             start += size
         return np.concatenate(parts, axis=1)
 
-    def _frame_distances(self, queries: np.ndarray) -> Any:
-        """``exact`` for the index (None without images): distances of feature rows ``queries`` to the
-        stored rows on the whole frames, in chunks that keep the difference array near 32 MB."""
-        if getattr(self, "_pools", None) is None:
+    def _exact_distances(self, queries: np.ndarray) -> Any:
+        """``exact`` for the index (None without reduced keys): distances of feature rows ``queries`` to
+        stored rows on the whole observations, in this request's metric, in chunks of about 16 MB."""
+        if not self._reduced:
             return None
+        scale = None if self._wanted_scale is None else self._wanted_scale.astype(np.float32)
 
         def distances(pending: np.ndarray, slots: np.ndarray) -> np.ndarray:
             out = np.empty(slots.shape)
@@ -263,6 +266,8 @@ class NeighbourSearch(CostStorage):
                 rows = slots[start : start + chunk]
                 stored = self._flat_observations(np.maximum(rows, 0).reshape(-1), np.float32).reshape(*rows.shape, -1)
                 gap = stored - queries[pending[start : start + chunk]][:, None, :].astype(np.float32)
+                if scale is not None:
+                    gap *= scale
                 out[start : start + chunk] = np.sqrt(np.einsum("pfd,pfd->pf", gap, gap))
             return out
 
@@ -343,16 +348,16 @@ class NeighbourSearch(CostStorage):
             raise ValueError(f"k={k} is larger than the {live} transitions stored; wait for more data or lower k")
         flat = self._flatten_query(observations)
         ratio = self._ensure_index(env)
-        query_keys = self._to_keys(flat) * (1.0 if self._key_scale is None else self._key_scale)
-        return self._index.query(query_keys, k, ratio=ratio, exact=self._frame_distances(flat), max_fetch=self._cap(k))
+        query_keys = self._to_keys(flat * (1.0 if self._key_scale is None else self._key_scale))
+        return self._index.query(query_keys, k, ratio=ratio, exact=self._exact_distances(flat), max_fetch=self._cap(k))
 
     def _cap(self, k: int) -> int | None:
-        return None if getattr(self, "_pools", None) is None else FRAME_CANDIDATES * (k + 1)
+        return REDUCED_CANDIDATES * (k + 1) if self._reduced else None
 
     @property
     def exact_fraction(self) -> float | None:
         """Share of the last neighbour query's answers proven to be the exact ``k`` nearest (1.0 without
-        image entries; ``None`` before the first query)."""
+        reduced keys; ``None`` before the first query)."""
         return None if self._index is None else self._index.last_proven
 
     def _sample_slots(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -397,7 +402,7 @@ class NeighbourSearch(CostStorage):
     def _query_sampled(self, query: np.ndarray, env: VecNormalize | None) -> tuple[np.ndarray, np.ndarray]:
         """``(distances, neighbour slots)`` of sampled slots, never themselves."""
         ratio = self._ensure_index(env)
-        exact = None if getattr(self, "_pools", None) is None else self._frame_distances(self._flat_observations(query))
+        exact = self._exact_distances(self._flat_observations(query)) if self._reduced else None
         k, cap = self.n_neighbours, self._cap(self.n_neighbours)
         return self._index.query(self._keys[query], k, exclude=query, ratio=ratio, exact=exact, max_fetch=cap)
 
@@ -493,6 +498,8 @@ class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
     def _zero_copy_keys(self) -> np.ndarray | None:
         """The observation array itself as keys, when it already is float32 rows (no copy)."""
         if self.observations.dtype != np.float32 or self.metric_scale is not None or self._match is not None:
+            return None
+        if self._reduced:  # the keys are a reduction of the observations, not the observations
             return None
         view = self.observations.reshape(self.n_slots, self.key_dim)
         return view if np.shares_memory(view, self.observations) else None

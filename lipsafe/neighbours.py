@@ -291,7 +291,7 @@ class RingNeighbourIndex:
             metric distances are wanted in (``d = ‖r ⊙ (x − y)‖``); ``None`` means 1.
         :param exact: optional ``exact(queries_index, slots) -> distances``, the wanted distance of the
             queries ``queries_index`` ``(P,)`` to the rows ``slots`` ``(P, F)`` (``-1``: none, any value);
-            the key distance must never exceed it. Excludes ``ratio``.
+            the key distance must never exceed it (with ``ratio``: ``min ratio`` times it).
         :param max_fetch: with ``exact``, fetch at most this many candidates per query (``None``: as many
             as the proof of exactness needs, up to every live row).
         :return: ``(distances, slots)``, each ``(B, k)``, sorted; missing neighbours are ``inf`` and ``-1``.
@@ -304,8 +304,6 @@ class RingNeighbourIndex:
             exclude = np.asarray(exclude, dtype=np.int64)
             if np.array_equal(queries, self.keys[exclude]):
                 stored = exclude
-        if exact is not None and ratio is not None:
-            raise ValueError("pass either ratio or exact, not both")
         if exact is None and (ratio is None or np.all(ratio == 1.0)):
             squared, slots = self._candidates(queries, k + extra, stored)
             distances = np.sqrt(squared)

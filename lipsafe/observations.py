@@ -24,6 +24,11 @@ from stable_baselines3.common.preprocessing import (
 # 127 dimensions and prune best far below that.
 IMAGE_KEY_VALUES = 64
 
+# Keys wider than this do not fit the index's KD-trees (pykdtree's limit).
+MAX_KEY_DIM = 127
+# Values of a wide vector entry's key when the whole key would not fit (see key_reductions).
+VECTOR_KEY_VALUES = 64
+
 # A pixel's value in the networks' units (SB3's normalize_images).
 _PIXEL_VALUES = np.arange(256, dtype=np.float64) / 255.0
 
@@ -149,3 +154,36 @@ def observation_features(space: spaces.Space, observation: np.ndarray | dict[str
             [features(space[key], np.asarray(observation[key]).reshape(n, -1)) for key in sorted(space.spaces)], axis=1
         )
     return features(space, np.asarray(observation).reshape(n, -1))
+
+
+def group_key(rows: np.ndarray, n_groups: int = VECTOR_KEY_VALUES) -> np.ndarray:
+    """``(B, d)`` rows as ``(B, n_groups)`` keys: consecutive coordinates split into ``n_groups`` groups,
+    each key value ``Σ_{i∈g} x_i / √|g|``. Its rows are orthonormal, so the key distance never exceeds
+    the distance of the rows (a projection), as for :func:`image_key`."""
+    groups = np.array_split(np.arange(rows.shape[1]), n_groups)
+    return np.stack([rows[:, g].sum(axis=1) / np.sqrt(len(g)) for g in groups], axis=1)
+
+
+def key_reductions(parts: list[spaces.Space]) -> tuple[list[Any] | None, list[int]]:
+    """How each entry's features become its neighbour key: ``None`` (as they are), or a function of the
+    entry's feature rows returning lower-bound keys — image entries always (:func:`image_key`); wide Box
+    entries (over ``VECTOR_KEY_VALUES`` values) only when the whole key would exceed ``MAX_KEY_DIM``
+    (:func:`group_key`: keys at or under the limit stay exact). Returns the functions (``None`` when no
+    entry is reduced) and the key sizes per entry; a key that still does not fit is a ``ValueError``."""
+    reducers: list[Any] = [None] * len(parts)
+    sizes = [feature_size(space) for space in parts]
+    for i, space in enumerate(parts):
+        if image_pool(space) is not None:
+            reducers[i] = lambda rows, space=space: image_key(space, rows)
+            sizes[i] = key_size(space)
+    if sum(sizes) > MAX_KEY_DIM:
+        for i, space in enumerate(parts):
+            if reducers[i] is None and isinstance(space, spaces.Box) and sizes[i] > VECTOR_KEY_VALUES:
+                reducers[i] = group_key
+                sizes[i] = VECTOR_KEY_VALUES
+    if sum(sizes) > MAX_KEY_DIM:
+        raise ValueError(
+            f"the neighbour key needs {sum(sizes)} dimensions (at most {MAX_KEY_DIM}): the discrete entries' "
+            "one-hot encodings are too wide; encode them as a Box (e.g. an embedding wrapper) or drop entries"
+        )
+    return (reducers if any(r is not None for r in reducers) else None), sizes

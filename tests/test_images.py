@@ -206,3 +206,32 @@ def test_sb3s_own_image_envs(make_env, tmp_path):
     model.save(tmp_path / "model")
     loaded = LSDPG.load(tmp_path / "model", env=make_env())
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)
+
+
+def test_wide_vector_observations_get_reduced_keys_and_exact_distances():
+    wide = spaces.Box(-1.0, 1.0, (200,), np.float32)  # wider than pykdtree's 127 dimensions
+    buffer = NeighbourReplayBuffer(300, wide, ACTION, n_neighbours=4)
+    assert buffer.key_dim == 64
+    rng = np.random.default_rng(0)
+    walk = np.cumsum(rng.normal(0, 0.05, (301, 200)), axis=0).astype(np.float32)  # trajectory-like rows
+    for t in range(300):
+        buffer.add(walk[t][None], walk[t + 1][None], np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
+    np.random.seed(0)
+    data = buffer.sample(30)
+    for row, slot in enumerate(data.indices.numpy()):
+        true = np.linalg.norm(walk[:300].astype(np.float64) - walk[slot], axis=1)
+        true[slot] = np.inf
+        got = data.neighbour_distances[row].numpy()
+        np.testing.assert_allclose(true[data.neighbour_indices[row].numpy()], got, rtol=1e-4, atol=1e-5)
+    assert buffer.exact_fraction > 0.5  # smooth trajectories: the projection proves most answers
+    # VecNormalize-like scaling is applied to the exact distances as well (metric_scale: per observation value).
+    scaled = NeighbourReplayBuffer(300, wide, ACTION, n_neighbours=4, metric_scale=np.full(200, 2.0))
+    for t in range(300):
+        scaled.add(walk[t][None], walk[t + 1][None], np.zeros((1, 2)), np.zeros(1), np.zeros(1), [{}])
+    np.random.seed(0)
+    twice = scaled.sample(30).neighbour_distances.numpy()
+    np.testing.assert_allclose(twice, 2 * data.neighbour_distances.numpy(), rtol=1e-4)
+    narrow = NeighbourReplayBuffer(10, spaces.Box(-1.0, 1.0, (105,), np.float32), ACTION)  # Ant-v5: stays exact
+    assert narrow.key_dim == 105 and not narrow._reduced
+    with pytest.raises(ValueError, match="the neighbour key needs 200 dimensions"):
+        NeighbourReplayBuffer(10, spaces.Discrete(200), ACTION)

@@ -777,7 +777,7 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
             crossed = self._update_lipschitz_estimates(data, n_queries, q_i, self._neighbour_values(data, n_queries))
             logs["safety/crossed_intervals"].append(crossed)
         logs["knn/mean_distance"].append(float(data.neighbour_distances[data.neighbour_mask].mean()))
-        if getattr(self.replay_buffer, "_pools", None) is not None:  # frames: how many answers are proven exact
+        if getattr(self.replay_buffer, "_reduced", False):  # frames, wide vectors: how many answers are proven exact
             logs["knn/exact_fraction"].append(self.replay_buffer.exact_fraction)
 
     def _actor_before_step(self, data: NeighbourReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
