@@ -29,9 +29,6 @@ MAX_KEY_DIM = 127
 # Values of a wide vector entry's key when the whole key would not fit (see key_reductions).
 VECTOR_KEY_VALUES = 64
 
-# A pixel's value in the networks' units (SB3's normalize_images).
-_PIXEL_VALUES = np.arange(256, dtype=np.float64) / 255.0
-
 # Factor on the one-hot / binary part of a key: a neighbour whose discrete parts differ is at distance
 # >= DISCRETE_MATCH, beyond any neighbour radius, and the neighbour buffers mask it (see buffers.py).
 DISCRETE_MATCH = 1.0e6
@@ -79,9 +76,9 @@ def features(space: spaces.Space, observations: np.ndarray, dtype: type = np.flo
     ``(B, feature_size(space))`` rows of ``dtype``."""
     if isinstance(space, spaces.Box) and is_image(space):
         rows = np.asarray(observations).reshape(len(observations), -1)
-        if rows.dtype == np.uint8:  # a table: the rounding of k / 255 computed in float64, at any dtype
-            return _PIXEL_VALUES.astype(dtype, copy=False)[rows]
-        return (rows.astype(np.float64) / 255.0).astype(dtype, copy=False)
+        # Division in the target dtype: in float32 it rounds every k / 255 exactly as float64 then a cast
+        # does (tests/test_images.py checks all 256), so stored and queried frames agree to the bit.
+        return rows.astype(dtype, copy=False) / dtype(255.0)
     if isinstance(space, spaces.Box):
         return np.asarray(observations, dtype=dtype).reshape(len(observations), -1)
     tensor = th.as_tensor(np.asarray(observations)).reshape(len(observations), *space.shape)

@@ -43,6 +43,16 @@ def filled_buffer(n: int = 300, k: int = 6) -> tuple[NeighbourReplayBuffer, np.n
     return buffer, frames
 
 
+def test_frames_are_in_normalised_units_alike_in_float32_and_float64():
+    pixels = np.arange(256, dtype=np.uint8).reshape(256, 1, 1, 1)
+    space = spaces.Box(0, 255, (1, 1, 1), np.uint8)
+    from lipsafe.observations import features
+
+    single, double = features(space, pixels, np.float32), features(space, pixels)
+    np.testing.assert_array_equal(single, double.astype(np.float32))  # the same rounding of every k / 255
+    np.testing.assert_array_equal(double[:, 0], np.arange(256) / 255.0)
+
+
 def test_the_down_sampled_key_is_a_lower_bound_of_the_frame_distance():
     assert image_pool(FRAME) == 5 and key_size(FRAME) == 49  # 7 × 7 blocks of 5 × 5 (the last pixel dropped)
     assert image_pool(spaces.Box(0, 255, (3, 84, 84), np.uint8)) == 17  # channels first: 3 × 4 × 4 keys
