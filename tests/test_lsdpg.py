@@ -93,11 +93,7 @@ def test_bad_arguments_name_the_problem(kwargs, error, match):
 def test_unsupported_spaces_raise():
     with pytest.raises(AssertionError, match="Box"):
         LSDPG("MlpPolicy", "CartPole-v1")  # Discrete actions: SB3's own check names the supported spaces
-    env = gym.make("Pendulum-v1")  # discrete observations are supported (tests/test_spaces.py); images not yet
-    image = spaces.Box(0, 255, (8, 8, 1), np.uint8)
-    env.observation_space = spaces.Dict({"img": image, "vec": spaces.Box(-1, 1, (2,))})
-    with pytest.raises(TypeError, match="does not support image observations yet"):
-        LSDPG("MultiInputPolicy", env)
+    # Every observation space SB3 itself accepts is supported (tests/test_spaces.py, tests/test_images.py).
 
 
 def test_warm_up_executes_the_deterministic_policy():
