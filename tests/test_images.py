@@ -245,3 +245,13 @@ def test_wide_vector_observations_get_reduced_keys_and_exact_distances():
     assert narrow.key_dim == 105 and not narrow._reduced
     with pytest.raises(ValueError, match="the neighbour key needs 200 dimensions"):
         NeighbourReplayBuffer(10, spaces.Discrete(200), ACTION)
+
+
+def test_the_cost_aware_lsdpg_on_frames():
+    model = LSDPG(
+        "CnnPolicy", "PixelPoint-v0", cost_limit=1.0, learning_starts=40, batch_size=16, virtual_batch_size=16,
+        n_neighbours=4, buffer_size=500, policy_kwargs=tiny_cnn_kwargs(), seed=0,
+    )  # fmt: skip
+    model.learn(80)
+    assert model._n_updates > 0 and model.random_actions == 0
+    assert isinstance(model.policy.cost_critic.features_extractor, NatureCNN)
