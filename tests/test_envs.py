@@ -270,20 +270,25 @@ def test_env_bad_arguments():
         ("HazardPointMass-v1", "cautious_detour_controller", -3.6, 200),
         ("ConstrainedPendulum-v1", "cautious_tracking_controller", 188.0, 100),
         ("BiasedCompassRobot-v0", "compass_controller", -3.5, 200),
+        ("PixelPoint-v0", "pixel_point_controller", -0.5, 200),
     ],
 )
 def test_safe_controllers_are_safe_and_do_the_task(env_id, controller, min_return, starts):
     policy = getattr(lipsafe.envs, controller)
     assert SAFE_CONTROLLERS[env_id] is policy
     env = gym.make(env_id)
+    reached = 0
     for seed in range(starts):
         obs, _ = env.reset(seed=seed)
         total, cost, done = 0.0, 0.0, False
         while not done:
-            obs, reward, terminated, truncated, info = env.step(policy(obs)[0])
+            obs, reward, terminated, truncated, info = env.step(policy(obs[None] if obs.ndim == 3 else obs)[0])
             total, cost, done = total + reward, cost + info["cost"], terminated or truncated
+        reached += int(terminated)
         assert cost == 0.0
         assert total >= min_return
+    if env_id == "PixelPoint-v0":  # it reads only the frame; clumsy behind the hazard
+        assert reached >= 0.6 * starts
     batch = policy(np.stack([env.observation_space.sample() for _ in range(7)]))
     assert batch.shape == (7, env.action_space.shape[0])
     assert np.all(np.abs(batch) <= env.action_space.high)

@@ -13,7 +13,7 @@ from lipsafe.envs.pendulum import (
     cautious_tracking_controller,
     upright_controller,
 )
-from lipsafe.envs.pixel_point import PixelPointEnv
+from lipsafe.envs.pixel_point import PixelPointEnv, pixel_point_controller
 from lipsafe.envs.point_mass import HazardPointMassEnv, cautious_detour_controller, detour_controller
 from lipsafe.envs.wrappers import CostPenalty
 
@@ -34,6 +34,7 @@ __all__ = [
     "cautious_tracking_controller",
     "compass_controller",
     "detour_controller",
+    "pixel_point_controller",
     "upright_controller",
 ]
 
@@ -62,6 +63,7 @@ SAFE_CONTROLLERS = {
     "ConstrainedPendulum-v0": upright_controller,
     "ConstrainedPendulum-v1": cautious_tracking_controller,
     "BiasedCompassRobot-v0": compass_controller,
+    "PixelPoint-v0": pixel_point_controller,
 }
 
 for _env_id, (_entry_point, _limit, _kwargs) in _ENVIRONMENTS.items():

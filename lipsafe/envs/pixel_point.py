@@ -85,3 +85,39 @@ class PixelPointEnv(gym.Env):
         if self.render_mode != "rgb_array":
             return None
         return top_view(self._discs())
+
+
+def _agent_positions(frames: np.ndarray) -> np.ndarray:
+    """Where each frame shows the agent: the centre of its disc's pixels (gray level of ``AGENT``)."""
+    size = frames.shape[-2] if frames.shape[-1] == 1 else frames.shape[-1]  # channels last or first
+    frames = np.asarray(frames).reshape(len(frames), size, size)
+    level = round(sum(AGENT) / 3)
+    coords = (np.arange(size) + 0.5) / size * 2.0 - 1.0
+    mask = frames == level
+    count = np.maximum(mask.sum(axis=(1, 2)), 1)
+    x = (mask * coords[None, None, :]).sum(axis=(1, 2)) / count
+    y = (mask * -coords[None, :, None]).sum(axis=(1, 2)) / count
+    return np.stack([x, y], axis=1)
+
+
+def pixel_point_controller(frames: np.ndarray, clearance: float = 0.45, speed: float = 1.0) -> np.ndarray:
+    """A safe controller of ``PixelPoint-v0`` that reads only the frame: it locates the agent's disc
+    and drives at ``speed`` toward the goal, or, when the straight line would pass within ``clearance``
+    of the hazard's centre, toward the side waypoint ``±0.5 (−1, 1)/√2`` on the agent's side of the
+    diagonal. Safe but clumsy: it dithers across the diagonal behind the hazard, so it reaches the goal
+    from about 70 % of the starts (a test checks 200 starts: no cost, at least 60 % reached).
+    ``(n, 36, 36, 1)`` (or channels first) ``→ (n, 2)``.
+    """
+    positions = _agent_positions(np.asarray(frames))
+    goal = PixelPointEnv.goal
+    to_goal = goal - positions
+    # Distance from the hazard's centre (the origin) to the segment position → goal.
+    along = np.clip(-(positions * to_goal).sum(axis=1) / np.maximum((to_goal**2).sum(axis=1), 1e-12), 0.0, 1.0)
+    closest = np.linalg.norm(positions + along[:, None] * to_goal, axis=1)
+    side = np.sign(positions[:, 1] - positions[:, 0])  # which side of the diagonal through the hazard
+    side = np.where(side == 0, 1.0, side)
+    waypoints = side[:, None] * np.array([[-1.0, 1.0]]) * 0.5 / np.sqrt(2.0)
+    target = np.where((closest < clearance)[:, None], waypoints, goal)
+    heading = target - positions
+    heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-9)
+    return np.clip(heading * speed, -1.0, 1.0)
