@@ -282,7 +282,7 @@ def test_safe_controllers_are_safe_and_do_the_task(env_id, controller, min_retur
         obs, _ = env.reset(seed=seed)
         total, cost, done = 0.0, 0.0, False
         while not done:
-            obs, reward, terminated, truncated, info = env.step(policy(obs[None] if obs.ndim == 3 else obs)[0])
+            obs, reward, terminated, truncated, info = env.step(policy(obs)[0])
             total, cost, done = total + reward, cost + info["cost"], terminated or truncated
         reached += int(terminated)
         assert cost == 0.0

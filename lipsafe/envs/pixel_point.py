@@ -89,8 +89,9 @@ class PixelPointEnv(gym.Env):
 
 def _agent_positions(frames: np.ndarray) -> np.ndarray:
     """Where each frame shows the agent: the centre of its disc's pixels (gray level of ``AGENT``)."""
+    frames = np.asarray(frames)
     size = frames.shape[-2] if frames.shape[-1] == 1 else frames.shape[-1]  # channels last or first
-    frames = np.asarray(frames).reshape(len(frames), size, size)
+    frames = frames.reshape(-1, size, size)  # one frame or a batch
     level = round(sum(AGENT) / 3)
     coords = (np.arange(size) + 0.5) / size * 2.0 - 1.0
     mask = frames == level
@@ -106,7 +107,7 @@ def pixel_point_controller(frames: np.ndarray, clearance: float = 0.45, speed: f
     of the hazard's centre, toward the side waypoint ``±0.5 (−1, 1)/√2`` on the agent's side of the
     diagonal. Safe but clumsy: it dithers across the diagonal behind the hazard, so it reaches the goal
     from about 70 % of the starts (a test checks 200 starts: no cost, at least 60 % reached).
-    ``(n, 36, 36, 1)`` (or channels first) ``→ (n, 2)``.
+    ``(n, 36, 36, 1)`` (or channels first, or one unbatched frame) ``→ (n, 2)``.
     """
     positions = _agent_positions(np.asarray(frames))
     goal = PixelPointEnv.goal
