@@ -145,7 +145,7 @@ def test_yaml_anchors_numbers_and_conversions(tmp_path):
         ({"n_timesteps": 10, "lerning_rate": 0.1}, "unknown hyperparameter 'lerning_rate' for lsdpg; did you mean"),
         ({"n_timesteps": 10, "noise_type": "normal"}, "lsdpg takes no action noise ('noise_type')"),
         ({"n_timesteps": 10, "policy_kwargs": "dict(net_arch=[8])"}, "never evaluates strings"),
-        ({"n_timesteps": 10, "policy": "CnnPolicy"}, "policy 'CnnPolicy' unknown"),
+        ({"n_timesteps": 10, "policy": "LinearPolicy"}, "policy 'LinearPolicy' unknown"),  # the baselines', not LSDPG's
         ({"n_timesteps": 10, "seed": 3}, "set on the command line"),
         ({"policy": "MlpPolicy"}, "n_timesteps is required"),
         ({"n_timesteps": 10, "initial_policy": "lipsafe.envs:nothing_here"}, "cannot import"),
