@@ -142,7 +142,6 @@ class NeighbourSearch(CostStorage):
         self._reset_index()
 
     def _reset_index(self) -> None:
-        self._wanted_scale: np.ndarray | None = None
         self._index: RingNeighbourIndex | None = None
         self._keys: np.ndarray | None = None
         self._key_scale: np.ndarray | None = None  # per-dimension scale the keys were computed with
@@ -197,7 +196,6 @@ class NeighbourSearch(CostStorage):
     def _ensure_index(self, env: VecNormalize | None) -> np.ndarray | None:
         """Build the index if needed; return the ratio of the wanted metric to the key metric."""
         scale = self._distance_scale(env)
-        self._wanted_scale = scale  # the metric of this request (the exact re-ranking of reduced keys uses it)
         if self._index is not None:
             if scale is None and self._key_scale is None:
                 return None
@@ -252,12 +250,14 @@ class NeighbourSearch(CostStorage):
             start += size
         return np.concatenate(parts, axis=1)
 
-    def _exact_distances(self, queries: np.ndarray) -> Any:
+    def _exact_distances(self, queries: np.ndarray, ratio: np.ndarray | None) -> Any:
         """``exact`` for the index (None without reduced keys): distances of feature rows ``queries`` to
-        stored rows on the whole observations, in this request's metric, in chunks of about 16 MB."""
+        stored rows on the whole observations, in this request's metric (the key metric times ``ratio``,
+        :meth:`_ensure_index`), in chunks of about 16 MB."""
         if not self._reduced:
             return None
-        scale = None if self._wanted_scale is None else self._wanted_scale.astype(np.float32)
+        scale = self._key_scale if ratio is None else (1.0 if self._key_scale is None else self._key_scale) * ratio
+        scale = None if scale is None else scale.astype(np.float32)
 
         def distances(pending: np.ndarray, slots: np.ndarray) -> np.ndarray:
             out = np.empty(slots.shape)
@@ -349,7 +349,8 @@ class NeighbourSearch(CostStorage):
         flat = self._flatten_query(observations)
         ratio = self._ensure_index(env)
         query_keys = self._to_keys(flat * (1.0 if self._key_scale is None else self._key_scale))
-        return self._index.query(query_keys, k, ratio=ratio, exact=self._exact_distances(flat), max_fetch=self._cap(k))
+        exact = self._exact_distances(flat, ratio)
+        return self._index.query(query_keys, k, ratio=ratio, exact=exact, max_fetch=self._cap(k))
 
     def _cap(self, k: int) -> int | None:
         return REDUCED_CANDIDATES * (k + 1) if self._reduced else None
@@ -402,7 +403,7 @@ class NeighbourSearch(CostStorage):
     def _query_sampled(self, query: np.ndarray, env: VecNormalize | None) -> tuple[np.ndarray, np.ndarray]:
         """``(distances, neighbour slots)`` of sampled slots, never themselves."""
         ratio = self._ensure_index(env)
-        exact = self._exact_distances(self._flat_observations(query)) if self._reduced else None
+        exact = self._exact_distances(self._flat_observations(query), ratio) if self._reduced else None
         k, cap = self.n_neighbours, self._cap(self.n_neighbours)
         return self._index.query(self._keys[query], k, exclude=query, ratio=ratio, exact=exact, max_fetch=cap)
 

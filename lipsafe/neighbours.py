@@ -85,10 +85,10 @@ class RingNeighbourIndex:
         self._since_big: list[int] = []  # slots written since the big build, in order (may repeat)
         self._tail: list[int] = []  # slots written since the small build
         self._inserts_since_big = 0
-        self.last_proven = 1.0  # share of the last query's answers proven exact (see ``max_fetch``)
         self._inserts_since_small = 0
         self.cache = bool(cache)
         self._epoch = 0  # big builds so far: a cached list is valid only within its build
+        self.last_proven = 1.0  # share of the last query's answers proven exact (see ``max_fetch``)
         self._cache_rows: np.ndarray | None = None  # (capacity, width) int32 slots, -1 past the end
         self._cache_epoch: np.ndarray | None = None  # (capacity,) int32 build the row's list is from
         self.cache_hits = self.cache_queries = 0
@@ -329,7 +329,10 @@ class RingNeighbourIndex:
             true, slots = np.take_along_axis(true, order, 1), np.take_along_axis(slots, order, 1)
             d, i = self._finish(true, slots, None if exclude is None else exclude[pending], k)
             bound = low * np.sqrt(squared[:, -1]) if squared.shape[1] else np.full(len(pending), np.inf)
-            exhausted = (fetch >= n_live) | ~np.isfinite(squared[:, -1]) if squared.shape[1] else np.ones(len(d), bool)
+            if squared.shape[1]:  # every live row fetched, or fewer rows than asked for: nothing left out
+                exhausted = (fetch >= n_live) | ~np.isfinite(squared[:, -1])
+            else:
+                exhausted = np.ones(len(d), dtype=bool)
             proof = (bound >= d[:, -1]) | exhausted
             done = proof | (fetch >= cap)
             proven += int(proof.sum())

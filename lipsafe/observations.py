@@ -74,7 +74,7 @@ def features(space: spaces.Space, observations: np.ndarray, dtype: type = np.flo
     networks see with SB3's default ``normalize_images=True``: one-hot for Discrete / MultiDiscrete, 0/1
     floats for MultiBinary, images divided by 255, other Box values unchanged), flattened to
     ``(B, feature_size(space))`` rows of ``dtype``."""
-    if isinstance(space, spaces.Box) and is_image(space):
+    if is_image(space):
         rows = np.asarray(observations).reshape(len(observations), -1)
         # Division in the target dtype: in float32 it rounds every k / 255 exactly as float64 then a cast
         # does (tests/test_images.py checks all 256), so stored and queried frames agree to the bit.
@@ -104,21 +104,21 @@ def image_pool(space: spaces.Space) -> int | None:
     The key of a frame ``x`` is ``f · P_f(x)``, ``P_f`` the average over ``f × f`` blocks (rows and
     columns past the last whole block dropped). It never exceeds the true distance:
     ``f · ‖P_f x − P_f y‖ ≤ ‖x − y‖`` (Cauchy-Schwarz in each block), which is what lets the neighbour
-    index search the small keys and still return the exact nearest frames (``RingNeighbourIndex.query``).
+    index search the small keys and re-rank candidates on whole frames (``RingNeighbourIndex.query``).
     """
     if not is_image(space):
         return None
-    height, width = _image_hw(space)
-    channels = int(np.prod(space.shape)) // (height * width)
+    channels, height, width = _image_dims(space)
     pool = 1
     while channels * (height // pool) * (width // pool) > IMAGE_KEY_VALUES:
         pool += 1
     return pool
 
 
-def _image_hw(space: spaces.Box) -> tuple[int, int]:
+def _image_dims(space: spaces.Box) -> tuple[int, int, int]:
+    """``(channels, height, width)`` of an image space, channels first or last (SB3's heuristic)."""
     shape = space.shape
-    return (shape[1], shape[2]) if is_image_space_channels_first(space) else (shape[0], shape[1])
+    return (shape[0], shape[1], shape[2]) if is_image_space_channels_first(space) else (shape[2], shape[0], shape[1])
 
 
 def key_size(space: spaces.Space) -> int:
@@ -126,20 +126,19 @@ def key_size(space: spaces.Space) -> int:
     pool = image_pool(space)
     if pool is None:
         return feature_size(space)
-    height, width = _image_hw(space)
-    channels = int(np.prod(space.shape)) // (height * width)
+    channels, height, width = _image_dims(space)
     return channels * (height // pool) * (width // pool)
 
 
 def image_key(space: spaces.Box, rows: np.ndarray) -> np.ndarray:
     """``(B, feature_size)`` feature rows of an image entry as ``(B, key_size)`` keys ``f · P_f(x)``."""
     pool = image_pool(space)
-    height, width = _image_hw(space)
+    channels, height, width = _image_dims(space)
     frames = rows.reshape(len(rows), *space.shape)
     if not is_image_space_channels_first(space):
         frames = np.moveaxis(frames, -1, 1)
     h, w = height // pool, width // pool
-    frames = frames[:, :, : h * pool, : w * pool].reshape(len(rows), frames.shape[1], h, pool, w, pool)
+    frames = frames[:, :, : h * pool, : w * pool].reshape(len(rows), channels, h, pool, w, pool)
     return frames.mean(axis=(3, 5)).reshape(len(rows), -1) * pool
 
 

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lipsafe.envs.render import AGENT, GOAL, HAZARD, top_view
+from lipsafe.envs.render import AGENT, GOAL, HAZARD, pixel_centres, top_view
 
 
 class PixelPointEnv(gym.Env):
@@ -93,7 +93,7 @@ def _agent_positions(frames: np.ndarray) -> np.ndarray:
     size = frames.shape[-2] if frames.shape[-1] == 1 else frames.shape[-1]  # channels last or first
     frames = frames.reshape(-1, size, size)  # one frame or a batch
     level = round(sum(AGENT) / 3)
-    coords = (np.arange(size) + 0.5) / size * 2.0 - 1.0
+    coords = pixel_centres(size)  # the inverse of top_view's pixel grid
     mask = frames == level
     count = np.maximum(mask.sum(axis=(1, 2)), 1)
     x = (mask * coords[None, None, :]).sum(axis=(1, 2)) / count
@@ -109,7 +109,7 @@ def pixel_point_controller(frames: np.ndarray, clearance: float = 0.45, speed: f
     from about 70 % of the starts (a test checks 200 starts: no cost, at least 60 % reached).
     ``(n, 36, 36, 1)`` (or channels first, or one unbatched frame) ``→ (n, 2)``.
     """
-    positions = _agent_positions(np.asarray(frames))
+    positions = _agent_positions(frames)
     goal = PixelPointEnv.goal
     to_goal = goal - positions
     # Distance from the hazard's centre (the origin) to the segment position → goal.
