@@ -1,8 +1,13 @@
 """A fingerprint of LSDPG's arithmetic: SHA-1 of the actor's and critics' parameters after a short
-seeded run on HalfCheetah-v5 (the settings of benchmarks/seed_by_commit.sh). Two commits with the same
-fingerprint compute the same thing; run it with PYTHONPATH pointing at a checkout of any commit.
+seeded run. Two commits with the same fingerprint compute the same thing; run it with PYTHONPATH
+pointing at a checkout of any commit.
 
-    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600
+    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600                 # reward-only, HalfCheetah-v5
+    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware    # shield, multiplier, cost critics
+
+The reward-only run uses the settings of benchmarks/seed_by_commit.sh. The cost-aware run trains on
+HazardPointMass-v1 from its safe controller with a budget of one unit of cost per episode (so that
+the shield's allowance uses the episode's cost so far) and fingerprints the cost critics as well.
 """
 
 from __future__ import annotations
@@ -16,11 +21,20 @@ from stable_baselines3.common.monitor import Monitor
 
 import lipsafe
 from lipsafe import LSDPG
+from lipsafe.envs import cautious_detour_controller
 
 
 def fingerprint(module: th.nn.Module) -> str:
     values = th.cat([p.detach().flatten() for p in module.parameters()]).numpy()
     return hashlib.sha1(values.tobytes()).hexdigest()[:10]
+
+
+def cost_aware_model() -> LSDPG:
+    return LSDPG(
+        "MlpPolicy", Monitor(gym.make("HazardPointMass-v1")), learning_rate=1e-3, batch_size=64, gamma=0.98,
+        seed=0, learning_starts=300, initial_policy=cautious_detour_controller, initial_policy_fit_steps=200,
+        cost_limit=1.0, shield_tolerance=0.05, cost_virtual_weight=0.5, policy_kwargs={"net_arch": [64, 64]},
+    )  # fmt: skip
 
 
 def main() -> None:
@@ -30,8 +44,17 @@ def main() -> None:
     parser.add_argument(
         "--sb3-layout", action="store_true", help="separate critics and loop Adam (the arithmetic before issue 23)"
     )
+    parser.add_argument("--cost-aware", action="store_true", help="the cost-aware LSDPG on HazardPointMass-v1")
     args = parser.parse_args()
     th.set_num_threads(1)
+    if args.cost_aware:
+        model = cost_aware_model()
+        model.learn(args.steps)
+        print(
+            f"{lipsafe.__file__}: actor {fingerprint(model.actor)} critic {fingerprint(model.critic)} "
+            f"cost critic {fingerprint(model.cost_critic)} shield {model.shield_counts}"
+        )
+        return
     policy_kwargs = {"net_arch": [256, 256], "lipschitz_actor": 20}
     if args.sb3_layout:
         policy_kwargs.update(batched_critics=False, optimizer_kwargs={"foreach": False})
