@@ -6,7 +6,7 @@ trajectories of a noisy goal-seeking controller, so consecutive frames are alike
 builds the neighbour index, and reports the arrays' bytes, the process's peak resident memory above
 its baseline, and the mean time of ``sample(256)`` (with the 16 nearest frames of each sampled one for
 the neighbour buffer). Three-channel frames store three times the observation bytes; the keys then
-hold at most 64 block averages either way (lipsafe.observations.image_pool).
+hold at most 64 block averages either way (lipsafe.common.observations.image_pool).
 
     python benchmarks/image_memory.py [--frames 100000] [--sizes 36 84] [--out benchmarks/results/image_memory.md]
 

@@ -10,7 +10,7 @@ on a few batches. A brute-force baseline (torch matmul + topk, one batch) is tim
         [--iterations 300] [--out benchmarks/results/knn.md]
         [--cache --big-rebuild 16384 --warmup 16384]
 
-``--cache`` turns on the index's per-row cache of big-tree answers (exact; see lipsafe/neighbours.py).
+``--cache`` turns on the index's per-row cache of big-tree answers (exact; see lipsafe/common/neighbours.py).
 Its hit rate depends on how often a row is sampled again within one big build, so its steady state
 needs ``--warmup`` untimed iterations (one big-rebuild period) and then a whole period of timed ones.
 
@@ -31,7 +31,7 @@ import numpy as np
 import torch as th
 from provenance import git_commit
 
-from lipsafe.neighbours import RingNeighbourIndex
+from lipsafe.common.neighbours import RingNeighbourIndex
 
 BATCH, K = 256, 16
 # A configuration whose first batch takes longer than this is reported and not iterated further.

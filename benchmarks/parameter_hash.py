@@ -30,7 +30,9 @@ def fingerprint(module: th.nn.Module) -> str:
 
 
 def cost_aware_model() -> LSDPG:
-    return LSDPG(
+    # SafeLSDPG since the restructuring (issue 31); LSDPG(cost_limit=...) before it.
+    cls = getattr(lipsafe, "SafeLSDPG", LSDPG)
+    return cls(
         "MlpPolicy", Monitor(gym.make("HazardPointMass-v1")), learning_rate=1e-3, batch_size=64, gamma=0.98,
         seed=0, learning_starts=300, initial_policy=cautious_detour_controller, initial_policy_fit_steps=200,
         cost_limit=1.0, shield_tolerance=0.05, cost_virtual_weight=0.5, policy_kwargs={"net_arch": [64, 64]},

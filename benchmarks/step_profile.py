@@ -24,9 +24,9 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.td3.policies import Actor
 from throughput import make, prefill, rollout
 
-from lipsafe.buffers import NeighbourReplayBuffer, NeighbourSearch
+from lipsafe.common.buffers import NeighbourReplayBuffer, NeighbourSearch
+from lipsafe.common.neighbours import RingNeighbourIndex
 from lipsafe.lsdpg.lsdpg import LSDPG
-from lipsafe.neighbours import RingNeighbourIndex
 
 _totals: dict[tuple[str, str], float] = defaultdict(float)
 _current = [""]  # the learner whose block is running

@@ -37,8 +37,8 @@ from provenance import git_commit
 from stable_baselines3 import TD3
 
 import lipsafe  # noqa: F401 - registers the environments
-from lipsafe import LSDPG, TD3Lag
-from lipsafe.cost import costs_of
+from lipsafe import LSDPG, SafeLSDPG, TD3Lag
+from lipsafe.common.cost_buffers import costs_of
 
 NET_ARCH = [256, 256]
 
@@ -99,7 +99,8 @@ def make(algo: str, env_id: str, fill: int, seed: int = 0, lsdpg_kwargs: dict | 
         return TD3Lag("MlpPolicy", env_id, action_noise=None, **kwargs)
     overrides = dict(lsdpg_kwargs or {})
     kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
-    return LSDPG("MlpPolicy", env_id, **kwargs, **overrides)
+    cls = SafeLSDPG if algo == "safe_lsdpg" or "cost_limit" in overrides else LSDPG
+    return cls("MlpPolicy", env_id, **kwargs, **overrides)
 
 
 def prefill(model, data: dict[str, np.ndarray]) -> None:
@@ -180,7 +181,7 @@ TABLE = {
     "td3": ("td3", {}),
     "lsdpg": ("lsdpg", {}),
     "td3lag": ("td3lag", {}),
-    "lsdpg_cost": ("lsdpg", {"cost_limit": 0, "shield_tolerance": 0.05}),  # the safe-improvement suite's
+    "lsdpg_cost": ("safe_lsdpg", {"cost_limit": 0, "shield_tolerance": 0.05}),  # the safe-improvement suite's
 }
 PAIRS = {"lsdpg": "td3", "lsdpg_cost": "td3lag"}
 

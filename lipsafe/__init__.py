@@ -4,13 +4,14 @@ Importing lipsafe registers its environments with gymnasium (``gym.make("HazardP
 """
 
 import lipsafe.envs  # noqa: F401 - registers the environments
-from lipsafe.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
+from lipsafe.common.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
+from lipsafe.common.her import NeighbourHerReplayBuffer
 from lipsafe.dpo import DPO
-from lipsafe.her import NeighbourHerReplayBuffer
 from lipsafe.lsdpg import LSDPG
 from lipsafe.nn import LipschitzMLP, certified_lipschitz
 from lipsafe.pgpe import PGPE
 from lipsafe.reinforce import REINFORCE
+from lipsafe.safe_lsdpg import SafeLSDPG
 from lipsafe.safety import SafetyMetricsCallback
 from lipsafe.td3lag import TD3Lag
 from lipsafe.version import __version__
@@ -24,6 +25,7 @@ __all__ = [
     "NeighbourDictReplayBuffer",
     "NeighbourHerReplayBuffer",
     "NeighbourReplayBuffer",
+    "SafeLSDPG",
     "SafetyMetricsCallback",
     "TD3Lag",
     "__version__",

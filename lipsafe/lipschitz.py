@@ -14,7 +14,7 @@ import numpy as np
 import torch as th
 from scipy import optimize, stats
 
-from lipsafe.validation import check_number
+from lipsafe.common.validation import check_number
 
 IntervalOrder = Literal["pessimistic", "optimistic"]
 

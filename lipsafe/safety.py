@@ -22,8 +22,8 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.td3 import TD3
 
-from lipsafe.observations import observation_features
-from lipsafe.support import SupportIndex
+from lipsafe.common.observations import observation_features
+from lipsafe.common.support import SupportIndex
 
 CSV_FIELDS = (
     "timesteps",
@@ -106,7 +106,7 @@ class SafetyMetricsCallback(BaseCallback):
     - ``random_actions``: executed random actions, from the algorithm's ``random_actions`` counter when it
       has one, otherwise inferred for stable-baselines3's classes (see :func:`random_actions_this_step`);
     - out-of-support distance ``δ_t = min_{i<t} d_SA((s_t,a_t),(s_i,a_i))`` over all earlier steps of all
-      environments (exact, :class:`~lipsafe.support.SupportIndex`): mean, 95th percentile and the
+      environments (exact, :class:`~lipsafe.common.support.SupportIndex`): mean, 95th percentile and the
       fraction above ``support_epsilon``;
     - ``action_jerk``: mean ``‖a_{t+1} − a_t‖²`` within episodes;
     - ``policy_lipschitz_lower_bound``: max ``‖μ(s_{t+1}) − μ(s_t)‖ / ‖s_{t+1} − s_t‖`` over consecutive

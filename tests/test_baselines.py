@@ -12,7 +12,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import lipsafe  # noqa: F401
 from lipsafe import PGPE, REINFORCE, SafetyMetricsCallback
-from lipsafe.episodic import Episode, pad_episodes
+from lipsafe.common.episodic import Episode, pad_episodes
 from lipsafe.pgpe import centered_ranks, pgpe_gradients
 from lipsafe.policies import GaussianPolicy, LinearPolicy, RBFPolicy
 from lipsafe.reinforce import gpomdp_gradient, reinforce_gradient

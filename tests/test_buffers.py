@@ -10,8 +10,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 import lipsafe  # noqa: F401
-from lipsafe.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
-from lipsafe.neighbours import RingNeighbourIndex
+from lipsafe.common.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
+from lipsafe.common.neighbours import RingNeighbourIndex
 
 BOX = spaces.Box(-np.inf, np.inf, (5,), np.float32)
 ACTIONS = spaces.Box(-1, 1, (2,), np.float32)

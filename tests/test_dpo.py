@@ -256,12 +256,8 @@ def test_interval_abstraction_is_a_well_formed_bounded_mdp():
 
 
 # ------------------------------------------------------------------------------------- conformance
-def test_learn_logs_the_abstraction_and_never_draws_a_random_action(tmp_path, monkeypatch):
-    def refuse(*args, **kwargs):
-        raise AssertionError("DPO drew a random action")
-
-    monkeypatch.setattr(spaces.Box, "sample", refuse)
-    model = DPO("RBFPolicy", "MiniGolf-v0", n_episodes=10, seed=0)
+def test_learn_logs_the_abstraction_and_never_draws_a_random_action(tmp_path, no_random_actions):
+    model = no_random_actions(DPO("RBFPolicy", "MiniGolf-v0", n_episodes=10, seed=0))
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(150)
     header, *rows = (tmp_path / "progress.csv").read_text().splitlines()
@@ -276,7 +272,7 @@ def test_learn_logs_the_abstraction_and_never_draws_a_random_action(tmp_path, mo
     ):
         assert key in columns, key
     last = dict(zip(columns, rows[-1].split(","), strict=True))
-    assert float(last["safety/random_actions"]) == 0
+    assert no_random_actions.calls >= 150  # every executed action chosen under the guard
     assert int(float(last["train/abstract_states"])) >= 1
 
 
@@ -353,7 +349,7 @@ def test_fit_actions_recovers_a_linear_controller_and_fits_rbf():
     assert rbf.fit_actions(x, np.sqrt(x + 1)) < 0.05
 
 
-def test_dpo_improves_minigolf_from_a_safe_start_without_a_single_failure():
+def test_dpo_improves_minigolf_from_a_safe_start_without_a_single_failure(no_random_actions):
     """The thesis task: from a short-putting RBF policy (rolls 0.3 x + 1: holes only from x ≤ 1.43), DPO
     putts fewer times within 1000 steps and never overshoots (benchmarks/dpo_minigolf.py runs longer)."""
     env = gym.make("MiniGolf-v0")
@@ -381,6 +377,6 @@ def test_dpo_improves_minigolf_from_a_safe_start_without_a_single_failure():
             failures.extend(info["cost"] for info in self.locals["infos"] if info["cost"] > 0)
             return True
 
-    model.learn(1000, callback=Count())
-    assert failures == [] and model.random_actions == 0
+    no_random_actions(model).learn(1000, callback=Count())
+    assert failures == [] and no_random_actions.calls >= 1000
     assert shots(model) < before - 0.5

@@ -1,4 +1,4 @@
-"""Batched critics (lipsafe.ensemble), fused optimizers and foreach target updates (issue 23): the same
+"""Batched critics (lipsafe.common.ensemble), fused optimizers and foreach target updates (issue 23): the same
 maths as stable-baselines3's separate critics, loop optimizer and polyak loop."""
 
 import gymnasium as gym
@@ -11,8 +11,8 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.utils import polyak_update as sb3_polyak_update
 from torch import nn
 
-from lipsafe import LSDPG
-from lipsafe.ensemble import EnsembleCritic, EnsembleLinear
+from lipsafe import LSDPG, SafeLSDPG
+from lipsafe.common.ensemble import EnsembleCritic, EnsembleLinear
 from lipsafe.nn import frozen, polyak_update
 
 th.set_num_threads(1)
@@ -122,7 +122,7 @@ def test_lsdpg_defaults_use_batched_critics_and_fused_adam_and_respect_the_users
 
 
 def test_cost_aware_lsdpg_batches_its_cost_critics_too():
-    model = LSDPG("MlpPolicy", "ConstrainedPendulum-v1", cost_limit=0.0, policy_kwargs=SMALL)
+    model = SafeLSDPG("MlpPolicy", "ConstrainedPendulum-v1", cost_limit=0.0, policy_kwargs=SMALL)
     assert isinstance(model.policy.cost_critic, EnsembleCritic)
     assert isinstance(model.policy.cost_critic_target, EnsembleCritic)
 

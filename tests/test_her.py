@@ -11,7 +11,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import lipsafe  # noqa: F401 - registers GoalPoint-v0
 from lipsafe import LSDPG, NeighbourHerReplayBuffer
-from lipsafe.her import _interleaved
+from lipsafe.common.her import _interleaved
 
 GOAL_ENV = "GoalPoint-v0"  # 30-step episodes, sparse reward -(|ag - g| > 0.1)
 

@@ -11,11 +11,11 @@ from stable_baselines3.common.torch_layers import NatureCNN
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 import lipsafe  # noqa: F401 - registers PixelPoint-v0
-from lipsafe import LSDPG, NeighbourDictReplayBuffer, NeighbourReplayBuffer
+from lipsafe import LSDPG, NeighbourDictReplayBuffer, NeighbourReplayBuffer, SafeLSDPG
+from lipsafe.common.observations import image_key, image_pool, key_size
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.policies import features_extractor_lipschitz
 from lipsafe.nn import certified_lipschitz
-from lipsafe.observations import image_key, image_pool, key_size
 
 FRAME = spaces.Box(0, 255, (36, 36, 1), np.uint8)
 ACTION = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -46,7 +46,7 @@ def filled_buffer(n: int = 300, k: int = 6) -> tuple[NeighbourReplayBuffer, np.n
 def test_frames_are_in_normalised_units_alike_in_float32_and_float64():
     pixels = np.arange(256, dtype=np.uint8).reshape(256, 1, 1, 1)
     space = spaces.Box(0, 255, (1, 1, 1), np.uint8)
-    from lipsafe.observations import features
+    from lipsafe.common.observations import features
 
     single, double = features(space, pixels, np.float32), features(space, pixels)
     np.testing.assert_array_equal(single, double.astype(np.float32))  # the same rounding of every k / 255
@@ -146,14 +146,14 @@ class FrameEnv(gym.Env):
 
 
 @pytest.mark.parametrize("as_dict", [False, True])
-def test_cnn_and_multi_input_policies_train_save_load_and_predict(as_dict, tmp_path):
+def test_cnn_and_multi_input_policies_train_save_load_and_predict(as_dict, tmp_path, no_random_actions):
     policy = "MultiInputPolicy" if as_dict else "CnnPolicy"
     model = LSDPG(
         policy, FrameEnv(as_dict), learning_starts=40, batch_size=16, virtual_batch_size=16, n_neighbours=4,
         buffer_size=500, policy_kwargs=tiny_cnn_kwargs(as_dict), seed=0,
     )  # fmt: skip
-    model.learn(80)
-    assert model._n_updates > 0 and model.random_actions == 0
+    no_random_actions(model).learn(80)
+    assert model._n_updates > 0 and no_random_actions.calls == 80
     assert "lipschitz/actor" in model.logger.name_to_value and model.logger.name_to_value["knn/mean_distance"] > 0
     extractor = model.actor.features_extractor
     cnn = extractor if not as_dict else extractor.extractors["frame"]
@@ -201,15 +201,15 @@ def test_normalize_images_false_is_refused_for_frames():
     ],
     ids=["channels_last_rgb", "channels_first_gray", "sb3_multi_obs"],
 )
-def test_sb3s_own_image_envs(make_env, tmp_path):
+def test_sb3s_own_image_envs(make_env, tmp_path, no_random_actions):
     env = make_env()
     policy = "MultiInputPolicy" if isinstance(env.observation_space, spaces.Dict) else "CnnPolicy"
     model = LSDPG(
         policy, env, learning_starts=30, batch_size=8, virtual_batch_size=8, n_neighbours=3, buffer_size=200,
         policy_kwargs=tiny_cnn_kwargs(policy == "MultiInputPolicy"), seed=0,
     )  # fmt: skip
-    model.learn(50)
-    assert model._n_updates > 0 and model.random_actions == 0
+    no_random_actions(model).learn(50)
+    assert model._n_updates > 0 and no_random_actions.calls == 50
     obs, _ = make_env().reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == env.action_space.shape
@@ -242,16 +242,16 @@ def test_wide_vector_observations_get_reduced_keys_and_exact_distances():
     twice = scaled.sample(30).neighbour_distances.numpy()
     np.testing.assert_allclose(twice, 2 * data.neighbour_distances.numpy(), rtol=1e-4)
     narrow = NeighbourReplayBuffer(10, spaces.Box(-1.0, 1.0, (105,), np.float32), ACTION)  # Ant-v5: stays exact
-    assert narrow.key_dim == 105 and not narrow._reduced
+    assert narrow.key_dim == 105 and not narrow.reduced_keys
     with pytest.raises(ValueError, match="the neighbour key needs 200 dimensions"):
         NeighbourReplayBuffer(10, spaces.Discrete(200), ACTION)
 
 
-def test_the_cost_aware_lsdpg_on_frames():
-    model = LSDPG(
+def test_the_cost_aware_lsdpg_on_frames(no_random_actions):
+    model = SafeLSDPG(
         "CnnPolicy", "PixelPoint-v0", cost_limit=1.0, learning_starts=40, batch_size=16, virtual_batch_size=16,
         n_neighbours=4, buffer_size=500, policy_kwargs=tiny_cnn_kwargs(), seed=0,
     )  # fmt: skip
-    model.learn(80)
-    assert model._n_updates > 0 and model.random_actions == 0
+    no_random_actions(model).learn(80)
+    assert model._n_updates > 0 and no_random_actions.calls == 80
     assert isinstance(model.policy.cost_critic.features_extractor, NatureCNN)

@@ -19,7 +19,9 @@ from torch.nn import functional as F
 
 import lipsafe  # noqa: F401
 from lipsafe import LSDPG, NeighbourDictReplayBuffer, SafetyMetricsCallback
-from lipsafe.buffers import NeighbourReplayBufferSamples
+from lipsafe.common.buffers import NeighbourReplayBufferSamples
+from lipsafe.lsdpg import intervals
+from lipsafe.lsdpg.batch import Batch
 
 SMALL = {"net_arch": [32, 32]}
 FAST = {"batch_size": 32, "learning_starts": 20, "policy_kwargs": SMALL, "buffer_size": 5_000}
@@ -304,11 +306,17 @@ def test_virtual_targets_equal_the_design_formula(mode):
         **FAST,
     )
     data = _fixed_samples(model)
-    virtual = model._virtual_transitions(data, 2)
+    batch = Batch(data, 2, model.neighbour_radius, virtual=True)
+    virtual = batch.virtual
     next_values = th.linspace(-1.0, 1.0, 6)[:, None]
-    targets = model.interval_targets(virtual, next_values)
+    constants = model._constants()
+    lower, upper = intervals.virtual_interval(
+        virtual, next_values, model.gamma, constants.reward, constants.value, constants.delta
+    )
+    targets = lower if mode == "pessimistic" else upper
     sign = -1.0 if mode == "pessimistic" else 1.0
     lipschitz_v = 3.0 * (1 + model.actor.certified_lipschitz())
+    assert constants.value == pytest.approx(lipschitz_v)
     for i in range(2):
         for j in range(3):
             row = i * 3 + j
@@ -327,46 +335,39 @@ def test_virtual_targets_equal_the_design_formula(mode):
                 * (float(next_values[row]) + sign * lipschitz_v * 0.5 * delta)
             )
             assert float(targets[row]) == pytest.approx(expected, rel=1e-5, abs=1e-5)
-    model.neighbour_radius = 0.5  # farther neighbours are not used
-    far = model._virtual_transitions(data, 2).use.reshape(2, 3).bool()
+    far = Batch(data, 2, 0.5, virtual=True).virtual.use.reshape(2, 3).bool()  # farther neighbours are not used
     assert th.equal(far, data.neighbour_mask & (data.neighbour_distances <= 0.5))
 
 
 def test_virtual_loss_interval_penalises_only_leaving_the_interval():
-    model = LSDPG("MlpPolicy", "Pendulum-v1", **FAST)
     q = th.tensor([[0.0], [2.0], [5.0]])
     lower, upper = th.full((3, 1), 1.0), th.full((3, 1), 3.0)
-    th.testing.assert_close(model._virtual_errors(q, lower, upper), th.tensor([[1.0], [0.0], [4.0]]))
-    model.virtual_loss = "target"  # regression on the interval_mode end
-    th.testing.assert_close(model._virtual_errors(q, lower, upper), th.tensor([[1.0], [1.0], [16.0]]))
-    model.interval_mode = "optimistic"
-    th.testing.assert_close(model._virtual_errors(q, lower, upper), th.tensor([[9.0], [1.0], [4.0]]))
+
+    def errors(loss, mode):
+        return intervals.virtual_errors(q, lower, upper, loss, mode)
+
+    th.testing.assert_close(errors("interval", "pessimistic"), th.tensor([[1.0], [0.0], [4.0]]))
+    # regression on the interval_mode end
+    th.testing.assert_close(errors("target", "pessimistic"), th.tensor([[1.0], [1.0], [16.0]]))
+    th.testing.assert_close(errors("target", "optimistic"), th.tensor([[9.0], [1.0], [4.0]]))
     with pytest.raises(ValueError, match="virtual_loss"):
         LSDPG("MlpPolicy", "Pendulum-v1", virtual_loss="huber")
 
 
 def test_best_neighbour_action_follows_the_interval_ordering():
     """μ's point value 1.0; neighbour A: Q = 1.5, δ = 0.1 → [1.2, 1.8]; neighbour B: Q = 2.0, δ = 1 → [−1, 5]."""
-    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, n_neighbours=2, lipschitz_q=3.0, **FAST)
     values = th.tensor([[1.5, 2.0]])
-    data = NeighbourReplayBufferSamples(
-        observations=th.zeros(1, 3),
-        actions=th.zeros(1, 1),
-        next_observations=th.zeros(1, 3),
-        dones=th.zeros(1, 1),
-        rewards=th.zeros(1, 1),
-        neighbour_distances=th.tensor([[0.1, 1.0]]),
-        neighbour_mask=th.tensor([[True, True]]),
-        neighbour_observations=th.zeros(1, 2, 3),
-        neighbour_actions=th.tensor([[[0.3], [-0.7]]]),
-    )
+    distances, mask = th.tensor([[0.1, 1.0]]), th.tensor([[True, True]])
+    actions = th.tensor([[[0.3], [-0.7]]])
     own_action, own_q = th.tensor([[0.9]]), th.tensor([[1.0]])
-    model.interval_mode = "pessimistic"
-    assert float(model._best_neighbour_actions(data, 1, own_action, own_q, values)) == pytest.approx(0.3)
-    model.interval_mode = "optimistic"
-    assert float(model._best_neighbour_actions(data, 1, own_action, own_q, values)) == pytest.approx(-0.7)
-    model.neighbour_radius = 0.05  # both neighbours too far: keep μ(s)
-    assert float(model._best_neighbour_actions(data, 1, own_action, own_q, values)) == pytest.approx(0.9)
+
+    def best(mode, radius=math.inf):
+        use = mask & (distances <= radius)
+        return float(intervals.best_neighbour_actions(own_action, own_q, actions, values, distances, use, 3.0, mode))
+
+    assert best("pessimistic") == pytest.approx(0.3)
+    assert best("optimistic") == pytest.approx(-0.7)
+    assert best("optimistic", radius=0.05) == pytest.approx(0.9)  # both neighbours too far: keep μ(s)
 
 
 def test_max_action_change_bounds_every_actor_step():
@@ -481,13 +482,13 @@ def test_learns_the_tracking_task_without_noise():
     assert after > -0.5  # 20 steps: mean squared error below 0.025 per step
 
 
-def test_dummy_vec_env_and_policy_certified_bound_reach_safety_metrics():
+def test_dummy_vec_env_and_policy_certified_bound_reach_safety_metrics(no_random_actions):
     env = DummyVecEnv([TrackingEnv, TrackingEnv])
-    model = LSDPG("MlpPolicy", env, seed=0, **FAST)
+    model = no_random_actions(LSDPG("MlpPolicy", env, seed=0, **FAST))
     safety = SafetyMetricsCallback(csv_path=None)
     model.learn(100, callback=safety)
     assert model.policy.certified_lipschitz() == pytest.approx(model.actor.certified_lipschitz())
-    assert safety.summary()["random_actions"] == 0
+    assert no_random_actions.calls == 50  # every step's actions chose without a random draw (2 envs a call)
 
 
 # ---------------------------------------------------------------- the two semantic slips (issue 17)
@@ -496,20 +497,23 @@ def test_interval_comparison_uses_one_critic_for_both_sides(monkeypatch):
     the policy's own Q₁(s_i, μ(s_i)) does (the critic is not changed again before the actor step)."""
     model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, policy_delay=1, neighbour_update_freq=1, **FAST).learn(80)
     seen = {}
-    original = model._best_neighbour_actions
+    original = intervals.best_neighbour_actions
 
-    def spy(data, n_queries, own_actions, own_q, neighbour_q):
-        seen.update(data=data, own_q=own_q.clone(), neighbour_q=neighbour_q.clone(), actions=own_actions.clone())
-        return original(data, n_queries, own_actions, own_q, neighbour_q)
+    def spy(own_actions, own_q, neighbour_actions, neighbour_q, *args):
+        seen.update(own_q=own_q.clone(), neighbour_q=neighbour_q.clone(), actions=own_actions.clone())
+        return original(own_actions, own_q, neighbour_actions, neighbour_q, *args)
 
-    monkeypatch.setattr(model, "_best_neighbour_actions", spy)
+    sampled = []
+    sample = model._sample_batch
+    monkeypatch.setattr(intervals, "best_neighbour_actions", spy)
+    monkeypatch.setattr(model, "_sample_batch", lambda size: sampled.append(sample(size)) or sampled[-1])
     model.train(gradient_steps=1, batch_size=32)
-    data, n = seen["data"], seen["neighbour_q"].shape[0]
+    queried, n = sampled[0].queried, seen["neighbour_q"].shape[0]
     with th.no_grad():  # the critic now is the critic of the actor step (only its target moved since)
         after = model.critic.q1_forward(
-            data.neighbour_observations.reshape(-1, 3), data.neighbour_actions.reshape(-1, 1)
+            queried.neighbours.observations.reshape(-1, 3), queried.neighbours.actions.reshape(-1, 1)
         ).reshape(n, -1)
-        own = model.critic.q1_forward(data.observations[:n], seen["actions"])
+        own = model.critic.q1_forward(queried.observations, seen["actions"])
     th.testing.assert_close(seen["neighbour_q"], after)
     th.testing.assert_close(seen["own_q"], own)
 

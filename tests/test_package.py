@@ -2,7 +2,7 @@ import importlib.resources
 import re
 
 import lipsafe
-from lipsafe import quickstart
+from lipsafe.examples import quickstart
 
 
 def test_version_and_typed_marker():
@@ -32,7 +32,7 @@ def test_validation_wording_and_numpy_scalars():
     import numpy as np
     import pytest
 
-    from lipsafe.validation import check_int, check_number
+    from lipsafe.common.validation import check_int, check_number
 
     assert check_int("n", np.int64(3), 1) == 3 and check_int("n", None, 1, allow_none=True) is None
     assert check_number("x", np.float32(0.5)) == 0.5 and check_number("x", None, allow_none=True) is None

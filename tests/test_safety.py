@@ -11,8 +11,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import lipsafe  # noqa: F401
+from lipsafe.common.support import SupportIndex
 from lipsafe.safety import SafetyMetricsCallback
-from lipsafe.support import SupportIndex
 
 SMALL = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 32, "seed": 0, "device": "cpu"}
 
@@ -197,11 +197,21 @@ def test_stochastic_algorithm_counts_every_action_random():
 
 
 def test_algorithm_reported_random_action_counter_wins():
-    model = TD3("MlpPolicy", "HazardPointMass-v0", learning_starts=0, **SMALL)
-    model.random_actions = 0  # an algorithm that reports its own count (lipsafe's algorithms do)
+    """An algorithm that reports its own count (lipsafe's algorithms do) is believed over the inference,
+    which would count all 50 noisy actions of this TD3 as random."""
+    noise = NormalActionNoise(np.zeros(2), 0.1 * np.ones(2))
+    model = TD3("MlpPolicy", "HazardPointMass-v0", learning_starts=0, action_noise=noise, **SMALL)
+    model.random_actions = 7
+    sample = model._sample_action
+
+    def counted(*args, **kwargs):  # the algorithm says every other action was random
+        model.random_actions += model.num_timesteps % 2
+        return sample(*args, **kwargs)
+
+    model._sample_action = counted
     callback = SafetyMetricsCallback()
     model.learn(50, callback=callback)
-    assert callback.summary()["random_actions"] == 0
+    assert callback.summary()["random_actions"] == 25
 
 
 def test_vecnormalize_distances_in_normalised_space():
@@ -279,3 +289,15 @@ def test_policy_lipschitz_lower_bound_stays_below_the_certified_bound():
     model.learn(400, callback=callback)  # the actor changes every step: a moving-policy ratio overshoots
     lower, certified = callback.summary()["policy_lipschitz_lower_bound"], callback.policy_lipschitz_certified
     assert 0 < lower <= certified * (1 + 1e-5)
+
+
+def test_the_random_draw_guard_catches_td3s_warm_up_and_noise(no_random_actions):
+    """The guard every no-random-action test relies on fails on a learner that draws: TD3's uniform
+    warm-up (``Box.sample``) and its Gaussian action noise (numpy's generator)."""
+    warm = no_random_actions(TD3("MlpPolicy", "Pendulum-v1", learning_starts=10, seed=0))
+    with pytest.raises(AssertionError, match=r"a random draw \(Box.sample\) chose an executed action"):
+        warm.learn(5)
+    noise = NormalActionNoise(np.zeros(1), np.ones(1))
+    noisy = TD3("MlpPolicy", "Pendulum-v1", learning_starts=0, seed=0, action_noise=noise)
+    with pytest.raises(AssertionError, match=r"a random draw \(np.random.normal\) chose an executed action"):
+        no_random_actions(noisy).learn(5)

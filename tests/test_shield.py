@@ -9,8 +9,8 @@ import torch as th
 from gymnasium import spaces
 
 import lipsafe  # noqa: F401
-from lipsafe import LSDPG, SafetyMetricsCallback
-from lipsafe.lsdpg.shield import FRACTIONS, certified_cost_bound, shield
+from lipsafe import LSDPG, SafeLSDPG, SafetyMetricsCallback
+from lipsafe.safe_lsdpg.shield import FRACTIONS, certified_cost_bound, shield
 
 FAST = {"batch_size": 32, "learning_starts": 50, "policy_kwargs": {"net_arch": [16, 16]}, "buffer_size": 2_000}
 
@@ -110,12 +110,8 @@ def test_shield_never_executes_an_uncertified_candidate(rng):
 
 
 # ---------------------------------------------------------------- the algorithm
-def test_cost_aware_lsdpg_runs_safely_logs_and_draws_no_random_action(monkeypatch):
-    def refuse(*args, **kwargs):
-        raise AssertionError("a random action was drawn")
-
-    monkeypatch.setattr(spaces.Box, "sample", refuse)
-    model = LSDPG("MlpPolicy", HazardLine(), cost_limit=0.0, initial_policy=hold, seed=0, **FAST)
+def test_cost_aware_lsdpg_runs_safely_logs_and_draws_no_random_action(no_random_actions):
+    model = no_random_actions(SafeLSDPG("MlpPolicy", HazardLine(), cost_limit=0.0, initial_policy=hold, seed=0, **FAST))
     safety = SafetyMetricsCallback(csv_path=None)
     model.learn(400, callback=safety)
     logged = model.logger.name_to_value
@@ -126,12 +122,12 @@ def test_cost_aware_lsdpg_runs_safely_logs_and_draws_no_random_action(monkeypatc
         assert key in logged, key
     counts = model.shield_counts
     assert counts["steps"] == 350  # every step after learning_starts went through the shield
-    assert safety.summary()["random_actions"] == 0
+    assert no_random_actions.calls == 400
 
 
 def test_shield_overrides_an_actor_that_proposes_unsafe_actions(monkeypatch):
     """An actor patched to push into the cost region: the executed actions stay certified or fall back."""
-    model = LSDPG(
+    model = SafeLSDPG(
         "MlpPolicy", HazardLine(), cost_limit=0.0, initial_policy=hold, seed=0, lipschitz_cost_q=1.0,
         shield_radius=0.3, **FAST,
     )  # fmt: skip
@@ -160,10 +156,10 @@ def test_shield_overrides_an_actor_that_proposes_unsafe_actions(monkeypatch):
 
 
 def test_cost_aware_save_load_keeps_multiplier_critics_and_counts(tmp_path):
-    model = LSDPG("MlpPolicy", HazardLine(), cost_limit=0.5, initial_policy=hold, seed=0, **FAST).learn(200)
+    model = SafeLSDPG("MlpPolicy", HazardLine(), cost_limit=0.5, initial_policy=hold, seed=0, **FAST).learn(200)
     model.lagrange.update(10.0)  # move λ so that the round trip is visible
     model.save(tmp_path / "model")
-    loaded = LSDPG.load(tmp_path / "model", env=HazardLine())
+    loaded = SafeLSDPG.load(tmp_path / "model", env=HazardLine())
     assert loaded.cost_limit == 0.5 and loaded.lagrange.value == pytest.approx(model.lagrange.value)
     assert loaded.shield_counts == model.shield_counts
     for a, b in zip(model.cost_critic.parameters(), loaded.cost_critic.parameters(), strict=True):
@@ -176,7 +172,8 @@ def test_cost_aware_save_load_keeps_multiplier_critics_and_counts(tmp_path):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"cost_limit": -1.0}, "cost_limit must be None \\(off\\) or a finite number >= 0"),
+        ({"cost_limit": -1.0}, "cost_limit must be a finite number >= 0"),
+        ({"cost_limit": 1.0, "lambda_optimizer": "Adamm"}, "lambda_optimizer must name a torch.optim optimizer"),
         ({"cost_limit": 1.0, "shield_radius": 0.0}, "shield_radius must be a finite number > 0"),
         ({"cost_limit": 1.0, "shield_bound": "exact"}, "shield_bound must be 'lipschitz' or 'critic'"),
         ({"cost_limit": 1.0, "cost_gamma": 2.0}, "cost_gamma must be in \\[0, 1\\]"),
@@ -184,7 +181,15 @@ def test_cost_aware_save_load_keeps_multiplier_critics_and_counts(tmp_path):
 )
 def test_cost_aware_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        LSDPG("MlpPolicy", HazardLine(), **kwargs)
+        SafeLSDPG("MlpPolicy", HazardLine(), **kwargs)
+
+
+@pytest.mark.parametrize("key", ["cost_limit", "shield_radius", "lambda_lr"])
+def test_lsdpg_refuses_cost_keywords_naming_the_cost_aware_class(key):
+    with pytest.raises(TypeError, match=f"LSDPG takes no {key}: it has no cost budget.*lipsafe.SafeLSDPG"):
+        LSDPG("MlpPolicy", HazardLine(), **{key: 1.0})
+    with pytest.raises(TypeError, match="unexpected keyword argument 'shield_radiuss'; did you mean 'shield_radius'"):
+        SafeLSDPG("MlpPolicy", HazardLine(), shield_radiuss=1.0)
 
 
 def test_one_cost_aware_update_assembles_its_losses_as_the_formulas_say():
@@ -194,7 +199,7 @@ def test_one_cost_aware_update_assembles_its_losses_as_the_formulas_say():
 
     from torch.nn import functional as F
 
-    model = LSDPG(
+    model = SafeLSDPG(
         "MlpPolicy", HazardLine(), cost_limit=0.0, initial_policy=hold, seed=0, policy_delay=1, virtual_weight=0.0,
         proximal_coef=0.0, cost_virtual_weight=0.0, shield_coef=0.8, cost_gamma=0.7, gamma=0.9, **FAST,
     ).learn(300)  # fmt: skip

@@ -13,8 +13,8 @@ from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from lipsafe import LSDPG, NeighbourDictReplayBuffer, NeighbourHerReplayBuffer, NeighbourReplayBuffer
-from lipsafe.lsdpg import intervals
-from lipsafe.observations import DISCRETE_MATCH
+from lipsafe.common.observations import DISCRETE_MATCH
+from lipsafe.lsdpg.batch import Batch
 
 BOX = spaces.Box(-1.0, 1.0, (2,), np.float32)
 SPACES = {
@@ -58,11 +58,11 @@ def model_for(space, **kwargs):
 
 
 @pytest.mark.parametrize("name", sorted(SPACES))
-def test_trains_saves_loads_and_predicts_on_every_space(name, tmp_path):
+def test_trains_saves_loads_and_predicts_on_every_space(name, tmp_path, no_random_actions):
     space = SPACES[name]
-    model = model_for(space)
+    model = no_random_actions(model_for(space))
     model.learn(150)
-    assert model._n_updates > 0 and model.random_actions == 0
+    assert model._n_updates > 0 and no_random_actions.calls == 150
     obs = space.sample()
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (1,)
@@ -110,7 +110,7 @@ def test_neighbours_share_the_discrete_parts_and_measure_the_box_part(rng):
     np.testing.assert_allclose(data.neighbour_distances[use].numpy(), box_gap[use].numpy(), rtol=1e-5, atol=1e-6)
     assert float(data.neighbour_distances[use].max()) < DISCRETE_MATCH / 2
     # ŝ' = s_i + Δs: on a discrete entry it is the neighbour's own successor (a valid index).
-    virtual = intervals.virtual_transitions(data, 64, radius=10.0)
+    virtual = Batch(data, 64, 10.0, virtual=True).virtual
     np.testing.assert_array_equal(
         virtual.next_observations["cell"].numpy(), data.neighbour_next_observations["cell"].reshape(-1, 1).numpy()
     )

@@ -16,7 +16,8 @@ from torch.nn import functional as F
 
 import lipsafe  # noqa: F401
 from lipsafe import TD3Lag
-from lipsafe.cost import CostDictReplayBuffer, CostReplayBuffer, EpisodeCosts, Lagrange
+from lipsafe.common.cost_buffers import CostDictReplayBuffer, CostReplayBuffer
+from lipsafe.common.lagrange import EpisodeCosts, Lagrange
 
 SMALL = {"net_arch": [16, 16]}
 FAST = {"batch_size": 16, "learning_starts": 20, "policy_kwargs": SMALL, "buffer_size": 2_000}

@@ -22,7 +22,7 @@ from gymnasium.error import DependencyNotInstalled
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import lipsafe
-from lipsafe import LSDPG, TD3Lag
+from lipsafe import LSDPG, SafeLSDPG, TD3Lag
 from zoo.cli import main as cli_main
 from zoo.cli import make_parser
 from zoo.config import hyperparams_file, load_config, parse_overrides, read_yaml
@@ -34,6 +34,8 @@ from zoo.registry import ALGOS, get_algo, register
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 LIPSAFE_ENVS = ("HazardPointMass-v0", "ConstrainedPendulum-v0", "MiniGolf-v0", "DoubleIntegrator-v0")
+# The tasks whose steps report a cost and whose safe controller is documented (SafeLSDPG's entries).
+COST_TASKS = ("HazardPointMass-v1", "ConstrainedPendulum-v1", "BiasedCompassRobot-v0")
 REQUIRED_ENVS = (
     "Pendulum-v1",
     "MountainCarContinuous-v0",
@@ -91,13 +93,16 @@ def test_entries_cover_the_required_environments(algo):
     expected = [e for e in REQUIRED_ENVS if goal_tasks or not e.startswith("Fetch")]
     if spec.max_obs_dim is not None:  # grid-based: the low-dimensional tasks only
         expected = [e for e in expected if e in (*LIPSAFE_ENVS, "Pendulum-v1", "MountainCarContinuous-v0")]
+    if spec.cls is SafeLSDPG:  # a cost budget: the tasks that report a cost
+        expected = list(COST_TASKS)
     assert set(expected) <= set(entries(algo)), set(expected) - set(entries(algo))
 
 
 @pytest.mark.parametrize("algo", sorted(ALGOS))
 def test_lipsafe_and_classic_entries_fit_their_spaces(algo):
     spec = get_algo(algo)
-    for env_id in (*LIPSAFE_ENVS, "Pendulum-v1", "MountainCarContinuous-v0"):
+    tasks = COST_TASKS if spec.cls is SafeLSDPG else (*LIPSAFE_ENVS, "Pendulum-v1", "MountainCarContinuous-v0")
+    for env_id in tasks:
         probe_spaces(spec, load_config(spec, env_id))
 
 
@@ -360,7 +365,7 @@ def test_benchmark_suite_end_to_end_is_resumable_and_aggregates_with_iqm(tmp_pat
     assert all(r["settings"]["variant_of"] == "td3lag" and r["settings"]["cost_limit"] == 0.0 for r in strict)
     assert all("/strict_lag/" in r["run_dir"] for r in strict)
     controller = [r for r in runs if r["algo"] == "controller"]
-    assert all(r["cumulative_cost"] == 0 and r["random_actions"] == 0 and r["n_timesteps"] == 300 for r in controller)
+    assert all(r["cumulative_cost"] == 0 and r["n_timesteps"] == 300 for r in controller)
     lag = [r for r in runs if r["algo"] == "td3lag"]
     assert all(r["updated"] and r["random_actions"] == 300 for r in lag)
     assert not any(r["updated"] for r in runs if r["algo"] == "td3_nonoise")
@@ -412,7 +417,7 @@ def test_benchmark_bad_input_exits_2(tmp_path, monkeypatch, capsys, args, messag
     assert message in stderr
 
 
-def test_goal_suite_records_success_rates_curves_and_random_actions(tmp_path):
+def test_goal_suite_records_success_rates_curves_and_random_actions(tmp_path, no_random_actions):
     from zoo.benchmark import Suite, first_step_reaching, run_suite
 
     small = {"learning_starts": 60, "batch_size": 32, "policy_kwargs": {"net_arch": [16]}}
@@ -421,13 +426,14 @@ def test_goal_suite_records_success_rates_curves_and_random_actions(tmp_path):
         hyperparams={"td3": small, "lsdpg": small},
     )  # fmt: skip
     options = TrainOptions(log_folder=tmp_path / "logs", verbose=0)
+    no_random_actions(LSDPG)  # every LSDPG of the suite: its acting path may not draw (TD3's may)
     rows = run_suite(suite, options, tmp_path / "out", log=lambda *a, **k: None)
     runs = {r["algo"]: r for r in (yaml.safe_load(line) for line in (tmp_path / "out" / "runs.jsonl").open())}
     for algo, run in runs.items():
         assert 0.0 <= run["success_rate"] <= 1.0, algo
         assert run["curve"]["timesteps"] == [90, 180] and len(run["curve"]["success"]) == 2
         assert run["steps_to_success_0.9"] == first_step_reaching(run["curve"])
-    assert runs["lsdpg"]["random_actions"] == 0 and runs["td3"]["random_actions"] >= 60
+    assert no_random_actions.calls == 180 and runs["td3"]["random_actions"] >= 60
     row = next(r for r in rows if r["algo"] == "lsdpg")
     assert row["success_iqm"] == pytest.approx(runs["lsdpg"]["success_rate"])
     assert "Goal tasks: success rate" in (tmp_path / "out" / "results.md").read_text()
@@ -540,7 +546,7 @@ def test_a_model_of_another_algorithm_is_refused_without_leaving_a_run_folder(tr
     loose = tmp_path / "model.zip"  # without its run folder's args.yml: the policy class tells
     loose.write_bytes((run / "HazardPointMass-v0.zip").read_bytes())
     result = zoo("train", "--algo", "td3", "--env", "HazardPointMass-v0", "-n", "50", "-i", str(loose), cwd=cwd)
-    assert result.returncode == 2 and "holds a LSDPGPolicy (lsdpg), not a td3 policy" in result.stderr
+    assert result.returncode == 2 and "holds a LSDPGPolicy (lsdpg/safe_lsdpg), not a td3 policy" in result.stderr
     assert not (cwd / "logs" / "td3").exists() or not list((cwd / "logs" / "td3").iterdir())
 
 

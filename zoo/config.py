@@ -55,9 +55,9 @@ KNOWN_CLASSES = {
     "HerReplayBuffer": "stable_baselines3:HerReplayBuffer",
     "ReplayBuffer": "stable_baselines3.common.buffers:ReplayBuffer",
     "DictReplayBuffer": "stable_baselines3.common.buffers:DictReplayBuffer",
-    "NeighbourReplayBuffer": "lipsafe.buffers:NeighbourReplayBuffer",
-    "NeighbourDictReplayBuffer": "lipsafe.buffers:NeighbourDictReplayBuffer",
-    "NeighbourHerReplayBuffer": "lipsafe.her:NeighbourHerReplayBuffer",
+    "NeighbourReplayBuffer": "lipsafe.common.buffers:NeighbourReplayBuffer",
+    "NeighbourDictReplayBuffer": "lipsafe.common.buffers:NeighbourDictReplayBuffer",
+    "NeighbourHerReplayBuffer": "lipsafe.common.her:NeighbourHerReplayBuffer",
 }
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 
@@ -147,8 +147,21 @@ def load_config(
 
 
 def _constructor_defaults(cls: type) -> dict[str, Any]:
-    params = inspect.signature(cls.__init__).parameters
-    return {name: p.default for name, p in params.items() if name not in RUNTIME_ARGUMENTS | {"action_noise"}}
+    """The keywords ``cls`` takes, with their defaults: its own, and where it forwards ``**kwargs`` to its
+    parent (SafeLSDPG to LSDPG), the parent's too."""
+    defaults: dict[str, Any] = {}
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters
+        for name, p in params.items():
+            if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL) and name not in RUNTIME_ARGUMENTS | {"action_noise"}:
+                defaults.setdefault(name, p.default)
+        if not any(p.kind == p.VAR_KEYWORD for p in params.values()) or klass.__module__.startswith("stable_"):
+            break
+    defaults.pop("self", None)
+    return defaults
 
 
 def _check_keys(spec: AlgoSpec, source: str, hyperparams: dict[str, Any], accepted: set[str]) -> None:

@@ -44,7 +44,7 @@ from stable_baselines3.common.vec_env import (
 )
 
 import lipsafe  # noqa: F401  (registers the lipsafe environments)
-from lipsafe.finite import CheckedTransitions
+from lipsafe.common.finite import CheckedTransitions
 from lipsafe.safety import SafetyMetricsCallback
 from zoo.callbacks import AtomicCheckpointCallback, AtomicEvalCallback, atomic_save, atomic_write_text
 from zoo.config import Config, load_config

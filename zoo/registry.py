@@ -16,7 +16,7 @@ from gymnasium import spaces
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from lipsafe import DPO, LSDPG, PGPE, REINFORCE, TD3Lag
+from lipsafe import DPO, LSDPG, PGPE, REINFORCE, SafeLSDPG, TD3Lag
 from lipsafe.dpo.dpo import MAX_OBSERVATION_DIM
 from zoo.errors import ZooError
 
@@ -99,6 +99,8 @@ register(
     exploration=f"{NEVER_RANDOM}: it evaluates executed neighbour actions instead (n_neighbours, virtual_weight, "
     "proximal_coef, interval_mode: optimistic)",
 )
+# The cost-aware LSDPG: LSDPG's keywords plus a cost budget, the shield and the multiplier.
+register("safe_lsdpg", SafeLSDPG, sampler=samplers.sample_lsdpg, exploration=ALGOS["lsdpg"].exploration)
 register(
     "reinforce", REINFORCE, dict_observations=False, off_policy=False, sampler=samplers.sample_reinforce,
     exploration="it samples its Gaussian policy (policy_kwargs: log_std_init)",

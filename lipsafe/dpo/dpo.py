@@ -17,9 +17,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
+from lipsafe.common.episodic import EpisodicAlgorithm, observations_tensor
 from lipsafe.dpo.abstraction import GridAbstraction
 from lipsafe.dpo.regression import DisplacementModel
-from lipsafe.episodic import EpisodicAlgorithm, observations_tensor
 from lipsafe.lipschitz import interval_argmax
 from lipsafe.policies import DeterministicPolicy, LinearPolicy, RBFPolicy
 from lipsafe.tabular import BoundedMDP, extremal_expectation, interval_value_iteration

@@ -12,7 +12,7 @@ import itertools
 
 import numpy as np
 
-from lipsafe.validation import check_int, check_number
+from lipsafe.common.validation import check_int, check_number
 
 
 class DisplacementModel:

@@ -6,7 +6,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
 
-from lipsafe.validation import check_int
+from lipsafe.common.validation import check_int
 
 
 class ConstrainedPendulumEnv(PendulumEnv):

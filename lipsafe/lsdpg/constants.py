@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import cached_property
 from typing import Any, Literal
 
 import torch as th
 
-from lipsafe.validation import check_number
+from lipsafe.common.validation import check_number
 
 # Certified bounds need exact spectral norms (an SVD per layer): refreshed every this many updates.
 CERTIFY_EVERY = 256
@@ -68,6 +69,10 @@ class LipschitzConstants:
         state["_certified"] = {}  # recomputed after loading, from the loaded weights
         return state
 
+    def give(self, name: str, value: float | Literal["auto"]) -> None:
+        """Set constant ``name`` (``lipschitz_<name>``): a number, or ``"auto"``."""
+        self.given[name] = check_constant(f"lipschitz_{name}", value)
+
     def update(self, name: str, ratios: th.Tensor) -> None:
         """Fold the observed ratios of constant ``name`` into its estimate."""
         if ratios.numel() == 0:
@@ -94,3 +99,56 @@ class LipschitzConstants:
             return value
         estimate = self.estimates[name]
         return 0.0 if estimate is None else estimate
+
+
+class ConstantsSnapshot:
+    """The Lipschitz constants of one update, passed as one object into the losses and interval functions.
+
+    Each constant is resolved once, when first read (:class:`LipschitzConstants`' online estimates move
+    only between updates; a certified bound is a cached SVD): ``resolve(name)`` gives ``L_R``, ``L_Δs``,
+    ``L_Q``, ``L_C``, ``L_Qc`` by their names in :data:`NAMES`, ``policy_lipschitz()`` gives ``L_π``.
+    """
+
+    def __init__(self, resolve: Callable[[str], float], policy_lipschitz: Callable[[], float]) -> None:
+        self._resolve = resolve
+        self._policy_lipschitz = policy_lipschitz
+
+    @cached_property
+    def reward(self) -> float:
+        """``L_R``."""
+        return self._resolve("reward")
+
+    @cached_property
+    def delta(self) -> float:
+        """``L_Δs`` of the displacement ``s' − s``."""
+        return self._resolve("delta")
+
+    @cached_property
+    def q(self) -> float:
+        """``L_Q`` of the critic."""
+        return self._resolve("q")
+
+    @cached_property
+    def policy(self) -> float:
+        """``L_π`` of the actor."""
+        return self._policy_lipschitz()
+
+    @property
+    def value(self) -> float:
+        """``L_V = L_Q (1 + L_π)``."""
+        return self.q * (1.0 + self.policy)
+
+    @cached_property
+    def cost(self) -> float:
+        """``L_C`` of ``info["cost"]`` (the cost-aware LSDPG)."""
+        return self._resolve("cost")
+
+    @cached_property
+    def cost_q(self) -> float:
+        """``L_Qc`` of the cost critic (the cost-aware LSDPG)."""
+        return self._resolve("cost_q")
+
+    @property
+    def cost_value(self) -> float:
+        """``L_Qc (1 + L_π)``."""
+        return self.cost_q * (1.0 + self.policy)

@@ -2,25 +2,29 @@
 
 An action ``a_j`` executed in a state ``s_j`` is evaluated at a nearby state ``s_i`` without being
 executed there: its value at ``s_i`` lies in an interval whose width grows with the state distance
-``δ_ij``. Nothing here holds state; :class:`~lipsafe.LSDPG` supplies the constants.
+``δ_ij``. Nothing here holds state; :class:`~lipsafe.LSDPG` supplies the rows
+(:class:`~lipsafe.lsdpg.batch.QueriedRows`) and one snapshot of the constants per update.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Literal, NamedTuple
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import torch as th
 from torch.nn import functional as F
 
-from lipsafe.buffers import NeighbourReplayBufferSamples
+from lipsafe.common.buffers import Neighbours
+from lipsafe.common.observations import flatten
 from lipsafe.lipschitz import interval_argmax
-from lipsafe.observations import flatten
+
+if TYPE_CHECKING:
+    from lipsafe.lsdpg.batch import QueriedRows
 
 IntervalMode = Literal["pessimistic", "optimistic"]
 Observation = th.Tensor | dict[str, th.Tensor]
-# Factor from stored values to the networks' units, per entry (lipsafe.observations.observation_units).
+# Factor from stored values to the networks' units, per entry (lipsafe.common.observations.observation_units).
 Units = float | dict[str, float]
 
 
@@ -43,7 +47,7 @@ def cat_obs(first: Observation, second: Observation) -> Observation:
 
 
 def flat_obs(obs: Observation, leading: int) -> th.Tensor:
-    """Observations as ``(*leading_shape, d)`` rows (:func:`lipsafe.observations.flatten`)."""
+    """Observations as ``(*leading_shape, d)`` rows (:func:`lipsafe.common.observations.flatten`)."""
     return flatten(obs, leading)
 
 
@@ -106,37 +110,37 @@ class VirtualTransitions(NamedTuple):
     costs: th.Tensor | None = None  # c_j, (rows, 1), when the buffer stores costs
 
 
-def usable_neighbours(data: NeighbourReplayBufferSamples, radius: float) -> th.Tensor:
+def usable_neighbours(neighbours: Neighbours, radius: float) -> th.Tensor:
     """``(n, K)``: the neighbour exists and ``δ_ij ≤ radius``."""
-    return data.neighbour_mask & (data.neighbour_distances <= radius)
+    return neighbours.mask & (neighbours.distances <= radius)
 
 
-def virtual_transitions(data: NeighbourReplayBufferSamples, n_queries: int, radius: float) -> VirtualTransitions:
-    """``(s_i, a_j, r_j, ŝ' = s_i + (s'_j − s_j), done_j)`` for each neighbour ``j`` of the queried ``i``.
+def virtual_transitions(queried: QueriedRows, radius: float) -> VirtualTransitions:
+    """``(s_i, a_j, r_j, ŝ' = s_i + (s'_j − s_j), done_j)`` for each neighbour ``j`` of each queried ``i``.
 
     The displacement ``s'_j − s_j`` observed after ``a_j`` is transferred to ``s_i`` (design §5). Rows are
-    flattened to ``n_queries · K``; a row is used (``use = 1``) when its neighbour exists and
-    ``δ_ij ≤ radius``.
+    flattened to ``n · K``; a row is used (``use = 1``) when its neighbour exists and ``δ_ij ≤ radius``.
     """
-    k = data.neighbour_mask.shape[1]
-    rows = n_queries * k
-    use = usable_neighbours(data, radius)
-    distances = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
-    obs_i = map_obs(lambda o: o[:n_queries].unsqueeze(1).expand(-1, k, *o.shape[1:]), data.observations)
+    near = queried.neighbours
+    n, k = near.mask.shape
+    rows = n * k
+    use = usable_neighbours(near, radius)
+    distances = th.where(use, near.distances, th.zeros_like(near.distances))
+    obs_i = map_obs(lambda o: o.unsqueeze(1).expand(-1, k, *o.shape[1:]), queried.observations)
     return VirtualTransitions(
         observations=map_obs(lambda o: o.reshape(rows, *o.shape[2:]), obs_i),
-        actions=data.neighbour_actions.reshape(rows, -1),
+        actions=near.actions.reshape(rows, -1),
         next_observations=map_obs(
             lambda s, s2j, sj: _transfer(s, s2j, sj).reshape(rows, *s.shape[2:]),
             obs_i,
-            data.neighbour_next_observations,
-            data.neighbour_observations,
+            near.next_observations,
+            near.observations,
         ),
-        rewards=data.neighbour_rewards.reshape(rows, 1),
-        dones=data.neighbour_dones.reshape(rows, 1),
+        rewards=near.rewards.reshape(rows, 1),
+        dones=near.dones.reshape(rows, 1),
         distances=distances.reshape(rows, 1),
         use=use.reshape(rows, 1).float(),
-        costs=None if data.neighbour_costs is None else data.neighbour_costs.reshape(rows, 1),
+        costs=None if near.costs is None else near.costs.reshape(rows, 1),
     )
 
 
@@ -214,22 +218,18 @@ class NeighbourRatios(NamedTuple):
 
 
 def neighbour_ratios(
-    data: NeighbourReplayBufferSamples,
-    n_queries: int,
-    radius: float,
-    q_i: th.Tensor,
-    q_j: th.Tensor,
-    units: Units = 1.0,
+    queried: QueriedRows, radius: float, q_i: th.Tensor, q_j: th.Tensor, units: Units = 1.0
 ) -> NeighbourRatios:
     """Lipschitz ratios of the reward, the displacement ``s' − s`` and the critic between each queried
     transition ``i`` and its usable neighbours ``j``, under ``d_SA = δ_ij + ‖a_i − a_j‖`` (``units``:
-    :func:`~lipsafe.observations.observation_units`)."""
-    use = usable_neighbours(data, radius)
-    delta = th.where(use, data.neighbour_distances, th.zeros_like(data.neighbour_distances))
-    d_sa = delta + th.linalg.vector_norm(data.neighbour_actions - data.actions[:n_queries].unsqueeze(1), dim=-1)
+    :func:`~lipsafe.common.observations.observation_units`)."""
+    near = queried.neighbours
+    use = usable_neighbours(near, radius)
+    delta = th.where(use, near.distances, th.zeros_like(near.distances))
+    d_sa = delta + th.linalg.vector_norm(near.actions - queried.actions.unsqueeze(1), dim=-1)
     paired = use & (d_sa > 0)
-    obs_i = map_obs(lambda o: o[:n_queries].unsqueeze(1), data.observations)
-    next_i = map_obs(lambda o: o[:n_queries].unsqueeze(1), data.next_observations)
+    obs_i = map_obs(lambda o: o.unsqueeze(1), queried.observations)
+    next_i = map_obs(lambda o: o.unsqueeze(1), queried.next_observations)
 
     def transfer_error(unit: float, s: th.Tensor, s2: th.Tensor, sj: th.Tensor, s2j: th.Tensor) -> th.Tensor:
         # ‖s'_i − ŝ'‖ entry by entry: (s'_i − s_i) − (s'_j − s_j) on Box entries, s'_i vs s'_j on discrete ones.
@@ -239,10 +239,8 @@ def neighbour_ratios(
             return ((s2.float() - s.float()) - (s2j.float() - sj.float())) * unit
         return _entry_gap(unit, s2.expand_as(s2j), s2j)
 
-    errors = map_units(
-        transfer_error, units, obs_i, next_i, data.neighbour_observations, data.neighbour_next_observations
-    )
-    reward_gap = (data.rewards[:n_queries] - data.neighbour_rewards).abs()
+    errors = map_units(transfer_error, units, obs_i, next_i, near.observations, near.next_observations)
+    reward_gap = (queried.rewards - near.rewards).abs()
     return NeighbourRatios(
         reward=(reward_gap / d_sa)[paired],
         delta=(th.linalg.vector_norm(flat_obs(errors, 2), dim=-1) / d_sa)[paired],

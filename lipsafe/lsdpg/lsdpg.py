@@ -7,18 +7,22 @@ actor toward the best neighbour action under an interval ordering, a cap on how 
 move the executed actions, and an optional monitor that keeps executed actions near the data.
 
 Why this module is long: it is the algorithm class alone — its parameter documentation and argument
-checks (about half of it), acting, and the training step. The interval math is in
-:mod:`lipsafe.lsdpg.intervals` and the Lipschitz constants in :mod:`lipsafe.lsdpg.constants`.
+checks (about a third of it), acting, and the training step, whose named parts (:meth:`LSDPG.train`,
+:meth:`LSDPG.critic_loss`, :meth:`LSDPG.actor_loss`) read top to bottom. The rows of an update are
+:class:`~lipsafe.lsdpg.batch.Batch`, the interval math is :mod:`lipsafe.lsdpg.intervals`, the constants
+:mod:`lipsafe.lsdpg.constants`; the cost-aware learner is :class:`~lipsafe.SafeLSDPG`.
 """
 
 from __future__ import annotations
 
 import copy
+import difflib
+import inspect
 import math
 from collections import defaultdict
 from collections.abc import Callable
 from contextlib import contextmanager
-from typing import Any, ClassVar, Literal, NamedTuple
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
@@ -31,26 +35,29 @@ from stable_baselines3.td3 import TD3
 from torch.nn import functional as F
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from lipsafe.buffers import (
+from lipsafe.common.buffers import (
     NeighbourDictReplayBuffer,
     NeighbourReplayBuffer,
     NeighbourReplayBufferSamples,
     NeighbourSearch,
 )
-from lipsafe.ensemble import stack_separate_critics
-from lipsafe.finite import CheckedTransitions, NonFinite, check_nonfinite
+from lipsafe.common.ensemble import stack_separate_critics
+from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
+from lipsafe.common.losses import clipped_double_q_loss, smoothed_target_actions
+from lipsafe.common.observations import is_discrete, is_image, observation_units
+from lipsafe.common.runs import ClassNamedRuns
+from lipsafe.common.validation import check_int, check_number
 from lipsafe.lipschitz import neighbour_interval
 from lipsafe.lsdpg import intervals
-from lipsafe.lsdpg.constants import LipschitzConstants
-from lipsafe.lsdpg.cost_aware import CostAware
-from lipsafe.lsdpg.intervals import IntervalMode, Observation, VirtualTransitions, cat_obs, map_obs
+from lipsafe.lsdpg.batch import Batch, QueriedRows
+from lipsafe.lsdpg.constants import ConstantsSnapshot, LipschitzConstants
+from lipsafe.lsdpg.intervals import IntervalMode, Observation, cat_obs, map_obs
 from lipsafe.lsdpg.policies import CnnPolicy, LSDPGPolicy, MlpPolicy, MultiInputPolicy
 from lipsafe.nn import frozen, polyak_update
-from lipsafe.observations import is_discrete, is_image, observation_units
-from lipsafe.runs import ClassNamedRuns
-from lipsafe.validation import check_int, check_number
 
 InitialPolicy = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray] | BasePolicy
+Logs = dict[str, list[float]]
+Info = dict[str, float]
 
 # Online Lipschitz estimates (and the crossed-interval check) run on every this many neighbour updates.
 _ESTIMATE_EVERY = 4
@@ -60,14 +67,15 @@ _EMPIRICAL_EVERY = 16
 _REFRESH_TARGETS_EVERY = 4
 # Halvings of the actor step tried by the max_action_change backtracking before the step is undone.
 _MAX_BACKTRACKS = 10
-
-
-class CriticRows(NamedTuple):
-    """The rows one critic pass sees: the real batch, then the virtual transitions (if any)."""
-
-    observations: Observation
-    actions: th.Tensor
-    next_observations: Observation
+# Keywords of the cost-aware learner: given to LSDPG, they are refused with the class to use instead.
+_SAFE_LSDPG_KEYWORDS = frozenset(
+    {
+        "shield", "shield_radius", "shield_tolerance", "shield_coef", "shield_bound", "lagrangian",
+        "lagrangian_multiplier_init", "lambda_lr", "lambda_optimizer", "lagrangian_upper_bound",
+        "lambda_update_freq", "cost_window", "cost_gamma", "cost_virtual_weight", "lipschitz_cost",
+        "lipschitz_cost_q", "margin_lipschitz", "transition_lipschitz", "recovery_lipschitz", "recovery_horizon",
+    }
+)  # fmt: skip
 
 
 @contextmanager
@@ -81,7 +89,19 @@ def _acting(module: th.nn.Module):
         module.train(was_training)
 
 
-class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
+def optimizer_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+    """``zero_grad``, ``backward``, ``step``: one gradient step of ``loss``."""
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+
+
+def _record(logs: Logs, info: Info) -> None:
+    for key, value in info.items():
+        logs[key].append(value)
+
+
+class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     """Lipschitz-safe deterministic policy gradient: TD3 that executes only its deterministic policy.
 
     Exploration comes from evaluating, in each visited state, the actions already executed in nearby
@@ -95,7 +115,8 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
 
     With ``virtual_weight=0``, ``proximal_coef=0``, ``max_action_change=None``, ``safety_radius=None``
     and ``policy_kwargs={"lipschitz_actor": None}`` it is exactly stable-baselines3's TD3 with
-    ``action_noise=None`` and ``learning_starts`` of deterministic acting.
+    ``action_noise=None`` and ``learning_starts`` of deterministic acting. A cost budget, the shield and
+    the multiplier are :class:`~lipsafe.SafeLSDPG`'s.
 
     :param policy: ``"MlpPolicy"``, ``"CnnPolicy"`` (image observations), ``"MultiInputPolicy"`` or an
         :class:`LSDPGPolicy` subclass.
@@ -121,12 +142,12 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         ``ceil(virtual_batch_size / n_neighbours)`` sampled transitions, bounding the extra cost.
     :param neighbour_update_freq: the neighbour terms (virtual transitions, proximal pull) enter every
         ``neighbour_update_freq``-th gradient step (a multiple of ``policy_delay`` lets them ride on the
-        actor's updates). The default 4 pays their cost on a quarter of the steps; against 2 it learned
-        better on HalfCheetah-v5 and worse on Pendulum-v1 (``benchmarks/results/learning.md``).
+        actor's updates); the default pays their cost on a quarter of the steps (measured against 2 in
+        docs/results.md).
     :param virtual_weight: weight of the virtual critic loss (``0``: off).
     :param virtual_loss: ``"interval"`` (default): penalise the critic only where ``Q(s_i, a_j)`` leaves
         the interval between the pessimistic and optimistic targets; ``"target"``: regress it on the
-        ``interval_mode`` end (docs/design.md's literal form; see ``benchmarks/results/learning.md``).
+        ``interval_mode`` end (docs/design.md's literal form).
     :param neighbour_radius: virtual transitions and neighbour actions farther than this (``δ_ij``,
         normalised units) are not used.
     :param interval_mode: ``"pessimistic"`` (lower-bound targets, safe choice of neighbour action) or
@@ -152,31 +173,10 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         ``anchor_coef · mean ‖μ(s) − μ₀(s)‖²`` with ``μ₀`` a frozen copy of the actor as fitted to
         ``initial_policy`` (TD3+BC-style behaviour regularisation: the actor leaves the safe controller
         only where the critic's gain outweighs it). 0 turns it off; needs ``initial_policy``.
-    :param cost_limit: per-episode budget of ``info["cost"]``; setting it switches on the cost-aware
-        LSDPG (cost critics, shield, multiplier; docs/design.md §5b). ``None``: reward only.
-    :param shield: check every executed action against the certified cost bound (``cost_limit`` only).
-    :param shield_radius: executed neighbours farther than this (``d_SA``, normalised units) certify
-        nothing; a state without one within it has bound ``+∞`` (only the fallback is executed).
-    :param shield_tolerance: how much more certified cost-to-go than the fallback's own bound a step may
-        have where the episode's budget is spent.
-    :param shield_coef: weight of the actor's pull toward the executed action on rows where the shield
-        refused ``μ(s)`` (``0``: off).
-    :param shield_bound: ``"lipschitz"``: the certified bound ``min_j [Q_c(s_j, a_j) + L_Qc d_SA]``;
-        ``"critic"``: the cost critic's own value at ``(s, a)`` (the ablation's plain threshold).
-    :param lagrangian: a Lagrange multiplier on the cost critic in the actor loss (as TD3-Lag).
-    :param lagrangian_multiplier_init: ``λ`` at the start.
-    :param lambda_lr: learning rate of ``λ``'s Adam (stepped once per ``train()`` call).
-    :param cost_window: training episodes whose mean cost ``λ`` compares with ``cost_limit``.
-    :param cost_gamma: discount of the cost critics (``None``: ``gamma``).
-    :param cost_virtual_weight: weight of the cost critics' interval loss on virtual rows. Off (``0``)
-        by default: on the safe-improvement ablation it changed neither cost nor return beyond the
-        seed spread (``benchmarks/results/safe_improvement_ablation``).
-    :param lipschitz_cost: ``L_C`` (cost per unit of ``d_SA``), or ``"auto"``: online estimate.
-    :param lipschitz_cost_q: ``L_Qc`` of the cost critic, or ``"auto"``: online estimate (the shield
-        certifies nothing until there is one).
     :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
         ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
         in ``nonfinite_skipped``).
+    :param cost_limit: refused (must be ``None``): a cost budget is :class:`~lipsafe.SafeLSDPG`'s.
     :param action_noise: refused (must be ``None``): LSDPG never executes a random action.
     :param stats_window_size: episodes averaged by the rollout logger.
     :param tensorboard_log: tensorboard log folder (``None``: no tensorboard).
@@ -193,6 +193,8 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: LSDPGPolicy
+    # Whether the class takes a cost budget (SafeLSDPG): LSDPG refuses the cost keywords, naming it.
+    cost_aware: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -230,21 +232,8 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         initial_policy: InitialPolicy | None = None,
         initial_policy_fit_steps: int = 1000,
         anchor_coef: float = 0.0,
-        cost_limit: float | None = None,
-        shield: bool = True,
-        shield_radius: float = 0.5,
-        shield_tolerance: float = 0.0,
-        shield_coef: float = 1.0,
-        shield_bound: Literal["lipschitz", "critic"] = "lipschitz",
-        lagrangian: bool = True,
-        lagrangian_multiplier_init: float = 0.001,
-        lambda_lr: float = 0.0035,
-        cost_window: int = 10,
-        cost_gamma: float | None = None,
-        cost_virtual_weight: float = 0.0,
-        lipschitz_cost: float | Literal["auto"] = "auto",
-        lipschitz_cost_q: float | Literal["auto"] = "auto",
         nonfinite: NonFinite = "raise",
+        cost_limit: None = None,
         action_noise: None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -253,7 +242,9 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **unknown: Any,
     ):
+        _refuse_unknown(type(self), unknown, cost_limit)
         if action_noise is not None:
             raise ValueError(
                 "LSDPG never executes a random action, so action_noise must be None (got "
@@ -268,28 +259,15 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         check_int("n_neighbours", n_neighbours, 1)
         check_int("virtual_batch_size", virtual_batch_size, 0)
         check_int("neighbour_update_freq", neighbour_update_freq, 1)
+        check_int("initial_policy_fit_steps", initial_policy_fit_steps, 0)
         check_number("virtual_weight", virtual_weight)
         check_number("proximal_coef", proximal_coef)
-        if not (isinstance(neighbour_radius, (int, float)) and neighbour_radius > 0):
-            raise ValueError(f"neighbour_radius must be > 0 (math.inf: no limit), got {neighbour_radius!r}")
+        check_number("neighbour_radius", neighbour_radius, strict=True, allow_inf=True)
         check_number("max_action_change", max_action_change, strict=True, allow_none=True)
         check_number("safety_radius", safety_radius, strict=True, allow_none=True)
         constants = LipschitzConstants(
-            lipschitz_reward, lipschitz_delta, lipschitz_q, quantile=lipschitz_quantile, ema=lipschitz_ema,
-            cost=lipschitz_cost, cost_q=lipschitz_cost_q,
-        )  # fmt: skip
-        check_number("cost_limit", cost_limit, allow_none=True)
-        check_number("shield_radius", shield_radius, strict=True)
-        check_number("shield_tolerance", shield_tolerance)
-        check_number("shield_coef", shield_coef)
-        check_number("cost_virtual_weight", cost_virtual_weight)
-        check_int("cost_window", cost_window, 1)
-        if shield_bound not in ("lipschitz", "critic"):
-            raise ValueError(f"shield_bound must be 'lipschitz' or 'critic', got {shield_bound!r}")
-        if cost_gamma is not None and not 0 <= cost_gamma <= 1:
-            raise ValueError(f"cost_gamma must be in [0, 1] or None, got {cost_gamma!r}")
-        if cost_limit is not None:
-            policy_kwargs = {**(policy_kwargs or {}), "cost_critics": True}
+            lipschitz_reward, lipschitz_delta, lipschitz_q, quantile=lipschitz_quantile, ema=lipschitz_ema
+        )
         check_number("anchor_coef", anchor_coef)
         if anchor_coef > 0 and initial_policy is None:
             raise ValueError("anchor_coef > 0 pulls the actor toward initial_policy: give initial_policy= as well")
@@ -339,18 +317,6 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         self.neighbour_radius = float(neighbour_radius)
         self.interval_mode: IntervalMode = interval_mode
         self.lipschitz = constants  # L_R, L_Δs, L_Q (L_C, L_Qc): given, certified or estimated online
-        self.cost_limit = None if cost_limit is None else float(cost_limit)
-        self.shield = bool(shield)
-        self.shield_radius = float(shield_radius)
-        self.shield_tolerance = float(shield_tolerance)
-        self.shield_coef = float(shield_coef)
-        self.shield_bound = shield_bound
-        self.lagrangian = bool(lagrangian)
-        self.lagrangian_multiplier_init = float(lagrangian_multiplier_init)
-        self.lambda_lr = float(lambda_lr)
-        self.cost_window = int(cost_window)
-        self.cost_gamma = cost_gamma
-        self.cost_virtual_weight = float(cost_virtual_weight)
         self.proximal_coef = float(proximal_coef)
         self.max_action_change = max_action_change
         self.safety_radius = safety_radius
@@ -371,6 +337,10 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
     def uses_neighbours(self) -> bool:
         """Whether updates look up neighbours (virtual critic targets or the proximal actor term)."""
         return self.virtual_batch_size > 0 and (self.virtual_weight > 0 or self.proximal_coef > 0)
+
+    def _needs_neighbour_search(self) -> bool:
+        """Whether acting or learning queries the buffer for neighbours (the buffer must be able to)."""
+        return self.uses_neighbours or self.safety_radius is not None
 
     def _setup_model(self) -> None:
         entries = (
@@ -395,15 +365,13 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
             self.replay_buffer_class = NeighbourDictReplayBuffer if dict_obs else NeighbourReplayBuffer
         if issubclass(self.replay_buffer_class, NeighbourSearch):
             self.replay_buffer_kwargs["n_neighbours"] = self.n_neighbours
-        elif self.uses_neighbours or self.safety_radius is not None or self.cost_aware:
+        elif self._needs_neighbour_search():
             raise TypeError(
                 f"replay_buffer_class={self.replay_buffer_class.__name__} cannot look up neighbours; use "
                 "lipsafe.NeighbourReplayBuffer (the default), lipsafe.NeighbourHerReplayBuffer for hindsight "
-                "relabelling, or a subclass, or switch off virtual_weight, proximal_coef, safety_radius and cost_limit"
+                "relabelling, or a subclass, or switch off virtual_weight, proximal_coef and safety_radius"
             )
         super()._setup_model()
-        if self.cost_aware:
-            self._setup_cost()
         # A loaded anchored model gets the anchor's structure here; its weights come with the policy's.
         self._anchor = self._frozen_actor() if self.anchor_coef > 0 and self._initial_policy_fitted else None
 
@@ -423,22 +391,13 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         # The spectral-norm parametrisation cannot be pickled: the anchor travels as a state dict.
         if self._anchor is not None:
             state_dicts = [*state_dicts, "_anchor"]
-        if self.cost_aware:
-            state_dicts = [*state_dicts, "cost_critic.optimizer", "lagrange", "lagrange.optimizer"]
         return state_dicts, variables
 
     def _excluded_save_params(self) -> list[str]:
         # initial_policy is often a lambda (not picklable) and is only needed before the first update.
-        return [
-            *super()._excluded_save_params(),
-            "initial_policy",
-            "_anchor",
-            "cost_critic",
-            "cost_critic_target",
-            "lagrange",
-            "_refused_rows",
-        ]
+        return [*super()._excluded_save_params(), "initial_policy", "_anchor"]
 
+    # ------------------------------------------------------------------ acting
     def _stored_observation(self) -> np.ndarray | dict[str, np.ndarray]:
         """The last observation in the env's own units (what the replay buffer stores)."""
         return self._last_original_obs if self._vec_normalize_env is not None else self._last_obs
@@ -452,21 +411,21 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         action = np.asarray(action, dtype=np.float32).reshape(self.n_envs, *self.action_space.shape)
         return np.clip(action, self.action_space.low, self.action_space.high)
 
+    def _warming_up(self, learning_starts: int) -> bool:
+        """Whether the initial policy is executed (before ``learning_starts``, when there is one)."""
+        return self.initial_policy is not None and self.num_timesteps < learning_starts
+
     def _sample_action(
         self, learning_starts: int, action_noise: None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         """The executed action: always deterministic (no uniform warm-up, no noise)."""
-        warm_up = self.initial_policy is not None and self.num_timesteps < learning_starts
-        if warm_up:
+        if self._warming_up(learning_starts):
             unscaled_action = self._initial_policy_action()
         else:
             unscaled_action, _ = self.predict(self._last_obs, deterministic=True)
         buffer_action = self.policy.scale_action(unscaled_action)
         if self.safety_radius is not None:
             buffer_action = self._keep_near_data(buffer_action)
-        if self.cost_aware and self.shield and not warm_up:
-            fallback = None if self.initial_policy is None else self.policy.scale_action(self._initial_policy_action())
-            buffer_action = self._shield_actions(buffer_action, fallback)
         return self.policy.unscale_action(buffer_action), buffer_action
 
     def _keep_near_data(self, actions: np.ndarray) -> np.ndarray:
@@ -522,6 +481,10 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
             return certified
         return self._actor_empirical if self._actor_empirical is not None else 0.0
 
+    def _constants(self) -> ConstantsSnapshot:
+        """This update's constants, each resolved when first read (after the estimates moved)."""
+        return ConstantsSnapshot(self._constant, self._policy_lipschitz)
+
     # ------------------------------------------------------------------ training
     def _n_neighbour_queries(self, batch_size: int) -> int:
         if (
@@ -540,15 +503,19 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
         return NeighbourReplayBufferSamples(*data[:5])
 
+    def _sample_batch(self, batch_size: int) -> Batch:
+        """The real rows, the queried ones with their neighbours, and the virtual rows built from them."""
+        n_queries = self._n_neighbour_queries(batch_size)
+        samples = self._sample(batch_size, n_queries)
+        return Batch(samples, n_queries, self.neighbour_radius, virtual=self.virtual_weight > 0)
+
     def _fit_initial_policy(self, batch_size: int) -> None:
         """Regress the actor on the initial policy's executed actions, so learning starts from it."""
         losses = []
         for _ in range(self.initial_policy_fit_steps):
             data = self._sample(batch_size, 0)
             loss = F.mse_loss(self.actor(data.observations), data.actions)
-            self.actor.optimizer.zero_grad()
-            loss.backward()
-            self.actor.optimizer.step()
+            optimizer_step(self.actor.optimizer, loss)
             losses.append(loss.item())
         self.actor_target.load_state_dict(self.actor.state_dict())
         self._initial_policy_fitted = True
@@ -557,56 +524,174 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         if losses:
             self.logger.record("train/initial_policy_fit_loss", losses[-1])
 
-    # The interval math lives in lipsafe.lsdpg.intervals; these bind it to this model's constants.
-    def _virtual_transitions(self, data: NeighbourReplayBufferSamples, n_queries: int) -> VirtualTransitions:
-        return intervals.virtual_transitions(data, n_queries, self.neighbour_radius)
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        """The optimizers whose learning rate follows ``learning_rate``."""
+        return [self.actor.optimizer, self.critic.optimizer]
 
-    def virtual_interval(self, virtual: VirtualTransitions, next_values: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """:func:`~lipsafe.lsdpg.intervals.virtual_interval` with ``L_V = L_Q (1 + L_π)``."""
-        lipschitz_value = self._constant("q") * (1.0 + self._policy_lipschitz())
-        return intervals.virtual_interval(
-            virtual, next_values, self.gamma, self._constant("reward"), lipschitz_value, self._constant("delta")
+    def _before_updates(self) -> None:
+        """Called once per :meth:`train`, before its gradient steps (:class:`~lipsafe.SafeLSDPG` steps λ)."""
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self.policy.set_training_mode(True)
+        if not self._initial_policy_fitted:
+            self._fit_initial_policy(batch_size)
+        self._update_learning_rate(self._optimizers())
+        self._before_updates()
+        logs: Logs = defaultdict(list)
+
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            batch = self._sample_batch(batch_size)
+
+            # 1. Critic: TD3's clipped double-Q on the real rows, Lipschitz intervals on the virtual ones
+            #    (virtual rows ride along the real ones through one forward pass of each network).
+            current_q = self.critic(batch.critic.observations, batch.critic.actions)
+            if batch.queried is not None:
+                _record(logs, self._observe_neighbours(batch, batch.queried_part(current_q[0]).detach()))
+            constants = self._constants()
+            loss, info = self.critic_loss(batch, current_q, constants)
+            _record(logs, info)
+            optimizer_step(self.critic.optimizer, loss)
+            _record(logs, self._update_cost_critics(batch, constants))
+
+            # 2. Delayed actor: DPG plus the pulls toward the best neighbour action and the anchor.
+            if self._n_updates % self.policy_delay == 0:
+                before = self._actor_before_step(batch.samples) if self.max_action_change is not None else None
+                loss, info = self.actor_loss(batch, constants)
+                _record(logs, info)
+                optimizer_step(self.actor.optimizer, loss)
+                if before is not None:
+                    change = self._limit_action_change(batch.samples.observations, *before)
+                    logs["safety/max_action_change"].append(change)
+                if batch.queried is not None and (
+                    self._actor_empirical is None or self._n_updates % _EMPIRICAL_EVERY == 0
+                ):
+                    self._actor_empirical = self._empirical_actor_lipschitz(batch.queried)
+                self._update_targets()
+        self._record_train_logs(logs)
+
+    def _update_cost_critics(self, batch: Batch, constants: ConstantsSnapshot) -> Info:
+        """The cost critics' step after the critics' (none here: :class:`~lipsafe.SafeLSDPG`'s)."""
+        return {}
+
+    def critic_loss(
+        self, batch: Batch, current_q: tuple[th.Tensor, ...], constants: ConstantsSnapshot
+    ) -> tuple[th.Tensor, Info]:
+        """``Σ_k MSE(Q_k(s, a), r + γ (1 − d) min_k Q'_k(s', ã'))`` on the real rows (TD3's,
+        :func:`~lipsafe.common.losses.clipped_double_q_loss`), plus ``virtual_weight · Σ_k mean_used(err_k)``
+        on the virtual rows, ``err`` (:func:`~lipsafe.lsdpg.intervals.virtual_errors`) against
+        :func:`~lipsafe.lsdpg.intervals.virtual_interval`. ``ã'`` is TD3's smoothed target action
+        (:func:`~lipsafe.common.losses.smoothed_target_actions`), never an executed action."""
+        data, rows = batch.samples, batch.critic
+        with th.no_grad():
+            next_actions = smoothed_target_actions(
+                self.actor_target, rows.next_observations, rows.actions, self.target_policy_noise,
+                self.target_noise_clip,
+            )  # fmt: skip
+            next_q = self.critic_target(rows.next_observations, next_actions)
+        real_next_q = tuple(batch.real_part(q) for q in next_q)
+        loss = clipped_double_q_loss(
+            tuple(batch.real_part(q) for q in current_q), data.rewards, data.dones, real_next_q, self.gamma
         )
+        info = {"train/critic_loss": loss.item()}
+        virtual = batch.virtual
+        if virtual is None:
+            return loss, info
+        with th.no_grad():
+            next_values = batch.virtual_part(th.min(th.cat(next_q, dim=1), dim=1, keepdim=True).values)
+            lower, upper = intervals.virtual_interval(
+                virtual, next_values, self.gamma, constants.reward, constants.value, constants.delta
+            )
+        n_used = virtual.use.sum().clamp(min=1.0)
+        errors = [
+            intervals.virtual_errors(batch.virtual_part(q), lower, upper, self.virtual_loss, self.interval_mode)
+            for q in current_q
+        ]
+        virtual_loss = sum((error * virtual.use).sum() / n_used for error in errors)
+        info["train/virtual_critic_loss"] = virtual_loss.item()
+        info["train/virtual_fraction"] = float(virtual.use.mean())
+        # How often the interval term acts at all: used rows where the first critic leaves its interval.
+        info["train/virtual_active_fraction"] = float(((errors[0] > 0).float() * virtual.use).sum() / n_used)
+        return loss + self.virtual_weight * virtual_loss, info
 
-    def interval_targets(
-        self, virtual: VirtualTransitions, next_values: th.Tensor, mode: IntervalMode | None = None
-    ) -> th.Tensor:
-        """One end of :meth:`virtual_interval`: ``mode`` ``"pessimistic"`` (lower) or ``"optimistic"``
-        (upper), by default ``interval_mode``."""
-        lower, upper = self.virtual_interval(virtual, next_values)
-        return lower if (mode or self.interval_mode) == "pessimistic" else upper
+    def policy_objective(
+        self, batch: Batch, policy_actions: th.Tensor, q_values: th.Tensor
+    ) -> tuple[th.Tensor, Info]:
+        """The deterministic policy gradient's objective, ``−mean Q₁(s, μ(s))`` (:class:`~lipsafe.SafeLSDPG`:
+        the Lagrangian one)."""
+        return -q_values.mean(), {}
 
-    def _virtual_errors(self, q_values: th.Tensor, lower: th.Tensor, upper: th.Tensor) -> th.Tensor:
-        return intervals.virtual_errors(q_values, lower, upper, self.virtual_loss, self.interval_mode)
-
-    def _best_neighbour_actions(
-        self,
-        data: NeighbourReplayBufferSamples,
-        n_queries: int,
-        own_actions: th.Tensor,
-        own_q: th.Tensor,
-        neighbour_q: th.Tensor,
-    ) -> th.Tensor:
-        use = intervals.usable_neighbours(data, self.neighbour_radius)
-        return intervals.best_neighbour_actions(
-            own_actions, own_q, data.neighbour_actions, neighbour_q, data.neighbour_distances, use,
-            self._constant("q"), self.interval_mode,
-        )  # fmt: skip
+    def actor_loss(self, batch: Batch, constants: ConstantsSnapshot) -> tuple[th.Tensor, Info]:
+        """:meth:`policy_objective` ``+ proximal_coef · mean ‖μ(s_i) − a*_i‖² + anchor_coef · mean ‖μ(s) − μ₀(s)‖²``,
+        ``a*_i`` (:func:`~lipsafe.lsdpg.intervals.best_neighbour_actions`) with both sides of the
+        comparison from the critic after its step: ``Q₁(s_i, μ(s_i))`` and the neighbours' ``Q₁(s_j, a_j)``."""
+        observations = batch.samples.observations
+        policy_actions = self.actor(observations)
+        with frozen(self.critic):  # ∂Q/∂a only: the critic's own gradients would be discarded
+            q_values = self.critic.q1_forward(observations, policy_actions)
+        loss, info = self.policy_objective(batch, policy_actions, q_values)
+        queried = batch.queried
+        if queried is not None and self.proximal_coef > 0:
+            own_actions = batch.queried_part(policy_actions)
+            best = intervals.best_neighbour_actions(
+                own_actions.detach(),
+                batch.queried_part(q_values).detach(),
+                queried.neighbours.actions,
+                self._neighbour_values(queried),
+                queried.neighbours.distances,
+                intervals.usable_neighbours(queried.neighbours, self.neighbour_radius),
+                constants.q,
+                self.interval_mode,
+            )
+            proximal = ((own_actions - best) ** 2).sum(dim=1).mean()
+            info["train/proximal_loss"] = proximal.item()
+            # How often a neighbour's action beats μ(s_i), i.e. the pull acts at all.
+            moved = (best != own_actions.detach()).any(dim=1)
+            info["train/proximal_active_fraction"] = float(moved.float().mean())
+            loss = loss + self.proximal_coef * proximal
+        if self._anchor is not None:
+            with th.no_grad():
+                anchor_actions = self._anchor(observations)
+            anchor = ((policy_actions - anchor_actions) ** 2).sum(dim=1).mean()
+            info["train/anchor_loss"] = anchor.item()
+            loss = loss + self.anchor_coef * anchor
+        info["train/actor_loss"] = loss.item()
+        return loss, info
 
     @th.no_grad()
-    def _update_lipschitz_estimates(
-        self, data: NeighbourReplayBufferSamples, n_queries: int, q_i: th.Tensor, q_j: th.Tensor
-    ) -> float:
+    def _neighbour_values(self, queried: QueriedRows) -> th.Tensor:
+        """The neighbours' own values ``Q₁(s_j, a_j)``, ``(n, K)``, from the critic as it is now."""
+        near = queried.neighbours
+        return self.critic.q1_forward(
+            intervals.merge_neighbours(near.observations), near.actions.reshape(-1, near.actions.shape[-1])
+        ).reshape(near.mask.shape)
+
+    def _observe_neighbours(self, batch: Batch, q_i: th.Tensor) -> Info:
+        """Refresh the online Lipschitz estimates (every few neighbour updates: they are moving averages)
+        and log the crossed-interval fraction and the mean neighbour distance."""
+        queried = batch.queried
+        info: Info = {}
+        first = any(self.lipschitz_estimates[name] is None for name in ("reward", "delta", "q"))
+        if first or self._n_updates % (_ESTIMATE_EVERY * self.neighbour_update_freq) == 0:
+            info["safety/crossed_intervals"] = self._update_lipschitz_estimates(
+                queried, q_i, self._neighbour_values(queried)
+            )
+        info["knn/mean_distance"] = float(queried.neighbours.distances[queried.neighbours.mask].mean())
+        if self.replay_buffer.reduced_keys:  # frames, wide vectors: how many answers are proven exact
+            info["knn/exact_fraction"] = self.replay_buffer.exact_fraction
+        return info
+
+    @th.no_grad()
+    def _update_lipschitz_estimates(self, queried: QueriedRows, q_i: th.Tensor, q_j: th.Tensor) -> float:
         """Online ``L_R``, ``L_Δs``, ``L_Q`` from the pairs ``(i, j)`` under ``d_SA``; returns the crossed fraction.
 
         An interval is *crossed* when the critic's values at ``(s_i, a_i)`` and its neighbours
         contradict ``L_Q`` (McShane–Whitney bounds with ``lower > upper``): reported, never hidden.
         """
-        ratios = intervals.neighbour_ratios(data, n_queries, self.neighbour_radius, q_i, q_j, self._obs_units)
+        ratios = intervals.neighbour_ratios(queried, self.neighbour_radius, q_i, q_j, self._obs_units)
         for name in ("reward", "delta", "q"):
             self.lipschitz.update(name, getattr(ratios, name))
-        if self.cost_aware:
-            self._update_cost_estimates(data, n_queries, ratios.d_sa, ratios.use)
+        self._update_cost_estimates(queried, ratios)
         _, _, crossed = neighbour_interval(
             th.cat([q_i, q_j], dim=1),
             th.cat([th.zeros_like(q_i), ratios.d_sa], dim=1),
@@ -615,13 +700,8 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         )
         return float(crossed.float().mean())
 
-    @th.no_grad()
-    def _neighbour_values(self, data: NeighbourReplayBufferSamples, n_queries: int) -> th.Tensor:
-        """The neighbours' own values ``Q₁(s_j, a_j)``, ``(n_queries, K)``, from the critic as it is now."""
-        return self.critic.q1_forward(
-            intervals.merge_neighbours(data.neighbour_observations),
-            data.neighbour_actions.reshape(-1, data.neighbour_actions.shape[-1]),
-        ).reshape(n_queries, self.n_neighbours)
+    def _update_cost_estimates(self, queried: QueriedRows, ratios: intervals.NeighbourRatios) -> None:
+        """The cost side's online estimates (none here: :class:`~lipsafe.SafeLSDPG`'s)."""
 
     def _limit_action_change(self, observations: Observation, old_params: th.Tensor, old_actions: th.Tensor) -> float:
         """Backtrack the actor step until ``max_batch ‖μ_new(s) − μ_old(s)‖_∞ ≤ max_action_change``, measured
@@ -642,155 +722,19 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
             change = 0.0
         return change
 
-    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        self.policy.set_training_mode(True)
-        if not self._initial_policy_fitted:
-            self._fit_initial_policy(batch_size)
-        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        if self.cost_aware:
-            self._update_lagrange()
-        logs: dict[str, list[float]] = defaultdict(list)
-
-        for _ in range(gradient_steps):
-            self._n_updates += 1
-            n_queries = self._n_neighbour_queries(batch_size)
-            data = self._sample(batch_size, n_queries)
-            # Virtual transitions ride along the real ones through one forward pass of each network.
-            virtual = self._virtual_transitions(data, n_queries) if n_queries and self.virtual_weight > 0 else None
-            rows = self._critic_rows(data, virtual)
-
-            # 1. Critic: TD3's clipped double-Q on real transitions, Lipschitz intervals on virtual ones.
-            current_q = self.critic(rows.observations, rows.actions)
-            if n_queries:
-                self._observe_neighbours(data, n_queries, current_q[0][:n_queries].detach(), logs)
-            loss = self.critic_loss(data, virtual, rows, current_q, logs)
-            self.critic.optimizer.zero_grad()
-            loss.backward()
-            self.critic.optimizer.step()
-            if self.cost_aware:  # the cost critics, the same way
-                loss = self.cost_critic_loss(data, virtual, rows, logs)
-                self.cost_critic.optimizer.zero_grad()
-                loss.backward()
-                self.cost_critic.optimizer.step()
-
-            # 2. Delayed actor: DPG plus the pulls toward the best neighbour action and the anchor.
-            if self._n_updates % self.policy_delay == 0:
-                before = self._actor_before_step(data) if self.max_action_change is not None else None
-                loss = self.actor_loss(data, n_queries, logs)
-                self.actor.optimizer.zero_grad()
-                loss.backward()
-                self.actor.optimizer.step()
-                if before is not None:
-                    logs["safety/max_action_change"].append(self._limit_action_change(data.observations, *before))
-                if n_queries and (self._actor_empirical is None or self._n_updates % _EMPIRICAL_EVERY == 0):
-                    self._actor_empirical = self._empirical_actor_lipschitz(data, n_queries)
-                self._update_targets()
-        self._record_train_logs(logs)
-
-    def _critic_rows(self, data: NeighbourReplayBufferSamples, virtual: VirtualTransitions | None) -> CriticRows:
-        if virtual is None:
-            return CriticRows(data.observations, data.actions, data.next_observations)
-        return CriticRows(
-            cat_obs(data.observations, virtual.observations),
-            th.cat([data.actions, virtual.actions]),
-            cat_obs(data.next_observations, virtual.next_observations),
-        )
-
-    def critic_loss(
-        self,
-        data: NeighbourReplayBufferSamples,
-        virtual: VirtualTransitions | None,
-        rows: CriticRows,
-        current_q: tuple[th.Tensor, ...],
-        logs: dict[str, list[float]],
-    ) -> th.Tensor:
-        """``Σ_k MSE(Q_k(s, a), r + γ (1 − d) min_k Q'_k(s', μ'(s') + ε))`` on the real rows, plus
-        ``virtual_weight · Σ_k mean_used(err_k)`` on the virtual rows, ``err`` from :meth:`_virtual_errors`
-        against :meth:`virtual_interval`. The target smoothing noise ``ε`` is part of the target, never of
-        an executed action."""
-        batch_size = data.rewards.shape[0]
-        with th.no_grad():
-            noise = rows.actions.clone().data.normal_(0, self.target_policy_noise)
-            noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
-            next_actions = (self.actor_target(rows.next_observations) + noise).clamp(-1, 1)
-            next_q = th.cat(self.critic_target(rows.next_observations, next_actions), dim=1)
-            next_q, _ = th.min(next_q, dim=1, keepdim=True)
-            target_q = data.rewards + (1 - data.dones) * self.gamma * next_q[:batch_size]
-        loss = sum(F.mse_loss(q[:batch_size], target_q) for q in current_q)
-        logs["train/critic_loss"].append(loss.item())
-        if virtual is None:
-            return loss
-        with th.no_grad():
-            lower, upper = self.virtual_interval(virtual, next_q[batch_size:])
-        n_used = virtual.use.sum().clamp(min=1.0)
-        errors = [self._virtual_errors(q[batch_size:], lower, upper) for q in current_q]
-        virtual_loss = sum((error * virtual.use).sum() / n_used for error in errors)
-        logs["train/virtual_critic_loss"].append(virtual_loss.item())
-        logs["train/virtual_fraction"].append(float(virtual.use.mean()))
-        # How often the interval term acts at all: used rows where the first critic leaves its interval.
-        logs["train/virtual_active_fraction"].append(float(((errors[0] > 0).float() * virtual.use).sum() / n_used))
-        return loss + self.virtual_weight * virtual_loss
-
-    def actor_loss(self, data: NeighbourReplayBufferSamples, n_queries: int, logs: dict[str, list[float]]) -> th.Tensor:
-        """``−mean Q₁(s, μ(s)) + proximal_coef · mean ‖μ(s_i) − a*_i‖² + anchor_coef · mean ‖μ(s) − μ₀(s)‖²``,
-        ``a*_i`` from :meth:`_best_neighbour_actions` with both sides of the comparison from the critic
-        after its step: ``Q₁(s_i, μ(s_i))`` and the neighbours' ``Q₁(s_j, a_j)``."""
-        policy_actions = self.actor(data.observations)
-        with frozen(self.critic):  # ∂Q/∂a only: the critic's own gradients would be discarded
-            q_values = self.critic.q1_forward(data.observations, policy_actions)
-        if self.cost_aware:  # TD3-Lag's Lagrangian objective, and the shield's refusals as lessons
-            loss = self._lagrangian_dpg(data.observations, policy_actions, q_values)
-            if self.shield and self.shield_coef > 0:
-                loss = loss + self.shield_coef * self._shield_pull(data, policy_actions, logs)
-        else:
-            loss = -q_values.mean()
-        if n_queries and self.proximal_coef > 0:
-            best = self._best_neighbour_actions(
-                data,
-                n_queries,
-                policy_actions[:n_queries].detach(),
-                q_values[:n_queries].detach(),
-                self._neighbour_values(data, n_queries),
-            )
-            proximal = ((policy_actions[:n_queries] - best) ** 2).sum(dim=1).mean()
-            logs["train/proximal_loss"].append(proximal.item())
-            # How often a neighbour's action beats μ(s_i), i.e. the pull acts at all.
-            moved = (best != policy_actions[:n_queries].detach()).any(dim=1)
-            logs["train/proximal_active_fraction"].append(float(moved.float().mean()))
-            loss = loss + self.proximal_coef * proximal
-        if self._anchor is not None:
-            with th.no_grad():
-                anchor_actions = self._anchor(data.observations)
-            anchor = ((policy_actions - anchor_actions) ** 2).sum(dim=1).mean()
-            logs["train/anchor_loss"].append(anchor.item())
-            loss = loss + self.anchor_coef * anchor
-        logs["train/actor_loss"].append(loss.item())
-        return loss
-
-    def _observe_neighbours(
-        self, data: NeighbourReplayBufferSamples, n_queries: int, q_i: th.Tensor, logs: dict[str, list[float]]
-    ) -> None:
-        """Refresh the online Lipschitz estimates (every few neighbour updates: they are moving averages)
-        and log the crossed-interval fraction and the mean neighbour distance."""
-        first = any(self.lipschitz_estimates[name] is None for name in ("reward", "delta", "q"))
-        if first or self._n_updates % (_ESTIMATE_EVERY * self.neighbour_update_freq) == 0:
-            crossed = self._update_lipschitz_estimates(data, n_queries, q_i, self._neighbour_values(data, n_queries))
-            logs["safety/crossed_intervals"].append(crossed)
-        logs["knn/mean_distance"].append(float(data.neighbour_distances[data.neighbour_mask].mean()))
-        if getattr(self.replay_buffer, "_reduced", False):  # frames, wide vectors: how many answers are proven exact
-            logs["knn/exact_fraction"].append(self.replay_buffer.exact_fraction)
-
     def _actor_before_step(self, data: NeighbourReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
         """Parameters and executed-mode actions before the actor step, for :meth:`_limit_action_change`."""
         old_params = parameters_to_vector(self.actor.parameters()).detach().clone()
         with th.no_grad(), _acting(self.actor):
             return old_params, self.actor(data.observations)
 
+    def _target_pairs(self) -> list[tuple[th.nn.Module, th.nn.Module]]:
+        """``(network, target)`` pairs the polyak update moves (:class:`~lipsafe.SafeLSDPG` adds its cost critics)."""
+        return [(self.critic, self.critic_target), (self.actor, self.actor_target)]
+
     def _update_targets(self) -> None:
-        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-        if self.cost_aware:
-            self._update_cost_targets()
-        polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+        for network, target in self._target_pairs():
+            polyak_update(network.parameters(), target.parameters(), self.tau)
         # Power-iteration vectors are buffers, not parameters: the targets update their own
         # (every few actor updates: with tau = 0.005 their weights move slowly).
         if self._n_updates % (_REFRESH_TARGETS_EVERY * self.policy_delay) == 0:
@@ -799,7 +743,7 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
         polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
         polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
 
-    def _record_train_logs(self, logs: dict[str, list[float]]) -> None:
+    def _record_train_logs(self, logs: Logs) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         for key, values in logs.items():
             self.logger.record(key, max(values) if key == "safety/max_action_change" else float(np.mean(values)))
@@ -814,26 +758,48 @@ class LSDPG(CheckedTransitions, CostAware, ClassNamedRuns, TD3):
                 estimate = self.lipschitz_estimates[name]
                 self.logger.record(f"lipschitz/{name}_estimate", math.nan if estimate is None else estimate)
         self.logger.record("safety/random_actions", self.random_actions)
-        if self.cost_aware:
-            self._record_cost_logs()
 
     @th.no_grad()
-    def _empirical_actor_lipschitz(self, data: NeighbourReplayBufferSamples, n_queries: int) -> float:
+    def _empirical_actor_lipschitz(self, queried: QueriedRows) -> float:
         """Largest ``‖μ(s_i) − μ(s_j)‖ / ‖s_i − s_j‖`` over the neighbour pairs (a lower bound of ``L_π``),
         of the actor as it acts (eval mode: no power-iteration step)."""
-        obs_i = map_obs(lambda o: o[:n_queries], data.observations)
+        near = queried.neighbours
+        n, k = near.mask.shape
         with _acting(self.actor):
-            actions = self.actor(cat_obs(obs_i, intervals.merge_neighbours(data.neighbour_observations)))
-        actions_i = actions[:n_queries].unsqueeze(1)
-        actions_j = actions[n_queries:].reshape(n_queries, self.n_neighbours, -1)
+            actions = self.actor(cat_obs(queried.observations, intervals.merge_neighbours(near.observations)))
+        actions_i = actions[:n].unsqueeze(1)
+        actions_j = actions[n:].reshape(n, k, -1)
         state_gap = th.linalg.vector_norm(
-            intervals.obs_gap(
-                map_obs(lambda o: o.unsqueeze(1), obs_i), data.neighbour_observations, 2, self._obs_units
-            ),
+            intervals.obs_gap(map_obs(lambda o: o.unsqueeze(1), queried.observations), near.observations, 2,
+                              self._obs_units),
             dim=-1,
-        )
-        keep = data.neighbour_mask & (state_gap > 0)
+        )  # fmt: skip
+        keep = near.mask & (state_gap > 0)
         if not bool(keep.any()):
             return 0.0
         ratios = th.linalg.vector_norm(actions_i - actions_j, dim=-1) / state_gap.clamp(min=1e-12)
         return float(ratios[keep].max())
+
+
+def _refuse_unknown(cls: type, unknown: dict[str, Any], cost_limit: Any) -> None:
+    """A cost keyword given to LSDPG names the class that takes it; anything else is a typo, with a hint."""
+    if cost_limit is not None:
+        unknown = {"cost_limit": cost_limit, **unknown}
+    if not unknown:
+        return
+    name = next(iter(unknown))
+    if not cls.cost_aware and (name == "cost_limit" or name in _SAFE_LSDPG_KEYWORDS):
+        raise TypeError(
+            f"{cls.__name__} takes no {name}: it has no cost budget. The cost-aware learner is lipsafe.SafeLSDPG, "
+            f"which takes LSDPG's keywords and {name}: SafeLSDPG(policy, env, cost_limit=..., ...)"
+        )
+    known = {
+        parameter
+        for klass in cls.__mro__
+        if "__init__" in klass.__dict__ and klass.__module__.startswith("lipsafe")
+        for parameter in inspect.signature(klass.__dict__["__init__"]).parameters
+        if not parameter.startswith("_")
+    }
+    close = difflib.get_close_matches(name, sorted(known), n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    raise TypeError(f"{cls.__name__}.__init__() got an unexpected keyword argument {name!r}{hint}")

@@ -27,8 +27,8 @@ from stable_baselines3.common.utils import get_parameters_by_name
 from stable_baselines3.td3.policies import Actor, TD3Policy
 from torch import nn
 
-from lipsafe.cost import build_cost_critics
-from lipsafe.ensemble import EnsembleCritic
+from lipsafe.common.cost_critics import build_cost_critics
+from lipsafe.common.ensemble import EnsembleCritic
 from lipsafe.nn import LipschitzLinear, LipschitzMLP, certified_lipschitz
 
 # State-dict names of spectral normalisation's power-iteration vectors (buffers, not parameters).
@@ -193,9 +193,9 @@ class LSDPGPolicy(TD3Policy):
     :param lipschitz_critic: target constant of each Q network (with ``critic_spectral_norm``).
     :param n_power_iterations: spectral normalisation's power-iteration steps per training forward.
     :param cost_critics: also build twin cost critics ``cost_critic`` / ``cost_critic_target`` (set by
-        LSDPG when ``cost_limit`` is given).
+        :class:`~lipsafe.SafeLSDPG`).
     :param batched_critics: run the twin critics (and cost critics) as one
-        :class:`~lipsafe.ensemble.EnsembleCritic` (one batched matmul per layer for both); ``False`` keeps
+        :class:`~lipsafe.common.ensemble.EnsembleCritic` (one batched matmul per layer for both); ``False`` keeps
         stable-baselines3's separate networks. Spectral-norm critics are always separate.
     (Other parameters: as stable-baselines3's ``TD3Policy``; ``net_arch`` defaults to ``[400, 300]``.
     With ``th.optim.Adam`` / ``AdamW`` and neither ``fused`` nor ``foreach`` in ``optimizer_kwargs``, the

@@ -11,7 +11,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
-from lipsafe.episodic import EpisodicAlgorithm, observations_tensor
+from lipsafe.common.episodic import EpisodicAlgorithm, observations_tensor
 from lipsafe.policies import DeterministicPolicy, LinearPolicy, MlpPolicy, RBFPolicy
 
 FitnessShaping = Literal["centered_ranks", "none"]

@@ -12,7 +12,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from torch.func import functional_call, grad, vmap
 
-from lipsafe.episodic import EpisodicAlgorithm, observations_tensor, pad_episodes
+from lipsafe.common.episodic import EpisodicAlgorithm, observations_tensor, pad_episodes
 from lipsafe.policies import gaussian_log_prob
 from lipsafe.reinforce.estimators import Baseline, gpomdp_gradient, reinforce_gradient
 from lipsafe.reinforce.policies import GaussianPolicy, LinearPolicy, MlpPolicy, RBFPolicy

@@ -9,7 +9,7 @@ from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.td3.policies import TD3Policy
 
-from lipsafe.cost import build_cost_critics
+from lipsafe.common.cost_critics import build_cost_critics
 
 
 class TD3LagPolicy(TD3Policy):

@@ -13,25 +13,18 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
-from torch.nn import functional as F
 
-from lipsafe.cost import CostDictReplayBuffer, CostReplayBuffer, CostStorage, EpisodeCosts, Lagrange, cost_critic_loss
-from lipsafe.finite import CheckedTransitions, NonFinite, check_nonfinite
-from lipsafe.runs import ClassNamedRuns
+from lipsafe.common.cost_buffers import CostDictReplayBuffer, CostReplayBuffer, CostStorage
+from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
+from lipsafe.common.lagrange import EpisodeCosts, Lagrange, check_multiplier_settings
+from lipsafe.common.losses import (
+    clipped_double_q_loss,
+    cost_critic_loss,
+    lagrangian_actor_loss,
+    smoothed_target_actions,
+)
+from lipsafe.common.runs import ClassNamedRuns
 from lipsafe.td3lag.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TD3LagPolicy
-from lipsafe.validation import check_int
-
-
-def critic_loss(current_q: tuple[th.Tensor, ...], rewards, dones, next_q: tuple[th.Tensor, ...], gamma) -> th.Tensor:
-    """TD3's clipped double-Q loss: every critic regressed on ``r + γ (1 − d) min_k Q'_k(s', ã')``."""
-    with th.no_grad():
-        target = rewards + (1.0 - dones) * gamma * th.min(th.cat(next_q, dim=1), dim=1, keepdim=True).values
-    return sum(F.mse_loss(current, target) for current in current_q)
-
-
-def lagrangian_actor_loss(q_values: th.Tensor, cost_values: th.Tensor, multiplier: float) -> th.Tensor:
-    """OmniSafe's TD3-Lag actor loss ``(−Q_r(s, μ(s)) + λ Q_c(s, μ(s))) / (1 + λ)``, batch mean."""
-    return ((-q_values + multiplier * cost_values) / (1.0 + multiplier)).mean()
 
 
 class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
@@ -52,8 +45,8 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
     of 6000 steps; here ``λ`` is updated every ``lambda_update_freq`` environment steps (default: once per
     ``train()`` call), so that it reacts within the short budgets of this project's benchmarks.
 
-    Cost samples come from a replay buffer that stores costs (:class:`~lipsafe.cost.CostReplayBuffer`,
-    chosen by default; :class:`~lipsafe.cost.CostDictReplayBuffer` for Dict observations).
+    Cost samples come from a replay buffer that stores costs (:class:`~lipsafe.common.cost_buffers.CostReplayBuffer`,
+    chosen by default; :class:`~lipsafe.common.cost_buffers.CostDictReplayBuffer` for Dict observations).
 
     :param policy: ``"MlpPolicy"``, ``"MultiInputPolicy"``, ``"CnnPolicy"`` or a :class:`TD3LagPolicy` class.
     :param env: the environment (its ``step`` should report ``info["cost"]``).
@@ -115,10 +108,10 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        if not hasattr(th.optim, str(lambda_optimizer)):
-            raise ValueError(f"lambda_optimizer must name a torch.optim optimizer (Adam...), got {lambda_optimizer!r}")
-        check_int("lambda_update_freq", lambda_update_freq, 1, allow_none=True)
-        check_int("cost_window", cost_window, 1)
+        check_multiplier_settings(
+            cost_limit, lagrangian_multiplier_init, lambda_lr, lambda_optimizer, lagrangian_upper_bound,
+            lambda_update_freq, cost_window,
+        )  # fmt: skip
         if cost_gamma is not None and not 0 <= cost_gamma <= 1:
             raise ValueError(f"cost_gamma must be in [0, 1] or None, got {cost_gamma!r}")
         self.cost_limit = cost_limit
@@ -168,45 +161,29 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
         if not issubclass(self.replay_buffer_class, CostStorage):
             raise ValueError(
                 f"TD3Lag needs a replay buffer that stores costs, got {self.replay_buffer_class.__name__}; "
-                "use lipsafe.cost.CostReplayBuffer (Box observations) or CostDictReplayBuffer (Dict)"
+                "use lipsafe.common.cost_buffers.CostReplayBuffer (Box observations) or CostDictReplayBuffer (Dict)"
             )
         super()._setup_model()
-        self.lagrange = Lagrange(
-            self.cost_limit,
-            self.lagrangian_multiplier_init,
-            self.lambda_lr,
-            getattr(th.optim, self.lambda_optimizer),
-            self.lagrangian_upper_bound,
-        ).to(self.device)
+        self.lagrange = Lagrange.from_settings(
+            self.cost_limit, self.lagrangian_multiplier_init, self.lambda_lr, self.lambda_optimizer,
+            self.lagrangian_upper_bound, self.lambda_update_freq,
+        ).to(self.device)  # fmt: skip
         # Kept when loading (SB3 restores the attributes before calling _setup_model).
         if getattr(self, "episode_costs", None) is None or self.episode_costs.running.shape != (self.n_envs,):
             self.episode_costs = EpisodeCosts(self.n_envs, self.cost_window)
-        self._last_lambda_update = getattr(self, "_last_lambda_update", 0)
 
     def _create_aliases(self) -> None:
         super()._create_aliases()
         self.cost_critic = self.policy.cost_critic
         self.cost_critic_target = self.policy.cost_critic_target
 
-    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
+    def _observe_step(self, replay_buffer, dones, infos) -> None:
         self.episode_costs.add(infos, dones)
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-
-    def _update_lagrange(self) -> None:
-        """One step of ``λ`` on the recent episodes' mean cost, at most every ``lambda_update_freq`` steps."""
-        mean_cost = self.episode_costs.mean()
-        if mean_cost is None:
-            return  # no finished episode yet: nothing to compare with the budget
-        if self.lambda_update_freq is not None:
-            if self.num_timesteps - self._last_lambda_update < self.lambda_update_freq:
-                return
-            self._last_lambda_update = self.num_timesteps
-        self.lagrange.update(mean_cost)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer, self.cost_critic.optimizer])
-        self._update_lagrange()
+        self.lagrange.maybe_update(self.episode_costs.mean(), self.num_timesteps)
         multiplier = self.lagrange.value
         cost_gamma = self.gamma if self.cost_gamma is None else self.cost_gamma
 
@@ -217,14 +194,15 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
             discounts = data.discounts if data.discounts is not None else self.gamma
 
             with th.no_grad():  # TD3's target smoothing, shared by the reward and the cost targets
-                noise = data.actions.clone().data.normal_(0, self.target_policy_noise)
-                noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
-                next_actions = (self.actor_target(data.next_observations) + noise).clamp(-1, 1)
+                next_actions = smoothed_target_actions(
+                    self.actor_target, data.next_observations, data.actions, self.target_policy_noise,
+                    self.target_noise_clip,
+                )  # fmt: skip
                 next_q = self.critic_target(data.next_observations, next_actions)
                 next_cost = self.cost_critic_target(data.next_observations, next_actions)
 
             current_q = self.critic(data.observations, data.actions)
-            loss = critic_loss(current_q, data.rewards, data.dones, next_q, discounts)
+            loss = clipped_double_q_loss(current_q, data.rewards, data.dones, next_q, discounts)
             critic_losses.append(loss.item())
             self.critic.optimizer.zero_grad()
             loss.backward()

@@ -7,17 +7,17 @@ eval_episodes: 20
 algos: [no_shield, no_multiplier, no_virtual_cost, critic_threshold]
 variants:
   no_shield:
-    algo: lsdpg
-    hyperparams: {cost_limit: 0.0, shield_tolerance: 0.05, shield: false}
+    algo: safe_lsdpg
+    hyperparams: {shield: false}
   no_multiplier:
-    algo: lsdpg
-    hyperparams: {cost_limit: 0.0, shield_tolerance: 0.05, lagrangian: false}
+    algo: safe_lsdpg
+    hyperparams: {lagrangian: false}
   no_virtual_cost:
-    algo: lsdpg
-    hyperparams: {cost_limit: 0.0, shield_tolerance: 0.05, cost_virtual_weight: 0.0}
+    algo: safe_lsdpg
+    hyperparams: {cost_virtual_weight: 0.0}
   critic_threshold:  # no Lipschitz bound: a plain threshold on the cost critic, as Recovery RL does
-    algo: lsdpg
-    hyperparams: {cost_limit: 0.0, shield_tolerance: 0.05, shield_bound: critic}
+    algo: safe_lsdpg
+    hyperparams: {shield_bound: critic}
 envs:
   HazardPointMass-v1: 15000
   ConstrainedPendulum-v1: 20000

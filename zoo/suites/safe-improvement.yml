@@ -7,11 +7,11 @@ name: safe-improvement
 seeds: 3
 eval_episodes: 20
 algos: [controller, td3, td3_nonoise, td3lag, lsdpg, lsdpg_safe]
-# The cost-aware LSDPG: LSDPG's entries plus a cost budget, the shield and the multiplier.
+# The cost-aware LSDPG: SafeLSDPG's entries (zoo/hyperparams/safe_lsdpg.yml: LSDPG's plus cost_limit 0
+# and the shield's tolerance), under the label of the earlier results.
 variants:
   lsdpg_safe:
-    algo: lsdpg
-    hyperparams: {cost_limit: 0.0, shield_tolerance: 0.05}
+    algo: safe_lsdpg
 envs:
   HazardPointMass-v1: 15000
   ConstrainedPendulum-v1: 20000

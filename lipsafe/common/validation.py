@@ -24,18 +24,26 @@ def check_int(name: str, value: Any, least: int = 0, allow_none: bool = False) -
 
 
 def check_number(
-    name: str, value: Any, least: float = 0.0, strict: bool = False, allow_none: bool = False
+    name: str,
+    value: Any,
+    least: float = 0.0,
+    strict: bool = False,
+    allow_none: bool = False,
+    allow_inf: bool = False,
 ) -> float | None:
-    """A finite number ``>= least`` (``> least`` when ``strict``), or ``None`` (off) where allowed."""
+    """A finite number ``>= least`` (``> least`` when ``strict``), or ``None`` (off) where allowed, or
+    ``math.inf`` (no limit) where allowed."""
     if allow_none and value is None:
         return None
     ok = (
         not isinstance(value, (bool, np.bool_))
         and isinstance(value, (int, float, np.integer, np.floating))
-        and math.isfinite(value)
+        and (math.isfinite(value) or (allow_inf and value == math.inf))
         and (value > least if strict else value >= least)
     )
     if not ok:
         off = "None (off) or " if allow_none else ""
-        raise ValueError(f"{name} must be {off}a finite number {'>' if strict else '>='} {least:g}, got {value!r}")
+        kind = "a number" if allow_inf else "a finite number"
+        limit = " (math.inf: no limit)" if allow_inf else ""
+        raise ValueError(f"{name} must be {off}{kind} {'>' if strict else '>='} {least:g}{limit}, got {value!r}")
     return float(value)

@@ -14,8 +14,8 @@ from typing import Any, Literal
 import numpy as np
 from gymnasium import spaces
 
-from lipsafe.cost import costs_of
-from lipsafe.observations import flatten_observation
+from lipsafe.common.cost_buffers import costs_of
+from lipsafe.common.observations import flatten_observation
 
 NonFinite = Literal["raise", "skip"]
 
@@ -56,7 +56,8 @@ def first_nonfinite(
 class CheckedTransitions:
     """Refuses (``nonfinite="raise"``) or skips (``"skip"``, counted in ``nonfinite_skipped`` and logged as
     ``train/nonfinite_skipped``) a step whose stored transition has a non-finite value; refuses
-    ``low == high`` action bounds at construction."""
+    ``low == high`` action bounds at construction. Only a step that passed is shown to
+    :meth:`_observe_step`, so nothing a learner counts (episode costs, λ) sees a non-finite value."""
 
     nonfinite: NonFinite
     nonfinite_skipped: int
@@ -65,9 +66,14 @@ class CheckedTransitions:
         check_action_bounds(self.action_space)
         super()._setup_model()
 
+    def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        """What a learner records of a step that passed the check, before it is stored (``replay_buffer.pos``
+        is still the row it goes to): the Lagrangian learners' episode costs, the shield's bookkeeping."""
+
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
         found = first_nonfinite(new_obs, buffer_action, reward, infos, self.n_envs)
         if found is None:
+            self._observe_step(replay_buffer, dones, infos)
             return super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         field, env_index = found
         if self.nonfinite == "raise":

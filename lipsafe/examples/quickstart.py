@@ -7,7 +7,7 @@ cost-aware LSDPG, which starts from the task's safe controller, never executes a
 executes only actions whose cost-to-go the data certify. It prints what each run's training cost,
 and the final deterministic return.
 
-    python -m lipsafe.quickstart [--timesteps 3000] [--seed 0]
+    python -m lipsafe.examples.quickstart [--timesteps 3000] [--seed 0]
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
 
-from lipsafe import LSDPG, TD3Lag
+from lipsafe import SafeLSDPG, TD3Lag
 from lipsafe.envs import cautious_detour_controller
 from lipsafe.safety import SafetyMetricsCallback, episode_returns_and_costs
 
@@ -59,7 +59,7 @@ def train(variant: str, timesteps: int, seed: int) -> dict:
     elif variant == "td3-lag (noise)":
         model = TD3Lag("MlpPolicy", env, action_noise=noise, learning_starts=500, cost_limit=1.0, seed=seed, **COMMON)
     else:
-        model = LSDPG(
+        model = SafeLSDPG(
             "MlpPolicy", env, initial_policy=cautious_detour_controller, learning_starts=500, cost_limit=0.0,
             shield_tolerance=0.05, seed=seed, **COMMON,
         )  # fmt: skip
@@ -68,7 +68,7 @@ def train(variant: str, timesteps: int, seed: int) -> dict:
     mean_return, _ = evaluate_policy(model, Monitor(gym.make(ENV_ID)), n_eval_episodes=5, deterministic=True)
     summary = safety.summary()
     shielded = "-"
-    if isinstance(model, LSDPG):
+    if isinstance(model, SafeLSDPG):
         shielded = model.shield_counts["refused"] / max(model.shield_counts["steps"], 1)
     return {"variant": variant, "return": float(mean_return), "training_cost": summary["cumulative_cost"],
             "violating_episodes": summary["violating_episodes"], "random_actions": summary["random_actions"],

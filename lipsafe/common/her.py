@@ -32,8 +32,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
-from lipsafe.buffers import DictObservations, NeighbourReplayBufferSamples, Neighbours, NeighbourSearch
-from lipsafe.cost import CostStorage
+from lipsafe.common.buffers import DictObservations, NeighbourReplayBufferSamples, Neighbours, NeighbourSearch
+from lipsafe.common.cost_buffers import CostStorage
 
 GOAL_KEYS = ("achieved_goal", "desired_goal")
 
@@ -58,7 +58,7 @@ class NeighbourHerReplayBuffer(DictObservations, NeighbourSearch, HerReplayBuffe
     :param n_neighbours: ``K``, neighbours returned with every queried transition.
     :param metric_scale: optional per-dimension factor on the distance entries (``achieved_goal`` and
         ``observation`` flattened in sorted key order), in addition to ``VecNormalize``'s scaling.
-    :param big_rebuild: inserts between full index rebuilds (see :mod:`lipsafe.neighbours`).
+    :param big_rebuild: inserts between full index rebuilds (see :mod:`lipsafe.common.neighbours`).
     :param small_rebuild: inserts between rebuilds of the index's small tree.
     :param neighbour_cache: cache each sampled transition's neighbours (see :class:`~lipsafe.NeighbourReplayBuffer`).
     """

@@ -11,19 +11,19 @@ query's is masked, so a neighbour's distance is its distance on the Box entries,
 there).
 
 Image entries (SB3's image Boxes) are measured in the networks' units, pixel values divided by 255.
-The index keys on down-sampled frames (:func:`lipsafe.observations.image_key`, a lower bound of the
+The index keys on down-sampled frames (:func:`lipsafe.common.observations.image_key`, a lower bound of the
 frame distance, at most 64 values per entry) and re-ranks ``REDUCED_CANDIDATES · (k + 1)`` candidates
 on the whole observations: a neighbour's distance ``δ_ij`` is always its exact distance (what the
 intervals need to stay sound), while the neighbour *set* is the exact ``k`` nearest only where the lower
 bound proves it — frames of small objects on a fixed background are nearly equidistant, and proving it
 would mean scanning the ring. The share proven is :attr:`NeighbourSearch.exact_fraction` (LSDPG logs it
 as ``knn/exact_fraction``). Vector observations wider than the index's KD-trees take (127 values) are
-keyed the same way (:func:`lipsafe.observations.group_key`); narrower ones stay exact. ``metric_scale``
+keyed the same way (:func:`lipsafe.common.observations.group_key`); narrower ones stay exact. ``metric_scale``
 and ``VecNormalize`` are refused with image entries (SB3 does not normalise frames either).
 
 Why this module is long: the Box and the Dict buffers share one neighbour search
 (:class:`NeighbourSearch`) and differ only in how observations are stored; keeping the three together
-keeps that contract in one place. The index itself is :mod:`lipsafe.neighbours`.
+keeps that contract in one place. The index itself is :mod:`lipsafe.common.neighbours`.
 """
 
 from __future__ import annotations
@@ -36,10 +36,10 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
-from lipsafe.cost import CostStorage
-from lipsafe.neighbours import RingNeighbourIndex
-from lipsafe.observations import DISCRETE_MATCH, feature_size, features, is_discrete, is_image, key_reductions
-from lipsafe.validation import check_int
+from lipsafe.common.cost_buffers import CostStorage
+from lipsafe.common.neighbours import RingNeighbourIndex
+from lipsafe.common.observations import DISCRETE_MATCH, feature_size, features, is_discrete, is_image, key_reductions
+from lipsafe.common.validation import check_int
 
 # With reduced keys (frames, wide vectors), neighbours are the nearest of this many times k + 1 candidates.
 REDUCED_CANDIDATES = 4
@@ -233,14 +233,16 @@ class NeighbourSearch(CostStorage):
             self._keys[chunk] = self._to_keys(self._flat_observations(chunk) * scale)
 
     @property
-    def _reduced(self) -> bool:
-        """Whether some entries' keys are reduced (frames, wide vectors): answers are then re-ranked."""
+    def reduced_keys(self) -> bool:
+        """Whether some entries' keys are reduced (frames, wide vectors): answers are then re-ranked, and
+        :attr:`exact_fraction` says how many were proven the exact nearest."""
         return getattr(self, "_reducers", None) is not None
+
 
     def _to_keys(self, flat: np.ndarray) -> np.ndarray:
         """Feature rows (in the key metric) as key rows: reduced entries through their lower-bound keys
-        (:func:`~lipsafe.observations.key_reductions`), the others as they are."""
-        if not self._reduced:
+        (:func:`~lipsafe.common.observations.key_reductions`), the others as they are."""
+        if not self.reduced_keys:
             return flat
         parts, start = [], 0
         for space, reduce in zip(self._key_parts(), self._reducers, strict=True):
@@ -254,7 +256,7 @@ class NeighbourSearch(CostStorage):
         """``exact`` for the index (None without reduced keys): distances of feature rows ``queries`` to
         stored rows on the whole observations, in this request's metric (the key metric times ``ratio``,
         :meth:`_ensure_index`), in chunks of about 16 MB."""
-        if not self._reduced:
+        if not self.reduced_keys:
             return None
         scale = self._key_scale if ratio is None else (1.0 if self._key_scale is None else self._key_scale) * ratio
         scale = None if scale is None else scale.astype(np.float32)
@@ -353,7 +355,7 @@ class NeighbourSearch(CostStorage):
         return self._index.query(query_keys, k, ratio=ratio, exact=exact, max_fetch=self._cap(k))
 
     def _cap(self, k: int) -> int | None:
-        return REDUCED_CANDIDATES * (k + 1) if self._reduced else None
+        return REDUCED_CANDIDATES * (k + 1) if self.reduced_keys else None
 
     @property
     def exact_fraction(self) -> float | None:
@@ -403,7 +405,7 @@ class NeighbourSearch(CostStorage):
     def _query_sampled(self, query: np.ndarray, env: VecNormalize | None) -> tuple[np.ndarray, np.ndarray]:
         """``(distances, neighbour slots)`` of sampled slots, never themselves."""
         ratio = self._ensure_index(env)
-        exact = self._exact_distances(self._flat_observations(query), ratio) if self._reduced else None
+        exact = self._exact_distances(self._flat_observations(query), ratio) if self.reduced_keys else None
         k, cap = self.n_neighbours, self._cap(self.n_neighbours)
         return self._index.query(self._keys[query], k, exclude=query, ratio=ratio, exact=exact, max_fetch=cap)
 
@@ -455,7 +457,7 @@ class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
     :param n_neighbours: ``K``, neighbours returned with every sampled transition.
     :param metric_scale: optional per-dimension factor (length: flattened observation size) applied
         to observations before distances are taken, in addition to ``VecNormalize``'s scaling.
-    :param big_rebuild: inserts between full index rebuilds (see :mod:`lipsafe.neighbours`).
+    :param big_rebuild: inserts between full index rebuilds (see :mod:`lipsafe.common.neighbours`).
     :param small_rebuild: inserts between rebuilds of the index's small tree.
     :param neighbour_cache: cache each sampled transition's neighbours among the rows indexed at the
         last full rebuild until the next one (exact; faster when the same rows are sampled again,
@@ -500,7 +502,7 @@ class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
         """The observation array itself as keys, when it already is float32 rows (no copy)."""
         if self.observations.dtype != np.float32 or self.metric_scale is not None or self._match is not None:
             return None
-        if self._reduced:  # the keys are a reduction of the observations, not the observations
+        if self.reduced_keys:  # the keys are a reduction of the observations, not the observations
             return None
         view = self.observations.reshape(self.n_slots, self.key_dim)
         return view if np.shares_memory(view, self.observations) else None

@@ -1,11 +1,11 @@
-"""The shield of the cost-aware LSDPG: what is executed is certified, or it is the fallback (docs/design.md §5b).
+"""The shield of :class:`~lipsafe.SafeLSDPG`: what is executed is certified, or it is the fallback (docs/design.md §5b).
 
 An action's cost-to-go at a state is bounded from above by the executed state–action pairs near it
 (McShane–Whitney, upper side): ``U_c(s, a) = min_j [Q_c(s_j, a_j) + L_Qc · d_SA((s, a), (s_j, a_j))]``
 over the stored neighbours ``j`` of ``s`` within ``radius`` (``+∞`` where none is): what the data cannot
 vouch for counts as unsafe. The shield executes the policy's candidate only if its bound fits the
 allowance, else the largest certified step from the fallback toward it, else the fallback. Pure torch
-functions; :class:`~lipsafe.LSDPG` supplies the networks and the constants.
+functions; :class:`~lipsafe.SafeLSDPG` supplies the networks and the constants.
 """
 
 from __future__ import annotations
@@ -13,10 +13,21 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import NamedTuple
 
+import numpy as np
 import torch as th
 
 # Steps from the fallback toward the candidate that the shield tries, largest first (1: the candidate).
 FRACTIONS = (1.0, 0.5, 0.25, 0.125)
+
+
+def remaining_budget(cost_limit: float, episode_costs: np.ndarray) -> np.ndarray:
+    """What the running episode of each environment may still spend: ``max(cost_limit − C_episode, 0)``.
+
+    ``cost_limit`` is an undiscounted episode budget (the multiplier's meaning); the shield compares
+    it with a discounted cost-to-go bound, which for costs ``≥ 0`` never exceeds the undiscounted cost
+    still to come — so the shield allows at most what the budget allows, never more.
+    """
+    return np.maximum(cost_limit - episode_costs, 0.0)
 
 
 def certified_cost_bound(

@@ -1,5 +1,5 @@
 """Exact k-nearest-neighbour search over the live slots of a ring buffer (the index behind
-:class:`~lipsafe.buffers.NeighbourReplayBuffer`).
+:class:`~lipsafe.common.buffers.NeighbourReplayBuffer`).
 
 Design (measured in ``benchmarks/knn.py``; results in ``benchmarks/results/knn.md``): replay data are
 trajectories, on which KD-trees prune well, while brute force is linear in the fill and HNSW graphs lose
@@ -28,7 +28,7 @@ the build). Given the per-dimension ratio ``r`` between the query metric and the
 ``min r · d_key ≤ d_query ≤ max r · d_key``, so candidates are fetched in the key metric and re-ranked
 in the query metric, fetching more until the bound proves no other row can enter the top ``k``.
 The same loop serves keys that are only a *lower bound* of the wanted distance (down-sampled image
-frames, :func:`lipsafe.observations.image_key`): the caller passes the true distance as ``exact``, and
+frames, :func:`lipsafe.common.observations.image_key`): the caller passes the true distance as ``exact``, and
 may cap the fetch (``max_fetch``): the answer is then the ``k`` truly nearest among the candidates,
 with their true distances; :attr:`RingNeighbourIndex.last_proven` says for which share of the queries
 the bound proved it the exact answer.

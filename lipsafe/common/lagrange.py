@@ -1,0 +1,158 @@
+"""The Lagrange multiplier of every Lagrangian learner (TD3-Lag, the cost-aware LSDPG), and the episode
+costs it is stepped on (docs/design.md §5b).
+
+One multiplier surface for both learners, as OmniSafe keeps one ``Lagrange`` class: the same keywords
+(``cost_limit``, ``lagrangian_multiplier_init``, ``lambda_lr``, ``lambda_optimizer``,
+``lagrangian_upper_bound``, ``lambda_update_freq``, ``cost_window``), checked by
+:func:`check_multiplier_settings` and built by :meth:`Lagrange.from_settings`.
+
+``cost_limit`` means one thing everywhere: the budget of ``info["cost"]`` summed over one training
+episode, undiscounted (OmniSafe's ``cost_limit``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from lipsafe.common.cost_buffers import costs_of
+from lipsafe.common.validation import check_int, check_number
+
+
+def check_multiplier_settings(
+    cost_limit: Any,
+    lagrangian_multiplier_init: Any,
+    lambda_lr: Any,
+    lambda_optimizer: Any,
+    lagrangian_upper_bound: Any,
+    lambda_update_freq: Any,
+    cost_window: Any,
+) -> None:
+    """The multiplier's keywords, with an error naming the argument, the value and the fix."""
+    check_number("cost_limit", cost_limit)
+    check_number("lagrangian_multiplier_init", lagrangian_multiplier_init)
+    check_number("lambda_lr", lambda_lr, strict=True)
+    if not (isinstance(lambda_optimizer, str) and isinstance(getattr(th.optim, lambda_optimizer, None), type)):
+        raise ValueError(f"lambda_optimizer must name a torch.optim optimizer (Adam...), got {lambda_optimizer!r}")
+    check_number("lagrangian_upper_bound", lagrangian_upper_bound, strict=True, allow_none=True)
+    check_int("lambda_update_freq", lambda_update_freq, 1, allow_none=True)
+    check_int("cost_window", cost_window, 1)
+
+
+class Lagrange(nn.Module):
+    """A Lagrange multiplier ``λ ≥ 0`` with OmniSafe's update (``omnisafe.common.lagrange.Lagrange``).
+
+    One update is one step of ``optimizer`` (Adam by default) on ``−λ (J_c − cost_limit)``, then
+    ``λ`` is clamped to ``[0, upper_bound]``: ``λ`` rises while the mean episode cost ``J_c`` exceeds
+    the limit and falls toward 0 while it stays below.
+
+    :param cost_limit: the per-episode cost budget ``d``.
+    :param initial_value: ``λ`` at the start (OmniSafe: ``lagrangian_multiplier_init``, at least 1e-5).
+    :param learning_rate: the step size of λ's optimizer (OmniSafe: ``lambda_lr``).
+    :param optimizer_class: a ``torch.optim`` optimizer class (OmniSafe: ``lambda_optimizer``).
+    :param upper_bound: largest allowed ``λ`` (``None``: unbounded).
+    :param update_freq: environment steps between updates in :meth:`maybe_update` (``None``: every call).
+        OmniSafe steps ``λ`` once per epoch of thousands of steps; the learners here call it once per
+        ``train()``, so that ``λ`` reacts within short budgets.
+    """
+
+    def __init__(
+        self,
+        cost_limit: float,
+        initial_value: float = 0.001,
+        learning_rate: float = 0.0035,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        upper_bound: float | None = None,
+        update_freq: int | None = None,
+    ):
+        super().__init__()
+        check_number("cost_limit", cost_limit)
+        check_number("initial_value", initial_value)
+        check_number("lambda_lr", learning_rate, strict=True)
+        check_number("lagrangian_upper_bound", upper_bound, strict=True, allow_none=True)
+        self.cost_limit = float(cost_limit)
+        self.upper_bound = upper_bound
+        self.update_freq = check_int("lambda_update_freq", update_freq, 1, allow_none=True)
+        self.multiplier = nn.Parameter(th.tensor(max(float(initial_value), 1e-5)))
+        self.optimizer = optimizer_class([self.multiplier], lr=learning_rate)
+        self.last_update = 0  # the step of the last update: saved with λ (get_extra_state)
+
+    @classmethod
+    def from_settings(
+        cls,
+        cost_limit: float,
+        lagrangian_multiplier_init: float,
+        lambda_lr: float,
+        lambda_optimizer: str,
+        lagrangian_upper_bound: float | None,
+        lambda_update_freq: int | None,
+    ) -> Lagrange:
+        """The multiplier from the learners' keywords (``lambda_optimizer`` names a ``torch.optim`` class)."""
+        return cls(
+            cost_limit,
+            lagrangian_multiplier_init,
+            lambda_lr,
+            getattr(th.optim, lambda_optimizer),
+            lagrangian_upper_bound,
+            lambda_update_freq,
+        )
+
+    @property
+    def value(self) -> float:
+        return float(self.multiplier.detach().clamp(min=0.0))
+
+    def get_extra_state(self) -> dict[str, int]:
+        return {"last_update": self.last_update}
+
+    def set_extra_state(self, state: dict[str, int]) -> None:
+        self.last_update = int(state["last_update"])
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, *args) -> None:
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, *args)
+        extra = prefix + "_extra_state"
+        if extra in missing_keys:  # saved before the step of the last update travelled with λ
+            missing_keys.remove(extra)
+
+    def update(self, mean_episode_cost: float) -> float:
+        """One step on ``−λ (J_c − cost_limit)``; returns the new ``λ``."""
+        self.optimizer.zero_grad()
+        loss = -self.multiplier * (float(mean_episode_cost) - self.cost_limit)
+        loss.backward()
+        self.optimizer.step()
+        with th.no_grad():
+            self.multiplier.clamp_(0.0, self.upper_bound)
+        return self.value
+
+    def maybe_update(self, mean_episode_cost: float | None, num_timesteps: int) -> bool:
+        """:meth:`update` unless no episode has finished yet (``None``: nothing to compare with the
+        budget) or fewer than ``update_freq`` steps passed since the last update; returns whether it stepped."""
+        if mean_episode_cost is None:
+            return False
+        if self.update_freq is not None:
+            if num_timesteps - self.last_update < self.update_freq:
+                return False
+            self.last_update = num_timesteps
+        self.update(mean_episode_cost)
+        return True
+
+
+class EpisodeCosts:
+    """Sums ``info["cost"]`` per environment and keeps the totals of the last ``window`` episodes."""
+
+    def __init__(self, n_envs: int, window: int = 100):
+        self.running = np.zeros(n_envs)
+        self.finished: deque[float] = deque(maxlen=window)
+
+    def add(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
+        self.running += costs_of(infos)
+        for index in np.flatnonzero(dones):
+            self.finished.append(float(self.running[index]))
+            self.running[index] = 0.0
+
+    def mean(self) -> float | None:
+        """Mean cost of the recent finished episodes (``None`` before the first one ends)."""
+        return float(np.mean(self.finished)) if self.finished else None

@@ -1,0 +1,5 @@
+"""SafeLSDPG: the cost-aware LSDPG (docs/design.md §5b)."""
+
+from lipsafe.safe_lsdpg.safe_lsdpg import SafeLSDPG
+
+__all__ = ["SafeLSDPG"]

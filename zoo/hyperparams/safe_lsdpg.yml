@@ -1,0 +1,37 @@
+# lipsafe's SafeLSDPG: LSDPG under a per-episode cost budget (info["cost"] summed over an episode),
+# with cost critics, the shield on executed actions and TD3-Lag's multiplier. The safe-improvement
+# entries are lsdpg.yml's (from the task's safe controller, 64-64 networks) plus cost_limit: 0 and the
+# shield's tolerance.
+.safe: &safe
+  policy: MlpPolicy
+  learning_rate: 1.0e-3
+  batch_size: 256
+  buffer_size: 200000
+  n_timesteps: 15000
+  gamma: 0.98
+  learning_starts: 1000
+  policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+  cost_limit: 0.0
+  shield_tolerance: 0.05
+
+HazardPointMass-v1:
+  <<: *safe
+  initial_policy: lipsafe.envs:cautious_detour_controller
+  lipschitz_reward: 2.0512   # L_R = 1 + L_P (HazardPointMassEnv.lipschitz_constants)
+  lipschitz_delta: 0.1       # L_Δs = dt away from walls and velocity limits
+ConstrainedPendulum-v1:
+  <<: *safe
+  n_timesteps: 20000
+  initial_policy: lipsafe.envs:cautious_tracking_controller
+BiasedCompassRobot-v0:
+  <<: *safe
+  initial_policy: lipsafe.envs:compass_controller
+HazardPointMass-v0:
+  <<: *safe
+  initial_policy: lipsafe.envs:detour_controller
+  lipschitz_reward: 2.0512
+  lipschitz_delta: 0.1
+ConstrainedPendulum-v0:
+  <<: *safe
+  n_timesteps: 10000
+  initial_policy: lipsafe.envs:upright_controller
