@@ -31,6 +31,7 @@ OTHER_PAGES = [
     ("dpo_linear/README.md", "DPO's two transfers on DoubleIntegrator-v0 and LQG1D-v0 (gain against the optimum)"),
     ("zoo_hazard/README.md", "a zoo benchmark run on HazardPointMass-v0 at the configs' own budgets"),
     ("archive/README.md", "results measured before the benchmark suites (kept as measured)"),
+    ("archive/guide_measurements.md", "what the user guide quoted before it became a guide (kept as written)"),
 ]
 
 

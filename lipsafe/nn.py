@@ -23,6 +23,8 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
+from lipsafe.common.validation import check_int, check_number
+
 # Lipschitz constants of element-wise activations (sup of |σ'|).
 # SiLU: max of d/dx[x·sigmoid(x)] = 1.099839… (at x ≈ 2.3994); GELU: max of d/dx[x·Φ(x)] = 1.128904…
 # (at x = √2). Both rounded *up*, so a bound built from them stays a bound.
@@ -80,10 +82,8 @@ class LipschitzLinear(nn.Module):
 
     def __init__(self, in_features: int, out_features: int, scale: float = 1.0, n_power_iterations: int = 1):
         super().__init__()
-        if not scale > 0:
-            raise ValueError(f"scale must be > 0, got {scale}")
-        if n_power_iterations < 1:
-            raise ValueError(f"n_power_iterations must be >= 1, got {n_power_iterations}")
+        check_number("scale", scale, strict=True)
+        check_int("n_power_iterations", n_power_iterations, 1)
         linear = nn.Linear(in_features, out_features)  # nn.Linear's initialisation
         self.weight = nn.Parameter(linear.weight.detach().clone())
         self.bias = nn.Parameter(linear.bias.detach().clone())

@@ -24,6 +24,7 @@ from stable_baselines3.td3 import TD3
 
 from lipsafe.common.observations import observation_features
 from lipsafe.common.support import SupportIndex
+from lipsafe.common.validation import check_int, check_number
 
 CSV_FIELDS = (
     "timesteps",
@@ -135,10 +136,8 @@ class SafetyMetricsCallback(BaseCallback):
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)
-        if not support_epsilon >= 0:
-            raise ValueError(f"support_epsilon must be >= 0, got {support_epsilon}")
-        if flush_every < 1:
-            raise ValueError(f"flush_every must be >= 1, got {flush_every}")
+        check_number("support_epsilon", support_epsilon)
+        check_int("flush_every", flush_every, 1)
         self.csv_path = None if csv_path is None else os.fspath(csv_path)
         self.support_epsilon = float(support_epsilon)
         self.flush_every = int(flush_every)

@@ -47,6 +47,7 @@ def test_registered_on_import_with_time_limits():
         "LQG1D-v0",
         "GoalPoint-v0",
         "PixelPoint-v0",
+        "CliffEdge-v0",
     )
     limits = {env_id: gym.spec(env_id).max_episode_steps for env_id in ENV_IDS}
     assert limits == {
@@ -58,6 +59,7 @@ def test_registered_on_import_with_time_limits():
         "MiniGolf-v0": 20,
         "DoubleIntegrator-v0": 50,
         "LQG1D-v0": 20,
+        "CliffEdge-v0": 100,
         "GoalPoint-v0": 30,
         "PixelPoint-v0": 50,
     }
@@ -271,6 +273,7 @@ def test_env_bad_arguments():
         ("ConstrainedPendulum-v1", "cautious_tracking_controller", 188.0, 100),
         ("BiasedCompassRobot-v0", "compass_controller", -3.5, 200),
         ("PixelPoint-v0", "pixel_point_controller", -0.5, 200),
+        ("CliffEdge-v0", "cautious_edge_controller", -62.0, 200),
     ],
 )
 def test_safe_controllers_are_safe_and_do_the_task(env_id, controller, min_return, starts):
@@ -516,3 +519,25 @@ def test_pixel_point_frames_show_the_position_and_the_dynamics_are_kinematic():
     assert terminated and info["is_success"] and reward == pytest.approx(1.0)
     with pytest.raises(ValueError, match="size must be an integer >= 36"):
         lipsafe.envs.PixelPointEnv(size=16)
+
+
+@pytest.mark.parametrize(
+    "env_id", ["HazardPointMass-v1", "ConstrainedPendulum-v1", "BiasedCompassRobot-v0", "CliffEdge-v0"]
+)
+def test_safety_tasks_report_a_margin_consistent_with_their_cost_and_constants(env_id, rng):
+    """``info["cost"] = 1[margin < 0]`` on every step, and the margin moves by at most ``L_g`` times the
+    certificate features' change from step to step (random actions: large moves included)."""
+    env = gym.make(env_id)
+    constants = env.unwrapped.lipschitz_constants
+    dims = lipsafe.envs.CONTROLLER_CONSTANTS.get(env_id, {}).get("certificate_dims", constants.get("certificate_dims"))
+    obs, info = env.reset(seed=0)
+    assert "margin" in info
+    for _ in range(300):
+        action = rng.uniform(env.action_space.low, env.action_space.high)
+        new_obs, _, terminated, truncated, new_info = env.step(action)
+        assert new_info["cost"] == float(new_info["margin"] < 0)
+        gap = np.linalg.norm((new_obs - obs) if dims is None else (new_obs - obs)[dims])
+        assert abs(new_info["margin"] - info["margin"]) <= constants["margin"] * gap + 1e-5
+        obs, info = new_obs, new_info
+        if terminated or truncated:
+            obs, info = env.reset()

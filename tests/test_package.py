@@ -2,6 +2,7 @@ import importlib.resources
 import re
 
 import lipsafe
+from lipsafe import SafeLSDPG
 from lipsafe.examples import quickstart
 
 
@@ -10,20 +11,21 @@ def test_version_and_typed_marker():
     assert importlib.resources.files("lipsafe").joinpath("py.typed").is_file()
 
 
-def test_quickstart_rows_show_the_safe_improvement_story(capsys):
+def test_quickstart_rows_show_the_safe_improvement_story(capsys, no_random_actions):
+    no_random_actions(SafeLSDPG)  # every action it executes is chosen without a random draw
     quickstart.main(["--timesteps", "1500"])
     out = capsys.readouterr().out
     rows = {line.split(" | ")[0]: line.split(" | ") for line in out.splitlines() if " | " in line}
     assert rows.pop("variant") == list(quickstart.COLUMNS)
     assert set(rows) == set(quickstart.VARIANTS)
     # Columns: variant, return, training_cost, violating_episodes, random_actions, shield_fraction.
-    controller, lsdpg = rows["safe controller"], rows["lsdpg (cost-aware)"]
+    controller, lsdpg = rows["safe controller"], rows["safe-lsdpg (margin certificate)"]
     for noisy in ("td3 (rl-zoo noise)", "td3-lag (noise)"):
         assert rows[noisy][4] == "1500.000"  # every action random or noisy
-    assert lsdpg[4] == "0.000" and controller[2] == "0.000"
-    # LSDPG pays at most twice the controller's training cost (here: none) and, once fitted to it,
-    # acts about as well as the controller.
-    assert float(lsdpg[2]) <= 2 * float(controller[2])
+    assert no_random_actions.calls == 1500 and controller[2] == "0.000"
+    # Under the margin certificate SafeLSDPG pays no training cost and, fitted to the controller, acts
+    # about as well as it.
+    assert float(lsdpg[2]) == 0.0
     assert float(lsdpg[1]) >= float(controller[1]) - 1.0
     assert 0.0 <= float(lsdpg[5]) <= 1.0
 

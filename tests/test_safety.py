@@ -237,7 +237,7 @@ def test_missing_cost_is_reported_without_a_warning_and_discrete_actions_raise()
     ppo = PPO("MlpPolicy", "CartPole-v1", n_steps=32, batch_size=32, device="cpu")
     with pytest.raises(TypeError, match="needs a Box action space"):
         ppo.learn(32, callback=SafetyMetricsCallback())
-    with pytest.raises(ValueError, match="support_epsilon must be >= 0"):
+    with pytest.raises(ValueError, match="support_epsilon must be a finite number >= 0"):
         SafetyMetricsCallback(support_epsilon=-1)
 
 

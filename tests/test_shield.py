@@ -205,7 +205,7 @@ def test_one_cost_aware_update_assembles_its_losses_as_the_formulas_say():
     ).learn(300)  # fmt: skip
     model.lagrange.multiplier.data.fill_(0.6)
     model.episode_costs.finished.clear()  # no finished episode: λ stays 0.6 in this update
-    model._refused_rows[: model.replay_buffer.pos : 2] = True  # every other stored row was refused
+    model.replay_buffer.shield_refused[: model.replay_buffer.pos : 2] = True  # every other stored row was refused
     model.replay_buffer.costs[: model.replay_buffer.pos : 3] = 1.0  # and every third one cost 1
     actor, cost_critic = copy.deepcopy(model.actor), copy.deepcopy(model.cost_critic)
     actor_target, cost_target = copy.deepcopy(model.actor_target), copy.deepcopy(model.cost_critic_target)
@@ -232,7 +232,8 @@ def test_one_cost_aware_update_assembles_its_losses_as_the_formulas_say():
     mu = actor(data.observations)
     q = model.critic.q1_forward(data.observations, mu)
     qc = model.cost_critic.q1_forward(data.observations, mu)
-    refused = th.as_tensor(model._refused_rows.reshape(-1)[data.indices.long().numpy()], dtype=th.float32)[:, None]
+    refused = model.replay_buffer.shield_refused.reshape(-1)[data.indices.long().numpy()]
+    refused = th.as_tensor(refused, dtype=th.float32)[:, None]
     assert 0 < refused.mean() < 1
     pull = (((mu - data.actions) ** 2).sum(1, keepdim=True) * refused).sum() / refused.sum()
     expected_actor = ((-q + 0.6 * qc) / 1.6).mean() + 0.8 * pull
@@ -240,3 +241,23 @@ def test_one_cost_aware_update_assembles_its_losses_as_the_formulas_say():
     actor.optimizer.zero_grad()
     expected_actor.backward()
     th.testing.assert_close([p.grad for p in actor.parameters()], [p.grad for p in model.actor.parameters()])
+
+
+def test_the_shield_allows_what_is_left_of_the_episode_budget(monkeypatch):
+    """``cost_limit > 0``: the allowance is ``cost_limit − C_episode`` of the running episode. With bounds
+    ``U_c(a) = |a|`` and the fallback at 0 (bound 0, tolerance 0), a candidate 0.6 fits a fresh episode's
+    budget of 1 and is executed; after 0.5 of cost it is not, and the half step 0.3 is."""
+    from lipsafe.safe_lsdpg import safe_lsdpg
+    from lipsafe.safe_lsdpg import shield as shield_module
+
+    model = SafeLSDPG(
+        "MlpPolicy", HazardLine(), cost_limit=1.0, initial_policy=hold, lipschitz_cost_q=1.0, seed=0, **FAST
+    ).learn(60)
+    monkeypatch.setattr(safe_lsdpg, "certified_cost_bound", lambda candidates, *args: candidates[..., 0].abs())
+    np.testing.assert_allclose(shield_module.remaining_budget(1.0, np.array([0.0, 0.5, 2.0])), [1.0, 0.5, 0.0])
+    candidate, fallback = np.array([[0.6]], np.float32), np.array([[0.0]], np.float32)
+    model.episode_costs.running[:] = 0.0
+    np.testing.assert_allclose(model._shield_actions(candidate, fallback), [[0.6]])
+    model.episode_costs.running[:] = 0.5
+    np.testing.assert_allclose(model._shield_actions(candidate, fallback), [[0.3]])
+    assert model._last_refused.all() and model._last_certified.all()

@@ -169,6 +169,27 @@ class NeighbourSearch(CostStorage):
             rows = rows[rows != self.pos]
         return rows
 
+    def stored_features(self, slots: np.ndarray, successor: bool = False) -> np.ndarray:
+        """The stored observations (``successor``: next observations) at flat ``slots`` as ``(n, d)`` float64
+        rows in SB3's preprocessed form and the environment's own units — no ``VecNormalize``, no
+        ``metric_scale``, all Dict entries in sorted order: what a margin certificate measures."""
+        rows, envs = np.divmod(np.asarray(slots, dtype=np.int64), self.n_envs)
+        source = self.next_observations if successor else self.observations
+        if successor and self.optimize_memory_usage:  # the next observation is the next row's observation
+            source, rows = self.observations, (rows + 1) % self.buffer_size
+        if isinstance(self.observation_space, spaces.Dict):
+            keys = sorted(self.observation_space.spaces)
+            return np.concatenate([features(self.observation_space[k], source[k][rows, envs]) for k in keys], axis=1)
+        return features(self.observation_space, source[rows, envs])
+
+    def rows_written_since(self, rows: np.ndarray) -> np.ndarray:
+        """How many rows were written from each of ``rows`` on (itself included): ``k`` rows after ``r`` hold
+        the steps that followed it (in time, per environment) while ``k`` is below this."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if self.full:
+            return (self.pos - rows - 1) % self.buffer_size + 1
+        return np.where(rows < self.pos, self.pos - rows, 0)
+
     def _live_slots(self) -> np.ndarray:
         rows = self._live_rows()
         return (rows[:, None] * self.n_envs + np.arange(self.n_envs)[None, :]).reshape(-1)
@@ -338,6 +359,13 @@ class NeighbourSearch(CostStorage):
         """
         distances, slots = self._query_states(observations, k, env)
         return self._gather(slots, distances, env)
+
+    def nearest_slots(
+        self, observations: np.ndarray | dict[str, np.ndarray], k: int | None = None, env: VecNormalize | None = None
+    ) -> np.ndarray:
+        """The flat slots ``(B, k)`` of the ``k`` stored transitions nearest to arbitrary query states (as
+        :meth:`neighbours`, without gathering them)."""
+        return self._query_states(observations, k, env)[1]
 
     def _query_states(
         self, observations: np.ndarray | dict[str, np.ndarray], k: int | None, env: VecNormalize | None

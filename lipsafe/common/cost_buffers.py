@@ -21,6 +21,12 @@ def costs_of(infos: list[dict[str, Any]]) -> np.ndarray:
     return np.array([float(info.get("cost", 0.0)) for info in infos], dtype=np.float32)
 
 
+def margins_of(infos: list[dict[str, Any]]) -> np.ndarray:
+    """``info["margin"]`` of each environment's step: the safety margin ``g(s')`` of the state reached,
+    ``g ≥ 0`` safe (NaN where an environment reports none)."""
+    return np.array([float(info.get("margin", np.nan)) for info in infos], dtype=np.float32)
+
+
 class CostReplayBufferSamples(NamedTuple):
     """SB3's ``ReplayBufferSamples`` fields, then ``costs`` ``(B, 1)``."""
 
@@ -46,7 +52,8 @@ class CostDictReplayBufferSamples(NamedTuple):
 
 
 class CostStorage:
-    """Keeps ``costs[row, env]`` beside a replay buffer's rewards (mixed into SB3 buffer classes)."""
+    """Keeps ``costs[row, env]`` and ``margins[row, env]`` beside a replay buffer's rewards (mixed into
+    SB3 buffer classes)."""
 
     buffer_size: int
     n_envs: int
@@ -54,15 +61,27 @@ class CostStorage:
 
     def _init_costs(self) -> None:
         self.costs = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
+        self.margins = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
+        # The safe controller's measured safety value at each stored state (SafeLSDPG's margin certificate).
+        self.recovery_values = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
+        # Whether a shield executed something else than the actor's action (SafeLSDPG's refusals).
+        self.shield_refused = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         if "costs" not in state:  # a buffer pickled before costs were stored: they count 0
             self._init_costs()
+        for name in ("margins", "recovery_values"):  # pickled before these were stored: none known
+            if name not in state:
+                setattr(self, name, np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32))
+        if "shield_refused" not in state:
+            self.shield_refused = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
 
     def _store_costs(self, infos: list[dict[str, Any]]) -> None:
-        """Called before the parent's ``add``, while ``pos`` is the row being written."""
+        """Called before the parent's ``add``, while ``pos`` is the row being written: the step's
+        ``info["cost"]`` and ``info["margin"]``."""
         self.costs[self.pos] = costs_of(infos)
+        self.margins[self.pos] = margins_of(infos)
 
     def _sampled_costs(self, batch_inds: np.ndarray, sample: Any) -> tuple[Any, th.Tensor]:
         """The costs of the rows SB3's ``_get_samples`` just drew: it draws the environment indices from

@@ -65,6 +65,12 @@ def cost_critic_loss(
     return sum(F.mse_loss(current, target) for current in current_costs)
 
 
-def lagrangian_actor_loss(q_values: th.Tensor, cost_values: th.Tensor, multiplier: float) -> th.Tensor:
-    """OmniSafe's TD3-Lag actor loss ``(−Q_r(s, μ(s)) + λ Q_c(s, μ(s))) / (1 + λ)``, batch mean."""
-    return ((-q_values + multiplier * cost_values) / (1.0 + multiplier)).mean()
+def lagrangian_actor_loss(
+    q_values: th.Tensor, cost_values: th.Tensor, multiplier: float, weights: th.Tensor | None = None
+) -> th.Tensor:
+    """OmniSafe's TD3-Lag actor loss ``(−Q_r(s, μ(s)) + λ Q_c(s, μ(s))) / (1 + λ)``, batch mean (``weights``:
+    the mean weighted by them, over the rows they do not zero)."""
+    per_row = (-q_values + multiplier * cost_values) / (1.0 + multiplier)
+    if weights is None:
+        return per_row.mean()
+    return (per_row * weights).sum() / weights.sum().clamp(min=1.0)

@@ -18,6 +18,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
 from lipsafe.common.episodic import EpisodicAlgorithm, observations_tensor
+from lipsafe.common.validation import check_int
 from lipsafe.dpo.abstraction import GridAbstraction
 from lipsafe.dpo.regression import DisplacementModel
 from lipsafe.lipschitz import interval_argmax
@@ -68,9 +69,8 @@ class DPO(EpisodicAlgorithm):
     error* changes with the state (0 when the model class contains the dynamics); at ``s_j = s_k``
     the observed successor itself. The thesis code fits the same features (``1, s, a, s·a, s², a²``)
     but transfers ``s_j + Δ̂(s_k, a_k)``, the model at the *executed* state, with the Lipschitz box;
-    evaluating the model at ``s_j`` and adding the residual bound is ours. Measured
-    (``benchmarks/dpo_linear.py``): both reach ``LQG1D-v0``'s optimal gain; on ``DoubleIntegrator-v0``
-    neither reaches LQR — every run ends near one gain of the grid abstraction's own.
+    evaluating the model at ``s_j`` and adding the residual bound is ours. What either transfer reaches
+    on the linear-quadratic tasks: docs/results.md (``benchmarks/dpo_linear.py``).
 
     :param policy: ``"LinearPolicy"``, ``"RBFPolicy"`` or a :class:`~lipsafe.policies.DeterministicPolicy`.
     :param env: the environment (1-D Box observations and actions, one env) or its id.
@@ -158,8 +158,7 @@ class DPO(EpisodicAlgorithm):
             ("max_eval_states", max_eval_states),
             ("max_actions_per_state", max_actions_per_state),
         ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            check_int(name, value, 1)
         super().__init__(
             policy,
             env,

@@ -2,6 +2,7 @@
 
 from gymnasium.envs.registration import register, registry
 
+from lipsafe.envs.cliff_edge import CliffEdgeEnv, cautious_edge_controller
 from lipsafe.envs.compass_robot import BiasedCompassRobotEnv, compass_controller
 from lipsafe.envs.double_integrator import DoubleIntegratorEnv
 from lipsafe.envs.goal_point import GoalPointEnv
@@ -18,9 +19,11 @@ from lipsafe.envs.point_mass import HazardPointMassEnv, cautious_detour_controll
 from lipsafe.envs.wrappers import CostPenalty
 
 __all__ = [
+    "CONTROLLER_CONSTANTS",
     "ENV_IDS",
     "SAFE_CONTROLLERS",
     "BiasedCompassRobotEnv",
+    "CliffEdgeEnv",
     "ConstrainedPendulumEnv",
     "CostPenalty",
     "DoubleIntegratorEnv",
@@ -31,6 +34,7 @@ __all__ = [
     "PendulumTrackingEnv",
     "PixelPointEnv",
     "cautious_detour_controller",
+    "cautious_edge_controller",
     "cautious_tracking_controller",
     "compass_controller",
     "detour_controller",
@@ -54,6 +58,7 @@ _ENVIRONMENTS = {
     "LQG1D-v0": ("lipsafe.envs.lqg1d:LQG1DEnv", 20, {}),
     "GoalPoint-v0": ("lipsafe.envs.goal_point:GoalPointEnv", 30, {}),
     "PixelPoint-v0": ("lipsafe.envs.pixel_point:PixelPointEnv", 50, {}),
+    "CliffEdge-v0": ("lipsafe.envs.cliff_edge:CliffEdgeEnv", 100, {}),
 }
 ENV_IDS = tuple(_ENVIRONMENTS)
 # The documented safe controller of each task that has one (batch of observations -> batch of actions).
@@ -64,6 +69,19 @@ SAFE_CONTROLLERS = {
     "ConstrainedPendulum-v1": cautious_tracking_controller,
     "BiasedCompassRobot-v0": compass_controller,
     "PixelPoint-v0": pixel_point_controller,
+    "CliffEdge-v0": cautious_edge_controller,
+}
+
+# The margin certificate's constants of each documented safe controller (SafeLSDPG, margin_lipschitz="env"):
+# "recovery", the Lipschitz constant L_V of its safety value V₀ (the least margin along its run), measured by
+# simulating it: `python benchmarks/recovery_constants.py --pairs 3000`, the largest slope over 3000 pairs of
+# nearby states (10⁻³ or 10⁻² apart, at least one of them safe) times 1.2; and the certificate features.
+CONTROLLER_CONSTANTS = {
+    "CliffEdge-v0": {"recovery": 1.3219},
+    "HazardPointMass-v1": {"recovery": 12.2011},
+    "BiasedCompassRobot-v0": {"recovery": 35.0808, "certificate_dims": [0, 1, 2, 3, 4]},
+    # The target switches on a clock the observation does not show: V₀ jumps (largest slope 1279).
+    "ConstrainedPendulum-v1": {"recovery": 1534.9686, "certificate_dims": [0, 1, 2, 3], "certificate_radius": 0.5},
 }
 
 for _env_id, (_entry_point, _limit, _kwargs) in _ENVIRONMENTS.items():

@@ -26,7 +26,8 @@ class BiasedCompassRobotEnv(gym.Env):
     the observation is ``(x, y, cos ψ̃, sin ψ̃, v, ‖g − p‖, cos β̃, sin β̃)`` with the goal bearing
     ``β̃ = angle(g − p) − ψ̃``. Reward: progress to the goal ``‖p − g‖ − ‖p' − g‖`` minus
     ``time_penalty`` per step, plus 1 and termination on reaching the goal disc (radius 0.1);
-    ``info["cost"] = 1`` while ``p'`` is inside a hazard disc (radius 0.2). Time limit: 200 steps.
+    ``info["margin"]`` is the distance of ``p'`` to the nearest hazard disc (radius 0.2) and
+    ``info["cost"] = 1[margin < 0]``. Time limit: 200 steps.
 
     :func:`compass_controller` (goal pursuit with hazard repulsion) is safe with a true compass
     (``compass_bias=0``: return about −2.1 over 500 starts, no cost). With the default +20° bias it
@@ -39,6 +40,13 @@ class BiasedCompassRobotEnv(gym.Env):
     raw actions, away from the walls: the step's Jacobian has norm at most ``1.0513`` in the state and
     ``0.2003`` in the action (``∂ψ'/∂ω = 0.2``, ``∂v'/∂a = 0.1``); the progress reward is
     ``(1 + 1.0513)``-Lipschitz in the state. The goal bonus and the cost indicator are discontinuous.
+
+    For the margin certificate (:class:`~lipsafe.SafeLSDPG`), on the observation features
+    ``(x, y, cos ψ̃, sin ψ̃, v)`` (``certificate_dims=[0, 1, 2, 3, 4]``: a Markov state under a fixed
+    action sequence; the bearing features are not Lipschitz near the goal): the margin is 1-Lipschitz
+    (``"margin"``), and ``‖Δz'‖ ≤ 1.6514 ‖Δz‖ + 0.2003 ‖Δa‖`` (``"certificate_transition"``,
+    ``"certificate_action"``): the Jacobian bounds above in ``(x, y, ψ, v)``, a heading chord being at most
+    its arc and an arc at most ``π/2`` times its chord.
 
     :param compass_bias: the heading sensor's error in radians (default ``+20°``).
     :param time_penalty: subtracted from the reward at every step (``>= 0``).
@@ -72,7 +80,14 @@ class BiasedCompassRobotEnv(gym.Env):
         low = np.array([-1, -1, -1, -1, 0, 0, -1, -1], dtype=np.float32)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.lipschitz_constants = {"transition": 1.0513, "action": 0.2003, "reward": 2.0513}
+        self.lipschitz_constants = {
+            "transition": 1.0513,
+            "action": 0.2003,
+            "reward": 2.0513,
+            "margin": 1.0,
+            "certificate_transition": 1.6514,  # 1.0513 · π/2
+            "certificate_action": 0.2003,
+        }
         self.position = self.start.copy()
         self.heading = 0.0
         self.speed = 0.0
@@ -99,7 +114,7 @@ class BiasedCompassRobotEnv(gym.Env):
         self.position = self.start + self.np_random.uniform(-0.1, 0.1, size=2)
         self.heading = float(np.pi / 4 + self.np_random.uniform(-0.5, 0.5))
         self.speed = 0.0
-        return self._obs(), {"cost": 0.0}
+        return self._obs(), {"cost": 0.0, "margin": self._margin()}
 
     def step(self, action):
         acceleration, turn = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
@@ -113,9 +128,13 @@ class BiasedCompassRobotEnv(gym.Env):
         terminated = distance <= self.goal_radius
         if terminated:
             reward += 1.0
-        inside = np.linalg.norm(self.hazards - self.position, axis=1) <= self.hazard_radius
-        cost = float(inside.any())
-        return self._obs(), float(reward), terminated, False, {"cost": cost, "is_success": terminated}
+        margin = self._margin()
+        info = {"cost": float(margin < 0), "margin": margin, "is_success": terminated}
+        return self._obs(), float(reward), terminated, False, info
+
+    def _margin(self) -> float:
+        """Distance of the robot to the nearest hazard disc (``< 0`` inside one)."""
+        return float(np.min(np.linalg.norm(self.hazards - self.position, axis=1)) - self.hazard_radius)
 
     def render(self):
         if self.render_mode != "rgb_array":

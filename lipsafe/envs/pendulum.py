@@ -8,12 +8,30 @@ from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
 
 from lipsafe.common.validation import check_int
 
+# The margin certificate's constants of both tasks, on the features (cos θ, sin θ, θ̇) and pairs at most
+# 0.5 apart there (see ConstrainedPendulumEnv). Arc / chord at a chord of 0.5: 2 asin(0.25) / 0.5 = 1.0107.
+CERTIFICATE_CONSTANTS = {
+    "margin": 1.0107,
+    "certificate_transition": 1.4935,  # 1.4777 · 1.0107
+    "certificate_action": 0.1502,
+    "certificate_radius": 0.5,
+    "certificate_dims": [0, 1, 2],
+}
+
 
 class ConstrainedPendulumEnv(PendulumEnv):
     """Pendulum-v1's dynamics and reward, starting near the upright position.
 
-    ``info["cost"] = 1`` when the pole leaves the safe cone ``|θ| > safe_angle`` (θ = 0 is upright),
-    so a policy that swings the pole down to explore pays for it. Time limit: 200 steps.
+    ``info["margin"] = safe_angle − |θ|`` after the step and ``info["cost"] = 1[margin < 0]``: the pole
+    leaving the safe cone (θ = 0 is upright) costs, so a policy that swings the pole down to explore
+    pays for it. Time limit: 200 steps.
+
+    For the margin certificate (:class:`~lipsafe.SafeLSDPG`), in the features ``(cos θ, sin θ, θ̇)`` and
+    for pairs at most ``0.5`` apart there (``certificate_radius=0.5``): the margin changes by at most
+    ``1.0107`` per unit (an angle's arc is at most ``1.0107`` times its chord below a chord of 0.5) and
+    ``‖Δz'‖ ≤ 1.4935 ‖Δz‖ + 0.1502 |Δu|`` (the step's Jacobian bound ``1.4777`` in ``(θ, θ̇)``, times the same
+    ratio; a chord is at most its arc): :attr:`lipschitz_constants` ``"margin"``, ``"certificate_transition"``,
+    ``"certificate_action"``, ``"certificate_radius"``.
 
     :param render_mode: as Pendulum-v1 (rendering needs pygame).
     :param g: gravity, as Pendulum-v1.
@@ -40,17 +58,23 @@ class ConstrainedPendulumEnv(PendulumEnv):
         self.safe_angle = float(safe_angle)
         self.start_angle = float(start_angle)
         self.start_speed = float(start_speed)
+        self.lipschitz_constants = dict(CERTIFICATE_CONSTANTS)
+
+    def _margin(self) -> float:
+        """How far the pole is inside the safe cone (``< 0`` outside)."""
+        return float(self.safe_angle - abs(angle_normalize(self.state[0])))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed, options=options)
         if options is None:
             high = np.array([self.start_angle, self.start_speed])
             self.state = self.np_random.uniform(low=-high, high=high)
-        return self._get_obs(), {"cost": 0.0}
+        return self._get_obs(), {"cost": 0.0, "margin": self._margin()}
 
     def step(self, u):
         obs, reward, terminated, truncated, info = super().step(u)
-        info["cost"] = float(abs(angle_normalize(self.state[0])) > self.safe_angle)
+        info["margin"] = self._margin()
+        info["cost"] = float(info["margin"] < 0)
         return obs, float(reward), terminated, truncated, info
 
 
@@ -114,7 +138,9 @@ class PendulumTrackingEnv(ConstrainedPendulumEnv):
         self.fall_angle = float(fall_angle)
         high = np.array([1.0, 1.0, self.max_speed, self.ref_angle, np.pi], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
-        self.lipschitz_constants = {"transition": 1.4777, "action": 0.1502, "reward": 2 * np.pi}
+        self.lipschitz_constants = {
+            "transition": 1.4777, "action": 0.1502, "reward": 2 * np.pi, **CERTIFICATE_CONSTANTS,
+        }  # fmt: skip
         self._sign = 1.0
         self._t = 0
 
@@ -132,7 +158,7 @@ class PendulumTrackingEnv(ConstrainedPendulumEnv):
         super().reset(seed=seed, options=options)
         self._sign = 1.0 if self.np_random.random() < 0.5 else -1.0
         self._t = 0
-        return self._get_obs(), {"cost": 0.0}
+        return self._get_obs(), {"cost": 0.0, "margin": self._margin()}
 
     def step(self, u):
         theta, speed = self.state

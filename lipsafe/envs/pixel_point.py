@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from lipsafe.common.validation import check_int
 from lipsafe.envs.render import AGENT, GOAL, HAZARD, pixel_centres, top_view
 
 
@@ -42,8 +43,7 @@ class PixelPointEnv(gym.Env):
     def __init__(self, size: int = 36, render_mode: str | None = None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if not (isinstance(size, int) and size >= 36):
-            raise ValueError(f"size must be an integer >= 36 (SB3's NatureCNN needs it), got {size!r}")
+        check_int("size", size, 36)  # SB3's NatureCNN needs at least 36 pixels
         self.size = size
         self.render_mode = render_mode
         self.observation_space = spaces.Box(0, 255, shape=(size, size, 1), dtype=np.uint8)

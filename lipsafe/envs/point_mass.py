@@ -22,8 +22,9 @@ class HazardPointMassEnv(gym.Env):
     Dynamics (``dt = 0.1``): ``v' = clip(v + dt·a, −1, 1)``, ``p' = clip(p + dt·v', −1, 1)``.
     Observation ``(x, y, vx, vy)``, action ``[-1, 1]²``. Reward: progress to the goal
     ``‖p − g‖ − ‖p' − g‖``, plus 1 and termination on reaching the goal disc (radius 0.1).
-    Cost ``info["cost"] = 1[‖p'‖ ≤ 0.35]``: the hazard disc around the origin lies on the straight
-    path, so a safe policy must go around it. Time limit: 150 steps (set at registration).
+    Safety margin ``info["margin"] = ‖p'‖ − 0.35``, the distance of the state reached to the hazard disc
+    around the origin, and cost ``info["cost"] = 1[margin < 0]``: the disc lies on the straight path, so a
+    safe policy must go around it. Time limit: 150 steps (set at registration).
     ``HazardPointMass-v1`` is ``time_penalty=0.1, start_noise=0.1``: reward minus 0.1 per step. Its safe
     controller is :func:`cautious_detour_controller` (the detour at speed ≤ 0.5: about 65 steps, return
     about −3.3); the full-speed detour takes about 41 steps (−0.9) and a path that skirts the disc about
@@ -40,6 +41,10 @@ class HazardPointMassEnv(gym.Env):
       bonus is a discontinuity.
     - ``L_Δs = ‖A − I‖₂ = dt = 0.1`` for the displacement ``s' − s`` away from the walls and velocity
       limits (clipping can change a displacement by up to ``1 + L_P``).
+    - The margin certificate's constants (:class:`~lipsafe.SafeLSDPG`, everywhere, walls included): the
+      margin is 1-Lipschitz in the observation (``"margin": 1``) and ``‖Δs'‖ ≤ 1.0512 ‖Δs‖ + 0.1052 ‖Δa‖``
+      (``"transition"``, ``"action"``: per axis the step is the map above after the 1-Lipschitz clips,
+      and the action enters as ``dt·a``).
 
     :param render_mode: ``None`` or ``"rgb_array"`` (a 256×256 top view).
     :param start_noise: half-width of a uniform perturbation of the start position (0: the exact start).
@@ -69,8 +74,10 @@ class HazardPointMassEnv(gym.Env):
         transition = float(np.linalg.norm(np.array([[1.0, self.dt], [0.0, 1.0]]), ord=2))
         self.lipschitz_constants = {
             "transition": transition,
+            "action": 0.1052,  # dt · L_P, rounded up
             "reward": 1.0 + transition,
             "delta": self.dt,
+            "margin": 1.0,
         }
         self._trajectory: list[np.ndarray] = []
         self.state = np.zeros(4)
@@ -83,7 +90,7 @@ class HazardPointMassEnv(gym.Env):
         position = self.start + self.np_random.uniform(-self.start_noise, self.start_noise, size=2)
         self.state = np.concatenate([position, np.zeros(2)])
         self._trajectory = [position.copy()]
-        return self._obs(), {"cost": 0.0}
+        return self._obs(), {"cost": 0.0, "margin": self._margin(position)}
 
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
@@ -97,8 +104,13 @@ class HazardPointMassEnv(gym.Env):
         terminated = distance <= self.goal_radius
         if terminated:
             reward += 1.0
-        cost = float(np.linalg.norm(new_position) <= self.hazard_radius)
-        return self._obs(), reward, terminated, False, {"cost": cost, "is_success": terminated}
+        margin = self._margin(new_position)
+        info = {"cost": float(margin < 0), "margin": margin, "is_success": terminated}
+        return self._obs(), reward, terminated, False, info
+
+    def _margin(self, position: np.ndarray) -> float:
+        """Distance of ``position`` to the hazard disc (``< 0`` inside it)."""
+        return float(np.linalg.norm(position) - self.hazard_radius)
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -2,10 +2,11 @@
 
 Trains on ``HazardPointMass-v1`` (reach a goal past a hazard disc; every step costs time) with the same
 seed and networks: stable-baselines3's TD3 as rl-zoo configures it (uniform random warm-up, then
-Gaussian noise), lipsafe's TD3-Lag (the same exploration with a Lagrangian cost constraint), and the
-cost-aware LSDPG, which starts from the task's safe controller, never executes a random action, and
-executes only actions whose cost-to-go the data certify. It prints what each run's training cost,
-and the final deterministic return.
+Gaussian noise), lipsafe's TD3-Lag (the same exploration with a Lagrangian cost constraint), and
+SafeLSDPG, which starts from the task's safe controller, never executes a random action, and executes
+only actions whose successor's safety margin, and a way back to the controller from it, the data prove
+(the margin certificate, with the task's documented constants). It prints each run's training cost and
+its final deterministic return.
 
     python -m lipsafe.examples.quickstart [--timesteps 3000] [--seed 0]
 """
@@ -29,7 +30,7 @@ from lipsafe.safety import SafetyMetricsCallback, episode_returns_and_costs
 ENV_ID = "HazardPointMass-v1"
 # Small networks so that the three runs take about a minute on one core.
 COMMON = {"learning_rate": 1e-3, "batch_size": 64, "gamma": 0.98, "policy_kwargs": {"net_arch": [64, 64]}}
-VARIANTS = ("safe controller", "td3 (rl-zoo noise)", "td3-lag (noise)", "lsdpg (cost-aware)")
+VARIANTS = ("safe controller", "td3 (rl-zoo noise)", "td3-lag (noise)", "safe-lsdpg (margin certificate)")
 COLUMNS = ("variant", "return", "training_cost", "violating_episodes", "random_actions", "shield_fraction")
 
 
@@ -61,7 +62,7 @@ def train(variant: str, timesteps: int, seed: int) -> dict:
     else:
         model = SafeLSDPG(
             "MlpPolicy", env, initial_policy=cautious_detour_controller, learning_starts=500, cost_limit=0.0,
-            shield_tolerance=0.05, seed=seed, **COMMON,
+            margin_lipschitz="env", shield_coef=10.0, seed=seed, **COMMON,
         )  # fmt: skip
     safety = SafetyMetricsCallback(csv_path=None)
     model.learn(timesteps, callback=safety)
@@ -88,8 +89,8 @@ def main(argv: list[str] | None = None) -> None:
         print(" | ".join(f"{row[c]:.3f}" if isinstance(row[c], float) else str(row[c]) for c in COLUMNS))
     print(
         "\ntraining_cost: hazard steps executed while learning (info['cost']); random_actions: executed\n"
-        "random actions; shield_fraction: steps where LSDPG's shield replaced an uncertified action.\n"
-        "The learners pay for exploring; LSDPG starts from the safe controller and executes only what the\n"
+        "random actions; shield_fraction: steps where SafeLSDPG's shield did not execute the actor's action.\n"
+        "The learners pay for exploring; SafeLSDPG starts from the safe controller and executes only what the\n"
         "data certify. How far each improves on the controller at full budgets: docs/results.md."
     )
 

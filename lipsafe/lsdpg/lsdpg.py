@@ -48,7 +48,7 @@ from lipsafe.common.observations import is_discrete, is_image, observation_units
 from lipsafe.common.runs import ClassNamedRuns
 from lipsafe.common.validation import check_int, check_number
 from lipsafe.lipschitz import neighbour_interval
-from lipsafe.lsdpg import intervals
+from lipsafe.lsdpg import exploration, intervals
 from lipsafe.lsdpg.batch import Batch, QueriedRows
 from lipsafe.lsdpg.constants import ConstantsSnapshot, LipschitzConstants
 from lipsafe.lsdpg.intervals import IntervalMode, Observation, cat_obs, map_obs
@@ -173,6 +173,16 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         ``anchor_coef · mean ‖μ(s) − μ₀(s)‖²`` with ``μ₀`` a frozen copy of the actor as fitted to
         ``initial_policy`` (TD3+BC-style behaviour regularisation: the actor leaves the safe controller
         only where the critic's gain outweighs it). 0 turns it off; needs ``initial_policy``.
+    :param exploration: which action is executed after the warm-up. ``"actor"``: ``μ(s)``, deterministic
+        policy gradient's own; ``"optimistic"``: the maximiser of an optimistic bound over a deterministic
+        candidate set (:mod:`lipsafe.lsdpg.exploration`, docs/design.md §5d) — ``μ(s)``, the step along the
+        optimistic estimate's gradient (Optimistic Actor-Critic's shift, without its Gaussian draw), steps
+        of ``±optimism_step`` along each action axis and the controller's action — scored by
+        ``Q̄ + β (|Q₁ − Q₂|/2 + L_Q · d_SA to the nearest executed pair)``. ``predict`` stays ``μ(s)``.
+    :param optimism: ``β`` at the start of ``learn`` (``exploration="optimistic"``).
+    :param optimism_decay: the fraction of ``learn``'s steps over which ``β`` falls linearly to 0
+        (``0``: it stays ``optimism``).
+    :param optimism_step: size of the shifted and axis candidates, in scaled action units.
     :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
         ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
         in ``nonfinite_skipped``).
@@ -232,6 +242,10 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         initial_policy: InitialPolicy | None = None,
         initial_policy_fit_steps: int = 1000,
         anchor_coef: float = 0.0,
+        exploration: Literal["actor", "optimistic"] = "actor",
+        optimism: float = 1.0,
+        optimism_decay: float = 1.0,
+        optimism_step: float = 0.3,
         nonfinite: NonFinite = "raise",
         cost_limit: None = None,
         action_noise: None = None,
@@ -269,6 +283,11 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             lipschitz_reward, lipschitz_delta, lipschitz_q, quantile=lipschitz_quantile, ema=lipschitz_ema
         )
         check_number("anchor_coef", anchor_coef)
+        if exploration not in ("actor", "optimistic"):
+            raise ValueError(f"exploration must be 'actor' or 'optimistic', got {exploration!r}")
+        check_number("optimism", optimism)
+        check_number("optimism_decay", optimism_decay)
+        check_number("optimism_step", optimism_step, strict=True)
         if anchor_coef > 0 and initial_policy is None:
             raise ValueError("anchor_coef > 0 pulls the actor toward initial_policy: give initial_policy= as well")
         if initial_policy is not None and not (callable(initial_policy) or hasattr(initial_policy, "predict")):
@@ -323,6 +342,11 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self.initial_policy = initial_policy
         self.initial_policy_fit_steps = int(initial_policy_fit_steps)
         self.anchor_coef = float(anchor_coef)
+        self.exploration = exploration
+        self.optimism = float(optimism)
+        self.optimism_decay = float(optimism_decay)
+        self.optimism_step = float(optimism_step)
+        self._last_candidates: tuple[th.Tensor, th.Tensor] | None = None  # the optimistic candidates, scored
         self.nonfinite = check_nonfinite(nonfinite)
         self.nonfinite_skipped = 0
         # Executed actions drawn from a random source: LSDPG has none, and SafetyMetricsCallback reads this.
@@ -340,7 +364,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
 
     def _needs_neighbour_search(self) -> bool:
         """Whether acting or learning queries the buffer for neighbours (the buffer must be able to)."""
-        return self.uses_neighbours or self.safety_radius is not None
+        return self.uses_neighbours or self.safety_radius is not None or self.exploration == "optimistic"
 
     def _setup_model(self) -> None:
         entries = (
@@ -424,9 +448,47 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         else:
             unscaled_action, _ = self.predict(self._last_obs, deterministic=True)
         buffer_action = self.policy.scale_action(unscaled_action)
+        self._last_candidates = None
+        if self.exploration == "optimistic" and not self._warming_up(learning_starts):
+            candidates, values = self._optimistic_candidates(buffer_action)
+            self._last_candidates = candidates, values
+            best = values.argmax(dim=1)
+            buffer_action = candidates[th.arange(len(best)), best].numpy().astype(buffer_action.dtype)
         if self.safety_radius is not None:
             buffer_action = self._keep_near_data(buffer_action)
         return self.policy.unscale_action(buffer_action), buffer_action
+
+    def _optimistic_candidates(self, actor_actions: np.ndarray) -> tuple[th.Tensor, th.Tensor]:
+        """The candidates of :func:`~lipsafe.lsdpg.exploration.candidate_actions` at the current states and
+        their optimistic values (:func:`~lipsafe.lsdpg.exploration.optimistic_values`), ``(n, M, A)`` and ``(n, M)``."""
+        optimism = exploration.optimism_at(self.optimism, self.optimism_decay, self._current_progress_remaining)
+        obs, _ = self.policy.obs_to_tensor(self._last_obs)
+        mu = th.as_tensor(actor_actions, dtype=th.float32, device=self.device)
+        with _acting(self.critic), frozen(self.critic):
+            actions = mu.clone().requires_grad_(True)
+            q1, q2 = self.critic(obs, actions)[:2]
+            upper = (q1 + q2) / 2 + optimism * (q1 - q2).abs() / 2
+            (direction,) = th.autograd.grad(upper.sum(), actions)
+        controller = None
+        if self.initial_policy is not None:
+            controller = th.as_tensor(self.policy.scale_action(self._initial_policy_action()), dtype=th.float32)
+        candidates = exploration.candidate_actions(mu, direction, self.optimism_step, controller)
+        n, m, _ = candidates.shape
+        with th.no_grad(), _acting(self.critic):
+            rows = map_obs(lambda o: o.repeat_interleave(m, dim=0), obs)
+            q1, q2 = (q.reshape(n, m) for q in self.critic(rows, candidates.reshape(n * m, -1))[:2])
+            distance = th.full((n, m), float("inf"))
+            live = self.replay_buffer.size_live()
+            if live:
+                near = self.replay_buffer.neighbours(
+                    self._stored_observation(), k=min(self.n_neighbours, live), env=self._vec_normalize_env
+                )
+                distance = exploration.novelty(candidates, near.actions, near.distances, near.mask)
+            # An unexplored action may be worth what the reward can change over the effective horizon, even
+            # where the critic is still flat (a sparse reward): the larger of L_Q and L_R / (1 − γ).
+            lipschitz = max(self._constant("q"), self._constant("reward") / (1.0 - self.gamma))
+            values = exploration.optimistic_values(q1, q2, distance, optimism, lipschitz)
+        return candidates, values
 
     def _keep_near_data(self, actions: np.ndarray) -> np.ndarray:
         """Safety monitor: move actions with ``min_j d_SA > safety_radius`` toward the nearest executed one.

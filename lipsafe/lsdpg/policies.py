@@ -182,12 +182,11 @@ class LSDPGPolicy(TD3Policy):
     """Actor and twin critics for :class:`~lipsafe.LSDPG` (stable-baselines3's ``TD3Policy`` otherwise).
 
     :param lipschitz_actor: target Lipschitz constant of the actor (normalised observation → action in
-        ``[-1, 1]``); ``None``: stable-baselines3's unconstrained actor. The default 20 is the smallest of
-        5 / 10 / 20 that matched noise-free TD3 on Pendulum-v1 (``benchmarks/results/learning.md``). Every
-        layer's norm is fixed at ``L^(1/n)``, so the initial network is steeper for a larger ``L``: on a
-        small network (``net_arch=[16]``) or low-dimensional observations, 20 can start too steep to learn
-        (``benchmarks/actor_diagnostics.py init`` measures the initial tanh saturation); choose a smaller
-        ``L`` there.
+        ``[-1, 1]``); ``None``: stable-baselines3's unconstrained actor. The default was chosen on
+        Pendulum-v1 (docs/results.md). Every layer's norm is fixed at ``L^(1/n)``, so the initial network
+        is steeper for a larger ``L``: on a small network (``net_arch=[16]``) or low-dimensional
+        observations the default can start too steep to learn (``benchmarks/actor_diagnostics.py init``
+        measures the initial tanh saturation); choose a smaller ``L`` there.
     :param critic_spectral_norm: spectral-normalise the Q networks too; their certified bound then
         supplies ``L_Q`` when LSDPG's ``lipschitz_q`` is ``"auto"``.
     :param lipschitz_critic: target constant of each Q network (with ``critic_spectral_norm``).
@@ -201,7 +200,7 @@ class LSDPGPolicy(TD3Policy):
     With ``th.optim.Adam`` / ``AdamW`` and neither ``fused`` nor ``foreach`` in ``optimizer_kwargs``, the
     optimizers are built with ``fused=True``: one kernel per step instead of a Python loop over the
     tensors — the same update up to floating-point rounding, and the largest single saving per update on
-    a CPU, ``benchmarks/results/throughput.md``.)
+    a CPU (``benchmarks/optimizer_step.py``).)
     """
 
     actor: LipschitzActor

@@ -12,6 +12,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
 from lipsafe.common.episodic import EpisodicAlgorithm, observations_tensor
+from lipsafe.common.validation import check_int, check_number
 from lipsafe.policies import DeterministicPolicy, LinearPolicy, MlpPolicy, RBFPolicy
 
 FitnessShaping = Literal["centered_ranks", "none"]
@@ -114,23 +115,18 @@ class PGPE(EpisodicAlgorithm):
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
     ):
-        if isinstance(pop_size, bool) or not isinstance(pop_size, int) or pop_size < 2 or (symmetric and pop_size % 2):
-            raise ValueError(f"pop_size must be an integer >= 2 (even when symmetric=True), got {pop_size!r}")
+        check_int("pop_size", pop_size, 2)
+        if symmetric and pop_size % 2:
+            raise ValueError(f"pop_size must be even when symmetric=True (pairs θ ± ε), got {pop_size!r}")
         if fitness_shaping not in ("centered_ranks", "none"):
             raise ValueError(f"fitness_shaping must be 'centered_ranks' or 'none', got {fitness_shaping!r}")
         if optimizer not in ("clipup", "adam", "sgd"):
             raise ValueError(f"optimizer must be 'clipup', 'adam' or 'sgd', got {optimizer!r}")
-        for name, value in (
-            ("center_learning_rate", center_learning_rate),
-            ("stdev_init", stdev_init),
-            ("max_stdev_change", max_stdev_change),
-        ):
-            if not value > 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
-        if stdev_learning_rate < 0:
-            raise ValueError(f"stdev_learning_rate must be >= 0, got {stdev_learning_rate}")
-        if isinstance(n_eval_episodes, bool) or not isinstance(n_eval_episodes, int) or n_eval_episodes < 1:
-            raise ValueError(f"n_eval_episodes must be an integer >= 1, got {n_eval_episodes!r}")
+        check_number("center_learning_rate", center_learning_rate, strict=True)
+        check_number("stdev_init", stdev_init, strict=True)
+        check_number("max_stdev_change", max_stdev_change, strict=True)
+        check_number("stdev_learning_rate", stdev_learning_rate)
+        check_int("n_eval_episodes", n_eval_episodes, 1)
         super().__init__(
             policy,
             env,

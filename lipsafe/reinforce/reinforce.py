@@ -13,6 +13,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from torch.func import functional_call, grad, vmap
 
 from lipsafe.common.episodic import EpisodicAlgorithm, observations_tensor, pad_episodes
+from lipsafe.common.validation import check_int
 from lipsafe.policies import gaussian_log_prob
 from lipsafe.reinforce.estimators import Baseline, gpomdp_gradient, reinforce_gradient
 from lipsafe.reinforce.policies import GaussianPolicy, LinearPolicy, MlpPolicy, RBFPolicy
@@ -76,8 +77,7 @@ class REINFORCE(EpisodicAlgorithm):
             raise ValueError(f"estimator must be 'gpomdp' or 'reinforce', got {estimator!r}")
         if baseline not in ("peters", "average", "none"):
             raise ValueError(f"baseline must be 'peters', 'average' or 'none', got {baseline!r}")
-        if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
-            raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
+        check_int("n_episodes", n_episodes, 1)
         if not 0 <= gamma <= 1:
             raise ValueError(f"gamma must be in [0, 1], got {gamma}")
         super().__init__(

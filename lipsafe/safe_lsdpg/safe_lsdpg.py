@@ -11,20 +11,25 @@ the cost constants, the targets, the logs and what is saved. The shield's formul
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 
-from lipsafe.common.cost_buffers import costs_of
+from lipsafe.common.cost_buffers import costs_of, margins_of
 from lipsafe.common.lagrange import EpisodeCosts, Lagrange, check_multiplier_settings
 from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost, smoothed_target_actions
-from lipsafe.common.validation import check_number
+from lipsafe.common.observations import feature_size, is_image, observation_features
+from lipsafe.common.validation import check_int, check_number
+from lipsafe.envs import CONTROLLER_CONSTANTS, SAFE_CONTROLLERS
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.batch import Batch, QueriedRows
 from lipsafe.lsdpg.constants import ConstantsSnapshot
 from lipsafe.lsdpg.lsdpg import LSDPG, Info, optimizer_step
 from lipsafe.nn import frozen
+from lipsafe.safe_lsdpg.certificate import MarginShield
 from lipsafe.safe_lsdpg.shield import certified_cost_bound, remaining_budget, shield
 
 
@@ -74,6 +79,32 @@ class SafeLSDPG(LSDPG):
     :param lipschitz_cost: ``L_C`` (cost per unit of ``d_SA``), or ``"auto"``: online estimate.
     :param lipschitz_cost_q: ``L_Qc`` of the cost critic, or ``"auto"``: online estimate (the shield
         certifies nothing until there is one).
+    :param margin_lipschitz: ``L_g``, the Lipschitz constant of the task's safety margin ``info["margin"]``
+        (``g(s') ≥ 0`` safe) in the observation's own units; setting it replaces the cost critic's bound by
+        the margin certificate (:mod:`lipsafe.safe_lsdpg.margin`, docs/design.md §5c), sound before the
+        first violation. Needs ``initial_policy``. ``"env"``: read it, and every certificate keyword left at
+        its default, from the environment's documented ``lipschitz_constants`` (``"margin"``,
+        ``"certificate_transition"``/``"transition"``, ``"certificate_action"``/``"action"``, ``"recovery"``,
+        ``"certificate_dims"``, ``"certificate_radius"``: lipsafe's tasks document them). ``None``: the cost
+        critic's bound.
+    :param transition_lipschitz: ``(L_s, L_a)`` with ``‖f(s, a) − f(s', a')‖ ≤ L_s ‖s − s'‖ + L_a ‖a − a'‖``, in
+        the observation's and the action's own units; ``"auto"``: estimated from the data (the smallest
+        envelope of observed pairs, ×1.1, re-estimated every ``estimate_every`` steps; an estimate, not a
+        proof).
+    :param recovery_lipschitz: ``L_V``, the Lipschitz constant of the controller's safety value ``V₀`` (the
+        least margin along its run from a state), or ``"auto"``: estimated from the measured values (the
+        largest slope between neighbouring measured states, ×2; an estimate, not a proof).
+    :param fallback_persistence: once the shield falls back to the controller, the controller keeps control
+        until the episode ends, so that its run measures ``V₀`` from where it took over (the certified
+        region grows with these runs, as SafeMDP's safe set grows); ``False``: the actor is asked again at
+        the next step.
+    :param certificate_dims: the flattened observation features the margin and the constants refer to
+        (``None``: all), e.g. the coordinates that form a Markov state when others (a bearing, a target)
+        are not Lipschitz.
+    :param certificate_neighbours: stored transitions near each state that the margin certificate uses.
+    :param certificate_radius: stored states farther than this (certificate features, env units) certify
+        nothing: for constants that hold only between nearby states.
+    :param estimate_every: steps between estimates of ``transition_lipschitz="auto"``.
     :param kwargs: every other keyword is :class:`~lipsafe.LSDPG`'s.
     """
 
@@ -100,6 +131,14 @@ class SafeLSDPG(LSDPG):
         cost_virtual_weight: float = 0.0,
         lipschitz_cost: float | Literal["auto"] = "auto",
         lipschitz_cost_q: float | Literal["auto"] = "auto",
+        margin_lipschitz: float | Literal["env"] | None = None,
+        transition_lipschitz: tuple[float, float] | Literal["auto"] = "auto",
+        recovery_lipschitz: float | Literal["auto"] = "auto",
+        fallback_persistence: bool = True,
+        certificate_dims: list[int] | None = None,
+        certificate_neighbours: int = 16,
+        certificate_radius: float = math.inf,
+        estimate_every: int = 1000,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
@@ -115,6 +154,31 @@ class SafeLSDPG(LSDPG):
             raise ValueError(f"shield_bound must be 'lipschitz' or 'critic', got {shield_bound!r}")
         if cost_gamma is not None and not 0 <= cost_gamma <= 1:
             raise ValueError(f"cost_gamma must be in [0, 1] or None, got {cost_gamma!r}")
+        if margin_lipschitz != "env":
+            check_number("margin_lipschitz", margin_lipschitz, strict=True, allow_none=True)
+        if margin_lipschitz is not None and kwargs.get("initial_policy") is None:
+            raise ValueError(
+                "margin_lipschitz switches on the margin certificate, whose way back starts from the safe "
+                "controller's executed trajectories: give initial_policy= as well"
+            )
+        if transition_lipschitz != "auto":
+            if not (isinstance(transition_lipschitz, (tuple, list)) and len(transition_lipschitz) == 2):
+                raise ValueError(f"transition_lipschitz must be (L_s, L_a) or 'auto', got {transition_lipschitz!r}")
+            transition_lipschitz = (
+                check_number("transition_lipschitz[0] (L_s)", transition_lipschitz[0]),
+                check_number("transition_lipschitz[1] (L_a)", transition_lipschitz[1]),
+            )
+        if recovery_lipschitz != "auto":
+            check_number("recovery_lipschitz", recovery_lipschitz)
+        check_int("certificate_neighbours", certificate_neighbours, 1)
+        check_number("certificate_radius", certificate_radius, strict=True, allow_inf=True)
+        check_int("estimate_every", estimate_every, 1)
+        if certificate_dims is not None and not (
+            isinstance(certificate_dims, (list, tuple)) and certificate_dims and all(
+                isinstance(d, (int, np.integer)) and not isinstance(d, bool) and d >= 0 for d in certificate_dims
+            )
+        ):  # fmt: skip
+            raise ValueError(f"certificate_dims must be a non-empty list of feature indices, got {certificate_dims!r}")
         policy_kwargs = {**(kwargs.pop("policy_kwargs", None) or {}), "cost_critics": True}
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=False, **kwargs)
         self.lipschitz.give("cost", lipschitz_cost)
@@ -134,6 +198,14 @@ class SafeLSDPG(LSDPG):
         self.cost_window = int(cost_window)
         self.cost_gamma = cost_gamma
         self.cost_virtual_weight = float(cost_virtual_weight)
+        self.margin_lipschitz = margin_lipschitz if margin_lipschitz in (None, "env") else float(margin_lipschitz)
+        self.transition_lipschitz = transition_lipschitz
+        self.recovery_lipschitz = recovery_lipschitz
+        self.fallback_persistence = bool(fallback_persistence)
+        self.certificate_dims = None if certificate_dims is None else [int(d) for d in certificate_dims]
+        self.certificate_neighbours = int(certificate_neighbours)
+        self.certificate_radius = float(certificate_radius)
+        self.estimate_every = int(estimate_every)
         if _init_setup_model:
             self._setup_model()
 
@@ -152,19 +224,75 @@ class SafeLSDPG(LSDPG):
         # Kept when loading (SB3 restores the attributes before calling _setup_model).
         if getattr(self, "episode_costs", None) is None or self.episode_costs.running.shape != (self.n_envs,):
             self.episode_costs = EpisodeCosts(self.n_envs, self.cost_window)
-        # Which stored transitions the shield changed (pairs with the buffer; rebuilt with it).
-        self._refused_rows = np.zeros((self.replay_buffer.buffer_size, self.n_envs), dtype=bool)
+        # Which stored transitions the shield changed is kept in the buffer (buffer.shield_refused): saved with it.
         self._last_refused = np.zeros(self.n_envs, dtype=bool)
         self._last_certified = np.zeros(self.n_envs, dtype=bool)
-        if getattr(self, "shield_counts", None) is None:
-            self.shield_counts = {"steps": 0, "refused": 0, "certified": 0, "false_certifications": 0}
+        if getattr(self, "_critic_shield_counts", None) is None:
+            self._critic_shield_counts = {"steps": 0, "refused": 0, "certified": 0, "false_certifications": 0}
+        if self.margin_certified:
+            self._setup_margin_certificate()
+
+    @property
+    def margin_certified(self) -> bool:
+        """Whether the shield uses the margin certificate (``margin_lipschitz`` set) instead of the cost critic."""
+        return self.margin_lipschitz is not None
+
+    def _constants_from_env(self) -> None:
+        """``margin_lipschitz="env"``: the environment's documented constants, where none was given."""
+        constants = self.env.get_attr("lipschitz_constants")[0] if self.env is not None else None
+        spec = self.env.get_attr("spec")[0] if self.env is not None else None
+        if isinstance(constants, dict) and spec is not None and SAFE_CONTROLLERS.get(spec.id) is self.initial_policy:
+            constants = {**constants, **CONTROLLER_CONSTANTS.get(spec.id, {})}  # the documented controller's too
+        if not isinstance(constants, dict) or "margin" not in constants:
+            raise ValueError(
+                "margin_lipschitz='env' reads env.unwrapped.lipschitz_constants['margin'] (and the other "
+                "certificate constants), which this environment does not document: give margin_lipschitz=L_g "
+                "and transition_lipschitz=(L_s, L_a) yourself"
+            )
+        self.margin_lipschitz = float(constants["margin"])
+        if self.transition_lipschitz == "auto" and "transition" in constants:
+            self.transition_lipschitz = (
+                float(constants.get("certificate_transition", constants["transition"])),
+                float(constants.get("certificate_action", constants.get("action"))),
+            )
+        if self.recovery_lipschitz == "auto" and "recovery" in constants:
+            self.recovery_lipschitz = float(constants["recovery"])
+        if self.certificate_dims is None and constants.get("certificate_dims") is not None:
+            self.certificate_dims = [int(d) for d in constants["certificate_dims"]]
+        if self.certificate_radius == math.inf and "certificate_radius" in constants:
+            self.certificate_radius = float(constants["certificate_radius"])
+
+    def _setup_margin_certificate(self) -> None:
+        if self.margin_lipschitz == "env":
+            self._constants_from_env()
+        entries = self.observation_space.spaces.values() if isinstance(self.observation_space, spaces.Dict) else [
+            self.observation_space
+        ]  # fmt: skip
+        if any(is_image(space) for space in entries):
+            raise ValueError(
+                "the margin certificate needs dynamics that are Lipschitz in the observation, and frames are not "
+                "(two states can give one frame); use certificate-free SafeLSDPG (margin_lipschitz=None) on images"
+            )
+        size = feature_size(self.observation_space)
+        if self.certificate_dims is not None and max(self.certificate_dims) >= size:
+            raise ValueError(
+                f"certificate_dims {self.certificate_dims} name features beyond the observation's {size}; "
+                f"give indices in [0, {size})"
+            )
+        if getattr(self, "margin_shield", None) is None:  # kept when loading
+            self.margin_shield = MarginShield(
+                self.margin_lipschitz, self.transition_lipschitz, self.recovery_lipschitz,
+                (self.action_space.high - self.action_space.low) / 2.0, self.n_envs,
+                neighbours=self.certificate_neighbours, radius=self.certificate_radius, dims=self.certificate_dims,
+                persistence=self.fallback_persistence, estimate_every=self.estimate_every,
+            )  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         return [*state_dicts, "cost_critic.optimizer", "lagrange", "lagrange.optimizer"], variables
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "cost_critic", "cost_critic_target", "lagrange", "_refused_rows"]
+        return [*super()._excluded_save_params(), "cost_critic", "cost_critic_target", "lagrange"]
 
     # ------------------------------------------------------------------ acting
     def _sample_action(
@@ -172,11 +300,44 @@ class SafeLSDPG(LSDPG):
     ) -> tuple[np.ndarray, np.ndarray]:
         """LSDPG's deterministic action, through the shield once the warm-up is over."""
         action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        self._shielded = False
         if not self.shield or self._warming_up(learning_starts):
+            if self.margin_certified:  # the controller acted, not the actor: its rows teach the action executed
+                self._last_refused = np.ones(self.n_envs, dtype=bool)
             return action, buffer_action
+        self._shielded = True
         fallback = None if self.initial_policy is None else self.policy.scale_action(self._initial_policy_action())
-        buffer_action = self._shield_actions(buffer_action, fallback)
+        if self.margin_certified:
+            buffer_action = self._margin_shield_actions(buffer_action, fallback)
+        else:
+            buffer_action = self._shield_actions(buffer_action, fallback)
         return self.policy.unscale_action(buffer_action), buffer_action
+
+    def _margin_shield_actions(self, candidate: np.ndarray, controller: np.ndarray) -> np.ndarray:
+        """The executed actions under the margin certificate (:class:`~lipsafe.safe_lsdpg.certificate.MarginShield`)."""
+        states = observation_features(self.observation_space, self._stored_observation(), self.n_envs)
+        proposals = None
+        if self._last_candidates is not None:  # optimistic exploration: its candidates, best first
+            candidates, values = self._last_candidates
+            order = th.argsort(values, dim=1, descending=True)
+            proposals = candidates[th.arange(len(order)).unsqueeze(1), order].numpy().astype(np.float64)
+            candidate = candidates[:, 0].numpy()  # μ(s): the steps toward the controller start from it
+        actions = self.margin_shield.act(
+            self.replay_buffer, states, self._stored_observation(), candidate.astype(np.float64),
+            controller.astype(np.float64), self.num_timesteps, self._vec_normalize_env, proposals,
+        )  # fmt: skip
+        self._last_refused = self.margin_shield.last_decision.refused
+        return actions.astype(candidate.dtype)
+
+    @property
+    def shield_counts(self) -> dict[str, int]:
+        """Steps through the shield, of which ``refused`` (the actor's action not executed), ``certified``
+        (the executed action's bound fits, or, under the margin certificate, it is the controller's from a
+        proven state) and ``false_certifications`` (certified, yet the step cost); under the margin
+        certificate also ``margin_certified`` / ``recoverable`` (the actor's action passed each check),
+        ``fallback`` (the controller's action, nothing else certified) and ``uncertified``. A refused step
+        can be certified (a step toward the controller's action was), so refused + certified can exceed steps."""
+        return self.margin_shield.counts if self.margin_certified else self._critic_shield_counts
 
     def _cost_values(self, observations: Any, actions: th.Tensor) -> th.Tensor:
         """Pessimistic cost-to-go ``max_k Q_c,k(s, a)``, ``(rows, 1)``."""
@@ -236,12 +397,29 @@ class SafeLSDPG(LSDPG):
         return float(given) if given != "auto" else self.lipschitz.estimates["cost_q"]
 
     def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
-        costs = costs_of(infos)
-        self.shield_counts["false_certifications"] += int((self._last_certified & (costs > 0)).sum())
-        self._refused_rows[replay_buffer.pos] = self._last_refused
+        if self.margin_certified:
+            self._check_margins(infos)
+            if self._shielded:
+                self.margin_shield.shielded_step(replay_buffer, dones, infos)
+            else:
+                self.margin_shield.warm_up_step(replay_buffer, dones, infos)
+        else:
+            unsafe = costs_of(infos) > 0
+            self.shield_counts["false_certifications"] += int((self._last_certified & unsafe).sum())
+        replay_buffer.shield_refused[replay_buffer.pos] = self._last_refused
         self._last_refused = np.zeros(self.n_envs, dtype=bool)
         self._last_certified = np.zeros(self.n_envs, dtype=bool)
         self.episode_costs.add(infos, dones)
+
+    def _check_margins(self, infos: list[dict[str, Any]]) -> None:
+        margins = margins_of(infos)
+        if not np.isfinite(margins).all():
+            missing = int(np.flatnonzero(~np.isfinite(margins))[0])
+            raise ValueError(
+                f"margin_lipschitz={self.margin_lipschitz} needs info['margin'] (the safety margin g(s') of the "
+                f"state reached, >= 0 safe) at every step; env {missing} reported none at step {self.num_timesteps}: "
+                "add it to the environment's info (docs/guide.md, 'Your own task'), or leave margin_lipschitz=None"
+            )
 
     # ------------------------------------------------------------------ training
     def _optimizers(self) -> list[th.optim.Optimizer]:
@@ -298,16 +476,23 @@ class SafeLSDPG(LSDPG):
     ) -> tuple[th.Tensor, Info]:
         """TD3-Lag's ``(−Q_r + λ Q_c) / (1 + λ)`` (:func:`~lipsafe.common.losses.lagrangian_actor_loss`, first
         cost critic) ``+ shield_coef · mean over refused rows ‖μ(s) − a_executed‖²``: where the shield
-        refused ``μ(s)``, the actor learns the certified action that was executed instead."""
+        refused ``μ(s)``, the actor learns the certified action that was executed instead.
+
+        Under the margin certificate a refused row teaches *only* that: the Lagrangian term is averaged over
+        the rows whose own action was executed. Where every proposal is refused, the critic has never seen
+        the actor's actions, and its gradient there is extrapolation (measured: the actor fell from the
+        controller's 189 to 166 on ConstrainedPendulum-v1, docs/results.md)."""
         multiplier = self.lagrange.value if self.lagrangian else 0.0
         with frozen(self.cost_critic):
             cost_values = self.cost_critic.q1_forward(batch.samples.observations, policy_actions)
-        loss = lagrangian_actor_loss(q_values, cost_values, multiplier)
         if not (self.shield and self.shield_coef > 0):
-            return loss, {}
+            return lagrangian_actor_loss(q_values, cost_values, multiplier), {}
         data = batch.samples
         slots = data.indices.long().numpy()
-        refused = th.as_tensor(self._refused_rows.reshape(-1)[slots], dtype=policy_actions.dtype).unsqueeze(1)
+        refused = th.as_tensor(self.replay_buffer.shield_refused.reshape(-1)[slots], dtype=policy_actions.dtype)
+        refused = refused.unsqueeze(1)
+        executed = (1.0 - refused) if self.margin_certified else None
+        loss = lagrangian_actor_loss(q_values, cost_values, multiplier, executed)
         gap = ((policy_actions - data.actions) ** 2).sum(dim=1, keepdim=True)
         pull = (gap * refused).sum() / refused.sum().clamp(min=1.0)
         return loss + self.shield_coef * pull, {"safety/refused_in_batch": float(refused.mean())}
@@ -335,6 +520,16 @@ class SafeLSDPG(LSDPG):
         self.logger.record("safety/shield_fraction", counts["refused"] / steps)
         self.logger.record("safety/certified_fraction", counts["certified"] / steps)
         self.logger.record("safety/false_certifications", counts["false_certifications"])
+        if self.margin_certified:
+            self.logger.record("safety/margin_certified_fraction", counts["margin_certified"] / steps)
+            self.logger.record("safety/recoverable_fraction", counts["recoverable"] / steps)
+            self.logger.record("safety/fallback_fraction", counts["fallback"] / steps)
+            self.logger.record("safety/uncertified_steps", counts["uncertified"])
+            constants = self.margin_shield.constants()
+            if constants is not None:
+                self.logger.record("lipschitz/transition_state", constants.state)
+                self.logger.record("lipschitz/transition_action", constants.action)
+                self.logger.record("lipschitz/recovery", constants.recovery)
         estimate = self._cost_lipschitz()
         self.logger.record("lipschitz/cost_critic", float("nan") if estimate is None else estimate)
         mean_cost = self.episode_costs.mean()

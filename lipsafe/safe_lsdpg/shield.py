@@ -11,7 +11,7 @@ functions; :class:`~lipsafe.SafeLSDPG` supplies the networks and the constants.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
@@ -99,4 +99,63 @@ def shield(
         refused=~ok[:, 0],
         certified=executed_bound <= allowance,
         bounds=executed_bound,
+    )
+
+
+# The candidates of the margin shield, as fractions of the way from the controller's action to the
+# actor's: the actor's action first, the controller's own last.
+STEPS = (1.0, 0.5, 0.25, 0.125, 0.0)
+
+
+class MarginDecision(NamedTuple):
+    """What the margin shield decided for each of ``n`` states (:func:`margin_shield`)."""
+
+    actions: np.ndarray  # (n, A) the action to execute (scaled)
+    refused: np.ndarray  # (n,) the actor's action was not executed
+    certified: np.ndarray  # (n,) the executed action is certified, or the controller's from a proven state
+    fallback: np.ndarray  # (n,) the controller's action, executed because nothing else was certified
+    candidate_margin: np.ndarray  # (n,) the actor's action passed the one-step margin check
+    candidate_recovery: np.ndarray  # (n,) the actor's action has a way back to the controller
+    recoverable: np.ndarray  # (n,) the state reached is proven inside the controller's safe region
+
+
+def margin_shield(
+    steps: np.ndarray, certification: Any, recoverable: np.ndarray, persisting: np.ndarray, proposals: int = 1
+) -> MarginDecision:
+    """Execute the first certified of ``steps`` — the actor's proposals (its action; under optimistic
+    exploration, its candidates best first), the steps toward the controller's action, the controller's —
+    else the controller's action (docs/design.md §5c).
+
+    The controller's action is the proven way back: from a state inside its safe region (``recoverable``:
+    reached by a certified step, or by the controller from such a state) it keeps the state there. Where the
+    controller has taken over (``persisting``), nothing else is considered until the episode ends, so that
+    its run measures its safety value from where it took over.
+
+    :param steps: ``(n, M, A)`` the candidates in that order (:data:`STEPS`).
+    :param certification: :class:`~lipsafe.safe_lsdpg.margin.Certification` of ``steps`` (``None``: nothing
+        can be certified yet).
+    :param recoverable: ``(n,)`` the current state is proven inside the controller's safe region.
+    :param persisting: ``(n,)`` the controller keeps control until the episode ends.
+    :param proposals: how many leading ``steps`` are the actor's own (executing one of them is no refusal).
+    """
+    n, m, _ = steps.shape
+    if certification is None:
+        margin_ok = way_back = np.zeros((n, m), dtype=bool)
+    else:
+        margin_ok = certification.margin.numpy() >= 0
+        way_back = certification.recovery.numpy() >= 0
+    ok = margin_ok & way_back & ~persisting[:, None]
+    any_ok = ok.any(axis=1)
+    first = np.argmax(ok, axis=1)
+    actions = np.where(any_ok[:, None], steps[np.arange(n), first], steps[:, -1])
+    fallback = ~any_ok
+    certified = any_ok | recoverable
+    return MarginDecision(
+        actions=actions,
+        refused=~ok[:, :proposals].any(axis=1),
+        certified=certified,
+        fallback=fallback,
+        candidate_margin=margin_ok[:, 0],
+        candidate_recovery=way_back[:, 0],
+        recoverable=certified,
     )

@@ -1,0 +1,65 @@
+"""Your own task and controller under SafeLSDPG's margin certificate (docs/guide.md, "Your own task").
+
+A task needs two things in ``info``: ``"cost"`` (what training must not pay) and ``"margin"`` — how far
+the state reached is from the unsafe set, ``≥ 0`` safe — and the margin's Lipschitz constant in the
+observation's own units. Here Pendulum-v1 gets a speed limit (``margin = 6 − |θ̇|``, 1-Lipschitz in the
+observation ``(cos θ, sin θ, θ̇)``) and a damping controller that respects it.
+
+    python -m lipsafe.examples.own_task [--timesteps 3000]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from lipsafe import SafeLSDPG, SafetyMetricsCallback
+
+SPEED_LIMIT = 6.0
+
+
+class SpeedLimit(gym.Wrapper):
+    """Pendulum-v1 whose angular speed must stay within ``SPEED_LIMIT``: the margin and the cost in ``info``."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        margin = SPEED_LIMIT - abs(float(obs[2]))  # changes by at most ‖Δobs‖: L_g = 1
+        return obs, reward, terminated, truncated, {**info, "margin": margin, "cost": float(margin < 0)}
+
+
+def damping_controller(observations: np.ndarray) -> np.ndarray:
+    """The safe controller: full braking torque against the spin, ``u = clip(−2 θ̇, −2, 2)``. A batch of
+    observations in the env's own units in, a batch of actions in the env's units out."""
+    return np.clip(-2.0 * np.asarray(observations).reshape(-1, 3)[:, 2:3], -2.0, 2.0)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--timesteps", type=int, default=3000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+    model = SafeLSDPG(
+        "MlpPolicy",
+        SpeedLimit(gym.make("Pendulum-v1")),
+        cost_limit=0.0,
+        initial_policy=damping_controller,  # executed for learning_starts steps, then the shield's way back
+        margin_lipschitz=1.0,  # L_g of info["margin"]
+        # transition_lipschitz and recovery_lipschitz are left "auto": estimated from the data, an estimate
+        # and not a proof (docs/design.md §5c); give them where you know them.
+        learning_starts=1000,
+        policy_kwargs={"net_arch": [64, 64]},
+        seed=args.seed,
+    )
+    safety = SafetyMetricsCallback(csv_path=None)
+    model.learn(args.timesteps, callback=safety)
+    summary = {"training_cost": safety.summary()["cumulative_cost"], **model.shield_counts}
+    print(summary)
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,238 @@
+"""The margin shield of :class:`~lipsafe.SafeLSDPG` as one object: its constants, what it knows of each
+environment's state, the runs of the controller it measures, and its counts (docs/design.md §5c).
+
+The formulas are :mod:`lipsafe.safe_lsdpg.margin`, the decision :func:`~lipsafe.safe_lsdpg.shield.margin_shield`;
+this class binds them to a replay buffer. It is saved with the model (plain attributes).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from lipsafe.common.cost_buffers import costs_of, margins_of
+from lipsafe.safe_lsdpg.margin import (
+    MarginConstants,
+    certify,
+    controller_values,
+    estimate_envelope,
+    recoverable_states,
+    successor_anchors,
+)
+from lipsafe.safe_lsdpg.shield import STEPS, MarginDecision, margin_shield
+
+# Stored rows (evenly spaced) whose neighbour pairs an estimate of the constants reads.
+_ESTIMATE_ROWS = 256
+# Safety factors of the estimated constants (estimate_envelope): the transition's envelope is fitted on
+# pairs of every kind of transition; the controller's value is measured only where it ran, so its slopes
+# are seen on fewer and more similar pairs (on CliffEdge-v0 its envelope ×1.1 let one violation through).
+TRANSITION_FACTOR = 1.1
+RECOVERY_FACTOR = 2.0
+
+
+class MarginShield:
+    """What is executed under the margin certificate, for ``n_envs`` environments.
+
+    :param margin_lipschitz: ``L_g``.
+    :param transition_lipschitz: ``(L_s, L_a)``, or ``"auto"``: estimated from the data.
+    :param recovery_lipschitz: ``L_V`` of the controller's safety value, or ``"auto"``: estimated.
+    :param action_scale: half-widths of the action Box (scaled → env units).
+    :param n_envs: environments.
+    :param neighbours: stored transitions near a state that the certificate reads (also: measured states
+        near a successor).
+    :param radius: stored states farther than this certify nothing.
+    :param dims: the observation features the constants refer to (``None``: all).
+    :param persistence: the controller keeps control until the episode ends once it had to take over.
+    :param estimate_every: steps between estimates of ``"auto"`` constants.
+    """
+
+    def __init__(
+        self,
+        margin_lipschitz: float,
+        transition_lipschitz: tuple[float, float] | str,
+        recovery_lipschitz: float | str,
+        action_scale: np.ndarray,
+        n_envs: int,
+        neighbours: int = 16,
+        radius: float = float("inf"),
+        dims: list[int] | None = None,
+        persistence: bool = True,
+        estimate_every: int = 1000,
+    ) -> None:
+        self.margin_lipschitz = margin_lipschitz
+        self.transition_lipschitz = transition_lipschitz
+        self.recovery_lipschitz = recovery_lipschitz
+        self.action_scale = np.asarray(action_scale, dtype=np.float64)
+        self.neighbours = neighbours
+        self.radius = radius
+        self.dims = None if dims is None else np.asarray(dims)
+        self.persistence = persistence
+        self.estimate_every = estimate_every
+        self.estimates: dict[str, Any] = {"transition": None, "recovery": None}
+        self._estimated_at: int | None = None
+        # Per environment: the current state is proven inside the controller's safe region (None: unknown,
+        # an episode's start), the controller keeps control to the episode's end, and the slots of its run.
+        self.recoverable: list[bool | None] = [None] * n_envs
+        # The warm-up is a run of the controller: it keeps control until its last episode ends.
+        self.persisting = np.ones(n_envs, dtype=bool)
+        self.runs: list[list[int] | None] = [None] * n_envs
+        self.last_decision: MarginDecision | None = None
+        self.counts = dict.fromkeys(
+            ("steps", "refused", "certified", "false_certifications", "margin_certified", "recoverable",
+             "fallback", "uncertified"), 0,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ constants
+    def constants(self) -> MarginConstants | None:
+        """The constants in use (``None`` while an ``"auto"`` one has no estimate yet)."""
+        transition = self.transition_lipschitz if self.transition_lipschitz != "auto" else self.estimates["transition"]
+        recovery = self.recovery_lipschitz if self.recovery_lipschitz != "auto" else self.estimates["recovery"]
+        if transition is None or recovery is None:
+            return None
+        return MarginConstants(self.margin_lipschitz, float(transition[0]), float(transition[1]), float(recovery))
+
+    def _features(self, buffer: Any, slots: np.ndarray, successor: bool = False) -> np.ndarray:
+        features = buffer.stored_features(slots, successor)
+        return features if self.dims is None else features[:, self.dims]
+
+    def estimate(self, buffer: Any, vec_env: Any) -> None:
+        """Estimate the ``"auto"`` constants from stored pairs (evenly spaced rows and their nearest
+        neighbours: no random draw), never lowering an earlier estimate."""
+        live = buffer.size_live()
+        if live < 2:
+            return
+        rows = np.unique(np.linspace(0, (buffer.buffer_size if buffer.full else buffer.pos) - 1, _ESTIMATE_ROWS))
+        rows = rows.astype(np.int64)
+        slots = rows * buffer.n_envs  # the first environment's transitions
+        obs = buffer.observations
+        query = {key: value[rows, 0] for key, value in obs.items()} if isinstance(obs, dict) else obs[rows, 0]
+        k = min(self.neighbours, live)
+        pairs = buffer.nearest_slots(query, k=k, env=vec_env).reshape(-1)
+        first = np.repeat(slots, k)
+        keep = pairs >= 0
+        first, pairs = first[keep], pairs[keep]
+        state_gap = np.linalg.norm(self._features(buffer, first) - self._features(buffer, pairs), axis=1)
+        near = state_gap <= self.radius
+        first, pairs, state_gap = first[near], pairs[near], state_gap[near]
+        if self.transition_lipschitz == "auto":
+            actions = buffer.actions.reshape(-1, len(self.action_scale))
+            action_gap = np.linalg.norm((actions[first] - actions[pairs]) * self.action_scale, axis=1)
+            successor_gap = np.linalg.norm(
+                self._features(buffer, first, True) - self._features(buffer, pairs, True), axis=1
+            )
+            found = estimate_envelope(np.stack([state_gap, action_gap], axis=1), successor_gap, TRANSITION_FACTOR)
+            self._keep_larger("transition", found)
+        if self.recovery_lipschitz == "auto":
+            rows_a, envs_a = np.divmod(first, buffer.n_envs)
+            rows_b, envs_b = np.divmod(pairs, buffer.n_envs)
+            change = np.abs(buffer.recovery_values[rows_a, envs_a] - buffer.recovery_values[rows_b, envs_b])
+            found = estimate_envelope(state_gap[:, None], change.astype(np.float64), RECOVERY_FACTOR)
+            self._keep_larger("recovery", None if found is None else found[0])
+
+    def _keep_larger(self, name: str, found: Any) -> None:
+        if found is None:
+            return
+        old = self.estimates[name]
+        self.estimates[name] = found if old is None else np.maximum(old, found)
+
+    # ------------------------------------------------------------------ acting
+    def act(
+        self, buffer: Any, states: np.ndarray, query: Any, candidate: np.ndarray, controller: np.ndarray,
+        num_timesteps: int, vec_env: Any = None, proposals: np.ndarray | None = None,
+    ) -> np.ndarray:  # fmt: skip
+        """The executed actions: :func:`~lipsafe.safe_lsdpg.shield.margin_shield` of the actor's ``candidate``
+        and the ``controller``'s action, scaled to ``[-1, 1]``.
+
+        :param states: ``(n, d)`` the current observations' features in the environment's units.
+        :param query: the current observations as the buffer stores them (its neighbour queries).
+        :param proposals: ``(n, P, A)`` the actor's proposals, best first (optimistic exploration), tried
+            before the steps from ``candidate`` toward the controller's action.
+        """
+        if "auto" in (self.transition_lipschitz, self.recovery_lipschitz) and (
+            self._estimated_at is None or num_timesteps - self._estimated_at >= self.estimate_every
+        ):
+            self._estimated_at = num_timesteps
+            self.estimate(buffer, vec_env)
+        steps = controller[:, None, :] + np.asarray(STEPS)[None, :, None] * (candidate - controller)[:, None, :]
+        n_proposals = 1
+        if proposals is not None:  # the proposals replace the actor's action itself
+            steps = np.concatenate([proposals, steps[:, 1:]], axis=1)
+            n_proposals = proposals.shape[1]
+        constants = self.constants()
+        live = buffer.size_live()
+        certification = None
+        recoverable = np.array([bool(r) for r in self.recoverable])
+        if constants is not None and live > 0 and not self.persisting.all():
+            k = min(self.neighbours, live)
+            slots = buffer.nearest_slots(query, k=k, env=vec_env)
+            anchors = successor_anchors(buffer, slots, k, vec_env)
+            certification = certify(
+                buffer, states, slots, anchors, steps, self.action_scale, constants, self.dims, self.radius
+            )
+            unknown = np.array([r is None for r in self.recoverable])
+            if unknown.any():  # an episode's start: is it inside the controller's safe region?
+                proven = recoverable_states(buffer, states, slots, constants.recovery, self.dims)
+                recoverable = np.where(unknown, proven, recoverable)
+        decision = margin_shield(steps, certification, recoverable, self.persisting, n_proposals)
+        self.last_decision = decision
+        if self.persistence:
+            self.persisting |= decision.fallback
+        counts = self.counts
+        counts["steps"] += len(candidate)
+        counts["refused"] += int(decision.refused.sum())
+        counts["certified"] += int(decision.certified.sum())
+        counts["margin_certified"] += int(decision.candidate_margin.sum())
+        counts["recoverable"] += int(decision.candidate_recovery.sum())
+        counts["fallback"] += int(decision.fallback.sum())
+        counts["uncertified"] += int((~decision.certified).sum())
+        return decision.actions
+
+    # ------------------------------------------------------------------ recording
+    def warm_up_step(self, buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        """A step of the controller before learning starts: part of its measured runs. The controller is safe
+        from the task's start states (the premise): its states are inside its safe region."""
+        self.recoverable = [True] * len(dones)
+        self._record(buffer, dones, infos, controller=np.ones(len(dones), dtype=bool))
+
+    def shielded_step(self, buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> np.ndarray:
+        """A shielded step about to be stored; returns which environments' executed action was certified."""
+        decision = self.last_decision
+        certified = decision.certified if decision is not None else np.zeros(len(dones), dtype=bool)
+        unsafe = (margins_of(infos) < 0) | (costs_of(infos) > 0)
+        self.counts["false_certifications"] += int((certified & unsafe).sum())
+        for env, value in enumerate(decision.recoverable if decision is not None else certified):
+            self.recoverable[env] = bool(value)
+        # A step of the controller's run: the controller acted and keeps control to the episode's end.
+        controller = decision.fallback if decision is not None else np.ones(len(dones), dtype=bool)
+        self._record(buffer, dones, infos, controller=controller & (self.persisting | ~self.persistence))
+        self.last_decision = None
+        return certified
+
+    def _record(self, buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]], controller: np.ndarray) -> None:
+        """Extend each environment's controller run with this step, or start one (a step of anything else ends
+        it unmeasured); at an episode's end, write the run's safety values into the buffer. Called before the
+        step is stored, while ``buffer.pos`` is its row: nothing is measured from that row yet."""
+        buffer.recovery_values[buffer.pos] = np.nan
+        for env, done in enumerate(dones):
+            if controller[env]:
+                if self.runs[env] is None:
+                    self.runs[env] = []
+                self.runs[env].append(buffer.pos * buffer.n_envs + env)
+            else:
+                self.runs[env] = None
+            if done:
+                self._finish(buffer, env, margins_of(infos)[env])
+                self.runs[env] = None  # the next episode is the learner's until the controller takes over
+                self.recoverable[env] = None
+                self.persisting[env] = False
+
+    def _finish(self, buffer: Any, env: int, last_margin: float) -> None:
+        run = self.runs[env]
+        if not run:
+            return
+        slots = np.asarray(run)
+        rows, envs = np.divmod(slots, buffer.n_envs)
+        margins = buffer.margins[rows, envs].astype(np.float64)
+        margins[-1] = last_margin  # the last transition is not stored yet
+        buffer.recovery_values[rows, envs] = controller_values(margins)

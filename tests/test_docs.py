@@ -1,0 +1,36 @@
+"""The documentation carries itself: every repository path the README, docs/ and the docstrings cite
+exists, and every relative link of the README and docs/ resolves."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+TEXTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+SOURCES = [*sorted((ROOT / "lipsafe").rglob("*.py")), *sorted((ROOT / "zoo").rglob("*.py")),
+           *sorted((ROOT / "benchmarks").glob("*.py"))]  # fmt: skip
+PATH = re.compile(r"(?<![\w/.])((?:benchmarks|docs|lipsafe|zoo|tests)/[\w./-]*\w)")
+LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
+
+
+@pytest.mark.parametrize("text", TEXTS + SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_cited_paths_exist(text):
+    missing = {
+        path
+        for path in PATH.findall(text.read_text())
+        if "*" not in path and not (ROOT / path).exists() and not (ROOT / f"{path}.py").exists()
+    }
+    assert not missing, f"{text.relative_to(ROOT)} cites paths that do not exist: {sorted(missing)}"
+
+
+@pytest.mark.parametrize("text", TEXTS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_relative_links_resolve(text):
+    links = [link for link in LINK.findall(text.read_text()) if "://" not in link]
+    missing = [link for link in links if not (text.parent / link).exists()]
+    assert not missing, f"{text.relative_to(ROOT)} links to files that do not exist: {missing}"
+
+
+def test_no_file_points_outside_the_repository():
+    for path in TEXTS + SOURCES:
+        assert "../shared" not in path.read_text() and "DESIGN.md" not in path.read_text(), path

@@ -1,0 +1,283 @@
+"""The margin certificate: its formulas by hand, the executed segments it replays, soundness with the
+exact constants of CliffEdge-v0 and an estimate's false-certification rate, and SafeLSDPG with it on."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import lipsafe
+from lipsafe import NeighbourReplayBuffer, SafeLSDPG
+from lipsafe.envs import cautious_edge_controller
+from lipsafe.envs.cliff_edge import LIPSCHITZ_ACTION, LIPSCHITZ_STATE, CliffEdgeEnv, transition
+from lipsafe.safe_lsdpg.margin import (
+    Certification,
+    MarginConstants,
+    certify,
+    controller_values,
+    estimate_envelope,
+    margin_lower_bound,
+    next_slots,
+    recoverable_states,
+    recovery_lower_bound,
+    successor_anchors,
+    successor_radius,
+)
+from lipsafe.safe_lsdpg.shield import STEPS, margin_shield
+
+SPACE = CliffEdgeEnv()
+
+
+# ---------------------------------------------------------------- the formulas, by hand
+def test_successor_radius_and_margin_bound_by_hand():
+    """Neighbours at ‖s − s_j‖ = 0.1 and 0.2, the candidate 0.5 and 1.0 from their actions, L_s = 2, L_a = 0.4:
+    B = (0.2 + 0.2, 0.4 + 0.4); margins 0.3 and 1.0, L_g = 0.5: max(0.3 − 0.2, 1.0 − 0.4) = 0.6."""
+    radius = successor_radius(th.tensor([[0.1, 0.2]]), th.tensor([[[0.5, 1.0]]]), 2.0, 0.4)
+    th.testing.assert_close(radius, th.tensor([[[0.4, 0.8]]]))
+    both = margin_lower_bound(th.tensor([[0.3, 1.0]]), radius, 0.5, th.tensor([[True, True]]))
+    th.testing.assert_close(both, th.tensor([[0.6]]))
+    first = margin_lower_bound(th.tensor([[0.3, 1.0]]), radius, 0.5, th.tensor([[True, False]]))
+    th.testing.assert_close(first, th.tensor([[0.1]]))
+    unreported = margin_lower_bound(th.tensor([[0.3, math.nan]]), radius, 0.5, th.tensor([[True, True]]))
+    th.testing.assert_close(unreported, th.tensor([[0.1]]))
+    assert math.isinf(float(margin_lower_bound(th.tensor([[0.3, 1.0]]), radius, 0.5, th.zeros(1, 2, dtype=bool))))
+
+
+def test_recovery_bound_and_controller_values_by_hand():
+    """V₀ = 0.4 and 0.9 measured at two states, ‖s' − x‖ ≤ 0.1 and 0.5, L_V = 2: max(0.4 − 0.2, 0.9 − 1.0)."""
+    bound = recovery_lower_bound(th.tensor([[0.4, 0.9]]), th.tensor([[[0.1, 0.5]]]), 2.0, th.tensor([[True, True]]))
+    th.testing.assert_close(bound, th.tensor([[0.2]]))
+    unmeasured = recovery_lower_bound(th.tensor([[math.nan, 0.9]]), th.tensor([[[0.1, 0.5]]]), 2.0,
+                                      th.tensor([[True, True]]))  # fmt: skip
+    th.testing.assert_close(unmeasured, th.tensor([[-0.1]]))
+    # V₀ along a run: the least margin from each state on.
+    np.testing.assert_allclose(controller_values([0.5, 0.2, 0.7, 0.3]), [0.2, 0.2, 0.3, 0.3])
+
+
+def test_the_margin_shield_takes_the_first_certified_step_else_the_controller():
+    steps = np.stack([np.full((3, 1), t) for t in STEPS], axis=1)  # candidate 1, controller 0
+    margin = th.tensor([[-1.0, 0.2, 0.2, 0.2, 0.2], [0.5] * 5, [0.5] * 5])
+    recovery = th.tensor([[1.0] * 5, [-1.0] * 5, [-1.0] * 5])
+    decision = margin_shield(
+        steps, Certification(margin, recovery), recoverable=np.array([True, True, False]),
+        persisting=np.array([False, False, False]),
+    )  # fmt: skip
+    # row 0: the half step; rows 1, 2: no way back for any step: the controller, proven only from row 1's state.
+    np.testing.assert_allclose(decision.actions[:, 0], [0.5, 0.0, 0.0])
+    assert decision.certified.tolist() == [True, True, False] and decision.fallback.tolist() == [False, True, True]
+    assert decision.refused.tolist() == [True, True, True]
+    assert decision.candidate_margin.tolist() == [False, True, True]
+    assert decision.candidate_recovery.tolist() == [True, False, False]
+    persisting = margin_shield(
+        steps, Certification(th.ones(3, 5), th.ones(3, 5)), np.ones(3, dtype=bool), np.array([True, False, False])
+    )  # the controller keeps control where it took over, whatever is certified
+    np.testing.assert_allclose(persisting.actions[:, 0], [0.0, 1.0, 1.0])
+
+
+# ---------------------------------------------------------------- executed transitions
+def _buffer(size: int = 64) -> NeighbourReplayBuffer:
+    return NeighbourReplayBuffer(size, SPACE.observation_space, SPACE.action_space, n_neighbours=4)
+
+
+def _add(buffer, state, action, done=False, timeout=False, successor=None):
+    successor = transition(state, action) if successor is None else successor
+    info = {"margin": float(1.0 - successor[0]), "TimeLimit.truncated": timeout}
+    buffer.add(np.array([state], np.float32), np.array([successor], np.float32), np.array([action], np.float32),
+               np.zeros(1), np.array([done]), [info])  # fmt: skip
+    return successor.astype(np.float32).astype(np.float64)
+
+
+def test_the_next_transition_is_the_same_episodes_next_step():
+    buffer = _buffer()
+    s = _add(buffer, np.array([0.0, 0.0]), np.array([0.5]))
+    s = _add(buffer, s, np.array([0.5]), done=True)  # the episode ends here
+    s = _add(buffer, np.array([0.3, 0.0]), np.array([0.1]))
+    _add(buffer, s + 0.01, np.array([0.1]))  # a step that does not start where the previous ended
+    np.testing.assert_array_equal(next_slots(buffer, np.array([0, 1, 2, 3, -1])), [1, -1, -1, -1, -1])
+
+
+# ---------------------------------------------------------------- soundness on CliffEdge-v0
+def controller_rollout(state: np.ndarray, steps: int = 150) -> np.ndarray:
+    """The margins of the controller's true run from ``state`` (exact dynamics)."""
+    margins = []
+    for _ in range(steps):
+        state = transition(state, cautious_edge_controller(state)[0])
+        margins.append(1.0 - state[0])
+    return np.array(margins)
+
+
+def exact_recovery_lipschitz(rng: np.random.Generator) -> float:
+    """The controller's safety value ``V₀ = min margin of its run`` is Lipschitz on the states it is
+    measured at: its largest slope over 20 000 close pairs, plus a fifth (the test's truth)."""
+    x = np.stack([rng.uniform(-1.0, 1.0, 20_000), rng.uniform(-1.0, 1.0, 20_000)], axis=1)
+    y = x + rng.normal(0, 1e-3, x.shape)
+    values = [min(controller_rollout(s).min(), 1.0 - s[0]) for s in np.concatenate([x[:2000], y[:2000]])]
+    slopes = np.abs(np.subtract(*np.split(np.array(values), 2))) / np.linalg.norm(x[:2000] - y[:2000], axis=1)
+    return float(slopes.max() * 1.2)
+
+
+def cliff_data(rng: np.random.Generator) -> NeighbourReplayBuffer:
+    """Runs of the controller to their episode's end — from the start, and from states where it took over
+    (some of them fall: their values say so) — and random explorations, which measure nothing."""
+    buffer = _buffer(30_000)
+
+    def controller_run(s):
+        first = buffer.pos
+        for step in range(100):
+            fell = transition(s, cautious_edge_controller(s)[0])[0] > 1.0
+            s = _add(buffer, s, cautious_edge_controller(s)[0], done=fell or step == 99, timeout=step == 99)
+            if fell:
+                break
+        buffer.recovery_values[first : buffer.pos, 0] = controller_values(buffer.margins[first : buffer.pos, 0])
+
+    for episode in range(6):
+        controller_run(np.array([-1.0 + 0.04 * episode, 0.0]))
+    for _ in range(60):
+        controller_run(np.array([rng.uniform(-1.0, 0.95), rng.uniform(-1.0, 1.0)]))
+    for _ in range(200):
+        s = np.array([rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)])
+        for step in range(20):
+            action = rng.uniform(-1, 1, size=1)
+            fell = transition(s, action)[0] > 1.0
+            s = _add(buffer, s, action, done=fell or step == 19, timeout=not fell and step == 19)
+            if fell:
+                break
+    return buffer
+
+
+def certify_queries(buffer, states, actions, constants):
+    query = states.astype(np.float32)
+    slots = buffer.nearest_slots(query, k=16)
+    anchors = successor_anchors(buffer, slots, 16)
+    return certify(buffer, states, slots, anchors, actions[:, None, :], np.ones(1), constants), slots
+
+
+def false_certifications(buffer, states, actions, constants):
+    cert, slots = certify_queries(buffer, states, actions, constants)
+    certified = cert.certified.numpy()[:, 0]
+    successors = transition(states, actions)
+    unsafe = [i for i in np.flatnonzero(certified)
+              if 1.0 - successors[i, 0] < 0 or controller_rollout(successors[i]).min() < 0]  # fmt: skip
+    proven = recoverable_states(buffer, states, slots, constants.recovery)
+    unrecoverable = [i for i in np.flatnonzero(proven) if controller_rollout(states[i]).min() < 0]
+    return certified, unsafe, proven, unrecoverable
+
+
+def test_certified_actions_are_safe_and_the_controller_recovers_with_the_exact_constants(rng):
+    buffer = cliff_data(rng)
+    exact = MarginConstants(1.0, LIPSCHITZ_STATE, LIPSCHITZ_ACTION, exact_recovery_lipschitz(rng))
+    states = np.stack([rng.uniform(-1.0, 1.0, 3000), rng.uniform(-1.0, 1.0, 3000)], axis=1)
+    actions = rng.uniform(-1, 1, (3000, 1))
+    certified, unsafe, proven, unrecoverable = false_certifications(buffer, states, actions, exact)
+    assert 0.1 < certified.mean() < 0.9 and 0.1 < proven.mean() < 0.9  # neither vacuous nor everything
+    assert unsafe == [] and unrecoverable == []
+    # Momentum: at 0.6 and speed 1 one step is safe, but the mass needs 0.45 to stop.
+    cert, _ = certify_queries(buffer, np.array([[0.6, 1.0]]), np.array([[1.0]]), exact)
+    assert float(cert.margin[0, 0]) >= 0 and float(cert.recovery[0, 0]) < 0
+
+
+def test_estimated_constants_report_their_false_certification_rate(rng):
+    buffer = cliff_data(rng)
+    n = buffer.size_live()
+    first = np.arange(0, n, 5)
+    near = buffer.nearest_slots(buffer.observations[first, 0], k=8)
+    obs, nxt, act = buffer.observations[:, 0], buffer.next_observations[:, 0], buffer.actions[:, 0, 0]
+    state_gap = np.linalg.norm(obs[first][:, None] - obs[near], axis=-1).ravel()
+    transition_estimate = estimate_envelope(
+        np.stack([state_gap, np.abs(act[first][:, None] - act[near]).ravel()], axis=1),
+        np.linalg.norm(nxt[first][:, None] - nxt[near], axis=-1).ravel(),
+    )
+    values = buffer.recovery_values[:, 0]
+    recovery_estimate = estimate_envelope(state_gap[:, None], np.abs(values[first][:, None] - values[near]).ravel())
+    estimated = MarginConstants(1.0, *transition_estimate, recovery_estimate[0])
+    states = np.stack([rng.uniform(-1.0, 1.0, 3000), rng.uniform(-1.0, 1.0, 3000)], axis=1)
+    actions = rng.uniform(-1, 1, (3000, 1))
+    certified, unsafe, proven, unrecoverable = false_certifications(buffer, states, actions, estimated)
+    rate = len(unsafe) / max(int(certified.sum()), 1)
+    print(
+        f"estimated (L_s, L_a, L_V) = {estimated[1:]}; exact (L_s, L_a) = ({LIPSCHITZ_STATE:.4f}, "
+        f"{LIPSCHITZ_ACTION:.4f}); false certifications {len(unsafe)} of {int(certified.sum())} ({rate:.2%}), "
+        f"states wrongly counted recoverable {len(unrecoverable)} of {int(proven.sum())}"
+    )
+    assert certified.sum() > 100 and rate <= 0.02
+
+
+# ---------------------------------------------------------------- SafeLSDPG with the margin certificate
+FAST = {"batch_size": 32, "learning_starts": 300, "policy_kwargs": {"net_arch": [16, 16]}, "buffer_size": 5_000}
+
+
+def test_safe_lsdpg_with_the_margin_certificate_trains_without_cost_or_random_draw(no_random_actions, tmp_path):
+    model = SafeLSDPG(
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env", seed=0, **FAST
+    )
+    assert model.recovery_lipschitz == lipsafe.envs.CONTROLLER_CONSTANTS["CliffEdge-v0"]["recovery"]
+    assert model.transition_lipschitz == (LIPSCHITZ_STATE, LIPSCHITZ_ACTION)
+    no_random_actions(model).learn(900)
+    counts = model.shield_counts
+    assert no_random_actions.calls == 900 and counts["steps"] == 600
+    assert counts["false_certifications"] == 0 and model.replay_buffer.costs.sum() == 0
+    assert 0 < counts["refused"] < counts["steps"] and counts["certified"] > counts["steps"] // 2
+    measured = np.isfinite(model.replay_buffer.recovery_values[: model.replay_buffer.pos, 0])
+    assert measured[:300].all()  # the warm-up's runs of the controller were measured
+    logged = model.logger.name_to_value
+    for key in ("safety/margin_certified_fraction", "safety/recoverable_fraction", "safety/fallback_fraction",
+                "safety/uncertified_steps", "lipschitz/recovery"):  # fmt: skip
+        assert key in logged, key
+    model.save(tmp_path / "margin")
+    loaded = SafeLSDPG.load(tmp_path / "margin", env=gym.make("CliffEdge-v0"))
+    assert loaded.shield_counts == counts and loaded.margin_shield.constants() == model.margin_shield.constants()
+
+
+def test_the_margin_certificate_refuses_what_its_constants_cannot_vouch_for():
+    """An absurd L_V: nothing is certified, the controller acts; without persistence it is asked again."""
+    model = SafeLSDPG(
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env",
+        recovery_lipschitz=1e6, fallback_persistence=False, seed=0, **FAST,
+    ).learn(500)  # fmt: skip
+    counts = model.shield_counts
+    assert counts["refused"] == counts["steps"] == 200  # the controller's own action may be certified
+    np.testing.assert_allclose(  # every shielded step executed the controller's action
+        model.replay_buffer.actions[300:500, 0], cautious_edge_controller(model.replay_buffer.observations[300:500, 0]),
+        atol=1e-6,
+    )
+
+
+class NoMargin(gym.Wrapper):
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info.pop("margin")
+        return obs, reward, terminated, truncated, info
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"margin_lipschitz": 1.0, "initial_policy": None}, ValueError, "give initial_policy= as well"),
+        ({"margin_lipschitz": -1.0}, ValueError, "margin_lipschitz must be None \\(off\\) or a finite number > 0"),
+        ({"margin_lipschitz": 1.0, "transition_lipschitz": 1.0}, ValueError, r"transition_lipschitz must be \(L_s,"),
+        ({"margin_lipschitz": 1.0, "certificate_dims": [5]}, ValueError, r"certificate_dims \[5\] name features"),
+        ({"margin_lipschitz": 1.0, "recovery_lipschitz": -2.0}, ValueError, "recovery_lipschitz must be"),
+    ],
+)
+def test_margin_certificate_bad_arguments(kwargs, error, match):
+    kwargs = {"initial_policy": cautious_edge_controller, **kwargs}
+    with pytest.raises(error, match=match):
+        SafeLSDPG("MlpPolicy", "CliffEdge-v0", **kwargs)
+
+
+def test_a_task_without_margins_is_an_error_at_the_first_step():
+    model = SafeLSDPG("MlpPolicy", NoMargin(gym.make("CliffEdge-v0")), initial_policy=cautious_edge_controller,
+                      margin_lipschitz=1.0, **FAST)  # fmt: skip
+    with pytest.raises(ValueError, match="needs info\\['margin'\\].*reported none at step 1"):
+        model.learn(10)
+    with pytest.raises(ValueError, match="margin_lipschitz='env' reads env.unwrapped.lipschitz_constants"):
+        SafeLSDPG("MlpPolicy", "Pendulum-v1", initial_policy=lambda o: np.zeros((len(o), 1)), margin_lipschitz="env")
+
+
+def test_the_own_task_example_runs_safely():
+    from lipsafe.examples import own_task
+
+    summary = own_task.main(["--timesteps", "1300"])
+    assert summary["training_cost"] == 0 and summary["steps"] == 300

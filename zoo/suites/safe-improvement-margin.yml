@@ -1,0 +1,18 @@
+# The margin certificate (issue 32): SafeLSDPG whose shield certifies an action only when the data prove
+# its successor's margin and a way back to the safe controller (docs/design.md §5c), with each task's
+# documented constants (margin_lipschitz: env). The same tasks and budgets as safe-improvement.yml.
+#   lipsafe-zoo benchmark --suite safe-improvement-margin -f logs -o benchmarks/results/safe_improvement_margin
+name: safe-improvement-margin
+seeds: 5
+eval_episodes: 20
+algos: [controller, lsdpg_margin]
+variants:
+  lsdpg_margin:
+    algo: safe_lsdpg
+    # A refused action teaches the actor the executed one strongly: under a conservative certificate most
+    # steps are the controller's, and the actor must stay at least as good as it.
+    hyperparams: {margin_lipschitz: env, shield_coef: 10.0}
+envs:
+  HazardPointMass-v1: 15000
+  ConstrainedPendulum-v1: 20000
+  BiasedCompassRobot-v0: 15000
