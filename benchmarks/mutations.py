@@ -67,6 +67,9 @@ MUTATIONS = [
      ["tests/test_exploration.py"]),
     ("the bonus's distance to what was executed", "lipsafe/lsdpg/exploration.py",
      "+ lipschitz_q * distance)", ")", ["tests/test_exploration.py"]),
+    ("the critic's novelty bonus", "lipsafe/lsdpg/lsdpg.py",
+     "rewards = rewards + exploration.novelty_bonus(", "rewards = rewards + 0 * exploration.novelty_bonus(",
+     ["tests/test_exploration.py"]),
 ]  # fmt: skip
 
 

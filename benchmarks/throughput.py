@@ -10,6 +10,8 @@ measured in one fresh subprocess per learner, since a process's peak never goes 
     python benchmarks/throughput.py --env Pendulum-v1 --lsdpg-kwargs '{}' '{"neighbour_update_freq": 4}'
     python benchmarks/throughput.py memory --env Pendulum-v1 --fill 1000000
     python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs '{"cost_limit": 0}'
+    python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs \
+        '{"cost_limit": 0, "margin_lipschitz": "env", "initial_policy": "controller", "shield_coef": 10}'
     python benchmarks/throughput.py table --env HalfCheetah-v5 --fill 10000 --rounds 24   # all four learners
     python benchmarks/throughput.py memory --all --env HalfCheetah-v5 --fill 1000000
 
@@ -38,6 +40,7 @@ from stable_baselines3 import TD3
 
 import lipsafe  # noqa: F401 - registers the environments
 from lipsafe import LSDPG, SafeLSDPG, TD3Lag
+from lipsafe.envs import SAFE_CONTROLLERS
 from lipsafe.common.cost_buffers import costs_of
 
 NET_ARCH = [256, 256]
@@ -99,6 +102,8 @@ def make(algo: str, env_id: str, fill: int, seed: int = 0, lsdpg_kwargs: dict | 
         return TD3Lag("MlpPolicy", env_id, action_noise=None, **kwargs)
     overrides = dict(lsdpg_kwargs or {})
     kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
+    if overrides.get("initial_policy") == "controller":  # the task's documented safe controller
+        overrides["initial_policy"] = SAFE_CONTROLLERS[env_id]
     cls = SafeLSDPG if algo == "safe_lsdpg" or "cost_limit" in overrides else LSDPG
     return cls("MlpPolicy", env_id, **kwargs, **overrides)
 

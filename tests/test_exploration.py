@@ -70,3 +70,37 @@ def test_under_the_margin_shield_the_best_certified_candidate_is_executed():
     counts = model.shield_counts
     assert counts["false_certifications"] == 0 and model.replay_buffer.costs.sum() == 0
     assert counts["refused"] < counts["steps"]  # some optimistic candidates were certified and executed
+
+
+def test_the_critics_targets_carry_the_novelty_bonus(monkeypatch):
+    """One update by hand: ``r + β min(d, 2) + γ (1 − done) min_k Q'_k`` with ``d`` the stored novelty."""
+    from torch.nn import functional as F
+
+    from lipsafe.lsdpg.batch import Batch
+
+    model = LSDPG(
+        "MlpPolicy", "Pendulum-v1", exploration="optimistic", optimism=0.7, optimism_decay=0.0, virtual_weight=0.0,
+        proximal_coef=0.0, seed=0, **FAST,
+    ).learn(200)  # fmt: skip
+    buffer = model.replay_buffer
+    stored = buffer.novelty[: buffer.pos, 0]
+    assert np.isfinite(stored[1:]).all() and (stored[1:] >= 0).all() and stored[1:].max() > 0
+    buffer.novelty[: buffer.pos : 3] = 5.0  # beyond the cap of 2
+    np.random.seed(1)
+    batch = Batch(buffer.sample(32, n_neighbour_queries=0), 0, math.inf, virtual=False)
+    current = model.critic(batch.samples.observations, batch.samples.actions)
+    th.manual_seed(2)
+    loss, info = model.critic_loss(batch, current, model._constants())
+    assert loss.requires_grad
+    data = batch.samples
+    th.manual_seed(2)
+    with th.no_grad():
+        noise = data.actions.clone().normal_(0, model.target_policy_noise).clamp(-0.5, 0.5)
+        next_actions = (model.actor_target(data.next_observations) + noise).clamp(-1, 1)
+        next_q = th.min(*model.critic_target(data.next_observations, next_actions))
+        novelty = th.as_tensor(buffer.novelty.reshape(-1)[data.indices.long().numpy()]).unsqueeze(1)
+        bonus = 0.7 * th.nan_to_num(novelty, nan=0.0).clamp(max=2.0)
+        target = data.rewards + bonus + (1 - data.dones) * model.gamma * next_q
+        expected = sum(F.mse_loss(q, target) for q in current)
+    assert bonus.max() == pytest.approx(1.4)  # the capped rows are in the batch
+    assert info["train/critic_loss"] == pytest.approx(expected.item(), rel=1e-5)

@@ -261,3 +261,13 @@ def test_the_shield_allows_what_is_left_of_the_episode_budget(monkeypatch):
     model.episode_costs.running[:] = 0.5
     np.testing.assert_allclose(model._shield_actions(candidate, fallback), [[0.3]])
     assert model._last_refused.all() and model._last_certified.all()
+
+
+def test_lsdpg_knows_every_keyword_of_the_cost_aware_class():
+    """The list LSDPG refuses with SafeLSDPG's name is SafeLSDPG's own signature."""
+    import inspect
+
+    from lipsafe.lsdpg.lsdpg import _SAFE_LSDPG_KEYWORDS
+
+    own = set(inspect.signature(SafeLSDPG.__init__).parameters) - {"self", "policy", "env", "kwargs", "_init_setup_model"}
+    assert own - {"cost_limit"} == _SAFE_LSDPG_KEYWORDS

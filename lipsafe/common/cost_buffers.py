@@ -52,8 +52,9 @@ class CostDictReplayBufferSamples(NamedTuple):
 
 
 class CostStorage:
-    """Keeps ``costs[row, env]`` and ``margins[row, env]`` beside a replay buffer's rewards (mixed into
-    SB3 buffer classes)."""
+    """Keeps what the safety and exploration machinery annotates each transition with beside a replay
+    buffer's rewards (mixed into SB3 buffer classes): ``costs``, ``margins`` (reported by the task),
+    ``recovery_values``, ``shield_refused`` and ``novelty`` (written by the learners), each ``[row, env]``."""
 
     buffer_size: int
     n_envs: int
@@ -66,12 +67,14 @@ class CostStorage:
         self.recovery_values = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
         # Whether a shield executed something else than the actor's action (SafeLSDPG's refusals).
         self.shield_refused = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
+        # How new each pair was when stored: its d_SA to the nearest one before it (optimistic exploration).
+        self.novelty = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         if "costs" not in state:  # a buffer pickled before costs were stored: they count 0
             self._init_costs()
-        for name in ("margins", "recovery_values"):  # pickled before these were stored: none known
+        for name in ("margins", "recovery_values", "novelty"):  # pickled before these were stored: none known
             if name not in state:
                 setattr(self, name, np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32))
         if "shield_refused" not in state:

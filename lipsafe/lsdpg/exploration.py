@@ -64,6 +64,19 @@ def optimistic_values(
     return (q1 + q2) / 2 + optimism * ((q1 - q2).abs() / 2 + lipschitz_q * distance)
 
 
+# Novelty beyond this d_SA earns no more bonus (an action gap alone can reach 2 √A; the first transitions,
+# far from everything, would otherwise dominate the critic's targets).
+MAX_NOVELTY = 2.0
+
+
+def novelty_bonus(novelty: th.Tensor, optimism: float) -> th.Tensor:
+    """The critic's optimistic reward bonus ``β · min(d, 2)``, ``d`` the stored novelty of each transition —
+    its ``d_SA`` to the nearest pair stored before it (NaN, nothing stored yet: no bonus). Added to the
+    reward in the targets, the optimism propagates through bootstrapping, as UCB-style planners add their
+    bonuses to the rewards (Kernel-UCBVI)."""
+    return optimism * th.nan_to_num(novelty, nan=0.0).clamp(max=MAX_NOVELTY)
+
+
 def optimism_at(scale: float, decay: float, progress_remaining: float) -> float:
     """``β`` now: ``scale`` at the start of ``learn``, falling linearly to 0 over the first ``decay`` of it
     (``decay=1``: over all of it; ``progress_remaining`` runs from 1 to 0 as SB3 counts it)."""

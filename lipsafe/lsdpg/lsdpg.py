@@ -73,7 +73,8 @@ _SAFE_LSDPG_KEYWORDS = frozenset(
         "shield", "shield_radius", "shield_tolerance", "shield_coef", "shield_bound", "lagrangian",
         "lagrangian_multiplier_init", "lambda_lr", "lambda_optimizer", "lagrangian_upper_bound",
         "lambda_update_freq", "cost_window", "cost_gamma", "cost_virtual_weight", "lipschitz_cost",
-        "lipschitz_cost_q", "margin_lipschitz", "transition_lipschitz", "recovery_lipschitz", "recovery_horizon",
+        "lipschitz_cost_q", "margin_lipschitz", "transition_lipschitz", "recovery_lipschitz",
+        "fallback_persistence", "certificate_dims", "certificate_neighbours", "certificate_radius", "estimate_every",
     }
 )  # fmt: skip
 
@@ -347,6 +348,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self.optimism_decay = float(optimism_decay)
         self.optimism_step = float(optimism_step)
         self._last_candidates: tuple[th.Tensor, th.Tensor] | None = None  # the optimistic candidates, scored
+        self._last_executed: np.ndarray | None = None  # the action just executed (scaled)
         self.nonfinite = check_nonfinite(nonfinite)
         self.nonfinite_skipped = 0
         # Executed actions drawn from a random source: LSDPG has none, and SafetyMetricsCallback reads this.
@@ -456,12 +458,34 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             buffer_action = candidates[th.arange(len(best)), best].numpy().astype(buffer_action.dtype)
         if self.safety_radius is not None:
             buffer_action = self._keep_near_data(buffer_action)
+        self._last_executed = buffer_action
         return self.policy.unscale_action(buffer_action), buffer_action
+
+    def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        """Under optimistic exploration, how new the executed pair is: its ``d_SA`` to the nearest stored
+        one (before it is stored), kept beside it in the buffer (``buffer.novelty``) for the critic's bonus."""
+        if self.exploration != "optimistic":
+            return
+        replay_buffer.novelty[replay_buffer.pos] = np.nan
+        live = replay_buffer.size_live()
+        if live == 0 or self._last_executed is None:
+            return
+        near = replay_buffer.neighbours(
+            self._stored_observation(), k=min(self.n_neighbours, live), env=self._vec_normalize_env
+        )
+        executed = th.as_tensor(self._last_executed, dtype=th.float32).unsqueeze(1)
+        replay_buffer.novelty[replay_buffer.pos] = exploration.novelty(
+            executed, near.actions, near.distances, near.mask
+        )[:, 0].numpy()
+
+    def _optimism(self) -> float:
+        """``β`` now (:func:`~lipsafe.lsdpg.exploration.optimism_at`)."""
+        return exploration.optimism_at(self.optimism, self.optimism_decay, self._current_progress_remaining)
 
     def _optimistic_candidates(self, actor_actions: np.ndarray) -> tuple[th.Tensor, th.Tensor]:
         """The candidates of :func:`~lipsafe.lsdpg.exploration.candidate_actions` at the current states and
         their optimistic values (:func:`~lipsafe.lsdpg.exploration.optimistic_values`), ``(n, M, A)`` and ``(n, M)``."""
-        optimism = exploration.optimism_at(self.optimism, self.optimism_decay, self._current_progress_remaining)
+        optimism = self._optimism()
         obs, _ = self.policy.obs_to_tensor(self._last_obs)
         mu = th.as_tensor(actor_actions, dtype=th.float32, device=self.device)
         with _acting(self.critic), frozen(self.critic):
@@ -652,8 +676,12 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             )  # fmt: skip
             next_q = self.critic_target(rows.next_observations, next_actions)
         real_next_q = tuple(batch.real_part(q) for q in next_q)
+        rewards = data.rewards
+        if self.exploration == "optimistic":  # the optimism propagates through the targets (design §5d)
+            novelty = th.as_tensor(self.replay_buffer.novelty.reshape(-1)[data.indices.long().numpy()]).unsqueeze(1)
+            rewards = rewards + exploration.novelty_bonus(novelty.to(rewards.dtype), self._optimism())
         loss = clipped_double_q_loss(
-            tuple(batch.real_part(q) for q in current_q), data.rewards, data.dones, real_next_q, self.gamma
+            tuple(batch.real_part(q) for q in current_q), rewards, data.dones, real_next_q, self.gamma
         )
         info = {"train/critic_loss": loss.item()}
         virtual = batch.virtual

@@ -311,6 +311,7 @@ class SafeLSDPG(LSDPG):
             buffer_action = self._margin_shield_actions(buffer_action, fallback)
         else:
             buffer_action = self._shield_actions(buffer_action, fallback)
+        self._last_executed = buffer_action
         return self.policy.unscale_action(buffer_action), buffer_action
 
     def _margin_shield_actions(self, candidate: np.ndarray, controller: np.ndarray) -> np.ndarray:
@@ -397,6 +398,7 @@ class SafeLSDPG(LSDPG):
         return float(given) if given != "auto" else self.lipschitz.estimates["cost_q"]
 
     def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        super()._observe_step(replay_buffer, dones, infos)
         if self.margin_certified:
             self._check_margins(infos)
             if self._shielded:

@@ -1,0 +1,20 @@
+# Exploration without a random action (issue 33): MountainCarContinuous-v0, whose reward is reached only
+# after a sustained swing. TD3 with rl-zoo's Ornstein-Uhlenbeck noise (sigma 0.5), LSDPG at its zoo
+# entry (optimistic intervals), and LSDPG with optimistic exploration (docs/design.md §5d): the
+# maximiser of an optimistic bound over deterministic candidates, and a novelty bonus in the critic's
+# targets. 50 000 steps (rl-zoo trains TD3 for 300 000).
+#   lipsafe-zoo benchmark --suite exploration -f logs -o benchmarks/results/exploration
+name: exploration
+seeds: 5
+eval_episodes: 10
+algos: [td3, lsdpg, lsdpg_optimistic]
+variants:
+  lsdpg_optimistic:
+    algo: lsdpg
+    hyperparams:
+      exploration: optimistic
+      optimism: 2.0
+      interval_mode: pessimistic
+      policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+envs:
+  MountainCarContinuous-v0: 50000
