@@ -40,8 +40,8 @@ from stable_baselines3 import TD3
 
 import lipsafe  # noqa: F401 - registers the environments
 from lipsafe import LSDPG, SafeLSDPG, TD3Lag
-from lipsafe.envs import SAFE_CONTROLLERS
 from lipsafe.common.cost_buffers import costs_of
+from lipsafe.envs import SAFE_CONTROLLERS
 
 NET_ARCH = [256, 256]
 
