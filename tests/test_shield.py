@@ -269,5 +269,5 @@ def test_lsdpg_knows_every_keyword_of_the_cost_aware_class():
 
     from lipsafe.lsdpg.lsdpg import _SAFE_LSDPG_KEYWORDS
 
-    own = set(inspect.signature(SafeLSDPG.__init__).parameters) - {"self", "policy", "env", "kwargs", "_init_setup_model"}
-    assert own - {"cost_limit"} == _SAFE_LSDPG_KEYWORDS
+    own = set(inspect.signature(SafeLSDPG.__init__).parameters)
+    assert own - {"self", "policy", "env", "kwargs", "_init_setup_model", "cost_limit"} == _SAFE_LSDPG_KEYWORDS
