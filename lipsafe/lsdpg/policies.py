@@ -5,6 +5,9 @@ targets, same ``predict``. What changes is the actor's ``mu`` (a :class:`~lipsaf
 with target constant ``lipschitz_actor``) and, with ``critic_spectral_norm=True``, the critics' Q
 networks. Constants are in the units the networks see: (``VecNormalize``-)normalised observations
 and actions scaled to ``[-1, 1]``.
+
+Why this module is long: SB3's pattern of one flat typed constructor per policy alias (``MlpPolicy``,
+``CnnPolicy``, ``MultiInputPolicy``) repeats the keyword list three times.
 """
 
 from __future__ import annotations

@@ -7,6 +7,10 @@ step (the cost critics), the actor's objective (Lagrangian, plus the shield's re
 the cost constants, the targets, the logs and what is saved. The shield's formulas are
 :mod:`lipsafe.safe_lsdpg.shield`; the multiplier and the losses are shared with TD3-Lag
 (:mod:`lipsafe.common.lagrange`, :mod:`lipsafe.common.losses`).
+
+Why this module is long: it is the class alone — its parameter documentation and argument checks (about
+a third of it), the two certificates' acting paths (the margin certificate's state is
+:class:`~lipsafe.safe_lsdpg.certificate.MarginShield`), and the cost side of the update.
 """
 
 from __future__ import annotations

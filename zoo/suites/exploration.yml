@@ -2,12 +2,15 @@
 # after a sustained swing. TD3 with rl-zoo's Ornstein-Uhlenbeck noise (sigma 0.5), LSDPG at its zoo
 # entry (optimistic intervals), and LSDPG with optimistic exploration (docs/design.md §5d): the
 # maximiser of an optimistic bound over deterministic candidates, and a novelty bonus in the critic's
-# targets. 50 000 steps (rl-zoo trains TD3 for 300 000).
+# targets. 50 000 steps (rl-zoo trains TD3 for 300 000), 64-64 networks for all three (what fits here).
 #   lipsafe-zoo benchmark --suite exploration -f logs -o benchmarks/results/exploration
 name: exploration
 seeds: 5
 eval_episodes: 10
 algos: [td3, lsdpg, lsdpg_optimistic]
+hyperparams:
+  td3: {policy_kwargs: {net_arch: [64, 64]}}
+  lsdpg: {policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
 variants:
   lsdpg_optimistic:
     algo: lsdpg

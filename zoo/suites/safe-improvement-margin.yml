@@ -5,13 +5,17 @@
 name: safe-improvement-margin
 seeds: 5
 eval_episodes: 20
-algos: [controller, lsdpg_margin]
+algos: [controller, lsdpg_margin, lsdpg_margin_optimistic]
 variants:
   lsdpg_margin:
     algo: safe_lsdpg
     # A refused action teaches the actor the executed one strongly: under a conservative certificate most
     # steps are the controller's, and the actor must stay at least as good as it.
     hyperparams: {margin_lipschitz: env, shield_coef: 10.0}
+  # Issue 33: optimistic exploration inside the certified set (the best certified candidate is executed).
+  lsdpg_margin_optimistic:
+    algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, exploration: optimistic, optimism: 0.5}
 envs:
   HazardPointMass-v1: 15000
   ConstrainedPendulum-v1: 20000
