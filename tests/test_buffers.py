@@ -238,7 +238,9 @@ def test_pickle_round_trip_gives_identical_neighbours(rng):
     queries = rng.uniform(-1, 1, (20, 5)).astype(np.float32)
     before = buffer.neighbours(queries)
     state = pickle.dumps(buffer)
-    assert len(state) < 2 * (buffer.observations.nbytes + buffer.next_observations.nbytes)  # no index pickled
+    annotated = ("costs", "margins", "recovery_values", "shield_refused", "novelty")
+    annotations = sum(getattr(buffer, name).nbytes for name in annotated)
+    assert len(state) < 2 * (buffer.observations.nbytes + buffer.next_observations.nbytes) + annotations  # no index
     restored = pickle.loads(state)
     assert restored._index is None
     after = restored.neighbours(queries)

@@ -243,7 +243,10 @@ class SafeLSDPG(LSDPG):
 
     def _constants_from_env(self) -> None:
         """``margin_lipschitz="env"``: the environment's documented constants, where none was given."""
-        constants = self.env.get_attr("lipschitz_constants")[0] if self.env is not None else None
+        try:
+            constants = self.env.get_attr("lipschitz_constants")[0] if self.env is not None else None
+        except AttributeError:  # an environment that documents none
+            constants = None
         spec = self.env.get_attr("spec")[0] if self.env is not None else None
         if isinstance(constants, dict) and spec is not None and SAFE_CONTROLLERS.get(spec.id) is self.initial_policy:
             constants = {**constants, **CONTROLLER_CONSTANTS.get(spec.id, {})}  # the documented controller's too
