@@ -31,6 +31,8 @@ from lipsafe.common.validation import check_int, check_number
 SILU_LIPSCHITZ = 1.09984
 GELU_LIPSCHITZ = 1.12891
 
+LIPSCHITZ_BUDGETS = ("layer", "product")  # how a LipschitzMLP spends its bound
+
 _EPS = 1e-12  # spectral_norm's eps in the normalisation of u and v
 
 _UNCERTIFIABLE = (
@@ -76,27 +78,45 @@ class LipschitzLinear(nn.Module):
 
     :param in_features: input size.
     :param out_features: output size.
+    With ``normalise=False`` the layer is ``nn.Linear`` itself (``y = W x + b``, its initialisation
+    untouched) that keeps the power-iteration vectors, so that a :class:`LipschitzMLP` with
+    ``budget="product"`` can read ``σ̂`` and scale the layer itself (:meth:`scaled_forward`).
+
+    :param in_features: input size.
+    :param out_features: output size.
     :param scale: the layer's target Lipschitz constant (``L^(1/n)`` inside a :class:`LipschitzMLP`).
     :param n_power_iterations: power-iteration steps per training-mode forward pass.
+    :param normalise: divide the weight by ``σ̂`` (``False``: a plain linear layer; ``scale`` must be 1).
     """
 
-    def __init__(self, in_features: int, out_features: int, scale: float = 1.0, n_power_iterations: int = 1):
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        scale: float = 1.0,
+        n_power_iterations: int = 1,
+        normalise: bool = True,
+    ):
         super().__init__()
         check_number("scale", scale, strict=True)
         check_int("n_power_iterations", n_power_iterations, 1)
+        if not normalise and scale != 1.0:
+            raise ValueError(f"scale={scale} needs normalise=True: a layer that is not normalised applies W itself")
         linear = nn.Linear(in_features, out_features)  # nn.Linear's initialisation
         self.weight = nn.Parameter(linear.weight.detach().clone())
         self.bias = nn.Parameter(linear.bias.detach().clone())
         self.scale = float(scale)
         self.n_power_iterations = int(n_power_iterations)
+        self.normalise = bool(normalise)
         self.register_buffer("_u", F.normalize(self.weight.new_empty(out_features).normal_(0, 1), dim=0, eps=_EPS))
         self.register_buffer("_v", F.normalize(self.weight.new_empty(in_features).normal_(0, 1), dim=0, eps=_EPS))
         self.power_iteration(15)
         # Start as nn.Linear rescaled to the target norm, (scale/σ̂)·(W x + b): dividing the weight alone
         # would leave the bias dominant (σ̂ ≈ 6 for a 3→256 layer), and a ReLU whose bias outweighs its
         # input is off everywhere (14 % of an L = 5 actor's first-layer units on Pendulum, against 0.1 %).
-        with th.no_grad():
-            self.bias.div_(self._sigma())
+        if self.normalise:
+            with th.no_grad():
+                self.bias.div_(self._sigma())
 
     @property
     def in_features(self) -> int:
@@ -121,12 +141,22 @@ class LipschitzLinear(nn.Module):
         return th.dot(u, th.mv(self.weight, v))
 
     def _scaled(self) -> tuple[th.Tensor, th.Tensor]:
-        """``(scale · W/σ̂, scale · b)`` from the current ``u``, ``v``."""
+        """``(scale · W/σ̂, scale · b)`` from the current ``u``, ``v`` (``(W, b)`` when not normalising)."""
+        if not self.normalise:
+            return self.weight, self.bias
         return self.weight / (self._sigma() / self.scale), self.bias * self.scale
+
+    def scaled_forward(self, x: th.Tensor, factor: th.Tensor) -> th.Tensor:
+        """``factor · W x + b`` (no power-iteration step: the owning network takes it)."""
+        if not th.is_grad_enabled() and x.dim() == 2 and x.device.type == "cpu":
+            return th.addmm(self.bias, x, self.weight.t(), alpha=float(factor))
+        return F.linear(x, self.weight * factor, self.bias)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         if self.training:
             self.power_iteration()
+        if not self.normalise:
+            return F.linear(x, self.weight, self.bias)
         if not th.is_grad_enabled() and x.dim() == 2 and x.device.type == "cpu":
             # Acting and target values: one fused op, scale·(x Wᵀ)/σ̂ + scale·b, without materialising W/σ̂
             # (σ̂ as a Python number costs no device sync on a CPU).
@@ -141,7 +171,8 @@ class LipschitzLinear(nn.Module):
             return self._scaled()[0]  # a fresh tensor: W / (σ̂ / scale)
 
     def extra_repr(self) -> str:
-        return f"in_features={self.in_features}, out_features={self.out_features}, scale={self.scale:.4g}"
+        normalised = "" if self.normalise else ", normalise=False"
+        return f"in_features={self.in_features}, out_features={self.out_features}, scale={self.scale:.4g}{normalised}"
 
 
 class ScaledTanh(nn.Module):
@@ -165,9 +196,17 @@ class ScaledTanh(nn.Module):
 class LipschitzMLP(nn.Sequential):
     """An MLP whose Lipschitz constant (ℓ2 → ℓ2) targets ``lipschitz``.
 
-    Every linear layer is spectral-normalised and scaled by ``lipschitz^(1/n_layers)``; activations
-    must be 1-Lipschitz (ReLU, tanh, ELU with α ≤ 1, …) so the product of the scales is the target.
-    The certified bound of the current weights is :meth:`certified_lipschitz`.
+    How the bound is spent (``budget``):
+
+    - ``"layer"``: every linear layer is spectral-normalised and scaled by ``lipschitz^(1/n_layers)``, so
+      each layer's norm is *fixed* at that share whatever the data asks;
+    - ``"product"``: the layers are free (``nn.Linear``'s initialisation, untouched) until the product of
+      their norms ``P = Π σ̂_l`` exceeds ``lipschitz``; then every weight is multiplied by
+      ``(lipschitz / P)^(1/n_layers)``, so only the product is held. A layer may then be steeper than
+      ``lipschitz^(1/n)`` where another is flatter, and the network starts as stable-baselines3's MLP.
+
+    Activations must be 1-Lipschitz (ReLU, tanh, ELU with α ≤ 1, …). The certified bound of the current
+    weights is :meth:`certified_lipschitz` (exact norms of the weights applied, in either budget).
 
     :param input_dim: input size.
     :param output_dim: output size.
@@ -178,6 +217,7 @@ class LipschitzMLP(nn.Sequential):
     :param output_scale: ``h`` of the tanh output (its max multiplies the bound).
     :param output_offset: ``c`` of the tanh output.
     :param n_power_iterations: power-iteration steps of spectral normalisation per training forward.
+    :param budget: ``"layer"`` (a fixed share per layer) or ``"product"`` (only the product held).
     """
 
     def __init__(
@@ -191,9 +231,12 @@ class LipschitzMLP(nn.Sequential):
         output_scale: float | Sequence[float] = 1.0,
         output_offset: float | Sequence[float] = 0.0,
         n_power_iterations: int = 1,
+        budget: str = "layer",
     ):
         if not (isinstance(lipschitz, (int, float)) and math.isfinite(lipschitz) and lipschitz > 0):
             raise ValueError(f"lipschitz must be a finite number > 0, got {lipschitz!r}")
+        if budget not in LIPSCHITZ_BUDGETS:
+            raise ValueError(f"budget must be one of {LIPSCHITZ_BUDGETS}, got {budget!r}")
         if input_dim < 1 or output_dim < 1:
             raise ValueError(f"input_dim and output_dim must be >= 1, got {input_dim} and {output_dim}")
         activation = activation_fn()
@@ -204,11 +247,11 @@ class LipschitzMLP(nn.Sequential):
             )
         sizes = [input_dim, *net_arch, output_dim]
         n_layers = len(sizes) - 1
-        per_layer = float(lipschitz) ** (1.0 / n_layers)
+        per_layer = float(lipschitz) ** (1.0 / n_layers) if budget == "layer" else 1.0
         layers: list[nn.Module] = []
         for i in range(n_layers):
             layers.append(
-                LipschitzLinear(sizes[i], sizes[i + 1], scale=per_layer, n_power_iterations=n_power_iterations)
+                LipschitzLinear(sizes[i], sizes[i + 1], per_layer, n_power_iterations, normalise=budget == "layer")
             )
             if i < n_layers - 1:
                 layers.append(activation_fn())
@@ -216,6 +259,36 @@ class LipschitzMLP(nn.Sequential):
             layers.append(ScaledTanh(output_scale, output_offset))
         super().__init__(*layers)
         self.target_lipschitz = float(lipschitz)
+        self.budget = budget
+
+    def _linears(self) -> list[LipschitzLinear]:
+        return [m for m in self if isinstance(m, LipschitzLinear)]
+
+    def product_factor(self) -> th.Tensor:
+        """``min(1, L / Π σ̂_l)^(1/n)``, the factor of every weight under ``budget="product"`` (differentiable
+        through the ``σ̂``, as spectral normalisation is)."""
+        linears = self._linears()
+        product = th.stack([layer._sigma() for layer in linears]).prod()
+        return th.clamp(self.target_lipschitz / product, max=1.0) ** (1.0 / len(linears))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if self.budget == "layer":
+            return super().forward(x)
+        if self.training:
+            for layer in self._linears():
+                layer.power_iteration()
+        factor = self.product_factor()
+        for module in self:
+            x = module.scaled_forward(x, factor) if isinstance(module, LipschitzLinear) else module(x)
+        return x
+
+    def applied_weights(self) -> list[th.Tensor]:
+        """The matrix each linear layer applies, in order (no power-iteration step)."""
+        if self.budget == "layer":
+            return [layer.effective_weight() for layer in self._linears()]
+        with th.no_grad():
+            factor = self.product_factor()
+            return [layer.weight * factor for layer in self._linears()]
 
     def certified_lipschitz(self) -> float:
         """Certified bound from the exact spectral norms of the current weights."""
@@ -243,6 +316,14 @@ def _layer_bound(module: nn.Module, name: str) -> float:
         return float(module.scale.abs().max())
     if isinstance(module, (nn.Flatten, nn.Dropout)):
         return 1.0  # Dropout is the identity in eval mode, where a certified network is deployed
+    if isinstance(module, LipschitzMLP) and module.budget == "product":
+        weights = iter(module.applied_weights())  # the layers' own weights lack the network's factor
+        return math.prod(
+            float(th.linalg.matrix_norm(next(weights).double(), ord=2))
+            if isinstance(child, LipschitzLinear)
+            else _layer_bound(child, f"{name}.{i}")
+            for i, child in enumerate(module)
+        )
     if isinstance(module, nn.Sequential):
         return math.prod(_layer_bound(child, f"{name}.{i}") for i, child in enumerate(module))
     if isinstance(module, _UNCERTIFIABLE):

@@ -255,8 +255,8 @@ def test_non_finite_transitions_are_refused_or_skipped_where_they_are_stored(cls
     assert np.isfinite(model.replay_buffer.rewards[:rows]).all()
     assert np.isfinite(model.replay_buffer.next_observations[:rows]).all()
     assert model.nonfinite_skipped + rows == 40
-    # A NaN observation is also what the policy acts on next: that episode's later steps are skipped too.
-    assert model.nonfinite_skipped == 1 if field != "observation" else model.nonfinite_skipped >= 1
+    # A NaN observation ends its episode (the env is reset): the policy never acts on it, one step skipped.
+    assert model.nonfinite_skipped == 1
     with pytest.raises(ValueError, match="nonfinite must be 'raise' or 'skip'"):
         cls("MlpPolicy", "HazardPointMass-v0", nonfinite="ignore")
 
@@ -273,3 +273,156 @@ def test_constant_action_dimensions_are_refused_at_construction():
     for cls in (LSDPG, TD3Lag):
         with pytest.raises(ValueError, match=r"action dimension\(s\) \[2\] have low == high"):
             cls("MlpPolicy", Constant(gym.make("HazardPointMass-v0")))
+
+
+class _RecordActions(gym.Wrapper):
+    """Keeps every action the environment receives."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.received, self.resets = [], 0
+
+    def reset(self, **kwargs):
+        self.resets += 1
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        self.received.append(np.array(action, dtype=float))
+        return self.env.step(action)
+
+
+def _weights(model) -> np.ndarray:
+    return np.concatenate([p.detach().ravel().numpy() for p in model.policy.parameters()])
+
+
+@pytest.mark.parametrize("cls", [LSDPG, TD3Lag])
+@pytest.mark.parametrize("field", ["observation", "reward", "cost"])
+@pytest.mark.parametrize("nonfinite", ["raise", "skip"])
+def test_non_finite_data_never_reaches_the_statistics_the_weights_or_the_env(cls, field, nonfinite):
+    """Under VecNormalize, whose statistics are updated inside env.step before any check can run: after a
+    non-finite step (refused or skipped) the statistics, the weights and λ are finite and no non-finite
+    action was executed; a skipped NaN observation reset its environment."""
+    recorded = _RecordActions(_NaNAt(gym.make("HazardPointMass-v0"), field))
+    env = VecNormalize(make_vec_env(lambda: recorded, n_envs=1), gamma=0.99)
+    small = {"learning_starts": 5, "batch_size": 8, "policy_kwargs": {"net_arch": [8]}, "seed": 0}
+    model = cls("MlpPolicy", env, nonfinite=nonfinite, **small)
+    if nonfinite == "raise":
+        with pytest.raises(ValueError, match="non-finite"):
+            model.learn(40)
+    else:
+        model.learn(40)
+        assert model.nonfinite_skipped == 1
+    statistics = [env.obs_rms.mean, env.obs_rms.var, env.ret_rms.mean, env.ret_rms.var, env.returns]
+    assert all(np.isfinite(s).all() for s in statistics)
+    assert np.isfinite(_weights(model)).all()
+    assert np.isfinite(np.stack(recorded.received)).all()
+    if isinstance(model, TD3Lag):
+        assert np.isfinite(model.lagrange.value)
+    if nonfinite == "skip":
+        assert len(recorded.received) == 40
+        assert np.isfinite(model.replay_buffer.observations[: model.replay_buffer.size()]).all()
+        # 40 steps are inside one episode; the NaN observation (step 20) reset the env once more
+        assert recorded.resets == (2 if field == "observation" else 1)
+
+
+SLOW_WRAPPER = '''
+import time
+import gymnasium as gym
+
+class SlowSecond(gym.Wrapper):
+    """Every step of the environment whose first observation is odd-seeded takes 50 ms: one slow worker."""
+    def reset(self, **kwargs):
+        out = self.env.reset(**kwargs)
+        self.slow = getattr(self, "slow", kwargs.get("seed", 0) is not None and kwargs.get("seed", 0) % 2 == 1)
+        return out
+    def step(self, action):
+        if getattr(self, "slow", False):
+            time.sleep(0.05)
+        return self.env.step(action)
+'''
+
+
+def _start_subprocess_run(cwd: Path) -> subprocess.Popen:
+    (cwd / "slowwrap.py").write_text(SLOW_WRAPPER)
+    return subprocess.Popen(
+        [sys.executable, "-m", "zoo", "train", "--algo", "lsdpg", "--env", "Pendulum-v1", "-n", "1000000",
+         "--n-envs", "2", "--vec-env", "subproc", "--eval-freq", "-1", "-v", "0", "--save-replay-buffer",
+         "--hyperparams", "policy_kwargs:{net_arch: [16]}", "env_wrapper:slowwrap.SlowSecond"],
+        cwd=cwd, env={**ENV, "PYTHONPATH": str(cwd)}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True, preexec_fn=interruptible,
+    )  # fmt: skip
+
+
+def _wait_for_episodes(monitor: Path, rows: int = 3, timeout: float = 120) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline and (not monitor.is_file() or len(monitor.read_text().splitlines()) < rows):
+        time.sleep(0.2)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_a_subprocess_run_with_a_slow_worker_between_steps(tmp_path, sig):
+    """The signal is honoured between steps: the run exits within 30 s, its files load, the number of
+    updates matches the actor's optimiser steps (no update cut in half), and status.yml says interrupted."""
+    process = _start_subprocess_run(tmp_path)
+    run = tmp_path / "logs" / "lsdpg" / "Pendulum-v1_1"
+    _wait_for_episodes(run / "0.monitor.csv")
+    sent = time.time()
+    os.killpg(process.pid, sig) if sig == signal.SIGINT else process.send_signal(sig)
+    out, err = process.communicate(timeout=60)
+    assert time.time() - sent < 30
+    assert process.returncode == 0, err
+    assert "Traceback" not in err and "interrupted at" in out
+    status = yaml.safe_load((run / "status.yml").read_text())
+    assert status["state"] == "interrupted" and 0 < status["steps"] < 1_000_000
+    model = LSDPG.load(run / "Pendulum-v1.zip")
+    assert model.num_timesteps == status["steps"]
+    steps = model.actor.optimizer.state_dict()["state"][0]["step"]
+    assert int(steps) == model._n_updates // model.policy_delay
+    assert load_from_pkl(run / "replay_buffer.pkl").size() > 0
+
+
+def test_a_second_signal_stops_at_once_and_keeps_the_files_written(tmp_path):
+    process = _start_subprocess_run(tmp_path)
+    run = tmp_path / "logs" / "lsdpg" / "Pendulum-v1_1"
+    _wait_for_episodes(run / "0.monitor.csv")
+    process.send_signal(signal.SIGTERM)
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode in (0, 130), err  # the first may already have finished saving
+    assert "Traceback" not in err
+    assert yaml.safe_load((run / "status.yml").read_text())["state"] == "interrupted"
+
+
+@pytest.mark.parametrize("companion", ["rl_model_replay_buffer_100_steps.pkl", "rl_model_vecnormalize_100_steps.pkl"])
+def test_a_truncated_companion_of_a_checkpoint_is_one_line_exit_2_and_no_folder(finished, tmp_path, companion):
+    _, run = finished
+    copy = tmp_path / "run"
+    copy.mkdir()
+    for path in run.glob("rl_model_*100_steps*"):
+        (copy / path.name).write_bytes(path.read_bytes())
+    torn = copy / companion
+    torn.write_bytes(torn.read_bytes()[: torn.stat().st_size // 2])
+    result = run_zoo(tmp_path, "train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "50", "--eval-freq",
+                     "-1", "-v", "0", "--hyperparams", "normalize:true",
+                     "-i", str(copy / "rl_model_100_steps.zip"))  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.strip().splitlines() if "DeprecationWarning" not in line
+             and not line.startswith("  logger.")]  # fmt: skip  (gymnasium's notice that a v1 exists)
+    assert len(lines) == 1 and "Traceback" not in result.stderr
+    assert f"cannot read the {'replay buffer' if 'buffer' in companion else 'normalisation statistics'}" in lines[0]
+    assert companion in lines[0]
+    assert not (tmp_path / "logs" / "lsdpg").exists() or not any((tmp_path / "logs" / "lsdpg").iterdir())
+
+
+@pytest.mark.parametrize(("hyperparams", "message"), [
+    (["normalize:{norm_obs: true, clip_ob: 5}"],
+     "normalize: unknown VecNormalize argument 'clip_ob'; did you mean 'clip_obs'?"),
+    (["initial_policy:builtins:print", "learning_starts:10"], "initial_policy: initial_policy returned None"),
+])  # fmt: skip
+def test_a_bad_normalize_key_or_controller_is_one_line_exit_2_and_no_folder(tmp_path, hyperparams, message):
+    result = run_zoo(tmp_path, "train", "--algo", "lsdpg", "--env", "Pendulum-v1", "-n", "50", "--eval-freq", "-1",
+                     "-v", "0", "--hyperparams", *hyperparams)  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "logs" / "lsdpg").exists() or not any((tmp_path / "logs" / "lsdpg").iterdir())

@@ -265,3 +265,68 @@ def test_a_convolutional_network_bound_dominates_its_empirical_ratio_and_natures
 def test_a_reflecting_convolution_is_refused():
     with pytest.raises(TypeError, match="padding_mode='reflect': use 'zeros'"):
         conv2d_lipschitz(nn.Conv2d(1, 1, 3, padding=1, padding_mode="reflect"))
+
+
+def test_product_budget_starts_as_the_unconstrained_mlp():
+    """Below its bound a ``budget="product"`` network is nn.Linear's MLP itself: same outputs as the
+    same weights in plain layers, no factor, and a certificate equal to the product of the exact norms."""
+    th.manual_seed(6)
+    net = LipschitzMLP(4, 2, net_arch=[16, 16], lipschitz=50.0, budget="product").eval()
+    plain = nn.Sequential(nn.Linear(4, 16), nn.ReLU(), nn.Linear(16, 16), nn.ReLU(), nn.Linear(16, 2))
+    for layer, twin in zip(net._linears(), [m for m in plain if isinstance(m, nn.Linear)], strict=True):
+        twin.load_state_dict({"weight": layer.weight, "bias": layer.bias})
+    x = th.randn(64, 4)
+    assert float(net.product_factor()) == 1.0
+    th.testing.assert_close(net(x), plain(x))
+    assert math.isclose(net.certified_lipschitz(), certified_lipschitz(plain), rel_tol=1e-9)
+
+
+@pytest.mark.parametrize("lipschitz", [0.3, 2.0])
+def test_product_budget_holds_only_the_product(lipschitz):
+    """When the product of the norms exceeds the bound every weight is shrunk by the same factor: the
+    certificate is the bound (up to the power iteration's estimate), dominates the measured ratio, and
+    the layers keep their own unequal norms."""
+    th.manual_seed(7)
+    net = LipschitzMLP(5, 3, net_arch=[32, 32], lipschitz=lipschitz, squash_output=True, budget="product")
+    for layer in net._linears():
+        with th.no_grad():
+            layer.weight.mul_(4.0)  # product ≈ 64 × SB3's: the bound binds
+        layer.power_iteration(200)
+    net.eval()
+    bound = net.certified_lipschitz()
+    assert float(net.product_factor()) < 1.0
+    assert math.isclose(bound, lipschitz, rel_tol=1e-4)
+    x, y = random_pairs(20_000, 5)
+    assert empirical_lipschitz(net, x, y) <= bound * (1 + 1e-6)
+    norms = [float(th.linalg.matrix_norm(w, ord=2)) for w in net.applied_weights()]
+    assert max(norms) / min(norms) > 1.5  # unlike budget="layer", where every norm is L^(1/3)
+    assert math.isclose(math.prod(norms), bound, rel_tol=1e-6)  # float32 weights, float64 norms
+
+
+def test_product_budget_gradient_flows_through_the_factor():
+    """The factor is differentiable (as spectral normalisation's σ̂): a loss that rewards steepness pulls
+    on every weight through it, and gradient descent cannot push the certificate past the bound."""
+    th.manual_seed(8)
+    net = LipschitzMLP(2, 1, net_arch=[64, 64], lipschitz=3.0, squash_output=True, output_scale=2.0, budget="product")
+    optimiser = th.optim.Adam(net.parameters(), lr=3e-3)
+    inputs = th.rand(512, 2) * 4 - 2
+    targets = th.sin(3 * inputs[:, :1]) * inputs[:, 1:]
+    for _ in range(300):
+        loss = ((net(inputs) - targets) ** 2).mean()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    net.eval()
+    bound = certified_lipschitz(net)
+    # output_scale · lipschitz, and the slack of one power-iteration step per update (budget="layer"
+    # ends at 6.63 here: both lag the weights Adam moves)
+    assert bound <= 2.0 * 3.0 * 1.2
+    x, y = random_pairs(20_000, 2, seed=3)
+    assert empirical_lipschitz(net, x, y) <= bound * (1 + 1e-6)
+
+
+def test_budget_bad_input():
+    with pytest.raises(ValueError, match=r"budget must be one of \('layer', 'product'\), got 'sum'"):
+        LipschitzMLP(2, 2, budget="sum")
+    with pytest.raises(ValueError, match="scale=2.0 needs normalise=True"):
+        LipschitzLinear(2, 2, scale=2.0, normalise=False)

@@ -621,3 +621,43 @@ def test_train_warns_when_the_budget_never_reaches_learning_starts_and_version(t
     assert "warning: 50 steps do not exceed learning_starts=10000: td3 will never update" in result.stderr
     version = zoo("--version", cwd=tmp_path, timeout=60)
     assert version.returncode == 0 and version.stdout.startswith("lipsafe-zoo (lipsafe ")
+
+
+HOSTILE = {
+    "callback": "  callback:\n    - subprocess:call: {args: 'touch pwned', shell: true}\n",
+    "env_wrapper": "  env_wrapper: os:system\n",
+}
+
+
+@pytest.mark.parametrize("key", sorted(HOSTILE))
+def test_a_config_that_names_a_shell_is_refused_unless_trusted(tmp_path, monkeypatch, capsys, key):
+    """A shared --conf or suite file cannot run code: a callable outside the allowed modules is refused in
+    one line naming the entry and the flags; --allow-module or --trust-config lets it through."""
+    conf = tmp_path / "hostile.yml"
+    conf.write_text("Pendulum-v1:\n  n_timesteps: 50\n" + HOSTILE[key])
+    args = ["train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "--conf", str(conf), "--eval-freq", "-1"]
+    code, err = zoo_in_process(args, tmp_path, monkeypatch, capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert f"{key}: " in err and "outside the modules a config may name" in err and "--trust-config" in err
+    module = "subprocess" if key == "callback" else "os"
+    assert f"--allow-module {module}" in err
+    assert not (tmp_path / "pwned").exists() and not (tmp_path / "logs").exists()
+    # Trusted, the entry resolves (os:system is then called by the wrapper list and fails on its own).
+    from zoo.config import import_object, set_import_policy
+
+    set_import_policy(allow_modules=[module])
+    try:
+        assert callable(import_object("subprocess:call" if key == "callback" else "os:system", key))
+    finally:
+        set_import_policy()
+
+
+def test_import_paths_typed_on_the_command_line_are_allowed(tmp_path):
+    from zoo.config import IMPORTS, allow_typed_imports, set_import_policy
+
+    set_import_policy()
+    try:
+        allow_typed_imports({"env_wrapper": [{"mypkg.wrappers:Slow": {"k": 1}}], "initial_policy": "ctl.mod:f"})
+        assert {"mypkg.wrappers", "ctl.mod"} <= IMPORTS.allowed
+    finally:
+        set_import_policy()

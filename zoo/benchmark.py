@@ -10,6 +10,8 @@ A suite is a YAML file (``zoo/suites/<name>.yml``, or any path) holding::
       HazardPointMass-v1: 15000
     hyperparams:                    # optional overrides per algorithm (the rest: zoo/hyperparams)
       lsdpg: {learning_starts: 1000}
+    variants:                       # optional: labelled settings of a registered algorithm
+      td3_zoo: {algo: td3, hyperparams: {noise_std: 0.1}, seeds: 3}   # seeds: this label's own count
     eval_freq: 1000                 # optional: evaluate every N training steps (curves, success rate)
 
 ``controller`` is not a learner: it executes the environment's documented safe controller
@@ -130,8 +132,13 @@ def check_suite(suite: Suite) -> Suite:
         if algo not in suite.algos:
             raise ZooError(f"suite {suite.source}: hyperparams for {algo!r}, which is not among its algos")
     for label, variant in suite.variants.items():
-        if not isinstance(variant, dict) or "algo" not in variant or set(variant) - {"algo", "hyperparams"}:
-            raise ZooError(f"suite {suite.source}: variant {label!r} needs 'algo' (and optional 'hyperparams')")
+        if not isinstance(variant, dict) or "algo" not in variant or set(variant) - {"algo", "hyperparams", "seeds"}:
+            raise ZooError(
+                f"suite {suite.source}: variant {label!r} needs 'algo' (and optional 'hyperparams', 'seeds')"
+            )
+        seeds = variant.get("seeds", suite.seeds)
+        if not (isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1):
+            raise ZooError(f"suite {suite.source}: variant {label!r}: seeds must be an integer >= 1, got {seeds!r}")
     return suite
 
 
@@ -164,7 +171,7 @@ def _cells(suite: Suite) -> list[Cell]:
         for algo in suite.algos:
             variant = suite.variants.get(algo, {})
             overrides = {**variant.get("hyperparams", {}), **suite.hyperparams.get(algo, {})}
-            for seed in range(suite.seeds):
+            for seed in range(variant.get("seeds", suite.seeds)):
                 cells.append(Cell(algo, env_id, seed, suite.envs[env_id], overrides, registered=variant.get("algo")))
     return cells
 

@@ -47,6 +47,14 @@ def make_parser() -> argparse.ArgumentParser:
             name, help=help, description=help, formatter_class=argparse.ArgumentDefaultsHelpFormatter
         )
 
+    def security(sub: argparse.ArgumentParser) -> None:
+        sub.add_argument(
+            "--allow-module", action="append", default=None, metavar="MODULE",
+            help="a module configs may name classes or callables from, beside lipsafe, stable_baselines3, gymnasium "
+            "and registered environment packages (repeatable)",
+        )  # fmt: skip
+        sub.add_argument("--trust-config", action="store_true", help="let configs name any importable callable")
+
     def common(sub: argparse.ArgumentParser, many: bool = False) -> None:
         if many:
             sub.add_argument("--algos", nargs="+", required=True, help=f"among {', '.join(ALGOS)}")
@@ -70,6 +78,7 @@ def make_parser() -> argparse.ArgumentParser:
         "--save-replay-buffer", action="store_true", help="also save the replay buffer (off-policy algorithms)"
     )
     _train_arguments(train)
+    security(train)
 
     for name in ("enjoy", "evaluate"):
         sub = command(name, "evaluate a trained run: return and cost")
@@ -81,6 +90,7 @@ def make_parser() -> argparse.ArgumentParser:
         sub.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic ones")
         sub.add_argument("--seed", type=int, default=0, help="seed of the evaluation environment")
         sub.add_argument("--device", default="auto", help=DEVICE_HELP)
+        security(sub)
 
     optimize = command("optimize", "tune hyperparameters with Optuna")
     common(optimize)
@@ -107,6 +117,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     optimize.add_argument("--device", default="auto", help=DEVICE_HELP)
     optimize.add_argument("--threads", type=int, default=1, help="torch threads per worker")
+    security(optimize)
 
     bench = command("benchmark", "a suite of algorithms × environments × seeds (resumable); IQM table and plots")
     bench.add_argument("--suite", default=None, help="suite name (zoo/suites/<name>.yml) or YAML file")
@@ -122,6 +133,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--device", default="auto", help=DEVICE_HELP)
     bench.add_argument("--threads", type=int, default=1, help="torch threads")
+    security(bench)
 
     plot = command("plot", "learning-curve and cumulative-cost plots of existing runs")
     common(plot, many=True)
@@ -142,9 +154,10 @@ def check_device(device: str) -> None:
 
 def _overrides(args: argparse.Namespace) -> dict:
     """``--hyperparams`` plus the flags that override config keys (``-n``, ``--n-envs``)."""
-    from zoo.config import parse_overrides
+    from zoo.config import allow_typed_imports, parse_overrides
 
     overrides = parse_overrides(args.hyperparams)
+    allow_typed_imports(overrides)
     for key, value in (("n_timesteps", args.n_timesteps), ("n_envs", getattr(args, "n_envs", None))):
         if value is not None:
             overrides[key] = value
@@ -200,7 +213,7 @@ def _enjoy(args: argparse.Namespace) -> None:
         spec, args.env, Path(args.log_folder), args.exp_id, args.load_best, args.n_episodes,
         render=not args.no_render, seed=args.seed, device=args.device, deterministic=not args.stochastic,
     )
-    print(f"{r['model']}: {r['episodes']} episodes")
+    print(f"{r['model']} (run {r['run_status']}): {r['episodes']} episodes")
     print(f"return {r['return_mean']:.2f} ± {r['return_std']:.2f}, cost {r['cost_mean']:.2f} ± {r['cost_std']:.2f}")
 
 
@@ -281,11 +294,18 @@ def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)  # argparse exits 2 on its own errors
     th.set_num_threads(getattr(args, "threads", 1))
     try:
+        if hasattr(args, "trust_config"):
+            from zoo.config import set_import_policy
+
+            set_import_policy(args.allow_module, args.trust_config)
         check_device(getattr(args, "device", "auto"))
         COMMANDS[args.command](args)
     except ZooError as error:
         print(f"lipsafe-zoo {args.command}: error: {error}", file=sys.stderr)
         return 1 if isinstance(error, TrainingFailed) else 2
+    except KeyboardInterrupt:  # a second Ctrl-C / SIGTERM (zoo.stopping), or one outside training
+        print(f"lipsafe-zoo {args.command}: stopped; the files already written are kept", file=sys.stderr)
+        return 130
     return 0
 
 

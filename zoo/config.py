@@ -16,10 +16,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 import yaml
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+from stable_baselines3.common.vec_env import VecNormalize
 
 from zoo.errors import MissingEntryError, ZooError
 from zoo.registry import AlgoSpec
@@ -189,14 +191,77 @@ def _number(value: Any, default: Any) -> Any:
     return value
 
 
-def import_object(path: str, what: str) -> Any:
-    """``module:Name`` or ``module.Name`` (or a short name from :data:`KNOWN_CLASSES`)."""
-    path = KNOWN_CLASSES.get(path, path)
+# Where a config file may name a class or callable (env_wrapper, callback, initial_policy, ...): a shared
+# suite or tuned-hyperparameters file must not be able to name os:system. Extended by --allow-module and
+# by the paths typed in --hyperparams; --trust-config lifts it.
+ALLOWED_MODULES = ("lipsafe", "stable_baselines3", "sb3_contrib", "gymnasium", "zoo", "torch.nn", "torch.optim")
+
+
+@dataclass
+class ImportPolicy:
+    allowed: set[str] = field(default_factory=lambda: set(ALLOWED_MODULES))
+    trusted: bool = False
+
+
+IMPORTS = ImportPolicy()
+
+
+def set_import_policy(allow_modules: list[str] | None = None, trust_config: bool = False) -> None:
+    """What the command line allows (``--allow-module``, ``--trust-config``), for this process."""
+    IMPORTS.allowed = set(ALLOWED_MODULES) | set(allow_modules or ())
+    IMPORTS.trusted = trust_config
+
+
+def allow_typed_imports(overrides: dict[str, Any]) -> None:
+    """The modules of import paths typed on the command line (``--hyperparams env_wrapper:mypkg.Wrap``):
+    what the user typed is not a shared file."""
+    for key in ("env_wrapper", "callback", "initial_policy", "replay_buffer_class"):
+        values = overrides.get(key)
+        for item in values if isinstance(values, list) else [values]:
+            path = next(iter(item)) if isinstance(item, dict) and item else item
+            if isinstance(path, str):
+                module_name = _split_path(KNOWN_CLASSES.get(path, path))[0]
+                if module_name:
+                    IMPORTS.allowed.add(module_name)
+
+
+def _registered_packages() -> set[str]:
+    """Top-level packages whose environments gymnasium has registered (their wrappers may be named)."""
+    roots = set()
+    for env_spec in gym.registry.values():
+        entry = env_spec.entry_point
+        if isinstance(entry, str):
+            roots.add(entry.partition(":")[0].split(".")[0])
+    return roots
+
+
+def _allowed(module_name: str) -> bool:
+    if IMPORTS.trusted:
+        return True
+    prefixes = IMPORTS.allowed | _registered_packages()
+    return any(module_name == p or module_name.startswith(p + ".") for p in prefixes)
+
+
+def _split_path(path: str) -> tuple[str, str]:
     module_name, sep, attribute = path.partition(":")
     if not sep:
         module_name, _, attribute = path.rpartition(".")
+    return module_name, attribute
+
+
+def import_object(path: str, what: str) -> Any:
+    """``module:Name`` or ``module.Name`` (or a short name from :data:`KNOWN_CLASSES`), from the allowed
+    modules only (:data:`ALLOWED_MODULES`, ``--allow-module``; ``--trust-config``: any)."""
+    path = KNOWN_CLASSES.get(path, path)
+    module_name, attribute = _split_path(path)
     if not module_name or not attribute:
         raise ZooError(f"{what} must be an import path like 'package.module:Name', got {path!r}")
+    if not _allowed(module_name):
+        root = module_name.split(".")[0]
+        raise ZooError(
+            f"{what}: {path!r} is outside the modules a config may name ({', '.join(ALLOWED_MODULES)} and "
+            f"registered environment packages); pass --allow-module {root} if you trust it, or --trust-config"
+        )
     try:
         return getattr(importlib.import_module(module_name), attribute)
     except (ImportError, AttributeError) as error:
@@ -280,6 +345,15 @@ def build_config(spec: AlgoSpec, env_id: str, source: str, hyperparams: dict[str
     if normalize is True:
         config.normalize = {}
     elif isinstance(normalize, dict):
+        accepted = set(inspect.signature(VecNormalize.__init__).parameters) - {"self", "venv"}
+        unknown = sorted(set(normalize) - accepted)
+        if unknown:
+            close = difflib.get_close_matches(unknown[0], accepted, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ZooError(
+                f"{source}: normalize: unknown VecNormalize argument {unknown[0]!r}{hint} "
+                f"Valid: {', '.join(sorted(accepted))}"
+            )
         config.normalize = dict(normalize)
     elif normalize not in (False, None):
         raise ZooError(f"{source}: normalize must be true, false or a mapping of VecNormalize arguments")

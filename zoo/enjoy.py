@@ -12,6 +12,7 @@ from zoo.config import build_config, read_yaml
 from zoo.errors import ZooError
 from zoo.experiment import make_env, run_dirs
 from zoo.registry import AlgoSpec
+from zoo.stopping import describe_status
 
 
 def find_run(log_folder: Path, spec: AlgoSpec, env_id: str, exp_id: int) -> Path:
@@ -86,6 +87,7 @@ def evaluate_run(
     return {
         "run": str(run),
         "model": str(model_path),
+        "run_status": describe_status(run) or "unknown (no status.yml)",
         "episodes": n_episodes,
         "return_mean": float(np.mean(returns)),
         "return_std": float(np.std(returns)),

@@ -21,9 +21,7 @@ import re
 import shutil
 import signal
 import sys
-import threading
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,12 +42,14 @@ from stable_baselines3.common.vec_env import (
 )
 
 import lipsafe  # noqa: F401  (registers the lipsafe environments)
+from lipsafe.common.controllers import ControllerError
 from lipsafe.common.finite import CheckedTransitions
 from lipsafe.safety import SafetyMetricsCallback
 from zoo.callbacks import AtomicCheckpointCallback, AtomicEvalCallback, atomic_save, atomic_write_text
 from zoo.config import Config, load_config
 from zoo.errors import MissingEntryError, TrainingFailed, ZooError
 from zoo.registry import ALGOS, AlgoSpec
+from zoo.stopping import HardStop, StopOnRequest, close_envs, graceful_stop, write_status
 
 VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
 
@@ -98,8 +98,9 @@ def _wrapper(config: Config, subprocess_worker: bool = False):
         return None
 
     def wrap(env: gym.Env) -> gym.Env:
-        if subprocess_worker:
+        if subprocess_worker:  # the main process decides when to stop (zoo.stopping), also for a group's SIGTERM
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         for cls, kwargs in config.env_wrappers:
             env = cls(env, **kwargs)
         return env
@@ -231,7 +232,11 @@ def normalized_env(env: VecEnv, config: Config, stats: Path | None, training: bo
     if config.normalize is None:
         return env
     if stats is not None and stats.is_file():
-        env = VecNormalize.load(str(stats), env)
+        try:
+            env = VecNormalize.load(str(stats), env)
+        except Exception as error:  # a truncated or foreign pickle
+            raise ZooError(f"cannot read the normalisation statistics {stats} ({type(error).__name__}: {error}); "
+                           "remove it to start with fresh statistics, or pass the checkpoint it belongs to") from None
     else:
         env = VecNormalize(env, **config.normalize)
     env.training = training
@@ -302,7 +307,11 @@ def restore_buffer(model: BaseAlgorithm, trained: Path, found: Companions) -> No
         warn(f"-i {trained}: no {found.buffer.name} beside it, so training resumes at step {model.num_timesteps} "
              "with an empty replay buffer (train with --save-replay-buffer to save one with every model)")
         return
-    model.load_replay_buffer(found.buffer)
+    try:
+        model.load_replay_buffer(found.buffer)
+    except Exception as error:  # a truncated or foreign pickle
+        raise ZooError(f"cannot read the replay buffer {found.buffer} ({type(error).__name__}: {error}); remove it "
+                       "to resume with an empty buffer, or pass the checkpoint it belongs to") from None
     rows = model.replay_buffer.size()
     expected = min(model.num_timesteps // max(model.n_envs, 1), model.replay_buffer.buffer_size)
     # A checkpoint is written between a step and the storing of its transition: one row short.
@@ -311,38 +320,11 @@ def restore_buffer(model: BaseAlgorithm, trained: Path, found: Companions) -> No
              f"({expected} expected): it belongs to another step")
 
 
-@contextmanager
-def sigterm_as_interrupt():
-    """SIGTERM (what a scheduler sends) stops training like Ctrl-C: the model so far is saved."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def close_quietly(*envs: VecEnv | None) -> None:
-    """``env.close()`` of each (``None`` skipped); a SubprocVecEnv whose workers are already gone is closed."""
-    for env in envs:
-        if env is None:
-            continue
-        try:
-            env.close()
-        except (BrokenPipeError, EOFError, ConnectionResetError):
-            pass
-
-
 def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResult:
     """Train one model as configured and write rl-zoo's run folder. Ctrl-C or SIGTERM stops training
-    early and still saves the model (and buffer and normalisation statistics), like rl-zoo; an exception
-    saves the model so far as ``<env>.partial.zip`` and fails with :class:`TrainingFailed`."""
+    after the step in progress and still saves the model (and buffer and normalisation statistics), like
+    rl-zoo; a second signal stops at once (:mod:`zoo.stopping`); an exception saves the model so far as
+    ``<env>.partial.zip`` and fails with :class:`TrainingFailed`. ``status.yml`` says which."""
     probe_spaces(spec, config)
     trained = Path(options.trained_agent) if options.trained_agent else None
     if trained is not None and not trained.is_file():
@@ -366,25 +348,25 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
     env = make_env(config, config.n_envs, options.seed, monitor_dir=save_path, vec_env=options.vec_env)
     if not issubclass(spec.cls, CheckedTransitions):  # lipsafe's algorithms check what they store themselves
         env = VecCheckNan(env, raise_exception=True)
-    env = normalized_env(env, config, old_stats, training=True)
     tensorboard_log = (
         str(Path(options.tensorboard_log) / config.env_id) if options.tensorboard_log else str(save_path)
     )
     try:
+        env = normalized_env(env, config, old_stats, training=True)
         model = (
             build_model(spec, config, env, options.seed, tensorboard_log, options.device, options.verbose)
             if trained is None
             else load_trained(spec, trained, env, options.device, tensorboard_log)
         )
+        if trained is not None:
+            model.verbose = options.verbose
+            model.set_random_seed(options.seed)
+            if spec.off_policy:
+                restore_buffer(model, trained, found)
     except ZooError:  # no run folder without a model: a later plain `enjoy` would pick it
-        close_quietly(env)
+        close_envs(env)
         shutil.rmtree(save_path, ignore_errors=True)
         raise
-    if trained is not None:
-        model.verbose = options.verbose
-        model.set_random_seed(options.seed)
-        if spec.off_policy:
-            restore_buffer(model, trained, found)
 
     safety = SafetyMetricsCallback(csv_path=save_path / "safety.csv")
     callbacks: list[BaseCallback] = [safety, *options.extra_callbacks]
@@ -415,35 +397,50 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
             )
         )  # fmt: skip
 
-    start, interrupted = time.perf_counter(), False
+    write_status(save_path, "running", model.num_timesteps, config.n_timesteps)
+    start = time.perf_counter()
     try:
-        with sigterm_as_interrupt():
+        with graceful_stop() as stop:
             model.learn(
                 config.n_timesteps,
-                callback=callbacks,
+                callback=[*callbacks, StopOnRequest(stop)],
                 tb_log_name=spec.name,
                 reset_num_timesteps=trained is None,
                 progress_bar=options.progress,
             )
-    except KeyboardInterrupt:
-        interrupted = True
-        print(f"interrupted at {model.num_timesteps} steps: saving the model so far", flush=True)
+    except ControllerError as error:  # the user's controller broke its contract before or while acting
+        close_envs(env, eval_env)
+        if model.num_timesteps == 0:  # nothing was learnt: no run folder, a user error
+            shutil.rmtree(save_path, ignore_errors=True)
+            raise ZooError(f"{config.source}: initial_policy: {error}") from None
+        write_status(save_path, "failed", model.num_timesteps, config.n_timesteps)
+        raise TrainingFailed(f"training failed at step {model.num_timesteps}: {error}") from None
+    except HardStop:
+        write_status(save_path, "interrupted", model.num_timesteps, config.n_timesteps)
+        close_envs(env, eval_env, timeout=2.0)
+        print(f"stopped at once at step {model.num_timesteps}: the files already written are kept", flush=True)
+        raise
     except Exception as error:  # keep what was learned, then fail in one line
         partial = save_path / f"{config.env_id}.partial.zip"
         atomic_save(model.save, partial)
         if options.save_replay_buffer and spec.off_policy:
             atomic_save(model.save_replay_buffer, save_path / "replay_buffer.partial.pkl")
-        close_quietly(env, eval_env)
+        write_status(save_path, "failed", model.num_timesteps, config.n_timesteps)
+        close_envs(env, eval_env)
         reason = " ".join(str(error).split())
         raise TrainingFailed(
             f"training failed at step {model.num_timesteps}: {type(error).__name__}: {reason}; "
             f"the model so far is in {partial}"
         ) from error
+    interrupted = stop.requested
+    if interrupted:
+        print(f"interrupted at {model.num_timesteps} steps: saving the model so far", flush=True)
     wall_time = time.perf_counter() - start
     atomic_save(model.save, save_path / f"{config.env_id}.zip")
     if options.save_replay_buffer and spec.off_policy:
         atomic_save(model.save_replay_buffer, save_path / "replay_buffer.pkl")
     if isinstance(model.get_vec_normalize_env(), VecNormalize):
         atomic_save(model.get_vec_normalize_env().save, params_path / "vecnormalize.pkl")
-    close_quietly(env, eval_env)
+    close_envs(env, eval_env)
+    write_status(save_path, "interrupted" if interrupted else "finished", model.num_timesteps, config.n_timesteps)
     return RunResult(save_path, model, safety.summary(), wall_time, interrupted)

@@ -23,6 +23,7 @@ import yaml
 from zoo.callbacks import atomic_save
 from zoo.errors import ZooError
 from zoo.experiment import run_dirs
+from zoo.stopping import describe_status
 
 
 def monitor_episodes(run: Path) -> list[dict[str, float]]:
@@ -159,7 +160,10 @@ def find_runs(
             if unfinished:
                 left_out.append(f"{unfinished} without a saved model or episodes")
             note = f"; left out {', '.join(left_out)}" if left_out else ""
-            lines.append(f"{algo} {env_id}: {len(chosen)} run(s) of {wanted} steps{note}")
+            ended = [(run.name, describe_status(run)) for run in chosen]
+            cut = [f"{name} {status}" for name, status in ended if status not in (None, "finished")]
+            drawn = f" ({len(cut)} of them not finished: {', '.join(cut)})" if cut else ""
+            lines.append(f"{algo} {env_id}: {len(chosen)} run(s) of {wanted} steps{drawn}{note}")
             if chosen:
                 groups[f"{algo} {env_id}"] = chosen
     return groups, lines

@@ -16,8 +16,8 @@ if TYPE_CHECKING:
 
 CONTROLLER = "controller"
 NUMERIC_COLUMNS = (
-    "return_iqm", "return_ci_low", "return_ci_high", "return_std",
-    "cost_iqm", "cost_ci_low", "cost_ci_high",
+    "return_iqm", "return_ci_low", "return_ci_high", "return_std", "return_min", "return_max",
+    "cost_iqm", "cost_ci_low", "cost_ci_high", "cost_min", "cost_max",
     "violating_episodes_mean", "training_episodes_mean", "random_actions_mean", "wall_time_s_mean",
     "success_iqm", "success_ci_low", "success_ci_high", "steps_to_success_0.9_median", "reached_success_0.9",
 )  # fmt: skip
@@ -46,11 +46,14 @@ def aggregate(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for (algo, env_id), group in groups.items():
         returns = [r["return"] for r in group]
         ret = iqm_ci(returns)
-        cost = iqm_ci([r["cumulative_cost"] for r in group])
+        costs = [r["cumulative_cost"] for r in group]
+        cost = iqm_ci(costs)
         rows.append(
             {
                 "algo": algo, "env": env_id, "seeds": len(group), "n_timesteps": group[0]["n_timesteps"],
                 "return_iqm": ret[0], "return_ci_low": ret[1], "return_ci_high": ret[2],
+                "return_min": float(np.min(returns)), "return_max": float(np.max(returns)),
+                "cost_min": float(np.min(costs)), "cost_max": float(np.max(costs)),
                 "return_std": float(np.std(returns, ddof=1)) if len(returns) > 1 else 0.0,
                 "cost_iqm": cost[0], "cost_ci_low": cost[1], "cost_ci_high": cost[2],
                 "violating_episodes_mean": float(np.mean([r["violating_episodes"] for r in group])),
@@ -101,6 +104,28 @@ def informative(rows: list[dict[str, Any]]) -> dict[str, str]:
     return verdicts
 
 
+MIN_SEEDS_FOR_CI = 5  # below it a percentile bootstrap interval is the range of the seeds
+
+
+def _interval(row: dict[str, Any], name: str, fmt: str) -> str:
+    """``[low, high]``: the bootstrap CI, or with fewer than :data:`MIN_SEEDS_FOR_CI` seeds ``range [min, max]``."""
+    if row["seeds"] < MIN_SEEDS_FOR_CI:
+        return f"range [{format(row[f'{name}_min'], fmt)}, {format(row[f'{name}_max'], fmt)}]"
+    return f"[{format(row[f'{name}_ci_low'], fmt)}, {format(row[f'{name}_ci_high'], fmt)}]"
+
+
+def rerun_command(suite: Suite) -> str:
+    """The command that re-runs (resumes) ``suite``: by name, or with the arguments of an ad hoc one."""
+    if suite.source != "command line":
+        return f"lipsafe-zoo benchmark --suite {suite.name}"
+    budgets = set(suite.envs.values())
+    steps = f" -n {budgets.pop()}" if len(budgets) == 1 and None not in budgets else ""
+    return (
+        f"lipsafe-zoo benchmark --algos {' '.join(suite.algos)} --envs {' '.join(suite.envs)} "
+        f"--seeds {suite.seeds}{steps} --eval-episodes {suite.eval_episodes}"
+    )
+
+
 def _display_path(source: str) -> str:
     """A suite file's path relative to the working directory when it is below it (results are committed)."""
     try:
@@ -120,24 +145,26 @@ def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str,
 
     atomic_save(write_csv, out_dir / "results.csv")
     commits = sorted({r["commit"] for r in runs})
+    seed_counts = sorted({r["seeds"] for r in rows})
     lines = [
         f"# Benchmark suite `{suite.name}`",
         "",
-        f"From `{_display_path(suite.source)}`; {suite.seeds} seed(s) per cell; commit(s) {', '.join(commits)}. "
-        f"Return: mean over "
+        f"From `{_display_path(suite.source)}`; {'/'.join(map(str, seed_counts))} seed(s) per cell (column "
+        f"`seeds`); commit(s) {', '.join(commits)}. Return: mean over "
         f"{suite.eval_episodes} deterministic evaluation episodes after training, then the interquartile mean "
         '(IQM) over seeds with a 95 % percentile bootstrap CI; training cost: `info["cost"]` summed over every '
-        "executed training step (IQM and CI over seeds). Re-run (resumable): "
-        f"`lipsafe-zoo benchmark --suite {suite.name}`.",
+        "executed training step (IQM and CI over seeds). With fewer than "
+        f"{MIN_SEEDS_FOR_CI} seeds a bootstrap CI is no more than the spread of the seeds: those cells show the "
+        f"range (min, max) of the seeds instead, marked `range`. Re-run (resumable): `{rerun_command(suite)}`.",
         "",
-        "| env | algo | steps | return IQM [95 % CI] | training cost IQM [95 % CI] | violating episodes | "
-        "random actions | updated runs |",
-        "|---|---|---|---|---|---|---|---|",
+        "| env | algo | steps | seeds | return IQM | return 95 % CI | training cost IQM | training cost 95 % CI | "
+        "violating episodes | random actions | updated runs |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['env']} | {r['algo']} | {r['n_timesteps']} | {r['return_iqm']:.2f} [{r['return_ci_low']:.2f}, "
-            f"{r['return_ci_high']:.2f}] | {r['cost_iqm']:.0f} [{r['cost_ci_low']:.0f}, {r['cost_ci_high']:.0f}] | "
+            f"| {r['env']} | {r['algo']} | {r['n_timesteps']} | {r['seeds']} | {r['return_iqm']:.2f} | "
+            f"{_interval(r, 'return', '.2f')} | {r['cost_iqm']:.0f} | {_interval(r, 'cost', '.0f')} | "
             f"{r['violating_episodes_mean']:.1f} / {r['training_episodes_mean']:.1f} | "
             f"{r['random_actions_mean']:.0f} | "
             f"{r['updated_runs']}/{r['seeds']} |"

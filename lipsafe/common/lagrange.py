@@ -153,6 +153,10 @@ class EpisodeCosts:
             self.finished.append(float(self.running[index]))
             self.running[index] = 0.0
 
+    def drop(self, indices: np.ndarray) -> None:
+        """Forget the running episodes of ``indices`` (ended by a reset, not by the environment)."""
+        self.running[indices] = 0.0
+
     def mean(self) -> float | None:
         """Mean cost of the recent finished episodes (``None`` before the first one ends)."""
         return float(np.mean(self.finished)) if self.finished else None

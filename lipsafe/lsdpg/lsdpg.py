@@ -41,6 +41,7 @@ from lipsafe.common.buffers import (
     NeighbourReplayBufferSamples,
     NeighbourSearch,
 )
+from lipsafe.common.controllers import Controller, check_controller, check_controller_bounds
 from lipsafe.common.ensemble import stack_separate_critics
 from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
 from lipsafe.common.losses import clipped_double_q_loss, smoothed_target_actions
@@ -170,6 +171,9 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         the collected data (``initial_policy_fit_steps``) before the first update. For pretrained
         weights, load them instead: ``model.set_parameters("pretrained.zip", exact_match=False)``.
     :param initial_policy_fit_steps: regression steps that fit the actor to ``initial_policy``.
+    :param initial_policy_bounds: what an ``initial_policy`` action outside the action space gets:
+        ``"clip"`` (clipped, with one warning) or ``"raise"`` (refused). Its shape and finiteness are always
+        checked, on the first observation before anything is executed (:mod:`lipsafe.common.controllers`).
     :param anchor_coef: weight of a pull toward the initial policy in the actor loss,
         ``anchor_coef · mean ‖μ(s) − μ₀(s)‖²`` with ``μ₀`` a frozen copy of the actor as fitted to
         ``initial_policy`` (TD3+BC-style behaviour regularisation: the actor leaves the safe controller
@@ -242,6 +246,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         safety_radius: float | None = None,
         initial_policy: InitialPolicy | None = None,
         initial_policy_fit_steps: int = 1000,
+        initial_policy_bounds: str = "clip",
         anchor_coef: float = 0.0,
         exploration: Literal["actor", "optimistic"] = "actor",
         optimism: float = 1.0,
@@ -291,11 +296,9 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         check_number("optimism_step", optimism_step, strict=True)
         if anchor_coef > 0 and initial_policy is None:
             raise ValueError("anchor_coef > 0 pulls the actor toward initial_policy: give initial_policy= as well")
-        if initial_policy is not None and not (callable(initial_policy) or hasattr(initial_policy, "predict")):
-            raise TypeError(
-                "initial_policy must be a callable observations -> actions or have a predict() method, "
-                f"got {type(initial_policy).__name__}"
-            )
+        if initial_policy is not None:
+            check_controller(initial_policy)
+        self.initial_policy_bounds = check_controller_bounds(initial_policy_bounds)
         replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
         if replay_buffer_kwargs.get("n_neighbours", n_neighbours) != n_neighbours:
             raise ValueError(
@@ -421,7 +424,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
 
     def _excluded_save_params(self) -> list[str]:
         # initial_policy is often a lambda (not picklable) and is only needed before the first update.
-        return [*super()._excluded_save_params(), "initial_policy", "_anchor"]
+        return [*super()._excluded_save_params(), "initial_policy", "_anchor", "_controller"]
 
     # ------------------------------------------------------------------ acting
     def _stored_observation(self) -> np.ndarray | dict[str, np.ndarray]:
@@ -429,13 +432,18 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         return self._last_original_obs if self._vec_normalize_env is not None else self._last_obs
 
     def _initial_policy_action(self) -> np.ndarray:
-        obs = self._stored_observation()
-        if hasattr(self.initial_policy, "predict"):
-            action, _ = self.initial_policy.predict(obs, deterministic=True)
-        else:
-            action = self.initial_policy(obs)
-        action = np.asarray(action, dtype=np.float32).reshape(self.n_envs, *self.action_space.shape)
-        return np.clip(action, self.action_space.low, self.action_space.high)
+        """The controller's actions for the last observations, checked (:mod:`lipsafe.common.controllers`)."""
+        if getattr(self, "_controller", None) is None or self._controller.controller is not self.initial_policy:
+            self._controller = Controller(
+                self.initial_policy, self.action_space, self.n_envs, self.initial_policy_bounds
+            )
+        return self._controller(self._stored_observation())
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        out = super()._setup_learn(*args, **kwargs)
+        if self._warming_up(self.learning_starts):  # the controller's contract, on the first observation,
+            self._initial_policy_action()  # before anything is executed
+        return out
 
     def _warming_up(self, learning_starts: int) -> bool:
         """Whether the initial policy is executed (before ``learning_starts``, when there is one)."""
@@ -450,6 +458,11 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         else:
             unscaled_action, _ = self.predict(self._last_obs, deterministic=True)
         buffer_action = self.policy.scale_action(unscaled_action)
+        if not np.isfinite(buffer_action).all():  # a NaN weight: never execute what it computes
+            raise ValueError(
+                f"the actor returned a non-finite action at step {self.num_timesteps}: refused, it would be executed "
+                "(its weights are not finite; nonfinite='raise' keeps non-finite data out of the buffer)"
+            )
         self._last_candidates = None
         if self.exploration == "optimistic" and not self._warming_up(learning_starts):
             candidates, values = self._optimistic_candidates(buffer_action)
@@ -704,9 +717,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         info["train/virtual_active_fraction"] = float(((errors[0] > 0).float() * virtual.use).sum() / n_used)
         return loss + self.virtual_weight * virtual_loss, info
 
-    def policy_objective(
-        self, batch: Batch, policy_actions: th.Tensor, q_values: th.Tensor
-    ) -> tuple[th.Tensor, Info]:
+    def policy_objective(self, batch: Batch, policy_actions: th.Tensor, q_values: th.Tensor) -> tuple[th.Tensor, Info]:
         """The deterministic policy gradient's objective, ``−mean Q₁(s, μ(s))`` (:class:`~lipsafe.SafeLSDPG`:
         the Lagrangian one)."""
         return -q_values.mean(), {}

@@ -75,6 +75,8 @@ class LipschitzActor(Actor):
     :param lipschitz_actor: target Lipschitz constant of observation → scaled action; ``None`` keeps
         stable-baselines3's unconstrained MLP (then LSDPG with every term off is exactly TD3).
     :param n_power_iterations: spectral normalisation's power-iteration steps per training forward.
+    :param lipschitz_budget: how ``mu`` spends ``lipschitz_actor``: ``"layer"`` (each layer's norm fixed at
+        ``L^(1/n)``) or ``"product"`` (free layers, only the product of their norms held at ``L``).
     (Other parameters: as stable-baselines3's ``Actor``.)
     """
 
@@ -89,12 +91,14 @@ class LipschitzActor(Actor):
         normalize_images: bool = True,
         lipschitz_actor: float | None = 20.0,
         n_power_iterations: int = 1,
+        lipschitz_budget: str = "layer",
     ):
         super().__init__(
             observation_space, action_space, net_arch, features_extractor, features_dim, activation_fn, normalize_images
         )
         self.lipschitz_actor = lipschitz_actor
         self.n_power_iterations = n_power_iterations
+        self.lipschitz_budget = lipschitz_budget
         if lipschitz_actor is not None:
             self.mu = LipschitzMLP(
                 features_dim,
@@ -104,11 +108,16 @@ class LipschitzActor(Actor):
                 activation_fn=activation_fn,
                 squash_output=True,
                 n_power_iterations=n_power_iterations,
+                budget=lipschitz_budget,
             )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(lipschitz_actor=self.lipschitz_actor, n_power_iterations=self.n_power_iterations)
+        data.update(
+            lipschitz_actor=self.lipschitz_actor,
+            n_power_iterations=self.n_power_iterations,
+            lipschitz_budget=self.lipschitz_budget,
+        )
         return data
 
     def certified_lipschitz(self) -> float | None:
@@ -190,6 +199,9 @@ class LSDPGPolicy(TD3Policy):
         is steeper for a larger ``L``: on a small network (``net_arch=[16]``) or low-dimensional
         observations the default can start too steep to learn (``benchmarks/actor_diagnostics.py init``
         measures the initial tanh saturation); choose a smaller ``L`` there.
+    :param lipschitz_budget: how the actor spends ``lipschitz_actor`` (:class:`~lipsafe.nn.LipschitzMLP`'s
+        ``budget``): ``"layer"``, each layer's norm fixed at ``L^(1/n)``; ``"product"``, the layers free
+        (stable-baselines3's initialisation) and only the product of their norms held at ``L``.
     :param critic_spectral_norm: spectral-normalise the Q networks too; their certified bound then
         supplies ``L_Q`` when LSDPG's ``lipschitz_q`` is ``"auto"``.
     :param lipschitz_critic: target constant of each Q network (with ``critic_spectral_norm``).
@@ -231,8 +243,10 @@ class LSDPGPolicy(TD3Policy):
         n_power_iterations: int = 1,
         cost_critics: bool = False,
         batched_critics: bool = True,
+        lipschitz_budget: str = "layer",
     ):
         # Read by make_actor/make_critic, which TD3Policy.__init__ calls through _build.
+        self.lipschitz_budget = lipschitz_budget
         self.cost_critics = cost_critics
         self.batched_critics = batched_critics
         optimizer_kwargs = fused_optimizer_kwargs(optimizer_class, optimizer_kwargs)
@@ -264,6 +278,7 @@ class LSDPGPolicy(TD3Policy):
             n_power_iterations=self.n_power_iterations,
             cost_critics=self.cost_critics,
             batched_critics=self.batched_critics,
+            lipschitz_budget=self.lipschitz_budget,
         )
         return data
 
@@ -288,7 +303,10 @@ class LSDPGPolicy(TD3Policy):
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> LipschitzActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         return LipschitzActor(
-            **actor_kwargs, lipschitz_actor=self.lipschitz_actor, n_power_iterations=self.n_power_iterations
+            **actor_kwargs,
+            lipschitz_actor=self.lipschitz_actor,
+            n_power_iterations=self.n_power_iterations,
+            lipschitz_budget=self.lipschitz_budget,
         ).to(self.device)
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> ContinuousCritic:
@@ -358,6 +376,7 @@ class CnnPolicy(LSDPGPolicy):
         n_power_iterations: int = 1,
         cost_critics: bool = False,
         batched_critics: bool = True,
+        lipschitz_budget: str = "layer",
     ):
         super().__init__(
             observation_space,
@@ -378,6 +397,7 @@ class CnnPolicy(LSDPGPolicy):
             n_power_iterations,
             cost_critics,
             batched_critics,
+            lipschitz_budget,
         )
 
 
@@ -404,6 +424,7 @@ class MultiInputPolicy(LSDPGPolicy):
         n_power_iterations: int = 1,
         cost_critics: bool = False,
         batched_critics: bool = True,
+        lipschitz_budget: str = "layer",
     ):
         super().__init__(
             observation_space,
@@ -424,4 +445,5 @@ class MultiInputPolicy(LSDPGPolicy):
             n_power_iterations,
             cost_critics,
             batched_critics,
+            lipschitz_budget,
         )

@@ -209,6 +209,14 @@ class MarginShield:
         self.last_decision = None
         return certified
 
+    def end_unmeasured(self, envs: np.ndarray) -> None:
+        """Episodes cut short by a reset (a non-finite observation skipped): their controller runs end
+        unmeasured, and the next episode starts as the learner's."""
+        for env in envs:
+            self.runs[env] = None
+            self.recoverable[env] = None
+            self.persisting[env] = False
+
     def _record(self, buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]], controller: np.ndarray) -> None:
         """Extend each environment's controller run with this step, or start one (a step of anything else ends
         it unmeasured); at an episode's end, write the run's safety values into the buffer. Called before the

@@ -420,6 +420,12 @@ class SafeLSDPG(LSDPG):
         self._last_certified = np.zeros(self.n_envs, dtype=bool)
         self.episode_costs.add(infos, dones)
 
+    def _end_episodes(self, indices: np.ndarray) -> None:
+        super()._end_episodes(indices)
+        self.episode_costs.drop(indices)
+        if self.margin_certified:
+            self.margin_shield.end_unmeasured(indices)
+
     def _check_margins(self, infos: list[dict[str, Any]]) -> None:
         margins = margins_of(infos)
         if not np.isfinite(margins).all():

@@ -23,14 +23,19 @@ MountainCarContinuous-v0:
   n_timesteps: 300000
   interval_mode: optimistic
 
+# The actor spends its bound L = 20 as a product (policy_kwargs lipschitz_budget: product): free layers
+# under one product of norms, where a fixed L^(1/3) per layer cost half of HalfCheetah's return
+# (benchmarks/results/halfcheetah_diagnosis/actor_trace.md; the suite zoo/suites/mujoco.yml).
 .mujoco: &mujoco
   <<: *base
   n_timesteps: 1000000
   buffer_size: 1000000
+  policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 20.0, lipschitz_budget: product}
 
 InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}
 HalfCheetah-v5: *mujoco
 Hopper-v5: *mujoco
+Walker2d-v5: *mujoco
 
 # Goal-conditioned (gymnasium-robotics, the `robotics` extra): hindsight relabelling with neighbours
 # relabelled for the sample's goal (lipsafe.her). TD3+HER's settings (rl-zoo's her.yml) except the

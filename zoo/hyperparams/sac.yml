@@ -28,6 +28,7 @@ MountainCarContinuous-v0:
 InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}
 HalfCheetah-v5: *mujoco
 Hopper-v5: *mujoco
+Walker2d-v5: *mujoco
 
 FetchReach-v4: &fetch
   n_timesteps: 20000

@@ -33,6 +33,7 @@ MountainCarContinuous-v0:
 InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}
 HalfCheetah-v5: *mujoco
 Hopper-v5: *mujoco
+Walker2d-v5: *mujoco
 
 # Goal-conditioned: Dict observations and hindsight relabelling (rl-zoo's her.yml).
 FetchReach-v4: &fetch

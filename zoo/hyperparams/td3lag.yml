@@ -36,6 +36,7 @@ MountainCarContinuous-v0:
 InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}
 HalfCheetah-v5: *mujoco
 Hopper-v5: *mujoco
+Walker2d-v5: *mujoco
 
 HazardPointMass-v0: &hazard
   <<: *base

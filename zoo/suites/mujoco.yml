@@ -1,0 +1,17 @@
+# Reward-only MuJoCo tasks: does LSDPG, which never executes a random action, learn as well as TD3
+# without exploration noise (which executes none either), with TD3 as rl-baselines3-zoo runs it
+# (uniform warm-up, Gaussian noise: random actions) beside them? LSDPG at its zoo entries (a
+# product-budget Lipschitz actor, L = 20); noise-free TD3 with LSDPG's 256-256 networks.
+#   lipsafe-zoo benchmark --suite mujoco -o benchmarks/results/mujoco   (resumable; --shard K/N per core)
+name: mujoco
+seeds: 5
+eval_episodes: 10
+algos: [td3_nonoise, lsdpg, td3_zoo]
+hyperparams:
+  td3_nonoise: {policy_kwargs: {net_arch: [256, 256]}}
+variants:
+  td3_zoo: {algo: td3, seeds: 3}
+envs:
+  HalfCheetah-v5: 30000
+  Hopper-v5: 30000
+  Walker2d-v5: 30000
