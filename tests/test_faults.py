@@ -17,6 +17,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 import yaml
 from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
@@ -75,7 +76,8 @@ def interruptible() -> None:
 
 
 def run_zoo(cwd: Path, *args: str, **env: str) -> subprocess.CompletedProcess:
-    code = "import sys, killer; from zoo.cli import main; sys.exit(main(sys.argv[1:]))" if env else None
+    killing = "KILL_WRITER" in env
+    code = "import sys, killer; from zoo.cli import main; sys.exit(main(sys.argv[1:]))" if killing else None
     command = [sys.executable, "-c", code, *args] if code else [sys.executable, "-m", "zoo", *args]
     return subprocess.run(command, cwd=cwd, env={**ENV, **env}, capture_output=True, text=True, timeout=300)
 
@@ -142,9 +144,9 @@ def test_every_checkpoint_carries_the_buffer_and_statistics_of_its_own_step(fini
     venv = make_vec_env("HazardPointMass-v0", n_envs=1)
     for step in steps:
         assert LSDPG.load(run / f"rl_model_{step}_steps.zip").num_timesteps == step
-        # SB3 calls callbacks between env.step and storing that step's transition: a checkpoint of step N
-        # holds the N − 1 transitions before it (resuming starts a fresh episode either way).
-        assert load_from_pkl(run / f"rl_model_replay_buffer_{step}_steps.pkl").size() == step - 1
+        # Written between steps (at the next rollout's start, or the end of training): a checkpoint of step N
+        # holds the N transitions through its own step.
+        assert load_from_pkl(run / f"rl_model_replay_buffer_{step}_steps.pkl").size() == step
         stats = VecNormalize.load(str(run / f"rl_model_vecnormalize_{step}_steps.pkl"), venv)
         assert stats.ret_rms.count == pytest.approx(step + 1e-4)  # one reward update per step
 
@@ -426,3 +428,38 @@ def test_a_bad_normalize_key_or_controller_is_one_line_exit_2_and_no_folder(tmp_
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], result.stderr
     assert not (tmp_path / "logs" / "lsdpg").exists() or not any((tmp_path / "logs" / "lsdpg").iterdir())
+
+
+FIXED_RESET = '''
+import gymnasium as gym
+
+class FixedReset(gym.Wrapper):
+    """Pendulum started upright at rest at every reset: a reset that draws nothing that matters."""
+    def reset(self, *, seed=None, options=None):
+        return self.env.reset(seed=seed, options={"x_init": 0.0, "y_init": 0.0})
+'''
+
+
+@pytest.mark.parametrize("algo", ["lsdpg", "td3lag"])
+def test_a_run_resumed_from_its_checkpoint_is_the_straight_run(tmp_path, algo):
+    """Checkpoint at step 400, where an episode ends (Pendulum's 200-step limit), then ``-i`` for 200 steps:
+    the parameters equal those of one straight 600-step run bit for bit (buffer through the checkpoint's
+    own step, optimisers, update count and random-number states restored)."""
+    (tmp_path / "fixedreset.py").write_text(FIXED_RESET)
+    env = {"PYTHONPATH": str(tmp_path)}
+    common = ["--algo", algo, "--env", "Pendulum-v1", "--eval-freq", "-1", "-v", "0", "--save-replay-buffer",
+              "--hyperparams", "learning_starts:50", "batch_size:32", "policy_kwargs:{net_arch: [16]}",
+              "env_wrapper:fixedreset.FixedReset"]  # fmt: skip
+    straight = run_zoo(tmp_path, "train", *common, "-n", "600", "--seed", "3", "--save-freq", "400", **env)
+    assert straight.returncode == 0, straight.stderr
+    first = tmp_path / "logs" / algo / "Pendulum-v1_1"
+    resumed = run_zoo(tmp_path, "train", *common, "-n", "200", "--seed", "99", "-i",
+                      str(first / "rl_model_400_steps.zip"), **env)  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr
+    assert "reseeded" not in resumed.stderr
+    cls = LSDPG if algo == "lsdpg" else TD3Lag
+    a = cls.load(first / "Pendulum-v1.zip")
+    b = cls.load(tmp_path / "logs" / algo / "Pendulum-v1_2" / "Pendulum-v1.zip")
+    assert a.num_timesteps == b.num_timesteps == 600 and a._n_updates == b._n_updates
+    for (name, x), (_, y) in zip(a.policy.state_dict().items(), b.policy.state_dict().items(), strict=True):
+        assert th.equal(x, y), name

@@ -646,7 +646,13 @@ def test_lipschitz_constants_given_certified_estimated_and_pickled():
     assert len(calls) == 1  # cached
     constants.certified("critic", bound, 10 + CERTIFY_EVERY)
     assert len(calls) == 2
+    # The cache travels with the saved weights: kept through the load of those weights (SB3's own
+    # set_parameters), forgotten by any later set_parameters (other weights).
     loaded = pickle.loads(pickle.dumps(constants))
-    assert loaded.estimates == constants.estimates and loaded._certified == {}  # recomputed from loaded weights
+    assert loaded.estimates == constants.estimates and loaded._certified == constants._certified
+    loaded.forget_certificates(loading=True)
+    assert loaded._certified == constants._certified
+    loaded.forget_certificates(loading=True)
+    assert loaded._certified == {}
     with pytest.raises(ValueError, match="lipschitz_q must be a finite number >= 0 or 'auto'"):
         LipschitzConstants(q=-1.0)

@@ -661,3 +661,38 @@ def test_import_paths_typed_on_the_command_line_are_allowed(tmp_path):
         assert {"mypkg.wrappers", "ctl.mod"} <= IMPORTS.allowed
     finally:
         set_import_policy()
+
+
+def test_fixed_hyperparameters_are_held_under_the_search():
+    """``optimize --hyperparams policy_kwargs:{net_arch: [64, 64]}``: whatever the sampler draws for
+    net_arch, every trial trains [64, 64], and the sampled keys that are not fixed still vary."""
+    from zoo.optimize import trial_hyperparams
+
+    spec = get_algo("lsdpg")
+    fixed = {"policy_kwargs": {"net_arch": [64, 64]}, "batch_size": 32}
+    base = load_checked_config(spec, "Pendulum-v1", overrides=fixed)
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    drawn = []
+    for _ in range(8):
+        trial = study.ask()
+        hyperparams = trial_hyperparams(spec, base, trial, fixed)
+        assert hyperparams["policy_kwargs"]["net_arch"] == [64, 64] and hyperparams["batch_size"] == 32
+        drawn.append(hyperparams["learning_rate"])
+    assert len(set(drawn)) > 1
+
+
+def test_a_dead_local_workers_trial_is_failed_on_journal_storage(tmp_path):
+    import socket
+
+    from zoo.optimize import fail_dead_local_trials
+
+    storage = make_storage(f"journal:{tmp_path / 'journal.log'}")
+    study = optuna.create_study(storage=storage, study_name="s")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    orphan, alive = study.ask(), study.ask()
+    orphan.set_user_attr("worker", {"host": socket.gethostname(), "pid": dead.pid})
+    alive.set_user_attr("worker", {"host": socket.gethostname(), "pid": os.getpid()})
+    assert fail_dead_local_trials(study) == 1
+    states = {t.number: t.state for t in study.get_trials()}
+    assert states == {orphan.number: optuna.trial.TrialState.FAIL, alive.number: optuna.trial.TrialState.RUNNING}

@@ -7,10 +7,14 @@ nothing reads.
 from __future__ import annotations
 
 import os
+import pickle
+import random
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
 
@@ -69,19 +73,67 @@ class AtomicEvalCallback(EvalCallback):
         self.log_path = str(run_dir / ".evaluations.tmp")  # np.savez adds ".npz"; published after each evaluation
 
 
+def rng_state(model: Any) -> dict[str, Any]:
+    """Every random-number state a learner draws from: torch's (CPU and CUDA), numpy's and Python's global
+    generators and the action space's (target noise, buffer sampling, sampled actions)."""
+    state = {
+        "torch": th.get_rng_state(),
+        "numpy": np.random.get_state(),  # noqa: NPY002 - the legacy global generator SB3 samples buffers with
+        "random": random.getstate(),
+        "action_space": model.action_space.np_random.bit_generator.state,
+    }
+    if th.cuda.is_available():
+        state["cuda"] = th.cuda.get_rng_state_all()
+    return state
+
+
+def restore_rng_state(model: Any, state: dict[str, Any]) -> None:
+    th.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
+    random.setstate(state["random"])
+    model.action_space.np_random.bit_generator.state = state["action_space"]
+    if "cuda" in state and th.cuda.is_available():
+        th.cuda.set_rng_state_all(state["cuda"])
+
+
+def save_rng_state(model: Any, path: Path) -> None:
+    atomic_save(lambda tmp: Path(tmp).write_bytes(pickle.dumps(rng_state(model))), path)
+
+
 class AtomicCheckpointCallback(CheckpointCallback):
     """stable-baselines3's ``CheckpointCallback`` with every file written atomically and the model last:
     a checkpoint ``rl_model_<N>_steps.zip`` on disk means its companions of the same step
-    (``rl_model_replay_buffer_<N>_steps.pkl``, ``rl_model_vecnormalize_<N>_steps.pkl``, when asked for)
-    were complete before it."""
+    (``rl_model_replay_buffer_<N>_steps.pkl``, ``rl_model_vecnormalize_<N>_steps.pkl`` when asked for, and
+    ``rl_model_rng_<N>_steps.pkl``) were complete before it.
+
+    A checkpoint is written between steps, where nothing of a step is half done: at the start of the
+    rollout after step ``N`` (stable-baselines3 calls ``on_step`` after ``env.step`` but *before* storing
+    that step's transition and updating on it). It holds the buffer through step ``N``, the weights and
+    optimisers after update ``N``, and the random-number states (:func:`rng_state`), so that a run resumed
+    from it (``train -i``) on a task whose episode ends at step ``N`` repeats the straight run exactly.
+    ``save_freq`` counts steps of the VecEnv as in stable-baselines3; with ``train_freq`` of several steps
+    the checkpoint is the first rollout start at or after each multiple.
+    """
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        self._next_save = self.save_freq * self.training_env.num_envs
 
     def _on_step(self) -> bool:
-        if self.n_calls % self.save_freq != 0:
-            return True
+        return True
+
+    def _on_training_end(self) -> None:  # the last step's updates are done too: also between steps
+        self._on_rollout_start()
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps < self._next_save:
+            return
+        while self._next_save <= self.num_timesteps:
+            self._next_save += self.save_freq * self.training_env.num_envs
         if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
             atomic_save(self.model.save_replay_buffer, Path(self._checkpoint_path("replay_buffer_", extension="pkl")))
         vec_normalize = self.model.get_vec_normalize_env()
         if self.save_vecnormalize and vec_normalize is not None:
             atomic_save(vec_normalize.save, Path(self._checkpoint_path("vecnormalize_", extension="pkl")))
+        save_rng_state(self.model, Path(self._checkpoint_path("rng_", extension="pkl")))
         atomic_save(self.model.save, Path(self._checkpoint_path(extension="zip")))
-        return True

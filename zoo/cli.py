@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -222,16 +223,20 @@ def _optimize(args: argparse.Namespace) -> None:
     from zoo.optimize import OptimizeOptions, optimize, report_folder
 
     spec = get_algo(args.algo)
-    base = load_checked_config(spec, args.env, args.conf, _overrides(args))
+    fixed = _overrides(args)
+    base = load_checked_config(spec, args.env, args.conf, fixed)
+    fixed.pop("n_timesteps", None)  # the trials' budget, not a hyperparameter
     options = OptimizeOptions(
         log_folder=Path(args.log_folder), n_trials=args.n_trials, storage=args.storage, study_name=args.study_name,
         n_jobs=args.n_jobs, sampler=args.sampler, pruner=args.pruner, n_seeds=args.n_seeds,
         n_evaluations=args.n_evaluations, eval_episodes=args.eval_episodes, seed=args.seed, device=args.device,
-        heartbeat=args.heartbeat or None,
+        heartbeat=args.heartbeat or None, fixed=fixed,
     )
     study = optimize(spec, base, options)
-    complete = [t for t in study.trials if t.value is not None]
-    print(f"study {study.study_name}: {len(study.trials)} trials ({len(complete)} complete)")
+    states = Counter(t.state.name.lower() for t in study.trials)
+    complete = [t for t in study.trials if t.state.name == "COMPLETE"]
+    counts = ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
+    print(f"study {study.study_name}: {len(study.trials)} trials ({counts})")
     if complete:
         print(f"best value {study.best_value:.3f} with {study.best_params}")
         folder = report_folder(Path(args.log_folder), spec, args.env, study.study_name)

@@ -6,17 +6,20 @@ Output layout (rl-baselines3-zoo's)::
     <log_folder>/<algo>/<env>_<run>/
         <env>.zip              final model (also written when training is interrupted)
         best_model.zip         best evaluation (EvalCallback), evaluations.npz
-        rl_model_<steps>_steps.zip   checkpoints (--save-freq)
+        rl_model_<steps>_steps.zip   checkpoints (--save-freq), with rl_model_rng_<steps>_steps.pkl
         0.monitor.csv ...      one Monitor file per environment
         safety.csv             SafetyMetricsCallback, one row per training episode
         <algo>_1/events.*      the tensorboard run (unless -tb sends it elsewhere)
         replay_buffer.pkl      with --save-replay-buffer
+        rng.pkl                the random-number states of the final model (train -i restores them)
+        status.yml             how the run ended (zoo.stopping)
         <env>/config.yml, args.yml, vecnormalize.pkl
 """
 
 from __future__ import annotations
 
 import difflib
+import pickle
 import re
 import shutil
 import signal
@@ -45,7 +48,14 @@ import lipsafe  # noqa: F401  (registers the lipsafe environments)
 from lipsafe.common.controllers import ControllerError
 from lipsafe.common.finite import CheckedTransitions
 from lipsafe.safety import SafetyMetricsCallback
-from zoo.callbacks import AtomicCheckpointCallback, AtomicEvalCallback, atomic_save, atomic_write_text
+from zoo.callbacks import (
+    AtomicCheckpointCallback,
+    AtomicEvalCallback,
+    atomic_save,
+    atomic_write_text,
+    restore_rng_state,
+    save_rng_state,
+)
 from zoo.config import Config, load_config
 from zoo.errors import MissingEntryError, TrainingFailed, ZooError
 from zoo.registry import ALGOS, AlgoSpec
@@ -277,10 +287,11 @@ CHECKPOINT = re.compile(r"(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip")
 
 @dataclass
 class Companions:
-    """The replay buffer and normalisation statistics that belong to a model file."""
+    """The replay buffer, normalisation statistics and random-number states that belong to a model file."""
 
     buffer: Path
     stats: Path
+    rng: Path
 
 
 def companions(trained: Path, env_id: str) -> Companions:
@@ -289,16 +300,34 @@ def companions(trained: Path, env_id: str) -> Companions:
     ``<env>/vecnormalize.pkl`` beside it."""
     match = CHECKPOINT.fullmatch(trained.name)
     if match is None:
-        return Companions(trained.parent / "replay_buffer.pkl", trained.parent / env_id / "vecnormalize.pkl")
+        folder = trained.parent
+        return Companions(folder / "replay_buffer.pkl", folder / env_id / "vecnormalize.pkl", folder / "rng.pkl")
     prefix, steps = match["prefix"], match["steps"]
     return Companions(
         trained.parent / f"{prefix}_replay_buffer_{steps}_steps.pkl",
         trained.parent / f"{prefix}_vecnormalize_{steps}_steps.pkl",
+        trained.parent / f"{prefix}_rng_{steps}_steps.pkl",
     )
 
 
 def warn(message: str) -> None:
     print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def restore_rng(model: BaseAlgorithm, trained: Path, found: Companions, seed: int) -> None:
+    """The random-number states saved with ``trained``, or (older files, or a final model of a run
+    interrupted before this existed) a reseed with ``seed``, said out loud."""
+    if not found.rng.is_file():
+        warn(f"-i {trained}: no {found.rng.name} beside it, so the random-number generators are reseeded with "
+             f"{seed}: the resumed run is not the straight run's continuation")
+        model.set_random_seed(seed)
+        return
+    try:
+        state = pickle.loads(found.rng.read_bytes())
+        restore_rng_state(model, state)
+    except Exception as error:  # truncated or foreign
+        raise ZooError(f"cannot read the random-number states {found.rng} ({type(error).__name__}: {error}); "
+                       "remove it to resume with a reseed") from None
 
 
 def restore_buffer(model: BaseAlgorithm, trained: Path, found: Companions) -> None:
@@ -314,7 +343,8 @@ def restore_buffer(model: BaseAlgorithm, trained: Path, found: Companions) -> No
                        "to resume with an empty buffer, or pass the checkpoint it belongs to") from None
     rows = model.replay_buffer.size()
     expected = min(model.num_timesteps // max(model.n_envs, 1), model.replay_buffer.buffer_size)
-    # A checkpoint is written between a step and the storing of its transition: one row short.
+    # A checkpoint holds its own step's transition (written between steps); files written before that
+    # was so are one row short.
     if not expected - 1 <= rows <= expected:
         warn(f"{found.buffer} holds {rows} rows per environment but the model is at step {model.num_timesteps} "
              f"({expected} expected): it belongs to another step")
@@ -360,7 +390,7 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
         )
         if trained is not None:
             model.verbose = options.verbose
-            model.set_random_seed(options.seed)
+            restore_rng(model, trained, found, options.seed)
             if spec.off_policy:
                 restore_buffer(model, trained, found)
     except ZooError:  # no run folder without a model: a later plain `enjoy` would pick it
@@ -441,6 +471,7 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
         atomic_save(model.save_replay_buffer, save_path / "replay_buffer.pkl")
     if isinstance(model.get_vec_normalize_env(), VecNormalize):
         atomic_save(model.get_vec_normalize_env().save, params_path / "vecnormalize.pkl")
+    save_rng_state(model, save_path / "rng.pkl")
     close_envs(env, eval_env)
     write_status(save_path, "interrupted" if interrupted else "finished", model.num_timesteps, config.n_timesteps)
     return RunResult(save_path, model, safety.summary(), wall_time, interrupted)

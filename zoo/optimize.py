@@ -6,7 +6,13 @@ shared between machines) lets workers on many machines run ``optimize`` on the s
 ``--study-name`` at once. Each worker's sampler seed mixes ``--seed`` with its host and process
 (:func:`worker_seed`), so that workers do not repeat each other's trials. On a database, running
 trials send a heartbeat (``--heartbeat``): a killed worker's trial is marked failed after twice that
-and retried once by the next worker. Each trial trains ``--n-seeds`` models and its objective is the
+and retried once by the next worker. Optuna's journal storage has no heartbeat: there a worker starting
+marks failed the RUNNING trials of workers *on its own host* whose process is gone
+(:func:`fail_dead_local_trials`); a trial of a worker killed on another host stays RUNNING — use a
+database (``postgresql://…``) when workers on several machines may die. Keys given with
+``--hyperparams`` are fixed: a sampled value of the same key (``policy_kwargs`` key by key) is replaced
+by the fixed one, and the trial's ``hyperparams`` attribute (what ``best_params.yml`` holds) says so.
+Each trial trains ``--n-seeds`` models and its objective is the
 mean of their final evaluations; intermediate evaluations feed the pruner.
 """
 
@@ -51,6 +57,7 @@ class OptimizeOptions:
     seed: int = 0
     device: str = "auto"
     heartbeat: float | None = 60.0
+    fixed: dict[str, Any] | None = None  # --hyperparams: held under the search
 
 
 def make_storage(url: str, heartbeat: float | None = None):
@@ -97,17 +104,48 @@ def _pruner(name: str, n_evaluations: int):
     return optuna.pruners.NopPruner()
 
 
-def trial_hyperparams(spec: AlgoSpec, base: Config, trial: optuna.Trial) -> dict[str, Any]:
-    """The entry's hyperparameters with the trial's sampled values on top (``policy_kwargs`` merged)."""
+def trial_hyperparams(
+    spec: AlgoSpec, base: Config, trial: optuna.Trial, fixed: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The entry's hyperparameters with the trial's sampled values on top (``policy_kwargs`` merged), and
+    the ``fixed`` ones (``--hyperparams``) on top of those."""
     sampled = spec.sampler(trial)
+    fixed = dict(fixed or {})
     merged = dict(base.hyperparams)
-    policy_kwargs = {**(merged.get("policy_kwargs") or {}), **sampled.pop("policy_kwargs", {})}
+    policy_kwargs = {
+        **(merged.get("policy_kwargs") or {}),
+        **sampled.pop("policy_kwargs", {}),
+        **(fixed.pop("policy_kwargs", None) or {}),
+    }
     if policy_kwargs:
         merged["policy_kwargs"] = policy_kwargs
     if "noise_type" not in merged:  # no noise to tune (e.g. td3_nonoise)
         sampled.pop("noise_std", None)
     merged.update(sampled)
+    merged.update(fixed)
     return merged
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def fail_dead_local_trials(study: optuna.Study) -> int:
+    """Mark FAILED the RUNNING trials started on this host by a process that is gone (journal storage has
+    no heartbeat); return how many."""
+    host, failed = socket.gethostname(), 0
+    for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        worker = trial.user_attrs.get("worker") or {}
+        if worker.get("host") == host and isinstance(worker.get("pid"), int) and not _alive(worker["pid"]):
+            study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
+            failed += 1
+    return failed
 
 
 class _TrialEvalCallback(EvalCallback):
@@ -164,8 +202,14 @@ def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.S
                 raise
             time.sleep(0.5 + random.random())
 
+    if url.startswith("journal:"):
+        dead = fail_dead_local_trials(study)
+        if dead:
+            print(f"marked {dead} trial(s) of dead workers on this host failed", flush=True)
+
     def objective(trial: optuna.Trial) -> float:
-        hyperparams = trial_hyperparams(spec, base, trial)
+        trial.set_user_attr("worker", {"host": socket.gethostname(), "pid": os.getpid()})
+        hyperparams = trial_hyperparams(spec, base, trial, options.fixed)
         config = build_config(spec, base.env_id, f"{base.source} + trial {trial.number}", hyperparams)
         scores = []
         eval_freq = max(config.n_timesteps // (options.n_evaluations * config.n_envs), 1)

@@ -271,7 +271,18 @@ class RingNeighbourIndex:
         if not parts_d:
             return np.full((len(queries), 0), np.inf), np.full((len(queries), 0), -1, dtype=np.int64)
         distances, slots = np.concatenate(parts_d, axis=1), np.concatenate(parts_i, axis=1)
-        return _smallest(distances, slots, k)
+        distances, slots = _smallest(distances, slots, k)
+        return self._canonical(queries, slots)
+
+    def _canonical(self, queries: np.ndarray, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The chosen rows' squared distances recomputed one way (float64 differences) and the rows ordered
+        by (distance, slot), whichever part of the index found them: an index built at once (a loaded
+        buffer) answers exactly as one grown row by row, so a resumed run repeats the straight one."""
+        valid = slots >= 0
+        diff = self.keys[np.maximum(slots, 0)].astype(np.float64) - queries.astype(np.float64)[:, None, :]
+        squared = np.where(valid, np.einsum("bkd,bkd->bk", diff, diff), np.inf)
+        order = np.lexsort((np.where(valid, slots, np.iinfo(np.int64).max), squared), axis=-1)
+        return np.take_along_axis(squared, order, 1), np.take_along_axis(slots, order, 1)
 
     def query(
         self,

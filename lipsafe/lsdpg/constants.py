@@ -64,10 +64,20 @@ class LipschitzConstants:
         self.estimates: dict[str, float | None] = dict.fromkeys(NAMES)
         self._certified: dict[str, tuple[int, float]] = {}  # network name -> (update computed at, bound)
 
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        state["_certified"] = {}  # recomputed after loading, from the loaded weights
-        return state
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # The cached bounds travel with the model (a resumed run uses the bound the straight run used, until
+        # it is stale), valid for the saved weights only: the first set_parameters after unpickling is
+        # stable-baselines3's load of those weights; any later one forgets them (forget_certificates).
+        self.__dict__.update(state)
+        self._certified_for_saved_weights = True
+
+    def forget_certificates(self, loading: bool = False) -> None:
+        """New weights: recompute every certified bound at its next use. ``loading``: the weights are the
+        saved ones that the unpickled cache belongs to, the first time only."""
+        if loading and self.__dict__.pop("_certified_for_saved_weights", False):
+            return
+        self.__dict__.pop("_certified_for_saved_weights", None)
+        self._certified = {}
 
     def give(self, name: str, value: float | Literal["auto"]) -> None:
         """Set constant ``name`` (``lipschitz_<name>``): a number, or ``"auto"``."""

@@ -414,6 +414,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device)
         # A model saved with separate critics loads into batched ones (weights and optimizer moments stacked).
         super().set_parameters(stack_separate_critics(load_path_or_dict, self.policy), exact_match, device)
+        self.lipschitz.forget_certificates(loading=True)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()

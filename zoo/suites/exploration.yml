@@ -7,7 +7,7 @@
 name: exploration
 seeds: 5
 eval_episodes: 10
-algos: [td3, lsdpg, lsdpg_optimistic]
+algos: [td3, lsdpg, lsdpg_optimistic, lsdpg_optimistic_half]
 hyperparams:
   td3: {policy_kwargs: {net_arch: [64, 64]}}
   lsdpg: {policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
@@ -17,6 +17,15 @@ variants:
     hyperparams:
       exploration: optimistic
       optimism: 2.0
+      interval_mode: pessimistic
+      policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+  # The same, with the optimism gone half-way, so that the critic ends on the task's own reward.
+  lsdpg_optimistic_half:
+    algo: lsdpg
+    hyperparams:
+      exploration: optimistic
+      optimism: 2.0
+      optimism_decay: 0.5
       interval_mode: pessimistic
       policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
 envs:
