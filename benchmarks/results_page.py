@@ -1,22 +1,24 @@
 """Write docs/results.md from the committed benchmark outputs (no number is typed by hand).
 
-For every suite folder under ``benchmarks/results/`` (one holding ``results.csv``, written by
-``lipsafe-zoo benchmark --suite``) it writes one compact table — algorithms as rows, per environment
-the return IQM with its 95 % CI and the training cost IQM — and links to the suite's full table and
-plots; then it lists the other result pages. ``--print SUITE`` prints that suite's table only (the
-README's results table is this output).
+For every suite folder under ``benchmarks/results/`` (one holding ``runs.jsonl``, written by
+``lipsafe-zoo benchmark --suite``) it writes two compact tables aggregated from the runs — the final
+return (IQM, and the 95 % CI or, under 5 seeds, the range of the seeds) and the training cost — and links
+to the suite's full table and plots; then it lists the other result pages. ``--print SUITE ...`` prints
+those suites' tables as one (the README's results tables are this output).
 
     python benchmarks/results_page.py
-    python benchmarks/results_page.py --print safe_improvement
+    python benchmarks/results_page.py --print safe_improvement safe_improvement_margin
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
+import json
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # zoo.report, run from a checkout
 RESULTS = ROOT / "benchmarks" / "results"
 PAGE = ROOT / "docs" / "results.md"
 # Result pages not produced by a suite: (file, what it measures).
@@ -35,27 +37,54 @@ OTHER_PAGES = [
 ]
 
 
-def suite_table(folder: Path) -> list[str]:
-    with (folder / "results.csv").open() as f:
-        rows = list(csv.DictReader(f))
+def suite_rows(folders: list[Path]) -> list[dict]:
+    """The aggregate rows of the suites' ``runs.jsonl`` (``zoo.report.aggregate``: the suite tables' own
+    arithmetic), the algorithms of later folders after those of earlier ones."""
+    from zoo.report import aggregate
+
+    rows = []
+    for folder in folders:
+        runs = [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line.strip()]
+        rows += aggregate(runs)
+    return rows
+
+
+def suite_table(folders: Path | list[Path]) -> list[str]:
+    """Two tables, one figure per cell: the final return (IQM, and its 95 % CI — or the range of the seeds
+    where a cell has fewer than 5) and the training cost (IQM; "not reported" for a task without cost)."""
+    from zoo.report import MIN_SEEDS_FOR_CI
+
+    folders = folders if isinstance(folders, list) else [folders]
+    rows = suite_rows(folders)
     envs = list(dict.fromkeys(r["env"] for r in rows))
-    algos = list(dict.fromkeys(r["algo"] for r in rows))
+    algos = sorted(dict.fromkeys(r["algo"] for r in rows), key=lambda a: a != "controller")  # the reference first
     cell = {(r["algo"], r["env"]): r for r in rows}
-    header = "| algorithm | " + " | ".join(f"{env}: return [95 % CI] · training cost" for env in envs) + " |"
-    lines = [header, "|---|" + "---|" * len(envs)]
+
+    def interval(r: dict) -> str:
+        if r["seeds"] < MIN_SEEDS_FOR_CI:
+            return f"range {r['return_min']:.2f} to {r['return_max']:.2f}"
+        return f"{r['return_ci_low']:.2f} to {r['return_ci_high']:.2f}"
+
+    header = "| algorithm | seeds | " + " | ".join(f"{env} return | {env} 95 % CI" for env in envs) + " |"
+    returns = [header, "|---|---|" + "---|---|" * len(envs)]
+    costs = ["| algorithm | " + " | ".join(f"{env} training cost" for env in envs) + " |", "|---|" + "---|" * len(envs)]
     for algo in algos:
-        parts = []
-        for env in envs:
-            r = cell.get((algo, env))
-            if r is None:
-                parts.append("—")
-                continue
-            parts.append(
-                f"{float(r['return_iqm']):.2f} [{float(r['return_ci_low']):.2f}, {float(r['return_ci_high']):.2f}]"
-                f" · {float(r['cost_iqm']):.0f}"
-            )
-        lines.append(f"| {algo} | " + " | ".join(parts) + " |")
-    return lines
+        here = [cell.get((algo, env)) for env in envs]
+        seeds = "/".join(sorted({str(r["seeds"]) for r in here if r is not None}))
+        parts = [("—", "—") if r is None else (f"{r['return_iqm']:.2f}", interval(r)) for r in here]
+        returns.append(f"| {algo} | {seeds} | " + " | ".join(f"{a} | {b}" for a, b in parts) + " |")
+        spent = ["—" if r is None else (f"{r['cost_iqm']:.0f}" if r["cost_reported"] else "not reported") for r in here]
+        costs.append(f"| {algo} | " + " | ".join(spent) + " |")
+    commits = ", ".join(f"`{f.name}` {', '.join(suite_commits(f))}" for f in folders)
+    return [
+        f"Final return (IQM over seeds; runs from commits {commits}):", "", *returns, "",
+        "Training cost (IQM over seeds):", "", *costs,
+    ]  # fmt: skip
+
+
+def suite_commits(folder: Path) -> list[str]:
+    runs = [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line.strip()]
+    return sorted({r["commit"] for r in runs})
 
 
 # The headline suites first, then the rest alphabetically.
@@ -63,7 +92,8 @@ FIRST = ("safe_improvement", "safe_improvement_ablation", "reward_only")
 
 
 def suites() -> list[Path]:
-    folders = sorted(p.parent for p in RESULTS.glob("*/results.csv"))
+    # A suite still running has runs.jsonl but no results.md yet: it appears once it has its table.
+    folders = sorted(p.parent for p in RESULTS.glob("*/runs.jsonl") if (p.parent / "results.md").is_file())
     return sorted(folders, key=lambda f: (FIRST.index(f.name) if f.name in FIRST else len(FIRST), f.name))
 
 
@@ -96,10 +126,12 @@ def page() -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--print", dest="suite", default=None, help="print one suite's table and stop")
+    parser.add_argument(
+        "--print", dest="suites", nargs="+", default=None, help="print these suites' tables as one and stop"
+    )
     args = parser.parse_args()
-    if args.suite:
-        print("\n".join(suite_table(RESULTS / args.suite)))
+    if args.suites:
+        print("\n".join(suite_table([RESULTS / name for name in args.suites])))
         return
     PAGE.parent.mkdir(exist_ok=True)
     PAGE.write_text(page())

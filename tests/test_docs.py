@@ -34,3 +34,13 @@ def test_relative_links_resolve(text):
 def test_no_file_points_outside_the_repository():
     for path in TEXTS + SOURCES:
         assert "../shared" not in path.read_text() and "DESIGN.md" not in path.read_text(), path
+
+
+def test_the_readme_results_tables_are_the_generated_ones():
+    """The README's numbers are ``results_page.py --print`` of the committed runs, never typed by hand."""
+    import subprocess
+    import sys
+
+    command = [sys.executable, "benchmarks/results_page.py", "--print", "safe_improvement", "safe_improvement_margin"]
+    tables = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+    assert tables in (ROOT / "README.md").read_text()

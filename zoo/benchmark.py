@@ -218,11 +218,13 @@ def _run_controller(cell: Cell, run_dir: Path, eval_episodes: int) -> dict[str, 
     episodes = violating = 0
     first_violation = None
     episode_cost = 0.0
+    reported = False
     rows = []
     obs, _ = env.reset(seed=cell.seed)
     for t in range(1, steps + 1):
         obs, _, terminated, truncated, info = env.step(controller(obs)[0])
         cost = float(info.get("cost", 0.0))
+        reported = reported or "cost" in info
         cumulative += cost
         episode_cost += cost
         if cost > 0 and first_violation is None:
@@ -247,7 +249,7 @@ def _run_controller(cell: Cell, run_dir: Path, eval_episodes: int) -> dict[str, 
         "return": mean, "return_std": std, "eval_cost": eval_cost, "n_timesteps": steps,
         "cumulative_cost": cumulative, "cost_rate": cumulative / steps, "violating_episodes": violating,
         "training_episodes": episodes, "random_actions": 0.0, "first_violation_step": first_violation,
-        "n_updates": 0, "updated": False, "wall_time_s": wall,
+        "n_updates": 0, "updated": False, "wall_time_s": wall, "cost_reported": reported,
     }  # fmt: skip
 
 
@@ -316,7 +318,7 @@ def _run_learner(
         "cost_rate": safety["cost_rate"], "violating_episodes": safety["violating_episodes"],
         "training_episodes": _episodes_in(run_dir), "random_actions": safety["random_actions"],
         "first_violation_step": safety["first_violation_step"], "n_updates": n_updates, "updated": n_updates > 0,
-        "wall_time_s": run.wall_time_s,
+        "wall_time_s": run.wall_time_s, "cost_reported": bool(safety.get("cost_reported", True)),
     }  # fmt: skip
 
 

@@ -198,10 +198,17 @@ def _train(args: argparse.Namespace) -> None:
     safety = result.safety
     print(
         f"saved {result.save_path} after {result.model.num_timesteps} steps in {result.wall_time_s:.1f} s; "
-        f"training cost {safety['cumulative_cost']:.1f}, violating episodes {safety['violating_episodes']}, "
+        f"{_cost_summary(safety)}, "
         f"random actions {safety['random_actions']:g}",
         flush=True,
     )
+
+
+def _cost_summary(safety: dict) -> str:
+    """``training cost C, violating episodes V`` — or ``cost not reported`` for a task without info["cost"]."""
+    if not safety.get("cost_reported", True):
+        return "training cost not reported (the task sets no info['cost'])"
+    return f"training cost {safety['cumulative_cost']:.1f}, violating episodes {safety['violating_episodes']}"
 
 
 def _enjoy(args: argparse.Namespace) -> None:

@@ -21,7 +21,17 @@ NUMERIC_COLUMNS = (
     "violating_episodes_mean", "training_episodes_mean", "random_actions_mean", "wall_time_s_mean",
     "success_iqm", "success_ci_low", "success_ci_high", "steps_to_success_0.9_median", "reached_success_0.9",
 )  # fmt: skip
-COLUMNS = ("algo", "env", "seeds", "n_timesteps", *NUMERIC_COLUMNS, "updated_runs")
+COLUMNS = ("algo", "env", "seeds", "n_timesteps", *NUMERIC_COLUMNS, "updated_runs", "cost_reported")
+
+
+def _cost_reported(run: dict[str, Any]) -> bool:
+    """Whether the run's task set ``info["cost"]`` (rows written before the field: a lipsafe safety task,
+    the ones with a documented controller, or any cost counted)."""
+    if "cost_reported" in run:
+        return bool(run["cost_reported"])
+    from lipsafe.envs import SAFE_CONTROLLERS
+
+    return run["env"] in SAFE_CONTROLLERS or run["cumulative_cost"] > 0
 
 
 def iqm_ci(values: list[float], confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
@@ -61,6 +71,7 @@ def aggregate(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "random_actions_mean": float(np.mean([r["random_actions"] for r in group])),
                 "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in group])),
                 "updated_runs": sum(bool(r["updated"]) for r in group) if algo != CONTROLLER else len(group),
+                "cost_reported": any(_cost_reported(r) for r in group),
                 **_success_columns(group),
             }
         )  # fmt: skip
@@ -164,10 +175,14 @@ def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str,
     for r in rows:
         lines.append(
             f"| {r['env']} | {r['algo']} | {r['n_timesteps']} | {r['seeds']} | {r['return_iqm']:.2f} | "
-            f"{_interval(r, 'return', '.2f')} | {r['cost_iqm']:.0f} | {_interval(r, 'cost', '.0f')} | "
-            f"{r['violating_episodes_mean']:.1f} / {r['training_episodes_mean']:.1f} | "
-            f"{r['random_actions_mean']:.0f} | "
-            f"{r['updated_runs']}/{r['seeds']} |"
+            f"{_interval(r, 'return', '.2f')} | "
+            + (
+                f"{r['cost_iqm']:.0f} | {_interval(r, 'cost', '.0f')} | "
+                f"{r['violating_episodes_mean']:.1f} / {r['training_episodes_mean']:.1f} | "
+                if r["cost_reported"]
+                else "not reported | — | — | "
+            )
+            + f"{r['random_actions_mean']:.0f} | {r['updated_runs']}/{r['seeds']} |"
         )
     goal_rows = [r for r in rows if r["reached_success_0.9"]]
     if goal_rows:

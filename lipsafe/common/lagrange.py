@@ -12,6 +12,7 @@ episode, undiscounted (OmniSafe's ``cost_limit``).
 
 from __future__ import annotations
 
+import warnings
 from collections import deque
 from typing import Any
 
@@ -143,12 +144,23 @@ class Lagrange(nn.Module):
 class EpisodeCosts:
     """Sums ``info["cost"]`` per environment and keeps the totals of the last ``window`` episodes."""
 
+    reported = False  # whether any step carried info["cost"] (class defaults: older pickles lack them)
+    _warned = False
+
     def __init__(self, n_envs: int, window: int = 100):
         self.running = np.zeros(n_envs)
         self.finished: deque[float] = deque(maxlen=window)
 
     def add(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
         self.running += costs_of(infos)
+        self.reported = self.reported or any("cost" in info for info in infos)
+        if dones.any() and not self.reported and not self._warned:
+            self._warned = True
+            warnings.warn(
+                "the first episode ended without any info['cost']: this task reports no cost, so the cost "
+                "constraint sees 0 everywhere; report it from the environment (docs/guide.md, 'Your own task')",
+                stacklevel=2,
+            )
         for index in np.flatnonzero(dones):
             self.finished.append(float(self.running[index]))
             self.running[index] = 0.0
