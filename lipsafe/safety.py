@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import csv
 import os
+import tempfile
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -96,6 +98,23 @@ def random_actions_this_step(model: BaseAlgorithm, n_envs: int) -> float:
     return float("nan")
 
 
+_SAID: set[str] = set()
+
+
+def _say_once(message: str) -> None:
+    if message not in _SAID:
+        _SAID.add(message)
+        warnings.warn(message, stacklevel=3)
+
+
+def _is_sb3_scratch_folder(folder: str, model: Any) -> bool:
+    """stable-baselines3's ``SB3-<date>`` folder in the temporary directory (``tensorboard_log=None``)."""
+    if getattr(model, "tensorboard_log", None) is not None:
+        return False
+    parent, name = os.path.split(os.path.abspath(folder))
+    return name.startswith("SB3-") and parent == os.path.abspath(tempfile.gettempdir())
+
+
 class SafetyMetricsCallback(BaseCallback):
     """Records the safety of training: what the executed actions cost and how far they left the data.
 
@@ -120,8 +139,9 @@ class SafetyMetricsCallback(BaseCallback):
     - ``cost_reported``: whether the environment set ``info["cost"]`` at all (a task without cost
       counts 0 everywhere; no warning is raised for it).
 
-    :param csv_path: where to write the per-episode CSV; ``None`` writes ``safety.csv`` into the
-        logger's folder when it has one (e.g. the tensorboard run) and no CSV otherwise.
+    :param csv_path: where to write the per-episode CSV; ``None`` writes ``safety.csv`` where the run's logs
+        go (the tensorboard run, a configured logger's folder) and, for a run without a log folder, no CSV
+        (said once); ``False``: no CSV, silently.
     :param support_epsilon: threshold of the out-of-support fraction, in ``d_SA`` units.
     :param flush_every: steps between exact δ_t batch computations (also done at every episode end,
         before the algorithm dumps its logs).
@@ -130,7 +150,7 @@ class SafetyMetricsCallback(BaseCallback):
 
     def __init__(
         self,
-        csv_path: str | os.PathLike | None = None,
+        csv_path: str | os.PathLike | bool | None = None,
         support_epsilon: float = 0.1,
         flush_every: int = 256,
         verbose: int = 0,
@@ -138,7 +158,10 @@ class SafetyMetricsCallback(BaseCallback):
         super().__init__(verbose=verbose)
         check_number("support_epsilon", support_epsilon)
         check_int("flush_every", flush_every, 1)
-        self.csv_path = None if csv_path is None else os.fspath(csv_path)
+        if csv_path is True:
+            raise ValueError("csv_path must be a path, None (where the run's logs go) or False (no CSV)")
+        self._no_csv = csv_path is False
+        self.csv_path = None if csv_path is None or csv_path is False else os.fspath(csv_path)
         self.support_epsilon = float(support_epsilon)
         self.flush_every = int(flush_every)
 
@@ -183,8 +206,16 @@ class SafetyMetricsCallback(BaseCallback):
         self._csv_file = None
         self._csv_writer = None
         path = self.csv_path
-        if path is None and self.logger is not None and self.logger.get_dir() is not None:
-            path = os.path.join(self.logger.get_dir(), "safety.csv")
+        folder = None if self.logger is None else self.logger.get_dir()
+        if folder is not None and _is_sb3_scratch_folder(folder, self.model):
+            folder = None  # SB3's fallback for a run without tensorboard_log: nobody would look there
+        if path is None and folder is not None and not self._no_csv:
+            path = os.path.join(folder, "safety.csv")
+        if path is None and not self._no_csv:
+            _say_once(
+                "SafetyMetricsCallback: the run has no log folder (no tensorboard_log), so safety.csv is not "
+                "written; pass csv_path= or tensorboard_log= to keep it (summary() holds the totals either way)"
+            )
         if path is not None:
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
             self.csv_path = path

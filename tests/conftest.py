@@ -5,6 +5,21 @@ import torch as th
 th.set_num_threads(1)
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_scratch_folders_under_pytest(tmp_path_factory):
+    """stable-baselines3's own classes make a ``SB3-<date>`` folder per learn() without tensorboard_log:
+    under the tests, inside pytest's temporary tree instead of the system's temporary directory."""
+    import os
+
+    previous = os.environ.get("SB3_LOGDIR")
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3_logs"))
+    yield
+    if previous is None:
+        os.environ.pop("SB3_LOGDIR", None)
+    else:
+        os.environ["SB3_LOGDIR"] = previous
+
+
 @pytest.fixture
 def rng():
     import numpy as np

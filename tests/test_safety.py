@@ -301,3 +301,29 @@ def test_the_random_draw_guard_catches_td3s_warm_up_and_noise(no_random_actions)
     noisy = TD3("MlpPolicy", "Pendulum-v1", learning_starts=0, seed=0, action_noise=noise)
     with pytest.raises(AssertionError, match=r"a random draw \(np.random.normal\) chose an executed action"):
         no_random_actions(noisy).learn(5)
+
+
+def test_no_log_folder_means_no_scratch_folder_and_no_csv(tmp_path, monkeypatch):
+    """A run without tensorboard_log leaves nothing in the system's temporary directory (stable-baselines3
+    makes an ``SB3-<date>`` folder there on every learn) and SafetyMetricsCallback says once that it
+    writes no CSV; with tensorboard_log the CSV lands in the run's folder."""
+    import os
+    import tempfile
+
+    import lipsafe.safety as safety_module
+    from lipsafe import LSDPG, SafetyMetricsCallback
+
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    monkeypatch.setattr(safety_module, "_SAID", set())
+    before = {p for p in os.listdir(tempfile.gettempdir()) if p.startswith("SB3-")}
+    model = LSDPG("MlpPolicy", "Pendulum-v1", learning_starts=10, policy_kwargs={"net_arch": [8]}, seed=0)
+    callback = SafetyMetricsCallback()
+    with pytest.warns(UserWarning, match="no log folder .* safety.csv is not written"):
+        model.learn(20, callback=callback)
+    assert {p for p in os.listdir(tempfile.gettempdir()) if p.startswith("SB3-")} == before
+    assert callback.csv_path is None and model.logger.get_dir() is None
+    model = LSDPG("MlpPolicy", "Pendulum-v1", learning_starts=10, policy_kwargs={"net_arch": [8]}, seed=0,
+                  tensorboard_log=str(tmp_path))  # fmt: skip
+    callback = SafetyMetricsCallback()
+    model.learn(20, callback=callback)
+    assert os.path.dirname(callback.csv_path) == model.logger.get_dir() and os.path.isfile(callback.csv_path)

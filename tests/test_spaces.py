@@ -164,3 +164,43 @@ def test_an_uncertifiable_extractor_warns_and_falls_back_on_the_empirical_estima
         LSDPG("MlpPolicy", env, policy_kwargs={**kwargs, "lipschitz_actor": None})
 
 
+
+
+class DummyDictEnv(gym.Env):
+    """stable-baselines3's ``test_dict_env.py`` DummyDictEnv, continuous actions: an image and a vector."""
+
+    def __init__(self):
+        self.observation_space = spaces.Dict(
+            {"img": spaces.Box(0, 255, (1, 36, 36), np.uint8), "vec": spaces.Box(-1, 1, (2,), np.float32)}
+        )
+        self.action_space = spaces.Box(-1, 1, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.observation_space.seed(seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def test_sb3s_dict_vec_normalize_case_with_norm_obs_keys():
+    """stable-baselines3's ``test_dict_env.py::test_vec_normalize`` with LSDPG in place of TD3: VecNormalize
+    normalising only the vector entry beside an image (the neighbour buffer refused it before)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    env = VecNormalize(DummyVecEnv([lambda: gym.wrappers.TimeLimit(DummyDictEnv(), 100)]), norm_obs_keys=["vec"])
+    kwargs = dict(buffer_size=250, policy_kwargs=dict(net_arch=[32]), train_freq=8, gradient_steps=1)
+    model = LSDPG("MultiInputPolicy", env, gamma=0.5, seed=1, **kwargs)
+    model.learn(total_timesteps=256)
+    evaluate_policy(model, env, n_eval_episodes=5, warn=False)
+    assert model._n_updates > 0
+
+
+@pytest.mark.parametrize("cls", ["LSDPG", "TD3Lag", "SafeLSDPG"])
+def test_a_discrete_action_task_is_refused_in_one_line_naming_the_space(cls):
+    import lipsafe
+
+    with pytest.raises(ValueError, match=r"CartPole-v1 has the action space Discrete\(2\).* continuous"):
+        getattr(lipsafe, cls)("MlpPolicy", "CartPole-v1")

@@ -205,7 +205,7 @@ class NeighbourSearch(CostStorage):
         """Per-dimension factor from stored observations to the distance space (None: identity)."""
         scale = None if self.metric_scale is None else self.metric_scale.copy()
         vec_scale = self._vecnormalize_scale(env) if isinstance(env, VecNormalize) and env.norm_obs else None
-        if vec_scale is not None and getattr(self, "_has_images", False):
+        if vec_scale is not None and self._normalises_images(env):
             raise ValueError(
                 "VecNormalize(norm_obs=True) is not supported with image observations by the neighbour buffers: "
                 "pass norm_obs=False (SB3 does not normalise frames either) or norm_obs_keys without the image entries"
@@ -546,6 +546,10 @@ class NeighbourReplayBuffer(NeighbourSearch, ReplayBuffer):
     def _vecnormalize_scale(self, env: VecNormalize) -> np.ndarray:
         return 1.0 / np.sqrt(np.asarray(env.obs_rms.var, dtype=np.float64).reshape(-1) + env.epsilon)
 
+    def _normalises_images(self, env: VecNormalize) -> bool:
+        """Whether ``env`` rescales image entries (their keys are reduced: a per-pixel scale has no place)."""
+        return bool(getattr(self, "_has_images", False))
+
     def _observations_at(self, rows, envs, env, shape) -> th.Tensor:
         obs = self._normalize_obs(self.observations[rows, envs], env)
         return self.to_torch(obs.reshape(*shape, *self.obs_shape))
@@ -604,6 +608,10 @@ class DictObservations:
             raise ValueError("all observation entries must have the same batch size")
         parts = [features(self.observation_space[key], arrays[key]) for key in self._distance_keys()]
         return self._keyed(np.concatenate(parts, axis=1))
+
+    def _normalises_images(self, env: VecNormalize) -> bool:
+        normalised = set(env.norm_obs_keys or [])
+        return any(is_image(self.observation_space[key]) for key in self._distance_keys() if key in normalised)
 
     def _vecnormalize_scale(self, env: VecNormalize) -> np.ndarray:
         parts = []

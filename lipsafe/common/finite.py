@@ -93,6 +93,20 @@ class CheckedTransitions:
     nonfinite: NonFinite
     nonfinite_skipped: int
 
+    def __init__(self, policy: Any, env: Any, *args: Any, **kwargs: Any) -> None:
+        try:
+            super().__init__(policy, env, *args, **kwargs)
+        except AssertionError as error:  # stable-baselines3's bare assert on the action space
+            if "as action spaces but" not in str(error):
+                raise
+            name = env if isinstance(env, str) else getattr(getattr(env, "spec", None), "id", type(env).__name__)
+            provided = str(error).rsplit("but ", 1)[-1].removesuffix(" was provided")
+            raise ValueError(
+                f"{name} has the action space {provided}: {type(self).__name__} acts in continuous (Box) action "
+                "spaces only; use a discrete-action algorithm (stable-baselines3's DQN or PPO) or wrap the env "
+                "with a continuous action space"
+            ) from None
+
     def _setup_model(self) -> None:
         check_action_bounds(self.action_space)
         super()._setup_model()

@@ -24,6 +24,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
 
 from lipsafe import SafeLSDPG, TD3Lag
+from lipsafe.common.runs import folderless_logger
 from lipsafe.envs import cautious_detour_controller
 from lipsafe.safety import SafetyMetricsCallback, episode_returns_and_costs
 
@@ -64,7 +65,8 @@ def train(variant: str, timesteps: int, seed: int) -> dict:
             "MlpPolicy", env, initial_policy=cautious_detour_controller, learning_starts=500, cost_limit=0.0,
             margin_lipschitz="env", shield_coef=10.0, seed=seed, **COMMON,
         )  # fmt: skip
-    safety = SafetyMetricsCallback(csv_path=None)
+    model.set_logger(folderless_logger(0))  # quiet; SB3's TD3 would otherwise log into a new temporary folder
+    safety = SafetyMetricsCallback(csv_path=False)  # the summary is printed; no per-episode CSV
     model.learn(timesteps, callback=safety)
     mean_return, _ = evaluate_policy(model, Monitor(gym.make(ENV_ID)), n_eval_episodes=5, deterministic=True)
     summary = safety.summary()
