@@ -44,3 +44,41 @@ def test_the_readme_results_tables_are_the_generated_ones():
     command = [sys.executable, "benchmarks/results_page.py", "--print", "safe_improvement", "safe_improvement_margin"]
     tables = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
     assert tables in (ROOT / "README.md").read_text()
+
+
+def test_every_key_lsdpg_and_safe_lsdpg_log_is_documented():
+    """Every ``train/``, ``safety/``, ``lipschitz/`` and ``knn/`` key that LSDPG (both explorations) and
+    SafeLSDPG (cost critic and margin certificate) log under SafetyMetricsCallback is in docs/guide.md."""
+    from stable_baselines3.common.logger import Logger
+
+    from lipsafe import LSDPG, SafeLSDPG, SafetyMetricsCallback
+    from lipsafe.envs import cautious_detour_controller
+
+    seen: set[str] = set()
+
+    class Keys(Logger):
+        def record(self, key, value, exclude=None):
+            seen.add(key)
+            super().record(key, value, exclude)
+
+        def record_mean(self, key, value, exclude=None):
+            seen.add(key)
+            super().record_mean(key, value, exclude)
+
+    small = dict(learning_starts=100, batch_size=32, policy_kwargs={"net_arch": [16]}, seed=0)
+    safe = dict(initial_policy=cautious_detour_controller)
+    for cls, env, kwargs in [
+        (LSDPG, "Pendulum-v1", {}),
+        (LSDPG, "Pendulum-v1", {"exploration": "optimistic"}),
+        (SafeLSDPG, "HazardPointMass-v1", {"cost_limit": 1.0, **safe}),
+        (SafeLSDPG, "HazardPointMass-v1", {"cost_limit": 0.0, "margin_lipschitz": "env", **safe}),
+    ]:
+        model = cls("MlpPolicy", env, **small, **kwargs)
+        model.set_logger(Keys(None, []))
+        model.learn(400, callback=SafetyMetricsCallback(csv_path=False), log_interval=1)
+    guide = (ROOT / "docs" / "guide.md").read_text()
+    ours = {k for k in seen if k.split("/")[0] in ("train", "safety", "lipschitz", "knn")}
+    assert len(ours) > 30
+    # The callback's own keys are listed by their name under "Logged under `safety/`".
+    missing = sorted(k for k in ours if f"`{k}`" not in guide and f"`{k.split('/', 1)[1]}`" not in guide)
+    assert not missing, f"logged but not documented in docs/guide.md: {missing}"
