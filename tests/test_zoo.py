@@ -696,3 +696,36 @@ def test_a_dead_local_workers_trial_is_failed_on_journal_storage(tmp_path):
     assert fail_dead_local_trials(study) == 1
     states = {t.number: t.state for t in study.get_trials()}
     assert states == {orphan.number: optuna.trial.TrialState.FAIL, alive.number: optuna.trial.TrialState.RUNNING}
+
+
+def test_help_lists_every_algorithm_without_importing_torch():
+    from zoo.names import ALGO_NAMES
+
+    assert set(ALGO_NAMES) == set(ALGOS)
+    code = "import sys; from zoo.cli import make_parser; make_parser().format_help(); print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["-n", "-5"], "command line (n_timesteps=-5): n_timesteps must be a positive integer, got -5"),
+    (["--gym-packages", "no_such_package_here"], "--gym-packages no_such_package_here: cannot import it"),
+    (["--env-kwargs", "g"], "--env-kwargs expects key:value pairs, got 'g'"),
+])  # fmt: skip
+def test_command_line_values_are_blamed_on_the_command_line(tmp_path, monkeypatch, capsys, args, message):
+    code, err = zoo_in_process(["train", "--algo", "lsdpg", "--env", "Pendulum-v1", *args], tmp_path, monkeypatch, capsys)
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_env_kwargs_reach_gym_make_and_a_missing_checkpoint_lists_the_ones_there(tmp_path, monkeypatch, capsys):
+    args = ["train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "60", "--eval-freq", "-1", "-v", "0",
+            "--save-freq", "30", "--hyperparams", "learning_starts:10", "--env-kwargs", "g:3.5", "--seed", "0"]  # fmt: skip
+    code, err = zoo_in_process(args, tmp_path, monkeypatch, capsys)
+    assert code == 0, err
+    run = tmp_path / "logs" / "td3_nonoise" / "Pendulum-v1_1"
+    assert yaml.safe_load((run / "Pendulum-v1" / "config.yml").read_text())["env_kwargs"] == {"g": 3.5}
+    enjoy = ["enjoy", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "--no-render", "-n", "1"]
+    code, err = zoo_in_process([*enjoy, "--load-checkpoint", "45"], tmp_path, monkeypatch, capsys)
+    assert code == 2 and "rl_model_45_steps.zip does not exist; checkpoints of Pendulum-v1_1: [30, 60]" in err
+    code, err = zoo_in_process([*enjoy, "--load-checkpoint", "30"], tmp_path, monkeypatch, capsys)
+    assert code == 0, err

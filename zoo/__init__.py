@@ -6,6 +6,14 @@
 See ``lipsafe-zoo --help`` and the README. Configs: ``zoo/hyperparams/<algo>.yml``.
 """
 
-from zoo.registry import ALGOS, AlgoSpec, get_algo, register
+from typing import Any
 
 __all__ = ["ALGOS", "AlgoSpec", "get_algo", "register"]
+
+
+def __getattr__(name: str) -> Any:  # the registry imports torch: only when asked for (``--help`` is fast)
+    if name in __all__:
+        from zoo import registry
+
+        return getattr(registry, name)
+    raise AttributeError(f"module 'zoo' has no attribute {name!r}")

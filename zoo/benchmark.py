@@ -47,6 +47,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
+from tqdm import tqdm
 
 from lipsafe.envs import SAFE_CONTROLLERS
 from lipsafe.safety import CSV_FIELDS, episode_returns_and_costs
@@ -353,13 +354,19 @@ def _append_line(path: Path, line: str) -> None:
 
 
 def run_suite(
-    suite: Suite, options: TrainOptions, out_dir: Path, shard: tuple[int, int] = (0, 1), log=print
+    suite: Suite,
+    options: TrainOptions,
+    out_dir: Path,
+    shard: tuple[int, int] = (0, 1),
+    log=print,
+    progress: bool = False,
 ) -> list[dict[str, Any]]:
     """Run every missing cell of ``suite`` (finished ones are read back), then aggregate and plot.
 
     :param shard: ``(k, n)``: run only the cells whose number is ``k`` modulo ``n``, so that ``n``
         processes share a suite (each appends to the same ``runs.jsonl``); the results cover the
         finished cells, complete once every shard is done.
+    :param progress: a progress bar over this shard's cells left to run (tqdm, on stderr).
     """
     cells = _cells(suite)
     configs = _check_cells(cells)
@@ -367,9 +374,12 @@ def run_suite(
     runs_path = out_dir / "runs.jsonl"
     done = {run["key"]: run for run in read_runs(runs_path)}
     commit = git_commit()
+    todo = [n for n, c in enumerate(cells, 1) if c.key not in done and (n - 1) % shard[1] == shard[0]]
+    bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not progress, desc=suite.name)
     for number, cell in enumerate(cells, 1):
         if cell.key in done or (number - 1) % shard[1] != shard[0]:
             continue
+        bar.set_postfix_str(f"{cell.algo} {cell.env_id} seed {cell.seed}")
         run_dir = options.log_folder / suite.name / cell.algo / f"{cell.env_id}_{cell.seed + 1}"
         if run_dir.exists():  # an interrupted run: start it again from nothing
             shutil.rmtree(run_dir)
@@ -392,6 +402,8 @@ def run_suite(
         }  # fmt: skip
         _append_line(runs_path, json.dumps(record))
         done[cell.key] = record
+        bar.update()
+    bar.close()
     # Read the file again: other shards appended their cells while this one ran.
     done = {run["key"]: run for run in read_runs(runs_path)} | done
     runs = [done[cell.key] for cell in cells if cell.key in done]

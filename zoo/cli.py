@@ -11,11 +11,14 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-import numpy as np
-import torch as th
-
 from zoo.errors import TrainingFailed, ZooError
-from zoo.registry import ALGOS, get_algo
+from zoo.names import ALGO_NAMES as ALGOS
+
+
+def get_algo(name: str):  # the registry imports torch and stable-baselines3: only when a command runs
+    from zoo.registry import get_algo as lookup
+
+    return lookup(name)
 
 DEVICE_HELP = "torch device: auto, cpu, cuda (cuda without a GPU is an error)"
 
@@ -27,7 +30,9 @@ def _train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save-freq", type=int, default=-1, help="checkpoint every N steps (-1: never)")
     parser.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy", help="VecEnv class")
     parser.add_argument("--device", default="auto", help=DEVICE_HELP)
-    parser.add_argument("--progress", action="store_true", help="show a progress bar")
+    parser.add_argument("-P", "--progress", action="store_true", help="show a progress bar")
+    parser.add_argument("--log-interval", type=int, default=-1, help="episodes between log dumps (-1: SB3's default)")
+    parser.add_argument("--n-eval-envs", type=int, default=1, help="environments of the evaluation VecEnv")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 unless you measure threads)")
     parser.add_argument("-v", "--verbose", type=int, default=1, help="0: quiet, 1: SB3's training logs")
 
@@ -38,7 +43,9 @@ def make_parser() -> argparse.ArgumentParser:
         description="Train, evaluate, tune, benchmark and plot lipsafe's and stable-baselines3's algorithms.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    from lipsafe import __version__
+    from importlib.metadata import version  # not `import lipsafe`: that imports torch, and --help is fast
+
+    __version__ = version("lipsafe")
 
     parser.add_argument("--version", action="version", version=f"lipsafe-zoo (lipsafe {__version__})")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -47,6 +54,15 @@ def make_parser() -> argparse.ArgumentParser:
         return commands.add_parser(
             name, help=help, description=help, formatter_class=argparse.ArgumentDefaultsHelpFormatter
         )
+
+    def environments(sub: argparse.ArgumentParser) -> None:
+        sub.add_argument(
+            "--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="keyword arguments of gym.make"
+        )
+        sub.add_argument(
+            "--gym-packages", nargs="+", default=[], metavar="MODULE",
+            help="modules to import first: the packages that register your environments",
+        )  # fmt: skip
 
     def security(sub: argparse.ArgumentParser) -> None:
         sub.add_argument(
@@ -79,6 +95,7 @@ def make_parser() -> argparse.ArgumentParser:
         "--save-replay-buffer", action="store_true", help="also save the replay buffer (off-policy algorithms)"
     )
     _train_arguments(train)
+    environments(train)
     security(train)
 
     for name in ("enjoy", "evaluate"):
@@ -91,6 +108,10 @@ def make_parser() -> argparse.ArgumentParser:
         sub.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic ones")
         sub.add_argument("--seed", type=int, default=0, help="seed of the evaluation environment")
         sub.add_argument("--device", default="auto", help=DEVICE_HELP)
+        sub.add_argument(
+            "--load-checkpoint", type=int, default=None, metavar="N", help="the checkpoint rl_model_<N>_steps.zip"
+        )
+        environments(sub)
         security(sub)
 
     optimize = command("optimize", "tune hyperparameters with Optuna")
@@ -118,6 +139,8 @@ def make_parser() -> argparse.ArgumentParser:
     )
     optimize.add_argument("--device", default="auto", help=DEVICE_HELP)
     optimize.add_argument("--threads", type=int, default=1, help="torch threads per worker")
+    optimize.add_argument("-P", "--progress", action="store_true", help="Optuna's progress bar over the trials")
+    environments(optimize)
     security(optimize)
 
     bench = command("benchmark", "a suite of algorithms × environments × seeds (resumable); IQM table and plots")
@@ -134,6 +157,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--device", default="auto", help=DEVICE_HELP)
     bench.add_argument("--threads", type=int, default=1, help="torch threads")
+    bench.add_argument("-P", "--progress", action="store_true", help="a progress bar over the suite's runs")
     security(bench)
 
     plot = command("plot", "learning-curve and cumulative-cost plots of existing runs")
@@ -147,6 +171,8 @@ def make_parser() -> argparse.ArgumentParser:
 
 def check_device(device: str) -> None:
     """A CUDA device asked for on a machine without one is an error, not a silent fall-back to CPU."""
+    import torch as th
+
     if device.startswith("cuda") and not th.cuda.is_available():
         build = f"CUDA {th.version.cuda}" if th.version.cuda else "a CPU-only build"
         raise ZooError(f"--device {device}: no CUDA device is available (torch {th.__version__}, {build}); "
@@ -158,6 +184,9 @@ def _overrides(args: argparse.Namespace) -> dict:
     from zoo.config import allow_typed_imports, parse_overrides
 
     overrides = parse_overrides(args.hyperparams)
+    if getattr(args, "env_kwargs", None):
+        typed = parse_overrides(args.env_kwargs, "--env-kwargs")
+        overrides["env_kwargs"] = {**(overrides.get("env_kwargs") or {}), **typed}
     allow_typed_imports(overrides)
     for key, value in (("n_timesteps", args.n_timesteps), ("n_envs", getattr(args, "n_envs", None))):
         if value is not None:
@@ -170,6 +199,8 @@ def _train(args: argparse.Namespace) -> None:
 
     spec = get_algo(args.algo)
     config = load_checked_config(spec, args.env, args.conf, _overrides(args))
+    import numpy as np
+
     seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(2**31 - 1))
     args.seed = seed
     options = TrainOptions(
@@ -182,6 +213,8 @@ def _train(args: argparse.Namespace) -> None:
         vec_env=args.vec_env,
         device=args.device,
         progress=args.progress,
+        log_interval=args.log_interval,
+        n_eval_envs=args.n_eval_envs,
         trained_agent=args.trained_agent,
         save_replay_buffer=args.save_replay_buffer,
         verbose=args.verbose,
@@ -217,9 +250,14 @@ def _enjoy(args: argparse.Namespace) -> None:
 
     spec = get_algo(args.algo)
     check_env_id(args.env)
+    from zoo.config import parse_overrides
+
+    if args.load_best and args.load_checkpoint is not None:
+        raise ZooError("give --load-best or --load-checkpoint, not both")
     r = evaluate_run(
         spec, args.env, Path(args.log_folder), args.exp_id, args.load_best, args.n_episodes,
         render=not args.no_render, seed=args.seed, device=args.device, deterministic=not args.stochastic,
+        load_checkpoint=args.load_checkpoint, env_kwargs=parse_overrides(args.env_kwargs, "--env-kwargs"),
     )
     print(f"{r['model']} (run {r['run_status']}): {r['episodes']} episodes")
     print(f"return {r['return_mean']:.2f} ± {r['return_std']:.2f}, cost {r['cost_mean']:.2f} ± {r['cost_std']:.2f}")
@@ -237,7 +275,7 @@ def _optimize(args: argparse.Namespace) -> None:
         log_folder=Path(args.log_folder), n_trials=args.n_trials, storage=args.storage, study_name=args.study_name,
         n_jobs=args.n_jobs, sampler=args.sampler, pruner=args.pruner, n_seeds=args.n_seeds,
         n_evaluations=args.n_evaluations, eval_episodes=args.eval_episodes, seed=args.seed, device=args.device,
-        heartbeat=args.heartbeat or None, fixed=fixed,
+        heartbeat=args.heartbeat or None, fixed=fixed, progress=args.progress,
     )
     study = optimize(spec, base, options)
     states = Counter(t.state.name.lower() for t in study.trials)
@@ -270,7 +308,7 @@ def _benchmark(args: argparse.Namespace) -> None:
     if not (sep and k.isdigit() and n.isdigit() and 0 <= int(k) < int(n)):
         raise ZooError(f"--shard must be K/N with 0 <= K < N, got {args.shard!r}")
     try:
-        rows = run_suite(suite, options, out, shard=(int(k), int(n)))
+        rows = run_suite(suite, options, out, shard=(int(k), int(n)), progress=args.progress)
     except KeyboardInterrupt:
         message = f"interrupted: the unfinished run is not recorded; the same command resumes {suite.name}"
         print(message, file=sys.stderr)
@@ -302,14 +340,27 @@ COMMANDS = {
 }
 
 
+def import_gym_package(name: str) -> None:
+    import importlib
+
+    try:
+        importlib.import_module(name)
+    except ImportError as error:
+        raise ZooError(f"--gym-packages {name}: cannot import it ({error}); install it or fix the name") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)  # argparse exits 2 on its own errors
+    import torch as th
+
     th.set_num_threads(getattr(args, "threads", 1))
     try:
         if hasattr(args, "trust_config"):
             from zoo.config import set_import_policy
 
-            set_import_policy(args.allow_module, args.trust_config)
+            set_import_policy([*(args.allow_module or []), *getattr(args, "gym_packages", [])], args.trust_config)
+        for package in getattr(args, "gym_packages", []):  # rl-zoo's --gym-packages: they register envs
+            import_gym_package(package)
         check_device(getattr(args, "device", "auto"))
         COMMANDS[args.command](args)
     except ZooError as error:

@@ -111,17 +111,17 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
+def parse_overrides(pairs: list[str] | None, flag: str = "--hyperparams") -> dict[str, Any]:
     """``--hyperparams key:value ...``; values are YAML (``policy_kwargs:"{net_arch: [64, 64]}"``)."""
     overrides = {}
     for pair in pairs or []:
         key, sep, value = pair.partition(":")
         if not sep or not key:
-            raise ZooError(f"--hyperparams expects key:value pairs, got {pair!r}")
+            raise ZooError(f"{flag} expects key:value pairs, got {pair!r}")
         try:
             overrides[key] = yaml.safe_load(value)
         except yaml.YAMLError as error:
-            raise ZooError(f"--hyperparams {key}: value {value!r} is not valid YAML ({error})") from error
+            raise ZooError(f"{flag} {key}: value {value!r} is not valid YAML ({error})") from error
     return overrides
 
 
@@ -145,7 +145,22 @@ def load_config(
         raise ZooError(f"{path} [{entry_name}] must be a mapping of hyperparameters, got {entry!r}")
     hyperparams = {**entry, **(overrides or {})}
     source = f"{path} [{entry_name}]"
-    return build_config(spec, env_id, source, hyperparams)
+    try:
+        return build_config(spec, env_id, source, hyperparams)
+    except ZooError as error:
+        if not overrides or not str(error).startswith(source) or not _builds(spec, env_id, source, entry):
+            raise
+        # The entry alone is valid: the value typed on the command line is what is wrong.
+        typed = ", ".join(f"{key}={value!r}" for key, value in overrides.items())
+        raise ZooError(f"command line ({typed}){str(error)[len(source):]}") from None
+
+
+def _builds(spec: AlgoSpec, env_id: str, source: str, entry: dict[str, Any]) -> bool:
+    try:
+        build_config(spec, env_id, source, dict(entry))
+    except ZooError:
+        return False
+    return True
 
 
 def _constructor_defaults(cls: type) -> dict[str, Any]:

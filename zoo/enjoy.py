@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
@@ -57,16 +58,31 @@ def evaluate_run(
     seed: int = 0,
     device: str = "auto",
     deterministic: bool = True,
+    load_checkpoint: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, float]:
-    """Episodes of the run's deterministic policy, with the run's wrappers and normalisation."""
+    """Episodes of the run's deterministic policy, with the run's wrappers and normalisation: its final
+    model, its best (``load_best``) or its checkpoint of step ``load_checkpoint`` (with that step's
+    normalisation statistics)."""
     run = find_run(log_folder, spec, env_id, exp_id)
-    model_path = run / ("best_model.zip" if load_best else f"{env_id}.zip")
+    if load_checkpoint is not None:
+        model_path = run / f"rl_model_{load_checkpoint}_steps.zip"
+        if not model_path.is_file():
+            steps = sorted(int(p.name.split("_")[2]) for p in run.glob("rl_model_*_steps.zip"))
+            raise ZooError(f"{model_path} does not exist; checkpoints of {run.name}: {steps or 'none (--save-freq)'}")
+    else:
+        model_path = run / ("best_model.zip" if load_best else f"{env_id}.zip")
     if not model_path.is_file():
         hint = " (it is written by evaluations during training: --eval-freq)" if load_best else ""
         raise ZooError(f"{model_path} does not exist{hint}")
-    config = build_config(spec, env_id, f"{run / env_id / 'config.yml'}", read_yaml(run / env_id / "config.yml"))
+    hyperparams = read_yaml(run / env_id / "config.yml")
+    if env_kwargs:
+        hyperparams = {**hyperparams, "env_kwargs": {**(hyperparams.get("env_kwargs") or {}), **env_kwargs}}
+    config = build_config(spec, env_id, f"{run / env_id / 'config.yml'}", hyperparams)
     env = make_env(config, 1, seed, render_mode="human" if render else None)
     stats = run / env_id / "vecnormalize.pkl"
+    if load_checkpoint is not None:
+        stats = run / f"rl_model_vecnormalize_{load_checkpoint}_steps.pkl"
     if config.normalize is not None:
         if not stats.is_file():
             raise ZooError(f"{run} was trained with normalize but {stats} is missing")

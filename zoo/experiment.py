@@ -221,6 +221,8 @@ class TrainOptions:
     vec_env: str = "dummy"
     device: str = "auto"
     progress: bool = False
+    log_interval: int = -1  # -1: the algorithm's own default (SB3: 4 episodes off-policy)
+    n_eval_envs: int = 1
     trained_agent: str | None = None
     save_replay_buffer: bool = False
     verbose: int = 1
@@ -403,7 +405,7 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
     callbacks += [cls(**kwargs) for cls, kwargs in config.callbacks]
     eval_env = None
     if options.eval_freq > 0:
-        eval_env = make_env(config, 1, options.seed + 10_000)
+        eval_env = make_env(config, max(options.n_eval_envs, 1), options.seed + 10_000)
         if not issubclass(spec.cls, CheckedTransitions):  # the training env's wrapper type (SB3 checks it)
             eval_env = VecCheckNan(eval_env, raise_exception=True)
         eval_env = normalized_env(eval_env, config, None, training=False)
@@ -437,6 +439,7 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
                 tb_log_name=spec.name,
                 reset_num_timesteps=trained is None,
                 progress_bar=options.progress,
+                **({"log_interval": options.log_interval} if options.log_interval > 0 else {}),
             )
     except ControllerError as error:  # the user's controller broke its contract before or while acting
         close_envs(env, eval_env)

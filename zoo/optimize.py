@@ -58,6 +58,7 @@ class OptimizeOptions:
     device: str = "auto"
     heartbeat: float | None = 60.0
     fixed: dict[str, Any] | None = None  # --hyperparams: held under the search
+    progress: bool = False  # Optuna's progress bar over this worker's trials
 
 
 def make_storage(url: str, heartbeat: float | None = None):
@@ -232,7 +233,7 @@ def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.S
         trial.set_user_attr("hyperparams", hyperparams)  # the full entry: best_params.yml is a --conf file
         return float(np.mean(scores))
 
-    study.optimize(objective, n_trials=options.n_trials, n_jobs=options.n_jobs)
+    study.optimize(objective, n_trials=options.n_trials, n_jobs=options.n_jobs, show_progress_bar=options.progress)
     _write_report(study, report_folder(options.log_folder, spec, base.env_id, study_name), spec.name, base.env_id)
     return study
 

@@ -14,6 +14,7 @@ its final deterministic return.
 from __future__ import annotations
 
 import argparse
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -51,7 +52,7 @@ def _controller_run(timesteps: int, seed: int) -> dict:
             "random_actions": 0.0, "shield_fraction": "-"}  # fmt: skip
 
 
-def train(variant: str, timesteps: int, seed: int) -> dict:
+def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> dict:
     if variant == "safe controller":
         return {"variant": variant, **_controller_run(timesteps, seed)}
     env = gym.make(ENV_ID)
@@ -67,7 +68,9 @@ def train(variant: str, timesteps: int, seed: int) -> dict:
         )  # fmt: skip
     model.set_logger(folderless_logger(0))  # quiet; SB3's TD3 would otherwise log into a new temporary folder
     safety = SafetyMetricsCallback(csv_path=False)  # the summary is printed; no per-episode CSV
-    model.learn(timesteps, callback=safety)
+    if progress:
+        print(variant, file=sys.stderr, flush=True)
+    model.learn(timesteps, callback=safety, progress_bar=progress)
     mean_return, _ = evaluate_policy(model, Monitor(gym.make(ENV_ID)), n_eval_episodes=5, deterministic=True)
     summary = safety.summary()
     shielded = "-"
@@ -82,9 +85,13 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--timesteps", type=int, default=3000, help="training steps per learner")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, default=sys.stderr.isatty(),
+        help="a progress bar per learner (default: when run in a terminal)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    rows = [train(variant, args.timesteps, args.seed) for variant in VARIANTS]
+    rows = [train(variant, args.timesteps, args.seed, args.progress) for variant in VARIANTS]
     print(f"\n{ENV_ID}, {args.timesteps} training steps, seed {args.seed}")
     print(" | ".join(COLUMNS))
     for row in rows:
