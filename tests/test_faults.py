@@ -419,7 +419,8 @@ def test_a_truncated_companion_of_a_checkpoint_is_one_line_exit_2_and_no_folder(
 @pytest.mark.parametrize(("hyperparams", "message"), [
     (["normalize:{norm_obs: true, clip_ob: 5}"],
      "normalize: unknown VecNormalize argument 'clip_ob'; did you mean 'clip_obs'?"),
-    (["initial_policy:builtins:print", "learning_starts:10"], "initial_policy: initial_policy returned None"),
+    (["initial_policy:builtins:print", "learning_starts:10"],
+     "initial_policy returned None; return a batch of actions of shape (1, 1) (initial_policy: 'builtins:print'"),
 ])  # fmt: skip
 def test_a_bad_normalize_key_or_controller_is_one_line_exit_2_and_no_folder(tmp_path, hyperparams, message):
     result = run_zoo(tmp_path, "train", "--algo", "lsdpg", "--env", "Pendulum-v1", "-n", "50", "--eval-freq", "-1",

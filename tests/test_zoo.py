@@ -713,13 +713,15 @@ def test_help_lists_every_algorithm_without_importing_torch():
     (["--env-kwargs", "g"], "--env-kwargs expects key:value pairs, got 'g'"),
 ])  # fmt: skip
 def test_command_line_values_are_blamed_on_the_command_line(tmp_path, monkeypatch, capsys, args, message):
-    code, err = zoo_in_process(["train", "--algo", "lsdpg", "--env", "Pendulum-v1", *args], tmp_path, monkeypatch, capsys)
+    train = ["train", "--algo", "lsdpg", "--env", "Pendulum-v1", *args]
+    code, err = zoo_in_process(train, tmp_path, monkeypatch, capsys)
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_env_kwargs_reach_gym_make_and_a_missing_checkpoint_lists_the_ones_there(tmp_path, monkeypatch, capsys):
     args = ["train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "60", "--eval-freq", "-1", "-v", "0",
-            "--save-freq", "30", "--hyperparams", "learning_starts:10", "--env-kwargs", "g:3.5", "--seed", "0"]  # fmt: skip
+            "--save-freq", "30", "--hyperparams", "learning_starts:10", "--env-kwargs", "g:3.5",
+            "--seed", "0"]  # fmt: skip
     code, err = zoo_in_process(args, tmp_path, monkeypatch, capsys)
     assert code == 0, err
     run = tmp_path / "logs" / "td3_nonoise" / "Pendulum-v1_1"

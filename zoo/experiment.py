@@ -445,7 +445,8 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
         close_envs(env, eval_env)
         if model.num_timesteps == 0:  # nothing was learnt: no run folder, a user error
             shutil.rmtree(save_path, ignore_errors=True)
-            raise ZooError(f"{config.source}: initial_policy: {error}") from None
+            named = config.hyperparams.get("initial_policy")
+            raise ZooError(f"{error} (initial_policy: {named!r}, from {config.source} or the command line)") from None
         write_status(save_path, "failed", model.num_timesteps, config.n_timesteps)
         raise TrainingFailed(f"training failed at step {model.num_timesteps}: {error}") from None
     except HardStop:

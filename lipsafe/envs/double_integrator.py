@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-import scipy.linalg
 from gymnasium import spaces
 
 
@@ -28,6 +27,8 @@ class DiscountedLQR:
         if not 0 < gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {gamma}")
         root = np.sqrt(gamma)
+        import scipy.linalg  # where used: importing lipsafe (which registers this env) stays light
+
         return scipy.linalg.solve_discrete_are(root * self.A, root * self.B, self.Q, self.R)
 
     def optimal_gain(self, gamma: float | None = None) -> np.ndarray:
