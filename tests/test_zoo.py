@@ -731,3 +731,14 @@ def test_env_kwargs_reach_gym_make_and_a_missing_checkpoint_lists_the_ones_there
     assert code == 2 and "rl_model_45_steps.zip does not exist; checkpoints of Pendulum-v1_1: [30, 60]" in err
     code, err = zoo_in_process([*enjoy, "--load-checkpoint", "30"], tmp_path, monkeypatch, capsys)
     assert code == 0, err
+
+
+def test_an_ad_hoc_benchmarks_rerun_line_is_a_command_that_parses():
+    from zoo.benchmark import suite_from_arguments
+    from zoo.report import rerun_command
+
+    suite = suite_from_arguments(["td3", "lsdpg"], ["Pendulum-v1"], 2, 500, 3)
+    line = rerun_command(suite)
+    assert line == "lipsafe-zoo benchmark --algos td3 lsdpg --envs Pendulum-v1 --seeds 2 -n 500 --eval-episodes 3"
+    args = make_parser().parse_args(line.split()[1:])
+    assert args.algos == ["td3", "lsdpg"] and args.suite is None
