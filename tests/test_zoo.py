@@ -742,3 +742,19 @@ def test_an_ad_hoc_benchmarks_rerun_line_is_a_command_that_parses():
     assert line == "lipsafe-zoo benchmark --algos td3 lsdpg --envs Pendulum-v1 --seeds 2 -n 500 --eval-episodes 3"
     args = make_parser().parse_args(line.split()[1:])
     assert args.algos == ["td3", "lsdpg"] and args.suite is None
+
+
+def test_enjoy_records_a_video_or_names_the_extra_it_needs(tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    args = ["train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "30", "--eval-freq", "-1", "-v", "0",
+            "--hyperparams", "learning_starts:10", "--seed", "0"]  # fmt: skip
+    assert zoo_in_process(args, tmp_path, monkeypatch, capsys)[0] == 0
+    video = ["enjoy", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "1", "--video-folder", "videos",
+             "--video-length", "20"]  # fmt: skip
+    code, err = zoo_in_process(video, tmp_path, monkeypatch, capsys)
+    if importlib.util.find_spec("moviepy") is None or importlib.util.find_spec("pygame") is None:
+        assert code == 2 and "recording a video needs" in err and "pip install -e '.[render]'" in err
+        return
+    assert code == 0, err
+    assert list((tmp_path / "videos").glob("td3_nonoise-Pendulum-v1*.mp4"))

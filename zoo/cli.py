@@ -111,6 +111,8 @@ def make_parser() -> argparse.ArgumentParser:
         sub.add_argument(
             "--load-checkpoint", type=int, default=None, metavar="N", help="the checkpoint rl_model_<N>_steps.zip"
         )
+        sub.add_argument("--video-folder", default=None, help="record a video there (the render extra)")
+        sub.add_argument("--video-length", type=int, default=1000, help="steps recorded with --video-folder")
         environments(sub)
         security(sub)
 
@@ -258,9 +260,12 @@ def _enjoy(args: argparse.Namespace) -> None:
         spec, args.env, Path(args.log_folder), args.exp_id, args.load_best, args.n_episodes,
         render=not args.no_render, seed=args.seed, device=args.device, deterministic=not args.stochastic,
         load_checkpoint=args.load_checkpoint, env_kwargs=parse_overrides(args.env_kwargs, "--env-kwargs"),
+        video_folder=Path(args.video_folder) if args.video_folder else None, video_length=args.video_length,
     )
     print(f"{r['model']} (run {r['run_status']}): {r['episodes']} episodes")
     print(f"return {r['return_mean']:.2f} ± {r['return_std']:.2f}, cost {r['cost_mean']:.2f} ± {r['cost_std']:.2f}")
+    if "video_folder" in r:
+        print(f"video in {r['video_folder']}")
 
 
 def _optimize(args: argparse.Namespace) -> None:

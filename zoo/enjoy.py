@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import VecNormalize, VecVideoRecorder
 
 from zoo.config import build_config, read_yaml
 from zoo.errors import ZooError
@@ -60,6 +60,8 @@ def evaluate_run(
     deterministic: bool = True,
     load_checkpoint: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    video_folder: Path | None = None,
+    video_length: int = 1000,
 ) -> dict[str, float]:
     """Episodes of the run's deterministic policy, with the run's wrappers and normalisation: its final
     model, its best (``load_best``) or its checkpoint of step ``load_checkpoint`` (with that step's
@@ -79,7 +81,10 @@ def evaluate_run(
     if env_kwargs:
         hyperparams = {**hyperparams, "env_kwargs": {**(hyperparams.get("env_kwargs") or {}), **env_kwargs}}
     config = build_config(spec, env_id, f"{run / env_id / 'config.yml'}", hyperparams)
-    env = make_env(config, 1, seed, render_mode="human" if render else None)
+    if video_folder is not None:
+        check_video_dependencies()
+    render_mode = "rgb_array" if video_folder is not None else "human" if render else None
+    env = make_env(config, 1, seed, render_mode=render_mode)
     stats = run / env_id / "vecnormalize.pkl"
     if load_checkpoint is not None:
         stats = run / f"rl_model_vecnormalize_{load_checkpoint}_steps.pkl"
@@ -92,6 +97,12 @@ def evaluate_run(
         model = spec.cls.load(model_path, env=env, device=device)
     except Exception as error:
         raise ZooError(f"cannot load {model_path} as a {spec.name} model ({error})") from error
+    if video_folder is not None:  # stable-baselines3's recorder: the first video_length steps, as an .mp4
+        env = VecVideoRecorder(
+            env, str(video_folder), record_video_trigger=lambda step: step == 0, video_length=video_length,
+            name_prefix=f"{spec.name}-{env_id}",
+        )  # fmt: skip
+        render = False
     try:
         returns, costs, lengths = _episodes(model, env, n_episodes, render, deterministic)
     except DependencyNotInstalled as error:  # rendering needs pygame (gymnasium[classic-control])
@@ -110,4 +121,15 @@ def evaluate_run(
         "cost_mean": float(np.mean(costs)),
         "cost_std": float(np.std(costs)),
         "length_mean": float(np.mean(lengths)),
+        **({"video_folder": str(video_folder)} if video_folder is not None else {}),
     }
+
+
+def check_video_dependencies() -> None:
+    """Recording needs moviepy (stable-baselines3's VecVideoRecorder) and, for gymnasium's classic-control
+    tasks, pygame: both in the ``render`` extra."""
+    import importlib.util
+
+    missing = [name for name in ("moviepy", "pygame") if importlib.util.find_spec(name) is None]
+    if missing:
+        raise ZooError(f"recording a video needs {' and '.join(missing)}: pip install -e '.[render]'")
