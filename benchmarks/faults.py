@@ -208,8 +208,9 @@ def main() -> None:
     args = parser.parse_args()
     from zoo.provenance import git_commit
 
+    commit = git_commit()  # the code that runs (read before, not after: commits may land meanwhile)
     sections = [user_errors(), nonfinite(), interrupts(args.interrupts, random.Random(args.seed))]
-    text = [f"# Fault matrix (issue 35), commit {git_commit()}", "",
+    text = [f"# Fault matrix (issue 35), commit {commit}", "",
             f"`python benchmarks/faults.py --interrupts {args.interrupts}` on this project's 2-core CPU machine.", ""]
     for section in sections:
         text += [*section, ""]

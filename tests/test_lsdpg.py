@@ -93,8 +93,8 @@ def test_bad_arguments_name_the_problem(kwargs, error, match):
 
 
 def test_unsupported_spaces_raise():
-    with pytest.raises(AssertionError, match="Box"):
-        LSDPG("MlpPolicy", "CartPole-v1")  # Discrete actions: SB3's own check names the supported spaces
+    with pytest.raises(ValueError, match=r"Discrete\(2\): LSDPG acts in continuous \(Box\) action spaces only"):
+        LSDPG("MlpPolicy", "CartPole-v1")  # SB3's bare assert, as one line naming the space and the fix
     # Every observation space SB3 itself accepts is supported (tests/test_spaces.py, tests/test_images.py).
 
 
