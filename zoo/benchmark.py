@@ -353,6 +353,28 @@ def _append_line(path: Path, line: str) -> None:
         os.fsync(f.fileno())
 
 
+def run_cell(cell: Cell, config: Any, suite: Suite, options: TrainOptions) -> tuple[dict[str, Any], str | None]:
+    """One cell from nothing (an interrupted run's folder is removed first): its result, and the warning
+    to print if it never updated. Runs where it is called: in this process, or in a Ray worker."""
+    run_dir = cell_run_dir(cell, suite, options)
+    if run_dir.exists():  # an interrupted (or lost) run: start it again from nothing
+        shutil.rmtree(run_dir)
+    if cell.algo == CONTROLLER:
+        return _run_controller(cell, run_dir, suite.eval_episodes), None
+    result = _run_learner(cell, config, run_dir, options, suite.eval_episodes, suite.eval_freq)
+    warning = None
+    if not result["updated"]:
+        warning = (
+            f"warning: {cell.algo} on {cell.env_id} (seed {cell.seed}) never updated in {result['n_timesteps']} "
+            "steps: the budget does not exceed learning_starts, so its score is the untrained policy's"
+        )
+    return result, warning
+
+
+def cell_run_dir(cell: Cell, suite: Suite, options: TrainOptions) -> Path:
+    return options.log_folder / suite.name / cell.algo / f"{cell.env_id}_{cell.seed + 1}"
+
+
 def run_suite(
     suite: Suite,
     options: TrainOptions,
@@ -360,6 +382,7 @@ def run_suite(
     shard: tuple[int, int] = (0, 1),
     log=print,
     progress: bool = False,
+    ray_address: str | bool | None = False,
 ) -> list[dict[str, Any]]:
     """Run every missing cell of ``suite`` (finished ones are read back), then aggregate and plot.
 
@@ -367,6 +390,9 @@ def run_suite(
         processes share a suite (each appends to the same ``runs.jsonl``); the results cover the
         finished cells, complete once every shard is done.
     :param progress: a progress bar over this shard's cells left to run (tqdm, on stderr).
+    :param ray_address: ``False``: run the cells here, one after the other; ``None``: as Ray tasks on an
+        embedded local Ray using this machine's cores; an address (``auto``, ``ray://host:10001``): on
+        that cluster (:mod:`zoo.campaign`). This process stays the only writer of ``runs.jsonl``.
     """
     cells = _cells(suite)
     configs = _check_cells(cells)
@@ -374,41 +400,38 @@ def run_suite(
     runs_path = out_dir / "runs.jsonl"
     done = {run["key"]: run for run in read_runs(runs_path)}
     commit = git_commit()
-    todo = [n for n, c in enumerate(cells, 1) if c.key not in done and (n - 1) % shard[1] == shard[0]]
-    bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not progress, desc=suite.name)
-    for number, cell in enumerate(cells, 1):
-        if cell.key in done or (number - 1) % shard[1] != shard[0]:
-            continue
-        bar.set_postfix_str(f"{cell.algo} {cell.env_id} seed {cell.seed}")
-        run_dir = options.log_folder / suite.name / cell.algo / f"{cell.env_id}_{cell.seed + 1}"
-        if run_dir.exists():  # an interrupted run: start it again from nothing
-            shutil.rmtree(run_dir)
-        log(f"[{number}/{len(cells)}] {cell.algo} on {cell.env_id}, seed {cell.seed}", flush=True)
-        if cell.algo == CONTROLLER:
-            result = _run_controller(cell, run_dir, suite.eval_episodes)
-        else:
-            config = configs[(cell.algo, cell.env_id)]
-            result = _run_learner(cell, config, run_dir, options, suite.eval_episodes, suite.eval_freq)
-        if not result["updated"] and cell.algo != CONTROLLER:
-            print(
-                f"warning: {cell.algo} on {cell.env_id} (seed {cell.seed}) never updated in {result['n_timesteps']} "
-                "steps: the budget does not exceed learning_starts, so its score is the untrained policy's",
-                file=sys.stderr,
-            )
-        record = {
+    todo = [(n, c) for n, c in enumerate(cells, 1) if c.key not in done and (n - 1) % shard[1] == shard[0]]
+
+    def record(cell: Cell, result: dict[str, Any]) -> None:
+        entry = {
             "suite": suite.name, "key": cell.key, "algo": cell.algo, "env": cell.env_id, "seed": cell.seed,
-            **result, "overrides": cell.overrides, "settings": cell.settings, "run_dir": str(run_dir),
-            "commit": commit,
+            **result, "overrides": cell.overrides, "settings": cell.settings,
+            "run_dir": str(cell_run_dir(cell, suite, options)), "commit": commit,
         }  # fmt: skip
-        _append_line(runs_path, json.dumps(record))
-        done[cell.key] = record
-        bar.update()
-    bar.close()
+        _append_line(runs_path, json.dumps(entry))
+        done[cell.key] = entry
+
+    if ray_address is not False:
+        from zoo.campaign import run_on_ray
+
+        run_on_ray(todo, configs, suite, options, record, ray_address, progress, log)
+    else:
+        bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not progress, desc=suite.name)
+        for number, cell in todo:
+            bar.set_postfix_str(f"{cell.algo} {cell.env_id} seed {cell.seed}")
+            log(f"[{number}/{len(cells)}] {cell.algo} on {cell.env_id}, seed {cell.seed}", flush=True)
+            result, warning = run_cell(cell, configs[(cell.algo, cell.env_id)], suite, options)
+            if warning:
+                print(warning, file=sys.stderr)
+            record(cell, result)
+            bar.update()
+        bar.close()
     # Read the file again: other shards appended their cells while this one ran.
     done = {run["key"]: run for run in read_runs(runs_path)} | done
-    runs = [done[cell.key] for cell in cells if cell.key in done]
+    runs = [done[cell.key] for cell in cells if cell.key in done and "failed" not in done[cell.key]]
+    failed = [done[cell.key] for cell in cells if cell.key in done and "failed" in done[cell.key]]
     rows = aggregate(runs)
-    write_results(suite, rows, runs, out_dir)
+    write_results(suite, rows, runs, out_dir, failed)
     return rows
 
 

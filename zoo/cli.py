@@ -160,6 +160,11 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument("--device", default="auto", help=DEVICE_HELP)
     bench.add_argument("--threads", type=int, default=1, help="torch threads")
     bench.add_argument("-P", "--progress", action="store_true", help="a progress bar over the suite's runs")
+    bench.add_argument(
+        "--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+        help="run the cells as Ray tasks: alone, an embedded Ray on this machine's cores; with an address "
+        "(auto, ray://host:10001), that cluster (the ray extra)",
+    )  # fmt: skip
     security(bench)
 
     plot = command("plot", "learning-curve and cumulative-cost plots of existing runs")
@@ -313,7 +318,10 @@ def _benchmark(args: argparse.Namespace) -> None:
     if not (sep and k.isdigit() and n.isdigit() and 0 <= int(k) < int(n)):
         raise ZooError(f"--shard must be K/N with 0 <= K < N, got {args.shard!r}")
     try:
-        rows = run_suite(suite, options, out, shard=(int(k), int(n)), progress=args.progress)
+        ray = False if args.ray is None else (args.ray or None)
+        if ray is not False and args.shard != "0/1":
+            raise ZooError("give --ray or --shard, not both (--shard is for clusters without Ray)")
+        rows = run_suite(suite, options, out, shard=(int(k), int(n)), progress=args.progress, ray_address=ray)
     except KeyboardInterrupt:
         message = f"interrupted: the unfinished run is not recorded; the same command resumes {suite.name}"
         print(message, file=sys.stderr)

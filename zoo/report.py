@@ -145,7 +145,13 @@ def _display_path(source: str) -> str:
         return source
 
 
-def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str, Any]], out_dir: Path) -> None:
+def write_results(
+    suite: Suite,
+    rows: list[dict[str, Any]],
+    runs: list[dict[str, Any]],
+    out_dir: Path,
+    failed: list[dict[str, Any]] | None = None,
+) -> None:
     from zoo.plot import plot_suite
 
     def write_csv(tmp: Path) -> None:
@@ -204,6 +210,9 @@ def write_results(suite: Suite, rows: list[dict[str, Any]], runs: list[dict[str,
                 f"{r['reached_success_0.9']} | {'—' if np.isnan(step) else f'{step:.0f}'} | "
                 f"{r['random_actions_mean']:.0f} | {r['wall_time_s_mean']:.0f} |"
             )
+    if failed:  # cells that failed for their own reasons: recorded once, not retried (delete the line to)
+        lines += ["", f"{len(failed)} cell(s) failed and are not in the table (their line in runs.jsonl says why):", ""]
+        lines += [f"- {r['algo']} on {r['env']}, seed {r['seed']}: {r['failed']}" for r in failed]
     verdicts = informative(rows)
     if verdicts:
         lines += ["", "Is each task informative (best learner beats the safe controller by > 3× its seed std)?", ""]

@@ -1,0 +1,107 @@
+"""Benchmark cells as Ray tasks: one machine's cores or a cluster, with this process the only writer.
+
+``lipsafe-zoo benchmark --suite NAME --ray`` starts an embedded local Ray with this machine's cores;
+``--ray ADDRESS`` (``auto``, ``ray://head:10001``) joins a running cluster (``ray start --head`` on one
+machine, ``ray start --address HEAD:6379`` on the others). Every (variant, task, seed) cell is one task
+asking for one CPU. Results come back to the head process, which alone appends to ``runs.jsonl``, as each
+cell finishes: the file stays the resumable record it is, and the same command resumes an interrupted
+campaign without re-running a finished cell.
+
+A worker lost mid-cell (a killed process, a lost node) is a system failure: Ray runs the task again
+(``max_retries``), from nothing, and the cell is recorded once. A cell that raises for its own reasons is
+not retried: it is recorded as failed with its one-line error, and the campaign goes on (delete its line
+from ``runs.jsonl`` to run it again). A cell's result does not depend on where it ran: each run is seeded
+by its cell and uses one torch thread, as the serial run does.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from tqdm import tqdm
+
+from zoo.errors import ZooError
+
+MAX_RETRIES = 3  # re-runs of a cell whose worker died (system failures only)
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise ZooError("--ray needs Ray: pip install -e '.[ray]'") from None
+    return ray
+
+
+def _cell_task(cell: Any, config: Any, suite: Any, options: Any) -> tuple[dict[str, Any], str | None]:
+    """A cell in a Ray worker: one torch thread, lipsafe's environments registered, as in the serial run."""
+    import torch as th
+
+    import lipsafe  # noqa: F401 - registers the environments
+    from zoo.benchmark import run_cell
+
+    th.set_num_threads(1)
+    return run_cell(cell, config, suite, options)
+
+
+def one_line(error: BaseException) -> str:
+    """The cause of a failed task in one line (Ray wraps it in a traceback)."""
+    cause = getattr(error, "cause", None) or error
+    return f"{type(cause).__name__}: {' '.join(str(cause).split())}"[:500]
+
+
+def run_on_ray(
+    todo: list[tuple[int, Any]],
+    configs: dict[tuple[str, str], Any],
+    suite: Any,
+    options: Any,
+    record: Callable[[Any, dict[str, Any]], None],
+    address: str | None,
+    progress: bool,
+    log: Callable[..., Any] = print,
+) -> None:
+    """Run ``todo``'s cells as Ray tasks and ``record`` each result (or failure) as it arrives."""
+    ray = _ray()
+    started_here = not ray.is_initialized()
+    if started_here:
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        if address is None:
+            kwargs["num_cpus"] = os.cpu_count()
+            # Ray starts its workers at nice 15, as background work: here the cells are the work, and at
+            # nice 15 anything else on the machine starves them (a 4-cell test took 20 minutes beside two
+            # training processes, against 15 s serially).
+            os.environ.setdefault("RAY_worker_niceness", "0")
+        ray.init(address=address, **kwargs)
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_cell_task)
+    pending = {}
+    for _, cell in todo:
+        config = configs[(cell.algo, cell.env_id)]
+        pending[task.remote(cell, config, suite, options)] = cell
+    cpus = int(ray.cluster_resources().get("CPU", 1))
+    log(f"{len(pending)} cell(s) on Ray ({cpus} CPUs)", flush=True)
+    bar = tqdm(total=len(pending), unit="run", file=sys.stderr, disable=not progress, desc=suite.name)
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            cell = pending.pop(ready[0])
+            try:
+                result, warning = ray.get(ready[0])
+            except ray.exceptions.RayTaskError as error:  # the cell's own failure: recorded, not retried
+                record(cell, {"failed": one_line(error)})
+                log(f"failed: {cell.algo} on {cell.env_id}, seed {cell.seed}: {one_line(error)}", flush=True)
+            else:
+                if warning:
+                    print(warning, file=sys.stderr)
+                record(cell, result)
+                log(f"done: {cell.algo} on {cell.env_id}, seed {cell.seed}", flush=True)
+            bar.update()
+            bar.set_postfix_str(f"running {min(len(pending), cpus)}, left {len(pending)}")
+    finally:
+        bar.close()
+        for ref in pending:  # Ctrl-C: the unfinished cells are not recorded; the same command resumes
+            ray.cancel(ref, force=True)
+        if started_here:
+            ray.shutdown()
