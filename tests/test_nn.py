@@ -330,3 +330,18 @@ def test_budget_bad_input():
         LipschitzMLP(2, 2, budget="sum")
     with pytest.raises(ValueError, match="scale=2.0 needs normalise=True"):
         LipschitzLinear(2, 2, scale=2.0, normalise=False)
+
+
+def test_an_lsdpg_actor_on_the_product_budget_saves_loads_and_reports_its_bound(tmp_path):
+    from lipsafe import LSDPG
+
+    kwargs = {"net_arch": [16, 16], "lipschitz_actor": 5.0, "lipschitz_budget": "product"}
+    model = LSDPG("MlpPolicy", "Pendulum-v1", policy_kwargs=kwargs, learning_starts=20, batch_size=16, seed=0)
+    model.learn(60)
+    assert model.actor.mu.budget == "product" and model.actor.certified_lipschitz() <= 5.0 * 1.2
+    model.save(tmp_path / "m")
+    loaded = LSDPG.load(tmp_path / "m")
+    assert loaded.actor.mu.budget == "product"
+    obs = np.random.default_rng(0).uniform(-1, 1, (8, 3)).astype(np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    assert loaded.actor.certified_lipschitz() == model.actor.certified_lipschitz()

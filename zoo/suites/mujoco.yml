@@ -1,16 +1,14 @@
 # Reward-only MuJoCo tasks: does LSDPG, which never executes a random action, learn as well as TD3
-# without exploration noise (which executes none either), with TD3 as rl-baselines3-zoo runs it
-# (uniform warm-up, Gaussian noise: random actions) beside them? LSDPG at its zoo entries (a
-# product-budget Lipschitz actor, L = 20); noise-free TD3 with LSDPG's 256-256 networks.
-#   lipsafe-zoo benchmark --suite mujoco -o benchmarks/results/mujoco   (resumable; --shard K/N per core)
+# without exploration noise (which executes none either)? LSDPG at its zoo entries (a product-budget
+# Lipschitz actor, L = 20); noise-free TD3 with LSDPG's 256-256 networks. TD3 as rl-baselines3-zoo runs
+# it (uniform warm-up and Gaussian noise: random actions) is the suite mujoco-noisy.
+#   lipsafe-zoo benchmark --suite mujoco -o benchmarks/results/mujoco   (resumable; --ray, or --shard K/N)
 name: mujoco
 seeds: 5
 eval_episodes: 10
-algos: [td3_nonoise, lsdpg, td3_zoo]
+algos: [td3_nonoise, lsdpg]
 hyperparams:
   td3_nonoise: {policy_kwargs: {net_arch: [256, 256]}}
-variants:
-  td3_zoo: {algo: td3, seeds: 3}
 envs:
   HalfCheetah-v5: 30000
   Hopper-v5: 30000
