@@ -42,18 +42,23 @@ def test_certified_bound_dominates_empirical_ratio_random_network(lipschitz, act
     assert 0.5 * lipschitz < bound < 1.5 * lipschitz
 
 
-def test_certified_bound_dominates_empirical_ratio_trained_network():
-    th.manual_seed(2)
-    net = LipschitzMLP(2, 1, net_arch=[64, 64], lipschitz=3.0, squash_output=True, output_scale=2.0)
+def fit_steep_target(net: nn.Module) -> None:
+    """300 Adam steps toward ``sin(3 x₀) x₁`` on [-2, 2]²: a target steep enough that the constraint binds."""
     optimiser = th.optim.Adam(net.parameters(), lr=3e-3)
     inputs = th.rand(512, 2) * 4 - 2
-    targets = th.sin(3 * inputs[:, :1]) * inputs[:, 1:]  # steep target: the constraint binds
+    targets = th.sin(3 * inputs[:, :1]) * inputs[:, 1:]
     for _ in range(300):
         loss = ((net(inputs) - targets) ** 2).mean()
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
     net.eval()
+
+
+def test_certified_bound_dominates_empirical_ratio_trained_network():
+    th.manual_seed(2)
+    net = LipschitzMLP(2, 1, net_arch=[64, 64], lipschitz=3.0, squash_output=True, output_scale=2.0)
+    fit_steep_target(net)
     bound = certified_lipschitz(net)
     x, y = random_pairs(20_000, 2, seed=3)
     empirical = empirical_lipschitz(net, x, y)
@@ -308,15 +313,7 @@ def test_product_budget_gradient_flows_through_the_factor():
     on every weight through it, and gradient descent cannot push the certificate past the bound."""
     th.manual_seed(8)
     net = LipschitzMLP(2, 1, net_arch=[64, 64], lipschitz=3.0, squash_output=True, output_scale=2.0, budget="product")
-    optimiser = th.optim.Adam(net.parameters(), lr=3e-3)
-    inputs = th.rand(512, 2) * 4 - 2
-    targets = th.sin(3 * inputs[:, :1]) * inputs[:, 1:]
-    for _ in range(300):
-        loss = ((net(inputs) - targets) ** 2).mean()
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-    net.eval()
+    fit_steep_target(net)
     bound = certified_lipschitz(net)
     # output_scale · lipschitz, and the slack of one power-iteration step per update (budget="layer"
     # ends at 6.63 here: both lag the weights Adam moves)
