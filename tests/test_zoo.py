@@ -758,3 +758,29 @@ def test_enjoy_records_a_video_or_names_the_extra_it_needs(tmp_path, monkeypatch
         return
     assert code == 0, err
     assert list((tmp_path / "videos").glob("td3_nonoise-Pendulum-v1*.mp4"))
+
+
+def test_the_suite_aggregate_normalises_pools_and_compares_exactly(tmp_path):
+    """Two tasks, a controller and two learners: normalised scores, the pooled IQM and P(X > Y) by hand."""
+    from zoo.statistics import aggregate_iqm, normalised_scores, probability_of_improvement, write_aggregate
+
+    def runs(env, algo, returns):
+        return [{"env": env, "algo": algo, "return": r} for r in returns]
+
+    data = [*runs("A", "controller", [0.0] * 4), *runs("A", "x", [10.0] * 4),
+            *runs("A", "td3lag", [0.0, 5.0, 5.0, 10.0]), *runs("B", "controller", [1.0] * 4),
+            *runs("B", "x", [3.0] * 4), *runs("B", "td3lag", [1.0] * 4)]  # fmt: skip
+    scores = normalised_scores(data)
+    # A: low 0 (controller), high 10 (x's IQM): td3lag's IQM of [0, 5, 5, 10] is 5 -> scores 0, .5, .5, 1
+    np.testing.assert_allclose(scores["td3lag"]["A"], [0.0, 0.5, 0.5, 1.0])
+    np.testing.assert_allclose(scores["x"]["B"], [1.0] * 4)  # B: low 1, high 3
+    point, low, high = aggregate_iqm(scores["x"])
+    assert point == low == high == 1.0
+    # A: x = 1 beats 0, .5, .5 and ties 1 -> (3 + 0.5) / 4; B: x = 1 beats every 0 -> 1; mean 0.9375
+    assert probability_of_improvement(scores["x"], scores["td3lag"]) == pytest.approx(0.9375)
+    lines = write_aggregate(data, tmp_path)
+    assert any("| x | 4 | 1.00 |" in line for line in lines)
+    assert "(≤ 4 seeds per task: read it as a range)" in lines[1]
+    assert {p.name for p in tmp_path.glob("*.png")} == {
+        "aggregate_iqm.png", "performance_profile.png", "probability_of_improvement.png"
+    }  # fmt: skip
