@@ -71,7 +71,9 @@ def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> di
     if progress:
         print(variant, file=sys.stderr, flush=True)
     model.learn(timesteps, callback=safety, progress_bar=progress)
-    mean_return, _ = evaluate_policy(model, Monitor(gym.make(ENV_ID)), n_eval_episodes=5, deterministic=True)
+    eval_env = Monitor(gym.make(ENV_ID))
+    eval_env.reset(seed=100 + seed)  # the evaluation episodes are the same on every run of the quick start
+    mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=5, deterministic=True)
     summary = safety.summary()
     shielded = "-"
     if isinstance(model, SafeLSDPG):
