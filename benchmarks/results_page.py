@@ -88,7 +88,7 @@ def suite_commits(folder: Path) -> list[str]:
 
 
 # The headline suites first, then the rest alphabetically.
-FIRST = ("safe_improvement", "safe_improvement_ablation", "reward_only")
+FIRST = ("safe_improvement", "safe_improvement_ablation", "mujoco", "reward_only")
 
 
 def suites() -> list[Path]:

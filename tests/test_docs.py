@@ -43,7 +43,11 @@ def test_the_readme_results_tables_are_the_generated_ones():
 
     command = [sys.executable, "benchmarks/results_page.py", "--print", "safe_improvement", "safe_improvement_margin"]
     tables = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
-    assert tables in (ROOT / "README.md").read_text()
+    readme = (ROOT / "README.md").read_text()
+    assert tables in readme
+    mujoco = [sys.executable, "benchmarks/results_page.py", "--print", "mujoco"]
+    returns = subprocess.run(mujoco, cwd=ROOT, capture_output=True, text=True, check=True).stdout.split("\n\n")
+    assert "\n\n".join(returns[:2]).strip() in readme  # the return table (the tasks report no cost)
 
 
 def test_every_key_lsdpg_and_safe_lsdpg_log_is_documented():
