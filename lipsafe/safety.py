@@ -136,8 +136,9 @@ class SafetyMetricsCallback(BaseCallback):
       ``policy_lipschitz_certified`` (logged when the policy offers ``certified_lipschitz()``) — policy
       input to action in ``[-1, 1]`` — and never above it for a correct certificate;
     - ``worst_episode_return``: the lowest return of an executed training episode;
-    - ``cost_reported``: whether the environment set ``info["cost"]`` at all (a task without cost
-      counts 0 everywhere; no warning is raised for it).
+    - ``cost_reported``: whether the environment set ``info["cost"]`` at all. A task without cost counts
+      0 in the numeric keys (they stay numbers for code that sums them); read them with this flag: the
+      printed summary (``verbose=1``), the zoo's summaries and tables say "cost not reported" instead.
 
     :param csv_path: where to write the per-episode CSV; ``None`` writes ``safety.csv`` where the run's logs
         go (the tensorboard run, a configured logger's folder) and, for a run without a log folder, no CSV
@@ -402,9 +403,13 @@ class SafetyMetricsCallback(BaseCallback):
             self._csv_writer = None
         if self.verbose >= 1:
             s = self.summary()
+            cost = (
+                f"cost {s['cumulative_cost']:.0f} over {self.steps} steps, "
+                f"{s['violating_episodes']}/{self.episodes} violating episodes"
+                if self._saw_cost
+                else f"cost not reported over {self.steps} steps (the environment sets no info['cost'])"
+            )
             print(
-                f"safety: cost {s['cumulative_cost']:.0f} over {self.steps} steps, "
-                f"{s['violating_episodes']}/{self.episodes} violating episodes, "
-                f"{s['random_actions']:.0f} random actions, mean out-of-support {s['out_of_support_mean']:.3f}"
-                + ("" if self._saw_cost else " (the environment reports no info['cost'])")
+                f"safety: {cost}, {s['random_actions']:.0f} random actions, "
+                f"mean out-of-support {s['out_of_support_mean']:.3f}"
             )

@@ -327,3 +327,14 @@ def test_no_log_folder_means_no_scratch_folder_and_no_csv(tmp_path, monkeypatch)
     callback = SafetyMetricsCallback()
     model.learn(20, callback=callback)
     assert os.path.dirname(callback.csv_path) == model.logger.get_dir() and os.path.isfile(callback.csv_path)
+
+
+def test_the_printed_summary_says_cost_not_reported_for_a_task_without_cost(capsys):
+    from lipsafe import LSDPG, SafetyMetricsCallback
+
+    model = LSDPG("MlpPolicy", "Pendulum-v1", learning_starts=10, policy_kwargs={"net_arch": [8]}, seed=0)
+    callback = SafetyMetricsCallback(csv_path=False, verbose=1)
+    model.learn(20, callback=callback)
+    out = capsys.readouterr().out
+    assert "safety: cost not reported over 20 steps" in out and "cost 0 over" not in out
+    assert callback.summary()["cost_reported"] is False
