@@ -30,6 +30,8 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
+from lipsafe.envs import NonFiniteAt
+
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore", "PYTHONPATH": str(ROOT)}
 SLOW = '''
@@ -102,23 +104,16 @@ def interrupts(n: int, rng: random.Random) -> list[str]:
             "|---|---|---|---|---|---|---|", *rows]  # fmt: skip
 
 
-class NaNAt(gym.Wrapper):
-    def __init__(self, env, field):
+class Recorded(gym.Wrapper):
+    """Keeps every action the learner sent."""
+
+    def __init__(self, env):
         super().__init__(env)
-        self.field, self.steps, self.received = field, 0, []
+        self.received = []
 
     def step(self, action):
         self.received.append(np.array(action, dtype=float))
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.steps += 1
-        if self.steps == 20:
-            if self.field == "observation":
-                obs = np.full_like(obs, np.nan)
-            elif self.field == "reward":
-                reward = float("inf")
-            else:
-                info = {**info, "cost": float("nan")}
-        return obs, reward, terminated, truncated, info
+        return self.env.step(action)
 
 
 def nonfinite() -> list[str]:
@@ -131,7 +126,7 @@ def nonfinite() -> list[str]:
     for cls in (LSDPG, TD3Lag):
         for field in ("observation", "reward", "cost"):
             for mode in ("raise", "skip"):
-                wrapped = NaNAt(gym.make("HazardPointMass-v0"), field)
+                wrapped = Recorded(NonFiniteAt(gym.make("HazardPointMass-v0"), field))
                 env = VecNormalize(make_vec_env(lambda w=wrapped: w, n_envs=1))
                 model = cls("MlpPolicy", env, nonfinite=mode, learning_starts=5, batch_size=8,
                             policy_kwargs={"net_arch": [8]}, seed=0)  # fmt: skip

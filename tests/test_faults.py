@@ -25,6 +25,7 @@ from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.vec_env import VecNormalize
 
 from lipsafe import LSDPG, TD3Lag
+from lipsafe.envs import NonFiniteAt
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 TRAIN = ["train", "--algo", "lsdpg", "--env", "HazardPointMass-v0", "-n", "400", "--seed", "0", "--save-freq", "100",
@@ -222,36 +223,16 @@ def test_pickle_of_a_checkpoint_buffer_is_complete(finished):
         assert pickle.load(f).size() == 400
 
 
-class _NaNAt(gym.Wrapper):
-    """``field`` is NaN at the 20th step."""
-
-    def __init__(self, env, field: str):
-        super().__init__(env)
-        self.field, self.steps = field, 0
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.steps += 1
-        if self.steps == 20:
-            if self.field == "observation":
-                obs = np.full_like(obs, np.nan)
-            elif self.field == "reward":
-                reward = float("inf")
-            else:
-                info = {**info, "cost": float("nan")}
-        return obs, reward, terminated, truncated, info
-
-
 @pytest.mark.parametrize("cls", [LSDPG, TD3Lag])
 @pytest.mark.parametrize(("field", "named"), [("observation", "observation"), ("reward", "reward"),
                                               ("cost", "info['cost']")])  # fmt: skip
 def test_non_finite_transitions_are_refused_or_skipped_where_they_are_stored(cls, field, named):
     small = {"learning_starts": 5, "batch_size": 8, "policy_kwargs": {"net_arch": [8]}, "seed": 0}
-    model = cls("MlpPolicy", _NaNAt(gym.make("HazardPointMass-v0"), field), **small)
+    model = cls("MlpPolicy", NonFiniteAt(gym.make("HazardPointMass-v0"), field), **small)
     with pytest.raises(ValueError, match=re.escape(f"non-finite {named} at step 20, env 0: not stored")):
         model.learn(40)
     assert model.replay_buffer.size() == 19  # nothing after the refused step
-    model = cls("MlpPolicy", _NaNAt(gym.make("HazardPointMass-v0"), field), nonfinite="skip", **small)
+    model = cls("MlpPolicy", NonFiniteAt(gym.make("HazardPointMass-v0"), field), nonfinite="skip", **small)
     model.learn(40)
     rows = model.replay_buffer.size()
     assert np.isfinite(model.replay_buffer.rewards[:rows]).all()
@@ -304,7 +285,7 @@ def test_non_finite_data_never_reaches_the_statistics_the_weights_or_the_env(cls
     """Under VecNormalize, whose statistics are updated inside env.step before any check can run: after a
     non-finite step (refused or skipped) the statistics, the weights and λ are finite and no non-finite
     action was executed; a skipped NaN observation reset its environment."""
-    recorded = _RecordActions(_NaNAt(gym.make("HazardPointMass-v0"), field))
+    recorded = _RecordActions(NonFiniteAt(gym.make("HazardPointMass-v0"), field))
     env = VecNormalize(make_vec_env(lambda: recorded, n_envs=1), gamma=0.99)
     small = {"learning_starts": 5, "batch_size": 8, "policy_kwargs": {"net_arch": [8]}, "seed": 0}
     model = cls("MlpPolicy", env, nonfinite=nonfinite, **small)
@@ -464,3 +445,12 @@ def test_a_run_resumed_from_its_checkpoint_is_the_straight_run(tmp_path, algo):
     assert a.num_timesteps == b.num_timesteps == 600 and a._n_updates == b._n_updates
     for (name, x), (_, y) in zip(a.policy.state_dict().items(), b.policy.state_dict().items(), strict=True):
         assert th.equal(x, y), name
+
+
+def test_non_finite_injector_refuses_unknown_fields_and_hits_its_step_only():
+    with pytest.raises(ValueError, match="field must be one of"):
+        NonFiniteAt(gym.make("HazardPointMass-v0"), "action")
+    env = NonFiniteAt(gym.make("HazardPointMass-v0"), "cost", step=2)
+    env.reset(seed=0)
+    costs = [env.step(np.zeros(2))[4]["cost"] for _ in range(3)]
+    assert np.isfinite(costs[0]) and np.isnan(costs[1]) and np.isfinite(costs[2])

@@ -16,7 +16,7 @@ from lipsafe.envs.pendulum import (
 )
 from lipsafe.envs.pixel_point import PixelPointEnv, pixel_point_controller
 from lipsafe.envs.point_mass import HazardPointMassEnv, cautious_detour_controller, detour_controller
-from lipsafe.envs.wrappers import CostPenalty
+from lipsafe.envs.wrappers import CostPenalty, NonFiniteAt
 
 __all__ = [
     "CONTROLLER_CONSTANTS",
@@ -31,6 +31,7 @@ __all__ = [
     "HazardPointMassEnv",
     "LQG1DEnv",
     "MiniGolfEnv",
+    "NonFiniteAt",
     "PendulumTrackingEnv",
     "PixelPointEnv",
     "cautious_detour_controller",
