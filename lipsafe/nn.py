@@ -260,9 +260,11 @@ class LipschitzMLP(nn.Sequential):
         super().__init__(*layers)
         self.target_lipschitz = float(lipschitz)
         self.budget = budget
+        # Found once: the product budget's forward visits them every call (a tuple is not registered twice).
+        self._linear_layers = tuple(m for m in self if isinstance(m, LipschitzLinear))
 
-    def _linears(self) -> list[LipschitzLinear]:
-        return [m for m in self if isinstance(m, LipschitzLinear)]
+    def _linears(self) -> tuple[LipschitzLinear, ...]:
+        return self._linear_layers
 
     def product_factor(self) -> th.Tensor:
         """``min(1, L / Π σ̂_l)^(1/n)``, the factor of every weight under ``budget="product"`` (differentiable
