@@ -7,7 +7,6 @@ final model (``run_dir`` of ``runs.jsonl``) and computes ``actor.certified_lipsc
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
@@ -20,9 +19,10 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
     from lipsafe import LSDPG
+    from zoo.benchmark import read_runs
 
     folder = Path(args.folder)
-    runs = [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line.strip()]
+    runs = read_runs(folder / "runs.jsonl")
     lines = ["| env | algo | seed | return | certified actor constant | commit |", "|---|---|---|---|---|---|"]
     finite = total = 0
     for run in runs:

@@ -13,7 +13,6 @@ those suites' tables as one (the README's results tables are this output).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -37,16 +36,19 @@ OTHER_PAGES = [
 ]
 
 
-def suite_rows(folders: list[Path]) -> list[dict]:
-    """The aggregate rows of the suites' ``runs.jsonl`` (``zoo.report.aggregate``: the suite tables' own
-    arithmetic), the algorithms of later folders after those of earlier ones."""
+def suite_runs(folder: Path) -> list[dict]:
+    """A suite's finished runs, read as the benchmark reads them (``zoo.benchmark.read_runs``)."""
+    from zoo.benchmark import read_runs
+
+    return read_runs(folder / "runs.jsonl")
+
+
+def suite_rows(runs_by_folder: list[list[dict]]) -> list[dict]:
+    """The aggregate rows of the suites' runs (``zoo.report.aggregate``: the suite tables' own arithmetic),
+    the algorithms of later folders after those of earlier ones."""
     from zoo.report import aggregate
 
-    rows = []
-    for folder in folders:
-        runs = [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line.strip()]
-        rows += aggregate(runs)
-    return rows
+    return [row for runs in runs_by_folder for row in aggregate(runs)]
 
 
 def suite_table(folders: Path | list[Path]) -> list[str]:
@@ -55,7 +57,8 @@ def suite_table(folders: Path | list[Path]) -> list[str]:
     from zoo.report import MIN_SEEDS_FOR_CI
 
     folders = folders if isinstance(folders, list) else [folders]
-    rows = suite_rows(folders)
+    runs_by_folder = [suite_runs(folder) for folder in folders]
+    rows = suite_rows(runs_by_folder)
     envs = list(dict.fromkeys(r["env"] for r in rows))
     algos = sorted(dict.fromkeys(r["algo"] for r in rows), key=lambda a: a != "controller")  # the reference first
     cell = {(r["algo"], r["env"]): r for r in rows}
@@ -75,15 +78,15 @@ def suite_table(folders: Path | list[Path]) -> list[str]:
         returns.append(f"| {algo} | {seeds} | " + " | ".join(f"{a} | {b}" for a, b in parts) + " |")
         spent = ["—" if r is None else (f"{r['cost_iqm']:.0f}" if r["cost_reported"] else "not reported") for r in here]
         costs.append(f"| {algo} | " + " | ".join(spent) + " |")
-    commits = ", ".join(f"`{f.name}` {', '.join(suite_commits(f))}" for f in folders)
+    pairs = zip(folders, runs_by_folder, strict=True)
+    commits = ", ".join(f"`{f.name}` {', '.join(suite_commits(runs))}" for f, runs in pairs)
     return [
         f"Final return (IQM over seeds; runs from commits {commits}):", "", *returns, "",
         "Training cost (IQM over seeds):", "", *costs,
     ]  # fmt: skip
 
 
-def suite_commits(folder: Path) -> list[str]:
-    runs = [json.loads(line) for line in (folder / "runs.jsonl").read_text().splitlines() if line.strip()]
+def suite_commits(runs: list[dict]) -> list[str]:
     return sorted({r["commit"] for r in runs})
 
 
