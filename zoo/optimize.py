@@ -144,7 +144,7 @@ def fail_dead_local_trials(study: optuna.Study) -> int:
     for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         worker = trial.user_attrs.get("worker") or {}
         if worker.get("host") == host and isinstance(worker.get("pid"), int) and not _alive(worker["pid"]):
-            study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
+            study.tell(trial.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
             failed += 1
     return failed
 
