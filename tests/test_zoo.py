@@ -784,3 +784,9 @@ def test_the_suite_aggregate_normalises_pools_and_compares_exactly(tmp_path):
     assert {p.name for p in tmp_path.glob("*.png")} == {
         "aggregate_iqm.png", "performance_profile.png", "probability_of_improvement.png"
     }  # fmt: skip
+
+
+@pytest.mark.parametrize("command", ["train", "optimize"])
+def test_rl_zoo_spelling_of_hyperparams_is_accepted(command):
+    args = make_parser().parse_args([command, "--algo", "lsdpg", "--env", "Pendulum-v1", "-params", "gamma:0.9"])
+    assert args.hyperparams == ["gamma:0.9"]

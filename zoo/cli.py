@@ -85,7 +85,9 @@ def make_parser() -> argparse.ArgumentParser:
     common(train)
     train.add_argument("-n", "--n-timesteps", type=int, default=None, help="override the config's n_timesteps")
     train.add_argument("--seed", type=int, default=-1, help="random seed (-1: draw one, recorded in args.yml)")
-    train.add_argument("--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="override config keys")
+    train.add_argument(  # -params: rl-baselines3-zoo's spelling
+        "-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="override config keys"
+    )
     train.add_argument(
         "--conf", "--conf-file", dest="conf", default=None, help="YAML file instead of hyperparams/<algo>.yml"
     )
@@ -134,8 +136,9 @@ def make_parser() -> argparse.ArgumentParser:
     optimize.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
     optimize.add_argument("--seed", type=int, default=0, help="seed of the sampler and of the trials' runs")
     optimize.add_argument(
-        "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="fixed config keys under the search"
-    )
+        "-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE",
+        help="fixed config keys under the search",
+    )  # fmt: skip
     optimize.add_argument(
         "--conf", "--conf-file", dest="conf", default=None, help="YAML file instead of hyperparams/<algo>.yml"
     )
