@@ -52,6 +52,10 @@ def test_recovery_bound_and_controller_values_by_hand():
     unmeasured = recovery_lower_bound(th.tensor([[math.nan, 0.9]]), th.tensor([[[0.1, 0.5]]]), 2.0,
                                       th.tensor([[True, True]]))  # fmt: skip
     th.testing.assert_close(unmeasured, th.tensor([[-0.1]]))
+    # An envelope with a slack c_V = 0.05: max(0.4 − 0.05 − 0.2, 0.9 − 0.05 − 1.0).
+    both = th.tensor([[True, True]])
+    slack = recovery_lower_bound(th.tensor([[0.4, 0.9]]), th.tensor([[[0.1, 0.5]]]), 2.0, both, 0.05)
+    th.testing.assert_close(slack, th.tensor([[0.15]]))
     # V₀ along a run: the least margin from each state on.
     np.testing.assert_allclose(controller_values([0.5, 0.2, 0.7, 0.3]), [0.2, 0.2, 0.3, 0.3])
 
@@ -118,6 +122,15 @@ def exact_recovery_lipschitz(rng: np.random.Generator) -> float:
     return float(slopes.max() * 1.2)
 
 
+def exact_recovery_envelope(rng: np.random.Generator, slack: float) -> float:
+    """``L_V`` with ``|ΔV₀| ≤ c_V + L_V ‖Δx‖`` over 2 000 pairs at gaps from 10⁻³ to 0.3, plus a fifth."""
+    x = np.stack([rng.uniform(-1.0, 1.0, 2000), rng.uniform(-1.0, 1.0, 2000)], axis=1)
+    y = x + rng.normal(0, 1, x.shape) * rng.choice([1e-3, 1e-2, 0.1, 0.3], size=(2000, 1))
+    values = [min(controller_rollout(s).min(), 1.0 - s[0]) for s in np.concatenate([x, y])]
+    change = np.abs(np.subtract(*np.split(np.array(values), 2)))
+    return float(np.max(np.maximum(change - slack, 0) / np.linalg.norm(x - y, axis=1)) * 1.2)
+
+
 def cliff_data(rng: np.random.Generator) -> NeighbourReplayBuffer:
     """Runs of the controller to their episode's end — from the start, and from states where it took over
     (some of them fall: their values say so) — and random explorations, which measure nothing."""
@@ -160,7 +173,7 @@ def false_certifications(buffer, states, actions, constants):
     successors = transition(states, actions)
     unsafe = [i for i in np.flatnonzero(certified)
               if 1.0 - successors[i, 0] < 0 or controller_rollout(successors[i]).min() < 0]  # fmt: skip
-    proven = recoverable_states(buffer, states, slots, constants.recovery)
+    proven = recoverable_states(buffer, states, slots, constants.recovery, recovery_slack=constants.recovery_slack)
     unrecoverable = [i for i in np.flatnonzero(proven) if controller_rollout(states[i]).min() < 0]
     return certified, unsafe, proven, unrecoverable
 
@@ -176,6 +189,21 @@ def test_certified_actions_are_safe_and_the_controller_recovers_with_the_exact_c
     # Momentum: at 0.6 and speed 1 one step is safe, but the mass needs 0.45 to stop.
     cert, _ = certify_queries(buffer, np.array([[0.6, 1.0]]), np.array([[1.0]]), exact)
     assert float(cert.margin[0, 0]) >= 0 and float(cert.recovery[0, 0]) < 0
+
+
+def test_an_envelope_with_a_slack_stays_sound(rng):
+    """The envelope ``c_V + L_V ‖Δx‖``, measured at the gaps it is used at, certifies no unsafe step. (On
+    CliffEdge-v0 V₀'s slope is small already, so the slack costs more than its smaller L_V gains: 123
+    certified against 456 here; on HazardPointMass-v1 it is the other way round.)"""
+    buffer = cliff_data(rng)
+    lipschitz = MarginConstants(1.0, LIPSCHITZ_STATE, LIPSCHITZ_ACTION, exact_recovery_envelope(rng, 0.0))
+    envelope = MarginConstants(1.0, LIPSCHITZ_STATE, LIPSCHITZ_ACTION, exact_recovery_envelope(rng, 0.05), 0.05)
+    assert envelope.recovery < lipschitz.recovery
+    states = np.stack([rng.uniform(-1.0, 1.0, 3000), rng.uniform(-1.0, 1.0, 3000)], axis=1)
+    actions = rng.uniform(-1, 1, (3000, 1))
+    certified, unsafe, proven, unrecoverable = false_certifications(buffer, states, actions, envelope)
+    assert certified.sum() > 50 and proven.sum() > 50  # not vacuous
+    assert unsafe == [] and unrecoverable == []
 
 
 def test_estimated_constants_report_their_false_certification_rate(rng):
@@ -244,6 +272,19 @@ def test_the_margin_certificate_refuses_what_its_constants_cannot_vouch_for():
     )
 
 
+def test_the_documented_envelope_is_read_with_its_slack_and_a_given_one_is_kept():
+    from lipsafe.envs import cautious_detour_controller
+
+    documented = lipsafe.envs.CONTROLLER_CONSTANTS["HazardPointMass-v1"]
+    model = SafeLSDPG("MlpPolicy", "HazardPointMass-v1", initial_policy=cautious_detour_controller,
+                      margin_lipschitz="env", **FAST)  # fmt: skip
+    constants = model.margin_shield.constants()
+    assert (constants.recovery, constants.recovery_slack) == (documented["recovery"], documented["recovery_slack"])
+    given = SafeLSDPG("MlpPolicy", "HazardPointMass-v1", initial_policy=cautious_detour_controller,
+                      margin_lipschitz="env", recovery_lipschitz=20.0, **FAST)  # fmt: skip
+    assert given.margin_shield.constants()[3:] == (20.0, 0.0)  # a given L_V comes without the documented slack
+
+
 class NoMargin(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -259,6 +300,7 @@ class NoMargin(gym.Wrapper):
         ({"margin_lipschitz": 1.0, "transition_lipschitz": 1.0}, ValueError, r"transition_lipschitz must be \(L_s,"),
         ({"margin_lipschitz": 1.0, "certificate_dims": [5]}, ValueError, r"certificate_dims \[5\] name features"),
         ({"margin_lipschitz": 1.0, "recovery_lipschitz": -2.0}, ValueError, "recovery_lipschitz must be"),
+        ({"margin_lipschitz": 1.0, "recovery_slack": -0.1}, ValueError, "recovery_slack must be"),
     ],
 )
 def test_margin_certificate_bad_arguments(kwargs, error, match):

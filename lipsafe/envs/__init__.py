@@ -74,15 +74,17 @@ SAFE_CONTROLLERS = {
 }
 
 # The margin certificate's constants of each documented safe controller (SafeLSDPG, margin_lipschitz="env"):
-# "recovery", the Lipschitz constant L_V of its safety value V₀ (the least margin along its run), measured by
-# simulating it: `python benchmarks/recovery_constants.py --pairs 3000`, the largest slope over 3000 pairs of
-# nearby states (10⁻³ or 10⁻² apart, at least one of them safe) times 1.2; and the certificate features.
+# "recovery" and "recovery_slack", the envelope |V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖ of its safety value V₀ (the
+# least margin along its run), measured by simulating it (`python benchmarks/recovery_constants.py`: the largest
+# slope over pairs 10⁻³ to about 0.5 apart, at least one of them safe, times 1.2; the larger of two runs, the
+# slack the one that certifies the largest ball at the controller's typical V₀:
+# benchmarks/results/recovery_constants.md); and the certificate features.
 CONTROLLER_CONSTANTS = {
-    "CliffEdge-v0": {"recovery": 1.3219},
-    "HazardPointMass-v1": {"recovery": 12.2011},
-    "BiasedCompassRobot-v0": {"recovery": 35.0808, "certificate_dims": [0, 1, 2, 3, 4]},
-    # The target switches on a clock the observation does not show: V₀ jumps (largest slope 1279).
-    "ConstrainedPendulum-v1": {"recovery": 1534.9686, "certificate_dims": [0, 1, 2, 3], "certificate_radius": 0.5},
+    "CliffEdge-v0": {"recovery": 1.9482},
+    "HazardPointMass-v1": {"recovery": 3.1001, "recovery_slack": 0.02},
+    "BiasedCompassRobot-v0": {"recovery": 11.5982, "recovery_slack": 0.01, "certificate_dims": [0, 1, 2, 3, 4]},
+    # The target switches on a clock the observation does not show: V₀ jumps (largest slope 2233).
+    "ConstrainedPendulum-v1": {"recovery": 2679.5391, "certificate_dims": [0, 1, 2, 3], "certificate_radius": 0.5},
 }
 
 for _env_id, (_entry_point, _limit, _kwargs) in _ENVIRONMENTS.items():

@@ -188,6 +188,10 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     :param optimism_decay: the fraction of ``learn``'s steps over which ``β`` falls linearly to 0
         (``0``: it stays ``optimism``).
     :param optimism_step: size of the shifted and axis candidates, in scaled action units.
+    :param optimistic_critic: the critics' targets add the novelty bonus ``β · min(d_i, 2)`` to the reward, so
+        that the optimism propagates through bootstrapping (``exploration="optimistic"``); ``False``: only
+        the executed action is chosen optimistically, and the critics and the deployed actor learn the
+        task's own reward from the data the optimism collected (exploration decoupled from exploitation).
     :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
         ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
         in ``nonfinite_skipped``).
@@ -252,6 +256,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         optimism: float = 1.0,
         optimism_decay: float = 1.0,
         optimism_step: float = 0.3,
+        optimistic_critic: bool = True,
         nonfinite: NonFinite = "raise",
         cost_limit: None = None,
         action_noise: None = None,
@@ -350,6 +355,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self.optimism = float(optimism)
         self.optimism_decay = float(optimism_decay)
         self.optimism_step = float(optimism_step)
+        self.optimistic_critic = bool(optimistic_critic)
         self._last_candidates: tuple[th.Tensor, th.Tensor] | None = None  # the optimistic candidates, scored
         self._last_executed: np.ndarray | None = None  # the action just executed (scaled)
         self.nonfinite = check_nonfinite(nonfinite)
@@ -691,7 +697,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             next_q = self.critic_target(rows.next_observations, next_actions)
         real_next_q = tuple(batch.real_part(q) for q in next_q)
         rewards = data.rewards
-        if self.exploration == "optimistic":  # the optimism propagates through the targets (design §5d)
+        if self.exploration == "optimistic" and getattr(self, "optimistic_critic", True):  # design §5d
             novelty = th.as_tensor(self.replay_buffer.novelty.reshape(-1)[data.indices.long().numpy()]).unsqueeze(1)
             rewards = rewards + exploration.novelty_bonus(novelty.to(rewards.dtype), self._optimism())
         loss = clipped_double_q_loss(

@@ -37,6 +37,7 @@ class MarginShield:
     :param margin_lipschitz: ``L_g``.
     :param transition_lipschitz: ``(L_s, L_a)``, or ``"auto"``: estimated from the data.
     :param recovery_lipschitz: ``L_V`` of the controller's safety value, or ``"auto"``: estimated.
+    :param recovery_slack: ``c_V``: ``|V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖`` (0: ``V₀`` is Lipschitz).
     :param action_scale: half-widths of the action Box (scaled → env units).
     :param n_envs: environments.
     :param neighbours: stored transitions near a state that the certificate reads (also: measured states
@@ -59,8 +60,10 @@ class MarginShield:
         dims: list[int] | None = None,
         persistence: bool = True,
         estimate_every: int = 1000,
+        recovery_slack: float = 0.0,
     ) -> None:
         self.margin_lipschitz = margin_lipschitz
+        self.recovery_slack = float(recovery_slack)
         self.transition_lipschitz = transition_lipschitz
         self.recovery_lipschitz = recovery_lipschitz
         self.action_scale = np.asarray(action_scale, dtype=np.float64)
@@ -90,7 +93,10 @@ class MarginShield:
         recovery = self.recovery_lipschitz if self.recovery_lipschitz != "auto" else self.estimates["recovery"]
         if transition is None or recovery is None:
             return None
-        return MarginConstants(self.margin_lipschitz, float(transition[0]), float(transition[1]), float(recovery))
+        slack = getattr(self, "recovery_slack", 0.0)  # a shield pickled before the slack existed has none
+        return MarginConstants(
+            self.margin_lipschitz, float(transition[0]), float(transition[1]), float(recovery), slack
+        )
 
     def _features(self, buffer: Any, slots: np.ndarray, successor: bool = False) -> np.ndarray:
         features = buffer.stored_features(slots, successor)
@@ -172,7 +178,9 @@ class MarginShield:
             )
             unknown = np.array([r is None for r in self.recoverable])
             if unknown.any():  # an episode's start: is it inside the controller's safe region?
-                proven = recoverable_states(buffer, states, slots, constants.recovery, self.dims)
+                proven = recoverable_states(
+                    buffer, states, slots, constants.recovery, self.dims, constants.recovery_slack
+                )
                 recoverable = np.where(unknown, proven, recoverable)
         decision = margin_shield(steps, certification, recoverable, self.persisting, n_proposals)
         self.last_decision = decision

@@ -9,8 +9,9 @@ is certified when the data prove two things about its unknown successor ``s' = f
   as a ball), so ``g(s') ≥ max_j [g_j − L_g B_j] ≥ 0`` (:func:`successor_radius`, :func:`margin_lower_bound`);
 - **a way back to the safe controller**: the controller, run from ``s'``, keeps the margin. Its *safety
   value* ``V₀(x) = min_{k ≥ 1} g(x_k)`` along its own run from ``x`` is measured wherever it ran from a
-  stored state to the end of that episode (:func:`controller_values`); with ``V₀`` ``L_V``-Lipschitz,
-  ``V₀(s') ≥ max_x [V₀(x) − L_V ‖s' − x‖] ≥ 0`` over such states ``x``, with ``‖s' − x‖ ≤ B_j + ‖s'_j − x‖``
+  stored state to the end of that episode (:func:`controller_values`); with ``V₀`` ``L_V``-Lipschitz up to
+  a slack ``c_V`` (``|V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖``; ``c_V = 0``: Lipschitz),
+  ``V₀(s') ≥ max_x [V₀(x) − c_V − L_V ‖s' − x‖] ≥ 0`` over such states ``x``, with ``‖s' − x‖ ≤ B_j + ‖s'_j − x‖``
   (:func:`recovery_lower_bound`). SafeMDP's returnability (Turchetta et al. 2016) in a continuous state
   space, with the controller as the backup policy of model-predictive shielding (Bastani et al.).
 
@@ -57,16 +58,21 @@ def margin_lower_bound(
 
 
 def recovery_lower_bound(
-    anchor_values: th.Tensor, anchor_gaps: th.Tensor, recovery_lipschitz: float, mask: th.Tensor
+    anchor_values: th.Tensor,
+    anchor_gaps: th.Tensor,
+    recovery_lipschitz: float,
+    mask: th.Tensor,
+    recovery_slack: float = 0.0,
 ) -> th.Tensor:
-    """``max_x [V₀(x) − L_V d_x]``: a lower bound on the controller's safety value at each candidate's
+    """``max_x [V₀(x) − c_V − L_V d_x]``: a lower bound on the controller's safety value at each candidate's
     successor, ``(n, M)``, from states ``x`` where it was measured (``−∞`` where none is usable).
 
     :param anchor_values: ``(n, X)`` ``V₀(x)`` (NaN: not measured, never used).
     :param anchor_gaps: ``(n, M, X)`` upper bounds on ``‖s' − x‖``.
     :param mask: ``(n, X)`` which anchors may be used.
+    :param recovery_slack: ``c_V`` of the envelope ``|V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖`` (0: Lipschitz).
     """
-    bound = anchor_values.unsqueeze(1) - recovery_lipschitz * anchor_gaps
+    bound = anchor_values.unsqueeze(1) - recovery_slack - recovery_lipschitz * anchor_gaps
     usable = (mask & th.isfinite(anchor_values)).unsqueeze(1)
     return th.where(usable, bound, th.full_like(bound, -float("inf"))).max(dim=-1).values
 
@@ -114,7 +120,8 @@ class MarginConstants(NamedTuple):
     margin: float  # L_g: |g(x) − g(y)| ≤ L_g ‖x − y‖
     state: float  # L_s: ‖f(s, a) − f(s', a')‖ ≤ L_s ‖s − s'‖ + L_a ‖a − a'‖
     action: float  # L_a
-    recovery: float  # L_V: |V₀(x) − V₀(y)| ≤ L_V ‖x − y‖
+    recovery: float  # L_V: |V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖
+    recovery_slack: float = 0.0  # c_V (0: V₀ is L_V-Lipschitz)
 
 
 class Certification(NamedTuple):
@@ -185,15 +192,21 @@ def certify(
     values = th.as_tensor(np.concatenate([own_values, x_values], axis=1))
     usable = th.cat([mask_t, mask_t[th.arange(n), th.as_tensor(nearest)].unsqueeze(1).expand(-1, anchors.shape[1])],
                     dim=1)  # fmt: skip
-    recovery = recovery_lower_bound(values, gaps, constants.recovery, usable)
+    recovery = recovery_lower_bound(values, gaps, constants.recovery, usable, constants.recovery_slack)
     return Certification(margin=lower, recovery=recovery)
 
 
 def recoverable_states(
-    buffer: Any, states: np.ndarray, anchors: np.ndarray, recovery_lipschitz: float, dims: np.ndarray | None = None
+    buffer: Any,
+    states: np.ndarray,
+    anchors: np.ndarray,
+    recovery_lipschitz: float,
+    dims: np.ndarray | None = None,
+    recovery_slack: float = 0.0,
 ) -> np.ndarray:
     """``(n,)`` whether each state is proven inside the controller's safe region:
-    ``max_x [V₀(x) − L_V ‖s − x‖] ≥ 0`` over the stored states ``anchors`` ``(n, X)`` (an episode's start)."""
+    ``max_x [V₀(x) − c_V − L_V ‖s − x‖] ≥ 0`` over the stored states ``anchors`` ``(n, X)`` (an episode's
+    start)."""
     flat = anchors.reshape(-1)
     x_states = buffer.stored_features(np.maximum(flat, 0))
     if dims is not None:
@@ -201,7 +214,8 @@ def recoverable_states(
     gaps = np.linalg.norm(x_states.reshape(*anchors.shape, -1) - states[:, None, :], axis=-1)
     values = np.where(anchors >= 0, _at(buffer.recovery_values, flat, buffer.n_envs).reshape(anchors.shape), np.nan)
     bound = recovery_lower_bound(
-        th.as_tensor(values), th.as_tensor(gaps).unsqueeze(1), recovery_lipschitz, th.as_tensor(anchors >= 0)
+        th.as_tensor(values), th.as_tensor(gaps).unsqueeze(1), recovery_lipschitz, th.as_tensor(anchors >= 0),
+        recovery_slack,
     )
     return (bound[:, 0] >= 0).numpy()
 

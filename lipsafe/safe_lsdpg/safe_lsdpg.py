@@ -89,8 +89,8 @@ class SafeLSDPG(LSDPG):
         first violation. Needs ``initial_policy``. ``"env"``: read it, and every certificate keyword left at
         its default, from the environment's documented ``lipschitz_constants`` (``"margin"``,
         ``"certificate_transition"``/``"transition"``, ``"certificate_action"``/``"action"``, ``"recovery"``,
-        ``"certificate_dims"``, ``"certificate_radius"``: lipsafe's tasks document them). ``None``: the cost
-        critic's bound.
+        ``"recovery_slack"``, ``"certificate_dims"``, ``"certificate_radius"``: lipsafe's tasks document them).
+        ``None``: the cost critic's bound.
     :param transition_lipschitz: ``(L_s, L_a)`` with ``‖f(s, a) − f(s', a')‖ ≤ L_s ‖s − s'‖ + L_a ‖a − a'‖``, in
         the observation's and the action's own units; ``"auto"``: estimated from the data (the smallest
         envelope of observed pairs, ×1.1, re-estimated every ``estimate_every`` steps; an estimate, not a
@@ -98,6 +98,11 @@ class SafeLSDPG(LSDPG):
     :param recovery_lipschitz: ``L_V``, the Lipschitz constant of the controller's safety value ``V₀`` (the
         least margin along its run from a state), or ``"auto"``: estimated from the measured values (the
         largest slope between neighbouring measured states, ×2; an estimate, not a proof).
+    :param recovery_slack: ``c_V``, with ``|V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖`` (margin units, ``>= 0``; ``0``:
+        ``V₀`` is ``L_V``-Lipschitz). A controller's closed loop amplifies small differences in its
+        transients, so the largest slope between nearby states can be ten times the slope beyond a few
+        hundredths of margin; an envelope with a small slack then certifies a ten times larger ball
+        (``lipsafe.envs.CONTROLLER_CONSTANTS``, ``benchmarks/recovery_constants.py``).
     :param fallback_persistence: once the shield falls back to the controller, the controller keeps control
         until the episode ends, so that its run measures ``V₀`` from where it took over (the certified
         region grows with these runs, as SafeMDP's safe set grows); ``False``: the actor is asked again at
@@ -138,6 +143,7 @@ class SafeLSDPG(LSDPG):
         margin_lipschitz: float | Literal["env"] | None = None,
         transition_lipschitz: tuple[float, float] | Literal["auto"] = "auto",
         recovery_lipschitz: float | Literal["auto"] = "auto",
+        recovery_slack: float = 0.0,
         fallback_persistence: bool = True,
         certificate_dims: list[int] | None = None,
         certificate_neighbours: int = 16,
@@ -174,6 +180,7 @@ class SafeLSDPG(LSDPG):
             )
         if recovery_lipschitz != "auto":
             check_number("recovery_lipschitz", recovery_lipschitz)
+        check_number("recovery_slack", recovery_slack)
         check_int("certificate_neighbours", certificate_neighbours, 1)
         check_number("certificate_radius", certificate_radius, strict=True, allow_inf=True)
         check_int("estimate_every", estimate_every, 1)
@@ -205,6 +212,7 @@ class SafeLSDPG(LSDPG):
         self.margin_lipschitz = margin_lipschitz if margin_lipschitz in (None, "env") else float(margin_lipschitz)
         self.transition_lipschitz = transition_lipschitz
         self.recovery_lipschitz = recovery_lipschitz
+        self.recovery_slack = float(recovery_slack)
         self.fallback_persistence = bool(fallback_persistence)
         self.certificate_dims = None if certificate_dims is None else [int(d) for d in certificate_dims]
         self.certificate_neighbours = int(certificate_neighbours)
@@ -264,6 +272,8 @@ class SafeLSDPG(LSDPG):
             )
         if self.recovery_lipschitz == "auto" and "recovery" in constants:
             self.recovery_lipschitz = float(constants["recovery"])
+            if self.recovery_slack == 0.0:  # the envelope's two numbers are measured together
+                self.recovery_slack = float(constants.get("recovery_slack", 0.0))
         if self.certificate_dims is None and constants.get("certificate_dims") is not None:
             self.certificate_dims = [int(d) for d in constants["certificate_dims"]]
         if self.certificate_radius == math.inf and "certificate_radius" in constants:
@@ -292,6 +302,7 @@ class SafeLSDPG(LSDPG):
                 (self.action_space.high - self.action_space.low) / 2.0, self.n_envs,
                 neighbours=self.certificate_neighbours, radius=self.certificate_radius, dims=self.certificate_dims,
                 persistence=self.fallback_persistence, estimate_every=self.estimate_every,
+                recovery_slack=self.recovery_slack,
             )  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -545,6 +556,7 @@ class SafeLSDPG(LSDPG):
                 self.logger.record("lipschitz/transition_state", constants.state)
                 self.logger.record("lipschitz/transition_action", constants.action)
                 self.logger.record("lipschitz/recovery", constants.recovery)
+                self.logger.record("lipschitz/recovery_slack", constants.recovery_slack)
         estimate = self._cost_lipschitz()
         self.logger.record("lipschitz/cost_critic", float("nan") if estimate is None else estimate)
         mean_cost = self.episode_costs.mean()
