@@ -104,3 +104,10 @@ def test_the_critics_targets_carry_the_novelty_bonus(monkeypatch):
         expected = sum(F.mse_loss(q, target) for q in current)
     assert bonus.max() == pytest.approx(1.4)  # the capped rows are in the batch
     assert info["train/critic_loss"] == pytest.approx(expected.item(), rel=1e-5)
+    # Decoupled (optimistic_critic=False): the same update learns the task's own reward.
+    model.optimistic_critic = False
+    th.manual_seed(2)
+    _, info = model.critic_loss(batch, current, model._constants())
+    plain = sum(F.mse_loss(q, target - bonus) for q in current)
+    assert info["train/critic_loss"] == pytest.approx(plain.item(), rel=1e-5)
+    assert plain.item() != pytest.approx(expected.item(), rel=1e-3)
