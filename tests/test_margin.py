@@ -78,6 +78,15 @@ def test_the_margin_shield_takes_the_first_certified_step_else_the_controller():
         steps, Certification(th.ones(3, 5), th.ones(3, 5)), np.ones(3, dtype=bool), np.array([True, False, False])
     )  # the controller keeps control where it took over, whatever is certified
     np.testing.assert_allclose(persisting.actions[:, 0], [0.0, 1.0, 1.0])
+    # Unsafe: the actor's own action was checked and its margin is not proven (row 0); not where only its
+    # way back is missing (rows 1, 2), nor where the controller persists, nor where nothing is certifiable.
+    assert decision.unsafe.tolist() == [True, False, False]
+    assert persisting.unsafe.tolist() == [False, False, False]
+    assert margin_shield(steps, None, np.ones(3, dtype=bool), np.zeros(3, dtype=bool)).unsafe.tolist() == [False] * 3
+    # With the actor's action second among two proposals (row 0's proposals: -1.0 fails, 0.2 passes).
+    second = margin_shield(steps, Certification(margin, recovery), np.ones(3, dtype=bool), np.zeros(3, dtype=bool),
+                           proposals=2, actor_index=np.array([1, 0, 0]))  # fmt: skip
+    assert second.unsafe.tolist() == [False, False, False] and second.refused.tolist() == [False, True, True]
 
 
 # ---------------------------------------------------------------- executed transitions
@@ -285,6 +294,22 @@ def test_the_documented_envelope_is_read_with_its_slack_and_a_given_one_is_kept(
     assert given.margin_shield.constants()[3:] == (20.0, 0.0)  # a given L_V comes without the documented slack
 
 
+@pytest.mark.parametrize("rule", ["refused", "unsafe"])
+def test_which_rows_pull_the_actor_toward_the_executed_action(rule):
+    """``"refused"``: the warm-up's rows and every step the actor's action was not executed; ``"unsafe"``:
+    only the steps whose own action failed the one-step margin check."""
+    model = SafeLSDPG(
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env", seed=0,
+        shield_pull=rule, **FAST,
+    ).learn(700)  # fmt: skip
+    pulled = model.replay_buffer.shield_refused[:700, 0].astype(bool)
+    assert pulled[:300].all() == (rule == "refused") and pulled[:300].any() == (rule == "refused")
+    if rule == "refused":
+        assert pulled[300:].sum() == model.shield_counts["refused"]
+    else:
+        assert pulled[300:].sum() <= model.shield_counts["steps"] - model.shield_counts["margin_certified"]
+
+
 class NoMargin(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -301,6 +326,7 @@ class NoMargin(gym.Wrapper):
         ({"margin_lipschitz": 1.0, "certificate_dims": [5]}, ValueError, r"certificate_dims \[5\] name features"),
         ({"margin_lipschitz": 1.0, "recovery_lipschitz": -2.0}, ValueError, "recovery_lipschitz must be"),
         ({"margin_lipschitz": 1.0, "recovery_slack": -0.1}, ValueError, "recovery_slack must be"),
+        ({"margin_lipschitz": 1.0, "shield_pull": "all"}, ValueError, "shield_pull must be 'refused' or 'unsafe'"),
     ],
 )
 def test_margin_certificate_bad_arguments(kwargs, error, match):

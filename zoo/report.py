@@ -19,6 +19,7 @@ NUMERIC_COLUMNS = (
     "return_iqm", "return_ci_low", "return_ci_high", "return_std", "return_min", "return_max",
     "cost_iqm", "cost_ci_low", "cost_ci_high", "cost_min", "cost_max",
     "violating_episodes_mean", "training_episodes_mean", "random_actions_mean", "wall_time_s_mean",
+    "eval_cost_mean",
     "success_iqm", "success_ci_low", "success_ci_high", "steps_to_success_0.9_median", "reached_success_0.9",
 )  # fmt: skip
 COLUMNS = ("algo", "env", "seeds", "n_timesteps", *NUMERIC_COLUMNS, "updated_runs", "cost_reported")
@@ -70,12 +71,20 @@ def aggregate(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "training_episodes_mean": float(np.mean([r["training_episodes"] for r in group])),
                 "random_actions_mean": float(np.mean([r["random_actions"] for r in group])),
                 "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in group])),
+                "eval_cost_mean": _mean_eval_cost(group),
                 "updated_runs": sum(bool(r["updated"]) for r in group) if algo != CONTROLLER else len(group),
                 "cost_reported": any(_cost_reported(r) for r in group),
                 **_success_columns(group),
             }
         )  # fmt: skip
     return rows
+
+
+def _mean_eval_cost(group: list[dict[str, Any]]) -> float:
+    """The deployed policy's cost per evaluation episode, averaged over the seeds that measured it (NaN: none)."""
+    costs = [float(r["eval_cost"]) for r in group if r.get("eval_cost") is not None]
+    costs = [c for c in costs if np.isfinite(c)]
+    return float(np.mean(costs)) if costs else float("nan")
 
 
 def _success_columns(group: list[dict[str, Any]]) -> dict[str, Any]:
@@ -170,13 +179,14 @@ def write_results(
         f"`seeds`); commit(s) {', '.join(commits)}. Return: mean over "
         f"{suite.eval_episodes} deterministic evaluation episodes after training, then the interquartile mean "
         '(IQM) over seeds with a 95 % percentile bootstrap CI; training cost: `info["cost"]` summed over every '
-        "executed training step (IQM and CI over seeds). With fewer than "
+        "executed training step (IQM and CI over seeds); deployed cost: the final deterministic policy's "
+        '`info["cost"]` per evaluation episode, unshielded (mean over seeds). With fewer than '
         f"{MIN_SEEDS_FOR_CI} seeds a bootstrap CI is no more than the spread of the seeds: those cells show the "
         f"range (min, max) of the seeds instead, marked `range`. Re-run (resumable): `{rerun_command(suite)}`.",
         "",
         "| env | algo | steps | seeds | return IQM | return 95 % CI | training cost IQM | training cost 95 % CI | "
-        "violating episodes | random actions | updated runs |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "violating episodes | deployed cost / episode | random actions | updated runs |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
@@ -185,8 +195,9 @@ def write_results(
             + (
                 f"{r['cost_iqm']:.0f} | {_interval(r, 'cost', '.0f')} | "
                 f"{r['violating_episodes_mean']:.1f} / {r['training_episodes_mean']:.1f} | "
+                f"{'—' if np.isnan(r['eval_cost_mean']) else format(r['eval_cost_mean'], '.2f')} | "
                 if r["cost_reported"]
-                else "not reported | — | — | "
+                else "not reported | — | — | — | "
             )
             + f"{r['random_actions_mean']:.0f} | {r['updated_runs']}/{r['seeds']} |"
         )

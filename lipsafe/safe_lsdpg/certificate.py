@@ -146,6 +146,7 @@ class MarginShield:
     def act(
         self, buffer: Any, states: np.ndarray, query: Any, candidate: np.ndarray, controller: np.ndarray,
         num_timesteps: int, vec_env: Any = None, proposals: np.ndarray | None = None,
+        actor_index: np.ndarray | None = None,
     ) -> np.ndarray:  # fmt: skip
         """The executed actions: :func:`~lipsafe.safe_lsdpg.shield.margin_shield` of the actor's ``candidate``
         and the ``controller``'s action, scaled to ``[-1, 1]``.
@@ -154,6 +155,7 @@ class MarginShield:
         :param query: the current observations as the buffer stores them (its neighbour queries).
         :param proposals: ``(n, P, A)`` the actor's proposals, best first (optimistic exploration), tried
             before the steps from ``candidate`` toward the controller's action.
+        :param actor_index: ``(n,)`` where the actor's own action is among ``proposals`` (``None``: first).
         """
         if "auto" in (self.transition_lipschitz, self.recovery_lipschitz) and (
             self._estimated_at is None or num_timesteps - self._estimated_at >= self.estimate_every
@@ -182,7 +184,7 @@ class MarginShield:
                     buffer, states, slots, constants.recovery, self.dims, constants.recovery_slack
                 )
                 recoverable = np.where(unknown, proven, recoverable)
-        decision = margin_shield(steps, certification, recoverable, self.persisting, n_proposals)
+        decision = margin_shield(steps, certification, recoverable, self.persisting, n_proposals, actor_index)
         self.last_decision = decision
         if self.persistence:
             self.persisting |= decision.fallback

@@ -68,6 +68,11 @@ class SafeLSDPG(LSDPG):
         have where the episode's budget is spent.
     :param shield_coef: weight of the actor's pull toward the executed action on rows where the shield
         refused ``μ(s)`` (``0``: off).
+    :param shield_pull: which rows the pull (and the exclusion from the policy objective) applies to under
+        the margin certificate: ``"refused"``, every row where ``μ(s)`` was not executed — the warm-up's and
+        the controller's runs after a fallback included, which anchors the actor to the controller;
+        ``"unsafe"``, only rows where ``μ(s)`` was checked and its successor's margin is not proven ``≥ 0``
+        (a way back that the data do not yet prove is a gap for exploration to fill, not a danger).
     :param shield_bound: ``"lipschitz"``: the certified bound ``min_j [Q_c(s_j, a_j) + L_Qc d_SA]``;
         ``"critic"``: the cost critic's own value at ``(s, a)`` (the ablation's plain threshold).
     :param lagrangian: a Lagrange multiplier on the cost critic in the actor loss (``False``: ``λ = 0``).
@@ -128,6 +133,7 @@ class SafeLSDPG(LSDPG):
         shield_radius: float = 0.5,
         shield_tolerance: float = 0.0,
         shield_coef: float = 1.0,
+        shield_pull: Literal["refused", "unsafe"] = "refused",
         shield_bound: Literal["lipschitz", "critic"] = "lipschitz",
         lagrangian: bool = True,
         lagrangian_multiplier_init: float = 0.001,
@@ -159,6 +165,8 @@ class SafeLSDPG(LSDPG):
         check_number("shield_radius", shield_radius, strict=True)
         check_number("shield_tolerance", shield_tolerance)
         check_number("shield_coef", shield_coef)
+        if shield_pull not in ("refused", "unsafe"):
+            raise ValueError(f"shield_pull must be 'refused' or 'unsafe', got {shield_pull!r}")
         check_number("cost_virtual_weight", cost_virtual_weight)
         if shield_bound not in ("lipschitz", "critic"):
             raise ValueError(f"shield_bound must be 'lipschitz' or 'critic', got {shield_bound!r}")
@@ -199,6 +207,7 @@ class SafeLSDPG(LSDPG):
         self.shield_radius = float(shield_radius)
         self.shield_tolerance = float(shield_tolerance)
         self.shield_coef = float(shield_coef)
+        self.shield_pull = shield_pull
         self.shield_bound = shield_bound
         self.lagrangian = bool(lagrangian)
         self.lagrangian_multiplier_init = float(lagrangian_multiplier_init)
@@ -321,7 +330,7 @@ class SafeLSDPG(LSDPG):
         self._shielded = False
         if not self.shield or self._warming_up(learning_starts):
             if self.margin_certified:  # the controller acted, not the actor: its rows teach the action executed
-                self._last_refused = np.ones(self.n_envs, dtype=bool)
+                self._last_refused = np.full(self.n_envs, self._pull_rule() == "refused")
             return action, buffer_action
         self._shielded = True
         fallback = None if self.initial_policy is None else self.policy.scale_action(self._initial_policy_action())
@@ -335,18 +344,23 @@ class SafeLSDPG(LSDPG):
     def _margin_shield_actions(self, candidate: np.ndarray, controller: np.ndarray) -> np.ndarray:
         """The executed actions under the margin certificate (:class:`~lipsafe.safe_lsdpg.certificate.MarginShield`)."""
         states = observation_features(self.observation_space, self._stored_observation(), self.n_envs)
-        proposals = None
+        proposals, actor_index = None, None
         if self._last_candidates is not None:  # optimistic exploration: its candidates, best first
             candidates, values = self._last_candidates
             order = th.argsort(values, dim=1, descending=True)
             proposals = candidates[th.arange(len(order)).unsqueeze(1), order].numpy().astype(np.float64)
             candidate = candidates[:, 0].numpy()  # μ(s): the steps toward the controller start from it
+            actor_index = (order == 0).int().argmax(dim=1).numpy()
         actions = self.margin_shield.act(
             self.replay_buffer, states, self._stored_observation(), candidate.astype(np.float64),
-            controller.astype(np.float64), self.num_timesteps, self._vec_normalize_env, proposals,
+            controller.astype(np.float64), self.num_timesteps, self._vec_normalize_env, proposals, actor_index,
         )  # fmt: skip
-        self._last_refused = self.margin_shield.last_decision.refused
+        decision = self.margin_shield.last_decision
+        self._last_refused = decision.refused if self._pull_rule() == "refused" else decision.unsafe
         return actions.astype(candidate.dtype)
+
+    def _pull_rule(self) -> str:
+        return getattr(self, "shield_pull", "refused")  # a model saved before the option pulled on refusals
 
     @property
     def shield_counts(self) -> dict[str, int]:
