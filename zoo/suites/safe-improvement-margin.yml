@@ -5,7 +5,7 @@
 name: safe-improvement-margin
 seeds: 5
 eval_episodes: 20
-algos: [controller, lsdpg_margin, lsdpg_margin_optimistic]
+algos: [controller, lsdpg_margin, lsdpg_margin_optimistic, lsdpg_margin_decoupled]
 variants:
   lsdpg_margin:
     algo: safe_lsdpg
@@ -16,6 +16,13 @@ variants:
   lsdpg_margin_optimistic:
     algo: safe_lsdpg
     hyperparams: {margin_lipschitz: env, shield_coef: 10.0, exploration: optimistic, optimism: 0.5}
+  # Exploration decoupled from exploitation: the optimism chooses the executed action only (the critics learn
+  # the task's reward), larger candidate steps, and no pull toward the controller's actions (measured on
+  # HazardPointMass-v1, seed 0: the pulls kept the actor at the controller, -3.30 against -0.26 without).
+  lsdpg_margin_decoupled:
+    algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: env, shield_coef: 0.0, proximal_coef: 0.0, exploration: optimistic,
+                  optimism: 0.5, optimism_step: 0.6, optimistic_critic: false}
 envs:
   HazardPointMass-v1: 15000
   ConstrainedPendulum-v1: 20000
