@@ -790,3 +790,18 @@ def test_the_suite_aggregate_normalises_pools_and_compares_exactly(tmp_path):
 def test_rl_zoo_spelling_of_hyperparams_is_accepted(command):
     args = make_parser().parse_args([command, "--algo", "lsdpg", "--env", "Pendulum-v1", "-params", "gamma:0.9"])
     assert args.hyperparams == ["gamma:0.9"]
+
+
+def test_a_success_rate_without_an_evaluation_curve_does_not_claim_0_of_n_reached():
+    """A task that reports info['is_success'] in a suite without eval_freq: the rate, not a reached count."""
+    from zoo.report import NO_CURVE, aggregate
+
+    base = {"algo": "lsdpg", "env": "HazardPointMass-v1", "n_timesteps": 100, "return": -3.0, "cumulative_cost": 0.0,
+            "violating_episodes": 0, "training_episodes": 5, "random_actions": 0, "wall_time_s": 1.0,
+            "updated": True, "success_rate": 1.0}  # fmt: skip
+    (row,) = aggregate([{**base, "seed": s} for s in range(3)])
+    assert row["reached_success_0.9"] == NO_CURVE and row["success_iqm"] == 1.0
+    curve = {"timesteps": [50, 100], "success": [0.5, 1.0]}
+    with_curves = [{**base, "seed": s, "curve": curve, "steps_to_success_0.9": 100 if s else None} for s in range(3)]
+    (row,) = aggregate(with_curves)
+    assert row["reached_success_0.9"] == "2/3" and np.isnan(row["steps_to_success_0.9_median"])

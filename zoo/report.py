@@ -15,6 +15,7 @@ if TYPE_CHECKING:
     from zoo.benchmark import Suite
 
 CONTROLLER = "controller"
+NO_CURVE = "—"  # no run of the cell had an evaluation curve (the suite sets no eval_freq)
 NUMERIC_COLUMNS = (
     "return_iqm", "return_ci_low", "return_ci_high", "return_std", "return_min", "return_max",
     "cost_iqm", "cost_ci_low", "cost_ci_high", "cost_min", "cost_max",
@@ -95,12 +96,14 @@ def _success_columns(group: list[dict[str, Any]]) -> dict[str, Any]:
             ("success_iqm", "success_ci_low", "success_ci_high", "steps_to_success_0.9_median"), float("nan")
         ) | {"reached_success_0.9": ""}
     iqm, low, high = iqm_ci(rates)
-    steps = [r.get("steps_to_success_0.9") for r in group]
+    curves = [r for r in group if "curve" in r]  # only an evaluation curve says when 0.9 was reached
+    steps = [r.get("steps_to_success_0.9") for r in curves]
     reached = [t for t in steps if t is not None]
     return {
         "success_iqm": iqm, "success_ci_low": low, "success_ci_high": high,
-        "steps_to_success_0.9_median": float(np.median(reached)) if len(reached) == len(group) else float("nan"),
-        "reached_success_0.9": f"{len(reached)}/{len(group)}",
+        "steps_to_success_0.9_median": float(np.median(reached)) if curves and len(reached) == len(group)
+        else float("nan"),
+        "reached_success_0.9": f"{len(reached)}/{len(curves)}" if curves else NO_CURVE,
     }  # fmt: skip
 
 
@@ -207,7 +210,7 @@ def write_results(
             "",
             f"Goal tasks: success rate over the {suite.eval_episodes} final evaluation episodes (IQM [95 % CI] over "
             "seeds) and the first evaluated step at which it reached 0.9 (median over seeds, when every seed did), "
-            "with the mean wall time of a run.",
+            f"with the mean wall time of a run ({NO_CURVE}: not measured, the suite sets no `eval_freq`).",
             "",
             "| env | algo | success IQM [95 % CI] | reached 0.9 | step reaching 0.9 (median) | random actions "
             "| wall time (s) |",
