@@ -49,6 +49,9 @@ def test_a_suite_on_a_local_ray_gives_the_serial_runs_rows(tmp_path):
     a = {r["key"]: r for r in rows(tmp_path / "serial" / "runs.jsonl")}
     b = {r["key"]: r for r in rows(tmp_path / "ray" / "runs.jsonl")}
     assert len(a) == len(b) == 4 and a.keys() == b.keys()
+    # The embedded Ray's session folder (named by the driver's pid) is gone after a campaign without failures.
+    assert not list(Path("/tmp").glob(f"lipsafe-ray-{on_ray.pid}-*"))
+    assert not list(Path("/tmp/ray").glob(f"session_*_{on_ray.pid}"))
     for key in a:
         assert (a[key]["return"], a[key]["cumulative_cost"], a[key]["n_timesteps"]) == (
             b[key]["return"], b[key]["cumulative_cost"], b[key]["n_timesteps"]

@@ -17,7 +17,9 @@ by its cell and uses one torch thread, as the serial run does.
 from __future__ import annotations
 
 import os
+import shutil
 import sys
+import tempfile
 from collections.abc import Callable
 from typing import Any
 
@@ -66,6 +68,8 @@ def run_on_ray(
     """Run ``todo``'s cells as Ray tasks and ``record`` each result (or failure) as it arrives."""
     ray = _ray()
     started_here = not ray.is_initialized()
+    scratch = None  # the embedded Ray's own session folder: removed after a campaign without failures
+    failures = 0
     if started_here:
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         if address is None:
@@ -74,6 +78,9 @@ def run_on_ray(
             # nice 15 anything else on the machine starves them (a 4-cell test took 20 minutes beside two
             # training processes, against 15 s serially).
             os.environ.setdefault("RAY_worker_niceness", "0")
+            # Ray keeps every session's logs under /tmp/ray for good; ours go to a folder of their own.
+            scratch = tempfile.mkdtemp(prefix=f"lipsafe-ray-{os.getpid()}-", dir="/tmp")  # short socket paths
+            kwargs["_temp_dir"] = scratch
         ray.init(address=address, **kwargs)
     task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_cell_task)
     pending = {}
@@ -90,6 +97,7 @@ def run_on_ray(
             try:
                 result, warning = ray.get(ready[0])
             except ray.exceptions.RayTaskError as error:  # the cell's own failure: recorded, not retried
+                failures += 1
                 record(cell, {"failed": one_line(error)})
                 log(f"failed: {cell.algo} on {cell.env_id}, seed {cell.seed}: {one_line(error)}", flush=True)
             else:
@@ -105,3 +113,8 @@ def run_on_ray(
             ray.cancel(ref, force=True)
         if started_here:
             ray.shutdown()
+        if scratch is not None:
+            if failures or pending:
+                log(f"Ray's logs of this campaign: {scratch}", flush=True)
+            else:
+                shutil.rmtree(scratch, ignore_errors=True)
