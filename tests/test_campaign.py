@@ -43,9 +43,11 @@ def test_a_suite_on_a_local_ray_gives_the_serial_runs_rows(tmp_path):
     (tmp_path / "suite.yml").write_text(SUITE.format(name="tiny", steps=300))
     serial = benchmark(tmp_path, "--suite", "suite.yml", "-f", "logs_serial", "-o", "serial")
     on_ray = benchmark(tmp_path, "--suite", "suite.yml", "-f", "logs_ray", "-o", "ray", "--ray")
+    outputs = {}
     for process in (serial, on_ray):
-        _, err = process.communicate(timeout=600)
+        outputs[process.pid], err = process.communicate(timeout=600)
         assert process.returncode == 0, err
+    assert "4 cell(s) in " in outputs[on_ray.pid] and "(the serial run)" in outputs[on_ray.pid]  # the speed-up
     a = {r["key"]: r for r in rows(tmp_path / "serial" / "runs.jsonl")}
     b = {r["key"]: r for r in rows(tmp_path / "ray" / "runs.jsonl")}
     assert len(a) == len(b) == 4 and a.keys() == b.keys()

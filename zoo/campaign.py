@@ -20,6 +20,7 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -90,6 +91,7 @@ def run_on_ray(
     cpus = int(ray.cluster_resources().get("CPU", 1))
     log(f"{len(pending)} cell(s) on Ray ({cpus} CPUs)", flush=True)
     bar = tqdm(total=len(pending), unit="run", file=sys.stderr, disable=not progress, desc=suite.name)
+    started, serial, finished = time.monotonic(), 0.0, 0
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
@@ -104,11 +106,17 @@ def run_on_ray(
                 if warning:
                     print(warning, file=sys.stderr)
                 record(cell, result)
+                serial += float(result.get("wall_time_s", 0.0))
+                finished += 1
                 log(f"done: {cell.algo} on {cell.env_id}, seed {cell.seed}", flush=True)
             bar.update()
             bar.set_postfix_str(f"running {min(len(pending), cpus)}, left {len(pending)}")
     finally:
         bar.close()
+        elapsed = time.monotonic() - started
+        if finished:  # each cell's own wall time, summed, is what the serial run would have taken
+            log(f"{finished} cell(s) in {elapsed:.0f} s on Ray; their own wall times sum to {serial:.0f} s "
+                f"(the serial run): {serial / max(elapsed, 1e-9):.2f}x", flush=True)  # fmt: skip
         for ref in pending:  # Ctrl-C: the unfinished cells are not recorded; the same command resumes
             ray.cancel(ref, force=True)
         if started_here:
