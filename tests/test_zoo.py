@@ -805,3 +805,17 @@ def test_a_success_rate_without_an_evaluation_curve_does_not_claim_0_of_n_reache
     with_curves = [{**base, "seed": s, "curve": curve, "steps_to_success_0.9": 100 if s else None} for s in range(3)]
     (row,) = aggregate(with_curves)
     assert row["reached_success_0.9"] == "2/3" and np.isnan(row["steps_to_success_0.9_median"])
+
+
+def test_a_variant_named_as_its_algorithm_changes_only_the_seed_count(tmp_path):
+    from zoo.benchmark import _cells, _check_cells, load_suite
+
+    plain = "name: s\nalgos: [td3]\nseeds: 2\nenvs: {Pendulum-v1: 100}\n"
+    (tmp_path / "a.yml").write_text(plain)
+    (tmp_path / "b.yml").write_text(plain + "variants: {td3: {algo: td3, seeds: 4}}\n")
+    keys = []
+    for name in ("a.yml", "b.yml"):
+        cells = _cells(load_suite(str(tmp_path / name)))
+        _check_cells(cells)
+        keys.append([cell.key for cell in cells])
+    assert len(keys[0]) == 2 and len(keys[1]) == 4 and keys[1][:2] == keys[0]  # the committed runs stay current

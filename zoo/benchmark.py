@@ -12,6 +12,7 @@ A suite is a YAML file (``zoo/suites/<name>.yml``, or any path) holding::
       lsdpg: {learning_starts: 1000}
     variants:                       # optional: labelled settings of a registered algorithm
       td3_zoo: {algo: td3, hyperparams: {noise_std: 0.1}, seeds: 3}   # seeds: this label's own count
+      td3: {algo: td3, seeds: 10}   # named as its algorithm: only the seed count (the runs stay td3's own)
     eval_freq: 1000                 # optional: evaluate every N training steps (curves, success rate)
 
 ``controller`` is not a learner: it executes the environment's documented safe controller
@@ -172,8 +173,10 @@ def _cells(suite: Suite) -> list[Cell]:
         for algo in suite.algos:
             variant = suite.variants.get(algo, {})
             overrides = {**variant.get("hyperparams", {}), **suite.hyperparams.get(algo, {})}
+            # A variant named as its algorithm only changes its seed count: its runs are the algorithm's own.
+            registered = None if variant.get("algo") == algo else variant.get("algo")
             for seed in range(variant.get("seeds", suite.seeds)):
-                cells.append(Cell(algo, env_id, seed, suite.envs[env_id], overrides, registered=variant.get("algo")))
+                cells.append(Cell(algo, env_id, seed, suite.envs[env_id], overrides, registered=registered))
     return cells
 
 
