@@ -105,9 +105,10 @@ class SafeLSDPG(LSDPG):
         largest slope between neighbouring measured states, ×2; an estimate, not a proof).
     :param recovery_slack: ``c_V``, with ``|V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖`` (margin units, ``>= 0``; ``0``:
         ``V₀`` is ``L_V``-Lipschitz). A controller's closed loop amplifies small differences in its
-        transients, so the largest slope between nearby states can be ten times the slope beyond a few
-        hundredths of margin; an envelope with a small slack then certifies a ten times larger ball
-        (``lipsafe.envs.CONTROLLER_CONSTANTS``, ``benchmarks/recovery_constants.py``).
+        transients, so the slope between very near states can be several times the slope beyond a few
+        hundredths of margin (HazardPointMass-v1: ``L_V`` 15.5 with no slack, 3.10 with 0.02, a certified
+        ball of 0.119 instead of 0.025; ``lipsafe.envs.CONTROLLER_CONSTANTS``,
+        ``benchmarks/results/recovery_constants.md``).
     :param fallback_persistence: once the shield falls back to the controller, the controller keeps control
         until the episode ends, so that its run measures ``V₀`` from where it took over (the certified
         region grows with these runs, as SafeMDP's safe set grows); ``False``: the actor is asked again at
