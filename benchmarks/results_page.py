@@ -37,10 +37,14 @@ OTHER_PAGES = [
 
 
 def suite_runs(folder: Path) -> list[dict]:
-    """A suite's finished runs, read as the benchmark reads them (``zoo.benchmark.read_runs``)."""
+    """A suite's finished runs, read as the benchmark reads them (``zoo.benchmark.read_runs``), the newest of
+    each (algorithm, task, seed)."""
     from zoo.benchmark import read_runs
 
-    return read_runs(folder / "runs.jsonl")
+    # A cell re-run under a changed configuration leaves its earlier line behind: the newest one counts, as
+    # in the suite's own table (which keeps the runs of the current configuration).
+    newest = {(r["algo"], r["env"], r["seed"]): r for r in read_runs(folder / "runs.jsonl") if "failed" not in r}
+    return list(newest.values())
 
 
 def suite_rows(runs_by_folder: list[list[dict]]) -> list[dict]:

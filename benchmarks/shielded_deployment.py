@@ -1,7 +1,8 @@
 """The learned actor deployed alone and deployed under its shield, after training under the margin certificate.
 
 A suite's variant is trained with the configuration the benchmark uses (the zoo's entry plus the variant's
-hyperparameters; the same seed is not the same run as the suite's, whose environments are seeded apart). Then two deployments of the final model on the same task:
+hyperparameters; the same seed is not the same run as the suite's, whose environments are seeded apart).
+Then two deployments of the final model on the same task:
 
 - **unshielded**: ``predict(deterministic=True)``, what SB3's ``evaluate_policy`` and the suite tables measure;
 - **shielded**: the actor's action where the margin certificate proves it, else the controller's to the

@@ -13,7 +13,7 @@ def test_version_and_typed_marker():
 
 def test_quickstart_rows_show_the_safe_improvement_story(capsys, no_random_actions):
     no_random_actions(SafeLSDPG)  # every action it executes is chosen without a random draw
-    quickstart.main(["--timesteps", "1500"])
+    quickstart.main([])  # the budget a user runs (3 000 steps; at 1 500 the actor had not settled: -13.2)
     out = capsys.readouterr().out
     rows = {line.split(" | ")[0]: line.split(" | ") for line in out.splitlines() if " | " in line}
     assert rows.pop("variant") == list(quickstart.COLUMNS)
@@ -21,8 +21,8 @@ def test_quickstart_rows_show_the_safe_improvement_story(capsys, no_random_actio
     # Columns: variant, return, training_cost, violating_episodes, random_actions, shield_fraction.
     controller, lsdpg = rows["safe controller"], rows["safe-lsdpg (margin certificate)"]
     for noisy in ("td3 (rl-zoo noise)", "td3-lag (noise)"):
-        assert rows[noisy][4] == "1500.000"  # every action random or noisy
-    assert no_random_actions.calls == 1500 and controller[2] == "0.000"
+        assert rows[noisy][4] == "3000.000"  # every action random or noisy
+    assert no_random_actions.calls == 3000 and controller[2] == "0.000"
     # Under the margin certificate SafeLSDPG pays no training cost and, fitted to the controller, acts
     # about as well as it.
     assert float(lsdpg[2]) == 0.0

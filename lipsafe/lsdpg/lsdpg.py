@@ -71,10 +71,10 @@ _MAX_BACKTRACKS = 10
 # Keywords of the cost-aware learner: given to LSDPG, they are refused with the class to use instead.
 _SAFE_LSDPG_KEYWORDS = frozenset(
     {
-        "shield", "shield_radius", "shield_tolerance", "shield_coef", "shield_bound", "lagrangian",
+        "shield", "shield_radius", "shield_tolerance", "shield_coef", "shield_pull", "shield_bound", "lagrangian",
         "lagrangian_multiplier_init", "lambda_lr", "lambda_optimizer", "lagrangian_upper_bound",
         "lambda_update_freq", "cost_window", "cost_gamma", "cost_virtual_weight", "lipschitz_cost",
-        "lipschitz_cost_q", "margin_lipschitz", "transition_lipschitz", "recovery_lipschitz",
+        "lipschitz_cost_q", "margin_lipschitz", "transition_lipschitz", "recovery_lipschitz", "recovery_slack",
         "fallback_persistence", "certificate_dims", "certificate_neighbours", "certificate_radius", "estimate_every",
     }
 )  # fmt: skip
