@@ -819,3 +819,19 @@ def test_a_variant_named_as_its_algorithm_changes_only_the_seed_count(tmp_path):
         _check_cells(cells)
         keys.append([cell.key for cell in cells])
     assert len(keys[0]) == 2 and len(keys[1]) == 4 and keys[1][:2] == keys[0]  # the committed runs stay current
+
+
+def test_optimize_trials_leave_nothing_in_the_temporary_directory(tmp_path):
+    """stable-baselines3 makes a SB3-<date> folder per learn() without a logger of its own: not per trial."""
+    import subprocess
+    import sys
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    env = {**os.environ, "TMPDIR": str(scratch), "OMP_NUM_THREADS": "1"}
+    env.pop("SB3_LOGDIR", None)
+    command = [sys.executable, "-m", "zoo", "optimize", "--algo", "td3", "--env", "Pendulum-v1", "-n", "200",
+               "--n-trials", "2", "--n-evaluations", "1"]  # fmt: skip
+    done = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert not [p.name for p in scratch.iterdir() if p.name.startswith("SB3-")]

@@ -35,6 +35,7 @@ from optuna.storages import JournalStorage, RDBStorage
 from optuna.storages.journal import JournalFileBackend
 from stable_baselines3.common.callbacks import EvalCallback
 
+from lipsafe.common.runs import folderless_logger
 from zoo.callbacks import atomic_write_text
 from zoo.config import Config, build_config
 from zoo.errors import ZooError
@@ -219,6 +220,7 @@ def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.S
             env = normalized_env(make_env(config, config.n_envs, seed), config, None, training=True)
             eval_env = normalized_env(make_env(config, 1, seed + 10_000), config, None, training=False)
             model = build_model(spec, config, env, seed, tensorboard_log=None, device=options.device, verbose=0)
+            model.set_logger(folderless_logger(0))  # SB3 would make a SB3-<date> temporary folder per trial
             callback = _TrialEvalCallback(
                 eval_env, trial, k * options.n_evaluations, n_eval_episodes=options.eval_episodes,
                 eval_freq=eval_freq, deterministic=True, verbose=0,
