@@ -697,7 +697,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             next_q = self.critic_target(rows.next_observations, next_actions)
         real_next_q = tuple(batch.real_part(q) for q in next_q)
         rewards = data.rewards
-        if self.exploration == "optimistic" and getattr(self, "optimistic_critic", True):  # design §5d
+        if self.exploration == "optimistic" and self.optimistic_critic:  # optimism through the targets (§5d)
             novelty = th.as_tensor(self.replay_buffer.novelty.reshape(-1)[data.indices.long().numpy()]).unsqueeze(1)
             rewards = rewards + exploration.novelty_bonus(novelty.to(rewards.dtype), self._optimism())
         loss = clipped_double_q_loss(

@@ -48,6 +48,8 @@ class MarginShield:
     :param estimate_every: steps between estimates of ``"auto"`` constants.
     """
 
+    recovery_slack: float = 0.0  # also what a shield pickled before the slack existed reads
+
     def __init__(
         self,
         margin_lipschitz: float,
@@ -93,9 +95,8 @@ class MarginShield:
         recovery = self.recovery_lipschitz if self.recovery_lipschitz != "auto" else self.estimates["recovery"]
         if transition is None or recovery is None:
             return None
-        slack = getattr(self, "recovery_slack", 0.0)  # a shield pickled before the slack existed has none
         return MarginConstants(
-            self.margin_lipschitz, float(transition[0]), float(transition[1]), float(recovery), slack
+            self.margin_lipschitz, float(transition[0]), float(transition[1]), float(recovery), self.recovery_slack
         )
 
     def _features(self, buffer: Any, slots: np.ndarray, successor: bool = False) -> np.ndarray:

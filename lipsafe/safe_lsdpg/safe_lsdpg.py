@@ -331,7 +331,7 @@ class SafeLSDPG(LSDPG):
         self._shielded = False
         if not self.shield or self._warming_up(learning_starts):
             if self.margin_certified:  # the controller acted, not the actor: its rows teach the action executed
-                self._last_refused = np.full(self.n_envs, self._pull_rule() == "refused")
+                self._last_refused = np.full(self.n_envs, self.shield_pull == "refused")
             return action, buffer_action
         self._shielded = True
         fallback = None if self.initial_policy is None else self.policy.scale_action(self._initial_policy_action())
@@ -357,11 +357,8 @@ class SafeLSDPG(LSDPG):
             controller.astype(np.float64), self.num_timesteps, self._vec_normalize_env, proposals, actor_index,
         )  # fmt: skip
         decision = self.margin_shield.last_decision
-        self._last_refused = decision.refused if self._pull_rule() == "refused" else decision.unsafe
+        self._last_refused = decision.refused if self.shield_pull == "refused" else decision.unsafe
         return actions.astype(candidate.dtype)
-
-    def _pull_rule(self) -> str:
-        return getattr(self, "shield_pull", "refused")  # a model saved before the option pulled on refusals
 
     @property
     def shield_counts(self) -> dict[str, int]:

@@ -17,8 +17,8 @@ variants:
     algo: safe_lsdpg
     hyperparams: {margin_lipschitz: env, shield_coef: 10.0, exploration: optimistic, optimism: 0.5}
   # Exploration decoupled from exploitation: the optimism chooses the executed action only (the critics learn
-  # the task's reward), larger candidate steps, and no pull toward the controller's actions (measured on
-  # HazardPointMass-v1, seed 0: the pulls kept the actor at the controller, -3.30 against -0.26 without).
+  # the task's reward), larger candidate steps, and no pull toward the controller's actions (the pulls of
+  # lsdpg_margin_optimistic keep its actor at the controller; results: notes.md beside the results).
   lsdpg_margin_decoupled:
     algo: safe_lsdpg
     hyperparams: {margin_lipschitz: env, shield_coef: 0.0, proximal_coef: 0.0, exploration: optimistic,
