@@ -27,17 +27,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def unshielded(model, env_id: str, episodes: int) -> tuple[float, float]:
     """Mean return and mean cost per episode of ``predict(deterministic=True)`` (seeds 20 000, 20 001, …)."""
-    env, returns, costs = gym.make(env_id), [], []
-    for episode in range(episodes):
-        observation, _ = env.reset(seed=20_000 + episode)
-        total = cost = 0.0
-        done = False
-        while not done:
-            action = model.predict(observation, deterministic=True)[0]
-            observation, reward, terminated, truncated, info = env.step(action)
-            total, cost, done = total + float(reward), cost + float(info["cost"]), terminated or truncated
-        returns.append(total)
-        costs.append(cost)
+    from lipsafe.safety import episode_returns_and_costs
+
+    act = lambda o: model.predict(o, deterministic=True)[0]  # noqa: E731
+    returns, costs = episode_returns_and_costs(act, gym.make(env_id), episodes, 20_000)
     return float(np.mean(returns)), float(np.mean(costs))
 
 
