@@ -3,11 +3,15 @@
 #   L_Δs = |A − I| on the double integrator (0 on LQG1D, where A = 1 makes it exact);
 # estimated: a ridge least-squares model of the displacement (degree 1: the model class contains the
 #   dynamics, so L_Δs = 0 and the box is the residual bound).
+# values: the value representations compared (DPO overrides, and each one's seed count). grid: the
+#   thesis's fixed grid (its runs are the 3 seeds of commits 852a6c4..ed60bd7, before the estimated
+#   transfer's leverage check); fitted: a quadratic value fitted on the visited states (issue 39).
+# sweeps: one setting of the fitted values varied at a time, on every start and 3 seeds (sweep.md).
 double_integrator:
   env: DoubleIntegrator-v0
   steps: 6000
   iteration_steps: 250          # one DPO iteration: 5 episodes of 50 steps
-  seeds: 3
+  seeds: 5
   optimal_gamma: 0.99           # the discount of the LQR gain the distance is measured to
   eval_episodes: 30
   starts:
@@ -17,11 +21,17 @@ double_integrator:
   transfers:
     displacement: {transfer: displacement, lipschitz_delta: [[0, 1], [0, 0]]}
     estimated: {transfer: estimated, lipschitz_delta: 0.0}
+  values:
+    grid: {seeds: 3, dpo: {values: grid}}
+    fitted: {dpo: {values: fitted}}
+  sweeps:
+    n_candidates: {transfer: displacement, seeds: 3, settings: [16, 32, 64, 128, 256]}
+    leverage_factor: {transfer: estimated, seeds: 3, settings: [1, 3, 10, 30, 100]}
 lqg1d:
   env: LQG1D-v0
   steps: 4000
   iteration_steps: 100          # 5 episodes of 20 steps
-  seeds: 3
+  seeds: 5
   optimal_gamma: 0.9
   eval_episodes: 30
   starts:
@@ -31,3 +41,6 @@ lqg1d:
   transfers:
     displacement: {transfer: displacement, lipschitz_delta: 0.0}
     estimated: {transfer: estimated, lipschitz_delta: 0.0}
+  values:
+    grid: {seeds: 3, dpo: {values: grid}}
+    fitted: {dpo: {values: fitted}}

@@ -20,7 +20,9 @@ from stable_baselines3.common.type_aliases import GymEnv
 from lipsafe.common.episodic import EpisodicAlgorithm, observations_tensor
 from lipsafe.common.validation import check_int
 from lipsafe.dpo.abstraction import GridAbstraction
+from lipsafe.dpo.fitted import data_box, fitted_value_iteration, leaves_box
 from lipsafe.dpo.regression import DisplacementModel
+from lipsafe.dpo.values import QuadraticValue
 from lipsafe.lipschitz import interval_argmax
 from lipsafe.policies import DeterministicPolicy, LinearPolicy, RBFPolicy
 from lipsafe.tabular import BoundedMDP, extremal_expectation, interval_value_iteration
@@ -123,9 +125,13 @@ class DPO(EpisodicAlgorithm):
         sink: bool = True,
         lipschitz_delta: float = 0.0,
         transfer: Literal["displacement", "estimated"] = "displacement",
+        values: Literal["grid", "fitted"] = "grid",
+        n_candidates: int = 128,
+        value_ridge: float = 1e-8,
         regression_degree: int = 1,
         regression_ridge: float = 1e-6,
         residual_quantile: float = 1.0,
+        leverage_factor: float = 10.0,
         lipschitz_reward: float = 0.0,
         reward_function: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
         buffer_size: int = 2_000,
@@ -150,13 +156,18 @@ class DPO(EpisodicAlgorithm):
             raise ValueError(f"gamma must be in [0, 1), got {gamma}")
         if transfer not in ("displacement", "estimated"):
             raise ValueError(f"transfer must be 'displacement' or 'estimated', got {transfer!r}")
-        self.transfer = transfer
+        if values not in ("grid", "fitted"):
+            raise ValueError(f"values must be 'grid' or 'fitted', got {values!r}")
+        self.transfer, self.values = transfer, values
+        self.value_model = QuadraticValue(value_ridge)
+        self.value_residual = 0.0  # ε̂ of the last fitted value iteration (values="fitted")
         self.displacement_model = DisplacementModel(regression_degree, regression_ridge, residual_quantile)
         for name, value in (
             ("n_episodes", n_episodes),
             ("buffer_size", buffer_size),
             ("max_eval_states", max_eval_states),
             ("max_actions_per_state", max_actions_per_state),
+            ("n_candidates", n_candidates),
         ):
             check_int(name, value, 1)
         super().__init__(
@@ -176,9 +187,10 @@ class DPO(EpisodicAlgorithm):
         self.clip_low, self.clip_high = clip_low, clip_high
         self.lipschitz_delta = lipschitz_delta if np.ndim(lipschitz_delta) else float(lipschitz_delta)
         self.lipschitz_reward = float(lipschitz_reward)
+        self.leverage_factor = float(leverage_factor)
         self.reward_function = reward_function
         self.buffer_size, self.max_eval_states = buffer_size, max_eval_states
-        self.max_actions_per_state = max_actions_per_state
+        self.max_actions_per_state, self.n_candidates = max_actions_per_state, n_candidates
         self.projection_steps, self.proximal_coef = projection_steps, float(proximal_coef)
         self.value_iterations = value_iterations
         self.random_actions = 0  # DPO never draws an action at random
@@ -188,33 +200,37 @@ class DPO(EpisodicAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        low = self.observation_space.low if self.clip_low is None else self.clip_low
-        high = self.observation_space.high if self.clip_high is None else self.clip_high
-        if not (np.isfinite(low).all() and np.isfinite(high).all()):
+        dim = int(np.prod(self.observation_space.shape))
+        self.grid = self._build_grid(dim) if self.values == "grid" else None  # fitted values need no grid
+        if self.lipschitz_delta_matrix is not None and self.lipschitz_delta_matrix.shape != (dim, dim):
             raise ValueError(
-                "the observation space is unbounded: give DPO a clip box, clip_low= and clip_high= (the region "
-                "the grid of macrostates covers; states outside are clipped into its border cells)"
-            )
-        dim = int(np.prod(np.shape(low)))
-        if dim > MAX_OBSERVATION_DIM:
-            raise ValueError(
-                f"DPO abstracts the state space with a grid, which grows as bins^d: {dim}-dimensional "
-                f"observations exceed its limit of {MAX_OBSERVATION_DIM}; use LSDPG (no grid) for this task"
-            )
-        self.grid = GridAbstraction(low, high, self.bins)
-        if self.grid.n_cells > MAX_CELLS:
-            raise ValueError(
-                f"DPO's grid would have {self.grid.n_cells:,} cells (bins per dimension {self.grid.bins.tolist()}), "
-                f"more than {MAX_CELLS:,}: give fewer bins"
-            )
-        if self.lipschitz_delta_matrix is not None and self.lipschitz_delta_matrix.shape != (len(self.grid.low),) * 2:
-            raise ValueError(
-                f"a matrix lipschitz_delta must be ({len(self.grid.low)}, {len(self.grid.low)}), "
+                f"a matrix lipschitz_delta must be ({dim}, {dim}), "
                 f"one bound per (next-state, state) coordinate; got shape {self.lipschitz_delta_matrix.shape}"
             )
         # A loaded model keeps its memory and generator (saved with it); a new one starts empty.
         self.memory: dict[str, np.ndarray] = getattr(self, "memory", {})
         self.rng = getattr(self, "rng", None) or np.random.default_rng(self.seed)
+
+    def _build_grid(self, dim: int) -> GridAbstraction:
+        low = self.observation_space.low if self.clip_low is None else self.clip_low
+        high = self.observation_space.high if self.clip_high is None else self.clip_high
+        if not (np.isfinite(low).all() and np.isfinite(high).all()):
+            raise ValueError(
+                "the observation space is unbounded: give DPO a clip box, clip_low= and clip_high= (the region "
+                "the grid of macrostates covers; states outside are clipped into its border cells), or values='fitted'"
+            )
+        if dim > MAX_OBSERVATION_DIM:
+            raise ValueError(
+                f"DPO abstracts the state space with a grid, which grows as bins^d: {dim}-dimensional "
+                f"observations exceed its limit of {MAX_OBSERVATION_DIM}; use values='fitted' or LSDPG (no grid)"
+            )
+        grid = GridAbstraction(low, high, self.bins)
+        if grid.n_cells > MAX_CELLS:
+            raise ValueError(
+                f"DPO's grid would have {grid.n_cells:,} cells (bins per dimension {grid.bins.tolist()}), "
+                f"more than {MAX_CELLS:,}: give fewer bins"
+            )
+        return grid
 
     def _excluded_save_params(self) -> list[str]:
         # A reward function is often a bound method of the env: saving it would pickle the env.
@@ -249,20 +265,13 @@ class DPO(EpisodicAlgorithm):
         return np.arange(max(total - n_new, 0), total)
 
     # ------------------------------------------------------------------ abstraction
-    def _transfer(self, at: np.ndarray, of: np.ndarray) -> dict[str, np.ndarray]:
-        """Step 3 for pairs of memory indices: the executed action of sample ``of`` evaluated at state ``at``.
+    def _successor_boxes(self, at: np.ndarray, of: np.ndarray) -> dict[str, np.ndarray]:
+        """The executed action of sample ``of`` evaluated at state ``at``: reward bounds and successor box.
 
-        The successor is the shifted state ``ŝ' = s_at + (s'_of − s_of)`` with the box ``± L_Δs ‖s_at − s_of‖``
-        per coordinate, interpolated onto the centres of visited cells (renormalised over them): a box
-        that reaches an unvisited cell or leaves the clip box may land in the unknown macrostate, one
-        wholly outside surely does; so does a terminal sample's action at any other state.
-        The reward is the known ``reward_function`` at ``(s_at, a_of)``, else ``r_of ± L_R ‖s_at − s_of‖``.
-        A terminal sample goes to the sink with probability 1 (when ``sink``).
-
-        :return: ``r_lo, r_up`` (pair shape) and ``successors, p_lo, p_up`` (pair shape + one axis).
+        :return: ``r_lo, r_up, gaps`` (pair shape), ``shifted, radius`` (pair shape + state axis): the
+            successor ``ŝ'`` and the per-coordinate half-width of its box.
         """
         obs, next_obs, actions = self.memory["obs"], self.memory["next_obs"], self.memory["actions"]
-        unknown, sink = self._n_visited, self._n_visited + 1
         offsets = obs[at] - obs[of]
         gaps = np.linalg.norm(offsets, axis=-1)
         if self.transfer == "estimated":  # the model where the action is evaluated; the data where it was executed
@@ -282,11 +291,33 @@ class DPO(EpisodicAlgorithm):
             r_up = self.memory["rewards"][of] + self.lipschitz_reward * gaps
         matrix = self.lipschitz_delta_matrix
         if matrix is None:
-            radius = (self.lipschitz_delta * gaps)[..., None]
+            radius = np.broadcast_to((self.lipschitz_delta * gaps)[..., None], shifted.shape)
         else:  # per coordinate: |Δ(s' − s)_r| ≤ Σ_c L[r, c] |Δs_c|
             radius = np.abs(offsets) @ matrix.T
+        untrusted = np.zeros(gaps.shape, bool)
         if self.transfer == "estimated":  # the model's error on the memory, where it is used
             radius = radius + np.where((gaps > 0)[..., None], self.displacement_model.residual_bound, 0.0)
+            # Beyond the data's span the model extrapolates: its residual bound does not hold there.
+            model = self.displacement_model
+            leverage = model.leverage(obs[at], actions[of])
+            untrusted = (gaps > 0) & (leverage > self.leverage_factor * model.max_leverage)
+        return {"r_lo": r_lo, "r_up": r_up, "gaps": gaps, "shifted": shifted, "radius": radius, "untrusted": untrusted}
+
+    def _transfer(self, at: np.ndarray, of: np.ndarray) -> dict[str, np.ndarray]:
+        """Step 3 for pairs of memory indices: the executed action of sample ``of`` evaluated at state ``at``.
+
+        The successor is the shifted state ``ŝ' = s_at + (s'_of − s_of)`` with the box ``± L_Δs ‖s_at − s_of‖``
+        per coordinate, interpolated onto the centres of visited cells (renormalised over them): a box
+        that reaches an unvisited cell or leaves the clip box may land in the unknown macrostate, one
+        wholly outside surely does; so does a terminal sample's action at any other state.
+        The reward is the known ``reward_function`` at ``(s_at, a_of)``, else ``r_of ± L_R ‖s_at − s_of‖``.
+        A terminal sample goes to the sink with probability 1 (when ``sink``).
+
+        :return: ``r_lo, r_up`` (pair shape) and ``successors, p_lo, p_up`` (pair shape + one axis).
+        """
+        box = self._successor_boxes(at, of)
+        r_lo, r_up, gaps, shifted, radius = (box[k] for k in ("r_lo", "r_up", "gaps", "shifted", "radius"))
+        unknown, sink = self._n_visited, self._n_visited + 1
         lower_box, upper_box = shifted - radius, shifted + radius
         cells, w_lo, w_up = self.grid.interpolation(lower_box, upper_box)
         abstract = self._abstract_of_cell[cells]
@@ -300,7 +331,7 @@ class DPO(EpisodicAlgorithm):
         must_leave |= ((upper_box < self.grid.low) | (lower_box > self.grid.high)).any(-1, keepdims=True)
         # Whether the episode would also have ended at another state is unknown (reaching the hole from
         # one distance is overshooting it from a shorter one): a terminal sample transfers nowhere.
-        ended = (self.memory["terminated"][of] & (gaps > 0))[..., None]
+        ended = ((self.memory["terminated"][of] & (gaps > 0)) | box["untrusted"])[..., None]
         may_leave, must_leave = may_leave | ended, must_leave | ended
         s_lo, s_up = w_lo.sum(-1, keepdims=True), w_up.sum(-1, keepdims=True)
         p_lo = np.where(may_leave, 0.0, w_lo / np.maximum(s_up, 1e-300))
@@ -431,17 +462,55 @@ class DPO(EpisodicAlgorithm):
             bounds = pairs["successors"], pairs["p_lo"], pairs["p_up"]
             q_lo = pairs["r_lo"] + self.gamma * extremal_expectation(*bounds, lower, minimise=True)
             q_up = pairs["r_up"] + self.gamma * extremal_expectation(*bounds, upper, minimise=False)
-            q_lo, q_up = np.where(valid, q_lo, -np.inf), np.where(valid, q_up, -np.inf)
-            rows = np.arange(len(rows_new))
-            best = interval_argmax(th.as_tensor(q_lo), th.as_tensor(q_up), order="pessimistic").numpy()
-            tol = 1e-9 * (1.0 + np.abs(q_lo[rows, best]))[:, None]
-            optimal = valid & (q_lo >= q_lo[rows, best][:, None] - tol) & (q_up >= q_up[rows, best][:, None] - tol)
-            own = (optimal & (of == rows_new[:, None])).any(axis=1)
-            candidates = actions[of]  # (n, M, A)
-            distance = np.where(optimal, np.linalg.norm(candidates - actions[rows_new][:, None], axis=-1), np.inf)
-            nearest = candidates[rows, distance.argmin(axis=1)]
-            targets[start : start + chunk] = np.where(own[:, None], actions[rows_new], nearest)
+            targets[start : start + chunk] = self._choose_targets(rows_new, of, valid, q_lo, q_up)
         return targets
+
+    def _choose_targets(
+        self, rows: np.ndarray, of: np.ndarray, valid: np.ndarray, q_lo: np.ndarray, q_up: np.ndarray
+    ) -> np.ndarray:
+        """At memory rows ``rows``, among candidate samples ``of`` ``(n, M)`` with action-value bounds
+        ``[q_lo, q_up]``: the row's own action if it is optimal under the pessimistic order, else the
+        nearest optimal one."""
+        actions = self.memory["actions"]
+        q_lo, q_up = np.where(valid, q_lo, -np.inf), np.where(valid, q_up, -np.inf)
+        index = np.arange(len(rows))
+        best = interval_argmax(th.as_tensor(q_lo), th.as_tensor(q_up), order="pessimistic").numpy()
+        tol = 1e-9 * (1.0 + np.abs(q_lo[index, best]))[:, None]
+        optimal = valid & (q_lo >= q_lo[index, best][:, None] - tol) & (q_up >= q_up[index, best][:, None] - tol)
+        own = (optimal & (of == rows[:, None])).any(axis=1)
+        candidates = actions[of]  # (n, M, A)
+        distance = np.where(optimal, np.linalg.norm(candidates - actions[rows][:, None], axis=-1), np.inf)
+        nearest = candidates[index, distance.argmin(axis=1)]
+        return np.where(own[:, None], actions[rows], nearest)
+
+    def fitted_targets(self, new: np.ndarray) -> np.ndarray:
+        """Steps 2–5 with ``values="fitted"`` (:mod:`lipsafe.dpo.fitted`): every memory state evaluates the
+        actions of its ``n_candidates`` nearest memory states, a quadratic value is fitted by pessimistic
+        value iteration on them, and the targets at the new states are chosen as :meth:`projection_targets`
+        chooses them."""
+        from scipy.spatial import cKDTree  # where used: importing lipsafe stays light
+
+        obs = self.memory["obs"]
+        if self.transfer == "estimated":
+            self.displacement_model.fit(obs, self.memory["actions"], self.memory["next_obs"])
+        rows = np.arange(len(obs))
+        k = min(self.n_candidates, len(obs))
+        of = cKDTree(obs).query(obs, k)[1].reshape(len(obs), k)
+        # Its own action is always a candidate (samples at one state can push it out of the k nearest).
+        of[:, -1] = np.where((of == rows[:, None]).any(axis=1), of[:, -1], rows)
+        boxes = self._successor_boxes(np.broadcast_to(rows[:, None], of.shape), of)
+        terminated, observed = self.memory["terminated"][of], boxes["gaps"] == 0
+        to_sink = terminated & observed & self.sink
+        beyond = leaves_box(boxes["shifted"], boxes["radius"], *data_box(obs))
+        to_unknown = (terminated & ~observed) | boxes["untrusted"] | beyond
+        scale = float(np.abs(boxes["r_lo"]).max() + np.abs(boxes["r_up"]).max()) / (1 - self.gamma)
+        tol = 1e-6 * max(scale, 1e-12)
+        solution = fitted_value_iteration(
+            self.value_model, obs, boxes, to_sink, to_unknown, self.gamma, self.value_iterations, tol
+        )
+        self._ivi_iterations, self.value_residual = solution.iterations, solution.residual
+        self._fitted_width = 2 * solution.residual / (1 - self.gamma)
+        return self._choose_targets(new, of[new], np.ones(of[new].shape, bool), solution.q_lo[new], solution.q_up[new])
 
     def _project(self, observations: np.ndarray, targets: np.ndarray) -> float:
         """Regress the policy onto the targets: squared error plus ``λ ‖θ − θ_old‖₁`` (Adam)."""
@@ -466,19 +535,25 @@ class DPO(EpisodicAlgorithm):
         if episodes is None:
             return False
         new = self._remember(episodes)
-        # 2–3. Macrostates and the Lipschitz transfer of executed actions: a bounded-parameter MDP.
-        bmdp, cell_of_sample, slot_of_sample = self.build_abstraction()
-        # 4. Its pessimistic interval values.
-        lower, upper = self.solve(bmdp)
-        # 5. Targets at the new states, and the proximal regression onto them.
-        targets = self.projection_targets(new, cell_of_sample, slot_of_sample, lower, upper)
+        if self.values == "fitted":  # 2–5 on the visited states themselves
+            targets = self.fitted_targets(new)
+            n_abstract, n_actions = len(self.memory["obs"]), len(self.memory["obs"]) * self.n_candidates
+            width = self._fitted_width
+        else:
+            # 2–3. Macrostates and the Lipschitz transfer of executed actions: a bounded-parameter MDP.
+            bmdp, cell_of_sample, slot_of_sample = self.build_abstraction()
+            # 4. Its pessimistic interval values.
+            lower, upper = self.solve(bmdp)
+            # 5. Targets at the new states, and the proximal regression onto them.
+            targets = self.projection_targets(new, cell_of_sample, slot_of_sample, lower, upper)
+            n_abstract, n_actions = self._n_visited, int((slot_of_sample >= 0).sum())
+            width = float((upper - lower)[: self._n_visited].mean())
         changed = self.changed_targets = float(np.mean(np.any(targets != self.memory["actions"][new], axis=1)))
         loss = self._project(self.memory["obs"][new], targets)
         self._n_updates += 1
-        n_visited = self._n_visited
-        self.logger.record("train/abstract_states", n_visited)
-        self.logger.record("train/abstract_actions", int((slot_of_sample >= 0).sum()))
-        self.logger.record("train/interval_width", float((upper - lower)[:n_visited].mean()))
+        self.logger.record("train/abstract_states", n_abstract)
+        self.logger.record("train/abstract_actions", n_actions)
+        self.logger.record("train/interval_width", width)
         self.logger.record("train/projection_loss", loss)
         self.logger.record("train/changed_targets", changed)
         self.logger.record("train/value_iterations", self._ivi_iterations)

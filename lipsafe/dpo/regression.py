@@ -53,7 +53,18 @@ class DisplacementModel:
         self.weights = np.linalg.lstsq(augmented, padded, rcond=None)[0]
         residuals = np.abs(targets - phi @ self.weights)
         self.residual_bound = np.quantile(residuals, self.residual_quantile, axis=0)
+        self._gram_inverse = np.linalg.pinv(augmented.T @ augmented)
+        self.max_leverage = float(self.leverage(states, actions).max())
         return self
+
+    def leverage(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``φᵀ (ΦᵀΦ + ridge)⁻¹ φ`` of queries: at most 1 on the fitted data, large off the data's span.
+
+        Data from one deterministic linear policy lie on ``a = θs``, where ``s`` and ``a`` cannot be told
+        apart: a query off that plane is an extrapolation the residual bound says nothing about.
+        """
+        phi = self.features(states, actions)
+        return np.einsum("...i,ij,...j->...", phi, self._gram_inverse, phi)
 
     def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``Δ̂(s, a)``, shape ``(..., d)``."""
