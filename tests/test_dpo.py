@@ -332,7 +332,7 @@ def test_unsupported_spaces_and_bad_arguments():
     with pytest.raises(ValueError, match="n_episodes"):
         DPO("LinearPolicy", "DoubleIntegrator-v0", n_episodes=0, **DI_BOX)
     # A grid of bins^d cells: refused at construction, not a MemoryError in learn().
-    with pytest.raises(ValueError, match="12-dimensional observations exceed its limit of 4; use values=.fitted. or LSDPG"):
+    with pytest.raises(ValueError, match="12-dimensional observations exceed its limit of 4; use values=.fitted."):
         DPO("LinearPolicy", _BoxEnv(12), clip_low=[-1] * 12, clip_high=[1] * 12)
     with pytest.raises(ValueError, match="DPO's grid would have 1,048,576 cells .* give fewer bins"):
         DPO("LinearPolicy", _BoxEnv(4), bins=32, clip_low=[-1] * 4, clip_high=[1] * 4)

@@ -156,6 +156,8 @@ class DPO(EpisodicAlgorithm):
             raise ValueError(f"gamma must be in [0, 1), got {gamma}")
         if transfer not in ("displacement", "estimated"):
             raise ValueError(f"transfer must be 'displacement' or 'estimated', got {transfer!r}")
+        if not leverage_factor > 0:
+            raise ValueError(f"leverage_factor must be > 0 (inf: trust the model everywhere), got {leverage_factor!r}")
         if values not in ("grid", "fitted"):
             raise ValueError(f"values must be 'grid' or 'fitted', got {values!r}")
         self.transfer, self.values = transfer, values

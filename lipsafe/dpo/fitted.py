@@ -25,7 +25,7 @@ class FittedSolution:
     q_lo: np.ndarray  # (N, C)
     q_up: np.ndarray  # (N, C)
     values: np.ndarray  # (N,) V̂ at the memory states
-    residual: float  # ε̂: the largest |backup − V̂| at the fixed point
+    residual: float  # ε̂ = max_j |(T V̂)(s_j) − V̂(s_j)|, the Bellman residual of the final fit
     iterations: int
 
 
@@ -39,7 +39,8 @@ def fitted_value_iteration(
     max_iterations: int,
     tol: float,
 ) -> FittedSolution:
-    """Iterate ``V̂ ← fit(max_c [r_lo + γ V̂_lo(box)])`` from the model's current fit (0 if unfitted).
+    """Iterate ``V̂ ← fit(max_c [r_lo + γ V̂_lo(box)])`` from the model's current fit (0 if unfitted), until
+    ``V̂`` at the states changes by at most ``tol``.
 
     :param model: the value model (refitted in place; a previous fit is the starting point).
     :param states: ``(N, d)`` memory states.
@@ -47,18 +48,10 @@ def fitted_value_iteration(
     :param to_sink: ``(N, C)`` pairs whose successor is the absorbing sink (value 0).
     :param to_unknown: ``(N, C)`` pairs that may leave what the data cover (the lowest value seen).
     """
-    r_lo, r_up, shifted, radius = boxes["r_lo"], boxes["r_up"], boxes["shifted"], boxes["radius"]
     values = model(states) if model.linear is not None else np.zeros(len(states))
-    backup = values
     iterations = 0
     for iterations in range(1, max_iterations + 1):  # noqa: B007 - the count is reported
-        succ_lo, succ_up = model.box_bounds(shifted, radius) if model.linear is not None else (0.0 * r_lo, 0.0 * r_lo)
-        worst = float(values.min())
-        succ_lo = np.where(to_sink, 0.0, np.where(to_unknown, worst, succ_lo))
-        succ_up = np.where(to_sink, 0.0, np.where(to_unknown, worst, succ_up))
-        q_lo, q_up = r_lo + gamma * succ_lo, r_up + gamma * succ_up
-        backup = q_lo.max(axis=1)
-        model.fit(states, backup)
+        model.fit(states, _backup(model, values, boxes, to_sink, to_unknown, gamma)[0].max(axis=1))
         new_values = model(states)
         change = float(np.abs(new_values - values).max())
         values = new_values
@@ -66,8 +59,30 @@ def fitted_value_iteration(
             raise FloatingPointError("DPO's fitted value iteration diverged (non-finite values): use values='grid'")
         if change <= tol:
             break
-    residual = float(np.abs(backup - values).max())
+    # The bounds and the Bellman residual ‖T V̂ − V̂‖ of the final fit (not of the one before it).
+    q_lo, q_up = _backup(model, values, boxes, to_sink, to_unknown, gamma)
+    residual = float(np.abs(q_lo.max(axis=1) - values).max())
     return FittedSolution(q_lo, q_up, values, residual, iterations)
+
+
+def _backup(
+    model: QuadraticValue,
+    values: np.ndarray,
+    boxes: dict[str, np.ndarray],
+    to_sink: np.ndarray,
+    to_unknown: np.ndarray,
+    gamma: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``q_lo, q_up = r + γ V̂`` over each pair's successor box (0 at the sink, the lowest value in the unknown)."""
+    r_lo, r_up = boxes["r_lo"], boxes["r_up"]
+    if model.linear is None:  # nothing fitted yet: the successors are worth 0
+        succ_lo = succ_up = np.zeros_like(r_lo)
+    else:
+        succ_lo, succ_up = model.box_bounds(boxes["shifted"], boxes["radius"])
+    worst = float(values.min())
+    succ_lo = np.where(to_sink, 0.0, np.where(to_unknown, worst, succ_lo))
+    succ_up = np.where(to_sink, 0.0, np.where(to_unknown, worst, succ_up))
+    return r_lo + gamma * succ_lo, r_up + gamma * succ_up
 
 
 def data_box(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
