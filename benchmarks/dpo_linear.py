@@ -54,7 +54,11 @@ def evaluate(model: DPO, task: dict) -> float:
 def representations(task: dict) -> dict[str, dict]:
     """Value representations and sweep points: label -> ``{"dpo": overrides, "seeds": n, "transfers": [...]}``."""
     labels = {
-        label: {"dpo": spec["dpo"], "seeds": spec.get("seeds", task["seeds"]), "transfers": list(task["transfers"])}
+        label: {
+            "dpo": spec["dpo"],
+            "seeds": spec.get("seeds", task["seeds"]),
+            "transfers": spec.get("transfers", list(task["transfers"])),
+        }
         for label, spec in task.get("values", {"grid": {"dpo": {}}}).items()
     }
     for name, sweep in task.get("sweeps", {}).items():
@@ -75,8 +79,13 @@ def run_one(name: str, task: dict, start: str, transfer: str, values: str, seed:
     )  # fmt: skip
     gains, returns = [model.policy.get_flat().tolist()], [evaluate(model, task)]
     began = time.perf_counter()
+    failure = None
     while model.num_timesteps < task["steps"]:
-        model.learn(task["iteration_steps"], reset_num_timesteps=False)
+        try:
+            model.learn(task["iteration_steps"], reset_num_timesteps=False)
+        except FloatingPointError as error:  # a diverged value iteration ends the run, recorded as such
+            failure = f"step {model.num_timesteps}: {error}"
+            break
         gains.append(model.policy.get_flat().tolist())
         returns.append(evaluate(model, task))
     distances = [float(np.linalg.norm(np.array(g) - optimum)) for g in gains]
@@ -84,6 +93,7 @@ def run_one(name: str, task: dict, start: str, transfer: str, values: str, seed:
         "task": name, "env": task["env"], "start": start, "transfer": transfer, "values": values, "seed": seed,
         "steps": model.num_timesteps, "optimal_gain": optimum.tolist(), "gains": gains, "distances": distances,
         "returns": returns, "random_actions": model.random_actions, "wall_s": time.perf_counter() - began,
+        "failure": failure,
         "commit": git_commit(),
     }  # fmt: skip
 
@@ -171,7 +181,9 @@ def report() -> None:
                     group = sorted((r for r in sweeps if r["values"] == label and r["start"] == start),
                                    key=lambda r: r["seed"])  # fmt: skip
                     if group:
-                        finals = ", ".join(f"{r['distances'][-1]:.3f}" for r in group)
+                        finals = ", ".join(
+                            f"{r['distances'][-1]:.3f}" + (" (diverged)" if r.get("failure") else "") for r in group
+                        )
                         halved = sum(r["distances"][-1] <= r["distances"][0] / 2 for r in group)
                         sweep_lines.append(
                             f"| {label.removeprefix('fitted ')} | {group[0]['transfer']} | {start} | {finals} "
@@ -188,6 +200,7 @@ def row(r: dict, optimum: np.ndarray) -> str:
         f"| {r['values']} | {r['start']} | {r['transfer']} | {r['seed']} | {d[0]:.3f} → {d[-1]:.3f} | "
         f"{d[-1] / np.linalg.norm(optimum):.1%} | {min(d):.3f} | {r['returns'][0]:.2f} → {r['returns'][-1]:.2f} | "
         f"{np.round(r['gains'][-1], 3).tolist()} | {'yes' if d[-1] <= d[0] / 2 else 'no'} | {r['wall_s']:.0f} |"
+        + (f" failed at {r['failure'].split(':')[0]}" if r.get("failure") else "")
     )
 
 

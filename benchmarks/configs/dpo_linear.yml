@@ -5,7 +5,8 @@
 #   dynamics, so L_Δs = 0 and the box is the residual bound).
 # values: the value representations compared (DPO overrides, and each one's seed count). grid: the
 #   thesis's fixed grid (its runs are the 3 seeds of commits 852a6c4..ed60bd7, before the estimated
-#   transfer's leverage check); fitted: a quadratic value fitted on the visited states (issue 39).
+#   transfer's leverage check); grid_leverage: the grid's estimated transfer re-run with that check
+#   (DPO's default leverage_factor); fitted: a quadratic value fitted on the visited states (issue 39).
 # sweeps: one setting of the fitted values varied at a time, on every start and 3 seeds (sweep.md).
 double_integrator:
   env: DoubleIntegrator-v0
@@ -23,10 +24,11 @@ double_integrator:
     estimated: {transfer: estimated, lipschitz_delta: 0.0}
   values:
     grid: {seeds: 3, dpo: {values: grid}}
+    grid_leverage: {seeds: 3, transfers: [estimated], dpo: {values: grid}}
     fitted: {dpo: {values: fitted}}
   sweeps:
     n_candidates: {transfer: displacement, seeds: 3, settings: [16, 32, 64, 128, 256]}
-    leverage_factor: {transfer: estimated, seeds: 3, settings: [1, 3, 10, 30, 100]}
+    leverage_factor: {transfer: estimated, seeds: 3, settings: [1, 3, 10, 30, 100, .inf]}
 lqg1d:
   env: LQG1D-v0
   steps: 4000
@@ -43,4 +45,5 @@ lqg1d:
     estimated: {transfer: estimated, lipschitz_delta: 0.0}
   values:
     grid: {seeds: 3, dpo: {values: grid}}
+    grid_leverage: {seeds: 3, transfers: [estimated], dpo: {values: grid}}
     fitted: {dpo: {values: fitted}}
