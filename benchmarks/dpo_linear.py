@@ -212,7 +212,8 @@ def plot(name: str, task: dict, here: list[dict], optimum: np.ndarray) -> None:
     labelled = set()
     for r in here:
         colour = f"C{transfers.index(r['transfer'])}"
-        panel, style = values.index(r["values"]), ["--", "-"][values.index(r["values"]) % 2]
+        panel = values.index(r["values"])
+        style = [":", "-.", "-", "--"][panel % 4]  # the last panel: one line style per representation
         gains = np.array(r["gains"])
         label = f"{r['values']}, {r['transfer']}" if (r["values"], r["transfer"]) not in labelled else None
         labelled.add((r["values"], r["transfer"]))
