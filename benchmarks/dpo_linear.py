@@ -58,6 +58,7 @@ def representations(task: dict) -> dict[str, dict]:
             "dpo": spec["dpo"],
             "seeds": spec.get("seeds", task["seeds"]),
             "transfers": spec.get("transfers", list(task["transfers"])),
+            "known_reward": spec.get("known_reward", True),
         }
         for label, spec in task.get("values", {"grid": {"dpo": {}}}).items()
     }
@@ -72,9 +73,11 @@ def representations(task: dict) -> dict[str, dict]:
 def run_one(name: str, task: dict, start: str, transfer: str, values: str, seed: int) -> dict:
     env = gym.make(task["env"]).unwrapped
     optimum = optimal_gain(task)
-    overrides = {**task["dpo"], **task["transfers"][transfer], **representations(task)[values]["dpo"]}
+    spec = representations(task)[values]
+    overrides = {**task["dpo"], **task["transfers"][transfer], **spec["dpo"]}
+    reward = env.reward if spec["known_reward"] else None  # None: the executed state's reward (L_R = 0)
     model = DPO(
-        "LinearPolicy", task["env"], seed=seed, reward_function=env.reward, policy_kwargs=task["starts"][start],
+        "LinearPolicy", task["env"], seed=seed, reward_function=reward, policy_kwargs=task["starts"][start],
         **overrides,
     )  # fmt: skip
     gains, returns = [model.policy.get_flat().tolist()], [evaluate(model, task)]
