@@ -7,7 +7,8 @@
 #   thesis's fixed grid (its runs are the 3 seeds of commits 852a6c4..ed60bd7, before the estimated
 #   transfer's leverage check); grid_leverage: the grid's estimated transfer re-run with that check
 #   (DPO's default leverage_factor); fitted: a quadratic value fitted on the visited states (issue 39);
-#   fitted_unknown_reward: the same without the env's known reward (known_reward: false; lipschitz_reward 0).
+#   fitted_unknown_reward: the same without the env's known reward (known_reward: false; lipschitz_reward 0);
+#   fitted_lipschitz_reward: without it, with L_R = 6 (the reward's slope 2‖s‖ over the start box |s| ≤ 2).
 # sweeps: one setting of the fitted values varied at a time, on every start and 3 seeds (sweep.md).
 double_integrator:
   env: DoubleIntegrator-v0
@@ -28,6 +29,8 @@ double_integrator:
     grid_leverage: {seeds: 3, transfers: [estimated], dpo: {values: grid}}
     fitted: {dpo: {values: fitted}}
     fitted_unknown_reward: {seeds: 3, transfers: [displacement], known_reward: false, dpo: {values: fitted}}
+    fitted_lipschitz_reward:
+      {seeds: 3, transfers: [displacement], known_reward: false, dpo: {values: fitted, lipschitz_reward: 6.0}}
   sweeps:
     n_candidates: {transfer: displacement, seeds: 3, settings: [16, 32, 64, 128, 256]}
     leverage_factor: {transfer: estimated, seeds: 3, settings: [1, 3, 10, 30, 100, .inf]}
