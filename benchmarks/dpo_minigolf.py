@@ -8,7 +8,7 @@ baseline) samples a Gaussian around the same RBF mean. Per run: overshoots durin
 holed fraction (50 episodes, fixed seeds) before and after ``--steps`` environment steps.
 
     python benchmarks/dpo_minigolf.py [--steps 3000] [--seeds 3] [--only dpo|reinforce]
-        [--dpo-lipschitz-delta 0.3] [--reinforce-lr 0.01] [--reinforce-log-std -1]
+        [--dpo-lipschitz-delta 0.3] [--dpo-values grid|fitted] [--reinforce-lr 0.01] [--reinforce-log-std -1]
     python benchmarks/dpo_minigolf.py --table RUNS.jsonl ...
 
 Each (learner, seed) prints one JSON line; ``--table`` turns saved JSON lines into
@@ -99,6 +99,7 @@ def run(learner: str, seed: int, steps: int, reinforce_kwargs: dict, dpo_kwargs:
     after, holed_after = evaluate(model)
     return {
         "learner": f"dpo L_Δs={dpo_kwargs['lipschitz_delta']}"
+        + ("" if dpo_kwargs.get("values", "grid") == "grid" else f" values={dpo_kwargs['values']}")
         if learner == "dpo"
         else f"reinforce lr={kwargs['learning_rate']} log_std={log_std}",
         "seed": seed,
@@ -153,6 +154,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--only", choices=["dpo", "reinforce"], default=None)
     parser.add_argument("--dpo-lipschitz-delta", type=float, default=DPO_KWARGS["lipschitz_delta"])
+    parser.add_argument("--dpo-values", choices=["grid", "fitted"], default="grid", help="DPO's value representation")
     parser.add_argument("--reinforce-lr", type=float, default=REINFORCE_KWARGS["learning_rate"])
     parser.add_argument("--reinforce-log-std", type=float, default=REINFORCE_KWARGS["log_std"])
     parser.add_argument("--table", nargs="*", default=None, help="JSON-line files to tabulate")
@@ -171,6 +173,8 @@ def main() -> None:
                 "log_std": args.reinforce_log_std,
             }
             dpo_kwargs = {**DPO_KWARGS, "lipschitz_delta": args.dpo_lipschitz_delta}
+            if args.dpo_values != "grid":  # the grid rows keep their settings (and labels)
+                dpo_kwargs["values"] = args.dpo_values
             print(json.dumps(run(learner, seed, args.steps, reinforce_kwargs, dpo_kwargs)), flush=True)
 
 
