@@ -86,6 +86,18 @@ class DPO(EpisodicAlgorithm):
         ``(d, d)`` matrix of per-coordinate bounds ``|∂(s' − s)_r / ∂s_c|`` (``|A − I|`` for ``s' = As + Ba``).
         With ``transfer="estimated"``: the bound on the model error's change with the state.
     :param transfer: ``"displacement"`` or ``"estimated"`` (step 3 above).
+    :param values: ``"grid"`` (steps 2–4 above, the thesis's) or ``"fitted"``: every memory state is its own
+        abstract state, evaluating the executed actions of its ``n_candidates`` nearest memory states, and a
+        quadratic value ``V̂(s) = c + bᵀs + sᵀMs`` is fitted on them by pessimistic value iteration
+        (:mod:`lipsafe.dpo.fitted`); no grid, so no clip box and no dimension limit. Its interval
+        ``V̂ ± ε̂ / (1 − γ)`` (``ε̂`` the Bellman residual on the memory) is a bound where the value is
+        quadratic in the state (linear-quadratic tasks). Ours (docs/design.md §4).
+    :param n_candidates: with ``values="fitted"``, the nearest memory states whose actions each state evaluates.
+    :param value_ridge: with ``values="fitted"``, the L2 penalty (per sample) of the value's fit.
+    :param leverage_factor: with ``transfer="estimated"``, a pair whose query ``φ(s_j, a_k)`` has a leverage
+        above this many times the memory's largest is an extrapolation of the model and leads to the
+        unknown (``inf``: trust the model everywhere). Data of one deterministic linear policy lie on
+        ``a = θs``, where the model cannot tell the action's effect from the state's.
     :param regression_degree: degree of the monomials of the estimated displacement model.
     :param regression_ridge: its L2 penalty (per sample).
     :param residual_quantile: quantile of its absolute residuals on the memory taken as ``ε̂``.
