@@ -5,7 +5,14 @@
 name: mujoco-walker2d
 seeds: 10
 eval_episodes: 10
-algos: [td3_nonoise, lsdpg]
+algos: [td3_nonoise, lsdpg, lsdpg_l50]
+# The actor trace (benchmarks/results/mujoco/walker2d_actor_trace.md) shows the product bound of 20 binding
+# on Walker2d (output layer squeezed, measured slope 3-6 against the unconstrained actor's 8-21): L = 50.
+variants:
+  lsdpg_l50:
+    algo: lsdpg
+    seeds: 5
+    hyperparams: {policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 50.0, lipschitz_budget: product}}
 hyperparams:
   td3_nonoise: {policy_kwargs: {net_arch: [256, 256]}}
 envs:
