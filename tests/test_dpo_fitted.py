@@ -20,7 +20,7 @@ def test_quadratic_value_fits_a_quadratic_and_bounds_it_over_boxes(rng):
     M = np.array([[-2.0, 0.7], [0.7, 1.5]])  # indefinite: both curvature signs occur
     truth = 0.3 + states @ np.array([1.0, -0.5]) + np.einsum("bi,ij,bj->b", states, M, states)
     model = QuadraticValue(ridge=0.0)
-    assert np.abs(model.fit(states, truth)).max() < 1e-9
+    assert np.abs(truth - model.fit(states, truth)).max() < 1e-9  # fit returns the fitted values
     np.testing.assert_allclose(model.quadratic, M, atol=1e-9)
     for _ in range(50):
         centre, radius = rng.uniform(-2, 2, size=2), rng.uniform(0, 0.7, size=2)

@@ -288,9 +288,10 @@ class DPO(EpisodicAlgorithm):
         obs, next_obs, actions = self.memory["obs"], self.memory["next_obs"], self.memory["actions"]
         offsets = obs[at] - obs[of]
         gaps = np.linalg.norm(offsets, axis=-1)
+        model = self.displacement_model
         if self.transfer == "estimated":  # the model where the action is evaluated; the data where it was executed
-            estimated = obs[at] + self.displacement_model.predict(obs[at], actions[of])
-            shifted = np.where((gaps > 0)[..., None], estimated, next_obs[of])
+            displacement, leverage = model.predict_and_leverage(obs[at], actions[of])
+            shifted = np.where((gaps > 0)[..., None], obs[at] + displacement, next_obs[of])
         else:
             shifted = obs[at] + (next_obs[of] - obs[of])
         if self.reward_function is not None:
@@ -310,10 +311,8 @@ class DPO(EpisodicAlgorithm):
             radius = np.abs(offsets) @ matrix.T
         untrusted = np.zeros(gaps.shape, bool)
         if self.transfer == "estimated":  # the model's error on the memory, where it is used
-            radius = radius + np.where((gaps > 0)[..., None], self.displacement_model.residual_bound, 0.0)
+            radius = radius + np.where((gaps > 0)[..., None], model.residual_bound, 0.0)
             # Beyond the data's span the model extrapolates: its residual bound does not hold there.
-            model = self.displacement_model
-            leverage = model.leverage(obs[at], actions[of])
             untrusted = (gaps > 0) & (leverage > self.leverage_factor * model.max_leverage)
         return {"r_lo": r_lo, "r_up": r_up, "gaps": gaps, "shifted": shifted, "radius": radius, "untrusted": untrusted}
 
@@ -341,7 +340,7 @@ class DPO(EpisodicAlgorithm):
         outside = (self._abstract_of_cell[touched] == unknown) & real
         may_leave, must_leave = outside.any(-1, keepdims=True), (outside | ~real).all(-1, keepdims=True)
         # Beyond the clip box is beyond anything the grid can tell apart: unexplored too.
-        may_leave |= ((lower_box < self.grid.low) | (upper_box > self.grid.high)).any(-1, keepdims=True)
+        may_leave |= leaves_box(shifted, radius, self.grid.low, self.grid.high)[..., None]
         must_leave |= ((upper_box < self.grid.low) | (lower_box > self.grid.high)).any(-1, keepdims=True)
         # Whether the episode would also have ended at another state is unknown (reaching the hole from
         # one distance is overshooting it from a shorter one): a terminal sample transfers nowhere.
@@ -433,8 +432,8 @@ class DPO(EpisodicAlgorithm):
         """Step 4: pessimistic IVI (VI when the intervals are points); then the unknown macrostate takes the
         minimum value seen and IVI runs again from there. Returns ``(V_lo, V_up)``."""
         n_visited = self._n_visited
-        scale = float(np.abs(bmdp.R_lo).max() + np.abs(bmdp.R_up).max()) / (1 - self.gamma)
-        kwargs = {"order": "pessimistic", "max_iterations": self.value_iterations, "tol": 1e-6 * max(scale, 1e-12)}
+        tol = self._value_tolerance(bmdp.R_lo, bmdp.R_up)
+        kwargs = {"order": "pessimistic", "max_iterations": self.value_iterations, "tol": tol}
         result = interval_value_iteration(bmdp, **kwargs)
         worst = float(result.lower[:n_visited].min())
         R_lo, R_up = bmdp.R_lo.copy(), bmdp.R_up.copy()
@@ -479,6 +478,10 @@ class DPO(EpisodicAlgorithm):
             targets[start : start + chunk] = self._choose_targets(rows_new, of, valid, q_lo, q_up)
         return targets
 
+    def _value_tolerance(self, r_lo: np.ndarray, r_up: np.ndarray) -> float:
+        """Value iteration stops when values move by at most 10⁻⁶ of the largest discounted return."""
+        return 1e-6 * max(float(np.abs(r_lo).max() + np.abs(r_up).max()) / (1 - self.gamma), 1e-12)
+
     def _choose_targets(
         self, rows: np.ndarray, of: np.ndarray, valid: np.ndarray, q_lo: np.ndarray, q_up: np.ndarray
     ) -> np.ndarray:
@@ -517,13 +520,11 @@ class DPO(EpisodicAlgorithm):
         to_sink = terminated & observed & self.sink
         beyond = leaves_box(boxes["shifted"], boxes["radius"], *data_box(obs))
         to_unknown = (terminated & ~observed) | boxes["untrusted"] | beyond
-        scale = float(np.abs(boxes["r_lo"]).max() + np.abs(boxes["r_up"]).max()) / (1 - self.gamma)
-        tol = 1e-6 * max(scale, 1e-12)
+        tol = self._value_tolerance(boxes["r_lo"], boxes["r_up"])
         solution = fitted_value_iteration(
             self.value_model, obs, boxes, to_sink, to_unknown, self.gamma, self.value_iterations, tol
         )
         self._ivi_iterations, self.value_residual = solution.iterations, solution.residual
-        self._fitted_width = 2 * solution.residual / (1 - self.gamma)
         return self._choose_targets(new, of[new], np.ones(of[new].shape, bool), solution.q_lo[new], solution.q_up[new])
 
     def _project(self, observations: np.ndarray, targets: np.ndarray) -> float:
@@ -551,8 +552,9 @@ class DPO(EpisodicAlgorithm):
         new = self._remember(episodes)
         if self.values == "fitted":  # 2–5 on the visited states themselves
             targets = self.fitted_targets(new)
-            n_abstract, n_actions = len(self.memory["obs"]), len(self.memory["obs"]) * self.n_candidates
-            width = self._fitted_width
+            n_abstract = len(self.memory["obs"])
+            n_actions = n_abstract * min(self.n_candidates, n_abstract)
+            width = 2 * self.value_residual / (1 - self.gamma)  # of the interval V̂ ± ε̂ / (1 − γ)
         else:
             # 2–3. Macrostates and the Lipschitz transfer of executed actions: a bounded-parameter MDP.
             bmdp, cell_of_sample, slot_of_sample = self.build_abstraction()

@@ -51,8 +51,7 @@ def fitted_value_iteration(
     values = model(states) if model.linear is not None else np.zeros(len(states))
     iterations = 0
     for iterations in range(1, max_iterations + 1):  # noqa: B007 - the count is reported
-        model.fit(states, _backup(model, values, boxes, to_sink, to_unknown, gamma)[0].max(axis=1))
-        new_values = model(states)
+        new_values = model.fit(states, _backup(model, values, boxes, to_sink, to_unknown, gamma)[0].max(axis=1))
         change = float(np.abs(new_values - values).max())
         values = new_values
         if not np.isfinite(change):

@@ -15,6 +15,26 @@ import numpy as np
 from lipsafe.common.validation import check_int, check_number
 
 
+def monomials(x: np.ndarray, degree: int) -> np.ndarray:
+    """``(..., F)``: every monomial of the coordinates of ``x`` of total degree 0 to ``degree``, the products
+    of each degree in ``itertools.combinations_with_replacement`` order (row-major upper triangle for 2)."""
+    columns = [np.ones(x.shape[:-1])]
+    for power in range(1, degree + 1):
+        for combination in itertools.combinations_with_replacement(range(x.shape[-1]), power):
+            columns.append(np.prod(x[..., list(combination)], axis=-1))
+    return np.stack(columns, axis=-1)
+
+
+def ridge_least_squares(phi: np.ndarray, targets: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray]:
+    """Weights of ``targets ≈ φ w`` under ``ridge · n ‖w_{1:}‖²`` (no penalty on the first, constant, feature),
+    and the augmented design ``[φ; √(ridge n) I]`` they were solved on (:func:`numpy.linalg.lstsq`)."""
+    n, width = phi.shape
+    penalty = np.sqrt(ridge * n) * np.eye(width)[1:]
+    augmented = np.concatenate([phi, penalty])
+    padded = np.concatenate([targets, np.zeros((width - 1, *targets.shape[1:]))])
+    return np.linalg.lstsq(augmented, padded, rcond=None)[0], augmented
+
+
 class DisplacementModel:
     """``Δ̂(s, a) = Wᵀ φ(s, a)``: ridge least squares of ``s' − s`` on the monomials ``φ`` of ``(s, a)``.
 
@@ -35,26 +55,17 @@ class DisplacementModel:
 
     def features(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``(..., F)`` monomials of ``x = (s, a)`` of degree 0 to ``degree``."""
-        x = np.concatenate([states, actions], axis=-1)
-        columns = [np.ones(x.shape[:-1])]
-        for power in range(1, self.degree + 1):
-            for combination in itertools.combinations_with_replacement(range(x.shape[-1]), power):
-                columns.append(np.prod(x[..., list(combination)], axis=-1))
-        return np.stack(columns, axis=-1)
+        return monomials(np.concatenate([states, actions], axis=-1), self.degree)
 
     def fit(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> DisplacementModel:
         """Fit on rows of ``(s, a, s')``; sets ``weights`` ``(F, d)`` and ``residual_bound`` ``(d,)``."""
         phi = self.features(states, actions)
         targets = next_states - states
-        n, width = phi.shape
-        penalty = np.sqrt(self.ridge * n) * np.eye(width)[1:]  # no penalty on the intercept
-        augmented = np.concatenate([phi, penalty])
-        padded = np.concatenate([targets, np.zeros((width - 1, targets.shape[1]))])
-        self.weights = np.linalg.lstsq(augmented, padded, rcond=None)[0]
+        self.weights, augmented = ridge_least_squares(phi, targets, self.ridge)
         residuals = np.abs(targets - phi @ self.weights)
         self.residual_bound = np.quantile(residuals, self.residual_quantile, axis=0)
         self._gram_inverse = np.linalg.pinv(augmented.T @ augmented)
-        self.max_leverage = float(self.leverage(states, actions).max())
+        self.max_leverage = float(self._leverage(phi).max())
         return self
 
     def leverage(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -63,7 +74,16 @@ class DisplacementModel:
         Data from one deterministic linear policy lie on ``a = θs``, where ``s`` and ``a`` cannot be told
         apart: a query off that plane is an extrapolation the residual bound says nothing about.
         """
+        return self._leverage(self.features(states, actions))
+
+    def predict_and_leverage(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict` and :meth:`leverage` of the same queries, their features built once."""
+        if self.weights is None:
+            raise RuntimeError("DisplacementModel.predict before fit")
         phi = self.features(states, actions)
+        return phi @ self.weights, self._leverage(phi)
+
+    def _leverage(self, phi: np.ndarray) -> np.ndarray:
         return np.einsum("...i,ij,...j->...", phi, self._gram_inverse, phi)
 
     def predict(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:

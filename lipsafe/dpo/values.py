@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from lipsafe.dpo.regression import monomials, ridge_least_squares
+
 
 class QuadraticValue:
     """``V̂(s) = c + bᵀs + sᵀMs`` fitted by ridge least squares, with bounds over boxes of states.
@@ -27,21 +29,16 @@ class QuadraticValue:
         self.constant = 0.0
         self.linear: np.ndarray | None = None  # b, (d,)
         self.quadratic: np.ndarray | None = None  # M, (d, d), symmetric
+        self._curvature = (0.0, 0.0)  # M's extreme eigenvalues, set by fit
 
     @staticmethod
     def features(states: np.ndarray) -> np.ndarray:
-        """``(..., F)``: ``1``, the coordinates, and the products ``s_i s_j`` (``i ≤ j``)."""
-        d = states.shape[-1]
-        upper = np.triu_indices(d)
-        products = states[..., upper[0]] * states[..., upper[1]]
-        return np.concatenate([np.ones((*states.shape[:-1], 1)), states, products], axis=-1)
+        """``(..., F)``: ``1``, the coordinates, and the products ``s_i s_j`` (``i ≤ j``, row-major)."""
+        return monomials(states, 2)
 
     def fit(self, states: np.ndarray, targets: np.ndarray) -> np.ndarray:
-        """Fit on rows ``(states, targets)``; returns the residuals ``targets − V̂(states)``."""
-        phi = self.features(states)
-        n, width = phi.shape
-        penalty = np.sqrt(self.ridge * n) * np.eye(width)[1:]  # no penalty on the constant
-        weights = np.linalg.lstsq(np.concatenate([phi, penalty]), np.concatenate([targets, np.zeros(width - 1)]))[0]
+        """Fit on rows ``(states, targets)``; returns the fitted values ``V̂(states)``."""
+        weights = ridge_least_squares(self.features(states), targets, self.ridge)[0]
         d = states.shape[-1]
         self.constant, self.linear = float(weights[0]), weights[1 : 1 + d]
         upper = np.triu_indices(d)
@@ -49,7 +46,7 @@ class QuadraticValue:
         quadratic[upper] = weights[1 + d :]
         self.quadratic = (quadratic + quadratic.T) / 2  # s_i s_j (i < j) splits over M_ij and M_ji
         self._curvature = np.linalg.eigvalsh(self.quadratic)[[0, -1]]
-        return targets - self(states)
+        return self(states)
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
         if self.linear is None:
