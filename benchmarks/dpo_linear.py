@@ -159,7 +159,7 @@ def report() -> None:
                                              r["transfer"], r["seed"])):  # fmt: skip
             groups.setdefault((r["values"], r["start"], r["transfer"]), []).append(r)
         for (values, start, transfer), group in groups.items():
-            halved = sum(r["distances"][-1] <= r["distances"][0] / 2 for r in group)
+            halved = sum(map(distance_halved, group))
             close = sum(r["distances"][-1] <= 0.1 * np.linalg.norm(optimum) for r in group)
             lines.append(f"| {values} | {start} | {transfer} | {len(group)} | {halved} | {close} |")
         lines += [
@@ -187,7 +187,7 @@ def report() -> None:
                         finals = ", ".join(
                             f"{r['distances'][-1]:.3f}" + (" (diverged)" if r.get("failure") else "") for r in group
                         )
-                        halved = sum(r["distances"][-1] <= r["distances"][0] / 2 for r in group)
+                        halved = sum(map(distance_halved, group))
                         sweep_lines.append(
                             f"| {label.removeprefix('fitted ')} | {group[0]['transfer']} | {start} | {finals} "
                             f"| {halved}/{len(group)} |"
@@ -197,13 +197,20 @@ def report() -> None:
         (OUT / "sweep.md").write_text("\n".join(sweep_lines))
 
 
+def distance_halved(r: dict) -> bool:
+    """The issue's bar: the final gain at most half as far from θ* as the start gain."""
+    return r["distances"][-1] <= r["distances"][0] / 2
+
+
 def row(r: dict, optimum: np.ndarray) -> str:
     d = r["distances"]
+    halved = ("yes" if distance_halved(r) else "no") + (
+        f" (diverged, {r['failure'].split(':')[0]})" if r.get("failure") else ""
+    )
     return (
         f"| {r['values']} | {r['start']} | {r['transfer']} | {r['seed']} | {d[0]:.3f} → {d[-1]:.3f} | "
         f"{d[-1] / np.linalg.norm(optimum):.1%} | {min(d):.3f} | {r['returns'][0]:.2f} → {r['returns'][-1]:.2f} | "
-        f"{np.round(r['gains'][-1], 3).tolist()} | {'yes' if d[-1] <= d[0] / 2 else 'no'} | {r['wall_s']:.0f} |"
-        + (f" failed at {r['failure'].split(':')[0]}" if r.get("failure") else "")
+        f"{np.round(r['gains'][-1], 3).tolist()} | {halved} | {r['wall_s']:.0f} |"
     )
 
 
