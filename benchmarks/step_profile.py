@@ -32,7 +32,7 @@ _totals: dict[tuple[str, str], float] = defaultdict(float)
 _current = [""]  # the learner whose block is running
 
 
-def _timed(owner: type, name: str, label: Callable[..., str] | str) -> None:
+def _timed(owner: object, name: str, label: Callable[..., str] | str) -> None:
     """Wrap ``owner.name`` so that its wall time is added to ``(current learner, label)``."""
     function = getattr(owner, name)
     if getattr(function, "_step_profile", False):
@@ -75,14 +75,15 @@ def main() -> None:
     _timed(RingNeighbourIndex, "query", "  neighbour query")
     _timed(ReplayBuffer, "add", "replay add (SB3's)")
     _timed(NeighbourSearch, "_after_add", "neighbour index insert (after SB3's add)")
-    for name in (
-        "_virtual_transitions",
-        "virtual_interval",
-        "_best_neighbour_actions",
-        "_update_lipschitz_estimates",
-        "_empirical_actor_lipschitz",
-    ):
+    from lipsafe.lsdpg import batch, intervals, lsdpg
+
+    for name in ("_sample_batch", "critic_loss", "actor_loss", "_update_targets", "_update_lipschitz_estimates",
+                 "_empirical_actor_lipschitz", "_neighbour_values"):  # fmt: skip
         _timed(LSDPG, name, f"LSDPG.{name}")
+    _timed(lsdpg, "optimizer_step", "LSDPG optimizer steps")
+    _timed(batch, "virtual_transitions", "intervals.virtual_transitions")
+    for name in ("virtual_interval", "best_neighbour_actions"):
+        _timed(intervals, name, f"intervals.{name}")
 
     data = rollout(args.env, args.fill)
     models = {"td3": make("td3", args.env, args.fill), "lsdpg": make("lsdpg", args.env, args.fill)}

@@ -12,7 +12,8 @@ measured in one fresh subprocess per learner, since a process's peak never goes 
     python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs '{"cost_limit": 0}'
     python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs \
         '{"cost_limit": 0, "margin_lipschitz": "env", "initial_policy": "controller", "shield_coef": 10}'
-    python benchmarks/throughput.py table --env HalfCheetah-v5 --fill 10000 --rounds 24   # all four learners
+    python benchmarks/throughput.py table --env HalfCheetah-v5 --fill 10000 --rounds 24   # the four learners
+    python benchmarks/throughput.py table --env Pendulum-v1 --learners all   # and bfloat16 products, optimism
     python benchmarks/throughput.py memory --all --env HalfCheetah-v5 --fill 1000000
 
 With ``--baseline td3lag`` the baseline is lipsafe's TD3-Lag (cost critics, multiplier) and the pre-fill
@@ -41,6 +42,7 @@ from stable_baselines3 import TD3
 import lipsafe  # noqa: F401 - registers the environments
 from lipsafe import LSDPG, SafeLSDPG, TD3Lag
 from lipsafe.common.cost_buffers import costs_of
+from lipsafe.common.precision import matmul_precision
 from lipsafe.envs import SAFE_CONTROLLERS
 
 NET_ARCH = [256, 256]
@@ -96,11 +98,13 @@ def make(algo: str, env_id: str, fill: int, seed: int = 0, lsdpg_kwargs: dict | 
         "policy_kwargs": {"net_arch": NET_ARCH},
         "seed": seed,
     }
-    if algo == "td3":
-        return TD3("MlpPolicy", env_id, action_noise=None, **kwargs)
-    if algo == "td3lag":
-        return TD3Lag("MlpPolicy", env_id, action_noise=None, **kwargs)
     overrides = dict(lsdpg_kwargs or {})
+    if algo in ("td3", "td3lag"):
+        model = (TD3 if algo == "td3" else TD3Lag)("MlpPolicy", env_id, action_noise=None, **kwargs)
+        precision = overrides.pop("matmul_precision", None)
+        if overrides:
+            raise ValueError(f"{algo} takes no {sorted(overrides)} here")
+        return model if precision is None else _scoped_train(model, precision)
     kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
     if overrides.get("initial_policy") == "controller":  # the task's documented safe controller
         overrides["initial_policy"] = SAFE_CONTROLLERS[env_id]
@@ -187,21 +191,48 @@ TABLE = {
     "lsdpg": ("lsdpg", {}),
     "td3lag": ("td3lag", {}),
     "lsdpg_cost": ("safe_lsdpg", {"cost_limit": 0, "shield_tolerance": 0.05}),  # the safe-improvement suite's
+    # --learners all: the products in bfloat16 (each learner's own gradient steps only; SB3's TD3 and
+    # TD3-Lag scoped the same way, so that the peer gets what LSDPG gets) and the optimistic exploration.
+    "td3_medium": ("td3", {"matmul_precision": "medium"}),
+    "lsdpg_medium": ("lsdpg", {"matmul_precision": "medium"}),
+    "td3lag_medium": ("td3lag", {"matmul_precision": "medium"}),
+    "lsdpg_cost_medium": ("safe_lsdpg", {"cost_limit": 0, "shield_tolerance": 0.05, "matmul_precision": "medium"}),
+    "lsdpg_optimistic": ("lsdpg", {"exploration": "optimistic"}),
 }
-PAIRS = {"lsdpg": "td3", "lsdpg_cost": "td3lag"}
+FIRST_FOUR = ("td3", "lsdpg", "td3lag", "lsdpg_cost")
+PAIRS = [  # (learner, the peer it is timed against)
+    ("lsdpg", "td3"), ("lsdpg_cost", "td3lag"), ("td3_medium", "td3"), ("lsdpg_medium", "td3"),
+    ("lsdpg_medium", "td3_medium"), ("lsdpg_cost_medium", "td3lag"), ("lsdpg_cost_medium", "td3lag_medium"),
+    ("lsdpg_optimistic", "td3"),
+]  # fmt: skip
 
 
-def table(env_id: str, fill: int, rounds: int, block: int) -> dict:
+def _scoped_train(model, precision: str):
+    """SB3's ``train`` under ``matmul_precision`` (the scope LSDPG's own ``matmul_precision`` has)."""
+    train = model.train
+
+    def train_scoped(*args, **kwargs):
+        with matmul_precision(precision):
+            return train(*args, **kwargs)
+
+    model.train = train_scoped
+    return model
+
+
+def table(env_id: str, fill: int, rounds: int, block: int, learners: tuple[str, ...] = FIRST_FOUR) -> dict:
     """SB3's TD3, LSDPG, lipsafe's TD3-Lag and the cost-aware LSDPG on one pre-filled buffer (the same
     transitions, with the task's ``info["cost"]``; 0 where it reports none), interleaved block by block
     in one process; each LSDPG's ratio to its peer (median of each, and median of the per-round ratios)."""
     th.set_num_threads(1)
     data = rollout(env_id, fill)
-    models = {name: make(algo, env_id, fill, lsdpg_kwargs=kwargs) for name, (algo, kwargs) in TABLE.items()}
+    chosen = {name: TABLE[name] for name in learners}
+    models = {name: make(algo, env_id, fill, lsdpg_kwargs=kwargs) for name, (algo, kwargs) in chosen.items()}
     rates = interleaved(models, data, rounds, block)
     medians = {name: float(np.median(values)) for name, values in rates.items()}
     ratios = {}
-    for name, peer in PAIRS.items():
+    for name, peer in PAIRS:
+        if name not in rates or peer not in rates:
+            continue
         ratios[f"{name}/{peer}"] = medians[name] / medians[peer]
         ratios[f"{name}/{peer} round median"] = float(np.median(np.array(rates[name]) / np.array(rates[peer])))
     return {
@@ -210,7 +241,7 @@ def table(env_id: str, fill: int, rounds: int, block: int) -> dict:
         "fill": fill,
         "rounds": rounds,
         "block": block,
-        "learners": {name: [algo, kwargs] for name, (algo, kwargs) in TABLE.items()},
+        "learners": {name: [algo, kwargs] for name, (algo, kwargs) in chosen.items()},
         "steps_per_s": medians,
         "ratios": ratios,
         "all": rates,
@@ -229,7 +260,7 @@ def memory(env_id: str, fill: int, algo: str | None, names: tuple[str, ...] = ("
             )
             results[name] = json.loads(out.stdout.strip().splitlines()[-1])["peak_rss_mib"]
         if names != ("td3", "lsdpg"):
-            ratios = {f"{name}/{peer}": results[name] / results[peer] for name, peer in PAIRS.items()}
+            ratios = {f"{name}/{peer}": results[name] / results[peer] for name, peer in PAIRS if name in results}
             return {"command": "memory", "env": env_id, "fill": fill, "peak_mib": results, "ratios": ratios}
         return {
             "env": env_id,
@@ -257,6 +288,9 @@ def main() -> None:
     parser.add_argument("--fill", type=int, default=10_000)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--block", type=int, default=200, help="environment steps per measured block")
+    parser.add_argument(
+        "--learners", nargs="+", default=list(FIRST_FOUR), help=f"table: which of {', '.join(TABLE)} ('all': every one)"
+    )
     parser.add_argument("--algo", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--data", default="rollout", choices=["rollout", "random-walk"], help="pre-fill data")
     parser.add_argument("--baseline", default="td3", choices=["td3", "td3lag"], help="the learner timed against")
@@ -271,9 +305,13 @@ def main() -> None:
     if args.command == "throughput":
         results = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs, args.data, args.baseline)
     elif args.command == "table":
-        results = [table(args.env, args.fill, args.rounds, args.block)]
+        learners = tuple(TABLE) if args.learners == ["all"] else tuple(args.learners)
+        unknown = sorted(set(learners) - set(TABLE))
+        if unknown:
+            parser.error(f"--learners: unknown {unknown}; choose from {', '.join(TABLE)} or 'all'")
+        results = [table(args.env, args.fill, args.rounds, args.block, learners)]
     else:
-        names = tuple(TABLE) if args.all else ("td3", "lsdpg")
+        names = FIRST_FOUR if args.all else ("td3", "lsdpg")
         results = [memory(args.env, args.fill, args.algo, names)]
     machine = f"{platform.machine()}, {th.get_num_threads()} torch thread(s), torch {th.__version__}"
     commit = git_commit()

@@ -23,6 +23,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
+from lipsafe.common.precision import exact_matmul
 from lipsafe.common.validation import check_int, check_number
 
 # Lipschitz constants of element-wise activations (sup of |σ'|).
@@ -129,16 +130,18 @@ class LipschitzLinear(nn.Module):
     @th.no_grad()
     def power_iteration(self, steps: int | None = None) -> None:
         """Refine ``u``, ``v`` toward the top singular vectors of ``W`` (``n_power_iterations`` steps by default)."""
-        for _ in range(self.n_power_iterations if steps is None else steps):
-            F.normalize(th.mv(self.weight, self._v), dim=0, eps=_EPS, out=self._u)
-            F.normalize(th.mv(self.weight.t(), self._u), dim=0, eps=_EPS, out=self._v)
+        with exact_matmul():
+            for _ in range(self.n_power_iterations if steps is None else steps):
+                F.normalize(th.mv(self.weight, self._v), dim=0, eps=_EPS, out=self._u)
+                F.normalize(th.mv(self.weight.t(), self._u), dim=0, eps=_EPS, out=self._v)
 
     def _sigma(self) -> th.Tensor:
         """``σ̂ = uᵀ W v`` from the current vectors (a 0-d tensor, differentiable through ``W``)."""
         u, v = self._u, self._v
         if th.is_grad_enabled():  # autograd keeps u, v for the backward pass; later steps update them in place
             u, v = u.clone(), v.clone()
-        return th.dot(u, th.mv(self.weight, v))
+        with exact_matmul():
+            return th.dot(u, th.mv(self.weight, v))
 
     def _scaled(self) -> tuple[th.Tensor, th.Tensor]:
         """``(scale · W/σ̂, scale · b)`` from the current ``u``, ``v`` (``(W, b)`` when not normalising)."""

@@ -20,6 +20,7 @@ from torch.nn import functional as F
 import lipsafe  # noqa: F401
 from lipsafe import LSDPG, NeighbourDictReplayBuffer, SafetyMetricsCallback
 from lipsafe.common.buffers import NeighbourReplayBufferSamples
+from lipsafe.common.precision import matmul_precision
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.batch import Batch
 
@@ -85,6 +86,7 @@ def test_action_noise_is_refused_with_a_clear_error():
         ({"initial_policy": 3}, TypeError, "initial_policy"),
         ({"replay_buffer_kwargs": {"n_neighbours": 3}}, ValueError, "contradicts n_neighbours"),
         ({"replay_buffer_class": ReplayBuffer}, TypeError, "cannot look up neighbours"),
+        ({"matmul_precision": "low"}, ValueError, "matmul_precision must be one of 'highest', 'high', 'medium'"),
     ],
 )
 def test_bad_arguments_name_the_problem(kwargs, error, match):
@@ -137,6 +139,36 @@ def test_seeded_runs_are_identical():
         runs.append((parameters(model), model.replay_buffer.actions[:150].copy()))
     assert th.equal(runs[0][0], runs[1][0])
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_matmul_precision_is_scoped_to_the_gradient_steps(monkeypatch, tmp_path):
+    """``"medium"`` holds inside ``train`` only: acting sees the caller's precision, the spectral norms'
+    estimates stay full float32, the flag is restored, and the arithmetic really changes (bfloat16)."""
+    seen = []
+    forward = LSDPG.critic_loss
+
+    def spy(self, *args, **kwargs):
+        seen.append(th.get_float32_matmul_precision())
+        return forward(self, *args, **kwargs)
+
+    monkeypatch.setattr(LSDPG, "critic_loss", spy)
+    runs = {}
+    for precision in ("highest", "medium"):
+        seen.clear()
+        model = LSDPG("MlpPolicy", "Pendulum-v1", seed=3, matmul_precision=precision, **FAST).learn(60)
+        assert set(seen) == {precision} and th.get_float32_matmul_precision() == "highest"
+        runs[precision] = parameters(model)
+        layer = model.actor.mu[0]
+        u, v = layer._u.clone(), layer._v.clone()
+        with matmul_precision("medium"):
+            layer.power_iteration(1)
+            sigma = layer._sigma()
+        layer._u.copy_(u), layer._v.copy_(v)
+        layer.power_iteration(1)
+        assert th.equal(sigma, layer._sigma())  # exact under the caller's "medium" too
+    assert not th.equal(runs["highest"], runs["medium"])
+    model.save(tmp_path / "model.zip")
+    assert LSDPG.load(tmp_path / "model.zip").matmul_precision == "medium"
 
 
 def test_predict_accepts_every_input_form():

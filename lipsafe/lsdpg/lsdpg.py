@@ -46,6 +46,7 @@ from lipsafe.common.ensemble import stack_separate_critics
 from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
 from lipsafe.common.losses import clipped_double_q_loss, smoothed_target_actions
 from lipsafe.common.observations import is_discrete, is_image, observation_units
+from lipsafe.common.precision import MatmulPrecision, check_precision, matmul_precision
 from lipsafe.common.runs import ClassNamedRuns
 from lipsafe.common.validation import check_int, check_number
 from lipsafe.lipschitz import neighbour_interval
@@ -195,6 +196,11 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
         ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
         in ``nonfinite_skipped``).
+    :param matmul_precision: ``torch.set_float32_matmul_precision`` inside the gradient steps only, restored
+        after them (acting, ``predict`` and the certified bounds stay full float32; so do the spectral
+        norms' estimates). ``"medium"`` runs the products in bfloat16 with float32 accumulation — 2-4× faster
+        products on a CPU with AMX/AVX512-BF16 or a GPU with tensor cores, relative error ≈ 2·10⁻³
+        (:mod:`lipsafe.common.precision`; measured in docs/results.md).
     :param cost_limit: refused (must be ``None``): a cost budget is :class:`~lipsafe.SafeLSDPG`'s.
     :param action_noise: refused (must be ``None``): LSDPG never executes a random action.
     :param stats_window_size: episodes averaged by the rollout logger.
@@ -258,6 +264,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         optimism_step: float = 0.3,
         optimistic_critic: bool = True,
         nonfinite: NonFinite = "raise",
+        matmul_precision: MatmulPrecision = "highest",
         cost_limit: None = None,
         action_noise: None = None,
         stats_window_size: int = 100,
@@ -359,6 +366,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self._last_candidates: tuple[th.Tensor, th.Tensor] | None = None  # the optimistic candidates, scored
         self._last_executed: np.ndarray | None = None  # the action just executed (scaled)
         self.nonfinite = check_nonfinite(nonfinite)
+        self.matmul_precision = check_precision(matmul_precision)
         self.nonfinite_skipped = 0
         # Executed actions drawn from a random source: LSDPG has none, and SafetyMetricsCallback reads this.
         self.random_actions = 0
@@ -645,35 +653,36 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self._before_updates()
         logs: Logs = defaultdict(list)
 
-        for _ in range(gradient_steps):
-            self._n_updates += 1
-            batch = self._sample_batch(batch_size)
+        with matmul_precision(self.matmul_precision):  # the gradient steps only (docs: matmul_precision)
+            for _ in range(gradient_steps):
+                self._n_updates += 1
+                batch = self._sample_batch(batch_size)
 
-            # 1. Critic: TD3's clipped double-Q on the real rows, Lipschitz intervals on the virtual ones
-            #    (virtual rows ride along the real ones through one forward pass of each network).
-            current_q = self.critic(batch.critic.observations, batch.critic.actions)
-            if batch.queried is not None:
-                _record(logs, self._observe_neighbours(batch, batch.queried_part(current_q[0]).detach()))
-            constants = self._constants()
-            loss, info = self.critic_loss(batch, current_q, constants)
-            _record(logs, info)
-            optimizer_step(self.critic.optimizer, loss)
-            _record(logs, self._update_cost_critics(batch, constants))
-
-            # 2. Delayed actor: DPG plus the pulls toward the best neighbour action and the anchor.
-            if self._n_updates % self.policy_delay == 0:
-                before = self._actor_before_step(batch.samples) if self.max_action_change is not None else None
-                loss, info = self.actor_loss(batch, constants)
+                # 1. Critic: TD3's clipped double-Q on the real rows, Lipschitz intervals on the virtual ones
+                #    (virtual rows ride along the real ones through one forward pass of each network).
+                current_q = self.critic(batch.critic.observations, batch.critic.actions)
+                if batch.queried is not None:
+                    _record(logs, self._observe_neighbours(batch, batch.queried_part(current_q[0]).detach()))
+                constants = self._constants()
+                loss, info = self.critic_loss(batch, current_q, constants)
                 _record(logs, info)
-                optimizer_step(self.actor.optimizer, loss)
-                if before is not None:
-                    change = self._limit_action_change(batch.samples.observations, *before)
-                    logs["safety/max_action_change"].append(change)
-                if batch.queried is not None and (
-                    self._actor_empirical is None or self._n_updates % _EMPIRICAL_EVERY == 0
-                ):
-                    self._actor_empirical = self._empirical_actor_lipschitz(batch.queried)
-                self._update_targets()
+                optimizer_step(self.critic.optimizer, loss)
+                _record(logs, self._update_cost_critics(batch, constants))
+
+                # 2. Delayed actor: DPG plus the pulls toward the best neighbour action and the anchor.
+                if self._n_updates % self.policy_delay == 0:
+                    before = self._actor_before_step(batch.samples) if self.max_action_change is not None else None
+                    loss, info = self.actor_loss(batch, constants)
+                    _record(logs, info)
+                    optimizer_step(self.actor.optimizer, loss)
+                    if before is not None:
+                        change = self._limit_action_change(batch.samples.observations, *before)
+                        logs["safety/max_action_change"].append(change)
+                    if batch.queried is not None and (
+                        self._actor_empirical is None or self._n_updates % _EMPIRICAL_EVERY == 0
+                    ):
+                        self._actor_empirical = self._empirical_actor_lipschitz(batch.queried)
+                    self._update_targets()
         self._record_train_logs(logs)
 
     def _update_cost_critics(self, batch: Batch, constants: ConstantsSnapshot) -> Info:

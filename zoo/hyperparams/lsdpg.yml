@@ -23,14 +23,17 @@ MountainCarContinuous-v0:
   n_timesteps: 300000
   interval_mode: optimistic
 
-# The actor spends its bound L = 20 as a product (policy_kwargs lipschitz_budget: product): free layers
-# under one product of norms, where a fixed L^(1/3) per layer cost half of HalfCheetah's return
-# (benchmarks/results/halfcheetah_diagnosis/actor_trace.md; the suite zoo/suites/mujoco.yml).
+# The actor spends its bound as a product (policy_kwargs lipschitz_budget: product): free layers under one
+# product of norms, where a fixed L^(1/3) per layer cost half of HalfCheetah's return
+# (benchmarks/results/halfcheetah_diagnosis/actor_trace.md). L = 50, not 20: on Walker2d the product of 20
+# binds (output layer squeezed, measured slope 3-6 against the unconstrained actor's 8-21:
+# benchmarks/results/mujoco/walker2d_actor_trace.md); the suites zoo/suites/mujoco.yml and
+# mujoco-walker2d.yml carry L = 20 beside it as the variant lsdpg_l20.
 .mujoco: &mujoco
   <<: *base
   n_timesteps: 1000000
   buffer_size: 1000000
-  policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 20.0, lipschitz_budget: product}
+  policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 50.0, lipschitz_budget: product}
 
 InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}
 HalfCheetah-v5: *mujoco
