@@ -4,6 +4,8 @@ pointing at a checkout of any commit.
 
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600                 # reward-only, HalfCheetah-v5
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware    # shield, multiplier, cost critics
+    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600 --env Pendulum-v1 \
+        --lsdpg-kwargs '{"exploration": "optimistic"}'                                # more LSDPG arguments
 
 The reward-only run uses the settings of benchmarks/seed_by_commit.sh. The cost-aware run trains on
 HazardPointMass-v1 from its safe controller with a budget of one unit of cost per episode (so that
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 
 import gymnasium as gym
 import torch as th
@@ -47,6 +50,7 @@ def main() -> None:
         "--sb3-layout", action="store_true", help="separate critics and loop Adam (the arithmetic before issue 23)"
     )
     parser.add_argument("--cost-aware", action="store_true", help="the cost-aware LSDPG on HazardPointMass-v1")
+    parser.add_argument("--lsdpg-kwargs", type=json.loads, default={}, help="more LSDPG arguments (a JSON object)")
     args = parser.parse_args()
     th.set_num_threads(1)
     if args.cost_aware:
@@ -62,7 +66,7 @@ def main() -> None:
         policy_kwargs.update(batched_critics=False, optimizer_kwargs={"foreach": False})
     model = LSDPG(
         "MlpPolicy", Monitor(gym.make(args.env)), learning_rate=1e-3, buffer_size=200_000, batch_size=256,
-        gamma=0.99, seed=0, learning_starts=0, policy_kwargs=policy_kwargs,
+        gamma=0.99, seed=0, learning_starts=0, policy_kwargs=policy_kwargs, **args.lsdpg_kwargs,
     )  # fmt: skip
     model.learn(args.steps)
     print(f"{lipsafe.__file__}: actor {fingerprint(model.actor)} critic {fingerprint(model.critic)}")

@@ -41,10 +41,27 @@ def suite_runs(folder: Path) -> list[dict]:
     each (algorithm, task, seed)."""
     from zoo.benchmark import read_runs
 
-    # A cell re-run under a changed configuration leaves its earlier line behind: the newest one counts, as
-    # in the suite's own table (which keeps the runs of the current configuration).
-    newest = {(r["algo"], r["env"], r["seed"]): r for r in read_runs(folder / "runs.jsonl") if "failed" not in r}
+    # A cell re-run under a changed configuration leaves its earlier line behind. Where the folder is a
+    # suite's (zoo/suites/<name>.yml, "_" for "-"), only the runs of its current configuration count, as in
+    # the suite's own table; elsewhere the newest run of each (algorithm, task, seed).
+    keys = _current_keys(folder.name.replace("_", "-"))
+    runs = [r for r in read_runs(folder / "runs.jsonl") if "failed" not in r and (keys is None or r["key"] in keys)]
+    newest = {(r["algo"], r["env"], r["seed"]): r for r in runs}
     return list(newest.values())
+
+
+def _current_keys(suite_name: str) -> set[str] | None:
+    """The keys of a suite's cells as its YAML and the zoo's entries now resolve them (``None``: no such suite)."""
+    from zoo.benchmark import _cells, _check_cells, load_suite
+    from zoo.errors import ZooError
+
+    try:
+        suite = load_suite(suite_name)
+    except ZooError:
+        return None
+    cells = _cells(suite)
+    _check_cells(cells)
+    return {cell.key for cell in cells}
 
 
 def suite_rows(runs_by_folder: list[list[dict]]) -> list[dict]:

@@ -39,6 +39,7 @@ from lipsafe.common.buffers import (
     NeighbourDictReplayBuffer,
     NeighbourReplayBuffer,
     NeighbourReplayBufferSamples,
+    Neighbours,
     NeighbourSearch,
 )
 from lipsafe.common.controllers import Controller, check_controller, check_controller_bounds
@@ -85,6 +86,9 @@ _SAFE_LSDPG_KEYWORDS = frozenset(
 def _acting(module: th.nn.Module):
     """Evaluate ``module`` as it acts (eval mode: no power-iteration step, no dropout), then restore."""
     was_training = module.training
+    if not was_training:  # acting already (collect_rollouts sets eval mode): no walk over the submodules
+        yield module
+        return
     module.train(False)
     try:
         yield module
@@ -365,6 +369,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self.optimistic_critic = bool(optimistic_critic)
         self._last_candidates: tuple[th.Tensor, th.Tensor] | None = None  # the optimistic candidates, scored
         self._last_executed: np.ndarray | None = None  # the action just executed (scaled)
+        self._last_neighbours: Neighbours | None = None  # the current states' neighbours, if acting looked them up
         self.nonfinite = check_nonfinite(nonfinite)
         self.matmul_precision = check_precision(matmul_precision)
         self.nonfinite_skipped = 0
@@ -478,7 +483,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
                 f"the actor returned a non-finite action at step {self.num_timesteps}: refused, it would be executed "
                 "(its weights are not finite; nonfinite='raise' keeps non-finite data out of the buffer)"
             )
-        self._last_candidates = None
+        self._last_candidates = self._last_neighbours = None
         if self.exploration == "optimistic" and not self._warming_up(learning_starts):
             candidates, values = self._optimistic_candidates(buffer_action)
             self._last_candidates = candidates, values
@@ -498,13 +503,18 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         live = replay_buffer.size_live()
         if live == 0 or self._last_executed is None:
             return
-        near = replay_buffer.neighbours(
-            self._stored_observation(), k=min(self.n_neighbours, live), env=self._vec_normalize_env
-        )
+        near = self._last_neighbours  # the buffer has not changed since acting looked them up
+        if near is None:
+            near = self._state_neighbours()
         executed = th.as_tensor(self._last_executed, dtype=th.float32).unsqueeze(1)
         replay_buffer.novelty[replay_buffer.pos] = exploration.novelty(
             executed, near.actions, near.distances, near.mask
         )[:, 0].numpy()
+
+    def _state_neighbours(self) -> Neighbours:
+        """The stored pairs nearest the current states (``n_neighbours`` of them, fewer while the buffer is small)."""
+        k = min(self.n_neighbours, self.replay_buffer.size_live())
+        return self.replay_buffer.neighbours(self._stored_observation(), k=k, env=self._vec_normalize_env)
 
     def _optimism(self) -> float:
         """``β`` now (:func:`~lipsafe.lsdpg.exploration.optimism_at`)."""
@@ -532,9 +542,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             distance = th.full((n, m), float("inf"))
             live = self.replay_buffer.size_live()
             if live:
-                near = self.replay_buffer.neighbours(
-                    self._stored_observation(), k=min(self.n_neighbours, live), env=self._vec_normalize_env
-                )
+                near = self._last_neighbours = self._state_neighbours()
                 distance = exploration.novelty(candidates, near.actions, near.distances, near.mask)
             # An unexplored action may be worth what the reward can change over the effective horizon, even
             # where the critic is still flat (a sparse reward): the larger of L_Q and L_R / (1 − γ).
@@ -552,9 +560,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         live = self.replay_buffer.size_live()
         if live == 0:
             return actions
-        near = self.replay_buffer.neighbours(
-            self._stored_observation(), k=min(self.n_neighbours, live), env=self._vec_normalize_env
-        )
+        near = self._last_neighbours if self._last_neighbours is not None else self._state_neighbours()
         state_gap = near.distances.cpu().numpy().astype(np.float64)
         neighbour_actions = near.actions.cpu().numpy().astype(np.float64)
         action_gap = np.linalg.norm(neighbour_actions - actions[:, None, :], axis=-1)

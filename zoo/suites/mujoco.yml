@@ -1,17 +1,13 @@
 # Reward-only MuJoCo tasks: does LSDPG, which never executes a random action, learn as well as TD3
 # without exploration noise (which executes none either)? LSDPG at its zoo entries (a product-budget
-# Lipschitz actor, L = 50), lsdpg_l20 the earlier entry (L = 20); noise-free TD3 with LSDPG's 256-256
-# networks. TD3 as rl-baselines3-zoo runs it (uniform warm-up and Gaussian noise: random actions) is the
-# suite mujoco-noisy.
+# Lipschitz actor, L per task: 20, 20, 50; both bounds on every task are the suite mujoco-lipschitz);
+# noise-free TD3 with LSDPG's 256-256 networks. TD3 as rl-baselines3-zoo runs it (uniform warm-up and
+# Gaussian noise: random actions) is the suite mujoco-noisy.
 #   lipsafe-zoo benchmark --suite mujoco -o benchmarks/results/mujoco   (resumable; --ray, or --shard K/N)
 name: mujoco
 seeds: 5
 eval_episodes: 10
-algos: [td3_nonoise, lsdpg, lsdpg_l20]
-variants:
-  lsdpg_l20:
-    algo: lsdpg
-    hyperparams: {policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 20.0, lipschitz_budget: product}}
+algos: [td3_nonoise, lsdpg]
 hyperparams:
   td3_nonoise: {policy_kwargs: {net_arch: [256, 256]}}
 envs:
