@@ -44,14 +44,18 @@ def suite_runs(folder: Path) -> list[dict]:
     # A cell re-run under a changed configuration leaves its earlier line behind. Where the folder is a
     # suite's (zoo/suites/<name>.yml, "_" for "-"), only the runs of its current configuration count, as in
     # the suite's own table; elsewhere the newest run of each (algorithm, task, seed).
+    # In the suite's cell order too: its bootstrap intervals then come out as in its own table.
     keys = _current_keys(folder.name.replace("_", "-"))
     runs = [r for r in read_runs(folder / "runs.jsonl") if "failed" not in r and (keys is None or r["key"] in keys)]
     newest = {(r["algo"], r["env"], r["seed"]): r for r in runs}
-    return list(newest.values())
+    if keys is None:
+        return list(newest.values())
+    return sorted(newest.values(), key=lambda r: keys.index(r["key"]))
 
 
-def _current_keys(suite_name: str) -> set[str] | None:
-    """The keys of a suite's cells as its YAML and the zoo's entries now resolve them (``None``: no such suite)."""
+def _current_keys(suite_name: str) -> list[str] | None:
+    """The keys of a suite's cells, in order, as its YAML and the zoo's entries now resolve them (``None``: no
+    such suite)."""
     from zoo.benchmark import _cells, _check_cells, load_suite
     from zoo.errors import ZooError
 
@@ -61,7 +65,7 @@ def _current_keys(suite_name: str) -> set[str] | None:
         return None
     cells = _cells(suite)
     _check_cells(cells)
-    return {cell.key for cell in cells}
+    return [cell.key for cell in cells]
 
 
 def suite_rows(runs_by_folder: list[list[dict]]) -> list[dict]:

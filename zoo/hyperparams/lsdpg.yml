@@ -25,10 +25,10 @@ MountainCarContinuous-v0:
 
 # The actor spends its bound as a product (policy_kwargs lipschitz_budget: product): free layers under one
 # product of norms, where a fixed L^(1/3) per layer cost half of HalfCheetah's return
-# (benchmarks/results/halfcheetah_diagnosis/actor_trace.md). L per task, from the suite mujoco-lipschitz
-# (5 seeds each): 20 on HalfCheetah (at 50 every seed but one came out lower); 50 on Walker2d, where 20
-# binds (output layer squeezed, measured slope 3-6 against the unconstrained actor's 8-21:
-# benchmarks/results/mujoco/walker2d_actor_trace.md).
+# (benchmarks/results/halfcheetah_diagnosis/actor_trace.md). L per task, the higher return IQM of the suite
+# mujoco-lipschitz (5 seeds each): 20 on HalfCheetah (at 50, 4 of 5 seeds came out lower); 50 on Hopper
+# and Walker2d, where 20 binds (output layer squeezed, measured slope 3-6 against the unconstrained
+# actor's 8-21: benchmarks/results/mujoco/walker2d_actor_trace.md).
 .mujoco: &mujoco
   <<: *base
   n_timesteps: 1000000
@@ -37,8 +37,8 @@ MountainCarContinuous-v0:
 
 InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}
 HalfCheetah-v5: *mujoco
-Hopper-v5: *mujoco
-Walker2d-v5: {<<: *mujoco, policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 50.0, lipschitz_budget: product}}
+Hopper-v5: &mujoco_l50 {<<: *mujoco, policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 50.0, lipschitz_budget: product}}
+Walker2d-v5: *mujoco_l50
 
 # Goal-conditioned (gymnasium-robotics, the `robotics` extra): hindsight relabelling with neighbours
 # relabelled for the sample's goal (lipsafe.her). TD3+HER's settings (rl-zoo's her.yml) except the
