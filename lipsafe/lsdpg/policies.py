@@ -296,6 +296,9 @@ class LSDPGPolicy(TD3Policy):
             build_cost_critics(self, lr_schedule)
 
     def set_training_mode(self, mode: bool) -> None:
+        networks = [self.actor, self.critic, *([self.cost_critic] if self.cost_critics else [])]
+        if self.training == mode and all(network.training == mode for network in networks):
+            return  # already so (train() and collect_rollouts() set it every step): no walk over the modules
         super().set_training_mode(mode)
         if self.cost_critics:
             self.cost_critic.set_training_mode(mode)
