@@ -12,7 +12,10 @@ interleaved round by round (ms per gradient step, one torch thread):
 - ``lean_compiled``: ``lean_fused`` with the critic and actor losses under ``torch.compile`` (their
   backward compiled too; compile time printed);
 - ``lsdpg``: ``LSDPG.train(1, 256)`` at its defaults on the same transitions (``--lsdpg-kwargs``: more
-  LSDPG rows, with terms switched off, to price each).
+  LSDPG rows, with terms switched off, to price each);
+- with ``--lsdpg-compile``: ``lsdpg_compiled_losses`` (``critic_loss`` and ``actor_loss`` under
+  ``torch.compile`` as they are, graph breaks and all) and ``lsdpg_compiled_critic`` (the critic's forward
+  passes only) — what compiling LSDPG's update without rewriting it gives.
 
     OMP_NUM_THREADS=1 python benchmarks/update_floor.py --env Pendulum-v1 --rounds 6 --updates 200
 """
@@ -87,6 +90,21 @@ class LeanTD3:
                         polyak_update(params, targets, m.tau)
 
 
+def compile_lsdpg(model, name: str) -> None:
+    """The two ways of compiling LSDPG's update without rewriting it (``--lsdpg-compile``); others untouched."""
+    if name == "lsdpg_compiled_losses":
+        model.critic_loss, model.actor_loss = th.compile(model.critic_loss), th.compile(model.actor_loss)
+    elif name == "lsdpg_compiled_critic":
+        model.critic.forward = th.compile(model.critic.forward)
+        model.critic.q1_forward = th.compile(model.critic.q1_forward)
+    else:
+        return
+    start = time.perf_counter()
+    for _ in range(30):  # compiles every graph the update reaches (the neighbour updates come every 4th)
+        model.train(1, model.batch_size)
+    print(f"{name}: compiled in {time.perf_counter() - start:.1f} s")
+
+
 def identical_arithmetic(env_id: str, data: dict, updates: int = 20) -> float:
     """Largest parameter difference between SB3's ``train`` and :class:`LeanTD3` from one state, same seeds."""
     sb3 = make("td3", env_id, len(data["rewards"]))
@@ -114,6 +132,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=6)
     parser.add_argument("--updates", type=int, default=200)
     parser.add_argument("--no-compile", action="store_true")
+    parser.add_argument("--lsdpg-compile", action="store_true", help="add the two compiled-LSDPG rows")
     parser.add_argument("--lsdpg-kwargs", nargs="*", default=[], help="more LSDPG rows, one JSON dict each")
     parser.add_argument("--out", default=None, help="append the result as one JSON line here")
     args = parser.parse_args()
@@ -127,12 +146,16 @@ def main() -> None:
         del models["lean_compiled"]
     for text in args.lsdpg_kwargs:
         models[f"lsdpg {text}"] = make("lsdpg", args.env, args.fill, lsdpg_kwargs=json.loads(text))
+    if args.lsdpg_compile:
+        models["lsdpg_compiled_losses"] = make("lsdpg", args.env, args.fill)
+        models["lsdpg_compiled_critic"] = make("lsdpg", args.env, args.fill)
     steps: dict[str, Callable[[], None]] = {}
     compile_s = None
     for name, model in models.items():
         prefill(model, data)
         model.learn(1)
         if name == "sb3" or name.startswith("lsdpg"):
+            compile_lsdpg(model, name)
             steps[name] = lambda model=model: model.train(1, model.batch_size)
             continue
         lean = LeanTD3(model, fused=name != "lean", compiled=name == "lean_compiled")
