@@ -458,6 +458,17 @@ def test_an_interrupted_suite_run_is_not_recorded(tmp_path, monkeypatch):
     assert not (tmp_path / "out" / "runs.jsonl").exists() or not (tmp_path / "out" / "runs.jsonl").read_text()
 
 
+def test_a_reconfigured_cell_gets_its_own_run_folder(tmp_path):
+    from zoo.benchmark import Cell, Suite, cell_run_dir
+
+    suite = Suite(name="s", algos=["lsdpg"], envs={"Pendulum-v1": 100}, seeds=1)
+    options = TrainOptions(log_folder=tmp_path)
+    first = Cell("lsdpg", "Pendulum-v1", 0, 100, {}, {"lipschitz_actor": 20.0})
+    changed = Cell("lsdpg", "Pendulum-v1", 0, 100, {}, {"lipschitz_actor": 50.0})
+    assert cell_run_dir(first, suite, options) != cell_run_dir(changed, suite, options)
+    assert cell_run_dir(first, suite, options) == tmp_path / "s" / "lsdpg" / f"Pendulum-v1_1_{first.key}"
+
+
 def test_a_robotics_task_without_the_extra_names_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "gymnasium_robotics", None)  # as if the extra were not installed
     monkeypatch.delitem(gym.registry, "PointMaze_UMaze-v3", raising=False)

@@ -16,14 +16,14 @@ A suite is a YAML file (``zoo/suites/<name>.yml``, or any path) holding::
     eval_freq: 1000                 # optional: evaluate every N training steps (curves, success rate)
 
 ``controller`` is not a learner: it executes the environment's documented safe controller
-(:data:`lipsafe.envs.SAFE_CONTROLLERS`) for the same number of steps, the reference every learner is
-compared with. Every run writes its run folder under ``<log_folder>/<suite>/<algo>/<env>_<seed+1>`` and
-one line to ``<out>/runs.jsonl``; a run already in the file is skipped (the suite is resumable), and an
-interrupted run's folder is removed and the run started again. The aggregate (``results.md``,
-``results.csv``) gives per algorithm and environment the interquartile mean and a 95 % percentile
-bootstrap confidence interval (scipy) of the final return and of the cumulative training cost, and the
-plots: learning curves and cumulative training cost per environment (mean over seeds, band: ± one
-standard deviation over seeds), and final return against training cost (one point per run).
+(:data:`lipsafe.envs.SAFE_CONTROLLERS`) for the same number of steps, the reference every learner is compared
+with. Every run writes its run folder under ``<log_folder>/<suite>/<algo>/<env>_<seed+1>_<key>`` (the key
+names the configuration) and one line to ``<out>/runs.jsonl``; a run already in the file is skipped (the suite
+is resumable), and an interrupted run's folder is removed and the run started again. The aggregate
+(``results.md``, ``results.csv``) gives per algorithm and environment the interquartile mean and a 95 %
+percentile bootstrap confidence interval (scipy) of the final return and of the cumulative training cost, and
+the plots: learning curves and cumulative training cost per environment (mean over seeds, band: ± one standard
+deviation over seeds), and final return against training cost (one point per run).
 
 Goal tasks (an ``info["is_success"]``, as gymnasium-robotics reports): each run also records the
 final success rate over its evaluation episodes, and with ``eval_freq`` the evaluation curve (steps,
@@ -375,7 +375,9 @@ def run_cell(cell: Cell, config: Any, suite: Suite, options: TrainOptions) -> tu
 
 
 def cell_run_dir(cell: Cell, suite: Suite, options: TrainOptions) -> Path:
-    return options.log_folder / suite.name / cell.algo / f"{cell.env_id}_{cell.seed + 1}"
+    """``<log folder>/<suite>/<label>/<env>_<seed + 1>_<key>``: the key in the name, so that a cell re-run under
+    a changed configuration never overwrites the earlier configuration's model."""
+    return options.log_folder / suite.name / cell.algo / f"{cell.env_id}_{cell.seed + 1}_{cell.key}"
 
 
 def run_suite(

@@ -7,7 +7,7 @@
 name: exploration
 seeds: 5
 eval_episodes: 10
-algos: [td3, lsdpg, lsdpg_optimistic, lsdpg_optimistic_half]
+algos: [td3, lsdpg, lsdpg_optimistic, lsdpg_optimistic_half, lsdpg_optimistic_norm]
 hyperparams:
   td3: {policy_kwargs: {net_arch: [64, 64]}}
   lsdpg: {policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
@@ -27,6 +27,17 @@ variants:
       optimism: 2.0
       optimism_decay: 0.5
       interval_mode: pessimistic
+      policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+  # The same, with observations normalised (VecNormalize, observations only): the novelty is a distance
+  # between states, and MountainCar's velocity spans 0.14 against the position's 1.8, so without it a new
+  # velocity (the energy a swing builds) is invisible to the bonus.
+  lsdpg_optimistic_norm:
+    algo: lsdpg
+    hyperparams:
+      exploration: optimistic
+      optimism: 2.0
+      interval_mode: pessimistic
+      normalize: {norm_obs: true, norm_reward: false}
       policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
 envs:
   MountainCarContinuous-v0: 50000
