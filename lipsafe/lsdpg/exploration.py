@@ -16,6 +16,7 @@ Pure functions; :class:`~lipsafe.LSDPG` supplies the networks and the data.
 
 from __future__ import annotations
 
+import numpy as np
 import torch as th
 
 
@@ -42,15 +43,36 @@ def candidate_actions(
     return th.cat(parts, dim=1).clamp(-1.0, 1.0)
 
 
-def novelty(candidates: th.Tensor, neighbour_actions: th.Tensor, state_gaps: th.Tensor, mask: th.Tensor) -> th.Tensor:
-    """``min_j d_SA((s, a), (s_j, a_j)) = min_j [‖s − s_j‖ + ‖a − a_j‖]`` over the existing neighbours of each
-    state, ``(n, M)`` (``+∞`` where there is none: nothing was executed near it).
+def pair_distances(
+    candidates: th.Tensor, neighbour_actions: th.Tensor, state_gaps: th.Tensor, mask: th.Tensor
+) -> th.Tensor:
+    """``d_SA((s, a), (s_j, a_j)) = ‖s − s_j‖ + ‖a − a_j‖`` from each candidate to each neighbour, ``(n, M, K)``
+    (``+∞`` where a neighbour is missing).
 
     :param candidates: ``(n, M, A)``; ``neighbour_actions``: ``(n, K, A)``; ``state_gaps``, ``mask``: ``(n, K)``.
     """
     action_gaps = th.linalg.vector_norm(candidates.unsqueeze(2) - neighbour_actions.unsqueeze(1), dim=-1)
     d_sa = state_gaps.unsqueeze(1) + action_gaps
-    return th.where(mask.unsqueeze(1), d_sa, th.full_like(d_sa, float("inf"))).min(dim=-1).values
+    return th.where(mask.unsqueeze(1), d_sa, th.full_like(d_sa, float("inf")))
+
+
+def novelty(candidates: th.Tensor, neighbour_actions: th.Tensor, state_gaps: th.Tensor, mask: th.Tensor) -> th.Tensor:
+    """``min_j d_SA((s, a), (s_j, a_j))`` over the existing neighbours of each state, ``(n, M)`` (``+∞`` where
+    there is none: nothing was executed near it); arguments as :func:`pair_distances`."""
+    return pair_distances(candidates, neighbour_actions, state_gaps, mask).min(dim=-1).values
+
+
+def refresh_novelty(stored: np.ndarray, slots: th.Tensor, gaps: th.Tensor) -> None:
+    """Lower each stored pair's novelty to its ``d_SA`` from a new pair where that is smaller, in place:
+    ``stored[slot_j] = min(stored[slot_j], gaps_j)`` (a stored NaN, no novelty yet, takes the gap). The
+    novelty then follows the data, as a count-based bonus does: a region revisited loses its bonus.
+
+    :param stored: the buffer's flat novelty, one per slot; ``slots``: ``(n, K)`` flat slots (``-1``: none);
+        ``gaps``: ``(n, K)`` ``d_SA`` from the new pairs (``+∞`` where missing).
+    """
+    slots, gaps = slots.reshape(-1).numpy(), gaps.reshape(-1).numpy()
+    keep = (slots >= 0) & np.isfinite(gaps)
+    np.fmin.at(stored, slots[keep], gaps[keep].astype(stored.dtype))
 
 
 def optimistic_values(

@@ -197,6 +197,9 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         that the optimism propagates through bootstrapping (``exploration="optimistic"``); ``False``: only
         the executed action is chosen optimistically, and the critics and the deployed actor learn the
         task's own reward from the data the optimism collected (exploration decoupled from exploitation).
+    :param novelty_refresh: a stored pair's novelty follows the data: each new pair lowers the novelty of
+        the stored pairs among its state neighbours to its ``d_SA`` from them, so that the bonus shrinks
+        as a region is revisited (``False``: the novelty at insertion, never revised).
     :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
         ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
         in ``nonfinite_skipped``).
@@ -267,6 +270,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         optimism_decay: float = 1.0,
         optimism_step: float = 0.3,
         optimistic_critic: bool = True,
+        novelty_refresh: bool = False,
         nonfinite: NonFinite = "raise",
         matmul_precision: MatmulPrecision = "highest",
         cost_limit: None = None,
@@ -367,6 +371,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self.optimism_decay = float(optimism_decay)
         self.optimism_step = float(optimism_step)
         self.optimistic_critic = bool(optimistic_critic)
+        self.novelty_refresh = bool(novelty_refresh)
         self._last_candidates: tuple[th.Tensor, th.Tensor] | None = None  # the optimistic candidates, scored
         self._last_executed: np.ndarray | None = None  # the action just executed (scaled)
         self._last_neighbours: Neighbours | None = None  # the current states' neighbours, if acting looked them up
@@ -507,9 +512,10 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         if near is None:
             near = self._state_neighbours()
         executed = th.as_tensor(self._last_executed, dtype=th.float32).unsqueeze(1)
-        replay_buffer.novelty[replay_buffer.pos] = exploration.novelty(
-            executed, near.actions, near.distances, near.mask
-        )[:, 0].numpy()
+        gaps = exploration.pair_distances(executed, near.actions, near.distances, near.mask)[:, 0]  # (n, K)
+        replay_buffer.novelty[replay_buffer.pos] = gaps.min(dim=1).values.numpy()
+        if self.novelty_refresh:  # the neighbours' nearest pair may now be this one (before it is stored)
+            exploration.refresh_novelty(replay_buffer.novelty.reshape(-1), near.indices, gaps)
 
     def _state_neighbours(self) -> Neighbours:
         """The stored pairs nearest the current states (``n_neighbours`` of them, fewer while the buffer is small)."""

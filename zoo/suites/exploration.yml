@@ -7,7 +7,8 @@
 name: exploration
 seeds: 5
 eval_episodes: 10
-algos: [td3, lsdpg, lsdpg_optimistic, lsdpg_optimistic_half, lsdpg_optimistic_norm]
+algos: [td3, lsdpg, lsdpg_optimistic, lsdpg_optimistic_half, lsdpg_optimistic_norm, lsdpg_optimistic_refresh,
+  lsdpg_optimistic_norm_refresh]
 hyperparams:
   td3: {policy_kwargs: {net_arch: [64, 64]}}
   lsdpg: {policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
@@ -36,6 +37,26 @@ variants:
     hyperparams:
       exploration: optimistic
       optimism: 2.0
+      interval_mode: pessimistic
+      normalize: {norm_obs: true, norm_reward: false}
+      policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+  # The bonus follows the data (novelty_refresh): each new pair lowers its state neighbours' stored novelty
+  # to its distance from them, so a region revisited loses its bonus (the stored novelty had been the
+  # distance at insertion, never revised) — with and without normalised observations.
+  lsdpg_optimistic_refresh:
+    algo: lsdpg
+    hyperparams:
+      exploration: optimistic
+      optimism: 2.0
+      novelty_refresh: true
+      interval_mode: pessimistic
+      policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+  lsdpg_optimistic_norm_refresh:
+    algo: lsdpg
+    hyperparams:
+      exploration: optimistic
+      optimism: 2.0
+      novelty_refresh: true
       interval_mode: pessimistic
       normalize: {norm_obs: true, norm_reward: false}
       policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
