@@ -688,3 +688,37 @@ def test_lipschitz_constants_given_certified_estimated_and_pickled():
     assert loaded._certified == {}
     with pytest.raises(ValueError, match="lipschitz_q must be a finite number >= 0 or 'auto'"):
         LipschitzConstants(q=-1.0)
+
+
+@pytest.mark.parametrize("lipschitz_actor", [None, 20.0])
+def test_the_saturation_penalty_by_hand(lipschitz_actor):
+    """``−mean Q₁(s, μ(s)) + saturation_coef · mean ‖u‖²``, ``u`` the input of the actor's final tanh."""
+    from lipsafe.lsdpg.batch import Batch
+
+    model = LSDPG(
+        "MlpPolicy", "Pendulum-v1", saturation_coef=0.3, virtual_weight=0.0, proximal_coef=0.0, learning_starts=50,
+        batch_size=16, policy_kwargs={"net_arch": [8, 8], "lipschitz_actor": lipschitz_actor}, seed=0,
+    ).learn(60)  # fmt: skip
+    batch = Batch(model.replay_buffer.sample(16, n_neighbour_queries=0), 0, math.inf, virtual=False)
+    loss, info = model.actor_loss(batch, model._constants())
+    obs = batch.samples.observations
+    with th.no_grad():
+        mu = model.actor(obs)
+        pre = th.atanh(((mu - model.actor.mu[-1].offset) / model.actor.mu[-1].scale) if lipschitz_actor else mu)
+        objective = -model.critic.q1_forward(obs, mu).mean()
+    saturation = (pre**2).sum(dim=1).mean()
+    assert saturation.item() > 1e-3 and info["train/saturation_loss"] == pytest.approx(saturation.item(), rel=1e-4)
+    assert loss.item() == pytest.approx(objective.item() + 0.3 * saturation.item(), rel=1e-4)
+    model.actor.zero_grad()
+    loss.backward()  # the penalty reaches the actor's weights
+    assert all(p.grad is not None for p in model.actor.parameters())
+
+
+def test_the_saturation_penalty_needs_a_tanh_actor():
+    from lipsafe.lsdpg.batch import Batch
+
+    model = LSDPG("MlpPolicy", "Pendulum-v1", saturation_coef=0.1, learning_starts=20, batch_size=8, seed=0).learn(20)
+    model.actor.mu[-1] = th.nn.Identity()  # an actor whose output is not squashed
+    batch = Batch(model.replay_buffer.sample(8, n_neighbour_queries=0), 0, math.inf, virtual=False)
+    with pytest.raises(ValueError, match="saturation_coef > 0 penalises the input of the actor's final tanh"):
+        model.actor_loss(batch, model._constants())

@@ -56,7 +56,7 @@ from lipsafe.lsdpg.batch import Batch, QueriedRows
 from lipsafe.lsdpg.constants import ConstantsSnapshot, LipschitzConstants
 from lipsafe.lsdpg.intervals import IntervalMode, Observation, cat_obs, map_obs
 from lipsafe.lsdpg.policies import CnnPolicy, LSDPGPolicy, MlpPolicy, MultiInputPolicy
-from lipsafe.nn import frozen, polyak_update
+from lipsafe.nn import ScaledTanh, frozen, polyak_update
 
 InitialPolicy = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray] | BasePolicy
 Logs = dict[str, list[float]]
@@ -183,6 +183,11 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         ``anchor_coef · mean ‖μ(s) − μ₀(s)‖²`` with ``μ₀`` a frozen copy of the actor as fitted to
         ``initial_policy`` (TD3+BC-style behaviour regularisation: the actor leaves the safe controller
         only where the critic's gain outweighs it). 0 turns it off; needs ``initial_policy``.
+    :param saturation_coef: weight of ``saturation_coef · mean ‖u‖²`` in the actor loss, ``u`` the input of the
+        actor's final ``tanh`` (the pre-activation regulariser of SAC's original implementation). A saturated
+        ``tanh`` passes no gradient: an actor driven to ``±1`` everywhere (the optimism's extrapolation on
+        MountainCarContinuous-v0) stays there, deaf to the critic; the penalty's gradient does not vanish.
+        ``0`` (the default) turns it off.
     :param exploration: which action is executed after the warm-up. ``"actor"``: ``μ(s)``, deterministic
         policy gradient's own; ``"optimistic"``: the maximiser of an optimistic bound over a deterministic
         candidate set (:mod:`lipsafe.lsdpg.exploration`, docs/design.md §5d) — ``μ(s)``, the step along the
@@ -265,6 +270,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         initial_policy_fit_steps: int = 1000,
         initial_policy_bounds: str = "clip",
         anchor_coef: float = 0.0,
+        saturation_coef: float = 0.0,
         exploration: Literal["actor", "optimistic"] = "actor",
         optimism: float = 1.0,
         optimism_decay: float = 1.0,
@@ -309,6 +315,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             lipschitz_reward, lipschitz_delta, lipschitz_q, quantile=lipschitz_quantile, ema=lipschitz_ema
         )
         check_number("anchor_coef", anchor_coef)
+        check_number("saturation_coef", saturation_coef)
         if exploration not in ("actor", "optimistic"):
             raise ValueError(f"exploration must be 'actor' or 'optimistic', got {exploration!r}")
         check_number("optimism", optimism)
@@ -366,6 +373,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self.initial_policy = initial_policy
         self.initial_policy_fit_steps = int(initial_policy_fit_steps)
         self.anchor_coef = float(anchor_coef)
+        self.saturation_coef = float(saturation_coef)
         self.exploration = exploration
         self.optimism = float(optimism)
         self.optimism_decay = float(optimism_decay)
@@ -751,11 +759,12 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         return -q_values.mean(), {}
 
     def actor_loss(self, batch: Batch, constants: ConstantsSnapshot) -> tuple[th.Tensor, Info]:
-        """:meth:`policy_objective` ``+ proximal_coef · mean ‖μ(s_i) − a*_i‖² + anchor_coef · mean ‖μ(s) − μ₀(s)‖²``,
+        """:meth:`policy_objective` ``+ proximal_coef · mean ‖μ(s_i) − a*_i‖² + anchor_coef · mean ‖μ(s) − μ₀(s)‖²
+        + saturation_coef · mean ‖u(s)‖²`` (``u`` the input of the actor's final tanh),
         ``a*_i`` (:func:`~lipsafe.lsdpg.intervals.best_neighbour_actions`) with both sides of the
         comparison from the critic after its step: ``Q₁(s_i, μ(s_i))`` and the neighbours' ``Q₁(s_j, a_j)``."""
         observations = batch.samples.observations
-        policy_actions = self.actor(observations)
+        policy_actions, pre_tanh = self._actor_forward(observations)
         with frozen(self.critic):  # ∂Q/∂a only: the critic's own gradients would be discarded
             q_values = self.critic.q1_forward(observations, policy_actions)
         loss, info = self.policy_objective(batch, policy_actions, q_values)
@@ -784,8 +793,29 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             anchor = ((policy_actions - anchor_actions) ** 2).sum(dim=1).mean()
             info["train/anchor_loss"] = anchor.item()
             loss = loss + self.anchor_coef * anchor
+        if pre_tanh is not None:
+            saturation = (pre_tanh**2).sum(dim=1).mean()
+            info["train/saturation_loss"] = saturation.item()
+            loss = loss + self.saturation_coef * saturation
         info["train/actor_loss"] = loss.item()
         return loss, info
+
+    def _actor_forward(self, observations: Observation) -> tuple[th.Tensor, th.Tensor | None]:
+        """``μ(s)``, and the input ``u`` of its final tanh when ``saturation_coef > 0`` (else ``None``)."""
+        if self.saturation_coef == 0:
+            return self.actor(observations), None
+        if not isinstance(self.actor.mu[-1], (th.nn.Tanh, ScaledTanh)):
+            raise ValueError(
+                f"saturation_coef > 0 penalises the input of the actor's final tanh, but its last module is "
+                f"{type(self.actor.mu[-1]).__name__}: use an actor ending in tanh, or saturation_coef=0"
+            )
+        captured: list[th.Tensor] = []
+        handle = self.actor.mu[-1].register_forward_hook(lambda _module, inputs, _out: captured.append(inputs[0]))
+        try:
+            actions = self.actor(observations)
+        finally:
+            handle.remove()
+        return actions, captured[0]
 
     @th.no_grad()
     def _neighbour_values(self, queried: QueriedRows) -> th.Tensor:

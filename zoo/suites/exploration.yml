@@ -8,7 +8,7 @@ name: exploration
 seeds: 5
 eval_episodes: 10
 algos: [td3, lsdpg, lsdpg_optimistic, lsdpg_optimistic_half, lsdpg_optimistic_norm, lsdpg_optimistic_refresh,
-  lsdpg_optimistic_norm_refresh]
+  lsdpg_optimistic_norm_refresh, lsdpg_optimistic_norm_sat]
 hyperparams:
   td3: {policy_kwargs: {net_arch: [64, 64]}}
   lsdpg: {policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
@@ -57,6 +57,17 @@ variants:
       exploration: optimistic
       optimism: 2.0
       novelty_refresh: true
+      interval_mode: pessimistic
+      normalize: {norm_obs: true, norm_reward: false}
+      policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+  # Normalised, with the actor's pre-tanh penalty (saturation_coef, SAC's original 1e-3): the failed
+  # lsdpg_optimistic_norm seeds ended with a tanh input of 10-37 everywhere (full force, no gradient).
+  lsdpg_optimistic_norm_sat:
+    algo: lsdpg
+    hyperparams:
+      exploration: optimistic
+      optimism: 2.0
+      saturation_coef: 0.001
       interval_mode: pessimistic
       normalize: {norm_obs: true, norm_reward: false}
       policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
