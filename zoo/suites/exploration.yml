@@ -8,7 +8,7 @@ name: exploration
 seeds: 5
 eval_episodes: 10
 algos: [td3, lsdpg, lsdpg_optimistic, lsdpg_optimistic_half, lsdpg_optimistic_norm, lsdpg_optimistic_refresh,
-  lsdpg_optimistic_norm_refresh, lsdpg_optimistic_norm_sat]
+  lsdpg_optimistic_norm_refresh, lsdpg_optimistic_norm_sat, lsdpg_optimistic_sat, lsdpg_optimistic_norm_sat10]
 hyperparams:
   td3: {policy_kwargs: {net_arch: [64, 64]}}
   lsdpg: {policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
@@ -64,10 +64,30 @@ variants:
   # lsdpg_optimistic_norm seeds ended with a tanh input of 10-37 everywhere (full force, no gradient).
   lsdpg_optimistic_norm_sat:
     algo: lsdpg
+    seeds: 10  # seeds 5-9 run after the coefficient was chosen on 0-4: the check of that choice
     hyperparams:
       exploration: optimistic
       optimism: 2.0
       saturation_coef: 0.001
+      interval_mode: pessimistic
+      normalize: {norm_obs: true, norm_reward: false}
+      policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+  # Its ablation: the penalty without normalised observations, and ten times the penalty.
+  lsdpg_optimistic_sat:
+    algo: lsdpg
+    hyperparams:
+      exploration: optimistic
+      optimism: 2.0
+      saturation_coef: 0.001
+      interval_mode: pessimistic
+      policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
+  lsdpg_optimistic_norm_sat10:
+    algo: lsdpg
+    seeds: 10
+    hyperparams:
+      exploration: optimistic
+      optimism: 2.0
+      saturation_coef: 0.01
       interval_mode: pessimistic
       normalize: {norm_obs: true, norm_reward: false}
       policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
