@@ -4,10 +4,9 @@ final model (``run_dir`` of ``runs.jsonl``) and computes ``actor.certified_lipsc
     python benchmarks/certified_constants.py benchmarks/results/mujoco          # writes certified.md there
 
 Only the runs of the suite's current configuration count (as in its tables: ``results_page.suite_runs``).
-Each constant is kept in ``certified.jsonl`` by run key once computed: runs recorded before run folders
-carried the key (``zoo.benchmark.cell_run_dir``) share a folder with any later run of the same cell under
-another configuration, whose model replaced theirs. A model whose actor bound differs from its run's
-settings is such a later one, and is not read as this run's.
+Each constant is kept in ``certified.jsonl`` by run key once computed: a later run of the same cell
+under another configuration writes its model to the same ``run_dir``, and the earlier model is gone. A
+model whose actor bound differs from its run's settings is such a later one, and is not read as this run's.
 """
 
 from __future__ import annotations

@@ -64,7 +64,7 @@ def _current_keys(suite_name: str) -> list[str] | None:
     except ZooError:
         return None
     cells = _cells(suite)
-    _check_cells(cells)
+    _check_cells(cells, probe=False)  # the keys need the YAML only, not the tasks' extras (mujoco, robotics)
     return [cell.key for cell in cells]
 
 

@@ -52,7 +52,8 @@ def test_a_worker_killed_mid_trial_leaves_a_failed_trial_that_the_next_worker_re
             study = optuna.load_study(study_name=study_name, storage=URL)
         except KeyError:  # not created yet
             continue
-        running = [t for t in study.trials if t.state == TrialState.RUNNING]
+        # Running with its parameters drawn: killed before that, the retry would draw its own.
+        running = [t for t in study.trials if t.state == TrialState.RUNNING and t.params]
     assert running, "the victim never started a trial"
     victim.kill()  # SIGKILL: no cleanup, the trial stays RUNNING in the database
     victim.communicate(timeout=60)

@@ -458,15 +458,14 @@ def test_an_interrupted_suite_run_is_not_recorded(tmp_path, monkeypatch):
     assert not (tmp_path / "out" / "runs.jsonl").exists() or not (tmp_path / "out" / "runs.jsonl").read_text()
 
 
-def test_a_reconfigured_cell_gets_its_own_run_folder(tmp_path):
-    from zoo.benchmark import Cell, Suite, cell_run_dir
+def test_a_suites_keys_resolve_from_the_yaml_alone():
+    """The results pages count a suite's current runs by key where an extra (mujoco) is not installed."""
+    from zoo.benchmark import _cells, _check_cells, load_suite
 
-    suite = Suite(name="s", algos=["lsdpg"], envs={"Pendulum-v1": 100}, seeds=1)
-    options = TrainOptions(log_folder=tmp_path)
-    first = Cell("lsdpg", "Pendulum-v1", 0, 100, {}, {"lipschitz_actor": 20.0})
-    changed = Cell("lsdpg", "Pendulum-v1", 0, 100, {}, {"lipschitz_actor": 50.0})
-    assert cell_run_dir(first, suite, options) != cell_run_dir(changed, suite, options)
-    assert cell_run_dir(first, suite, options) == tmp_path / "s" / "lsdpg" / f"Pendulum-v1_1_{first.key}"
+    probed, unprobed = _cells(load_suite("safe-improvement")), _cells(load_suite("safe-improvement"))
+    _check_cells(probed)
+    _check_cells(unprobed, probe=False)
+    assert [c.key for c in unprobed] == [c.key for c in probed] and len({c.key for c in probed}) == len(probed)
 
 
 def test_a_robotics_task_without_the_extra_names_it(monkeypatch):

@@ -16,14 +16,14 @@ A suite is a YAML file (``zoo/suites/<name>.yml``, or any path) holding::
     eval_freq: 1000                 # optional: evaluate every N training steps (curves, success rate)
 
 ``controller`` is not a learner: it executes the environment's documented safe controller
-(:data:`lipsafe.envs.SAFE_CONTROLLERS`) for the same number of steps, the reference every learner is compared
-with. Every run writes its run folder under ``<log_folder>/<suite>/<algo>/<env>_<seed+1>_<key>`` (the key
-names the configuration) and one line to ``<out>/runs.jsonl``; a run already in the file is skipped (the suite
-is resumable), and an interrupted run's folder is removed and the run started again. The aggregate
-(``results.md``, ``results.csv``) gives per algorithm and environment the interquartile mean and a 95 %
-percentile bootstrap confidence interval (scipy) of the final return and of the cumulative training cost, and
-the plots: learning curves and cumulative training cost per environment (mean over seeds, band: ± one standard
-deviation over seeds), and final return against training cost (one point per run).
+(:data:`lipsafe.envs.SAFE_CONTROLLERS`) for the same number of steps, the reference every learner is
+compared with. Every run writes its run folder under ``<log_folder>/<suite>/<algo>/<env>_<seed+1>`` and
+one line to ``<out>/runs.jsonl``; a run already in the file is skipped (the suite is resumable), and an
+interrupted run's folder is removed and the run started again. The aggregate (``results.md``,
+``results.csv``) gives per algorithm and environment the interquartile mean and a 95 % percentile
+bootstrap confidence interval (scipy) of the final return and of the cumulative training cost, and the
+plots: learning curves and cumulative training cost per environment (mean over seeds, band: ± one
+standard deviation over seeds), and final return against training cost (one point per run).
 
 Goal tasks (an ``info["is_success"]``, as gymnasium-robotics reports): each run also records the
 final success rate over its evaluation episodes, and with ``eval_freq`` the evaluation curve (steps,
@@ -52,7 +52,7 @@ from tqdm import tqdm
 
 from lipsafe.envs import SAFE_CONTROLLERS
 from lipsafe.safety import CSV_FIELDS, episode_returns_and_costs
-from zoo.config import read_yaml
+from zoo.config import load_config, read_yaml
 from zoo.errors import ZooError
 from zoo.experiment import TrainOptions, check_env_id, load_checked_config, make_env, normalized_env, train_run
 from zoo.provenance import git_commit
@@ -180,12 +180,17 @@ def _cells(suite: Suite) -> list[Cell]:
     return cells
 
 
-def _check_cells(cells: list[Cell]) -> dict[tuple[str, str], Any]:
-    """Every config resolved (and every controller found) before anything trains."""
+def _check_cells(cells: list[Cell], probe: bool = True) -> dict[tuple[str, str], Any]:
+    """Every config resolved (and every controller found) before anything trains.
+
+    :param probe: check each environment exists and fits its algorithm (``False``: resolve the settings, and
+        so the cells' keys, from the YAML alone — for reading results where an extra is not installed).
+    """
     configs, settings = {}, {}
     for cell in cells:
         if (cell.algo, cell.env_id) not in configs:
-            check_env_id(cell.env_id)
+            if probe:
+                check_env_id(cell.env_id)
             if cell.algo == CONTROLLER:
                 controller = SAFE_CONTROLLERS.get(cell.env_id)
                 if controller is None:
@@ -196,7 +201,8 @@ def _check_cells(cells: list[Cell]) -> dict[tuple[str, str], Any]:
                 overrides = dict(cell.overrides)
                 if cell.n_timesteps is not None:
                     overrides["n_timesteps"] = cell.n_timesteps
-                config = load_checked_config(get_algo(cell.spec_name), cell.env_id, overrides=overrides)
+                load = load_checked_config if probe else load_config
+                config = load(get_algo(cell.spec_name), cell.env_id, overrides=overrides)
                 configs[(cell.algo, cell.env_id)] = config
                 settings[(cell.algo, cell.env_id)] = dict(config.hyperparams)  # no path: keys move with the tree
                 if cell.registered is not None:
@@ -375,9 +381,7 @@ def run_cell(cell: Cell, config: Any, suite: Suite, options: TrainOptions) -> tu
 
 
 def cell_run_dir(cell: Cell, suite: Suite, options: TrainOptions) -> Path:
-    """``<log folder>/<suite>/<label>/<env>_<seed + 1>_<key>``: the key in the name, so that a cell re-run under
-    a changed configuration never overwrites the earlier configuration's model."""
-    return options.log_folder / suite.name / cell.algo / f"{cell.env_id}_{cell.seed + 1}_{cell.key}"
+    return options.log_folder / suite.name / cell.algo / f"{cell.env_id}_{cell.seed + 1}"
 
 
 def run_suite(
