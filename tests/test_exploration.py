@@ -116,7 +116,7 @@ def test_the_critics_targets_carry_the_novelty_bonus(monkeypatch):
 def test_refreshed_novelty_takes_the_nearer_new_pair_by_hand():
     from lipsafe.lsdpg.exploration import pair_distances, refresh_novelty
 
-    stored = np.array([0.5, np.nan, 0.2, 0.9], dtype=np.float32)
+    stored = np.array([[0.5, np.nan], [0.2, 0.9]], dtype=np.float32)  # two envs: slot = row * 2 + env
     # One new pair a = 0.1 whose state neighbours are slots 0, 1, 2 at state gaps 0.1, 0.2, 0.05, slot 3 missing.
     gaps = pair_distances(
         th.tensor([[[0.1]]]), th.tensor([[[0.0], [0.4], [0.6], [0.0]]]), th.tensor([[0.1, 0.2, 0.05, 0.0]]),
@@ -124,7 +124,7 @@ def test_refreshed_novelty_takes_the_nearer_new_pair_by_hand():
     )[:, 0]  # fmt: skip
     th.testing.assert_close(gaps, th.tensor([[0.2, 0.5, 0.55, math.inf]]))
     refresh_novelty(stored, th.tensor([[0, 1, 2, -1]]), gaps)
-    np.testing.assert_allclose(stored, [0.2, 0.5, 0.2, 0.9])  # min(0.5, 0.2); NaN takes 0.5; 0.2 < 0.55 kept
+    np.testing.assert_allclose(stored, [[0.2, 0.5], [0.2, 0.9]])  # min(0.5, 0.2); NaN takes 0.5; 0.2 < 0.55 kept
 
 
 def test_with_novelty_refresh_revisited_pairs_lose_their_novelty():
@@ -133,7 +133,7 @@ def test_with_novelty_refresh_revisited_pairs_lose_their_novelty():
     refreshed = LSDPG("MlpPolicy", "Pendulum-v1", novelty_refresh=True, **kwargs).learn(400)
     for model in (plain, refreshed):
         assert np.isfinite(model.replay_buffer.novelty[1:400, 0]).all()
-    # The first 100 steps (the warm-up) are executed alike; after them the two runs' data differ.
+    # Before the first update (learning_starts=100) both runs execute alike; after it their data differ.
     np.testing.assert_array_equal(plain.replay_buffer.actions[:100], refreshed.replay_buffer.actions[:100])
     first, later = plain.replay_buffer.novelty[1:100, 0], refreshed.replay_buffer.novelty[1:100, 0]
     assert (later <= first).all() and (later < first).mean() > 0.5  # lowered by the pairs stored after them

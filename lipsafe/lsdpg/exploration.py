@@ -67,12 +67,13 @@ def refresh_novelty(stored: np.ndarray, slots: th.Tensor, gaps: th.Tensor) -> No
     ``stored[slot_j] = min(stored[slot_j], gaps_j)`` (a stored NaN, no novelty yet, takes the gap). The
     novelty then follows the data, as a count-based bonus does: a region revisited loses its bonus.
 
-    :param stored: the buffer's flat novelty, one per slot; ``slots``: ``(n, K)`` flat slots (``-1``: none);
-        ``gaps``: ``(n, K)`` ``d_SA`` from the new pairs (``+∞`` where missing).
+    :param stored: the buffer's novelty, ``(buffer_size, n_envs)``; ``slots``: ``(n, K)`` flat slots
+        ``row * n_envs + env`` (``-1``: none); ``gaps``: ``(n, K)`` ``d_SA`` from the new pairs (``+∞`` where missing).
     """
     slots, gaps = slots.reshape(-1).numpy(), gaps.reshape(-1).numpy()
     keep = (slots >= 0) & np.isfinite(gaps)
-    np.fmin.at(stored, slots[keep], gaps[keep].astype(stored.dtype))
+    rows, envs = np.divmod(slots[keep], stored.shape[1])  # indexed in place, not through a reshaped view
+    np.fmin.at(stored, (rows, envs), gaps[keep].astype(stored.dtype))
 
 
 def optimistic_values(

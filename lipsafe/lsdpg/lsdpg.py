@@ -523,7 +523,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         gaps = exploration.pair_distances(executed, near.actions, near.distances, near.mask)[:, 0]  # (n, K)
         replay_buffer.novelty[replay_buffer.pos] = gaps.min(dim=1).values.numpy()
         if self.novelty_refresh:  # the neighbours' nearest pair may now be this one (before it is stored)
-            exploration.refresh_novelty(replay_buffer.novelty.reshape(-1), near.indices, gaps)
+            exploration.refresh_novelty(replay_buffer.novelty, near.indices, gaps)
 
     def _state_neighbours(self) -> Neighbours:
         """The stored pairs nearest the current states (``n_neighbours`` of them, fewer while the buffer is small)."""
