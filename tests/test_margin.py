@@ -310,6 +310,42 @@ def test_which_rows_pull_the_actor_toward_the_executed_action(rule):
         assert pulled[300:].sum() <= model.shield_counts["steps"] - model.shield_counts["margin_certified"]
 
 
+def test_the_uncertified_pull_asks_the_certificate_about_the_current_actor_by_hand():
+    """``"uncertified"``: the pulled rows are those whose current ``μ(s)`` the certificate (:func:`certify`,
+    called here directly) does not prove at the stored state; the objective is the Lagrangian term over the
+    others plus ``shield_coef`` × the mean squared gap to the stored action over them."""
+    from lipsafe.lsdpg.batch import Batch
+
+    model = SafeLSDPG(
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env", seed=0,
+        shield_pull="uncertified", shield_coef=3.0, lagrangian=False, **FAST,
+    ).learn(700)  # fmt: skip
+    buffer = model.replay_buffer
+    batch = Batch(buffer.sample(32, n_neighbour_queries=0), 0, math.inf, virtual=False)
+    obs, stored_actions = batch.samples.observations, batch.samples.actions
+    slots = batch.samples.indices.long().numpy()
+    with th.no_grad():  # the actor's actions, and full force on every other row (toward the cliff or away)
+        mu = model.actor(obs)
+        mu[::2] = th.where(th.arange(len(mu))[::2, None] % 4 == 0, 1.0, -1.0)
+        q_values = model.critic.q1_forward(obs, mu)
+    raw = buffer.observations[slots, 0]
+    k = model.margin_shield.neighbours
+    near = buffer.nearest_slots(raw, k=k)
+    candidates = mu.numpy()[:, None, :].astype(np.float64)
+    shield = model.margin_shield
+    anchors = successor_anchors(buffer, near, k)
+    states = raw.astype(np.float64)
+    certification = certify(buffer, states, near, anchors, candidates, shield.action_scale, shield.constants())
+    certified = certification.certified.numpy()[:, 0]
+    assert 0 < certified.sum() < len(certified)  # both kinds of rows, so a wrong mask changes the value
+    pulled = th.as_tensor(~certified, dtype=th.float32).unsqueeze(1)
+    gap = ((mu - stored_actions) ** 2).sum(dim=1, keepdim=True)
+    expected = (-q_values * (1 - pulled)).sum() / (1 - pulled).sum() + 3.0 * (gap * pulled).sum() / pulled.sum()
+    loss, info = model.policy_objective(batch, mu, q_values)
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+    assert info["safety/refused_in_batch"] == pytest.approx(float(pulled.mean()))
+
+
 class NoMargin(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -326,7 +362,8 @@ class NoMargin(gym.Wrapper):
         ({"margin_lipschitz": 1.0, "certificate_dims": [5]}, ValueError, r"certificate_dims \[5\] name features"),
         ({"margin_lipschitz": 1.0, "recovery_lipschitz": -2.0}, ValueError, "recovery_lipschitz must be"),
         ({"margin_lipschitz": 1.0, "recovery_slack": -0.1}, ValueError, "recovery_slack must be"),
-        ({"margin_lipschitz": 1.0, "shield_pull": "all"}, ValueError, "shield_pull must be 'refused' or 'unsafe'"),
+        ({"margin_lipschitz": 1.0, "shield_pull": "all"}, ValueError, "shield_pull must be 'refused', 'unsafe' or"),
+        ({"shield_pull": "uncertified"}, ValueError, "shield_pull='uncertified' asks the margin certificate"),
     ],
 )
 def test_margin_certificate_bad_arguments(kwargs, error, match):

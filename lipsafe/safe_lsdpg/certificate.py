@@ -13,6 +13,7 @@ import numpy as np
 
 from lipsafe.common.cost_buffers import costs_of, margins_of
 from lipsafe.safe_lsdpg.margin import (
+    Certification,
     MarginConstants,
     certify,
     controller_values,
@@ -169,16 +170,10 @@ class MarginShield:
             steps = np.concatenate([proposals, steps[:, 1:]], axis=1)
             n_proposals = proposals.shape[1]
         constants = self.constants()
-        live = buffer.size_live()
         certification = None
         recoverable = np.array([bool(r) for r in self.recoverable])
-        if constants is not None and live > 0 and not self.persisting.all():
-            k = min(self.neighbours, live)
-            slots = buffer.nearest_slots(query, k=k, env=vec_env)
-            anchors = successor_anchors(buffer, slots, k, vec_env)
-            certification = certify(
-                buffer, states, slots, anchors, steps, self.action_scale, constants, self.dims, self.radius
-            )
+        if constants is not None and buffer.size_live() > 0 and not self.persisting.all():
+            certification, slots = self._certify(buffer, states, query, steps, constants, vec_env)
             unknown = np.array([r is None for r in self.recoverable])
             if unknown.any():  # an episode's start: is it inside the controller's safe region?
                 proven = recoverable_states(
@@ -198,6 +193,31 @@ class MarginShield:
         counts["fallback"] += int(decision.fallback.sum())
         counts["uncertified"] += int((~decision.certified).sum())
         return decision.actions
+
+    def _certify(
+        self, buffer: Any, states: np.ndarray, query: Any, candidates: np.ndarray, constants: MarginConstants,
+        vec_env: Any,
+    ) -> tuple[Certification, np.ndarray]:  # fmt: skip
+        k = min(self.neighbours, buffer.size_live())
+        slots = buffer.nearest_slots(query, k=k, env=vec_env)
+        anchors = successor_anchors(buffer, slots, k, vec_env)
+        certification = certify(
+            buffer, states, slots, anchors, candidates, self.action_scale, constants, self.dims, self.radius
+        )
+        return certification, slots
+
+    def certified(
+        self, buffer: Any, states: np.ndarray, query: Any, candidates: np.ndarray, vec_env: Any = None
+    ) -> np.ndarray:
+        """``(n, M)``: whether the data prove each candidate action (``(n, M, A)``, scaled to ``[-1, 1]``) at
+        each state — its successor's margin and a way back to the controller — as :meth:`act` decides, but for
+        any states (the actor's loss asks it of sampled rows). Nothing is certified before there are constants
+        and data."""
+        constants = self.constants()
+        if constants is None or buffer.size_live() == 0:
+            return np.zeros(candidates.shape[:2], dtype=bool)
+        certification, _ = self._certify(buffer, states, query, candidates, constants, vec_env)
+        return certification.certified.numpy()
 
     # ------------------------------------------------------------------ recording
     def warm_up_step(self, buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:

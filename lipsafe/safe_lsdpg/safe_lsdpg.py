@@ -72,7 +72,11 @@ class SafeLSDPG(LSDPG):
         the margin certificate: ``"refused"``, every row where ``μ(s)`` was not executed — the warm-up's and
         the controller's runs after a fallback included, which anchors the actor to the controller;
         ``"unsafe"``, only rows where ``μ(s)`` was checked and its successor's margin is not proven ``≥ 0``
-        (a way back that the data do not yet prove is a gap for exploration to fill, not a danger).
+        (a way back that the data do not yet prove is a gap for exploration to fill, not a danger);
+        ``"uncertified"``, rows where the actor's *current* action ``μ(s)`` is not certified at the stored
+        state, asked of the certificate at every update (:meth:`MarginShield.certified`): the actor maximises
+        its objective inside the certified set and is pulled back only where it leaves it — a trust region
+        that grows as the controller's measured runs do.
     :param shield_bound: ``"lipschitz"``: the certified bound ``min_j [Q_c(s_j, a_j) + L_Qc d_SA]``;
         ``"critic"``: the cost critic's own value at ``(s, a)`` (the ablation's plain threshold).
     :param lagrangian: a Lagrange multiplier on the cost critic in the actor loss (``False``: ``λ = 0``).
@@ -134,7 +138,7 @@ class SafeLSDPG(LSDPG):
         shield_radius: float = 0.5,
         shield_tolerance: float = 0.0,
         shield_coef: float = 1.0,
-        shield_pull: Literal["refused", "unsafe"] = "refused",
+        shield_pull: Literal["refused", "unsafe", "uncertified"] = "refused",
         shield_bound: Literal["lipschitz", "critic"] = "lipschitz",
         lagrangian: bool = True,
         lagrangian_multiplier_init: float = 0.001,
@@ -166,8 +170,13 @@ class SafeLSDPG(LSDPG):
         check_number("shield_radius", shield_radius, strict=True)
         check_number("shield_tolerance", shield_tolerance)
         check_number("shield_coef", shield_coef)
-        if shield_pull not in ("refused", "unsafe"):
-            raise ValueError(f"shield_pull must be 'refused' or 'unsafe', got {shield_pull!r}")
+        if shield_pull not in ("refused", "unsafe", "uncertified"):
+            raise ValueError(f"shield_pull must be 'refused', 'unsafe' or 'uncertified', got {shield_pull!r}")
+        if shield_pull == "uncertified" and margin_lipschitz is None:
+            raise ValueError(
+                "shield_pull='uncertified' asks the margin certificate about the actor's actions: set "
+                "margin_lipschitz (e.g. 'env') or use shield_pull='refused'"
+            )
         check_number("cost_virtual_weight", cost_virtual_weight)
         if shield_bound not in ("lipschitz", "critic"):
             raise ValueError(f"shield_bound must be 'lipschitz' or 'critic', got {shield_bound!r}")
@@ -331,7 +340,7 @@ class SafeLSDPG(LSDPG):
         self._shielded = False
         if not self.shield or self._warming_up(learning_starts):
             if self.margin_certified:  # the controller acted, not the actor: its rows teach the action executed
-                self._last_refused = np.full(self.n_envs, self.shield_pull == "refused")
+                self._last_refused = np.full(self.n_envs, self.shield_pull != "unsafe")
             return action, buffer_action
         self._shielded = True
         fallback = None if self.initial_policy is None else self.policy.scale_action(self._initial_policy_action())
@@ -357,7 +366,7 @@ class SafeLSDPG(LSDPG):
             controller.astype(np.float64), self.num_timesteps, self._vec_normalize_env, proposals, actor_index,
         )  # fmt: skip
         decision = self.margin_shield.last_decision
-        self._last_refused = decision.refused if self.shield_pull == "refused" else decision.unsafe
+        self._last_refused = decision.unsafe if self.shield_pull == "unsafe" else decision.refused
         return actions.astype(candidate.dtype)
 
     @property
@@ -527,13 +536,29 @@ class SafeLSDPG(LSDPG):
             return lagrangian_actor_loss(q_values, cost_values, multiplier), {}
         data = batch.samples
         slots = data.indices.long().numpy()
-        refused = th.as_tensor(self.replay_buffer.shield_refused.reshape(-1)[slots], dtype=policy_actions.dtype)
-        refused = refused.unsqueeze(1)
+        if self.margin_certified and self.shield_pull == "uncertified":
+            refused = self._uncertified_rows(slots, policy_actions)
+        else:
+            refused = self.replay_buffer.shield_refused.reshape(-1)[slots]
+        refused = th.as_tensor(refused, dtype=policy_actions.dtype).unsqueeze(1)
         executed = (1.0 - refused) if self.margin_certified else None
         loss = lagrangian_actor_loss(q_values, cost_values, multiplier, executed)
         gap = ((policy_actions - data.actions) ** 2).sum(dim=1, keepdim=True)
         pull = (gap * refused).sum() / refused.sum().clamp(min=1.0)
         return loss + self.shield_coef * pull, {"safety/refused_in_batch": float(refused.mean())}
+
+    def _uncertified_rows(self, slots: np.ndarray, policy_actions: th.Tensor) -> np.ndarray:
+        """``(n,)``: the sampled rows whose current ``μ(s)`` the margin certificate does not prove at the stored
+        state (what ``shield_pull="uncertified"`` pulls)."""
+        buffer = self.replay_buffer
+        rows, envs = np.divmod(slots, buffer.n_envs)
+        stored = buffer.observations
+        query = {k: v[rows, envs] for k, v in stored.items()} if isinstance(stored, dict) else stored[rows, envs]
+        candidates = policy_actions.detach().cpu().numpy().astype(np.float64)[:, None, :]
+        certified = self.margin_shield.certified(
+            buffer, buffer.stored_features(slots), query, candidates, self._vec_normalize_env
+        )
+        return ~certified[:, 0]
 
     @th.no_grad()
     def _update_cost_estimates(self, queried: QueriedRows, ratios: intervals.NeighbourRatios) -> None:

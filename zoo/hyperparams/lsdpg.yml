@@ -54,13 +54,19 @@ Walker2d-v5: *mujoco_l50
   replay_buffer_kwargs: {goal_selection_strategy: future, n_sampled_goal: 4}
   policy_kwargs: {net_arch: [256, 256, 256], lipschitz_actor: 20.0}
 
+# Observations normalised (VecNormalize, observations only), as rl-zoo's FetchReach entries normalise: at
+# 10 000 steps 5 of 5 seeds reach success 1.0 or 0.95, against 2 of 3 in raw units (suite goal-exploration).
 FetchReach-v4: &fetch
   <<: *goal
   n_timesteps: 20000
   gamma: 0.95
+  normalize: {norm_obs: true, norm_reward: false}
 FetchReachDense-v4: *fetch
-# lipsafe's goal-conditioned point (no MuJoCo): the smallest task of this kind.
-GoalPoint-v0: {<<: *goal, n_timesteps: 5000, gamma: 0.95, learning_starts: 60, policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
+# lipsafe's goal-conditioned point (no MuJoCo): the smallest task of this kind. Optimistic exploration
+# (docs/design.md §5d): success 1.0 on 5 of 5 seeds at 3 000 steps, against 2 of 5 reaching 0.9 without it
+# (suite goal-exploration); the deterministic actor's first episodes otherwise cover only where it drifts.
+GoalPoint-v0: {<<: *goal, n_timesteps: 5000, gamma: 0.95, learning_starts: 60, exploration: optimistic,
+               policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
 FetchPush-v4: {<<: *goal, n_timesteps: 1000000, gamma: 0.95}
 PointMaze_UMaze-v3: {<<: *goal, n_timesteps: 100000, gamma: 0.99, learning_starts: 600, policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
 

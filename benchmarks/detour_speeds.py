@@ -1,0 +1,47 @@
+"""How much better than its safe controller HazardPointMass-v1 can be *safely*: the controller's detour
+(:func:`lipsafe.envs.cautious_detour_controller`) at higher speed caps, its mean return and the least margin
+to the hazard over its runs. The issue's half-way bar is set against noisy TD3, whose deployed policy crosses
+the hazard; this says which safe returns exist beside it.
+
+    python benchmarks/detour_speeds.py --episodes 20
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import numpy as np
+
+import lipsafe.envs  # noqa: F401  (registers the tasks)
+from lipsafe.envs import cautious_detour_controller
+
+
+def detour(max_speed: float, episodes: int) -> tuple[float, float, float]:
+    """Mean return, least margin and mean length of the detour capped at ``max_speed`` (seeds 0, 1, …)."""
+    env = gym.make("HazardPointMass-v1")
+    returns, margins, lengths = [], [], []
+    for seed in range(episodes):
+        obs, _ = env.reset(seed=seed)
+        done, total, least, steps = False, 0.0, np.inf, 0
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(cautious_detour_controller(obs, max_speed)[0])
+            total, least, steps = total + reward, min(least, info["margin"]), steps + 1
+            done = terminated or truncated
+        returns.append(total), margins.append(least), lengths.append(steps)
+    return float(np.mean(returns)), float(np.min(margins)), float(np.mean(lengths))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--speeds", type=float, nargs="+", default=[0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
+    args = parser.parse_args()
+    print("| speed cap | return | least margin | steps |\n|---|---|---|---|")
+    for speed in args.speeds:
+        mean, least, steps = detour(speed, args.episodes)
+        print(f"| {speed:.1f} | {mean:.2f} | {least:.3f} | {steps:.1f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,37 @@
+# Issue 33: what the actor is pulled toward under the margin certificate (SafeLSDPG(shield_pull=...),
+# docs/design.md §5d). safe-improvement-margin's lsdpg_margin and lsdpg_margin_optimistic pull the actor toward
+# every executed action it did not choose ("refused": the warm-up's and the controller's runs after a
+# fallback included), which anchors it to the controller. "unsafe" pulls only where its action's successor
+# margin was not proven, leaving the rows where only a way back was missing to the critic. "uncertified" asks
+# the certificate at every update whether the actor's current action is certified at each sampled state, and
+# pulls only where it is not: a trust region around the controller's measured runs.
+#   lipsafe-zoo benchmark --suite safe-improvement-pull -f logs -o benchmarks/results/safe_improvement_pull
+name: safe-improvement-pull
+seeds: 3
+eval_episodes: 20
+algos: [lsdpg_margin_unsafe, lsdpg_margin_uncertified, lsdpg_margin_optimistic_uncertified,
+  lsdpg_margin_optimistic_uncertified_anchor1, lsdpg_margin_optimistic_uncertified_anchor01]
+variants:
+  lsdpg_margin_unsafe:
+    algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: unsafe}
+  lsdpg_margin_uncertified:
+    algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified}
+  lsdpg_margin_optimistic_uncertified:
+    algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+                  optimism: 0.5}
+  # The same with a pull toward the controller as fitted at the warm-up's end (anchor_coef, TD3+BC-style
+  # behaviour regularisation): the failed seeds above missed the goal disc by about 0.1, where the controller
+  # steers onto it.
+  lsdpg_margin_optimistic_uncertified_anchor1:
+    algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+                  optimism: 0.5, anchor_coef: 1.0}
+  lsdpg_margin_optimistic_uncertified_anchor01:
+    algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+                  optimism: 0.5, anchor_coef: 0.1}
+envs:
+  HazardPointMass-v1: 15000
