@@ -7,6 +7,10 @@ not found once a zoo default changes to that variant's settings. This copies eve
 ``runs.jsonl`` under that cell's label and key, marked ``adopted_from`` (the source label), and skips
 cells that already have a run. Nothing is re-run and no number changes.
 
+Settings are compared as the algorithm receives them: a key that only restates its constructor's default
+(``saturation_coef: 0.0``, ``exploration: actor``) or ``normalize: false`` is the same run as the key left
+out, so a variant that spells out a default, once a zoo entry changes it, still finds its earlier runs.
+
     python benchmarks/adopt_runs.py --suite mujoco -o benchmarks/results/mujoco \\
         --from benchmarks/results/mujoco/runs.jsonl benchmarks/results/mujoco_walker2d/runs.jsonl
 """
@@ -18,11 +22,35 @@ import json
 from pathlib import Path
 
 from zoo.benchmark import _cells, _check_cells, load_suite, read_runs
+from zoo.config import _constructor_defaults
+from zoo.errors import ZooError
+from zoo.registry import get_algo
 
 
-def _identity(env: str, seed: int, n_timesteps: int | None, settings: dict) -> str:
-    plain = {k: v for k, v in settings.items() if k != "variant_of"}
+def _defaults(algo: str) -> dict:
+    try:
+        return _constructor_defaults(get_algo(algo).cls)
+    except ZooError:  # the controller, or a label that names no algorithm: nothing is a default
+        return {}
+
+
+def _identity(env: str, seed: int, n_timesteps: int | None, settings: dict, algo: str) -> str:
+    """What determines a run: its task, seed, budget and the settings that differ from the algorithm's
+    defaults (``algo``: the registered algorithm, a variant's ``variant_of``)."""
+    defaults = _defaults(settings.get("variant_of", algo))
+    plain = {
+        k: v for k, v in settings.items()
+        if k != "variant_of" and not (k == "normalize" and v in (False, None))
+        and not (k in defaults and _same(defaults[k], v))
+    }  # fmt: skip
     return json.dumps([env, seed, n_timesteps, plain], sort_keys=True)
+
+
+def _same(default: object, value: object) -> bool:
+    return (type(default) is type(value) and default == value) or (
+        isinstance(default, float) and isinstance(value, (int, float)) and not isinstance(value, bool)
+        and float(value) == default
+    )  # fmt: skip
 
 
 def adopt(suite_name: str, folder: Path, sources: list[Path], dry_run: bool = False) -> list[dict]:
@@ -35,10 +63,10 @@ def adopt(suite_name: str, folder: Path, sources: list[Path], dry_run: bool = Fa
     for source in sources:
         for run in read_runs(source):
             if "failed" not in run and "settings" in run:  # the newest of identical runs wins
-                measured[_identity(run["env"], run["seed"], run["n_timesteps"], run["settings"])] = run
+                measured[_identity(run["env"], run["seed"], run["n_timesteps"], run["settings"], run["algo"])] = run
     adopted = []
     for cell in cells:
-        run = measured.get(_identity(cell.env_id, cell.seed, cell.n_timesteps, cell.settings))
+        run = measured.get(_identity(cell.env_id, cell.seed, cell.n_timesteps, cell.settings, cell.spec_name))
         if cell.key in have or run is None:
             continue
         adopted.append({**run, "algo": cell.algo, "key": cell.key, "settings": cell.settings,

@@ -845,3 +845,21 @@ def test_optimize_trials_leave_nothing_in_the_temporary_directory(tmp_path):
     done = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     assert not [p.name for p in scratch.iterdir() if p.name.startswith("SB3-")]
+
+
+def test_adopting_a_run_compares_settings_as_the_algorithm_receives_them():
+    """benchmarks/adopt_runs.py: a key that restates a constructor default (or normalize: false) is the run
+    without it; a changed value, or a default of another algorithm's, is not."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from adopt_runs import _identity
+
+    base = {"policy": "MlpPolicy", "optimism": 2.0, "variant_of": "lsdpg"}
+    same = {**base, "saturation_coef": 0.0, "exploration": "actor", "normalize": False, "novelty_refresh": False}
+    key = _identity("MountainCarContinuous-v0", 0, 50_000, base, "lsdpg_x")
+    assert _identity("MountainCarContinuous-v0", 0, 50_000, same, "lsdpg_y") == key
+    assert _identity("MountainCarContinuous-v0", 0, 50_000, {**base, "saturation_coef": 0.001}, "x") != key
+    assert _identity("MountainCarContinuous-v0", 0, 50_000, {**base, "normalize": {}}, "x") != key
+    assert _identity("MountainCarContinuous-v0", 1, 50_000, same, "x") != key  # another seed
+    plain = {"policy": "MlpPolicy", "optimism": 2.0}
+    td3 = {**plain, "saturation_coef": 0.0}  # TD3 takes no saturation_coef: not a default of its
+    assert _identity("Pendulum-v1", 0, 1000, td3, "td3") != _identity("Pendulum-v1", 0, 1000, plain, "td3")

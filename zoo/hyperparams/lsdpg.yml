@@ -16,12 +16,19 @@ Pendulum-v1:
   n_timesteps: 20000
   gamma: 0.98
 
-# Optimistic intervals: nothing else pushes a deterministic learner off the reward-free plateau
-# (measured: it still stands still, see benchmarks/results/archive/learning.md).
+# Optimistic exploration (docs/design.md §5d) over VecNormalize'd observations (the novelty is a distance
+# between states: in raw units the velocity, span 0.14 against the position's 1.8, is invisible to it) with
+# the pre-tanh penalty (a saturated actor passes no gradient): final return >= 90 on 7 of 10 seeds at 50 000
+# steps (suite exploration: IQM 91.69 [61.00, 93.35]; rl-zoo's TD3 with OU noise, 57.16 there). The entry
+# before it (optimistic intervals, 300 000 steps) stood still: -0.06 at 50 000 steps (variant lsdpg_intervals).
 MountainCarContinuous-v0:
   <<: *base
-  n_timesteps: 300000
-  interval_mode: optimistic
+  n_timesteps: 50000
+  exploration: optimistic
+  optimism: 2.0
+  saturation_coef: 0.001
+  normalize: {norm_obs: true, norm_reward: false}
+  policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
 
 # The actor spends its bound as a product (policy_kwargs lipschitz_budget: product): free layers under one
 # product of norms, where a fixed L^(1/3) per layer cost half of HalfCheetah's return

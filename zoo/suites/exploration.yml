@@ -1,23 +1,40 @@
 # Exploration without a random action (issue 33): MountainCarContinuous-v0, whose reward is reached only
 # after a sustained swing. TD3 with rl-zoo's Ornstein-Uhlenbeck noise (sigma 0.5), LSDPG at its zoo
-# entry (optimistic intervals), and LSDPG with optimistic exploration (docs/design.md §5d): the
+# entry, and LSDPG with optimistic exploration (docs/design.md §5d): the
 # maximiser of an optimistic bound over deterministic candidates, and a novelty bonus in the critic's
 # targets. 50 000 steps (rl-zoo trains TD3 for 300 000), 64-64 networks for all three (what fits here).
+# The zoo's entry is lsdpg_optimistic_norm_sat's configuration since issue 33 (lsdpg's cells are those runs,
+# adopted); lsdpg_intervals is the entry before it, and the other variants spell out the defaults the entry
+# changed (saturation_coef: 0.0, normalize: false), so that they stay the runs they were:
+#   python benchmarks/adopt_runs.py --suite exploration -o benchmarks/results/exploration \
+#       --from benchmarks/results/exploration/runs.jsonl
 #   lipsafe-zoo benchmark --suite exploration -f logs -o benchmarks/results/exploration
 name: exploration
 seeds: 5
 eval_episodes: 10
-algos: [td3, lsdpg, lsdpg_optimistic, lsdpg_optimistic_half, lsdpg_optimistic_norm, lsdpg_optimistic_refresh,
+algos: [td3, lsdpg, lsdpg_intervals, lsdpg_optimistic, lsdpg_optimistic_half, lsdpg_optimistic_norm, lsdpg_optimistic_refresh,
   lsdpg_optimistic_norm_refresh, lsdpg_optimistic_norm_sat, lsdpg_optimistic_sat, lsdpg_optimistic_norm_sat10]
 hyperparams:
   td3: {policy_kwargs: {net_arch: [64, 64]}}
   lsdpg: {policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
 variants:
+  # The zoo's entry before issue 33: optimistic intervals, the deterministic actor executed.
+  lsdpg_intervals:
+    algo: lsdpg
+    hyperparams:
+      interval_mode: optimistic
+      exploration: actor
+      optimism: 1.0
+      saturation_coef: 0.0
+      normalize: false
+      policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
   lsdpg_optimistic:
     algo: lsdpg
     hyperparams:
       exploration: optimistic
       optimism: 2.0
+      saturation_coef: 0.0
+      normalize: false
       interval_mode: pessimistic
       policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
   # The same, with the optimism gone half-way, so that the critic ends on the task's own reward.
@@ -25,6 +42,8 @@ variants:
     algo: lsdpg
     hyperparams:
       exploration: optimistic
+      saturation_coef: 0.0
+      normalize: false
       optimism: 2.0
       optimism_decay: 0.5
       interval_mode: pessimistic
@@ -36,6 +55,7 @@ variants:
     algo: lsdpg
     hyperparams:
       exploration: optimistic
+      saturation_coef: 0.0
       optimism: 2.0
       interval_mode: pessimistic
       normalize: {norm_obs: true, norm_reward: false}
@@ -47,6 +67,8 @@ variants:
     algo: lsdpg
     hyperparams:
       exploration: optimistic
+      saturation_coef: 0.0
+      normalize: false
       optimism: 2.0
       novelty_refresh: true
       interval_mode: pessimistic
@@ -55,6 +77,7 @@ variants:
     algo: lsdpg
     hyperparams:
       exploration: optimistic
+      saturation_coef: 0.0
       optimism: 2.0
       novelty_refresh: true
       interval_mode: pessimistic
@@ -77,6 +100,7 @@ variants:
     algo: lsdpg
     hyperparams:
       exploration: optimistic
+      normalize: false
       optimism: 2.0
       saturation_coef: 0.001
       interval_mode: pessimistic
