@@ -121,7 +121,8 @@ def test_mujoco_and_robotics_entries_fit_their_spaces(algo):
 def test_noise_free_ablation_and_lsdpg_entries_have_no_exploration():
     for env_id in entries("td3_nonoise"):
         config = load_config(get_algo("td3_nonoise"), env_id)
-        assert config.noise_type is None and config.model_kwargs["learning_starts"] == 0
+        her = "replay_buffer_class" in config.model_kwargs  # HER samples only from finished episodes
+        assert config.noise_type is None and config.model_kwargs["learning_starts"] == (100 if her else 0), env_id
     hazard = load_config(get_algo("lsdpg"), "HazardPointMass-v0")
     env = gym.make("HazardPointMass-v0").unwrapped
     assert hazard.model_kwargs["lipschitz_reward"] == pytest.approx(env.lipschitz_constants["reward"], abs=1e-4)
@@ -256,6 +257,14 @@ def test_trained_agent_continues_training(trained):
     model = LSDPG.load(continued / "HazardPointMass-v0.zip")
     assert model.num_timesteps == 400  # 320 + 80: the step counter carried on
     assert (continued / "HazardPointMass-v0" / "vecnormalize.pkl").is_file()
+
+
+def test_the_noise_free_her_entry_trains_past_its_first_step(tmp_path):
+    """Its warm-up outlasts the first episode: with none, SB3's HER raises at the first gradient step."""
+    result = zoo("train", "--algo", "td3_nonoise", "--env", "GoalPoint-v0", "-n", "130", "--seed", "0",
+                 "--eval-freq", "-1", "-v", "0", cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "random actions 100" in result.stdout + result.stderr
 
 
 def test_enjoy_loads_and_evaluates(trained):

@@ -30,10 +30,14 @@ HalfCheetah-v5: *mujoco
 Hopper-v5: *mujoco
 Walker2d-v5: *mujoco
 
+# Hindsight relabelling samples only from finished episodes (SB3 raises before the first ends), so the goal
+# entries warm up for 100 steps, which SB3 executes as uniform random actions: the one departure from "no
+# random action" here (LSDPG's goal entries warm up as long with its deterministic actor).
 FetchReach-v4: &fetch
   <<: *base
   policy: MultiInputPolicy
   n_timesteps: 20000
+  learning_starts: 100
   buffer_size: 1000000
   batch_size: 256
   gamma: 0.95
@@ -41,6 +45,7 @@ FetchReach-v4: &fetch
   replay_buffer_kwargs: {goal_selection_strategy: future, n_sampled_goal: 4}
   policy_kwargs: {net_arch: [256, 256, 256]}
 FetchReachDense-v4: *fetch
+GoalPoint-v0: {<<: *fetch, n_timesteps: 5000, policy_kwargs: {net_arch: [64, 64]}}
 
 HazardPointMass-v0: &hazard
   <<: *base

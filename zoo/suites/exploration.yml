@@ -12,10 +12,11 @@
 name: exploration
 seeds: 5
 eval_episodes: 10
-algos: [td3, lsdpg, lsdpg_intervals, lsdpg_optimistic, lsdpg_optimistic_half, lsdpg_optimistic_norm, lsdpg_optimistic_refresh,
+algos: [td3, td3_nonoise, lsdpg, lsdpg_intervals, lsdpg_optimistic, lsdpg_optimistic_half, lsdpg_optimistic_norm, lsdpg_optimistic_refresh,
   lsdpg_optimistic_norm_refresh, lsdpg_optimistic_norm_sat, lsdpg_optimistic_sat, lsdpg_optimistic_norm_sat10]
 hyperparams:
   td3: {policy_kwargs: {net_arch: [64, 64]}}
+  td3_nonoise: {policy_kwargs: {net_arch: [64, 64]}}  # TD3 without noise or random warm-up
   lsdpg: {policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}}
 variants:
   # The zoo's entry before issue 33: optimistic intervals, the deterministic actor executed.

@@ -3,7 +3,9 @@
 # VecNormalize (observations only; rl-zoo's FetchReach entries normalise) and on GoalPoint-v0 explores
 # optimistically; lsdpg_raw is the entry without normalised observations (FetchReach's entry before this
 # suite), lsdpg_optimistic the entry with optimistic exploration at its defaults (docs/design.md §5d) and
-# lsdpg_actor the entry without it (GoalPoint's entry before this suite). TD3+HER with and without normalised observations. Zero random actions on every LSDPG
+# lsdpg_actor the entry without it (GoalPoint's entry before this suite). TD3+HER with and without normalised
+# observations, and without noise (td3_nonoise: its 100 warm-up steps are SB3's uniform random ones, which
+# HER needs before it can sample). Zero random actions on every LSDPG
 # run. FetchReach needs the `robotics` extra. Cells measured elsewhere with the same settings are adopted:
 #   python benchmarks/adopt_runs.py --suite goal-exploration -o benchmarks/results/goal_exploration \
 #       --from benchmarks/results/goal_exploration/runs.jsonl benchmarks/results/goal_conditioned/runs.jsonl
@@ -12,7 +14,7 @@ name: goal-exploration
 seeds: 3
 eval_episodes: 20
 eval_freq: 1000
-algos: [lsdpg, lsdpg_raw, lsdpg_optimistic, lsdpg_actor, td3, td3_norm]
+algos: [lsdpg, lsdpg_raw, lsdpg_optimistic, lsdpg_actor, td3, td3_norm, td3_nonoise]
 variants:
   lsdpg: {algo: lsdpg, seeds: 5}
   lsdpg_raw:
