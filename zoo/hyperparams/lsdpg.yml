@@ -18,8 +18,8 @@ Pendulum-v1:
 
 # Optimistic exploration (docs/design.md §5d) over VecNormalize'd observations (the novelty is a distance
 # between states: in raw units the velocity, span 0.14 against the position's 1.8, is invisible to it) with
-# the pre-tanh penalty (a saturated actor passes no gradient): final return >= 90 on 7 of 10 seeds at 50 000
-# steps (suite exploration: IQM 91.69 [61.00, 93.35]; rl-zoo's TD3 with OU noise, 57.16 there). The entry
+# the pre-tanh penalty (a saturated actor passes no gradient): final return >= 90 on 12 of 15 seeds at 50 000
+# steps (suite exploration: IQM 92.40 [80.03, 93.44]; rl-zoo's TD3 with OU noise, 57.16 there). The entry
 # before it (optimistic intervals, 300 000 steps) stood still: -0.06 at 50 000 steps (variant lsdpg_intervals).
 MountainCarContinuous-v0:
   <<: *base

@@ -88,7 +88,7 @@ variants:
   # lsdpg_optimistic_norm seeds ended with a tanh input of 10-37 everywhere (full force, no gradient).
   lsdpg_optimistic_norm_sat:
     algo: lsdpg
-    seeds: 10  # seeds 5-9 run after the coefficient was chosen on 0-4: the check of that choice
+    seeds: 15  # seeds 5-9 run after the coefficient was chosen on 0-4, 10-14 after it became the zoo entry
     hyperparams:
       exploration: optimistic
       optimism: 2.0
