@@ -169,18 +169,28 @@ class NeighbourSearch(CostStorage):
             rows = rows[rows != self.pos]
         return rows
 
-    def stored_features(self, slots: np.ndarray, successor: bool = False) -> np.ndarray:
-        """The stored observations (``successor``: next observations) at flat ``slots`` as ``(n, d)`` float64
-        rows in SB3's preprocessed form and the environment's own units — no ``VecNormalize``, no
-        ``metric_scale``, all Dict entries in sorted order: what a margin certificate measures."""
+    def stored_observations(
+        self, slots: np.ndarray, successor: bool = False
+    ) -> np.ndarray | dict[str, np.ndarray]:
+        """The stored observations (``successor``: next observations) at flat ``slots``, as the buffer stores
+        them (a query for :meth:`nearest_slots`)."""
         rows, envs = np.divmod(np.asarray(slots, dtype=np.int64), self.n_envs)
         source = self.next_observations if successor else self.observations
         if successor and self.optimize_memory_usage:  # the next observation is the next row's observation
             source, rows = self.observations, (rows + 1) % self.buffer_size
+        if isinstance(source, dict):
+            return {key: value[rows, envs] for key, value in source.items()}
+        return source[rows, envs]
+
+    def stored_features(self, slots: np.ndarray, successor: bool = False) -> np.ndarray:
+        """The stored observations (``successor``: next observations) at flat ``slots`` as ``(n, d)`` float64
+        rows in SB3's preprocessed form and the environment's own units — no ``VecNormalize``, no
+        ``metric_scale``, all Dict entries in sorted order: what a margin certificate measures."""
+        stored = self.stored_observations(slots, successor)
         if isinstance(self.observation_space, spaces.Dict):
             keys = sorted(self.observation_space.spaces)
-            return np.concatenate([features(self.observation_space[k], source[k][rows, envs]) for k in keys], axis=1)
-        return features(self.observation_space, source[rows, envs])
+            return np.concatenate([features(self.observation_space[k], stored[k]) for k in keys], axis=1)
+        return features(self.observation_space, stored)
 
     def rows_written_since(self, rows: np.ndarray) -> np.ndarray:
         """How many rows were written from each of ``rows`` on (itself included): ``k`` rows after ``r`` hold

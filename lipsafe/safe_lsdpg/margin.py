@@ -224,14 +224,7 @@ def successor_anchors(buffer: Any, slots: np.ndarray, k: int, vec_env: Any = Non
     """``(n, k)`` the stored states nearest to the successor ``s'_j`` of each row's nearest neighbour
     (``slots[:, 0]``: the index returns neighbours nearest first), where ``V₀`` may have been measured."""
     nearest = slots[:, 0]
-    rows, envs = np.divmod(np.maximum(nearest, 0), buffer.n_envs)
-    successors = buffer.next_observations
-    if buffer.optimize_memory_usage:
-        successors, rows = buffer.observations, (rows + 1) % buffer.buffer_size
-    if isinstance(successors, dict):
-        query = {key: value[rows, envs] for key, value in successors.items()}
-    else:
-        query = successors[rows, envs]
+    query = buffer.stored_observations(np.maximum(nearest, 0), successor=True)
     anchors = buffer.nearest_slots(query, k=k, env=vec_env)
     return np.where((nearest >= 0)[:, None], anchors, -1)
 

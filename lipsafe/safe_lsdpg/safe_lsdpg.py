@@ -551,13 +551,11 @@ class SafeLSDPG(LSDPG):
         """``(n,)``: the sampled rows whose current ``μ(s)`` the margin certificate does not prove at the stored
         state (what ``shield_pull="uncertified"`` pulls)."""
         buffer = self.replay_buffer
-        rows, envs = np.divmod(slots, buffer.n_envs)
-        stored = buffer.observations
-        query = {k: v[rows, envs] for k, v in stored.items()} if isinstance(stored, dict) else stored[rows, envs]
         candidates = policy_actions.detach().cpu().numpy().astype(np.float64)[:, None, :]
         certified = self.margin_shield.certified(
-            buffer, buffer.stored_features(slots), query, candidates, self._vec_normalize_env
-        )
+            buffer, buffer.stored_features(slots), buffer.stored_observations(slots), candidates,
+            self._vec_normalize_env,
+        )  # fmt: skip
         return ~certified[:, 0]
 
     @th.no_grad()
