@@ -18,6 +18,7 @@ out, so a variant that spells out a default, once a zoo entry changes it, still 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from zoo.errors import ZooError
 from zoo.registry import get_algo
 
 
+@functools.cache  # one signature walk per algorithm, not per run
 def _defaults(algo: str) -> dict:
     try:
         return _constructor_defaults(get_algo(algo).cls)
