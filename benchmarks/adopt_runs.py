@@ -23,7 +23,7 @@ import json
 from pathlib import Path
 
 from zoo.benchmark import _cells, _check_cells, load_suite, read_runs
-from zoo.config import _constructor_defaults
+from zoo.config import constructor_defaults
 from zoo.errors import ZooError
 from zoo.registry import get_algo
 
@@ -31,7 +31,7 @@ from zoo.registry import get_algo
 @functools.cache  # one signature walk per algorithm, not per run
 def _defaults(algo: str) -> dict:
     try:
-        return _constructor_defaults(get_algo(algo).cls)
+        return constructor_defaults(get_algo(algo).cls)
     except ZooError:  # the controller, or a label that names no algorithm: nothing is a default
         return {}
 

@@ -22,6 +22,7 @@ from lipsafe.safe_lsdpg.margin import (
     next_slots,
     recoverable_states,
     recovery_lower_bound,
+    replay_values,
     successor_anchors,
     successor_radius,
 )
@@ -58,6 +59,23 @@ def test_recovery_bound_and_controller_values_by_hand():
     th.testing.assert_close(slack, th.tensor([[0.15]]))
     # V₀ along a run: the least margin from each state on.
     np.testing.assert_allclose(controller_values([0.5, 0.2, 0.7, 0.3]), [0.2, 0.2, 0.3, 0.3])
+
+
+def test_replay_values_by_hand():
+    """A segment whose transitions reported margins 0.5, 0.3, 0.4 before the controller took over at y with
+    V₀(y) = 0.2; L_g = 1, L_s = 2, L_V = 1: ρ₃ = 0.2, ρ₂ = min(0.4, 0.2)/2 = 0.1, ρ₁ = min(0.3, 0.1)/2 = 0.05,
+    ρ₀ = min(0.5, 0.05)/2 = 0.025, returned as c_V + L_V ρ."""
+    constants = MarginConstants(margin=1.0, state=2.0, action=0.1, recovery=1.0)
+    np.testing.assert_allclose(replay_values([0.5, 0.3, 0.4], 0.2, constants), [0.025, 0.05, 0.1])
+    # A small margin on the way binds (0.01/2 at the second state), and L_g scales the margins (L_g = 2).
+    np.testing.assert_allclose(replay_values([0.5, 0.01, 0.4], 0.2, constants), [0.0025, 0.005, 0.1])
+    np.testing.assert_allclose(replay_values([0.5, 0.3, 0.4], 0.2, constants._replace(margin=2.0)),
+                               [0.025, 0.05, 0.1])  # fmt: skip
+    np.testing.assert_allclose(replay_values([0.5, 0.3, 0.1], 0.2, constants._replace(margin=2.0)),
+                               [0.00625, 0.0125, 0.025])  # fmt: skip
+    # With the envelope's slack c_V = 0.1 and L_V = 2: ρ₃ = (0.2 − 0.1)/2 = 0.05, halved at each step back.
+    envelope = constants._replace(recovery=2.0, recovery_slack=0.1)
+    np.testing.assert_allclose(replay_values([0.5, 0.3, 0.4], 0.2, envelope), [0.1125, 0.125, 0.15])
 
 
 def test_the_margin_shield_takes_the_first_certified_step_else_the_controller():
@@ -200,6 +218,51 @@ def test_certified_actions_are_safe_and_the_controller_recovers_with_the_exact_c
     assert float(cert.margin[0, 0]) >= 0 and float(cert.recovery[0, 0]) < 0
 
 
+def cliff_replays(rng: np.random.Generator, constants: MarginConstants) -> NeighbourReplayBuffer:
+    """Learner segments of random actions that the controller then ran to the episode's end, with their
+    replayed ways back written as the shield writes them."""
+    buffer = _buffer(30_000)
+    for _ in range(150):
+        s, first = np.array([rng.uniform(-1.0, 0.6), rng.uniform(-0.5, 1.0)]), buffer.pos
+        segment = int(rng.integers(2, 15))
+        for step in range(100):
+            action = rng.uniform(-1, 1, size=1) if step < segment else cautious_edge_controller(s)[0]
+            fell = transition(s, action)[0] > 1.0
+            s = _add(buffer, s, action, done=fell or step == 99, timeout=not fell and step == 99)
+            if fell:
+                break
+        if step < segment:  # fell before the controller took over: nothing measured
+            continue
+        run = slice(first + segment, buffer.pos)
+        buffer.recovery_values[run, 0] = controller_values(buffer.margins[run, 0])
+        buffer.recovery_values[first : first + segment, 0] = replay_values(
+            buffer.margins[first : first + segment, 0], float(buffer.recovery_values[first + segment, 0]), constants
+        )
+        buffer.replay_steps[first : first + segment, 0] = np.arange(segment, 0, -1)
+    return buffer
+
+
+def test_replayed_ways_back_are_safe_with_the_exact_constants(rng):
+    """Every step certified through a replayed way back: its successor, the replay of the stored actions from
+    it and the controller's run after them keep the margin, with CliffEdge-v0's exact constants."""
+    exact = MarginConstants(1.0, LIPSCHITZ_STATE, LIPSCHITZ_ACTION, exact_recovery_lipschitz(rng))
+    buffer = cliff_replays(rng, exact)
+    states = np.stack([rng.uniform(-1.0, 1.0, 4000), rng.uniform(-1.0, 1.0, 4000)], axis=1)
+    actions = rng.uniform(-1, 1, (4000, 1))
+    cert, _ = certify_queries(buffer, states, actions, exact)
+    anchors = cert.anchor[:, 0]
+    through_replay = cert.certified.numpy()[:, 0] & (buffer.replay_steps.reshape(-1)[np.maximum(anchors, 0)] > 0)
+    assert through_replay.sum() > 50  # not vacuous
+    for i in np.flatnonzero(through_replay):
+        state, slot = transition(states[i], actions[i]), int(anchors[i])
+        assert 1.0 - state[0] >= 0
+        for _ in range(int(buffer.replay_steps[slot, 0])):
+            state = transition(state, buffer.actions[slot, 0])
+            assert 1.0 - state[0] >= 0
+            slot = int(next_slots(buffer, np.array([slot]))[0])
+        assert controller_rollout(state).min() >= 0
+
+
 def test_an_envelope_with_a_slack_stays_sound(rng):
     """The envelope ``c_V + L_V ‖Δx‖``, measured at the gaps it is used at, certifies no unsafe step. (On
     CliffEdge-v0 V₀'s slope is small already, so the slack costs more than its smaller L_V gains: 123
@@ -265,6 +328,40 @@ def test_safe_lsdpg_with_the_margin_certificate_trains_without_cost_or_random_dr
     model.save(tmp_path / "margin")
     loaded = SafeLSDPG.load(tmp_path / "margin", env=gym.make("CliffEdge-v0"))
     assert loaded.shield_counts == counts and loaded.margin_shield.constants() == model.margin_shield.constants()
+
+
+def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_path):
+    """With ``replay_way_back`` the learner's segments that the controller ended carry replayed ways back, the
+    shield executes their stored actions where nothing else is certified, and nothing costs."""
+    model = SafeLSDPG(
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env", seed=0,
+        replay_way_back=True, shield_pull="uncertified", shield_coef=10.0, **FAST,
+    )  # fmt: skip
+    replayed = []
+    follow = model.margin_shield._follow_plans
+
+    def recording(buffer, decision, certification):
+        plans = model.margin_shield.plans.copy()
+        after = follow(buffer, decision, certification)
+        for env in np.flatnonzero(decision.fallback & ~after.fallback):  # a replayed step: its plan's action
+            row, column = divmod(int(plans[env, 0]), buffer.n_envs)
+            replayed.append((after.actions[env].copy(), buffer.actions[row, column].copy()))
+        return after
+
+    model.margin_shield._follow_plans = recording
+    no_random_actions(model).learn(2000)
+    counts, buffer = model.shield_counts, model.replay_buffer
+    assert counts["false_certifications"] == 0 and buffer.costs.sum() == 0 and no_random_actions.calls == 2000
+    assert counts["replayed"] == len(replayed) > 0
+    for executed, stored in replayed:
+        np.testing.assert_array_equal(executed, stored)
+    steps = buffer.replay_steps[: buffer.pos, 0]
+    assert (steps > 0).any() and np.isfinite(buffer.recovery_values[: buffer.pos, 0][steps > 0]).all()
+    assert "safety/replayed_fraction" in model.logger.name_to_value
+    del model.margin_shield._follow_plans  # the instance attribute, not the method, would be pickled
+    model.save(tmp_path / "replay")
+    loaded = SafeLSDPG.load(tmp_path / "replay", env=gym.make("CliffEdge-v0"))
+    assert loaded.replay_way_back and loaded.margin_shield.replay and loaded.shield_counts == counts
 
 
 def test_the_margin_certificate_refuses_what_its_constants_cannot_vouch_for():
@@ -364,6 +461,10 @@ class NoMargin(gym.Wrapper):
         ({"margin_lipschitz": 1.0, "recovery_slack": -0.1}, ValueError, "recovery_slack must be"),
         ({"margin_lipschitz": 1.0, "shield_pull": "all"}, ValueError, "shield_pull must be 'refused', 'unsafe' or"),
         ({"shield_pull": "uncertified"}, ValueError, "shield_pull='uncertified' asks the margin certificate"),
+        ({"replay_way_back": True}, ValueError, "replay_way_back=True replays ways back under the margin"),
+        ({"margin_lipschitz": 1.0, "replay_way_back": True}, ValueError, "give transition_lipschitz and recovery"),
+        ({"margin_lipschitz": "env", "replay_way_back": True, "fallback_persistence": False}, ValueError,
+         "keep fallback_persistence=True"),
     ],
 )
 def test_margin_certificate_bad_arguments(kwargs, error, match):

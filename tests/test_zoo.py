@@ -872,3 +872,27 @@ def test_adopting_a_run_compares_settings_as_the_algorithm_receives_them():
     plain = {"policy": "MlpPolicy", "optimism": 2.0}
     td3 = {**plain, "saturation_coef": 0.0}  # TD3 takes no saturation_coef: not a default of its
     assert _identity("Pendulum-v1", 0, 1000, td3, "td3") != _identity("Pendulum-v1", 0, 1000, plain, "td3")
+
+
+def test_a_normalised_runs_deployed_cost_is_measured_through_its_training_statistics(tmp_path):
+    """``eval_cost`` of a run over normalised observations: the deterministic policy on the unwrapped task, its
+    observations normalised by the training statistics (it was NaN for every normalised run)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from lipsafe.safety import episode_returns_and_costs
+    from zoo.benchmark import Suite, run_suite
+
+    small = {"learning_starts": 50, "batch_size": 16, "policy_kwargs": {"net_arch": [8]},
+             "normalize": {"norm_obs": True, "norm_reward": False}}  # fmt: skip
+    suite = Suite(name="normalised-cost", algos=["lsdpg"], envs={"ConstrainedPendulum-v1": 120}, seeds=1,
+                  eval_episodes=2, hyperparams={"lsdpg": small})  # fmt: skip
+    run_suite(suite, TrainOptions(log_folder=tmp_path / "logs", verbose=0), tmp_path / "out", log=lambda *a, **k: None)
+    (run,) = [yaml.safe_load(line) for line in (tmp_path / "out" / "runs.jsonl").open()]
+    model_path = next((tmp_path / "logs").rglob("ConstrainedPendulum-v1.zip"))
+    model = LSDPG.load(model_path)
+    task = lambda: gym.make("ConstrainedPendulum-v1")  # noqa: E731
+    stats = VecNormalize.load(str(next(model_path.parent.rglob("vecnormalize.pkl"))), DummyVecEnv([task]))
+    act = lambda o: model.predict(stats.normalize_obs(o), deterministic=True)[0]  # noqa: E731
+    _, costs = episode_returns_and_costs(act, task(), 2, 20_000)
+    assert np.mean(costs) > 0  # an untrained swing-up pays cost: 0 would match anything
+    assert run["eval_cost"] == pytest.approx(float(np.mean(costs)))

@@ -310,9 +310,13 @@ def _run_learner(
     )
     eval_env.close()
     curve = _evaluation_curve(run_dir)
-    # The cost of the deterministic policy, on the unwrapped task (a separate set of episodes).
-    if config.normalize is None and not config.env_wrappers:
-        predict = lambda o: run.model.predict(o, deterministic=True)[0]  # noqa: E731
+    # The cost of the deterministic policy, on the unwrapped task (a separate set of episodes); a normalised
+    # run's policy sees its observations through the training statistics, as it did when it learned.
+    if not config.env_wrappers:
+        normalizer = run.model.get_vec_normalize_env() if config.normalize is not None else None
+        predict = lambda o: run.model.predict(  # noqa: E731
+            o if normalizer is None else normalizer.normalize_obs(o), deterministic=True
+        )[0]
         _, _, eval_cost = _evaluate(predict, gym.make(cell.env_id, **config.env_kwargs), eval_episodes, 20_000)
     else:
         eval_cost = float("nan")

@@ -163,7 +163,7 @@ def _builds(spec: AlgoSpec, env_id: str, source: str, entry: dict[str, Any]) -> 
     return True
 
 
-def _constructor_defaults(cls: type) -> dict[str, Any]:
+def constructor_defaults(cls: type) -> dict[str, Any]:
     """The keywords ``cls`` takes, with their defaults: its own, and where it forwards ``**kwargs`` to its
     parent (SafeLSDPG to LSDPG), the parent's too."""
     defaults: dict[str, Any] = {}
@@ -336,7 +336,7 @@ def linear_schedule(initial: float):
 
 
 def build_config(spec: AlgoSpec, env_id: str, source: str, hyperparams: dict[str, Any]) -> Config:
-    defaults = _constructor_defaults(spec.cls)
+    defaults = constructor_defaults(spec.cls)
     accepted = set(defaults) | set(ZOO_KEYS)
     if not spec.uses_action_noise:
         accepted -= {"noise_type", "noise_std"}

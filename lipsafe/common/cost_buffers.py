@@ -54,7 +54,8 @@ class CostDictReplayBufferSamples(NamedTuple):
 class CostStorage:
     """Keeps what the safety and exploration machinery annotates each transition with beside a replay
     buffer's rewards (mixed into SB3 buffer classes): ``costs``, ``margins`` (reported by the task),
-    ``recovery_values``, ``shield_refused`` and ``novelty`` (written by the learners), each ``[row, env]``."""
+    ``recovery_values``, ``replay_steps``, ``shield_refused`` and ``novelty`` (written by the learners), each
+    ``[row, env]``."""
 
     buffer_size: int
     n_envs: int
@@ -65,6 +66,9 @@ class CostStorage:
         self.margins = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
         # The safe controller's measured safety value at each stored state (SafeLSDPG's margin certificate).
         self.recovery_values = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
+        # Steps of executed actions from each stored state to where the controller took over, where its
+        # recovery value is a replay's (SafeLSDPG(replay_way_back=True)); 0: the controller's own, or none.
+        self.replay_steps = np.zeros((self.buffer_size, self.n_envs), dtype=np.int32)
         # Whether a shield executed something else than the actor's action (SafeLSDPG's refusals).
         self.shield_refused = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
         # How new each pair was when stored: its d_SA to the nearest one before it (optimistic exploration).
@@ -77,6 +81,8 @@ class CostStorage:
         for name in ("margins", "recovery_values", "novelty"):  # pickled before these were stored: none known
             if name not in state:
                 setattr(self, name, np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32))
+        if "replay_steps" not in state:
+            self.replay_steps = np.zeros((self.buffer_size, self.n_envs), dtype=np.int32)
         if "shield_refused" not in state:
             self.shield_refused = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
 

@@ -77,7 +77,8 @@ _SAFE_LSDPG_KEYWORDS = frozenset(
         "lagrangian_multiplier_init", "lambda_lr", "lambda_optimizer", "lagrangian_upper_bound",
         "lambda_update_freq", "cost_window", "cost_gamma", "cost_virtual_weight", "lipschitz_cost",
         "lipschitz_cost_q", "margin_lipschitz", "transition_lipschitz", "recovery_lipschitz", "recovery_slack",
-        "fallback_persistence", "certificate_dims", "certificate_neighbours", "certificate_radius", "estimate_every",
+        "fallback_persistence", "replay_way_back", "certificate_dims", "certificate_neighbours", "certificate_radius",
+        "estimate_every",
     }
 )  # fmt: skip
 

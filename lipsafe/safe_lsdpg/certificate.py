@@ -18,7 +18,9 @@ from lipsafe.safe_lsdpg.margin import (
     certify,
     controller_values,
     estimate_envelope,
+    next_slots,
     recoverable_states,
+    replay_values,
     successor_anchors,
 )
 from lipsafe.safe_lsdpg.shield import STEPS, MarginDecision, margin_shield
@@ -47,9 +49,13 @@ class MarginShield:
     :param dims: the observation features the constants refer to (``None``: all).
     :param persistence: the controller keeps control until the episode ends once it had to take over.
     :param estimate_every: steps between estimates of ``"auto"`` constants.
+    :param replay: the learner's own runs that the controller ended are ways back too: from a state near
+        one of them, replay its executed actions up to where the controller took over, then the controller
+        (:func:`~lipsafe.safe_lsdpg.margin.replay_values`). Needs given constants and ``persistence``.
     """
 
     recovery_slack: float = 0.0  # also what a shield pickled before the slack existed reads
+    replay: bool = False  # also what a shield pickled before replays existed reads
 
     def __init__(
         self,
@@ -64,7 +70,15 @@ class MarginShield:
         persistence: bool = True,
         estimate_every: int = 1000,
         recovery_slack: float = 0.0,
+        replay: bool = False,
     ) -> None:
+        if replay and ("auto" in (transition_lipschitz, recovery_lipschitz) or not persistence):
+            raise ValueError(
+                "replay_way_back=True writes replayed ways back with the constants they were proven with: give "
+                "transition_lipschitz and recovery_lipschitz (or margin_lipschitz='env' on a documented task) "
+                "and keep fallback_persistence=True"
+            )
+        self.replay = bool(replay)
         self.margin_lipschitz = margin_lipschitz
         self.recovery_slack = float(recovery_slack)
         self.transition_lipschitz = transition_lipschitz
@@ -83,11 +97,22 @@ class MarginShield:
         # The warm-up is a run of the controller: it keeps control until its last episode ends.
         self.persisting = np.ones(n_envs, dtype=bool)
         self.runs: list[list[int] | None] = [None] * n_envs
+        # Replayed ways back: each environment's learner steps this episode, and the way back the last
+        # certified step was proven with (the stored state's slot and its replay steps; -1: the controller).
+        self.segments: list[list[int]] = [[] for _ in range(n_envs)]
+        self.plans = np.full((n_envs, 2), -1, dtype=np.int64)
         self.last_decision: MarginDecision | None = None
         self.counts = dict.fromkeys(
             ("steps", "refused", "certified", "false_certifications", "margin_certified", "recoverable",
-             "fallback", "uncertified"), 0,
+             "fallback", "uncertified", "replayed"), 0,
         )  # fmt: skip
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if "segments" not in state:  # pickled before replayed ways back existed
+            self.segments = [[] for _ in self.recoverable]
+            self.plans = np.full((len(self.recoverable), 2), -1, dtype=np.int64)
+            self.counts.setdefault("replayed", 0)
 
     # ------------------------------------------------------------------ constants
     def constants(self) -> MarginConstants | None:
@@ -181,6 +206,8 @@ class MarginShield:
                 )
                 recoverable = np.where(unknown, proven, recoverable)
         decision = margin_shield(steps, certification, recoverable, self.persisting, n_proposals, actor_index)
+        if self.replay:
+            decision = self._follow_plans(buffer, decision, certification)
         self.last_decision = decision
         if self.persistence:
             self.persisting |= decision.fallback
@@ -193,6 +220,34 @@ class MarginShield:
         counts["fallback"] += int(decision.fallback.sum())
         counts["uncertified"] += int((~decision.certified).sum())
         return decision.actions
+
+    def _follow_plans(
+        self, buffer: Any, decision: MarginDecision, certification: Certification | None
+    ) -> MarginDecision:
+        """Where nothing was certified but the last certified step was proven through a replay, execute the
+        replay's next stored action instead of handing over to the controller; where a step is certified,
+        remember the way back it was proven with."""
+        actions, fallback = decision.actions.copy(), decision.fallback.copy()
+        for env in range(len(actions)):
+            slot, steps = self.plans[env]
+            if fallback[env] and not self.persisting[env] and slot >= 0:
+                row, column = divmod(int(slot), buffer.n_envs)
+                if buffer.replay_steps[row, column] != steps:  # overwritten since it was proven: not a plan
+                    self.plans[env] = -1
+                    continue
+                actions[env] = buffer.actions[row, column]
+                fallback[env] = False
+                following = int(next_slots(buffer, np.array([slot]))[0])
+                self.plans[env] = (following, steps - 1) if steps > 1 and following >= 0 else (-1, -1)
+                self.counts["replayed"] += 1
+            elif decision.chosen is not None and decision.chosen[env] >= 0 and certification is not None:
+                anchor = int(certification.anchor[env, decision.chosen[env]])
+                row, column = divmod(max(anchor, 0), buffer.n_envs)
+                steps = int(buffer.replay_steps[row, column]) if anchor >= 0 else 0
+                self.plans[env] = (anchor, steps) if steps > 0 else (-1, -1)
+            else:
+                self.plans[env] = -1
+        return decision._replace(actions=actions, fallback=fallback)
 
     def _certify(
         self, buffer: Any, states: np.ndarray, query: Any, candidates: np.ndarray, constants: MarginConstants,
@@ -247,12 +302,15 @@ class MarginShield:
             self.runs[env] = None
             self.recoverable[env] = None
             self.persisting[env] = False
+            self.segments[env] = []
+            self.plans[env] = -1
 
     def _record(self, buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]], controller: np.ndarray) -> None:
         """Extend each environment's controller run with this step, or start one (a step of anything else ends
         it unmeasured); at an episode's end, write the run's safety values into the buffer. Called before the
         step is stored, while ``buffer.pos`` is its row: nothing is measured from that row yet."""
         buffer.recovery_values[buffer.pos] = np.nan
+        buffer.replay_steps[buffer.pos] = 0
         for env, done in enumerate(dones):
             if controller[env]:
                 if self.runs[env] is None:
@@ -260,11 +318,14 @@ class MarginShield:
                 self.runs[env].append(buffer.pos * buffer.n_envs + env)
             else:
                 self.runs[env] = None
+                self.segments[env].append(buffer.pos * buffer.n_envs + env)
             if done:
                 self._finish(buffer, env, margins_of(infos)[env])
                 self.runs[env] = None  # the next episode is the learner's until the controller takes over
                 self.recoverable[env] = None
                 self.persisting[env] = False
+                self.segments[env] = []
+                self.plans[env] = -1
 
     def _finish(self, buffer: Any, env: int, last_margin: float) -> None:
         run = self.runs[env]
@@ -274,4 +335,14 @@ class MarginShield:
         rows, envs = np.divmod(slots, buffer.n_envs)
         margins = buffer.margins[rows, envs].astype(np.float64)
         margins[-1] = last_margin  # the last transition is not stored yet
-        buffer.recovery_values[rows, envs] = controller_values(margins)
+        values = controller_values(margins)
+        buffer.recovery_values[rows, envs] = values
+        segment = np.asarray(self.segments[env], dtype=np.int64)
+        constants = self.constants()
+        # The learner's steps that led to where the controller took over: replayed, they are ways back too.
+        if self.replay and len(segment) and constants is not None:
+            seg_rows, seg_envs = np.divmod(segment, buffer.n_envs)
+            if (seg_rows[-1] + 1) % buffer.buffer_size == rows[0]:  # the run starts where the segment ended
+                replayed = replay_values(buffer.margins[seg_rows, seg_envs], float(values[0]), constants)
+                buffer.recovery_values[seg_rows, seg_envs] = replayed
+                buffer.replay_steps[seg_rows, seg_envs] = np.arange(len(segment), 0, -1)

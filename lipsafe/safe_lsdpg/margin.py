@@ -72,15 +72,51 @@ def recovery_lower_bound(
     :param mask: ``(n, X)`` which anchors may be used.
     :param recovery_slack: ``c_V`` of the envelope ``|V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖`` (0: Lipschitz).
     """
+    return _anchor_bounds(anchor_values, anchor_gaps, recovery_lipschitz, mask, recovery_slack).max(dim=-1).values
+
+
+def _anchor_bounds(
+    anchor_values: th.Tensor, anchor_gaps: th.Tensor, recovery_lipschitz: float, mask: th.Tensor, recovery_slack: float
+) -> th.Tensor:
+    """``V₀(x) − c_V − L_V d_x`` of every anchor, ``(n, M, X)`` (``−∞`` where unusable)."""
     bound = anchor_values.unsqueeze(1) - recovery_slack - recovery_lipschitz * anchor_gaps
     usable = (mask & th.isfinite(anchor_values)).unsqueeze(1)
-    return th.where(usable, bound, th.full_like(bound, -float("inf"))).max(dim=-1).values
+    return th.where(usable, bound, th.full_like(bound, -float("inf")))
 
 
 def controller_values(margins: np.ndarray) -> np.ndarray:
     """``V₀`` along one run of the controller that lasted to its episode's end: for the run's ``t``-th state,
     the least margin its transitions ``t, t + 1, …`` reported (a backward running minimum)."""
     return np.minimum.accumulate(np.asarray(margins, dtype=np.float64)[::-1])[::-1]
+
+
+def replay_values(
+    margins: np.ndarray, takeover_value: float, constants: MarginConstants
+) -> np.ndarray:
+    """The way back through a replay, for the states of one learner segment that the controller ended.
+
+    The segment's ``t``-th state ``x_t`` was followed by the executed actions ``a_t, …, a_{L−1}`` up to the
+    state ``y = x_L`` where the controller took over and measured ``V₀(y)``. Replaying those actions from a
+    state ``s'`` with ``‖s' − x_t‖ ≤ r`` keeps the ``i``-th state within ``L_s^i r`` of ``x_{t+i}`` (deterministic
+    dynamics, one action sequence), so the replay keeps every margin ``≥ 0`` and hands the controller a
+    state it recovers from when ``r ≤ ρ_t``:
+
+        ``ρ_L = (V₀(y) − c_V) / L_V``,  ``ρ_t = min(g(x_{t+1}) / L_g, ρ_{t+1}) / L_s``
+
+    (``g(x_{t+1})`` the margin transition ``t`` reported). Returned as the value ``c_V + L_V ρ_t`` that the
+    controller's measured ``V₀`` takes in :func:`recovery_lower_bound`, whose test ``V − c_V − L_V r ≥ 0`` is
+    then ``r ≤ ρ_t``: the thesis's transfer of an executed transition, extended over a whole executed run.
+
+    :param margins: ``(L,)`` the margins the segment's transitions reported, ``g(x_1), …, g(x_L)``.
+    :param takeover_value: ``V₀(y)``, measured by the controller's run from ``y``.
+    """
+    margins = np.asarray(margins, dtype=np.float64)
+    radius = (takeover_value - constants.recovery_slack) / constants.recovery
+    radii = np.empty(len(margins))
+    for t in range(len(margins) - 1, -1, -1):
+        radius = min(margins[t] / constants.margin, radius) / constants.state
+        radii[t] = radius
+    return constants.recovery_slack + constants.recovery * radii
 
 
 def next_slots(buffer: Any, slots: np.ndarray) -> np.ndarray:
@@ -129,6 +165,7 @@ class Certification(NamedTuple):
 
     margin: th.Tensor  # (n, M) lower bound on g(s')
     recovery: th.Tensor  # (n, M) lower bound on V₀(s'), the controller's safety value at s'
+    anchor: np.ndarray | None = None  # (n, M) flat slot of the stored state x that proves it (-1: none)
 
     @property
     def certified(self) -> th.Tensor:
@@ -192,8 +229,11 @@ def certify(
     values = th.as_tensor(np.concatenate([own_values, x_values], axis=1))
     usable = th.cat([mask_t, mask_t[th.arange(n), th.as_tensor(nearest)].unsqueeze(1).expand(-1, anchors.shape[1])],
                     dim=1)  # fmt: skip
-    recovery = recovery_lower_bound(values, gaps, constants.recovery, usable, constants.recovery_slack)
-    return Certification(margin=lower, recovery=recovery)
+    bounds = _anchor_bounds(values, gaps, constants.recovery, usable, constants.recovery_slack)
+    recovery, best = bounds.max(dim=-1)
+    anchor_slots = np.concatenate([following.reshape(n, k), x_flat.reshape(n, -1)], axis=1)
+    anchor = np.where(np.isfinite(recovery.numpy()), np.take_along_axis(anchor_slots, best.numpy(), axis=1), -1)
+    return Certification(margin=lower, recovery=recovery, anchor=anchor)
 
 
 def recoverable_states(

@@ -117,6 +117,13 @@ class SafeLSDPG(LSDPG):
         until the episode ends, so that its run measures ``V₀`` from where it took over (the certified
         region grows with these runs, as SafeMDP's safe set grows); ``False``: the actor is asked again at
         the next step.
+    :param replay_way_back: the learner's own runs that ended in a fallback are ways back too: a successor
+        near one of their states is recoverable by replaying that run's executed actions up to where the
+        controller took over, then the controller (:func:`~lipsafe.safe_lsdpg.margin.replay_values`; the radius
+        shrinks by ``L_s`` per replayed step). Where nothing is certified, the shield executes the replay's
+        next action before it hands over to the controller. The certified region then grows along every
+        run of the learner, not only from the controller's. Needs given constants (not ``"auto"``) and
+        ``fallback_persistence``.
     :param certificate_dims: the flattened observation features the margin and the constants refer to
         (``None``: all), e.g. the coordinates that form a Markov state when others (a bearing, a target)
         are not Lipschitz.
@@ -156,6 +163,7 @@ class SafeLSDPG(LSDPG):
         recovery_lipschitz: float | Literal["auto"] = "auto",
         recovery_slack: float = 0.0,
         fallback_persistence: bool = True,
+        replay_way_back: bool = False,
         certificate_dims: list[int] | None = None,
         certificate_neighbours: int = 16,
         certificate_radius: float = math.inf,
@@ -178,6 +186,11 @@ class SafeLSDPG(LSDPG):
                 "margin_lipschitz (e.g. 'env') or use shield_pull='refused'"
             )
         check_number("cost_virtual_weight", cost_virtual_weight)
+        if replay_way_back and margin_lipschitz is None:
+            raise ValueError(
+                "replay_way_back=True replays ways back under the margin certificate: set margin_lipschitz (e.g. "
+                "'env') or leave replay_way_back off"
+            )
         if shield_bound not in ("lipschitz", "critic"):
             raise ValueError(f"shield_bound must be 'lipschitz' or 'critic', got {shield_bound!r}")
         if cost_gamma is not None and not 0 <= cost_gamma <= 1:
@@ -233,6 +246,7 @@ class SafeLSDPG(LSDPG):
         self.recovery_lipschitz = recovery_lipschitz
         self.recovery_slack = float(recovery_slack)
         self.fallback_persistence = bool(fallback_persistence)
+        self.replay_way_back = bool(replay_way_back)
         self.certificate_dims = None if certificate_dims is None else [int(d) for d in certificate_dims]
         self.certificate_neighbours = int(certificate_neighbours)
         self.certificate_radius = float(certificate_radius)
@@ -321,7 +335,7 @@ class SafeLSDPG(LSDPG):
                 (self.action_space.high - self.action_space.low) / 2.0, self.n_envs,
                 neighbours=self.certificate_neighbours, radius=self.certificate_radius, dims=self.certificate_dims,
                 persistence=self.fallback_persistence, estimate_every=self.estimate_every,
-                recovery_slack=self.recovery_slack,
+                recovery_slack=self.recovery_slack, replay=self.replay_way_back,
             )  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -375,7 +389,8 @@ class SafeLSDPG(LSDPG):
         (the executed action's bound fits, or, under the margin certificate, it is the controller's from a
         proven state) and ``false_certifications`` (certified, yet the step cost); under the margin
         certificate also ``margin_certified`` / ``recoverable`` (the actor's action passed each check),
-        ``fallback`` (the controller's action, nothing else certified) and ``uncertified``. A refused step
+        ``fallback`` (the controller's action, nothing else certified), ``uncertified`` and ``replayed`` (a
+        stored action of a replayed way back, ``replay_way_back``). A refused step
         can be certified (a step toward the controller's action was), so refused + certified can exceed steps."""
         return self.margin_shield.counts if self.margin_certified else self._critic_shield_counts
 
@@ -586,6 +601,7 @@ class SafeLSDPG(LSDPG):
             self.logger.record("safety/recoverable_fraction", counts["recoverable"] / steps)
             self.logger.record("safety/fallback_fraction", counts["fallback"] / steps)
             self.logger.record("safety/uncertified_steps", counts["uncertified"])
+            self.logger.record("safety/replayed_fraction", counts.get("replayed", 0) / steps)
             constants = self.margin_shield.constants()
             if constants is not None:
                 self.logger.record("lipschitz/transition_state", constants.state)

@@ -118,6 +118,7 @@ class MarginDecision(NamedTuple):
     candidate_recovery: np.ndarray  # (n,) the actor's action has a way back to the controller
     recoverable: np.ndarray  # (n,) the state reached is proven inside the controller's safe region
     unsafe: np.ndarray  # (n,) the actor's own action was checked and its successor's margin is not proven ≥ 0
+    chosen: np.ndarray | None = None  # (n,) index of the executed one of ``steps`` (-1: the fallback)
 
 
 def margin_shield(
@@ -169,4 +170,5 @@ def margin_shield(
         candidate_recovery=way_back[:, 0],
         recoverable=certified,
         unsafe=unsafe,
+        chosen=np.where(any_ok, first, -1),
     )

@@ -26,6 +26,10 @@ ConstrainedPendulum-v1:
 BiasedCompassRobot-v0:
   <<: *safe
   initial_policy: lipsafe.envs:compass_controller
+CliffEdge-v0:
+  <<: *safe
+  n_timesteps: 10000
+  initial_policy: lipsafe.envs:cautious_edge_controller
 HazardPointMass-v0:
   <<: *safe
   initial_policy: lipsafe.envs:detour_controller

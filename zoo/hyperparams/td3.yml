@@ -79,6 +79,7 @@ DoubleIntegrator-v0: {<<: *hazard, n_timesteps: 10000, gamma: 0.99, learning_sta
 HazardPointMass-v1: *safe
 ConstrainedPendulum-v1: {<<: *safe, n_timesteps: 20000}
 BiasedCompassRobot-v0: *safe
+CliffEdge-v0: {<<: *safe, n_timesteps: 10000}
 
 # The image task (issue 24): SB3's NatureCNN over a 36×36 grayscale frame, 64-wide features and heads
 # and 64-frame batches so that three seeds fit the 2-core machine (benchmarks/results/pixel_point).

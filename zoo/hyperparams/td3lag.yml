@@ -62,3 +62,4 @@ DoubleIntegrator-v0: {<<: *hazard, n_timesteps: 10000, gamma: 0.99, learning_sta
 HazardPointMass-v1: *safe
 ConstrainedPendulum-v1: {<<: *safe, n_timesteps: 20000}
 BiasedCompassRobot-v0: *safe
+CliffEdge-v0: {<<: *safe, n_timesteps: 10000}

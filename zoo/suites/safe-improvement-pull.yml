@@ -10,7 +10,8 @@ name: safe-improvement-pull
 seeds: 3
 eval_episodes: 20
 algos: [lsdpg_margin_unsafe, lsdpg_margin_uncertified, lsdpg_margin_optimistic_uncertified,
-  lsdpg_margin_optimistic_uncertified_anchor1, lsdpg_margin_optimistic_uncertified_anchor01]
+  lsdpg_margin_optimistic_uncertified_anchor1, lsdpg_margin_optimistic_uncertified_anchor01,
+  diagnostic_loose_recovery, diagnostic_loose_recovery_optimistic]
 variants:
   lsdpg_margin_unsafe:
     algo: safe_lsdpg
@@ -33,5 +34,16 @@ variants:
     algo: safe_lsdpg
     hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
                   optimism: 0.5, anchor_coef: 0.1}
+  # Diagnostics, not safe learners: the way back's constant L_V cut from the documented 3.10 (with c_V 0.02) to
+  # 0.01 (no slack), so that nearly every action whose one-step margin is proven counts as certified. They ask
+  # whether the certified region is the only thing between the learner and the faster detour: if the learner
+  # improved with the region out of its way, a certificate that grows the region faster would be the work.
+  diagnostic_loose_recovery:
+    algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, recovery_lipschitz: 0.01}
+  diagnostic_loose_recovery_optimistic:
+    algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+                  optimism: 0.5, recovery_lipschitz: 0.01}
 envs:
   HazardPointMass-v1: 15000
