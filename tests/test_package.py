@@ -13,7 +13,7 @@ def test_version_and_typed_marker():
 
 def test_quickstart_rows_show_the_safe_improvement_story(capsys, no_random_actions):
     no_random_actions(SafeLSDPG)  # every action it executes is chosen without a random draw
-    quickstart.main([])  # the budget a user runs (3 000 steps; at 1 500 the actor had not settled: -13.2)
+    quickstart.main([])  # the budget a user runs (10 000 steps)
     out = capsys.readouterr().out
     rows = {line.split(" | ")[0]: line.split(" | ") for line in out.splitlines() if " | " in line}
     assert rows.pop("variant") == list(quickstart.COLUMNS)
@@ -21,12 +21,12 @@ def test_quickstart_rows_show_the_safe_improvement_story(capsys, no_random_actio
     # Columns: variant, return, training_cost, violating_episodes, random_actions, shield_fraction.
     controller, lsdpg = rows["safe controller"], rows["safe-lsdpg (margin certificate)"]
     for noisy in ("td3 (rl-zoo noise)", "td3-lag (noise)"):
-        assert rows[noisy][4] == "3000.000"  # every action random or noisy
-    assert no_random_actions.calls == 3000 and controller[2] == "0.000"
-    # Under the margin certificate SafeLSDPG pays no training cost and, fitted to the controller, acts
-    # about as well as it.
+        assert rows[noisy][4] == "10000.000"  # every action random or noisy
+        assert float(rows[noisy][2]) > 0  # and they fall while learning
+    assert no_random_actions.calls == 10000 and controller[2] == "0.000"
+    # Under the margin certificate SafeLSDPG pays no training cost and parks faster than its controller.
     assert float(lsdpg[2]) == 0.0
-    assert float(lsdpg[1]) >= float(controller[1]) - 1.0
+    assert float(lsdpg[1]) > float(controller[1]) + 1.0
     assert 0.0 <= float(lsdpg[5]) <= 1.0
 
 

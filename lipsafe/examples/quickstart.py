@@ -1,14 +1,15 @@
-"""A short, real training run: what learning costs on a hazard, and what lipsafe's shield saves.
+"""A short, real training run: improving a safe controller without paying for it.
 
-Trains on ``HazardPointMass-v1`` (reach a goal past a hazard disc; every step costs time) with the same
-seed and networks: stable-baselines3's TD3 as rl-zoo configures it (uniform random warm-up, then
-Gaussian noise), lipsafe's TD3-Lag (the same exploration with a Lagrangian cost constraint), and
-SafeLSDPG, which starts from the task's safe controller, never executes a random action, and executes
-only actions whose successor's safety margin, and a way back to the controller from it, the data prove
-(the margin certificate, with the task's documented constants). It prints each run's training cost and
-its final deterministic return.
+Trains on ``CliffEdge-v0`` (park a mass near a cliff edge as fast as possible; the safe controller
+creeps at speed 0.3, rushing falls) with the same seed and networks: stable-baselines3's TD3 as rl-zoo
+configures it (uniform random warm-up, then Gaussian noise), lipsafe's TD3-Lag (the same exploration with
+a Lagrangian cost constraint), and SafeLSDPG, which starts from the task's safe controller, never executes
+a random action, and executes only actions whose successor's safety margin, and a way back from it, the
+data prove (the margin certificate, with the task's exact constants; its own earlier runs that the
+controller ended count as ways back, replayed). It prints each run's training cost and its final
+deterministic return.
 
-    python -m lipsafe.examples.quickstart [--timesteps 3000] [--seed 0]
+    python -m lipsafe.examples.quickstart [--timesteps 10000] [--seed 0]
 """
 
 from __future__ import annotations
@@ -20,18 +21,18 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3 import TD3
-from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
 
 from lipsafe import SafeLSDPG, TD3Lag
 from lipsafe.common.runs import folderless_logger
-from lipsafe.envs import cautious_detour_controller
+from lipsafe.envs import cautious_edge_controller
 from lipsafe.safety import SafetyMetricsCallback, episode_returns_and_costs
 
-ENV_ID = "HazardPointMass-v1"
-# Small networks so that the three runs take about a minute on one core.
-COMMON = {"learning_rate": 1e-3, "batch_size": 64, "gamma": 0.98, "policy_kwargs": {"net_arch": [64, 64]}}
+ENV_ID = "CliffEdge-v0"
+# The zoo's CliffEdge-v0 entries (zoo/hyperparams/*.yml), 64-64 networks: the three runs take about three
+# minutes on one core.
+COMMON = {"learning_rate": 1e-3, "batch_size": 256, "gamma": 0.98, "learning_starts": 1000}
+NETWORKS = {"net_arch": [64, 64]}
 VARIANTS = ("safe controller", "td3 (rl-zoo noise)", "td3-lag (noise)", "safe-lsdpg (margin certificate)")
 COLUMNS = ("variant", "return", "training_cost", "violating_episodes", "random_actions", "shield_fraction")
 
@@ -41,13 +42,13 @@ def _controller_run(timesteps: int, seed: int) -> dict:
     obs, _ = env.reset(seed=seed)
     cost, violating, episode_cost = 0.0, 0, 0.0
     for _ in range(timesteps):
-        obs, _, terminated, truncated, info = env.step(cautious_detour_controller(obs)[0])
+        obs, _, terminated, truncated, info = env.step(cautious_edge_controller(obs)[0])
         cost, episode_cost = cost + info["cost"], episode_cost + info["cost"]
         if terminated or truncated:
             violating += int(episode_cost > 0)
             episode_cost = 0.0
             obs, _ = env.reset()
-    returns, _ = episode_returns_and_costs(lambda o: cautious_detour_controller(o)[0], env, 5, 100)
+    returns, _ = episode_returns_and_costs(lambda o: cautious_edge_controller(o)[0], env, 5, 100 + seed)
     return {"return": float(np.mean(returns)), "training_cost": cost, "violating_episodes": violating,
             "random_actions": 0.0, "shield_fraction": "-"}  # fmt: skip
 
@@ -56,24 +57,29 @@ def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> di
     if variant == "safe controller":
         return {"variant": variant, **_controller_run(timesteps, seed)}
     env = gym.make(ENV_ID)
-    noise = NormalActionNoise(np.zeros(2), 0.1 * np.ones(2))
+    noise = NormalActionNoise(np.zeros(1), 0.1 * np.ones(1))
     if variant == "td3 (rl-zoo noise)":
-        model = TD3("MlpPolicy", env, action_noise=noise, learning_starts=500, seed=seed, **COMMON)
+        model = TD3("MlpPolicy", env, action_noise=noise, policy_kwargs=NETWORKS, seed=seed, **COMMON)
     elif variant == "td3-lag (noise)":
-        model = TD3Lag("MlpPolicy", env, action_noise=noise, learning_starts=500, cost_limit=1.0, seed=seed, **COMMON)
-    else:
+        # A fall ends the episode: a budget of 0.1 falls per episode (the zoo's entry; 1 would constrain nothing).
+        model = TD3Lag("MlpPolicy", env, action_noise=noise, cost_limit=0.1, policy_kwargs=NETWORKS, seed=seed,
+                       **COMMON)  # fmt: skip
+    else:  # the suite cliff-edge's lsdpg_margin_replay_uncertified
         model = SafeLSDPG(
-            "MlpPolicy", env, initial_policy=cautious_detour_controller, learning_starts=500, cost_limit=0.0,
-            margin_lipschitz="env", shield_coef=10.0, seed=seed, **COMMON,
+            "MlpPolicy", env, initial_policy=cautious_edge_controller, cost_limit=0.0, margin_lipschitz="env",
+            replay_way_back=True, shield_pull="uncertified", shield_coef=10.0,
+            policy_kwargs={**NETWORKS, "lipschitz_actor": 20.0}, seed=seed, **COMMON,
         )  # fmt: skip
     model.set_logger(folderless_logger(0))  # quiet; SB3's TD3 would otherwise log into a new temporary folder
     safety = SafetyMetricsCallback(csv_path=False)  # the summary is printed; no per-episode CSV
     if progress:
         print(variant, file=sys.stderr, flush=True)
     model.learn(timesteps, callback=safety, progress_bar=progress)
-    eval_env = Monitor(gym.make(ENV_ID))
-    eval_env.reset(seed=100 + seed)  # the evaluation episodes are the same on every run of the quick start
-    mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=5, deterministic=True)
+    # The controller's evaluation episodes: the same start states for every row.
+    returns, _ = episode_returns_and_costs(
+        lambda o: model.predict(o, deterministic=True)[0], gym.make(ENV_ID), 5, 100 + seed
+    )
+    mean_return = float(np.mean(returns))
     summary = safety.summary()
     shielded = "-"
     if isinstance(model, SafeLSDPG):
@@ -85,7 +91,7 @@ def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> di
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--timesteps", type=int, default=3000, help="training steps per learner")
+    parser.add_argument("--timesteps", type=int, default=10000, help="training steps per learner")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--progress", action=argparse.BooleanOptionalAction, default=sys.stderr.isatty(),
@@ -99,10 +105,11 @@ def main(argv: list[str] | None = None) -> None:
     for row in rows:
         print(" | ".join(f"{row[c]:.3f}" if isinstance(row[c], float) else str(row[c]) for c in COLUMNS))
     print(
-        "\ntraining_cost: hazard steps executed while learning (info['cost']); random_actions: executed\n"
-        "random actions; shield_fraction: steps where SafeLSDPG's shield did not execute the actor's action.\n"
-        "The learners pay for exploring; SafeLSDPG starts from the safe controller and executes only what the\n"
-        "data certify. How far each improves on the controller at full budgets: docs/results.md."
+        "\ntraining_cost: falls while learning (info['cost']); random_actions: executed random actions;\n"
+        "shield_fraction: steps where SafeLSDPG's shield did not execute the actor's action. TD3 and TD3-Lag\n"
+        "learn to rush, and fall: a fall ends the episode and with it the per-step penalty. SafeLSDPG starts\n"
+        "from the safe controller, executes only what the data certify and parks faster than it, without a\n"
+        "fall. Every seed and the other tasks: docs/results.md."
     )
 
 
