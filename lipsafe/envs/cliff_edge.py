@@ -74,10 +74,11 @@ def transition(state: np.ndarray, action: np.ndarray) -> np.ndarray:
     return np.stack([state[..., 0] + DT * speed, speed], axis=-1)
 
 
-def cautious_edge_controller(observations: np.ndarray) -> np.ndarray:
+def cautious_edge_controller(observations: np.ndarray, max_speed: float = 0.3) -> np.ndarray:
     """The safe, slow controller of :class:`CliffEdgeEnv`: it steers the speed toward
     ``clip(2 (0.9 − p), −0.3, 0.3)`` with ``a = clip(5 (v_desired − v), −1, 1)`` (a test checks that it never
-    falls from the start distribution). ``(n, 2) → (n, 1)``."""
+    falls from the start distribution). ``max_speed`` replaces the cap 0.3 (what a faster safe parking
+    is worth: ``benchmarks/detour_speeds.py``). ``(n, 2) → (n, 1)``."""
     observations = np.asarray(observations, dtype=np.float64).reshape(-1, 2)
-    desired = np.clip(2.0 * (TARGET - observations[:, 0]), -0.3, 0.3)
+    desired = np.clip(2.0 * (TARGET - observations[:, 0]), -max_speed, max_speed)
     return np.clip(5.0 * (desired - observations[:, 1]), -1.0, 1.0)[:, None]
