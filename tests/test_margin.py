@@ -364,6 +364,32 @@ def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_pat
     assert loaded.replay_way_back and loaded.margin_shield.replay and loaded.shield_counts == counts
 
 
+def test_the_shield_follows_a_replay_then_hands_over_and_counts_a_lost_one():
+    """Where nothing is certified, a state proven through a replay gets the replay's stored actions, one per
+    step, then the controller; a replay whose row was overwritten since is counted lost."""
+    from lipsafe.safe_lsdpg.certificate import MarginShield
+    from lipsafe.safe_lsdpg.shield import MarginDecision
+
+    buffer = _buffer()
+    s = np.array([0.0, 0.0])
+    for action in (0.5, -0.25, 0.125):
+        s = _add(buffer, s, np.array([action]))
+    buffer.replay_steps[:3, 0] = [3, 2, 1]
+    shield = MarginShield(1.0, (LIPSCHITZ_STATE, LIPSCHITZ_ACTION), 1.0, np.ones(1), n_envs=1)
+    shield.replay, shield.persisting[:] = True, False
+    nothing = np.zeros(1, dtype=bool)
+    fallback = MarginDecision(np.array([[0.9]]), ~nothing, nothing, ~nothing, nothing, nothing, nothing, nothing,
+                              np.array([-1]))  # fmt: skip
+    shield.plans[0] = (1, 2)  # the last certified step was proven through row 1's replay (2 steps left)
+    executed = [shield._follow_plans(buffer, fallback, None) for _ in range(3)]
+    assert [float(d.actions[0, 0]) for d in executed] == [-0.25, 0.125, 0.9]  # row 1, row 2, the controller
+    assert [bool(d.fallback[0]) for d in executed] == [False, False, True] and shield.counts["replayed"] == 2
+    shield.plans[0] = (0, 3)
+    buffer.replay_steps[0, 0] = 0  # row 0 written again since its replay was proven
+    lost = shield._follow_plans(buffer, fallback, None)
+    assert float(lost.actions[0, 0]) == 0.9 and lost.fallback[0] and shield.counts["replays_lost"] == 1
+
+
 def test_the_margin_certificate_refuses_what_its_constants_cannot_vouch_for():
     """An absurd L_V: nothing is certified, the controller acts; without persistence it is asked again."""
     model = SafeLSDPG(

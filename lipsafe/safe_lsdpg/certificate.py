@@ -104,7 +104,7 @@ class MarginShield:
         self.last_decision: MarginDecision | None = None
         self.counts = dict.fromkeys(
             ("steps", "refused", "certified", "false_certifications", "margin_certified", "recoverable",
-             "fallback", "uncertified", "replayed"), 0,
+             "fallback", "uncertified", "replayed", "replays_lost"), 0,
         )  # fmt: skip
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -113,6 +113,7 @@ class MarginShield:
             self.segments = [[] for _ in self.recoverable]
             self.plans = np.full((len(self.recoverable), 2), -1, dtype=np.int64)
             self.counts.setdefault("replayed", 0)
+            self.counts.setdefault("replays_lost", 0)
 
     # ------------------------------------------------------------------ constants
     def constants(self) -> MarginConstants | None:
@@ -232,8 +233,9 @@ class MarginShield:
             slot, steps = self.plans[env]
             if fallback[env] and not self.persisting[env] and slot >= 0:
                 row, column = divmod(int(slot), buffer.n_envs)
-                if buffer.replay_steps[row, column] != steps:  # overwritten since it was proven: not a plan
+                if buffer.replay_steps[row, column] != steps:  # overwritten (a FIFO buffer wrapped) since proven
                     self.plans[env] = -1
+                    self.counts["replays_lost"] += 1  # the controller takes over from an unproven state
                     continue
                 actions[env] = buffer.actions[row, column]
                 fallback[env] = False

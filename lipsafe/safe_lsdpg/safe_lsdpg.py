@@ -389,8 +389,9 @@ class SafeLSDPG(LSDPG):
         (the executed action's bound fits, or, under the margin certificate, it is the controller's from a
         proven state) and ``false_certifications`` (certified, yet the step cost); under the margin
         certificate also ``margin_certified`` / ``recoverable`` (the actor's action passed each check),
-        ``fallback`` (the controller's action, nothing else certified), ``uncertified`` and ``replayed`` (a
-        stored action of a replayed way back, ``replay_way_back``). A refused step
+        ``fallback`` (the controller's action, nothing else certified), ``uncertified``, ``replayed`` (a
+        stored action of a replayed way back, ``replay_way_back``) and ``replays_lost`` (a replay whose rows the
+        buffer overwrote before it ran). A refused step
         can be certified (a step toward the controller's action was), so refused + certified can exceed steps."""
         return self.margin_shield.counts if self.margin_certified else self._critic_shield_counts
 
