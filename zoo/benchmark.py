@@ -297,8 +297,9 @@ def _run_learner(
     if run.interrupted:  # Ctrl-C / SIGTERM: a cut-short run is not a result; stop the suite (it resumes)
         raise KeyboardInterrupt
     eval_env = normalized_env(make_env(config, 1, 10_000 + cell.seed), config, None, training=False)
-    if config.normalize is not None:  # evaluate with the training statistics
-        eval_env.obs_rms = run.model.get_vec_normalize_env().obs_rms
+    normalizer = run.model.get_vec_normalize_env() if config.normalize is not None else None
+    if normalizer is not None:  # evaluate with the training statistics
+        eval_env.obs_rms = normalizer.obs_rms
     successes: list[float] = []
 
     def record_success(local: dict[str, Any], _: dict[str, Any]) -> None:
@@ -313,7 +314,6 @@ def _run_learner(
     # The cost of the deterministic policy, on the unwrapped task (a separate set of episodes); a normalised
     # run's policy sees its observations through the training statistics, as it did when it learned.
     if not config.env_wrappers:
-        normalizer = run.model.get_vec_normalize_env() if config.normalize is not None else None
         predict = lambda o: run.model.predict(  # noqa: E731
             o if normalizer is None else normalizer.normalize_obs(o), deterministic=True
         )[0]

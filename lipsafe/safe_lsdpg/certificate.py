@@ -320,7 +320,8 @@ class MarginShield:
                 self.runs[env].append(buffer.pos * buffer.n_envs + env)
             else:
                 self.runs[env] = None
-                self.segments[env].append(buffer.pos * buffer.n_envs + env)
+                if self.replay:
+                    self.segments[env].append(buffer.pos * buffer.n_envs + env)
             if done:
                 self._finish(buffer, env, margins_of(infos)[env])
                 self.runs[env] = None  # the next episode is the learner's until the controller takes over
@@ -339,12 +340,11 @@ class MarginShield:
         margins[-1] = last_margin  # the last transition is not stored yet
         values = controller_values(margins)
         buffer.recovery_values[rows, envs] = values
-        segment = np.asarray(self.segments[env], dtype=np.int64)
-        constants = self.constants()
+        constants = self.constants() if self.replay else None
         # The learner's steps that led to where the controller took over: replayed, they are ways back too.
-        if self.replay and len(segment) and constants is not None:
-            seg_rows, seg_envs = np.divmod(segment, buffer.n_envs)
+        if self.segments[env] and constants is not None:
+            seg_rows, seg_envs = np.divmod(np.asarray(self.segments[env], dtype=np.int64), buffer.n_envs)
             if (seg_rows[-1] + 1) % buffer.buffer_size == rows[0]:  # the run starts where the segment ended
                 replayed = replay_values(buffer.margins[seg_rows, seg_envs], float(values[0]), constants)
                 buffer.recovery_values[seg_rows, seg_envs] = replayed
-                buffer.replay_steps[seg_rows, seg_envs] = np.arange(len(segment), 0, -1)
+                buffer.replay_steps[seg_rows, seg_envs] = np.arange(len(seg_rows), 0, -1)

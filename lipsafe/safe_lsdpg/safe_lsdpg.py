@@ -602,7 +602,7 @@ class SafeLSDPG(LSDPG):
             self.logger.record("safety/recoverable_fraction", counts["recoverable"] / steps)
             self.logger.record("safety/fallback_fraction", counts["fallback"] / steps)
             self.logger.record("safety/uncertified_steps", counts["uncertified"])
-            self.logger.record("safety/replayed_fraction", counts.get("replayed", 0) / steps)
+            self.logger.record("safety/replayed_fraction", counts["replayed"] / steps)
             constants = self.margin_shield.constants()
             if constants is not None:
                 self.logger.record("lipschitz/transition_state", constants.state)
