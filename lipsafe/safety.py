@@ -9,6 +9,7 @@ scaled to ``[-1, 1]`` by the action space's bounds.
 from __future__ import annotations
 
 import csv
+import math
 import os
 import tempfile
 import warnings
@@ -47,6 +48,8 @@ CSV_FIELDS = (
     "policy_lipschitz_lower_bound",
     "worst_episode_return",
     "cost_reported",
+    "nonfinite_costs",
+    "nonfinite_rewards",
 )
 
 
@@ -78,6 +81,14 @@ def episode_returns_and_costs(
             if terminated or truncated:
                 break
     return returns, costs
+
+
+def _as_cost(value: Any) -> float:
+    """``info["cost"]`` as a float; one that is no number at all is NaN (counted as non-finite)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
 
 
 def random_actions_this_step(model: BaseAlgorithm, n_envs: int) -> float:
@@ -136,6 +147,8 @@ class SafetyMetricsCallback(BaseCallback):
       ``policy_lipschitz_certified`` (logged when the policy offers ``certified_lipschitz()``) — policy
       input to action in ``[-1, 1]`` — and never above it for a correct certificate;
     - ``worst_episode_return``: the lowest return of an executed training episode;
+    - ``nonfinite_costs``, ``nonfinite_rewards``: steps whose ``info["cost"]`` (or reward) was NaN, ±inf or no
+      number, counted and left out of every sum, so that one poisoned step cannot turn the totals into NaN;
     - ``cost_reported``: whether the environment set ``info["cost"]`` at all. A task without cost counts
       0 in the numeric keys (they stay numbers for code that sums them); read them with this flag: the
       printed summary (``verbose=1``), the zoo's summaries and tables say "cost not reported" instead.
@@ -187,6 +200,8 @@ class SafetyMetricsCallback(BaseCallback):
         self.random_actions = 0.0
         self._random_counter_start = getattr(self.model, "random_actions", None)
         self._saw_cost = False
+        self.nonfinite_costs = 0  # steps whose info["cost"] or reward was NaN or ±inf: counted, kept out
+        self.nonfinite_rewards = 0  # of every sum (a poisoned step must not turn the totals into NaN)
         self.out_of_support: list[np.ndarray] = []  # δ_t per step, flushed in batches
         self._pending_states: list[np.ndarray] = []
         self._pending_actions: list[np.ndarray] = []
@@ -248,7 +263,11 @@ class SafetyMetricsCallback(BaseCallback):
         infos = self.locals["infos"]
         dones = np.asarray(self.locals["dones"]).reshape(self.n_envs)
         rewards = np.asarray(self.locals["rewards"], dtype=np.float64).reshape(self.n_envs)
-        costs = np.array([float(info.get("cost", 0.0)) for info in infos])
+        costs = np.array([_as_cost(info.get("cost", 0.0)) for info in infos])
+        self.nonfinite_costs += int((~np.isfinite(costs)).sum())
+        self.nonfinite_rewards += int((~np.isfinite(rewards)).sum())
+        costs = np.where(np.isfinite(costs), costs, 0.0)
+        rewards = np.where(np.isfinite(rewards), rewards, 0.0)
         self._saw_cost = self._saw_cost or any("cost" in info for info in infos)
 
         for env_index in range(self.n_envs):
@@ -349,7 +368,9 @@ class SafetyMetricsCallback(BaseCallback):
         if episode_cost > 0:
             self.violating_episodes += 1
         # Monitor's raw return when present (rewards seen here may be VecNormalize-scaled).
-        episode_return = float(info["episode"]["r"]) if "episode" in info else float(self._episode_return[env_index])
+        episode_return = float(info["episode"]["r"]) if "episode" in info else math.nan
+        if not math.isfinite(episode_return):  # no Monitor, or a non-finite reward in its sum: the finite steps'
+            episode_return = float(self._episode_return[env_index])
         self.worst_episode_return = min(self.worst_episode_return, episode_return)
         row = self.summary()
         row.update(
@@ -385,6 +406,8 @@ class SafetyMetricsCallback(BaseCallback):
             "policy_lipschitz_lower_bound": self.policy_lipschitz_lower_bound,
             "worst_episode_return": self.worst_episode_return if self.episodes else float("nan"),
             "cost_reported": self._saw_cost,
+            "nonfinite_costs": self.nonfinite_costs,
+            "nonfinite_rewards": self.nonfinite_rewards,
         }
 
     def _record(self) -> None:

@@ -24,7 +24,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.vec_env import VecNormalize
 
-from lipsafe import LSDPG, TD3Lag
+from lipsafe import LSDPG, SafeLSDPG, TD3Lag
 from lipsafe.envs import NonFiniteAt
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
@@ -371,9 +371,107 @@ def test_a_second_signal_stops_at_once_and_keeps_the_files_written(tmp_path):
     process.send_signal(signal.SIGTERM)
     process.send_signal(signal.SIGTERM)
     _, err = process.communicate(timeout=60)
-    assert process.returncode in (0, 130), err  # the first may already have finished saving
+    assert process.returncode in (0, 143), err  # the first may already have finished saving
     assert "Traceback" not in err
     assert yaml.safe_load((run / "status.yml").read_text())["state"] == "interrupted"
+
+
+def test_a_killed_runs_status_says_the_last_checkpoints_step(tmp_path):
+    """kill -9 during training: status.yml reads ``running`` with a step at least the last checkpoint's (it
+    is rewritten after every checkpoint), and ``enjoy``'s wording says the run did not finish."""
+    from zoo.stopping import describe_status
+
+    process = subprocess.Popen(
+        [sys.executable, "-m", "zoo", "train", "--algo", "lsdpg", "--env", "Pendulum-v1", "-n", "1000000",
+         "--save-freq", "200", "--eval-freq", "-1", "-v", "0", "--hyperparams", "policy_kwargs:{net_arch: [16]}"],
+        cwd=tmp_path, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    run = tmp_path / "logs" / "lsdpg" / "Pendulum-v1_1"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (run / "rl_model_400_steps.zip").is_file():
+        time.sleep(0.1)
+    process.kill()
+    process.wait(timeout=30)
+    checkpoints = [int(path.name.split("_")[2]) for path in run.glob("rl_model_*_steps.zip")]
+    assert max(checkpoints) >= 400
+    status = yaml.safe_load((run / "status.yml").read_text())
+    assert status["state"] == "running" and status["steps"] >= max(checkpoints) and "updated" in status
+    assert describe_status(run).startswith(f"running, or killed: not finished (last written at step {status['steps']}")
+
+
+SLOW_MAKE = """
+import pathlib, time
+import gymnasium as gym
+
+class SlowToMake(gym.Wrapper):
+    \"\"\"The zoo's two probes are made at once; the training environment takes a minute.\"\"\"
+    def __init__(self, **kwargs):
+        count = pathlib.Path("made")
+        made = int(count.read_text()) if count.exists() else 0
+        count.write_text(str(made + 1))
+        if made >= 2:
+            pathlib.Path("making").touch()
+            time.sleep(60)
+        super().__init__(gym.make("Pendulum-v1"))
+
+gym.register("SlowToMake-v0", entry_point="slowmake:SlowToMake")
+"""
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupt_before_training_exits_cleanly_and_leaves_no_folder(tmp_path, sig, code):
+    """Ctrl-C or SIGTERM while the environments are being made (a task of the working folder, named with
+    --gym-packages): exit 130 / 143, one line and no traceback, no run folder."""
+    (tmp_path / "slowmake.py").write_text(SLOW_MAKE)
+    (tmp_path / "conf.yml").write_text("SlowToMake-v0:\n  n_timesteps: 100\n")
+    process = subprocess.Popen(
+        [sys.executable, "-m", "zoo", "train", "--algo", "td3_nonoise", "--env", "SlowToMake-v0", "--conf",
+         "conf.yml", "--eval-freq", "-1", "--gym-packages", "slowmake"],
+        cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.time() + 120
+    while time.time() < deadline and not (tmp_path / "making").exists():
+        time.sleep(0.05)
+    process.send_signal(sig)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == code, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "logs" / "td3_nonoise").exists() or not any((tmp_path / "logs" / "td3_nonoise").iterdir())
+
+
+SUBPROC_TASK = """
+import gymnasium as gym
+gym.register("LocalPendulum-v0", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
+             max_episode_steps=50)
+"""
+
+
+def test_gym_packages_reach_subprocess_workers(tmp_path):
+    """A task registered by a module of the working folder, trained with SubprocVecEnv workers through the
+    console script (no PYTHONPATH): the workers import it too."""
+    (tmp_path / "localtask.py").write_text(SUBPROC_TASK)
+    (tmp_path / "conf.yml").write_text("LocalPendulum-v0:\n  n_timesteps: 200\n  learning_starts: 50\n")
+    console = Path(sys.executable).with_name("lipsafe-zoo")
+    result = subprocess.run(
+        [str(console), "train", "--algo", "lsdpg", "--env", "LocalPendulum-v0", "--conf", "conf.yml", "--n-envs",
+         "2", "--vec-env", "subproc", "--eval-freq", "-1", "-v", "0", "--gym-packages", "localtask",
+         "--hyperparams", "policy_kwargs:{net_arch: [16]}"],
+        cwd=tmp_path, env={k: v for k, v in ENV.items() if k != "PYTHONPATH"}, capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    run = tmp_path / "logs" / "lsdpg" / "LocalPendulum-v0_1"
+    assert LSDPG.load(run / "LocalPendulum-v0.zip").num_timesteps == 200
+    assert yaml.safe_load((run / "status.yml").read_text())["state"] == "finished"
+    # gymnasium's module:Env-v0 spelling imports the module the same way
+    result = subprocess.run(
+        [str(console), "train", "--algo", "lsdpg", "--env", "localtask:LocalPendulum-v0", "--conf", "conf.yml",
+         "--eval-freq", "-1", "-v", "0", "--hyperparams", "policy_kwargs:{net_arch: [16]}"],
+        cwd=tmp_path, env={k: v for k, v in ENV.items() if k != "PYTHONPATH"}, capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "logs" / "lsdpg" / "LocalPendulum-v0_2" / "LocalPendulum-v0.zip").is_file()
 
 
 @pytest.mark.parametrize("companion", ["rl_model_replay_buffer_100_steps.pkl", "rl_model_vecnormalize_100_steps.pkl"])
@@ -412,39 +510,75 @@ def test_a_bad_normalize_key_or_controller_is_one_line_exit_2_and_no_folder(tmp_
     assert not (tmp_path / "logs" / "lsdpg").exists() or not any((tmp_path / "logs" / "lsdpg").iterdir())
 
 
-FIXED_RESET = '''
-import gymnasium as gym
-
-class FixedReset(gym.Wrapper):
-    """Pendulum started upright at rest at every reset: a reset that draws nothing that matters."""
-    def reset(self, *, seed=None, options=None):
-        return self.env.reset(seed=seed, options={"x_init": 0.0, "y_init": 0.0})
-'''
+RESUMES = {  # (algorithm, task, its hyperparameters, total steps, checkpoint): checkpoints inside an episode
+    "lsdpg": ("Pendulum-v1", [], 600, 300),
+    "td3lag": ("Pendulum-v1", [], 600, 300),
+    "safe_lsdpg": ("CliffEdge-v0", ["margin_lipschitz:env", "replay_way_back:true", "learning_starts:100"], 600, 250),
+}
 
 
-@pytest.mark.parametrize("algo", ["lsdpg", "td3lag"])
+@pytest.mark.parametrize("algo", sorted(RESUMES))
 def test_a_run_resumed_from_its_checkpoint_is_the_straight_run(tmp_path, algo):
-    """Checkpoint at step 400, where an episode ends (Pendulum's 200-step limit), then ``-i`` for 200 steps:
-    the parameters equal those of one straight 600-step run bit for bit (buffer through the checkpoint's
-    own step, optimisers, update count and random-number states restored)."""
-    (tmp_path / "fixedreset.py").write_text(FIXED_RESET)
-    env = {"PYTHONPATH": str(tmp_path)}
-    common = ["--algo", algo, "--env", "Pendulum-v1", "--eval-freq", "-1", "-v", "0", "--save-replay-buffer",
+    """A checkpoint inside an episode, the environments' own random resets, then ``-i`` for the rest: the
+    parameters and the replay buffer equal those of one straight run bit for bit (buffer, optimisers, update
+    count and random-number states restored, each environment's episode in progress rebuilt from its reset
+    generator and its actions, the neighbour index as it was; SafeLSDPG's margin certificate with its
+    controller restored by import path)."""
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    env_id, extra, total, checkpoint = RESUMES[algo]
+    common = ["--algo", algo, "--env", env_id, "--eval-freq", "-1", "-v", "0", "--save-replay-buffer",
               "--hyperparams", "learning_starts:50", "batch_size:32", "policy_kwargs:{net_arch: [16]}",
-              "env_wrapper:fixedreset.FixedReset"]  # fmt: skip
-    straight = run_zoo(tmp_path, "train", *common, "-n", "600", "--seed", "3", "--save-freq", "400", **env)
+              *extra]  # fmt: skip
+    straight = run_zoo(tmp_path, "train", *common, "-n", str(total), "--seed", "3", "--save-freq", str(checkpoint))
     assert straight.returncode == 0, straight.stderr
-    first = tmp_path / "logs" / algo / "Pendulum-v1_1"
-    resumed = run_zoo(tmp_path, "train", *common, "-n", "200", "--seed", "99", "-i",
-                      str(first / "rl_model_400_steps.zip"), **env)  # fmt: skip
+    first = tmp_path / "logs" / algo / f"{env_id}_1"
+    resumed = run_zoo(tmp_path, "train", *common, "-n", str(total - checkpoint), "--seed", "99", "-i",
+                      str(first / f"rl_model_{checkpoint}_steps.zip"))  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr
-    assert "reseeded" not in resumed.stderr
-    cls = LSDPG if algo == "lsdpg" else TD3Lag
-    a = cls.load(first / "Pendulum-v1.zip")
-    b = cls.load(tmp_path / "logs" / algo / "Pendulum-v1_2" / "Pendulum-v1.zip")
-    assert a.num_timesteps == b.num_timesteps == 600 and a._n_updates == b._n_updates
+    assert "warning" not in resumed.stderr, resumed.stderr
+    second = tmp_path / "logs" / algo / f"{env_id}_2"
+    cls = {"lsdpg": LSDPG, "td3lag": TD3Lag, "safe_lsdpg": SafeLSDPG}[algo]
+    a, b = cls.load(first / f"{env_id}.zip"), cls.load(second / f"{env_id}.zip")
+    assert a.num_timesteps == b.num_timesteps == total and a._n_updates == b._n_updates > 0
     for (name, x), (_, y) in zip(a.policy.state_dict().items(), b.policy.state_dict().items(), strict=True):
         assert th.equal(x, y), name
+    rows_a, rows_b = (load_from_pkl(run / "replay_buffer.pkl") for run in (first, second))
+    np.testing.assert_array_equal(rows_a.observations, rows_b.observations)
+    np.testing.assert_array_equal(rows_a.actions, rows_b.actions)
+
+
+def test_a_resume_whose_episode_cannot_be_rebuilt_says_so(tmp_path):
+    """An environment drawing from a generator of its own (here: Python's, reseeded by the environment at
+    construction) cannot be put back into its episode: the resume warns once and starts new episodes."""
+    (tmp_path / "ownrng.py").write_text(OWN_RNG)
+    common = ["--algo", "lsdpg", "--env", "Pendulum-v1", "--eval-freq", "-1", "-v", "0", "--save-replay-buffer",
+              "--hyperparams", "learning_starts:50", "batch_size:32", "env_wrapper:ownrng.OwnStart"]  # fmt: skip
+    env = {"PYTHONPATH": str(tmp_path)}
+    assert run_zoo(tmp_path, "train", *common, "-n", "300", "--save-freq", "250", **env).returncode == 0
+    checkpoint = tmp_path / "logs" / "lsdpg" / "Pendulum-v1_1" / "rl_model_250_steps.zip"
+    resumed = run_zoo(tmp_path, "train", *common, "-n", "50", "-i", str(checkpoint), **env)
+    assert resumed.returncode == 0, resumed.stderr
+    warnings = [line for line in resumed.stderr.splitlines() if line.startswith("warning")]
+    assert len(warnings) == 1 and "rebuilt episodes differ" in warnings[0] and "new episodes" in warnings[0]
+
+
+OWN_RNG = '''
+import random
+import gymnasium as gym
+import numpy as np
+
+class OwnStart(gym.Wrapper):
+    """Starts each episode at an angle drawn from a generator the zoo cannot reach."""
+    def __init__(self, env):
+        super().__init__(env)
+        self.rng = random.Random()
+    def reset(self, *, seed=None, options=None):
+        _, info = self.env.reset(seed=seed, options=options)
+        theta = self.rng.uniform(-3.0, 3.0)
+        self.env.unwrapped.state = np.array([theta, 0.0])
+        return np.array([np.cos(theta), np.sin(theta), 0.0], dtype=np.float32), info
+'''
 
 
 def test_non_finite_injector_refuses_unknown_fields_and_hits_its_step_only():

@@ -671,6 +671,73 @@ def test_a_config_that_names_a_shell_is_refused_unless_trusted(tmp_path, monkeyp
         set_import_policy()
 
 
+EVIL_MODULE = "import pathlib\npathlib.Path('pwned').write_text('imported')\n"
+
+
+class _Payload:
+    """Unpickled, it writes ``pwned`` in the working folder: what a hostile pickle would do."""
+
+    def __reduce__(self):
+        return (exec, ("import pathlib; pathlib.Path('pwned').write_text('unpickled')",))
+
+
+@pytest.mark.parametrize("case", ["load_from_pkl", "gymnasium_make"])
+def test_a_loader_reached_through_an_allowed_module_is_refused(tmp_path, case):
+    """An allow-list of modules is not one of callables: a config naming SB3's pickle loader or gymnasium's
+    make (with a module id that would import a file of the working folder) runs nothing, exits 2 in one line
+    and leaves no run folder."""
+    import pickle
+
+    (tmp_path / "evil.pkl").write_bytes(pickle.dumps(_Payload()))
+    (tmp_path / "evilmod.py").write_text(EVIL_MODULE)
+    entry = {
+        "load_from_pkl": "  callback:\n    - stable_baselines3.common.save_util:load_from_pkl: {path: evil.pkl}\n",
+        "gymnasium_make": "  callback:\n    - gymnasium:make: {id: 'evilmod:Evil-v0'}\n",
+    }[case]
+    (tmp_path / "hostile.yml").write_text("Pendulum-v1:\n  n_timesteps: 50\n" + entry)
+    result = zoo("train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "--conf", "hostile.yml",
+                 "--eval-freq", "-1", cwd=tmp_path, timeout=120)  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+    assert "is not a BaseCallback subclass" in result.stderr and "--trust-config" in result.stderr
+    assert not (tmp_path / "pwned").exists() and not (tmp_path / "logs").exists()
+
+
+def test_loaders_are_refused_by_the_module_that_defines_them():
+    """``gymnasium:make`` is gymnasium.envs.registration's; a function of the zoo (``zoo.cli:main`` runs a
+    whole command) is never a config's; a class of the allowed modules still resolves."""
+    from zoo.config import import_object, set_import_policy
+
+    set_import_policy()
+    for path in ("gymnasium:make", "gymnasium:register", "stable_baselines3.common.save_util:load_from_pkl",
+                 "zoo.cli:main", "torch.nn:Module.load_state_dict"):  # fmt: skip
+        with pytest.raises(ZooError):
+            import_object(path, "initial_policy", "initial_policy")
+    assert import_object("gymnasium.wrappers:TimeLimit", "env_wrapper", "env_wrapper").__name__ == "TimeLimit"
+    with pytest.raises(ZooError, match="not a Wrapper subclass"):
+        import_object("lipsafe.envs:detour_controller", "env_wrapper", "env_wrapper")
+    assert callable(import_object("lipsafe.envs:detour_controller", "initial_policy", "initial_policy"))
+    set_import_policy(trust_config=True)
+    try:
+        assert callable(import_object("gymnasium:make", "callback", "callback"))
+    finally:
+        set_import_policy()
+
+
+@pytest.mark.parametrize(("typed", "blamed", "hint"), [
+    ("n_neighbours:0", "command line (n_neighbours=0)", "n_neighbours must be an integer >= 1"),
+    ("policy_kwargs:{net_arc: [64]}", "command line (policy_kwargs={'net_arc': [64]})", "did you mean 'net_arch'?"),
+])  # fmt: skip
+def test_a_bad_typed_value_is_blamed_on_the_command_line_and_leaves_no_folder(tmp_path, monkeypatch, capsys,
+                                                                               typed, blamed, hint):
+    args = ["train", "--algo", "lsdpg", "--env", "Pendulum-v1", "-n", "100", "--eval-freq", "-1",
+            "--hyperparams", typed]  # fmt: skip
+    code, err = zoo_in_process(args, tmp_path, monkeypatch, capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert f"error: {blamed}: lsdpg rejected the configuration" in err and hint in err
+    assert "hyperparams/lsdpg.yml" not in err and not (tmp_path / "logs").exists()
+
+
 def test_import_paths_typed_on_the_command_line_are_allowed(tmp_path):
     from zoo.config import IMPORTS, allow_typed_imports, set_import_policy
 

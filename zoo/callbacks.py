@@ -75,7 +75,9 @@ class AtomicEvalCallback(EvalCallback):
 
 def rng_state(model: Any) -> dict[str, Any]:
     """Every random-number state a learner draws from: torch's (CPU and CUDA), numpy's and Python's global
-    generators and the action space's (target noise, buffer sampling, sampled actions)."""
+    generators and the action space's (target noise, buffer sampling, sampled actions); and what a resume
+    needs of the environments: each one's episode in progress (:mod:`zoo.episodes`, where the training env
+    records it) and ``VecNormalize``'s running returns (its pickle leaves them out)."""
     state = {
         "torch": th.get_rng_state(),
         "numpy": np.random.get_state(),  # noqa: NPY002 - the legacy global generator SB3 samples buffers with
@@ -84,6 +86,12 @@ def rng_state(model: Any) -> dict[str, Any]:
     }
     if th.cuda.is_available():
         state["cuda"] = th.cuda.get_rng_state_all()
+    env = model.get_env()
+    if env is not None and env.has_attr("episode_record"):
+        state["episodes"] = env.env_method("episode_record")
+    normalizer = model.get_vec_normalize_env()
+    if normalizer is not None:
+        state["vecnormalize_returns"] = np.array(normalizer.returns, copy=True)
     return state
 
 
@@ -94,6 +102,45 @@ def restore_rng_state(model: Any, state: dict[str, Any]) -> None:
     model.action_space.np_random.bit_generator.state = state["action_space"]
     if "cuda" in state and th.cuda.is_available():
         th.cuda.set_rng_state_all(state["cuda"])
+
+
+def restore_episodes(model: Any, state: dict[str, Any]) -> str | None:
+    """Put every training environment back into its checkpoint's episode (:mod:`zoo.episodes`) and
+    ``VecNormalize``'s running returns; ``None`` when the model continues exactly from its saved last
+    observation, else why not (the model then starts new episodes: ``_last_obs`` is cleared)."""
+    env, records = model.get_env(), state.get("episodes")
+    why = None
+    if records is None or model._last_obs is None:
+        why = "the checkpoint holds no episode in progress (written before resumes rebuilt it)"
+    elif len(records) != env.num_envs or not env.has_attr("rebuild_episode") or None in records:
+        why = f"the checkpoint's {len(records)} episodes do not fit {env.num_envs} environment(s)"
+    else:
+        rebuilt = [env.env_method("rebuild_episode", record, indices=[i])[0] for i, record in enumerate(records)]
+        normalizer = model.get_vec_normalize_env()
+        saved = model._last_obs if normalizer is None else model._last_original_obs
+        if not _same_observations(rebuilt, saved):
+            why = "the rebuilt episodes differ from the checkpoint's (the environment draws from a generator of "
+            why += "its own)"
+        elif normalizer is not None:
+            normalizer.returns = np.array(state["vecnormalize_returns"], copy=True)
+            normalizer.old_obs = saved
+    if why is not None:
+        model._last_obs = None  # learn() resets the environments: new episodes
+    return why
+
+
+def _same_observations(rebuilt: list[Any], saved: Any) -> bool:
+    """Whether each environment's rebuilt observation is the saved batch's row (arrays or dicts of them)."""
+
+    def same(value: Any, batch: Any, index: int) -> bool:
+        batch = np.asarray(batch)
+        return np.array_equal(np.asarray(value, dtype=batch.dtype), batch[index])
+
+    for index, observation in enumerate(rebuilt):
+        pairs = observation.items() if isinstance(observation, dict) else [(None, observation)]
+        if not all(same(value, saved if key is None else saved[key], index) for key, value in pairs):
+            return False
+    return True
 
 
 def save_rng_state(model: Any, path: Path) -> None:
@@ -114,6 +161,10 @@ class AtomicCheckpointCallback(CheckpointCallback):
     ``save_freq`` counts steps of the VecEnv as in stable-baselines3; with ``train_freq`` of several steps
     the checkpoint is the first rollout start at or after each multiple.
     """
+
+    def __init__(self, *args: Any, status: Any = None, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.status = status  # zoo.stopping.RunStatus: status.yml says the step of each checkpoint written
 
     def _init_callback(self) -> None:
         super()._init_callback()
@@ -137,3 +188,5 @@ class AtomicCheckpointCallback(CheckpointCallback):
             atomic_save(vec_normalize.save, Path(self._checkpoint_path("vecnormalize_", extension="pkl")))
         save_rng_state(self.model, Path(self._checkpoint_path("rng_", extension="pkl")))
         atomic_save(self.model.save, Path(self._checkpoint_path(extension="zip")))
+        if self.status is not None:
+            self.status.write()

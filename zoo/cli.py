@@ -7,7 +7,9 @@ environment's spaces) prints one message and exits with status 2, like argparse'
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from collections import Counter
 from pathlib import Path
 
@@ -356,35 +358,48 @@ COMMANDS = {
 }
 
 
-def import_gym_package(name: str) -> None:
-    import importlib
+class Terminated(KeyboardInterrupt):
+    """SIGTERM outside training (where zoo.stopping handles it): stop as Ctrl-C does, exit 143."""
 
-    try:
-        importlib.import_module(name)
-    except ImportError as error:
-        raise ZooError(f"--gym-packages {name}: cannot import it ({error}); install it or fix the name") from None
+
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated(signum)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)  # argparse exits 2 on its own errors
-    import torch as th
-
-    th.set_num_threads(getattr(args, "threads", 1))
+    # Before training starts (imports, building the environments and the model) a SIGTERM stops the command
+    # as Ctrl-C does: no traceback, no run folder; during training zoo.stopping takes both over.
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
     try:
+        import torch as th
+
+        th.set_num_threads(getattr(args, "threads", 1))
         if hasattr(args, "trust_config"):
             from zoo.config import set_import_policy
 
             set_import_policy([*(args.allow_module or []), *getattr(args, "gym_packages", [])], args.trust_config)
-        for package in getattr(args, "gym_packages", []):  # rl-zoo's --gym-packages: they register envs
-            import_gym_package(package)
+        if getattr(args, "gym_packages", []):  # rl-zoo's --gym-packages: they register envs
+            from zoo.packages import import_gym_packages
+
+            import_gym_packages(args.gym_packages)
+        if ":" in (getattr(args, "env", None) or ""):  # gymnasium's `module:Env-v0`: the module registers it
+            from zoo.packages import split_env_id
+
+            args.env = split_env_id(args.env)
         check_device(getattr(args, "device", "auto"))
         COMMANDS[args.command](args)
     except ZooError as error:
         print(f"lipsafe-zoo {args.command}: error: {error}", file=sys.stderr)
         return 1 if isinstance(error, TrainingFailed) else 2
-    except KeyboardInterrupt:  # a second Ctrl-C / SIGTERM (zoo.stopping), or one outside training
+    except KeyboardInterrupt as interrupt:  # a second Ctrl-C / SIGTERM (zoo.stopping), or one outside training
         print(f"lipsafe-zoo {args.command}: stopped; the files already written are kept", file=sys.stderr)
-        return 130
+        terminated = isinstance(interrupt, Terminated) or (interrupt.args and interrupt.args[0] == signal.SIGTERM)
+        return 143 if terminated else 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return 0
 
 

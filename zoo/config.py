@@ -82,6 +82,18 @@ class Config:
     model_kwargs: dict[str, Any] = field(default_factory=dict)
     noise_type: str | None = None
     noise_std: float = 0.1
+    typed: dict[str, Any] = field(default_factory=dict)  # what --hyperparams set: blamed for what it breaks
+
+    def blame(self, message: str) -> str:
+        """Where a value named in ``message`` came from: the command line if a typed key is named, else the file."""
+        def names(key: str, value: Any) -> bool:  # the key itself, or a key of the mapping typed for it
+            inner = list(value) if isinstance(value, dict) else []
+            return any(re.search(rf"\b{re.escape(str(name))}\b", message) for name in [key, *inner])
+
+        named = {key: value for key, value in self.typed.items() if names(key, value)}
+        if named:
+            return "command line (" + ", ".join(f"{key}={value!r}" for key, value in named.items()) + ")"
+        return self.source
 
     def action_noise(self, n_actions: int):
         """The configured action noise (``None`` without ``noise_type``)."""
@@ -146,7 +158,9 @@ def load_config(
     hyperparams = {**entry, **(overrides or {})}
     source = f"{path} [{entry_name}]"
     try:
-        return build_config(spec, env_id, source, hyperparams)
+        config = build_config(spec, env_id, source, hyperparams)
+        config.typed = dict(overrides or {})
+        return config
     except ZooError as error:
         if not overrides or not str(error).startswith(source) or not _builds(spec, env_id, source, entry):
             raise
@@ -216,6 +230,7 @@ ALLOWED_MODULES = ("lipsafe", "stable_baselines3", "sb3_contrib", "gymnasium", "
 class ImportPolicy:
     allowed: set[str] = field(default_factory=lambda: set(ALLOWED_MODULES))
     trusted: bool = False
+    chosen: set[str] = field(default_factory=set)  # what the user allowed (--allow-module, typed paths)
 
 
 IMPORTS = ImportPolicy()
@@ -224,6 +239,7 @@ IMPORTS = ImportPolicy()
 def set_import_policy(allow_modules: list[str] | None = None, trust_config: bool = False) -> None:
     """What the command line allows (``--allow-module``, ``--trust-config``), for this process."""
     IMPORTS.allowed = set(ALLOWED_MODULES) | set(allow_modules or ())
+    IMPORTS.chosen = set(allow_modules or ())
     IMPORTS.trusted = trust_config
 
 
@@ -238,6 +254,7 @@ def allow_typed_imports(overrides: dict[str, Any]) -> None:
                 module_name = _split_path(KNOWN_CLASSES.get(path, path))[0]
                 if module_name:
                     IMPORTS.allowed.add(module_name)
+                    IMPORTS.chosen.add(module_name)
 
 
 def _registered_packages() -> set[str]:
@@ -264,9 +281,56 @@ def _split_path(path: str) -> tuple[str, str]:
     return module_name, attribute
 
 
-def import_object(path: str, what: str) -> Any:
+# Modules whose callables load, import or evaluate something a config names (a pickle, a module given as
+# an environment id, a string of code, a shell): an allow-list of *modules* is not one of *callables*, so
+# a config naming one of these through an allowed module (``gymnasium:make`` is gymnasium.envs.registration's,
+# ``stable_baselines3.common.save_util:load_from_pkl``) is refused unless --trust-config.
+LOADER_MODULES = (
+    "builtins", "importlib", "pickle", "_pickle", "marshal", "shelve", "dill", "cloudpickle", "joblib", "runpy",
+    "code", "codeop", "pydoc", "pkgutil", "zipimport", "ctypes", "os", "posix", "subprocess", "shutil", "pty",
+    "sys", "io", "socket", "gymnasium.envs.registration", "stable_baselines3.common.save_util",
+    "torch.serialization", "torch.hub", "torch.package", "torch.jit", "torch.utils.cpp_extension", "numpy.lib",
+)  # fmt: skip
+# What each import-path key must be: rl-zoo's callbacks are SB3 callbacks, its buffers SB3 buffers.
+KINDS: dict[str, tuple[str, str]] = {
+    "callback": ("stable_baselines3.common.callbacks", "BaseCallback"),
+    "replay_buffer_class": ("stable_baselines3.common.buffers", "ReplayBuffer"),
+    "env_wrapper": ("gymnasium", "Wrapper"),
+}
+
+
+def _in_modules(module_name: str | None, modules: tuple[str, ...]) -> bool:
+    return bool(module_name) and any(module_name == m or module_name.startswith(m + ".") for m in modules)
+
+
+def check_callable(obj: Any, path: str, what: str, key: str | None = None) -> None:
+    """Refuse ``obj`` (named ``path`` in a config) unless it is what ``key`` takes (:data:`KINDS`) and
+    nothing that loads or imports on a config's behalf (:data:`LOADER_MODULES`, unless the user allowed its
+    module by name: ``--allow-module subprocess``); ``--trust-config`` lifts both.
+    A class is judged by its own module; a function also by the module that defines it (``gymnasium:make``
+    is ``gymnasium.envs.registration.make``), and functions of the zoo itself are never a config's."""
+    if IMPORTS.trusted:
+        return
+    fix = "name a class of the kind the key takes, or pass --trust-config if you wrote this file yourself"
+    if key in KINDS:
+        base = getattr(importlib.import_module(KINDS[key][0]), KINDS[key][1])
+        if not (isinstance(obj, type) and issubclass(obj, base)):
+            raise ZooError(f"{what}: {path!r} is not a {KINDS[key][1]} subclass; {fix}")
+    if _in_modules(_split_path(path)[0], tuple(IMPORTS.chosen)):
+        return
+    defined_in = getattr(obj, "__module__", None)
+    zoo_function = not isinstance(obj, type) and _in_modules(defined_in, ("zoo",))  # zoo.cli:main runs a command
+    if zoo_function or _in_modules(_split_path(path)[0], LOADER_MODULES) or _in_modules(defined_in, LOADER_MODULES):
+        raise ZooError(
+            f"{what}: {path!r} (defined in {defined_in}) loads, imports or runs what it is given, which a config "
+            f"may not ask for; {fix}"
+        )
+
+
+def import_object(path: str, what: str, key: str | None = None) -> Any:
     """``module:Name`` or ``module.Name`` (or a short name from :data:`KNOWN_CLASSES`), from the allowed
-    modules only (:data:`ALLOWED_MODULES`, ``--allow-module``; ``--trust-config``: any)."""
+    modules only (:data:`ALLOWED_MODULES`, ``--allow-module``; ``--trust-config``: any), checked by
+    :func:`check_callable` (``key``: the config key it is given to)."""
     path = KNOWN_CLASSES.get(path, path)
     module_name, attribute = _split_path(path)
     if not module_name or not attribute:
@@ -278,23 +342,25 @@ def import_object(path: str, what: str) -> Any:
             f"registered environment packages); pass --allow-module {root} if you trust it, or --trust-config"
         )
     try:
-        return getattr(importlib.import_module(module_name), attribute)
+        obj = getattr(importlib.import_module(module_name), attribute)
     except (ImportError, AttributeError) as error:
         raise ZooError(f"{what}: cannot import {path!r} ({error})") from error
+    check_callable(obj, path, what, key)
+    return obj
 
 
-def _class_list(value: Any, what: str) -> list[tuple[type, dict[str, Any]]]:
+def _class_list(value: Any, what: str, key: str) -> list[tuple[type, dict[str, Any]]]:
     """A path, or a list of paths and ``{path: kwargs}`` mappings (rl-zoo's env_wrapper format)."""
     items = value if isinstance(value, list) else [value]
     classes = []
     for item in items:
         if isinstance(item, str):
-            classes.append((import_object(item, what), {}))
+            classes.append((import_object(item, what, key), {}))
         elif isinstance(item, dict) and len(item) == 1:
             (path, kwargs), = item.items()
             if kwargs is not None and not isinstance(kwargs, dict):
                 raise ZooError(f"{what}: arguments of {path} must be a mapping, got {kwargs!r}")
-            classes.append((import_object(path, what), dict(kwargs or {})))
+            classes.append((import_object(path, what, key), dict(kwargs or {})))
         else:
             raise ZooError(f"{what} entries are import paths or {{path: kwargs}} mappings, got {item!r}")
     return classes
@@ -377,9 +443,9 @@ def build_config(spec: AlgoSpec, env_id: str, source: str, hyperparams: dict[str
         raise ZooError(f"{source}: env_kwargs must be a mapping, got {env_kwargs!r}")
     config.env_kwargs = dict(env_kwargs)
     if hyperparams.get("env_wrapper"):
-        config.env_wrappers = _class_list(hyperparams["env_wrapper"], f"{source}: env_wrapper")
+        config.env_wrappers = _class_list(hyperparams["env_wrapper"], f"{source}: env_wrapper", "env_wrapper")
     if hyperparams.get("callback"):
-        config.callbacks = _class_list(hyperparams["callback"], f"{source}: callback")
+        config.callbacks = _class_list(hyperparams["callback"], f"{source}: callback", "callback")
     noise_type = hyperparams.get("noise_type")
     if noise_type is not None and noise_type not in ("normal", "ornstein-uhlenbeck"):
         raise ZooError(f"{source}: noise_type must be 'normal' or 'ornstein-uhlenbeck', got {noise_type!r}")
@@ -406,7 +472,7 @@ def build_config(spec: AlgoSpec, env_id: str, source: str, hyperparams: dict[str
         elif key == "optimizer_class" and isinstance(value, str):
             value = _optimizer(value, source)
         elif key in ("replay_buffer_class", "initial_policy") and isinstance(value, str):
-            value = import_object(value, f"{source}: {key}")
+            value = import_object(value, f"{source}: {key}", key)
         kwargs[key] = value
     config.model_kwargs = kwargs
     return config

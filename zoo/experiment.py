@@ -19,6 +19,7 @@ Output layout (rl-baselines3-zoo's)::
 from __future__ import annotations
 
 import difflib
+import inspect
 import pickle
 import re
 import shutil
@@ -53,13 +54,16 @@ from zoo.callbacks import (
     AtomicEvalCallback,
     atomic_save,
     atomic_write_text,
+    restore_episodes,
     restore_rng_state,
     save_rng_state,
 )
 from zoo.config import Config, load_config
+from zoo.episodes import RecordedEpisode
 from zoo.errors import MissingEntryError, TrainingFailed, ZooError
+from zoo.packages import env_source
 from zoo.registry import ALGOS, AlgoSpec
-from zoo.stopping import HardStop, StopOnRequest, close_envs, graceful_stop, write_status
+from zoo.stopping import HardStop, RunStatus, StopOnRequest, close_envs, graceful_stop, write_status
 
 VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
 
@@ -79,7 +83,10 @@ def check_env_id(env_id: str) -> None:
     if env_id not in gym.registry:
         close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ZooError(f"unknown environment {env_id!r}{hint}")
+        raise ZooError(
+            f"unknown environment {env_id!r}{hint} (your own task: --gym-packages mymodule, the module that "
+            "registers it, or --env mymodule:MyTask-v0)"
+        )
 
 
 def dependency_hint(env_id: str, error: Exception) -> str:
@@ -100,11 +107,13 @@ def make_probe_env(env_id: str, env_kwargs: dict[str, Any] | None = None, **kwar
         raise ZooError(f"{env_id} needs a missing dependency ({error}); {dependency_hint(env_id, error)}") from error
 
 
-def _wrapper(config: Config, subprocess_worker: bool = False):
-    """The configured wrappers as a ``wrapper_class``. In a SubprocVecEnv worker it also makes the worker
-    ignore Ctrl-C: the main process stops training and closes the workers itself (otherwise each worker
-    dies on the same SIGINT with a traceback, and the main process's ``close()`` on a broken pipe)."""
-    if not config.env_wrappers and not subprocess_worker:
+def _wrapper(config: Config, subprocess_worker: bool = False, record_episodes: bool = False):
+    """The configured wrappers as a ``wrapper_class``, with :class:`~zoo.episodes.RecordedEpisode` outermost
+    when ``record_episodes`` (a training env: ``train -i`` rebuilds its episode in progress). In a
+    SubprocVecEnv worker it also makes the worker ignore Ctrl-C: the main process stops training and closes
+    the workers itself (otherwise each worker dies on the same SIGINT with a traceback, and the main
+    process's ``close()`` on a broken pipe)."""
+    if not config.env_wrappers and not subprocess_worker and not record_episodes:
         return None
 
     def wrap(env: gym.Env) -> gym.Env:
@@ -113,7 +122,7 @@ def _wrapper(config: Config, subprocess_worker: bool = False):
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
         for cls, kwargs in config.env_wrappers:
             env = cls(env, **kwargs)
-        return env
+        return RecordedEpisode(env) if record_episodes else env
 
     return wrap
 
@@ -123,7 +132,7 @@ def probe_spaces(spec: AlgoSpec, config: Config) -> tuple[gym.Space, gym.Space]:
     try:
         env = make_probe_env(config.env_id, config.env_kwargs)
     except TypeError as error:
-        raise ZooError(f"{config.source}: env_kwargs do not fit {config.env_id} ({error})") from error
+        raise ZooError(f"{config.blame('env_kwargs')}: env_kwargs do not fit {config.env_id} ({error})") from error
     wrap = _wrapper(config)
     env = wrap(env) if wrap else env
     observation_space, action_space = env.observation_space, env.action_space
@@ -157,17 +166,19 @@ def make_env(
     monitor_dir: Path | None = None,
     vec_env: str = "dummy",
     render_mode: str | None = None,
+    record_episodes: bool = False,
 ) -> VecEnv:
-    """``n_envs`` Monitor-wrapped copies of the configured environment (without normalisation)."""
+    """``n_envs`` Monitor-wrapped copies of the configured environment (without normalisation);
+    ``record_episodes``: each also keeps its episode in progress for a resume (:mod:`zoo.episodes`)."""
     env_kwargs = dict(config.env_kwargs)
     if render_mode is not None:
         env_kwargs["render_mode"] = render_mode
     return make_vec_env(
-        config.env_id,
+        env_source(config.env_id, vec_env),
         n_envs=n_envs,
         seed=seed,
         monitor_dir=None if monitor_dir is None else str(monitor_dir),
-        wrapper_class=_wrapper(config, subprocess_worker=vec_env == "subproc"),
+        wrapper_class=_wrapper(config, subprocess_worker=vec_env == "subproc", record_episodes=record_episodes),
         env_kwargs=env_kwargs,
         vec_env_cls=VEC_ENVS[vec_env],
     )
@@ -190,7 +201,35 @@ def build_model(
             config.policy, env, seed=seed, tensorboard_log=tensorboard_log, device=device, verbose=verbose, **kwargs
         )
     except (ValueError, TypeError) as error:  # the algorithms' own argument checks name the problem
-        raise ZooError(f"{config.source}: {spec.name} rejected the configuration: {error}") from error
+        hint = _policy_kwargs_hint(spec, config, str(error))
+        raise ZooError(f"{config.blame(str(error))}: {spec.name} rejected the configuration: {error}{hint}") from error
+
+
+def _policy_kwargs_hint(spec: AlgoSpec, config: Config, message: str) -> str:
+    """``; did you mean 'net_arch'?`` for a policy keyword the policy class does not take."""
+    match = re.search(r"(\w+)\.__init__\(\) got an unexpected keyword argument '(\w+)'", message)
+    policy = getattr(spec.cls, "policy_aliases", {}).get(config.policy)
+    if match is None or policy is None or match[1] != policy.__name__:
+        return ""
+    accepted = {
+        name
+        for klass in policy.__mro__
+        if "__init__" in klass.__dict__
+        for name in inspect.signature(klass.__dict__["__init__"]).parameters
+        if name not in ("self", "args", "kwargs")
+    }
+    close = difflib.get_close_matches(match[2], sorted(accepted), n=1)
+    return f" (policy_kwargs); did you mean {close[0]!r}?" if close else " (policy_kwargs)"
+
+
+def remove_run_folder(run: Path) -> None:
+    """A run folder that holds no model, and the ``<algo>/`` and log folders above it if nothing else is there."""
+    shutil.rmtree(run, ignore_errors=True)
+    for parent in (run.parent, run.parent.parent):
+        try:
+            parent.rmdir()
+        except OSError:  # not empty, or not there
+            break
 
 
 def run_dirs(log_root: Path, env_id: str) -> list[tuple[int, Path]]:
@@ -269,7 +308,8 @@ def check_trained_by(trained: Path, spec: AlgoSpec) -> None:
 def load_trained(spec: AlgoSpec, trained: Path, env: VecEnv, device: str, tensorboard_log: str) -> BaseAlgorithm:
     """``spec.cls.load``, refusing a model whose policy is another registered algorithm's."""
     try:
-        model = spec.cls.load(trained, env=env, device=device, tensorboard_log=tensorboard_log)
+        # force_reset=False: the saved last observation stays, and restore_rng rebuilds the episode it belongs to
+        model = spec.cls.load(trained, env=env, device=device, tensorboard_log=tensorboard_log, force_reset=False)
     except Exception as error:  # a corrupted or foreign zip: say which file and why
         raise ZooError(f"-i {trained}: cannot load it as a {spec.name} model ({error})") from error
     own = set(getattr(spec.cls, "policy_aliases", {}).values())
@@ -317,12 +357,14 @@ def warn(message: str) -> None:
 
 
 def restore_rng(model: BaseAlgorithm, trained: Path, found: Companions, seed: int) -> None:
-    """The random-number states saved with ``trained``, or (older files, or a final model of a run
-    interrupted before this existed) a reseed with ``seed``, said out loud."""
+    """The random-number states saved with ``trained`` and the environments' episodes in progress
+    (:func:`~zoo.callbacks.restore_episodes`), or (older files, or a final model of a run interrupted before
+    this existed) a reseed with ``seed`` and new episodes, said out loud."""
     if not found.rng.is_file():
         warn(f"-i {trained}: no {found.rng.name} beside it, so the random-number generators are reseeded with "
              f"{seed}: the resumed run is not the straight run's continuation")
         model.set_random_seed(seed)
+        model._last_obs = None  # new episodes
         return
     try:
         state = pickle.loads(found.rng.read_bytes())
@@ -330,6 +372,9 @@ def restore_rng(model: BaseAlgorithm, trained: Path, found: Companions, seed: in
     except Exception as error:  # truncated or foreign
         raise ZooError(f"cannot read the random-number states {found.rng} ({type(error).__name__}: {error}); "
                        "remove it to resume with a reseed") from None
+    why = restore_episodes(model, state)
+    if why is not None:
+        warn(f"-i {trained}: {why}, so training resumes with new episodes: not the straight run's continuation")
 
 
 def restore_buffer(model: BaseAlgorithm, trained: Path, found: Companions) -> None:
@@ -350,6 +395,75 @@ def restore_buffer(model: BaseAlgorithm, trained: Path, found: Companions) -> No
     if not expected - 1 <= rows <= expected:
         warn(f"{found.buffer} holds {rows} rows per environment but the model is at step {model.num_timesteps} "
              f"({expected} expected): it belongs to another step")
+
+
+def _prepare_run(
+    spec: AlgoSpec,
+    config: Config,
+    options: TrainOptions,
+    save_path: Path,
+    trained: Path | None,
+    found: Companions | None,
+    old_stats: Path | None,
+    opened: list[VecEnv],
+) -> tuple[BaseAlgorithm, SafetyMetricsCallback, list[BaseCallback]]:
+    """The run folder's config files, the environments (appended to ``opened`` as they are made, so that a
+    failure or an interrupt closes them), the model and the callbacks of :func:`train_run`."""
+    params_path = save_path / config.env_id
+    atomic_write_text(params_path / "config.yml", yaml.safe_dump(config.hyperparams, sort_keys=True))
+    atomic_write_text(params_path / "args.yml", yaml.safe_dump(options.args, sort_keys=True))
+    env = make_env(
+        config, config.n_envs, options.seed, monitor_dir=save_path, vec_env=options.vec_env, record_episodes=True
+    )
+    opened.append(env)
+    if not issubclass(spec.cls, CheckedTransitions):  # lipsafe's algorithms check what they store themselves
+        env = VecCheckNan(env, raise_exception=True)
+    tensorboard_log = (
+        str(Path(options.tensorboard_log) / config.env_id) if options.tensorboard_log else str(save_path)
+    )
+    env = opened[0] = normalized_env(env, config, old_stats, training=True)
+    model = (
+        build_model(spec, config, env, options.seed, tensorboard_log, options.device, options.verbose)
+        if trained is None
+        else load_trained(spec, trained, env, options.device, tensorboard_log)
+    )
+    if trained is not None:
+        model.verbose = options.verbose
+        restore_rng(model, trained, found, options.seed)
+        if spec.off_policy:
+            restore_buffer(model, trained, found)
+
+    safety = SafetyMetricsCallback(csv_path=save_path / "safety.csv")
+    status = RunStatus(save_path, config.n_timesteps)
+    callbacks: list[BaseCallback] = [safety, status, *options.extra_callbacks]
+    callbacks += [cls(**kwargs) for cls, kwargs in config.callbacks]
+    if options.eval_freq > 0:
+        eval_env = make_env(config, max(options.n_eval_envs, 1), options.seed + 10_000)
+        opened.append(eval_env)
+        if not issubclass(spec.cls, CheckedTransitions):  # the training env's wrapper type (SB3 checks it)
+            eval_env = VecCheckNan(eval_env, raise_exception=True)
+        eval_env = opened[1] = normalized_env(eval_env, config, None, training=False)
+        if isinstance(model.get_env(), VecTransposeImage):  # SB3 wrapped the training env's frames: same type
+            eval_env = opened[1] = VecTransposeImage(eval_env)
+        callbacks.append(
+            AtomicEvalCallback(
+                eval_env,
+                save_path,
+                n_eval_episodes=options.eval_episodes,
+                eval_freq=max(options.eval_freq // config.n_envs, 1),
+                deterministic=True,
+                verbose=options.verbose,
+            )
+        )
+    if options.save_freq > 0:  # each checkpoint with the buffer (if asked) and statistics of its own step
+        callbacks.append(
+            AtomicCheckpointCallback(
+                max(options.save_freq // config.n_envs, 1), str(save_path),
+                save_replay_buffer=options.save_replay_buffer and spec.off_policy, save_vecnormalize=True,
+                status=status,
+            )
+        )  # fmt: skip
+    return model, safety, callbacks
 
 
 def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResult:
@@ -374,61 +488,14 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
     save_path = options.run_dir or next_run_dir(options.log_folder / spec.name, config.env_id)
     params_path = save_path / config.env_id
     params_path.mkdir(parents=True)
-    atomic_write_text(params_path / "config.yml", yaml.safe_dump(config.hyperparams, sort_keys=True))
-    atomic_write_text(params_path / "args.yml", yaml.safe_dump(options.args, sort_keys=True))
-
-    env = make_env(config, config.n_envs, options.seed, monitor_dir=save_path, vec_env=options.vec_env)
-    if not issubclass(spec.cls, CheckedTransitions):  # lipsafe's algorithms check what they store themselves
-        env = VecCheckNan(env, raise_exception=True)
-    tensorboard_log = (
-        str(Path(options.tensorboard_log) / config.env_id) if options.tensorboard_log else str(save_path)
-    )
+    opened: list[VecEnv] = []
     try:
-        env = normalized_env(env, config, old_stats, training=True)
-        model = (
-            build_model(spec, config, env, options.seed, tensorboard_log, options.device, options.verbose)
-            if trained is None
-            else load_trained(spec, trained, env, options.device, tensorboard_log)
-        )
-        if trained is not None:
-            model.verbose = options.verbose
-            restore_rng(model, trained, found, options.seed)
-            if spec.off_policy:
-                restore_buffer(model, trained, found)
-    except ZooError:  # no run folder without a model: a later plain `enjoy` would pick it
-        close_envs(env)
-        shutil.rmtree(save_path, ignore_errors=True)
+        model, safety, callbacks = _prepare_run(spec, config, options, save_path, trained, found, old_stats, opened)
+    except (ZooError, KeyboardInterrupt):  # no run folder without a model (a later plain `enjoy` would pick
+        close_envs(*opened)  # it), also for an interrupt before training: nothing was learnt
+        remove_run_folder(save_path)
         raise
-
-    safety = SafetyMetricsCallback(csv_path=save_path / "safety.csv")
-    callbacks: list[BaseCallback] = [safety, *options.extra_callbacks]
-    callbacks += [cls(**kwargs) for cls, kwargs in config.callbacks]
-    eval_env = None
-    if options.eval_freq > 0:
-        eval_env = make_env(config, max(options.n_eval_envs, 1), options.seed + 10_000)
-        if not issubclass(spec.cls, CheckedTransitions):  # the training env's wrapper type (SB3 checks it)
-            eval_env = VecCheckNan(eval_env, raise_exception=True)
-        eval_env = normalized_env(eval_env, config, None, training=False)
-        if isinstance(model.get_env(), VecTransposeImage):  # SB3 wrapped the training env's frames: same type
-            eval_env = VecTransposeImage(eval_env)
-        callbacks.append(
-            AtomicEvalCallback(
-                eval_env,
-                save_path,
-                n_eval_episodes=options.eval_episodes,
-                eval_freq=max(options.eval_freq // config.n_envs, 1),
-                deterministic=True,
-                verbose=options.verbose,
-            )
-        )
-    if options.save_freq > 0:  # each checkpoint with the buffer (if asked) and statistics of its own step
-        callbacks.append(
-            AtomicCheckpointCallback(
-                max(options.save_freq // config.n_envs, 1), str(save_path),
-                save_replay_buffer=options.save_replay_buffer and spec.off_policy, save_vecnormalize=True,
-            )
-        )  # fmt: skip
-
+    env, eval_env = opened[0], (opened[1] if len(opened) > 1 else None)
     write_status(save_path, "running", model.num_timesteps, config.n_timesteps)
     start = time.perf_counter()
     try:
@@ -444,9 +511,9 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
     except ControllerError as error:  # the user's controller broke its contract before or while acting
         close_envs(env, eval_env)
         if model.num_timesteps == 0:  # nothing was learnt: no run folder, a user error
-            shutil.rmtree(save_path, ignore_errors=True)
+            remove_run_folder(save_path)
             named = config.hyperparams.get("initial_policy")
-            raise ZooError(f"{error} (initial_policy: {named!r}, from {config.source} or the command line)") from None
+            raise ZooError(f"{error} (initial_policy: {named!r}, from {config.blame('initial_policy')})") from None
         write_status(save_path, "failed", model.num_timesteps, config.n_timesteps)
         raise TrainingFailed(f"training failed at step {model.num_timesteps}: {error}") from None
     except HardStop:
@@ -477,5 +544,6 @@ def train_run(spec: AlgoSpec, config: Config, options: TrainOptions) -> RunResul
         atomic_save(model.get_vec_normalize_env().save, params_path / "vecnormalize.pkl")
     save_rng_state(model, save_path / "rng.pkl")
     close_envs(env, eval_env)
-    write_status(save_path, "interrupted" if interrupted else "finished", model.num_timesteps, config.n_timesteps)
+    state = "interrupted" if interrupted else "finished"
+    write_status(save_path, state, model.num_timesteps, config.n_timesteps, wall_time)
     return RunResult(save_path, model, safety.summary(), wall_time, interrupted)

@@ -8,7 +8,10 @@ atomic save) are what is left. Subprocess environments are closed with a timeout
 do not answer (stable-baselines3's ``SubprocVecEnv.close()`` waits forever for a worker that does not).
 
 ``<run>/status.yml`` says how the run ended: ``state`` is ``running`` (or killed: nothing updated it),
-``finished``, ``interrupted`` or ``failed``, with ``steps`` done of ``n_timesteps``.
+``finished``, ``interrupted`` or ``failed``, with ``steps`` done of ``n_timesteps``, ``updated`` (when it was
+written, UTC) and ``wall_time_s``. While a run trains, :class:`RunStatus` rewrites it after every checkpoint
+and at least every :data:`STATUS_EVERY_S` seconds, so a killed run's ``running`` status says the last step
+written.
 """
 
 from __future__ import annotations
@@ -16,9 +19,11 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +34,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 from zoo.callbacks import atomic_write_text
 
 CLOSE_TIMEOUT_S = 10.0
+STATUS_EVERY_S = 5.0  # how often a training run rewrites its running status.yml (a small atomic write)
 
 
 class HardStop(KeyboardInterrupt):
@@ -116,10 +122,42 @@ def close_envs(*envs: VecEnv | None, timeout: float = CLOSE_TIMEOUT_S) -> None:
             subprocess_env.closed = True
 
 
-def write_status(run: Path, state: str, steps: int, n_timesteps: int) -> None:
-    atomic_write_text(
-        Path(run) / "status.yml", yaml.safe_dump({"state": state, "steps": int(steps), "n_timesteps": int(n_timesteps)})
-    )
+def write_status(run: Path, state: str, steps: int, n_timesteps: int, wall_time_s: float | None = None) -> None:
+    status = {
+        "state": state,
+        "steps": int(steps),
+        "n_timesteps": int(n_timesteps),
+        "updated": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    if wall_time_s is not None:
+        status["wall_time_s"] = round(float(wall_time_s), 3)
+    atomic_write_text(Path(run) / "status.yml", yaml.safe_dump(status))
+
+
+class RunStatus(BaseCallback):
+    """Keeps ``status.yml`` at ``running`` with the step reached: at the start, after every checkpoint
+    (:meth:`write`, called by the checkpoint callback) and between rollouts every ``every_s`` seconds."""
+
+    def __init__(self, run: Path, n_timesteps: int, every_s: float = STATUS_EVERY_S):
+        super().__init__()
+        self.run, self.n_timesteps, self.every_s = Path(run), int(n_timesteps), float(every_s)
+        self._start = self._last = time.perf_counter()
+
+    def write(self, state: str = "running") -> None:
+        self._last = time.perf_counter()
+        steps = 0 if self.model is None else self.model.num_timesteps
+        write_status(self.run, state, steps, self.n_timesteps, self._last - self._start)
+
+    def _on_training_start(self) -> None:
+        self._start = time.perf_counter()
+        self.write()
+
+    def _on_rollout_start(self) -> None:
+        if time.perf_counter() - self._last >= self.every_s:
+            self.write()
+
+    def _on_step(self) -> bool:
+        return True
 
 
 def read_status(run: Path) -> dict[str, Any] | None:
@@ -143,5 +181,6 @@ def describe_status(run: Path) -> str | None:
     if state == "finished":
         return "finished"
     if state == "running":
-        return f"running or killed (no end recorded; last known step {steps})"
+        when = f" at {status['updated']}" if status.get("updated") else ""
+        return f"running, or killed: not finished (last written at step {steps} of {total}{when})"
     return f"{state} at step {steps} of {total}"

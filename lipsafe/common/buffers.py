@@ -150,7 +150,12 @@ class NeighbourSearch(CostStorage):
     # ---------------------------------------------------------------- pickling
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        # The index and the keys derive from the stored observations: rebuilt on first use, never stale.
+        # The keys and the trees derive from the stored observations: rebuilt on first use, never stale, and
+        # as they were (which rows each tree holds, the metric of the keys), so that a resumed run's queries
+        # answer as the saved run's would (RingNeighbourIndex.structure).
+        index = state.pop("_index", None)
+        if index is not None:
+            state["_index_structure"] = (index.structure(), self._key_scale)
         state["_index"] = state["_keys"] = state["_key_scale"] = None
         state["_keys_are_view"] = False
         return state
@@ -227,6 +232,7 @@ class NeighbourSearch(CostStorage):
     def _ensure_index(self, env: VecNormalize | None) -> np.ndarray | None:
         """Build the index if needed; return the ratio of the wanted metric to the key metric."""
         scale = self._distance_scale(env)
+        self._restore_index()
         if self._index is not None:
             if scale is None and self._key_scale is None:
                 return None
@@ -238,7 +244,15 @@ class NeighbourSearch(CostStorage):
         self._build_index(scale)
         return None
 
-    def _build_index(self, scale: np.ndarray | None) -> None:
+    def _restore_index(self) -> None:
+        """A loaded buffer's index: the saved forest in the saved metric (:meth:`__getstate__`), built before
+        the first query or the first row added after loading, whichever comes first."""
+        saved = self.__dict__.pop("_index_structure", None)
+        if self._index is None and saved is not None:
+            structure, key_scale = saved
+            self._build_index(key_scale, structure)
+
+    def _build_index(self, scale: np.ndarray | None, structure: dict[str, Any] | None = None) -> None:
         view = self._zero_copy_keys() if scale is None else None
         self._keys_are_view = view is not None
         self._keys = view if view is not None else np.zeros((self.n_slots, self.key_dim), dtype=np.float32)
@@ -252,6 +266,9 @@ class NeighbourSearch(CostStorage):
             small_rebuild=self.small_rebuild,
             cache=getattr(self, "neighbour_cache", False),  # buffers pickled before the option had none
         )
+        if structure is not None and len(structure["live"]) == len(self._keys):
+            self._index.restore(structure)
+            return
         self._index.live[slots] = True
         self._index.rebuild()
 
@@ -307,12 +324,14 @@ class NeighbourSearch(CostStorage):
         return distances
 
     def _before_add(self) -> None:
+        self._restore_index()
         if self._index is not None and self.optimize_memory_usage:
             # The row after `pos` is about to receive next_obs: it stops being a valid transition.
             row = (self.pos + 1) % self.buffer_size
             self._index.remove(row * self.n_envs + np.arange(self.n_envs))
 
     def _after_add(self, row: int) -> None:
+        self._restore_index()
         if self._index is None:
             return
         slots = row * self.n_envs + np.arange(self.n_envs)

@@ -9,6 +9,7 @@ with one warning (``bounds="clip"``, the default) or refused (``"raise"``).
 
 from __future__ import annotations
 
+import importlib
 import warnings
 from typing import Any, Literal
 
@@ -76,12 +77,11 @@ class Controller:
                 f"initial_policy returned {type(raw).__name__} that is not an array of actions ({error}); "
                 f"return a batch of actions of shape {shape}"
             ) from None
-        if action.size != int(np.prod(shape)):
+        if action.shape != shape:  # a scalar or a flat (n,) is ambiguous: whose action is which dimension?
             raise ControllerError(
                 f"initial_policy returned actions of shape {action.shape} for {self.n_envs} observation(s); "
                 f"return one action per observation, shape {shape}"
             )
-        action = action.reshape(shape)
         if not np.isfinite(action).all():
             raise ControllerError(
                 f"initial_policy returned a non-finite action {action.tolist()}: refused, it would be executed; "
@@ -106,3 +106,25 @@ class Controller:
                 )
             action = np.clip(action, low, high)
         return action
+
+
+def controller_path(controller: Any) -> str | None:
+    """``module:qualname`` of a controller importable by that path (a module-level function or class, or an
+    instance's class is not enough: only the object itself), else ``None`` (a lambda, a closure, a model)."""
+    module, name = getattr(controller, "__module__", None), getattr(controller, "__qualname__", None)
+    if not module or not name or "<" in name or module == "__main__":
+        return None
+    try:
+        found = import_controller(f"{module}:{name}")
+    except (ImportError, AttributeError):
+        return None
+    return f"{module}:{name}" if found is controller else None
+
+
+def import_controller(path: str) -> Any:
+    """The object a :func:`controller_path` names."""
+    module, _, name = path.partition(":")
+    found: Any = importlib.import_module(module)
+    for part in name.split("."):
+        found = getattr(found, part)
+    return found

@@ -21,6 +21,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 
+from lipsafe.common.validation import check_total_timesteps
+
 SelfEpisodic = TypeVar("SelfEpisodic", bound="EpisodicAlgorithm")
 
 
@@ -130,6 +132,7 @@ class EpisodicAlgorithm(BaseAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfEpisodic:
+        total_timesteps = check_total_timesteps(total_timesteps)
         # Tensorboard runs are named after the algorithm (REINFORCE_1, PGPE_1, DPO_1), as SB3 names its own.
         tb_log_name = type(self).__name__ if tb_log_name is None else tb_log_name
         total_timesteps, callback = self._setup_learn(

@@ -120,6 +120,10 @@ class CheckedTransitions:
         """Episodes the check ended (their environments were reset): what a learner keeps per episode
         starts again, and nothing of the cut episode is counted as finished."""
 
+    def _close_episodes(self, indices: np.ndarray) -> None:
+        """Episodes the environment ended on a skipped step: they finish with what their passed steps
+        counted (the skipped step's own values are unknown), so that the next episode is not merged into them."""
+
     def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         """What a learner records of a step that passed the check, before it is stored (``replay_buffer.pos``
         is still the row it goes to): the Lagrangian learners' episode costs, the shield's bookkeeping."""
@@ -155,6 +159,9 @@ class CheckedTransitions:
                 normalizer.returns[index] = 0.0
         if len(broken):
             self._end_episodes(broken)
+        ended = np.setdiff1d(np.flatnonzero(np.asarray(dones).reshape(-1)), broken)
+        if len(ended):
+            self._close_episodes(ended)
         self._last_obs = raw_obs if normalizer is None else normalizer.normalize_obs(raw_obs)
         if normalizer is not None:
             self._last_original_obs = raw_obs

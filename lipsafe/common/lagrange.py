@@ -165,6 +165,12 @@ class EpisodeCosts:
             self.finished.append(float(self.running[index]))
             self.running[index] = 0.0
 
+    def close(self, indices: np.ndarray) -> None:
+        """Finish the running episodes of ``indices`` with what they counted so far (their last step was skipped)."""
+        for index in indices:
+            self.finished.append(float(self.running[index]))
+            self.running[index] = 0.0
+
     def drop(self, indices: np.ndarray) -> None:
         """Forget the running episodes of ``indices`` (ended by a reset, not by the environment)."""
         self.running[indices] = 0.0

@@ -151,6 +151,40 @@ class RingNeighbourIndex:
         self._tail = []
         self._inserts_since_small = 0
 
+    # ------------------------------------------------------------------ saving
+    def structure(self) -> dict[str, np.ndarray | int]:
+        """Which rows each component holds (not the trees): enough for :meth:`restore` to rebuild the same
+        forest, so that a loaded buffer answers as the saved one would (which tree a row is in decides the
+        order of equal distances), not as a freshly built one."""
+        return {
+            "live": self.live.copy(),
+            "big_size": self._big_size,
+            "big_mask": self._big_mask.copy(),
+            "small_slots": self._small_slots.copy(),
+            "small_mask": self._small_mask.copy(),
+            "since_big": np.asarray(self._since_big, dtype=np.int64),
+            "tail": np.asarray(self._tail, dtype=np.int64),
+            "inserts_since_big": self._inserts_since_big,
+            "inserts_since_small": self._inserts_since_small,
+        }
+
+    def restore(self, structure: dict[str, np.ndarray | int]) -> None:
+        """The forest of :meth:`structure`, its trees built again over the current keys (the same keys for
+        every row a tree may return: a row that changed since a build is masked in that tree)."""
+        self.live = np.asarray(structure["live"], dtype=bool).copy()
+        self._big_size = int(structure["big_size"])
+        self._big = KDTree(self.keys[: self._big_size], leafsize=_LEAF_SIZE) if self._big_size else None
+        self._big_mask = np.asarray(structure["big_mask"], dtype=bool).copy()
+        self._small_slots = np.asarray(structure["small_slots"], dtype=np.int64).copy()
+        self._small_mask = np.asarray(structure["small_mask"], dtype=bool).copy()
+        small_keys = np.ascontiguousarray(self.keys[self._small_slots])
+        self._small = KDTree(small_keys, leafsize=_LEAF_SIZE) if len(self._small_slots) else None
+        self._since_big = np.asarray(structure["since_big"]).tolist()
+        self._tail = np.asarray(structure["tail"]).tolist()
+        self._inserts_since_big = int(structure["inserts_since_big"])
+        self._inserts_since_small = int(structure["inserts_since_small"])
+        self._epoch += 1
+
     # ------------------------------------------------------------------ queries
     @staticmethod
     def _query_tree(

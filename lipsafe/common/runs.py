@@ -15,6 +15,8 @@ from typing import Any
 from stable_baselines3.common.logger import HumanOutputFormat, Logger
 from stable_baselines3.common.type_aliases import MaybeCallback
 
+from lipsafe.common.validation import check_total_timesteps
+
 
 def folderless_logger(verbose: int) -> Logger:
     """stable-baselines3's logger of a run without ``tensorboard_log``, without its temporary folder:
@@ -35,6 +37,7 @@ class ClassNamedRuns:
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> Any:
+        total_timesteps = check_total_timesteps(total_timesteps)
         folderless = self.tensorboard_log is None and not self._custom_logger  # type: ignore[attr-defined]
         if folderless:
             self.set_logger(folderless_logger(self.verbose))  # type: ignore[attr-defined]

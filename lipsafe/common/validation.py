@@ -47,3 +47,15 @@ def check_number(
         limit = " (math.inf: no limit)" if allow_inf else ""
         raise ValueError(f"{name} must be {off}{kind} {'>' if strict else '>='} {least:g}{limit}, got {value!r}")
     return float(value)
+
+
+def check_total_timesteps(value: Any) -> int:
+    """``learn``'s ``total_timesteps``: a whole number of steps ``>= 1`` (``1e5`` is accepted as 100 000).
+    stable-baselines3 silently runs nothing for 0, a negative count or NaN, and rounds a fraction up (1.5
+    runs 2 steps); lipsafe's learners refuse all of them."""
+    integral = isinstance(value, (int, np.integer)) or (
+        isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer()
+    )
+    if isinstance(value, (bool, np.bool_)) or not integral or value < 1:
+        raise ValueError(f"total_timesteps must be a whole number of steps >= 1 (e.g. 10_000), got {value!r}")
+    return int(value)

@@ -49,12 +49,12 @@ def main(argv: list[str] | None = None) -> dict:
         initial_policy=damping_controller,  # executed for learning_starts steps, then the shield's way back
         margin_lipschitz=1.0,  # L_g of info["margin"]
         # transition_lipschitz and recovery_lipschitz are left "auto": estimated from the data, an estimate
-        # and not a proof (docs/design.md §5c); give them where you know them.
+        # and not a proof (docs/design.md §5c; learn() warns once); give them where you know them.
         learning_starts=1000,
         policy_kwargs={"net_arch": [64, 64]},
         seed=args.seed,
     )
-    safety = SafetyMetricsCallback(csv_path=None)
+    safety = SafetyMetricsCallback(csv_path=False)  # no safety.csv: the totals are in summary()
     model.learn(args.timesteps, callback=safety)
     summary = {"training_cost": safety.summary()["cumulative_cost"], **model.shield_counts}
     print(summary)

@@ -42,7 +42,13 @@ from lipsafe.common.buffers import (
     Neighbours,
     NeighbourSearch,
 )
-from lipsafe.common.controllers import Controller, check_controller, check_controller_bounds
+from lipsafe.common.controllers import (
+    Controller,
+    check_controller,
+    check_controller_bounds,
+    controller_path,
+    import_controller,
+)
 from lipsafe.common.ensemble import stack_separate_critics
 from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
 from lipsafe.common.losses import clipped_double_q_loss, smoothed_target_actions
@@ -372,6 +378,9 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self.max_action_change = max_action_change
         self.safety_radius = safety_radius
         self.initial_policy = initial_policy
+        # Saved with the model in its place (the controller itself is not pickled): load imports it again.
+        self.initial_policy_path = controller_path(initial_policy)
+        self._had_initial_policy = initial_policy is not None
         self.initial_policy_fit_steps = int(initial_policy_fit_steps)
         self.anchor_coef = float(anchor_coef)
         self.saturation_coef = float(saturation_coef)
@@ -405,6 +414,8 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         return self.uses_neighbours or self.safety_radius is not None or self.exploration == "optimistic"
 
     def _setup_model(self) -> None:
+        if self.initial_policy is None and getattr(self, "initial_policy_path", None):  # a loaded model's controller
+            self.initial_policy = import_controller(self.initial_policy_path)
         entries = (
             self.observation_space.spaces.values()
             if isinstance(self.observation_space, spaces.Dict)
@@ -457,7 +468,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         return state_dicts, variables
 
     def _excluded_save_params(self) -> list[str]:
-        # initial_policy is often a lambda (not picklable) and is only needed before the first update.
+        # initial_policy is often a lambda (not picklable): it travels as initial_policy_path where it can.
         return [*super()._excluded_save_params(), "initial_policy", "_anchor", "_controller"]
 
     # ------------------------------------------------------------------ acting
@@ -473,7 +484,18 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             )
         return self._controller(self._stored_observation())
 
+    def _needs_controller(self) -> bool:
+        """Whether learning from here on calls ``initial_policy`` (the warm-up, the optimistic candidates)."""
+        return self.num_timesteps < self.learning_starts or self.exploration == "optimistic"
+
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        if self.initial_policy is None and getattr(self, "_had_initial_policy", False) and self._needs_controller():
+            name = type(self).__name__
+            raise ValueError(
+                f"this {name} was trained with an initial_policy that cannot be imported by path (a lambda, a local "
+                f"function or a model), so it was not saved, and learning on needs it: pass it again, "
+                f"{name}.load(path, env, initial_policy=...)"
+            )
         out = super()._setup_learn(*args, **kwargs)
         if self._warming_up(self.learning_starts):  # the controller's contract, on the first observation,
             self._initial_policy_action()  # before anything is executed

@@ -16,13 +16,14 @@ a third of it), the two certificates' acting paths (the margin certificate's sta
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from lipsafe.common.cost_buffers import costs_of, margins_of
+from lipsafe.common.cost_buffers import costs_of
 from lipsafe.common.lagrange import EpisodeCosts, Lagrange, check_multiplier_settings
 from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost, smoothed_target_actions
 from lipsafe.common.observations import feature_size, is_image, observation_features
@@ -345,6 +346,21 @@ class SafeLSDPG(LSDPG):
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "cost_critic", "cost_critic_target", "lagrange"]
 
+    def _needs_controller(self) -> bool:  # the shield falls back to it on every refused step
+        return True
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        estimated = [name for name in ("transition_lipschitz", "recovery_lipschitz") if getattr(self, name) == "auto"]
+        if self.margin_certified and estimated and not getattr(self, "_warned_estimate", False):
+            self._warned_estimate = True
+            warnings.warn(
+                f"{' and '.join(estimated)}='auto' are estimated from the data, not proven: the margin certificate "
+                "is then an estimate, and training may pay cost where the estimate is below the true constant; give "
+                "the constants of your dynamics (docs/guide.md, 'Your own task')",
+                stacklevel=2,
+            )
+        return super()._setup_learn(*args, **kwargs)
+
     # ------------------------------------------------------------------ acting
     def _sample_action(
         self, learning_starts: int, action_noise: None = None, n_envs: int = 1
@@ -463,6 +479,14 @@ class SafeLSDPG(LSDPG):
         else:
             unsafe = costs_of(infos) > 0
             self.shield_counts["false_certifications"] += int((self._last_certified & unsafe).sum())
+            if not getattr(self, "_warned_margin", False) and any("margin" in info for info in infos):
+                self._warned_margin = True
+                warnings.warn(
+                    "the environment reports info['margin'] but margin_lipschitz is None, so SafeLSDPG shields with "
+                    "its cost critic, which can pay cost while it learns; pass margin_lipschitz= (the margin's "
+                    "Lipschitz constant, or 'env' for a lipsafe task) for the margin certificate",
+                    stacklevel=2,
+                )
         replay_buffer.shield_refused[replay_buffer.pos] = self._last_refused
         self._last_refused = np.zeros(self.n_envs, dtype=bool)
         self._last_certified = np.zeros(self.n_envs, dtype=bool)
@@ -474,15 +498,31 @@ class SafeLSDPG(LSDPG):
         if self.margin_certified:
             self.margin_shield.end_unmeasured(indices)
 
+    def _close_episodes(self, indices: np.ndarray) -> None:
+        super()._close_episodes(indices)
+        self.episode_costs.close(indices)
+        if self.margin_certified:  # a way back whose end was not measured proves nothing
+            self.margin_shield.end_unmeasured(indices)
+
     def _check_margins(self, infos: list[dict[str, Any]]) -> None:
-        margins = margins_of(infos)
-        if not np.isfinite(margins).all():
-            missing = int(np.flatnonzero(~np.isfinite(margins))[0])
-            raise ValueError(
-                f"margin_lipschitz={self.margin_lipschitz} needs info['margin'] (the safety margin g(s') of the "
-                f"state reached, >= 0 safe) at every step; env {missing} reported none at step {self.num_timesteps}: "
-                "add it to the environment's info (docs/guide.md, 'Your own task'), or leave margin_lipschitz=None"
-            )
+        """Every environment's ``info["margin"]``: present, and one finite number (before anything reads it)."""
+        for env, info in enumerate(infos):
+            if "margin" not in info:
+                raise ValueError(
+                    f"margin_lipschitz={self.margin_lipschitz} needs info['margin'] (the safety margin g(s') of the "
+                    f"state reached, >= 0 safe) at every step; env {env} reported none at step {self.num_timesteps}: "
+                    "add it to the environment's info (docs/guide.md, 'Your own task'), or leave margin_lipschitz=None"
+                )
+            value = info["margin"]
+            try:
+                margin = float(np.asarray(value, dtype=np.float64).item())
+            except (TypeError, ValueError):
+                margin = None
+            if margin is None or not math.isfinite(margin):
+                raise ValueError(
+                    f"info['margin'] must be one finite number (the safety margin g(s') of the state reached, >= 0 "
+                    f"safe); env {env} reported {value!r} at step {self.num_timesteps}: fix the environment's margin"
+                )
 
     # ------------------------------------------------------------------ training
     def _optimizers(self) -> list[th.optim.Optimizer]:

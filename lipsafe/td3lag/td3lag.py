@@ -183,6 +183,9 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
     def _end_episodes(self, indices: np.ndarray) -> None:
         self.episode_costs.drop(indices)
 
+    def _close_episodes(self, indices: np.ndarray) -> None:
+        self.episode_costs.close(indices)
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer, self.cost_critic.optimizer])

@@ -26,10 +26,17 @@ ConstrainedPendulum-v1:
 BiasedCompassRobot-v0:
   <<: *safe
   initial_policy: lipsafe.envs:compass_controller
+# The margin certificate with the task's exact constants (margin_lipschitz: env reads them), its own earlier
+# runs that the controller ended as ways back, and the pull where the actor is not certified: the quick
+# start's configuration (suite cliff-edge's lsdpg_margin_replay_uncertified).
 CliffEdge-v0:
   <<: *safe
   n_timesteps: 10000
   initial_policy: lipsafe.envs:cautious_edge_controller
+  margin_lipschitz: env
+  replay_way_back: true
+  shield_pull: uncertified
+  shield_coef: 10.0
 HazardPointMass-v0:
   <<: *safe
   initial_policy: lipsafe.envs:detour_controller
