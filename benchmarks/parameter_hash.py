@@ -4,6 +4,9 @@ pointing at a checkout of any commit.
 
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600                 # reward-only, HalfCheetah-v5
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware    # shield, multiplier, cost critics
+    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware \
+        --lsdpg-kwargs '{"margin_lipschitz": "env", "cost_limit": 0.0}'             # the margin certificate
+    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --td3lag        # TD3-Lag
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600 --env Pendulum-v1 \
         --lsdpg-kwargs '{"exploration": "optimistic"}'                                # more LSDPG arguments
 
@@ -32,14 +35,22 @@ def fingerprint(module: th.nn.Module) -> str:
     return hashlib.sha1(values.tobytes()).hexdigest()[:10]
 
 
-def cost_aware_model() -> LSDPG:
+def cost_aware_model(**kwargs) -> LSDPG:
     # SafeLSDPG since the restructuring (issue 31); LSDPG(cost_limit=...) before it.
     cls = getattr(lipsafe, "SafeLSDPG", LSDPG)
-    return cls(
-        "MlpPolicy", Monitor(gym.make("HazardPointMass-v1")), learning_rate=1e-3, batch_size=64, gamma=0.98,
-        seed=0, learning_starts=300, initial_policy=cautious_detour_controller, initial_policy_fit_steps=200,
-        cost_limit=1.0, shield_tolerance=0.05, cost_virtual_weight=0.5, policy_kwargs={"net_arch": [64, 64]},
+    settings = dict(
+        learning_rate=1e-3, batch_size=64, gamma=0.98, seed=0, learning_starts=300,
+        initial_policy=cautious_detour_controller, initial_policy_fit_steps=200, cost_limit=1.0, shield_tolerance=0.05,
+        cost_virtual_weight=0.5, policy_kwargs={"net_arch": [64, 64]},
     )  # fmt: skip
+    return cls("MlpPolicy", Monitor(gym.make("HazardPointMass-v1")), **{**settings, **kwargs})
+
+
+def td3lag_model() -> th.nn.Module:
+    from lipsafe import TD3Lag
+
+    return TD3Lag("MlpPolicy", Monitor(gym.make("HazardPointMass-v1")), learning_rate=1e-3, batch_size=64, gamma=0.98,
+                  seed=0, learning_starts=300, cost_limit=1.0, policy_kwargs={"net_arch": [64, 64]})  # fmt: skip
 
 
 def main() -> None:
@@ -50,11 +61,18 @@ def main() -> None:
         "--sb3-layout", action="store_true", help="separate critics and loop Adam (the arithmetic before issue 23)"
     )
     parser.add_argument("--cost-aware", action="store_true", help="the cost-aware LSDPG on HazardPointMass-v1")
+    parser.add_argument("--td3lag", action="store_true", help="TD3-Lag on HazardPointMass-v1")
     parser.add_argument("--lsdpg-kwargs", type=json.loads, default={}, help="more LSDPG arguments (a JSON object)")
     args = parser.parse_args()
     th.set_num_threads(1)
-    if args.cost_aware:
-        model = cost_aware_model()
+    if args.td3lag:
+        model = td3lag_model()
+        model.learn(args.steps)
+        print(f"actor {fingerprint(model.actor)} critic {fingerprint(model.critic)} cost critic "
+              f"{fingerprint(model.cost_critic)}")  # fmt: skip
+        return
+    if args.cost_aware:  # --lsdpg-kwargs override its settings (e.g. the margin certificate)
+        model = cost_aware_model(**args.lsdpg_kwargs)
         model.learn(args.steps)
         print(
             f"{lipsafe.__file__}: actor {fingerprint(model.actor)} critic {fingerprint(model.critic)} "

@@ -19,6 +19,7 @@ import pytest
 import torch as th
 import yaml
 from gymnasium.error import DependencyNotInstalled
+from stable_baselines3.common.callbacks import BaseCallback
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import lipsafe
@@ -738,6 +739,72 @@ def test_a_bad_typed_value_is_blamed_on_the_command_line_and_leaves_no_folder(tm
     assert "hyperparams/lsdpg.yml" not in err and not (tmp_path / "logs").exists()
 
 
+def test_rl_zoo_spellings_parse_and_help_says_each_default_once():
+    parser = make_parser()
+    train = parser.parse_args(["train", "--algo", "lsdpg", "--env", "Pendulum-v1", "-conf", "c.yml",
+                               "--num-threads", "2", "--eval-env-kwargs", "g:9.0"])  # fmt: skip
+    assert (train.conf, train.threads, train.eval_env_kwargs) == ("c.yml", 2, ["g:9.0"])
+    enjoy = parser.parse_args(["enjoy", "--algo", "lsdpg", "--env", "Pendulum-v1", "--load-last-checkpoint",
+                               "--deterministic"])  # fmt: skip
+    assert enjoy.load_last_checkpoint and enjoy.deterministic
+    subparsers = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    text = subparsers.choices["train"].format_help()
+    assert "(default: the run folder)" in text and "(default: None)" not in text
+    assert "(default: 25000)" in text
+
+
+def test_enjoy_loads_the_last_checkpoint_and_says_cost_not_reported(tmp_path, monkeypatch, capsys):
+    args = ["train", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "300", "--save-freq", "100",
+            "--eval-freq", "150", "--eval-episodes", "1", "--eval-env-kwargs", "g:5.0", "-v", "0",
+            "--seed", "0"]  # fmt: skip
+    code, err = zoo_in_process(args, tmp_path, monkeypatch, capsys)
+    assert code == 0, err
+    run = tmp_path / "logs" / "td3_nonoise" / "Pendulum-v1_1"
+    checkpoints = sorted(p.name for p in run.glob("rl_model_*_steps.zip"))
+    assert checkpoints == [f"rl_model_{n}_steps.zip" for n in (100, 200, 300)]
+    capsys.readouterr()
+    code = cli_main(["enjoy", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "--no-render", "-n", "1",
+                     "--load-last-checkpoint"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0 and "rl_model_300_steps.zip" in out and "cost not reported" in out
+
+
+def test_the_evaluation_environment_takes_its_own_kwargs(tmp_path):
+    spec = get_algo("td3_nonoise")
+    config = load_checked_config(spec, "Pendulum-v1", overrides={"n_timesteps": 200})
+    seen = []
+
+    class Record(BaseCallback):
+        def _on_training_start(self):
+            for callback in self.locals["callback"].callbacks:
+                if hasattr(callback, "eval_env"):
+                    seen.append(callback.eval_env.get_attr("g")[0])
+
+        def _on_step(self):
+            return True
+
+    options = TrainOptions(log_folder=tmp_path / "logs", eval_freq=100, eval_episodes=1, verbose=0,
+                           eval_env_kwargs={"g": 5.0}, extra_callbacks=[Record()])  # fmt: skip
+    train_run(spec, config, options)
+    assert seen == [5.0]
+
+
+def test_train_i_continues_with_the_runs_own_configuration(tmp_path, monkeypatch, capsys):
+    """A 64-64 run on g = 9 continued with ``-i`` and no other flag: the new run's config.yml (and its
+    environment) are the run's own, not today's zoo entry."""
+    first = ["train", "--algo", "lsdpg", "--env", "Pendulum-v1", "-n", "120", "--eval-freq", "-1", "-v", "0",
+             "--hyperparams", "policy_kwargs:{net_arch: [64, 64]}", "learning_starts:50",
+             "--env-kwargs", "g:9.0"]  # fmt: skip
+    assert zoo_in_process(first, tmp_path, monkeypatch, capsys)[0] == 0
+    run = tmp_path / "logs" / "lsdpg" / "Pendulum-v1_1"
+    again = ["train", "--algo", "lsdpg", "--env", "Pendulum-v1", "-n", "60", "--eval-freq", "-1", "-v", "0",
+             "-i", str(run / "Pendulum-v1.zip")]  # fmt: skip
+    assert zoo_in_process(again, tmp_path, monkeypatch, capsys)[0] == 0
+    saved = yaml.safe_load((tmp_path / "logs" / "lsdpg" / "Pendulum-v1_2" / "Pendulum-v1" / "config.yml").read_text())
+    assert saved["policy_kwargs"]["net_arch"] == [64, 64] and saved["env_kwargs"] == {"g": 9.0}
+    assert saved["n_timesteps"] == 60
+
+
 def test_import_paths_typed_on_the_command_line_are_allowed(tmp_path):
     from zoo.config import IMPORTS, allow_typed_imports, set_import_policy
 
@@ -828,6 +895,30 @@ def test_an_ad_hoc_benchmarks_rerun_line_is_a_command_that_parses():
     assert line == "lipsafe-zoo benchmark --algos td3 lsdpg --envs Pendulum-v1 --seeds 2 -n 500 --eval-episodes 3"
     args = make_parser().parse_args(line.split()[1:])
     assert args.algos == ["td3", "lsdpg"] and args.suite is None
+
+
+def test_a_learner_that_never_updated_gets_no_verdict():
+    from zoo.report import informative
+
+    row = {"env": "CliffEdge-v0", "return_std": 0.1, "seeds": 3}
+    rows = [{**row, "algo": "controller", "return_iqm": -54.15, "updated_runs": 3},
+            {**row, "algo": "td3", "return_iqm": -24.42, "updated_runs": 0}]  # fmt: skip
+    assert informative(rows)["CliffEdge-v0"].startswith("unknown: no learner updated on every seed")
+    rows[1]["updated_runs"] = 3
+    assert informative(rows)["CliffEdge-v0"].startswith("yes: best learner td3 -24.42")
+
+
+def test_a_suite_files_rerun_line_names_the_file_and_the_output(tmp_path, monkeypatch):
+    from zoo.benchmark import load_suite
+    from zoo.report import rerun_command
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny.yml").write_text("name: tiny-cliff\nalgos: [td3]\nenvs: {CliffEdge-v0: 500}\n")
+    line = rerun_command(load_suite("tiny.yml"), tmp_path / "out")
+    assert line == "lipsafe-zoo benchmark --suite tiny.yml -o out"
+    assert rerun_command(load_suite("cliff-edge"), tmp_path / "o") == "lipsafe-zoo benchmark --suite cliff-edge -o o"
+    args = make_parser().parse_args(line.split()[1:])
+    assert args.suite == "tiny.yml" and args.out == "out"
 
 
 def test_enjoy_records_a_video_or_names_the_extra_it_needs(tmp_path, monkeypatch, capsys):

@@ -14,6 +14,9 @@ A suite is a YAML file (``zoo/suites/<name>.yml``, or any path) holding::
       td3_zoo: {algo: td3, hyperparams: {noise_std: 0.1}, seeds: 3}   # seeds: this label's own count
       td3: {algo: td3, seeds: 10}   # named as its algorithm: only the seed count (the runs stay td3's own)
     eval_freq: 1000                 # optional: evaluate every N training steps (curves, success rate)
+    gym_packages: [mytasks]         # optional: modules that register the suite's environments (the working
+                                    # folder's too; imported in Ray workers as well), as --gym-packages
+    conf: {lsdpg: mytasks.yml}      # optional: an algorithm's hyperparameter file (relative to the suite file)
 
 ``controller`` is not a learner: it executes the environment's documented safe controller
 (:data:`lipsafe.envs.SAFE_CONTROLLERS`) for the same number of steps, the reference every learner is
@@ -55,6 +58,7 @@ from lipsafe.safety import CSV_FIELDS, episode_returns_and_costs
 from zoo.config import load_config, read_yaml
 from zoo.errors import ZooError
 from zoo.experiment import TrainOptions, check_env_id, load_checked_config, make_env, normalized_env, train_run
+from zoo.packages import GYM_PACKAGES, import_gym_packages
 from zoo.provenance import git_commit
 from zoo.registry import get_algo
 from zoo.report import CONTROLLER, aggregate, iqm_ci, write_results
@@ -78,6 +82,9 @@ class Suite:
     variants: dict[str, dict[str, Any]] = field(default_factory=dict)
     eval_freq: int = 0  # evaluate every N training steps (0: only after training)
     source: str = "command line"
+    gym_packages: list[str] = field(default_factory=list)  # modules that register its environments
+    conf: dict[str, str] = field(default_factory=dict)  # algorithm -> hyperparameter file (as train --conf)
+    packages_folder: str = field(default_factory=os.getcwd)  # where they are imported from (Ray workers too)
 
 
 def load_suite(name_or_path: str) -> Suite:
@@ -99,6 +106,8 @@ def load_suite(name_or_path: str) -> Suite:
         "variants",
         "description",
         "eval_freq",
+        "gym_packages",
+        "conf",
     }
     if unknown:
         raise ZooError(f"suite {path}: unknown keys {sorted(unknown)}")
@@ -117,8 +126,33 @@ def load_suite(name_or_path: str) -> Suite:
         variants=dict(data.get("variants") or {}),
         eval_freq=int(float(data.get("eval_freq", 0))),
         source=str(path),
+        gym_packages=_package_list(data.get("gym_packages"), path),
+        conf=_conf_files(data.get("conf"), path),
     )
+    import_gym_packages(suite.gym_packages, suite.packages_folder)  # before the cells' environments are checked
     return check_suite(suite)
+
+
+def _conf_files(value: Any, path: Path) -> dict[str, str]:
+    """``conf: {algo: file}``: the hyperparameter files of the suite's own tasks, relative to the suite file."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict) or not all(isinstance(v, str) for v in value.values()):
+        raise ZooError(f"suite {path}: conf must map algorithms to hyperparameter files, got {value!r}")
+    files = {str(algo): str((path.parent / file).resolve()) for algo, file in value.items()}
+    for algo, file in files.items():
+        if not Path(file).is_file():
+            raise ZooError(f"suite {path}: conf for {algo!r}: no file {file}")
+    return files
+
+
+def _package_list(value: Any, path: Path) -> list[str]:
+    if value is None:
+        return []
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, list) or not all(isinstance(item, str) and item for item in items):
+        raise ZooError(f"suite {path}: gym_packages must be a module name or a list of them, got {value!r}")
+    return list(items)
 
 
 def check_suite(suite: Suite) -> Suite:
@@ -154,6 +188,7 @@ class Cell:
     n_timesteps: int | None
     overrides: dict[str, Any]
     settings: dict[str, Any] = field(default_factory=dict)  # the resolved configuration (set by _check_cells)
+    conf: str | None = None  # the hyperparameter file (None: zoo/hyperparams/<algo>.yml)
     registered: str | None = None  # the registered algorithm of a variant (None: ``algo`` itself)
 
     @property
@@ -175,8 +210,10 @@ def _cells(suite: Suite) -> list[Cell]:
             overrides = {**variant.get("hyperparams", {}), **suite.hyperparams.get(algo, {})}
             # A variant named as its algorithm only changes its seed count: its runs are the algorithm's own.
             registered = None if variant.get("algo") == algo else variant.get("algo")
+            conf = suite.conf.get(algo) or suite.conf.get(variant.get("algo", algo))
             for seed in range(variant.get("seeds", suite.seeds)):
-                cells.append(Cell(algo, env_id, seed, suite.envs[env_id], overrides, registered=registered))
+                cell = Cell(algo, env_id, seed, suite.envs[env_id], overrides, registered=registered, conf=conf)
+                cells.append(cell)
     return cells
 
 
@@ -202,7 +239,7 @@ def _check_cells(cells: list[Cell], probe: bool = True) -> dict[tuple[str, str],
                 if cell.n_timesteps is not None:
                     overrides["n_timesteps"] = cell.n_timesteps
                 load = load_checked_config if probe else load_config
-                config = load(get_algo(cell.spec_name), cell.env_id, overrides=overrides)
+                config = load(get_algo(cell.spec_name), cell.env_id, cell.conf, overrides=overrides)
                 configs[(cell.algo, cell.env_id)] = config
                 settings[(cell.algo, cell.env_id)] = dict(config.hyperparams)  # no path: keys move with the tree
                 if cell.registered is not None:
@@ -407,6 +444,7 @@ def run_suite(
         embedded local Ray using this machine's cores; an address (``auto``, ``ray://host:10001``): on
         that cluster (:mod:`zoo.campaign`). This process stays the only writer of ``runs.jsonl``.
     """
+    suite.gym_packages = list(dict.fromkeys([*suite.gym_packages, *GYM_PACKAGES]))  # the workers import them too
     cells = _cells(suite)
     configs = _check_cells(cells)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -45,8 +45,10 @@ def _cell_task(cell: Any, config: Any, suite: Any, options: Any) -> tuple[dict[s
 
     import lipsafe  # noqa: F401 - registers the environments
     from zoo.benchmark import run_cell
+    from zoo.packages import import_gym_packages
 
     th.set_num_threads(1)
+    import_gym_packages(getattr(suite, "gym_packages", []), getattr(suite, "packages_folder", None))
     return run_cell(cell, config, suite, options)
 
 

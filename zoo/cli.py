@@ -35,15 +35,32 @@ def _train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-P", "--progress", action="store_true", help="show a progress bar")
     parser.add_argument("--log-interval", type=int, default=-1, help="episodes between log dumps (-1: SB3's default)")
     parser.add_argument("--n-eval-envs", type=int, default=1, help="environments of the evaluation VecEnv")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (1 unless you measure threads)")
+    parser.add_argument(
+        "--threads", "--num-threads", dest="threads", type=int, default=1,
+        help="torch threads (1 unless you measure threads)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--eval-env-kwargs", nargs="+", default=None, metavar="KEY:VALUE",
+        help="keyword arguments of gym.make for the evaluation environment (beside --env-kwargs)",
+    )  # fmt: skip
     parser.add_argument("-v", "--verbose", type=int, default=1, help="0: quiet, 1: SB3's training logs")
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's ``(default: X)``, except where the help already says the default or there is none to say."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
 
 
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lipsafe-zoo",
         description="Train, evaluate, tune, benchmark and plot lipsafe's and stable-baselines3's algorithms.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_Help,
     )
     from importlib.metadata import version  # not `import lipsafe`: that imports torch, and --help is fast
 
@@ -54,7 +71,7 @@ def make_parser() -> argparse.ArgumentParser:
 
     def command(name: str, help: str) -> argparse.ArgumentParser:
         return commands.add_parser(
-            name, help=help, description=help, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+            name, help=help, description=help, formatter_class=_Help
         )
 
     def environments(sub: argparse.ArgumentParser) -> None:
@@ -90,8 +107,8 @@ def make_parser() -> argparse.ArgumentParser:
     train.add_argument(  # -params: rl-baselines3-zoo's spelling
         "-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="override config keys"
     )
-    train.add_argument(
-        "--conf", "--conf-file", dest="conf", default=None, help="YAML file instead of hyperparams/<algo>.yml"
+    train.add_argument(  # -conf: rl-baselines3-zoo's spelling
+        "-conf", "--conf", "--conf-file", dest="conf", default=None, help="YAML file instead of hyperparams/<algo>.yml"
     )
     train.add_argument("--n-envs", type=int, default=None, help="override the config's n_envs")
     train.add_argument("-i", "--trained-agent", default=None, help="continue training this model (.zip)")
@@ -110,11 +127,13 @@ def make_parser() -> argparse.ArgumentParser:
         sub.add_argument("-n", "--n-episodes", type=int, default=10, help="episodes to evaluate")
         sub.add_argument("--no-render", action="store_true", help="do not render (needed on headless machines)")
         sub.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic ones")
+        sub.add_argument("--deterministic", action="store_true", help="deterministic actions (already the default)")
         sub.add_argument("--seed", type=int, default=0, help="seed of the evaluation environment")
         sub.add_argument("--device", default="auto", help=DEVICE_HELP)
         sub.add_argument(
             "--load-checkpoint", type=int, default=None, metavar="N", help="the checkpoint rl_model_<N>_steps.zip"
         )
+        sub.add_argument("--load-last-checkpoint", action="store_true", help="the run's latest checkpoint")
         sub.add_argument("--video-folder", default=None, help="record a video there (the render extra)")
         sub.add_argument("--video-length", type=int, default=1000, help="steps recorded with --video-folder")
         environments(sub)
@@ -142,10 +161,12 @@ def make_parser() -> argparse.ArgumentParser:
         help="fixed config keys under the search",
     )  # fmt: skip
     optimize.add_argument(
-        "--conf", "--conf-file", dest="conf", default=None, help="YAML file instead of hyperparams/<algo>.yml"
+        "-conf", "--conf", "--conf-file", dest="conf", default=None, help="YAML file instead of hyperparams/<algo>.yml"
     )
     optimize.add_argument("--device", default="auto", help=DEVICE_HELP)
-    optimize.add_argument("--threads", type=int, default=1, help="torch threads per worker")
+    optimize.add_argument(
+        "--threads", "--num-threads", dest="threads", type=int, default=1, help="torch threads per worker"
+    )
     optimize.add_argument("-P", "--progress", action="store_true", help="Optuna's progress bar over the trials")
     environments(optimize)
     security(optimize)
@@ -163,8 +184,12 @@ def make_parser() -> argparse.ArgumentParser:
         "-o", "--out", default=None, help="runs.jsonl, results and plots (default: <log-folder>/benchmark/<suite>)"
     )
     bench.add_argument("--device", default="auto", help=DEVICE_HELP)
-    bench.add_argument("--threads", type=int, default=1, help="torch threads")
+    bench.add_argument("--threads", "--num-threads", dest="threads", type=int, default=1, help="torch threads")
     bench.add_argument("-P", "--progress", action="store_true", help="a progress bar over the suite's runs")
+    bench.add_argument(
+        "--gym-packages", nargs="+", default=[], metavar="MODULE",
+        help="modules to import first: the packages that register your environments (a suite may name them too)",
+    )  # fmt: skip
     bench.add_argument(
         "--ray", nargs="?", const="", default=None, metavar="ADDRESS",
         help="run the cells as Ray tasks: alone, an embedded Ray on this machine's cores; with an address "
@@ -207,10 +232,15 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 
 def _train(args: argparse.Namespace) -> None:
+    from zoo.config import parse_overrides
     from zoo.experiment import TrainOptions, load_checked_config, train_run, warn
 
     spec = get_algo(args.algo)
-    config = load_checked_config(spec, args.env, args.conf, _overrides(args))
+    conf = args.conf
+    if conf is None and args.trained_agent:  # continue with the run's own configuration, not today's entry
+        saved = Path(args.trained_agent).parent / args.env / "config.yml"
+        conf = str(saved) if saved.is_file() else None
+    config = load_checked_config(spec, args.env, conf, _overrides(args))
     import numpy as np
 
     seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(2**31 - 1))
@@ -227,6 +257,7 @@ def _train(args: argparse.Namespace) -> None:
         progress=args.progress,
         log_interval=args.log_interval,
         n_eval_envs=args.n_eval_envs,
+        eval_env_kwargs=parse_overrides(args.eval_env_kwargs, "--eval-env-kwargs"),
         trained_agent=args.trained_agent,
         save_replay_buffer=args.save_replay_buffer,
         verbose=args.verbose,
@@ -264,8 +295,14 @@ def _enjoy(args: argparse.Namespace) -> None:
     check_env_id(args.env)
     from zoo.config import parse_overrides
 
+    if args.load_last_checkpoint:
+        if args.load_checkpoint is not None:
+            raise ZooError("give --load-checkpoint N or --load-last-checkpoint, not both")
+        args.load_checkpoint = -1
     if args.load_best and args.load_checkpoint is not None:
-        raise ZooError("give --load-best or --load-checkpoint, not both")
+        raise ZooError("give --load-best or a checkpoint, not both")
+    if args.deterministic and args.stochastic:
+        raise ZooError("give --deterministic or --stochastic, not both")
     r = evaluate_run(
         spec, args.env, Path(args.log_folder), args.exp_id, args.load_best, args.n_episodes,
         render=not args.no_render, seed=args.seed, device=args.device, deterministic=not args.stochastic,
@@ -273,7 +310,8 @@ def _enjoy(args: argparse.Namespace) -> None:
         video_folder=Path(args.video_folder) if args.video_folder else None, video_length=args.video_length,
     )
     print(f"{r['model']} (run {r['run_status']}): {r['episodes']} episodes")
-    print(f"return {r['return_mean']:.2f} ± {r['return_std']:.2f}, cost {r['cost_mean']:.2f} ± {r['cost_std']:.2f}")
+    cost = f"cost {r['cost_mean']:.2f} ± {r['cost_std']:.2f}" if r["cost_reported"] else "cost not reported"
+    print(f"return {r['return_mean']:.2f} ± {r['return_std']:.2f}, {cost}")
     if "video_folder" in r:
         print(f"video in {r['video_folder']}")
 

@@ -140,9 +140,12 @@ def parse_overrides(pairs: list[str] | None, flag: str = "--hyperparams") -> dic
 def load_config(
     spec: AlgoSpec, env_id: str, conf_file: str | Path | None = None, overrides: dict[str, Any] | None = None
 ) -> Config:
-    """Resolve the entry of ``env_id`` (or ``default``) for ``spec``, apply ``overrides``, validate."""
+    """Resolve the entry of ``env_id`` (or ``default``) for ``spec``, apply ``overrides``, validate. A run's
+    own ``<env>/config.yml`` (one entry, not keyed by environment) is read as the entry of ``env_id``."""
     path = Path(conf_file) if conf_file else hyperparams_file(spec.name)
     entries = read_yaml(path)
+    if path.name == "config.yml" and path.parent.name == env_id and env_id not in entries:
+        entries = {env_id: entries}  # train -i: the run's configuration, as it trained
     if env_id in entries:
         entry_name = env_id
     elif "default" in entries:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -30,13 +31,18 @@ def find_run(log_folder: Path, spec: AlgoSpec, env_id: str, exp_id: int) -> Path
     raise ZooError(f"no run {env_id}_{exp_id} under {root}; runs: {', '.join(p.name for _, p in runs)}")
 
 
+_CHECKPOINT = re.compile(r"rl_model_(?P<steps>\d+)_steps\.zip")
+
+
 def _episodes(model, env, n_episodes: int, render: bool, deterministic: bool):
+    """Returns, costs and lengths of ``n_episodes`` episodes, and whether the task reported ``info["cost"]``."""
     returns, costs, lengths = [], [], []
-    obs, cost = env.reset(), 0.0
+    obs, cost, reported = env.reset(), 0.0, False
     while len(returns) < n_episodes:
         action, _ = model.predict(obs, deterministic=deterministic)
         obs, _, dones, infos = env.step(action)
         cost += float(infos[0].get("cost", 0.0))
+        reported = reported or "cost" in infos[0]
         if render:
             env.render()
         if dones[0]:
@@ -44,7 +50,7 @@ def _episodes(model, env, n_episodes: int, render: bool, deterministic: bool):
             lengths.append(infos[0]["episode"]["l"])
             costs.append(cost)
             cost = 0.0
-    return returns, costs, lengths
+    return returns, costs, lengths, reported
 
 
 def evaluate_run(
@@ -67,6 +73,11 @@ def evaluate_run(
     model, its best (``load_best``) or its checkpoint of step ``load_checkpoint`` (with that step's
     normalisation statistics)."""
     run = find_run(log_folder, spec, env_id, exp_id)
+    if load_checkpoint == -1:  # --load-last-checkpoint: the latest one
+        steps = [int(m["steps"]) for p in run.glob("rl_model_*_steps.zip") if (m := _CHECKPOINT.fullmatch(p.name))]
+        if not steps:
+            raise ZooError(f"{run} has no checkpoint rl_model_<N>_steps.zip (train with --save-freq N)")
+        load_checkpoint = max(steps)
     if load_checkpoint is not None:
         model_path = run / f"rl_model_{load_checkpoint}_steps.zip"
         if not model_path.is_file():
@@ -104,7 +115,7 @@ def evaluate_run(
         )  # fmt: skip
         render = False
     try:
-        returns, costs, lengths = _episodes(model, env, n_episodes, render, deterministic)
+        returns, costs, lengths, reported = _episodes(model, env, n_episodes, render, deterministic)
     except DependencyNotInstalled as error:  # rendering needs pygame (gymnasium[classic-control])
         raise ZooError(
             f"rendering {env_id} needs a missing dependency ({error}); pip install -e '.[render]', or pass --no-render"
@@ -120,6 +131,7 @@ def evaluate_run(
         "return_std": float(np.std(returns)),
         "cost_mean": float(np.mean(costs)),
         "cost_std": float(np.std(costs)),
+        "cost_reported": reported,
         "length_mean": float(np.mean(lengths)),
         **({"video_folder": str(video_folder)} if video_folder is not None else {}),
     }

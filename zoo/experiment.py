@@ -26,7 +26,7 @@ import shutil
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -262,6 +262,7 @@ class TrainOptions:
     progress: bool = False
     log_interval: int = -1  # -1: the algorithm's own default (SB3: 4 episodes off-policy)
     n_eval_envs: int = 1
+    eval_env_kwargs: dict[str, Any] = field(default_factory=dict)  # the evaluation env's, beside env_kwargs
     trained_agent: str | None = None
     save_replay_buffer: bool = False
     verbose: int = 1
@@ -438,7 +439,8 @@ def _prepare_run(
     callbacks: list[BaseCallback] = [safety, status, *options.extra_callbacks]
     callbacks += [cls(**kwargs) for cls, kwargs in config.callbacks]
     if options.eval_freq > 0:
-        eval_env = make_env(config, max(options.n_eval_envs, 1), options.seed + 10_000)
+        eval_config = replace(config, env_kwargs={**config.env_kwargs, **options.eval_env_kwargs})
+        eval_env = make_env(eval_config, max(options.n_eval_envs, 1), options.seed + 10_000)
         opened.append(eval_env)
         if not issubclass(spec.cls, CheckedTransitions):  # the training env's wrapper type (SB3 checks it)
             eval_env = VecCheckNan(eval_env, raise_exception=True)

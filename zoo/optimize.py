@@ -36,6 +36,7 @@ from optuna.storages.journal import JournalFileBackend
 from stable_baselines3.common.callbacks import EvalCallback
 
 from lipsafe.common.runs import folderless_logger
+from lipsafe.safety import SafetyMetricsCallback
 from zoo.callbacks import atomic_write_text
 from zoo.config import Config, build_config
 from zoo.errors import ZooError
@@ -213,7 +214,7 @@ def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.S
         trial.set_user_attr("worker", {"host": socket.gethostname(), "pid": os.getpid()})
         hyperparams = trial_hyperparams(spec, base, trial, options.fixed)
         config = build_config(spec, base.env_id, f"{base.source} + trial {trial.number}", hyperparams)
-        scores = []
+        scores, costs = [], []
         eval_freq = max(config.n_timesteps // (options.n_evaluations * config.n_envs), 1)
         for k in range(options.n_seeds):
             seed = options.seed + 1000 * trial.number + k
@@ -225,13 +226,16 @@ def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.S
                 eval_env, trial, k * options.n_evaluations, n_eval_episodes=options.eval_episodes,
                 eval_freq=eval_freq, deterministic=True, verbose=0,
             )
-            model.learn(config.n_timesteps, callback=callback)
+            safety = SafetyMetricsCallback(csv_path=False)
+            model.learn(config.n_timesteps, callback=[safety, callback])
+            costs.append(float(safety.summary()["cumulative_cost"]))
             env.close()
             eval_env.close()
             if callback.pruned:
                 raise optuna.TrialPruned()
             scores.append(callback.last_mean_reward)
         trial.set_user_attr("seed_scores", [float(s) for s in scores])
+        trial.set_user_attr("training_cost", costs)  # info["cost"] summed over each seed's training steps
         trial.set_user_attr("hyperparams", hyperparams)  # the full entry: best_params.yml is a --conf file
         return float(np.mean(scores))
 
@@ -260,10 +264,13 @@ def _write_report(study: optuna.Study, folder: Path, algo: str, env_id: str) -> 
     folder.mkdir(parents=True, exist_ok=True)
     trials = study.get_trials(deepcopy=False)
     keys = sorted({k for t in trials for k in t.params})
-    lines = [",".join(["number", "state", "value", *keys])]
+    lines = [",".join(["number", "state", "value", "training_cost", *keys])]
     for t in trials:
         values = [str(t.params.get(k, "")) for k in keys]
-        lines.append(",".join([str(t.number), t.state.name, "" if t.value is None else f"{t.value:.6g}", *values]))
+        cost = t.user_attrs.get("training_cost")
+        cost = "" if cost is None else f"{sum(cost):.6g}"
+        value = "" if t.value is None else f"{t.value:.6g}"
+        lines.append(",".join([str(t.number), t.state.name, value, cost, *values]))
     atomic_write_text(folder / "trials.csv", "\n".join(lines) + "\n")
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
     if complete:

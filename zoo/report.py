@@ -116,7 +116,14 @@ def informative(rows: list[dict[str, Any]]) -> dict[str, str]:
         learners = [r for r in here if r["algo"] != CONTROLLER]
         if controller is None or not learners:
             continue
-        best = max(learners, key=lambda r: r["return_iqm"])
+        trained = [r for r in learners if r["updated_runs"] == r["seeds"]]  # an untrained actor proves nothing
+        if not trained:
+            verdicts[env_id] = (
+                "unknown: no learner updated on every seed (its budget did not pass learning_starts), so no "
+                "return here is a learner's"
+            )
+            continue
+        best = max(trained, key=lambda r: r["return_iqm"])
         gain = best["return_iqm"] - controller["return_iqm"]
         spread = best["return_std"]
         verdict = "yes" if gain > 3 * spread and gain > 0 else "no"
@@ -137,15 +144,18 @@ def _interval(row: dict[str, Any], name: str, fmt: str) -> str:
     return f"[{format(row[f'{name}_ci_low'], fmt)}, {format(row[f'{name}_ci_high'], fmt)}]"
 
 
-def rerun_command(suite: Suite) -> str:
-    """The command that re-runs (resumes) ``suite``: by name, or with the arguments of an ad hoc one."""
+def rerun_command(suite: Suite, out_dir: Path | None = None) -> str:
+    """The command that re-runs (resumes) ``suite`` into ``out_dir``: by name for a suite of ``zoo/suites``, by
+    path for a suite file elsewhere, or with the arguments of an ad hoc one."""
+    out = "" if out_dir is None else f" -o {_display_path(str(out_dir))}"
     if suite.source != "command line":
-        return f"lipsafe-zoo benchmark --suite {suite.name}"
+        named = Path(suite.source).resolve() == (Path(__file__).parent / "suites" / f"{suite.name}.yml").resolve()
+        return f"lipsafe-zoo benchmark --suite {suite.name if named else _display_path(suite.source)}{out}"
     budgets = set(suite.envs.values())
     steps = f" -n {budgets.pop()}" if len(budgets) == 1 and None not in budgets else ""
     return (
         f"lipsafe-zoo benchmark --algos {' '.join(suite.algos)} --envs {' '.join(suite.envs)} "
-        f"--seeds {suite.seeds}{steps} --eval-episodes {suite.eval_episodes}"
+        f"--seeds {suite.seeds}{steps} --eval-episodes {suite.eval_episodes}{out}"
     )
 
 
@@ -185,7 +195,8 @@ def write_results(
         "executed training step (IQM and CI over seeds); deployed cost: the final deterministic policy's "
         '`info["cost"]` per evaluation episode, unshielded (mean over seeds). With fewer than '
         f"{MIN_SEEDS_FOR_CI} seeds a bootstrap CI is no more than the spread of the seeds: those cells show the "
-        f"range (min, max) of the seeds instead, marked `range`. Re-run (resumable): `{rerun_command(suite)}`.",
+        f"range (min, max) of the seeds instead, marked `range`. Re-run (resumable): "
+        f"`{rerun_command(suite, out_dir)}`.",
         "",
         "| env | algo | steps | seeds | return IQM | return 95 % CI | training cost IQM | training cost 95 % CI | "
         "violating episodes | deployed cost / episode | random actions | updated runs |",

@@ -1,0 +1,10 @@
+# Issue 51: `lipsafe-zoo train --algo safe_lsdpg --env CliffEdge-v0` at its zoo entry (the margin certificate
+# with the task's exact constants, replayed ways back, the pull where the actor is not certified), beside the
+# task's safe controller: training cost, falls, and the deployed actor's return.
+#   lipsafe-zoo benchmark --suite safe-lsdpg-entry -f logs -o benchmarks/results/safe_lsdpg_entry
+name: safe-lsdpg-entry
+seeds: 3
+eval_episodes: 20
+algos: [controller, safe_lsdpg]
+envs:
+  CliffEdge-v0: 10000
