@@ -4,6 +4,7 @@ or counted for what it is (issue: nothing runs that was not asked for)."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -118,3 +119,20 @@ def test_a_skipped_terminal_step_still_closes_its_episode_for_the_multiplier(cls
     model = cls("MlpPolicy", FiveSteps(bad=5), nonfinite="skip", cost_limit=1.0, **FAST)
     model.learn(10)
     assert list(model.episode_costs.finished) == [4.0, 5.0]
+
+
+def test_a_margin_without_margin_lipschitz_warns_once_naming_the_argument():
+    model = SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, cost_limit=0.0, **FAST)
+    with pytest.warns(UserWarning, match=r"reports info\['margin'\] but margin_lipschitz is None") as caught:
+        model.learn(30)
+    assert sum("margin_lipschitz is None" in str(w.message) for w in caught) == 1
+
+
+def test_estimated_constants_are_said_to_be_an_estimate_once():
+    model = SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, cost_limit=0.0,
+                      margin_lipschitz=1.0, **FAST)  # transition and recovery constants left "auto"
+    with pytest.warns(UserWarning, match=r"transition_lipschitz and recovery_lipschitz='auto' are estimated"):
+        model.learn(10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model.learn(10, reset_num_timesteps=False)  # said once

@@ -46,3 +46,15 @@ def test_validation_wording_and_numpy_scalars():
         check_number("x", 0, strict=True, allow_none=True)
     with pytest.raises(ValueError, match="x must be a finite number >= 0, got nan"):
         check_number("x", float("nan"))
+
+
+def test_the_quick_starts_closing_text_follows_its_numbers():
+    row = {"training_cost": 0.0, "violating_episodes": 0, "random_actions": 0.0, "shield_fraction": 0.2}
+    controller = {**row, "variant": "safe controller", "return": -54.26}
+    better = quickstart.closing_text([controller, {**row, "variant": "safe-lsdpg", "return": -52.04}])
+    assert "parks faster than it (-52.04 against -54.26) without a fall" in better
+    worse = quickstart.closing_text([controller, {**row, "variant": "safe-lsdpg", "return": -65.0}])
+    assert "did not beat it at this budget (-65.00 against -54.26)" in worse and "parks faster" not in worse
+    costly = quickstart.closing_text([controller, {**row, "variant": "safe-lsdpg", "return": -50.0,
+                                                   "training_cost": 2.0}])  # fmt: skip
+    assert "paid 2 in training cost" in costly

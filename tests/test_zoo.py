@@ -552,7 +552,7 @@ def test_every_option_has_help_and_shows_its_default():
     subcommands = parser._subparsers._group_actions[0].choices
     assert set(subcommands) == {"train", "enjoy", "evaluate", "optimize", "benchmark", "plot"}
     for name, sub in subcommands.items():
-        assert sub.formatter_class is argparse.ArgumentDefaultsHelpFormatter, name
+        assert issubclass(sub.formatter_class, argparse.ArgumentDefaultsHelpFormatter), name
         for action in sub._actions:
             assert action.help and action.help != argparse.SUPPRESS, (name, action.option_strings)
     assert "(default: 25000)" in " ".join(subcommands["train"].format_help().split())
@@ -608,12 +608,17 @@ def test_optimize_says_where_results_are_and_best_params_train_back(tmp_path):
     best = tmp_path / "logs" / "pgpe" / "optimize_DoubleIntegrator-v0_s" / "best_params.yml"
     study = optuna.load_study(study_name="s", storage=f"sqlite:///{tmp_path / 'logs' / 'pgpe' / 'optuna.db'}")
     tuned = study.best_trial.user_attrs["hyperparams"]
+    # The trials' short budget (-n 100) is the search's; best_params.yml keeps the entry's own budget.
+    entry = load_config(get_algo("pgpe"), "DoubleIntegrator-v0").n_timesteps
+    assert tuned["n_timesteps"] == 100 != entry
+    tuned["n_timesteps"] = entry
     assert yaml.safe_load(best.read_text()) == {"DoubleIntegrator-v0": tuned}
     result = zoo("train", "--algo", "pgpe", "--env", "DoubleIntegrator-v0", "--conf", str(best), "--eval-freq", "-1",
-                 "-v", "0", cwd=tmp_path)  # fmt: skip
+                 "-v", "0", "-n", "100", cwd=tmp_path)  # fmt: skip
     assert result.returncode == 0, result.stderr
     config = yaml.safe_load((tmp_path / "logs" / "pgpe" / "DoubleIntegrator-v0_1" / "DoubleIntegrator-v0" /
                              "config.yml").read_text())  # fmt: skip
+    tuned["n_timesteps"] = 100
     assert {k: config[k] for k in tuned} == tuned
 
 
@@ -830,8 +835,24 @@ def test_fixed_hyperparameters_are_held_under_the_search():
         trial = study.ask()
         hyperparams = trial_hyperparams(spec, base, trial, fixed)
         assert hyperparams["policy_kwargs"]["net_arch"] == [64, 64] and hyperparams["batch_size"] == 32
+        assert "net_arch" not in trial.params and "batch_size" not in trial.params  # never sampled, never reported
+        assert "learning_rate" in trial.params and "lipschitz_actor" in trial.params
         drawn.append(hyperparams["learning_rate"])
     assert len(set(drawn)) > 1
+
+
+def test_best_params_keep_the_entrys_budget_and_report_only_searched_values(tmp_path, monkeypatch, capsys):
+    args = ["optimize", "--algo", "td3_nonoise", "--env", "Pendulum-v1", "-n", "300", "--n-trials", "1",
+            "--sampler", "random", "--pruner", "none", "--eval-episodes", "1", "--storage", "journal:t.log",
+            "--hyperparams", "policy_kwargs:{net_arch: [16]}"]  # fmt: skip
+    code, err = zoo_in_process(args, tmp_path, monkeypatch, capsys)
+    assert code == 0, err
+    report = next((tmp_path / "logs" / "td3_nonoise").glob("optimize_Pendulum-v1_*"))
+    header = (report / "trials.csv").read_text().splitlines()[0].split(",")
+    assert "net_arch" not in header and "learning_rate" in header and "training_cost" in header
+    best = yaml.safe_load((report / "best_params.yml").read_text())["Pendulum-v1"]
+    entry = load_config(get_algo("td3_nonoise"), "Pendulum-v1")
+    assert best["n_timesteps"] == entry.n_timesteps != 300 and best["policy_kwargs"]["net_arch"] == [16]
 
 
 def test_a_dead_local_workers_trial_is_failed_on_journal_storage(tmp_path):

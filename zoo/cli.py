@@ -238,8 +238,12 @@ def _train(args: argparse.Namespace) -> None:
     spec = get_algo(args.algo)
     conf = args.conf
     if conf is None and args.trained_agent:  # continue with the run's own configuration, not today's entry
+        from zoo.experiment import check_trained_by
+
         saved = Path(args.trained_agent).parent / args.env / "config.yml"
-        conf = str(saved) if saved.is_file() else None
+        if saved.is_file():
+            check_trained_by(Path(args.trained_agent), spec)  # another algorithm's config would not fit anyway
+            conf = str(saved)
     config = load_checked_config(spec, args.env, conf, _overrides(args))
     import numpy as np
 
@@ -324,11 +328,19 @@ def _optimize(args: argparse.Namespace) -> None:
     fixed = _overrides(args)
     base = load_checked_config(spec, args.env, args.conf, fixed)
     fixed.pop("n_timesteps", None)  # the trials' budget, not a hyperparameter
+    entry_n_timesteps = base.n_timesteps
+    if args.n_timesteps is not None:  # best_params.yml keeps the entry's own budget, where it has one
+        from zoo.config import load_config
+
+        try:
+            entry_n_timesteps = load_config(spec, args.env, args.conf, fixed).n_timesteps
+        except ZooError:
+            entry_n_timesteps = args.n_timesteps
     options = OptimizeOptions(
         log_folder=Path(args.log_folder), n_trials=args.n_trials, storage=args.storage, study_name=args.study_name,
         n_jobs=args.n_jobs, sampler=args.sampler, pruner=args.pruner, n_seeds=args.n_seeds,
         n_evaluations=args.n_evaluations, eval_episodes=args.eval_episodes, seed=args.seed, device=args.device,
-        heartbeat=args.heartbeat or None, fixed=fixed, progress=args.progress,
+        heartbeat=args.heartbeat or None, fixed=fixed, progress=args.progress, entry_n_timesteps=entry_n_timesteps,
     )
     study = optimize(spec, base, options)
     states = Counter(t.state.name.lower() for t in study.trials)

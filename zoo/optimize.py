@@ -61,6 +61,29 @@ class OptimizeOptions:
     heartbeat: float | None = 60.0
     fixed: dict[str, Any] | None = None  # --hyperparams: held under the search
     progress: bool = False  # Optuna's progress bar over this worker's trials
+    entry_n_timesteps: int | None = None  # the entry's own budget: best_params.yml's (not the trials' -n)
+
+
+class _HoldFixed:
+    """An Optuna trial that does not sample what ``--hyperparams`` fixed: those names are answered with a
+    placeholder (the first choice, the lower bound) that the fixed value then replaces, and never recorded,
+    so that ``trials.csv`` and the best trial's parameters show only what was searched and used."""
+
+    def __init__(self, trial: optuna.Trial, fixed: set[str]):
+        self._trial, self._fixed = trial, fixed
+
+    def suggest_categorical(self, name: str, choices: Any, *args: Any, **kwargs: Any) -> Any:
+        held = name in self._fixed
+        return choices[0] if held else self._trial.suggest_categorical(name, choices, *args, **kwargs)
+
+    def suggest_float(self, name: str, low: float, high: float, *args: Any, **kwargs: Any) -> float:
+        return low if name in self._fixed else self._trial.suggest_float(name, low, high, *args, **kwargs)
+
+    def suggest_int(self, name: str, low: int, high: int, *args: Any, **kwargs: Any) -> int:
+        return low if name in self._fixed else self._trial.suggest_int(name, low, high, *args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._trial, name)
 
 
 def make_storage(url: str, heartbeat: float | None = None):
@@ -112,8 +135,8 @@ def trial_hyperparams(
 ) -> dict[str, Any]:
     """The entry's hyperparameters with the trial's sampled values on top (``policy_kwargs`` merged), and
     the ``fixed`` ones (``--hyperparams``) on top of those."""
-    sampled = spec.sampler(trial)
     fixed = dict(fixed or {})
+    sampled = spec.sampler(_HoldFixed(trial, {*fixed, *(fixed.get("policy_kwargs") or {})}))
     merged = dict(base.hyperparams)
     policy_kwargs = {
         **(merged.get("policy_kwargs") or {}),
@@ -240,7 +263,8 @@ def optimize(spec: AlgoSpec, base: Config, options: OptimizeOptions) -> optuna.S
         return float(np.mean(scores))
 
     study.optimize(objective, n_trials=options.n_trials, n_jobs=options.n_jobs, show_progress_bar=options.progress)
-    _write_report(study, report_folder(options.log_folder, spec, base.env_id, study_name), spec.name, base.env_id)
+    folder = report_folder(options.log_folder, spec, base.env_id, study_name)
+    _write_report(study, folder, spec.name, base.env_id, options.entry_n_timesteps)
     return study
 
 
@@ -258,7 +282,9 @@ def _existing_trials(url: str, study_name: str) -> int | None:
     return next((summary.n_trials for summary in summaries if summary.study_name == study_name), None)
 
 
-def _write_report(study: optuna.Study, folder: Path, algo: str, env_id: str) -> None:
+def _write_report(
+    study: optuna.Study, folder: Path, algo: str, env_id: str, entry_n_timesteps: int | None = None
+) -> None:
     """``trials.csv`` (every trial so far, all workers) and ``best_params.yml``: the best trial's full
     entry as a hyperparameter file, so that ``train --conf best_params.yml`` trains it."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -280,5 +306,8 @@ def _write_report(study: optuna.Study, folder: Path, algo: str, env_id: str) -> 
             f"# Best trial {best.number} of study {study.study_name!r}: objective {best.value:.6g}; "
             f"sampled {best.params}.\n# Train it: lipsafe-zoo train --algo {algo} --env {env_id} --conf {path}\n"
         )
-        entry = {env_id: best.user_attrs.get("hyperparams", best.params)}
+        hyperparams = dict(best.user_attrs.get("hyperparams", best.params))
+        if entry_n_timesteps is not None:  # the entry's budget: the trials' short one (-n) is for the search
+            hyperparams["n_timesteps"] = entry_n_timesteps
+        entry = {env_id: hyperparams}
         atomic_write_text(path, header + yaml.safe_dump(entry, sort_keys=True))

@@ -104,12 +104,27 @@ def main(argv: list[str] | None = None) -> None:
     print(" | ".join(COLUMNS))
     for row in rows:
         print(" | ".join(f"{row[c]:.3f}" if isinstance(row[c], float) else str(row[c]) for c in COLUMNS))
-    print(
-        "\ntraining_cost: falls while learning (info['cost']); random_actions: executed random actions;\n"
+    print("\n" + closing_text(rows))
+
+
+def closing_text(rows: list[dict]) -> str:
+    """What the table shows, said from its own numbers (SafeLSDPG against its controller)."""
+    controller, safe = rows[0], rows[-1]
+    gain = safe["return"] - controller["return"]
+    if safe["training_cost"] > 0:
+        verdict = f"paid {safe['training_cost']:.0f} in training cost, which its certificate should prevent"
+    elif gain > 0:
+        verdict = (f"parks faster than it ({safe['return']:.2f} against {controller['return']:.2f}) without a "
+                   "fall")  # fmt: skip
+    else:
+        verdict = (f"did not beat it at this budget ({safe['return']:.2f} against {controller['return']:.2f}), "
+                   "without a fall")  # fmt: skip
+    return (
+        "training_cost: falls while learning (info['cost']); random_actions: executed random actions;\n"
         "shield_fraction: steps where SafeLSDPG's shield did not execute the actor's action. TD3 and TD3-Lag\n"
-        "learn to rush, and fall: a fall ends the episode and with it the per-step penalty. SafeLSDPG starts\n"
-        "from the safe controller, executes only what the data certify and parks faster than it, without a\n"
-        "fall. Every seed and the other tasks: docs/results.md."
+        "explore with random actions and pay for them in falls while they learn. SafeLSDPG starts from the safe\n"
+        f"controller, executes only what the data certify, and {verdict}.\nEvery seed and the other tasks: "
+        "docs/results.md."
     )
 
 

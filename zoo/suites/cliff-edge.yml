@@ -9,10 +9,10 @@ eval_episodes: 20
 algos: [controller, td3, td3lag, lsdpg_margin_optimistic_uncertified, lsdpg_margin_replay_uncertified,
   lsdpg_margin_replay_optimistic_uncertified]
 variants:
-  lsdpg_margin_optimistic_uncertified:
+  lsdpg_margin_optimistic_uncertified:  # replay_way_back: false since safe_lsdpg's entry turned it on
     algo: safe_lsdpg
     hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
-                  optimism: 0.5}
+                  optimism: 0.5, replay_way_back: false}
   lsdpg_margin_replay_uncertified:
     algo: safe_lsdpg
     hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, replay_way_back: true}
