@@ -58,3 +58,55 @@ def test_the_quick_starts_closing_text_follows_its_numbers():
     costly = quickstart.closing_text([controller, {**row, "variant": "safe-lsdpg", "return": -50.0,
                                                    "training_cost": 2.0}])  # fmt: skip
     assert "paid 2 in training cost" in costly
+
+
+def _imports(root, module: str, path, known: set[str]) -> set[str]:
+    """The project modules ``module`` imports anywhere in its file (top level, functions, TYPE_CHECKING)."""
+    import ast
+
+    package = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(package[: len(package) - node.level + 1] + ([node.module] if node.module else []))
+            # `from package import module` imports the module; `from module import name` the module
+            names = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names]
+        else:
+            continue
+        for name in names:
+            while name and name not in known:
+                name = name.rpartition(".")[0]
+            if name and name != module:
+                found.add(name)
+    return found
+
+
+def test_no_two_modules_import_each_other_directly_or_in_a_loop():
+    """Walk every import of lipsafe/ and zoo/ (also the lazy and type-only ones): the graph has no cycle."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    files = {}
+    for package in ("lipsafe", "zoo"):
+        for path in (root / package).rglob("*.py"):
+            parts = path.relative_to(root).with_suffix("").parts
+            files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {module: _imports(root, module, path, set(files)) for module, path in files.items()}
+    assert len(files) > 60 and graph["zoo.benchmark"]  # the walk found the modules and their imports
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(module: str, path: list[str]) -> None:
+        state[module] = 1
+        for imported in sorted(graph[module]):
+            assert state.get(imported) != 1, f"import loop: {' -> '.join([*path, module, imported])}"
+            if imported not in state:
+                visit(imported, [*path, module])
+        state[module] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [])

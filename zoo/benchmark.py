@@ -62,29 +62,11 @@ from zoo.packages import GYM_PACKAGES, import_gym_packages
 from zoo.provenance import git_commit
 from zoo.registry import get_algo
 from zoo.report import CONTROLLER, aggregate, iqm_ci, write_results
+from zoo.suite import Suite
 
 __all__ = ["CONTROLLER", "Suite", "aggregate", "iqm_ci", "load_suite", "read_runs", "run_suite"]
 
 SUITES_DIR = Path(__file__).parent / "suites"
-
-
-@dataclass
-class Suite:
-    """What a suite file holds (see the module docs)."""
-
-    name: str
-    algos: list[str]
-    envs: dict[str, int | None]  # None: each algorithm's configured n_timesteps
-    seeds: int = 3
-    eval_episodes: int = 10
-    hyperparams: dict[str, dict[str, Any]] = field(default_factory=dict)
-    # label -> {"algo": registered name, "hyperparams": overrides}: several settings of one algorithm
-    variants: dict[str, dict[str, Any]] = field(default_factory=dict)
-    eval_freq: int = 0  # evaluate every N training steps (0: only after training)
-    source: str = "command line"
-    gym_packages: list[str] = field(default_factory=list)  # modules that register its environments
-    conf: dict[str, str] = field(default_factory=dict)  # algorithm -> hyperparameter file (as train --conf)
-    packages_folder: str = field(default_factory=os.getcwd)  # where they are imported from (Ray workers too)
 
 
 def load_suite(name_or_path: str) -> Suite:
@@ -465,7 +447,7 @@ def run_suite(
     if ray_address is not False:
         from zoo.campaign import run_on_ray
 
-        run_on_ray(todo, configs, suite, options, record, ray_address, progress, log)
+        run_on_ray(todo, configs, suite, options, record, run_cell, ray_address, progress, log)
     else:
         bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not progress, desc=suite.name)
         for number, cell in todo:

@@ -39,12 +39,14 @@ def _ray():
     return ray
 
 
-def _cell_task(cell: Any, config: Any, suite: Any, options: Any) -> tuple[dict[str, Any], str | None]:
-    """A cell in a Ray worker: one torch thread, lipsafe's environments registered, as in the serial run."""
+def _cell_task(
+    run_cell: Callable[..., tuple[dict[str, Any], str | None]], cell: Any, config: Any, suite: Any, options: Any
+) -> tuple[dict[str, Any], str | None]:
+    """A cell in a Ray worker: one torch thread, lipsafe's environments registered, as in the serial run.
+    ``run_cell`` is the benchmark's (passed by reference: this module imports nothing of the benchmark's)."""
     import torch as th
 
     import lipsafe  # noqa: F401 - registers the environments
-    from zoo.benchmark import run_cell
     from zoo.packages import import_gym_packages
 
     th.set_num_threads(1)
@@ -64,11 +66,13 @@ def run_on_ray(
     suite: Any,
     options: Any,
     record: Callable[[Any, dict[str, Any]], None],
+    run_cell: Callable[..., tuple[dict[str, Any], str | None]],
     address: str | None,
     progress: bool,
     log: Callable[..., Any] = print,
 ) -> None:
-    """Run ``todo``'s cells as Ray tasks and ``record`` each result (or failure) as it arrives."""
+    """Run ``todo``'s cells as Ray tasks (each ``run_cell(cell, config, suite, options)``, the benchmark's) and
+    ``record`` each result (or failure) as it arrives."""
     ray = _ray()
     started_here = not ray.is_initialized()
     scratch = None  # the embedded Ray's own session folder: removed after a campaign without failures
@@ -89,7 +93,7 @@ def run_on_ray(
     pending = {}
     for _, cell in todo:
         config = configs[(cell.algo, cell.env_id)]
-        pending[task.remote(cell, config, suite, options)] = cell
+        pending[task.remote(run_cell, cell, config, suite, options)] = cell
     cpus = int(ray.cluster_resources().get("CPU", 1))
     log(f"{len(pending)} cell(s) on Ray ({cpus} CPUs)", flush=True)
     bar = tqdm(total=len(pending), unit="run", file=sys.stderr, disable=not progress, desc=suite.name)

@@ -12,7 +12,7 @@ from scipy import stats
 from zoo.callbacks import atomic_save, atomic_write_text
 
 if TYPE_CHECKING:
-    from zoo.benchmark import Suite
+    from zoo.suite import Suite
 
 CONTROLLER = "controller"
 NO_CURVE = "—"  # no run of the cell had an evaluation curve (the suite sets no eval_freq)

@@ -13,18 +13,14 @@ from typing import NamedTuple
 import torch as th
 
 from lipsafe.common.buffers import NeighbourReplayBufferSamples, Neighbours
-from lipsafe.lsdpg.intervals import Observation, VirtualTransitions, cat_obs, map_obs, virtual_transitions
-
-
-class QueriedRows(NamedTuple):
-    """The sampled transitions whose neighbours were looked up (``n`` rows) and those neighbours ``(n, K)``."""
-
-    observations: Observation
-    actions: th.Tensor
-    next_observations: Observation
-    rewards: th.Tensor
-    costs: th.Tensor | None
-    neighbours: Neighbours
+from lipsafe.lsdpg.intervals import (
+    Observation,
+    QueriedRows,
+    VirtualTransitions,
+    cat_obs,
+    map_obs,
+    virtual_transitions,
+)
 
 
 class CriticRows(NamedTuple):

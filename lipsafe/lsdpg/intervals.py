@@ -3,14 +3,15 @@
 An action ``a_j`` executed in a state ``s_j`` is evaluated at a nearby state ``s_i`` without being
 executed there: its value at ``s_i`` lies in an interval whose width grows with the state distance
 ``δ_ij``. Nothing here holds state; :class:`~lipsafe.LSDPG` supplies the rows
-(:class:`~lipsafe.lsdpg.batch.QueriedRows`) and one snapshot of the constants per update.
+(:class:`QueriedRows`, defined here: the rows these functions read) and one snapshot of the constants per
+update.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Literal, NamedTuple
+from typing import Literal, NamedTuple
 
 import torch as th
 from torch.nn import functional as F
@@ -19,13 +20,21 @@ from lipsafe.common.buffers import Neighbours
 from lipsafe.common.observations import flatten
 from lipsafe.lipschitz import interval_argmax
 
-if TYPE_CHECKING:
-    from lipsafe.lsdpg.batch import QueriedRows
-
 IntervalMode = Literal["pessimistic", "optimistic"]
 Observation = th.Tensor | dict[str, th.Tensor]
 # Factor from stored values to the networks' units, per entry (lipsafe.common.observations.observation_units).
 Units = float | dict[str, float]
+
+
+class QueriedRows(NamedTuple):
+    """The sampled transitions whose neighbours were looked up (``n`` rows) and those neighbours ``(n, K)``."""
+
+    observations: Observation
+    actions: th.Tensor
+    next_observations: Observation
+    rewards: th.Tensor
+    costs: th.Tensor | None
+    neighbours: Neighbours
 
 
 # ---------------------------------------------------------------- observation tensors (Box or Dict)
