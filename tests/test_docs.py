@@ -2,6 +2,8 @@
 exists, and every relative link of the README and docs/ resolves."""
 
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -88,3 +90,16 @@ def test_every_key_lsdpg_and_safe_lsdpg_log_is_documented():
     # The callback's own keys are listed by their name under "Logged under `safety/`".
     missing = sorted(k for k in ours if f"`{k}`" not in guide and f"`{k.split('/', 1)[1]}`" not in guide)
     assert not missing, f"logged but not documented in docs/guide.md: {missing}"
+
+
+def test_the_documentation_site_builds_without_a_warning(tmp_path):
+    """The guide, the design, the results and the API reference (autodoc from the docstrings) as one Sphinx
+    site with furo and MyST: ``-W`` turns every warning (a broken link, a malformed docstring) into a failure."""
+    result = subprocess.run(
+        [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html", str(ROOT / "docs"),
+         str(tmp_path / "html")],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    api = (tmp_path / "html" / "api.html").read_text()
+    assert "SafeLSDPG" in api and "margin_lipschitz" in api and "cost_limit" in api

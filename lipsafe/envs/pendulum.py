@@ -110,10 +110,11 @@ class PendulumTrackingEnv(ConstrainedPendulumEnv):
     θ̇ only shrinks it) and ``|Δr| ≤ 2π |Δθ − Δθ_ref| + 0.16 |Δθ̇| + 0.004 |Δu|``. Observation distances
     are at most the ``z`` distances (a chord is shorter than its arc) and at least ``2/π`` of them.
 
+    Other parameters: as :class:`ConstrainedPendulumEnv`.
+
     :param ref_angle: the target's magnitude in radians (``< safe_angle``).
     :param period: steps between target changes.
     :param fall_angle: ``|θ|`` beyond which the episode terminates (``> safe_angle``).
-    (Other parameters: as :class:`ConstrainedPendulumEnv`.)
     """
 
     def __init__(

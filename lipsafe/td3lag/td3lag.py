@@ -61,7 +61,8 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
     :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
         ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
         in ``nonfinite_skipped``).
-    (Every other parameter: as stable-baselines3's ``TD3``.)
+
+    Every other parameter: as stable-baselines3's ``TD3``.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
