@@ -72,6 +72,16 @@ def zoo(cwd: Path, *args: str, **popen) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)  # fmt: skip
 
 
+def section(title: str, passed: int, total: int, criteria: str, columns: list[str], rows: list[str]) -> list[str]:
+    """A fault kind's lines: its count of passes with what a pass means, then its table."""
+    return [f"**{title}: {passed} of {total} passed** ({criteria}).", "", "| " + " | ".join(columns) + " |",
+            "|" + "---|" * len(columns), *rows]  # fmt: skip
+
+
+def row(*cells: object, ok: bool) -> str:
+    return "| " + " | ".join(map(str, cells)) + f" | {'pass' if ok else 'FAIL'} |"
+
+
 def interrupts(n: int, rng: random.Random) -> list[str]:
     from stable_baselines3.common.save_util import load_from_pkl
 
@@ -113,11 +123,10 @@ def interrupts(n: int, rng: random.Random) -> list[str]:
         ok = seconds < 30 and process.returncode == 0 and loads and status.get("state") == "interrupted"
         ok = ok and "Traceback" not in err
         passed += ok
-        rows.append(f"| {trial} | {signal.Signals(sig).name} | {seconds:.1f} | {process.returncode} | "
-                    f"{status.get('state')} at {status.get('steps')} | {loads} | {'pass' if ok else 'FAIL'} |")
-    return [f"**Interrupts: {passed} of {n} passed** (exit within 30 s, exit 0, files load, status interrupted).", "",
-            "| run | signal | seconds to exit | exit code | status.yml | files load | verdict |",
-            "|---|---|---|---|---|---|---|", *rows]  # fmt: skip
+        rows.append(row(trial, signal.Signals(sig).name, f"{seconds:.1f}", process.returncode,
+                        f"{status.get('state')} at {status.get('steps')}", loads, ok=ok))  # fmt: skip
+    return section("Interrupts", passed, n, "exit within 30 s, exit 0, files load, status interrupted",
+                   ["run", "signal", "seconds to exit", "exit code", "status.yml", "files load", "verdict"], rows)
 
 
 class Recorded(gym.Wrapper):
@@ -163,15 +172,13 @@ def nonfinite() -> list[str]:
                 sums = all(np.isfinite(summary[key]) for key in ("cumulative_cost", "cost_rate"))
                 ok = finite and actions and sums and counted == (field != "observation")
                 passed, total = passed + ok, total + 1
-                rows.append(f"| {cls.__name__} | {field} | {mode} | {outcome} | {finite} | {actions} | {counted} | "
-                            f"{sums} | {'pass' if ok else 'FAIL'} |")  # fmt: skip
+                rows.append(row(cls.__name__, field, mode, outcome, finite, actions, counted, sums, ok=ok))
     window = lambda_window()
     passed, total = passed + window[0], total + 1
-    return [f"**Non-finite data: {passed} of {total} passed** (through VecNormalize; the safety metrics count "
-            "the poisoned value and keep their sums finite).", "",
-            "| learner | non-finite | nonfinite= | outcome | weights, statistics, λ finite | executed actions "
-            "finite | counted by the safety metrics | their sums finite | verdict |",
-            "|---|---|---|---|---|---|---|---|---|", *rows, "", window[1]]  # fmt: skip
+    columns = ["learner", "non-finite", "nonfinite=", "outcome", "weights, statistics, λ finite",
+               "executed actions finite", "counted by the safety metrics", "their sums finite", "verdict"]  # fmt: skip
+    criteria = "through VecNormalize; the safety metrics count the poisoned value and keep their sums finite"
+    return [*section("Non-finite data", passed, total, criteria, columns, rows), "", window[1]]
 
 
 class FiveSteps(gym.Env):
@@ -249,12 +256,10 @@ def user_errors() -> list[str]:
         no_file = not (scratch / "pwned").exists()
         ok = process.returncode == 2 and len(lines) == 1 and "Traceback" not in err and no_folder and no_file
         passed += ok
-        rows.append(f"| {label} | {process.returncode} | {lines[-1] if lines else ''} | {no_folder} | {no_file} | "
-                    f"{'pass' if ok else 'FAIL'} |")  # fmt: skip
-    return [f"**User errors and hostile configs: {passed} of {len(cases)} passed** (exit 2, one line, no "
-            "traceback, no run folder, no file created).", "",
-            "| case | exit | the line | no run folder | no file created | verdict |", "|---|---|---|---|---|---|",
-            *rows]  # fmt: skip
+        rows.append(row(label, process.returncode, lines[-1] if lines else "", no_folder, no_file, ok=ok))
+    return section("User errors and hostile configs", passed, len(cases),
+                   "exit 2, one line, no traceback, no run folder, no file created",
+                   ["case", "exit", "the line", "no run folder", "no file created", "verdict"], rows)  # fmt: skip
 
 
 def _loads(path: Path) -> bool:
@@ -297,12 +302,9 @@ def kills(n: int, rng: random.Random) -> list[str]:
         status = yaml.safe_load((run / "status.yml").read_text())
         ok = loadable == len(files) and status["state"] == "running" and status["steps"] >= max(steps, default=0)
         passed += ok
-        rows.append(f"| {trial} | {loadable} of {len(files)} | {max(steps, default=0)} | {describe_status(run)} | "
-                    f"{'pass' if ok else 'FAIL'} |")  # fmt: skip
-    return [f"**Kills: {passed} of {n} passed** (SIGKILL at a random moment: every file loads, status.yml at "
-            "or past the last checkpoint).", "",
-            "| run | files that load | last checkpoint | status | verdict |", "|---|---|---|---|---|",
-            *rows]  # fmt: skip
+        rows.append(row(trial, f"{loadable} of {len(files)}", max(steps, default=0), describe_status(run), ok=ok))
+    return section("Kills", passed, n, "SIGKILL at a random moment: every file loads, status.yml at or past the "
+                   "last checkpoint", ["run", "files that load", "last checkpoint", "status", "verdict"], rows)
 
 
 SLOW_MAKE = """
@@ -341,11 +343,10 @@ def before_training() -> list[str]:
         lines = err.strip().splitlines()
         ok = process.returncode == code and len(lines) == 1 and "Traceback" not in err and no_folder
         passed += ok
-        rows.append(f"| {signal.Signals(sig).name} | {process.returncode} | {lines[-1] if lines else ''} | "
-                    f"{no_folder} | {'pass' if ok else 'FAIL'} |")  # fmt: skip
-    return [f"**Interrupts before training: {passed} of 2 passed** (while the environments are made: exit 130 / "
-            "143, one line, no traceback, no run folder).", "",
-            "| signal | exit | the line | no run folder | verdict |", "|---|---|---|---|---|", *rows]  # fmt: skip
+        rows.append(row(signal.Signals(sig).name, process.returncode, lines[-1] if lines else "", no_folder, ok=ok))
+    return section("Interrupts before training", passed, 2, "while the environments are made: exit 130 / 143, one "
+                   "line, no traceback, no run folder", ["signal", "exit", "the line", "no run folder", "verdict"],
+                   rows)  # fmt: skip
 
 
 def subprocess_task() -> list[str]:
@@ -363,10 +364,9 @@ def subprocess_task() -> list[str]:
     status = cwd / "logs" / "lsdpg" / "LocalPendulum-v0_1" / "status.yml"
     state = yaml.safe_load(status.read_text())["state"] if status.is_file() else None
     ok = result.returncode == 0 and state == "finished" and "Traceback" not in result.stderr
-    return [f"**Subprocess workers with a task of the working folder: {int(ok)} of 1 passed** (`lipsafe-zoo` "
-            "console script, `--gym-packages`, `--vec-env subproc`, 2 workers).", "",
-            "| exit | status | verdict |", "|---|---|---|", f"| {result.returncode} | {state} | "
-            f"{'pass' if ok else 'FAIL'} |"]  # fmt: skip
+    return section("Subprocess workers with a task of the working folder", int(ok), 1, "`lipsafe-zoo` console "
+                   "script, `--gym-packages`, `--vec-env subproc`, 2 workers", ["exit", "status", "verdict"],
+                   [row(result.returncode, state, ok=ok)])  # fmt: skip
 
 
 def main() -> None:
