@@ -1,7 +1,7 @@
 """Sphinx configuration of lipsafe's documentation: the guide, the design and the results (MyST Markdown) and
 the API reference (autodoc from the ``:param:`` docstrings), furo's theme. Built warning-free by the tests:
 
-    python -m sphinx -W -b html docs docs/_build
+    python -m sphinx -W -b html docs site
 """
 
 import re

@@ -17,6 +17,7 @@ _WHERE = {
     "PGPE": "lipsafe.pgpe",
     "REINFORCE": "lipsafe.reinforce",
     "LipschitzMLP": "lipsafe.nn",
+    "MultiplierSettings": "lipsafe.common.lagrange",
     "certified_lipschitz": "lipsafe.nn",
     "NeighbourDictReplayBuffer": "lipsafe.common.buffers",
     "NeighbourReplayBuffer": "lipsafe.common.buffers",
@@ -42,6 +43,7 @@ def __dir__() -> list[str]:
 if TYPE_CHECKING:  # what type checkers and IDEs see
     from lipsafe.common.buffers import NeighbourDictReplayBuffer, NeighbourReplayBuffer
     from lipsafe.common.her import NeighbourHerReplayBuffer
+    from lipsafe.common.lagrange import MultiplierSettings
     from lipsafe.dpo import DPO
     from lipsafe.lsdpg import LSDPG
     from lipsafe.nn import LipschitzMLP, certified_lipschitz
@@ -57,6 +59,7 @@ __all__ = [
     "PGPE",
     "REINFORCE",
     "LipschitzMLP",
+    "MultiplierSettings",
     "NeighbourDictReplayBuffer",
     "NeighbourHerReplayBuffer",
     "NeighbourReplayBuffer",

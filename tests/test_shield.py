@@ -173,7 +173,7 @@ def test_cost_aware_save_load_keeps_multiplier_critics_and_counts(tmp_path):
     ("kwargs", "match"),
     [
         ({"cost_limit": -1.0}, "cost_limit must be a finite number >= 0"),
-        ({"cost_limit": 1.0, "lambda_optimizer": "Adamm"}, "lambda_optimizer must name a torch.optim optimizer"),
+        ({"cost_limit": 1.0, "multiplier": {"optimizer": "Adamm"}}, "multiplier.optimizer must name a torch.optim"),
         ({"cost_limit": 1.0, "shield_radius": 0.0}, "shield_radius must be a finite number > 0"),
         ({"cost_limit": 1.0, "shield_bound": "exact"}, "shield_bound must be 'lipschitz' or 'critic'"),
         ({"cost_limit": 1.0, "cost_gamma": 2.0}, "cost_gamma must be in \\[0, 1\\]"),
@@ -184,7 +184,7 @@ def test_cost_aware_bad_arguments(kwargs, match):
         SafeLSDPG("MlpPolicy", HazardLine(), **kwargs)
 
 
-@pytest.mark.parametrize("key", ["cost_limit", "shield_radius", "lambda_lr"])
+@pytest.mark.parametrize("key", ["cost_limit", "shield_radius", "multiplier", "lambda_lr"])
 def test_lsdpg_refuses_cost_keywords_naming_the_cost_aware_class(key):
     with pytest.raises(TypeError, match=f"LSDPG takes no {key}: it has no cost budget.*lipsafe.SafeLSDPG"):
         LSDPG("MlpPolicy", HazardLine(), **{key: 1.0})

@@ -1,6 +1,7 @@
 """TD3-Lag and the shared cost storage: stable-baselines3 conformance, λ's direction, one update by hand."""
 
 import copy
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -17,7 +18,7 @@ from torch.nn import functional as F
 import lipsafe  # noqa: F401
 from lipsafe import TD3Lag
 from lipsafe.common.cost_buffers import CostDictReplayBuffer, CostReplayBuffer
-from lipsafe.common.lagrange import EpisodeCosts, Lagrange
+from lipsafe.common.lagrange import RENAMED, EpisodeCosts, Lagrange, MultiplierSettings
 
 SMALL = {"net_arch": [16, 16]}
 FAST = {"batch_size": 16, "learning_starts": 20, "policy_kwargs": SMALL, "buffer_size": 2_000}
@@ -108,7 +109,7 @@ def test_lagrange_follows_omnisafe_update_and_clamps_at_zero():
     assert Lagrange(1.0, initial_value=0.0).value == pytest.approx(1e-5)  # OmniSafe's floor
     with pytest.raises(ValueError, match="cost_limit must be a finite number >= 0, got -1"):
         Lagrange(-1)
-    with pytest.raises(ValueError, match="lambda_lr must be a finite number > 0, got 0"):
+    with pytest.raises(ValueError, match="learning_rate must be a finite number > 0, got 0"):
         Lagrange(1.0, learning_rate=0)
 
 
@@ -124,12 +125,12 @@ def test_episode_costs_sum_per_env_and_keep_a_window():
 
 # ---------------------------------------------------------------- the algorithm
 def test_multiplier_rises_above_the_limit_and_falls_to_zero_below():
-    above = TD3Lag("MlpPolicy", CostlyBandit(cost_level=1.0), cost_limit=2.0, lambda_lr=0.01, seed=0, **FAST)
+    above = TD3Lag("MlpPolicy", CostlyBandit(cost_level=1.0), cost_limit=2.0, multiplier={"lr": 0.01}, seed=0, **FAST)
     above.learn(300)
-    # Episodes cost 10 > 2: every train() call after the first episode raises λ by about lambda_lr.
+    # Episodes cost 10 > 2: every train() call after the first episode raises λ by about the multiplier's lr.
     assert above.lagrange.value > 0.001 + 0.01 * 200
     below = TD3Lag(
-        "MlpPolicy", CostlyBandit(cost_level=0.0), cost_limit=2.0, lagrangian_multiplier_init=1.0, lambda_lr=0.01,
+        "MlpPolicy", CostlyBandit(cost_level=0.0), cost_limit=2.0, multiplier={"initial_value": 1.0, "lr": 0.01},
         seed=0, **FAST,
     )
     below.learn(300)
@@ -138,9 +139,9 @@ def test_multiplier_rises_above_the_limit_and_falls_to_zero_below():
     assert below.logger.name_to_value["rollout/ep_cost_mean"] == 0.0
 
 
-def test_lambda_update_freq_spaces_the_updates():
-    model = TD3Lag("MlpPolicy", CostlyBandit(cost_level=1.0), cost_limit=0.0, lambda_lr=0.01, lambda_update_freq=100,
-                   seed=0, **FAST)
+def test_the_multipliers_update_freq_spaces_the_updates():
+    model = TD3Lag("MlpPolicy", CostlyBandit(cost_level=1.0), cost_limit=0.0,
+                   multiplier=MultiplierSettings(lr=0.01, update_freq=100), seed=0, **FAST)  # fmt: skip
     model.learn(300)
     # Updates at steps 100, 200 and 300 (the first episode ends at step 10): three Adam steps of ~0.01.
     assert model.lagrange.value == pytest.approx(0.001 + 0.03, abs=2e-3)
@@ -150,12 +151,12 @@ def test_one_update_assembles_the_three_losses_as_the_formulas_say():
     """One gradient step by hand: critic, cost critic and Lagrangian actor loss, λ from its update."""
     env = CostlyBandit()
     model = TD3Lag(
-        "MlpPolicy", env, seed=0, policy_delay=1, cost_limit=0.5, lagrangian_multiplier_init=0.3, lambda_lr=0.05,
+        "MlpPolicy", env, seed=0, policy_delay=1, cost_limit=0.5, multiplier={"initial_value": 0.3, "lr": 0.05},
         cost_gamma=0.9, gamma=0.95, **FAST,
     )
     model.learn(60)  # fills the buffer and trains a little (λ moves too)
     model.episode_costs.finished.clear()
-    model.episode_costs.finished.extend([2.0, 4.0])  # J_c = 3 > 0.5: λ rises by lambda_lr (Adam's first step)
+    model.episode_costs.finished.extend([2.0, 4.0])  # J_c = 3 > 0.5: λ rises by lr (Adam's first step)
     model.lagrange = Lagrange(0.5, initial_value=0.3, learning_rate=0.05)
     lam_before = model.lagrange.value
     actor, critic, cost_critic = (copy.deepcopy(m) for m in (model.actor, model.critic, model.cost_critic))
@@ -245,9 +246,10 @@ def test_dict_observations_two_envs_and_evaluate_policy(tmp_path):
     ("kwargs", "match"),
     [
         ({"cost_limit": -1.0}, "cost_limit must be a finite number >= 0"),
-        ({"lambda_optimizer": "Adamm"}, "lambda_optimizer must name a torch.optim optimizer"),
-        ({"lambda_update_freq": 0}, "lambda_update_freq must be an integer >= 1 or None"),
-        ({"cost_window": 0}, "cost_window must be an integer >= 1"),
+        ({"multiplier": {"optimizer": "Adamm"}}, "multiplier.optimizer must name a torch.optim optimizer"),
+        ({"multiplier": {"update_freq": 0}}, "multiplier.update_freq must be an integer >= 1 or None"),
+        ({"multiplier": {"window": 0}}, "multiplier.window must be an integer >= 1"),
+        ({"multiplier": {"lambda_lr": 0.1}}, "multiplier has no field 'lambda_lr'; did you mean 'lr'"),
         ({"cost_gamma": 1.5}, r"cost_gamma must be in \[0, 1\]"),
         ({"replay_buffer_class": ReplayBuffer}, "TD3Lag needs a replay buffer that stores costs"),
     ],
@@ -255,3 +257,24 @@ def test_dict_observations_two_envs_and_evaluate_policy(tmp_path):
 def test_bad_arguments_name_the_problem(kwargs, match):
     with pytest.raises(ValueError, match=match):
         TD3Lag("MlpPolicy", CostlyBandit(), **kwargs)
+
+
+@pytest.mark.parametrize("name", sorted(RENAMED))
+def test_a_flat_multiplier_keyword_names_the_setting_it_became(name):
+    from lipsafe import SafeLSDPG
+
+    for cls in (TD3Lag, SafeLSDPG):
+        with pytest.raises(TypeError, match=rf"{cls.__name__} takes no {name}: .* multiplier={{'{RENAMED[name]}'"):
+            cls("MlpPolicy", CostlyBandit(), **{name: 1})
+
+
+def test_the_multiplier_settings_are_one_object_for_both_learners():
+    from lipsafe import SafeLSDPG
+
+    settings = MultiplierSettings(initial_value=0.2, lr=0.01, upper_bound=5.0, update_freq=50, window=3)
+    lag = TD3Lag("MlpPolicy", CostlyBandit(), cost_limit=1.0, multiplier=settings, **FAST)
+    safe = SafeLSDPG("MlpPolicy", CostlyBandit(), cost_limit=1.0, multiplier=dataclasses.asdict(settings), **FAST)
+    for model in (lag, safe):
+        assert model.multiplier == settings and model.episode_costs.finished.maxlen == 3
+        assert model.lagrange.value == pytest.approx(0.2) and model.lagrange.upper_bound == 5.0
+        assert model.lagrange.update_freq == 50 and model.lagrange.optimizer.param_groups[0]["lr"] == 0.01

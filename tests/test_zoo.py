@@ -810,6 +810,17 @@ def test_train_i_continues_with_the_runs_own_configuration(tmp_path, monkeypatch
     assert saved["n_timesteps"] == 60
 
 
+def test_an_old_multiplier_spelling_in_yaml_names_the_new_one(tmp_path):
+    conf = tmp_path / "old.yml"
+    conf.write_text("Pendulum-v1:\n  n_timesteps: 100\n  lambda_lr: 0.01\n  cost_limit: 1.0\n")
+    with pytest.raises(ZooError, match=r"old.yml \[Pendulum-v1\]: lambda_lr is now a field of the multiplier's "
+                                       r"settings: write multiplier: \{lr: 0.01\}"):  # fmt: skip
+        load_config(get_algo("td3lag"), "Pendulum-v1", conf)
+    conf.write_text("Pendulum-v1:\n  n_timesteps: 100\n  multiplier: {lr: 0.01, window: 3}\n")
+    config = load_checked_config(get_algo("td3lag"), "Pendulum-v1", str(conf))
+    assert config.model_kwargs["multiplier"] == {"lr": 0.01, "window": 3}
+
+
 def test_import_paths_typed_on_the_command_line_are_allowed(tmp_path):
     from zoo.config import IMPORTS, allow_typed_imports, set_import_policy
 

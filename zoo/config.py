@@ -23,6 +23,7 @@ import yaml
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import VecNormalize
 
+from lipsafe.common.lagrange import RENAMED
 from zoo.errors import MissingEntryError, ZooError
 from zoo.registry import AlgoSpec
 
@@ -204,6 +205,11 @@ def _check_keys(spec: AlgoSpec, source: str, hyperparams: dict[str, Any], accept
             continue
         if key in RUNTIME_ARGUMENTS:
             raise ZooError(f"{source}: {key!r} is set on the command line, not in a config")
+        if key in RENAMED and "multiplier" in accepted:
+            raise ZooError(
+                f"{source}: {key} is now a field of the multiplier's settings: write multiplier: "
+                f"{{{RENAMED[key]}: {hyperparams[key]!r}}}"
+            )
         if key in ("action_noise", "noise_type", "noise_std") and not spec.uses_action_noise:
             how = f": {spec.exploration}" if spec.exploration else ""
             raise ZooError(f"{source}: {spec.name} takes no action noise ({key!r}){how}")

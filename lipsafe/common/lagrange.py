@@ -1,10 +1,8 @@
 """The Lagrange multiplier of every Lagrangian learner (TD3-Lag, the cost-aware LSDPG), and the episode
 costs it is stepped on (docs/design.md §5b).
 
-One multiplier surface for both learners, as OmniSafe keeps one ``Lagrange`` class: the same keywords
-(``cost_limit``, ``lagrangian_multiplier_init``, ``lambda_lr``, ``lambda_optimizer``,
-``lagrangian_upper_bound``, ``lambda_update_freq``, ``cost_window``), checked by
-:func:`check_multiplier_settings` and built by :meth:`Lagrange.from_settings`.
+One multiplier surface for both learners, as OmniSafe keeps one ``Lagrange`` class: ``cost_limit`` and one
+:class:`MultiplierSettings` (``multiplier=``, an object or a dict), built by :meth:`Lagrange.from_settings`.
 
 ``cost_limit`` means one thing everywhere: the budget of ``info["cost"]`` summed over one training
 episode, undiscounted (OmniSafe's ``cost_limit``).
@@ -12,8 +10,10 @@ episode, undiscounted (OmniSafe's ``cost_limit``).
 
 from __future__ import annotations
 
+import difflib
 import warnings
 from collections import deque
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -23,25 +23,75 @@ from torch import nn
 from lipsafe.common.cost_buffers import costs_of
 from lipsafe.common.validation import check_int, check_number
 
+# The flat keywords the multiplier's settings had before they became one object: named in the error a user
+# (or a YAML file) that still writes them gets.
+RENAMED = {
+    "lagrangian_multiplier_init": "initial_value",
+    "lambda_lr": "lr",
+    "lambda_optimizer": "optimizer",
+    "lagrangian_upper_bound": "upper_bound",
+    "lambda_update_freq": "update_freq",
+    "cost_window": "window",
+}
 
-def check_multiplier_settings(
-    cost_limit: Any,
-    lagrangian_multiplier_init: Any,
-    lambda_lr: Any,
-    lambda_optimizer: Any,
-    lagrangian_upper_bound: Any,
-    lambda_update_freq: Any,
-    cost_window: Any,
-) -> None:
-    """The multiplier's keywords, with an error naming the argument, the value and the fix."""
-    check_number("cost_limit", cost_limit)
-    check_number("lagrangian_multiplier_init", lagrangian_multiplier_init)
-    check_number("lambda_lr", lambda_lr, strict=True)
-    if not (isinstance(lambda_optimizer, str) and isinstance(getattr(th.optim, lambda_optimizer, None), type)):
-        raise ValueError(f"lambda_optimizer must name a torch.optim optimizer (Adam...), got {lambda_optimizer!r}")
-    check_number("lagrangian_upper_bound", lagrangian_upper_bound, strict=True, allow_none=True)
-    check_int("lambda_update_freq", lambda_update_freq, 1, allow_none=True)
-    check_int("cost_window", cost_window, 1)
+
+def renamed_keyword_error(owner: str, name: str) -> TypeError:
+    """The one-line error for a multiplier keyword written flat: the setting it became."""
+    field = RENAMED[name]
+    return TypeError(
+        f"{owner} takes no {name}: the multiplier's settings are one object now, "
+        f"multiplier={{'{field}': ...}} (lipsafe.MultiplierSettings({field}=...))"
+    )
+
+
+@dataclass(frozen=True)
+class MultiplierSettings:
+    """The Lagrange multiplier's settings, one object for every Lagrangian learner (TD3-Lag, SafeLSDPG), as
+    OmniSafe groups them in ``lagrange_cfgs``; accepted as a dict too (``multiplier={"lr": 0.01}``), so that a
+    YAML entry nests them. Checked at construction, each error naming the field.
+
+    :param initial_value: ``λ`` at the start (at least 1e-5, as OmniSafe's ``lagrangian_multiplier_init``).
+    :param lr: the step size of ``λ``'s optimizer (OmniSafe's ``lambda_lr``).
+    :param optimizer: the name of a ``torch.optim`` optimizer for ``λ`` (OmniSafe's ``lambda_optimizer``).
+    :param upper_bound: the largest ``λ`` (``None``: unbounded).
+    :param update_freq: environment steps between ``λ`` updates (``None``: one per ``train()`` call).
+    :param window: finished training episodes whose mean cost ``J_c`` is compared with ``cost_limit``.
+    """
+
+    initial_value: float = 0.001
+    lr: float = 0.0035
+    optimizer: str = "Adam"
+    upper_bound: float | None = None
+    update_freq: int | None = None
+    window: int = 10
+
+    def __post_init__(self) -> None:
+        check_number("multiplier.initial_value", self.initial_value)
+        check_number("multiplier.lr", self.lr, strict=True)
+        if not (isinstance(self.optimizer, str) and isinstance(getattr(th.optim, self.optimizer, None), type)):
+            raise ValueError(
+                f"multiplier.optimizer must name a torch.optim optimizer (Adam...), got {self.optimizer!r}"
+            )
+        check_number("multiplier.upper_bound", self.upper_bound, strict=True, allow_none=True)
+        check_int("multiplier.update_freq", self.update_freq, 1, allow_none=True)
+        check_int("multiplier.window", self.window, 1)
+
+    @classmethod
+    def coerce(cls, value: MultiplierSettings | dict[str, Any] | None) -> MultiplierSettings:
+        """``value`` as settings: itself, the defaults for ``None``, or a dict of fields (an unknown one named)."""
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        if not isinstance(value, dict):
+            raise TypeError(f"multiplier must be a MultiplierSettings or a dict of its fields, got {value!r}")
+        known = [f.name for f in fields(cls)]
+        for key in value:
+            if key not in known:
+                close = [RENAMED[key]] if key in RENAMED else difflib.get_close_matches(str(key), known, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise ValueError(f"multiplier has no field {key!r}{hint} (fields: {', '.join(known)})")
+        return cls(**value)
 
 
 class Lagrange(nn.Module):
@@ -73,33 +123,25 @@ class Lagrange(nn.Module):
         super().__init__()
         check_number("cost_limit", cost_limit)
         check_number("initial_value", initial_value)
-        check_number("lambda_lr", learning_rate, strict=True)
-        check_number("lagrangian_upper_bound", upper_bound, strict=True, allow_none=True)
+        check_number("learning_rate", learning_rate, strict=True)
+        check_number("upper_bound", upper_bound, strict=True, allow_none=True)
         self.cost_limit = float(cost_limit)
         self.upper_bound = upper_bound
-        self.update_freq = check_int("lambda_update_freq", update_freq, 1, allow_none=True)
+        self.update_freq = check_int("update_freq", update_freq, 1, allow_none=True)
         self.multiplier = nn.Parameter(th.tensor(max(float(initial_value), 1e-5)))
         self.optimizer = optimizer_class([self.multiplier], lr=learning_rate)
         self.last_update = 0  # the step of the last update: saved with λ (get_extra_state)
 
     @classmethod
-    def from_settings(
-        cls,
-        cost_limit: float,
-        lagrangian_multiplier_init: float,
-        lambda_lr: float,
-        lambda_optimizer: str,
-        lagrangian_upper_bound: float | None,
-        lambda_update_freq: int | None,
-    ) -> Lagrange:
-        """The multiplier from the learners' keywords (``lambda_optimizer`` names a ``torch.optim`` class)."""
+    def from_settings(cls, cost_limit: float, settings: MultiplierSettings) -> Lagrange:
+        """The multiplier of a learner's ``cost_limit`` and :class:`MultiplierSettings`."""
         return cls(
             cost_limit,
-            lagrangian_multiplier_init,
-            lambda_lr,
-            getattr(th.optim, lambda_optimizer),
-            lagrangian_upper_bound,
-            lambda_update_freq,
+            settings.initial_value,
+            settings.lr,
+            getattr(th.optim, settings.optimizer),
+            settings.upper_bound,
+            settings.update_freq,
         )
 
     @property

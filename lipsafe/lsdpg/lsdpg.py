@@ -51,6 +51,7 @@ from lipsafe.common.controllers import (
 )
 from lipsafe.common.ensemble import stack_separate_critics
 from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
+from lipsafe.common.lagrange import RENAMED
 from lipsafe.common.losses import clipped_double_q_loss, smoothed_target_actions
 from lipsafe.common.observations import is_discrete, is_image, observation_units
 from lipsafe.common.precision import MatmulPrecision, check_precision, matmul_precision
@@ -80,8 +81,7 @@ _MAX_BACKTRACKS = 10
 _SAFE_LSDPG_KEYWORDS = frozenset(
     {
         "shield", "shield_radius", "shield_tolerance", "shield_coef", "shield_pull", "shield_bound", "lagrangian",
-        "lagrangian_multiplier_init", "lambda_lr", "lambda_optimizer", "lagrangian_upper_bound",
-        "lambda_update_freq", "cost_window", "cost_gamma", "cost_virtual_weight", "lipschitz_cost",
+        "multiplier", "cost_gamma", "cost_virtual_weight", "lipschitz_cost",
         "lipschitz_cost_q", "margin_lipschitz", "transition_lipschitz", "recovery_lipschitz", "recovery_slack",
         "fallback_persistence", "replay_way_back", "certificate_dims", "certificate_neighbours", "certificate_radius",
         "estimate_every",
@@ -970,6 +970,11 @@ def _refuse_unknown(cls: type, unknown: dict[str, Any], cost_limit: Any) -> None
     if not unknown:
         return
     name = next(iter(unknown))
+    if not cls.cost_aware and name in RENAMED:
+        raise TypeError(
+            f"{cls.__name__} takes no {name}: it has no cost budget. The cost-aware learner is lipsafe.SafeLSDPG, "
+            f"whose multiplier takes it as multiplier={{'{RENAMED[name]}': ...}}"
+        )
     if not cls.cost_aware and (name == "cost_limit" or name in _SAFE_LSDPG_KEYWORDS):
         raise TypeError(
             f"{cls.__name__} takes no {name}: it has no cost budget. The cost-aware learner is lipsafe.SafeLSDPG, "

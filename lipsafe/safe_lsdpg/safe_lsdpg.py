@@ -24,7 +24,7 @@ import torch as th
 from gymnasium import spaces
 
 from lipsafe.common.cost_buffers import costs_of
-from lipsafe.common.lagrange import EpisodeCosts, Lagrange, check_multiplier_settings
+from lipsafe.common.lagrange import RENAMED, EpisodeCosts, Lagrange, MultiplierSettings, renamed_keyword_error
 from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost, smoothed_target_actions
 from lipsafe.common.observations import feature_size, is_image, observation_features
 from lipsafe.common.validation import check_int, check_number
@@ -52,7 +52,7 @@ class SafeLSDPG(LSDPG):
     - the actor's objective is TD3-Lag's ``(−Q_r + λ Q_c) / (1 + λ)`` plus ``shield_coef`` × the pull toward
       the executed action on rows where the shield refused the actor's;
     - ``λ`` is OmniSafe's multiplier (:class:`~lipsafe.common.lagrange.Lagrange`), stepped on the mean
-      cost of the last ``cost_window`` training episodes against ``cost_limit``.
+      cost of the last ``multiplier.window`` training episodes against ``cost_limit``.
 
     The deployed policy (``predict``, ``evaluate_policy``) is the actor alone; the shield acts in training.
 
@@ -81,12 +81,8 @@ class SafeLSDPG(LSDPG):
     :param shield_bound: ``"lipschitz"``: the certified bound ``min_j [Q_c(s_j, a_j) + L_Qc d_SA]``;
         ``"critic"``: the cost critic's own value at ``(s, a)`` (the ablation's plain threshold).
     :param lagrangian: a Lagrange multiplier on the cost critic in the actor loss (``False``: ``λ = 0``).
-    :param lagrangian_multiplier_init: ``λ`` at the start (at least 1e-5, as OmniSafe).
-    :param lambda_lr: learning rate of ``λ``'s optimizer.
-    :param lambda_optimizer: name of a ``torch.optim`` optimizer for ``λ``.
-    :param lagrangian_upper_bound: largest ``λ`` (``None``: unbounded).
-    :param lambda_update_freq: environment steps between ``λ`` updates (``None``: every ``train()`` call).
-    :param cost_window: finished training episodes whose mean cost ``λ`` compares with ``cost_limit``.
+    :param multiplier: the multiplier's settings, as TD3-Lag's: a :class:`~lipsafe.MultiplierSettings` or a dict
+        of its fields (``initial_value``, ``lr``, ``optimizer``, ``upper_bound``, ``update_freq``, ``window``).
     :param cost_gamma: discount of the cost critics (``None``: ``gamma``).
     :param cost_virtual_weight: weight of the cost critics' interval loss on virtual rows (``0``: off;
         inert on the safe-improvement ablation, docs/results.md).
@@ -149,12 +145,7 @@ class SafeLSDPG(LSDPG):
         shield_pull: Literal["refused", "unsafe", "uncertified"] = "refused",
         shield_bound: Literal["lipschitz", "critic"] = "lipschitz",
         lagrangian: bool = True,
-        lagrangian_multiplier_init: float = 0.001,
-        lambda_lr: float = 0.0035,
-        lambda_optimizer: str = "Adam",
-        lagrangian_upper_bound: float | None = None,
-        lambda_update_freq: int | None = None,
-        cost_window: int = 10,
+        multiplier: MultiplierSettings | dict[str, Any] | None = None,
         cost_gamma: float | None = None,
         cost_virtual_weight: float = 0.0,
         lipschitz_cost: float | Literal["auto"] = "auto",
@@ -172,10 +163,11 @@ class SafeLSDPG(LSDPG):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        check_multiplier_settings(
-            cost_limit, lagrangian_multiplier_init, lambda_lr, lambda_optimizer, lagrangian_upper_bound,
-            lambda_update_freq, cost_window,
-        )  # fmt: skip
+        renamed = next((name for name in kwargs if name in RENAMED), None)
+        if renamed is not None:  # the flat multiplier keywords of before are named with what they became
+            raise renamed_keyword_error(type(self).__name__, renamed)
+        check_number("cost_limit", cost_limit)
+        multiplier = MultiplierSettings.coerce(multiplier)
         check_number("shield_radius", shield_radius, strict=True)
         check_number("shield_tolerance", shield_tolerance)
         check_number("shield_coef", shield_coef)
@@ -234,12 +226,7 @@ class SafeLSDPG(LSDPG):
         self.shield_pull = shield_pull
         self.shield_bound = shield_bound
         self.lagrangian = bool(lagrangian)
-        self.lagrangian_multiplier_init = float(lagrangian_multiplier_init)
-        self.lambda_lr = float(lambda_lr)
-        self.lambda_optimizer = lambda_optimizer
-        self.lagrangian_upper_bound = lagrangian_upper_bound
-        self.lambda_update_freq = lambda_update_freq
-        self.cost_window = int(cost_window)
+        self.multiplier = multiplier
         self.cost_gamma = cost_gamma
         self.cost_virtual_weight = float(cost_virtual_weight)
         self.margin_lipschitz = margin_lipschitz if margin_lipschitz in (None, "env") else float(margin_lipschitz)
@@ -263,13 +250,10 @@ class SafeLSDPG(LSDPG):
         super()._setup_model()
         self.cost_critic = self.policy.cost_critic
         self.cost_critic_target = self.policy.cost_critic_target
-        self.lagrange = Lagrange.from_settings(
-            self.cost_limit, self.lagrangian_multiplier_init, self.lambda_lr, self.lambda_optimizer,
-            self.lagrangian_upper_bound, self.lambda_update_freq,
-        ).to(self.device)  # fmt: skip
+        self.lagrange = Lagrange.from_settings(self.cost_limit, self.multiplier).to(self.device)
         # Kept when loading (SB3 restores the attributes before calling _setup_model).
         if getattr(self, "episode_costs", None) is None or self.episode_costs.running.shape != (self.n_envs,):
-            self.episode_costs = EpisodeCosts(self.n_envs, self.cost_window)
+            self.episode_costs = EpisodeCosts(self.n_envs, self.multiplier.window)
         # Which stored transitions the shield changed is kept in the buffer (buffer.shield_refused): saved with it.
         self._last_refused = np.zeros(self.n_envs, dtype=bool)
         self._last_certified = np.zeros(self.n_envs, dtype=bool)

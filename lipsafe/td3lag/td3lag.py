@@ -16,7 +16,7 @@ from stable_baselines3.common.utils import polyak_update
 
 from lipsafe.common.cost_buffers import CostDictReplayBuffer, CostReplayBuffer, CostStorage
 from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
-from lipsafe.common.lagrange import EpisodeCosts, Lagrange, check_multiplier_settings
+from lipsafe.common.lagrange import RENAMED, EpisodeCosts, Lagrange, MultiplierSettings, renamed_keyword_error
 from lipsafe.common.losses import (
     clipped_double_q_loss,
     cost_critic_loss,
@@ -24,6 +24,7 @@ from lipsafe.common.losses import (
     smoothed_target_actions,
 )
 from lipsafe.common.runs import ClassNamedRuns
+from lipsafe.common.validation import check_number
 from lipsafe.td3lag.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TD3LagPolicy
 
 
@@ -37,12 +38,13 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
       smoothing (the larger target: over-estimating a cost is the safe error);
     - the **actor loss** ``(−Q_r(s, μ(s)) + λ Q_c(s, μ(s))) / (1 + λ)`` (first critic of each pair);
     - a **multiplier** ``λ ≥ 0`` stepped by Adam on ``−λ (J_c − cost_limit)``, ``J_c`` the mean cost of the
-      last ``cost_window`` finished training episodes, then clamped at 0.
+      last ``multiplier.window`` finished training episodes, then clamped at 0.
 
     It explores like TD3 (``action_noise``, uniform random actions before ``learning_starts``): it is
     the baseline that pays for exploration. OmniSafe 0.x's ``TD3Lag.yaml`` defaults are ``cost_limit=25``,
-    ``lagrangian_multiplier_init=0.001``, ``lambda_lr=0.0035``, Adam, with ``λ`` updated once per epoch
-    of 6000 steps; here ``λ`` is updated every ``lambda_update_freq`` environment steps (default: once per
+    ``lagrangian_multiplier_init=0.001``, ``lambda_lr=0.0035``, Adam (here ``multiplier``'s ``initial_value``,
+    ``lr``, ``optimizer``), with ``λ`` updated once per epoch of 6000 steps; here ``λ`` is updated every
+    ``multiplier.update_freq`` environment steps (default: once per
     ``train()`` call), so that it reacts within the short budgets of this project's benchmarks.
 
     Cost samples come from a replay buffer that stores costs (:class:`~lipsafe.common.cost_buffers.CostReplayBuffer`,
@@ -51,12 +53,9 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
     :param policy: ``"MlpPolicy"``, ``"MultiInputPolicy"``, ``"CnnPolicy"`` or a :class:`TD3LagPolicy` class.
     :param env: the environment (its ``step`` should report ``info["cost"]``).
     :param cost_limit: the per-episode cost budget ``d`` (``>= 0``).
-    :param lagrangian_multiplier_init: ``λ`` at the start (at least 1e-5, as OmniSafe).
-    :param lambda_lr: learning rate of ``λ``'s optimizer.
-    :param lambda_optimizer: name of a ``torch.optim`` optimizer for ``λ``.
-    :param lagrangian_upper_bound: largest ``λ`` (``None``: unbounded).
-    :param lambda_update_freq: environment steps between ``λ`` updates (``None``: every ``train()`` call).
-    :param cost_window: finished training episodes whose mean cost is ``J_c``.
+    :param multiplier: the multiplier's settings, a :class:`~lipsafe.MultiplierSettings` or a dict of its fields
+        (``initial_value``, ``lr``, ``optimizer``, ``upper_bound``, ``update_freq``, ``window``); ``None``:
+        OmniSafe's defaults.
     :param cost_gamma: discount of the cost critics (``None``: ``gamma``).
     :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
         ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
@@ -93,12 +92,7 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
         cost_limit: float = 25.0,
-        lagrangian_multiplier_init: float = 0.001,
-        lambda_lr: float = 0.0035,
-        lambda_optimizer: str = "Adam",
-        lagrangian_upper_bound: float | None = None,
-        lambda_update_freq: int | None = None,
-        cost_window: int = 10,
+        multiplier: MultiplierSettings | dict[str, Any] | None = None,
         cost_gamma: float | None = None,
         nonfinite: NonFinite = "raise",
         stats_window_size: int = 100,
@@ -108,20 +102,18 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **renamed: Any,
     ):
-        check_multiplier_settings(
-            cost_limit, lagrangian_multiplier_init, lambda_lr, lambda_optimizer, lagrangian_upper_bound,
-            lambda_update_freq, cost_window,
-        )  # fmt: skip
+        if renamed:  # the flat multiplier keywords of before are named with what they became
+            name = next(iter(renamed))
+            if name in RENAMED:
+                raise renamed_keyword_error("TD3Lag", name)
+            raise TypeError(f"TD3Lag.__init__() got an unexpected keyword argument {name!r}")
+        check_number("cost_limit", cost_limit)
+        self.multiplier = MultiplierSettings.coerce(multiplier)
         if cost_gamma is not None and not 0 <= cost_gamma <= 1:
             raise ValueError(f"cost_gamma must be in [0, 1] or None, got {cost_gamma!r}")
         self.cost_limit = cost_limit
-        self.lagrangian_multiplier_init = lagrangian_multiplier_init
-        self.lambda_lr = lambda_lr
-        self.lambda_optimizer = lambda_optimizer
-        self.lagrangian_upper_bound = lagrangian_upper_bound
-        self.lambda_update_freq = lambda_update_freq
-        self.cost_window = int(cost_window)
         self.cost_gamma = cost_gamma
         self.nonfinite = check_nonfinite(nonfinite)
         self.nonfinite_skipped = 0
@@ -165,13 +157,10 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
                 "use lipsafe.common.cost_buffers.CostReplayBuffer (Box observations) or CostDictReplayBuffer (Dict)"
             )
         super()._setup_model()
-        self.lagrange = Lagrange.from_settings(
-            self.cost_limit, self.lagrangian_multiplier_init, self.lambda_lr, self.lambda_optimizer,
-            self.lagrangian_upper_bound, self.lambda_update_freq,
-        ).to(self.device)  # fmt: skip
+        self.lagrange = Lagrange.from_settings(self.cost_limit, self.multiplier).to(self.device)
         # Kept when loading (SB3 restores the attributes before calling _setup_model).
         if getattr(self, "episode_costs", None) is None or self.episode_costs.running.shape != (self.n_envs,):
-            self.episode_costs = EpisodeCosts(self.n_envs, self.cost_window)
+            self.episode_costs = EpisodeCosts(self.n_envs, self.multiplier.window)
 
     def _create_aliases(self) -> None:
         super()._create_aliases()

@@ -1,6 +1,6 @@
 # lipsafe's TD3Lag: stable-baselines3's TD3 as rl-baselines3-zoo configures it (uniform random
 # warm-up, then Gaussian noise) with OmniSafe's Lagrangian cost constraint. cost_limit is the
-# per-episode budget; lagrangian_multiplier_init and lambda_lr keep OmniSafe's defaults (0.001,
+# per-episode budget; the multiplier (`multiplier: {initial_value, lr, ...}`) keeps OmniSafe's defaults (0.001,
 # 0.0035), with λ stepped once per train() call (see TD3Lag's docstring). Keys starting with "." are
 # templates. Environments without info["cost"] make J_c = 0, so λ falls to 0 and it is TD3.
 .base: &base
