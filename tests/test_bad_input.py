@@ -136,3 +136,25 @@ def test_estimated_constants_are_said_to_be_an_estimate_once():
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         model.learn(10, reset_num_timesteps=False)  # said once
+
+
+def test_a_controller_saved_by_path_comes_back_and_a_lambda_is_asked_for(tmp_path):
+    """A module-level controller travels as its import path; a lambda cannot, and continuing without it says
+    to pass it again (instead of failing inside the shield)."""
+    model = SafeLSDPG("MlpPolicy", "CliffEdge-v0", **EDGE, **FAST)
+    model.learn(30)
+    model.save(tmp_path / "by_path")
+    loaded = SafeLSDPG.load(tmp_path / "by_path", env=model.get_env())
+    assert loaded.initial_policy is cautious_edge_controller and loaded.initial_policy_path.endswith(
+        "cliff_edge:cautious_edge_controller"
+    )
+    loaded.learn(10, reset_num_timesteps=False)
+    anonymous = SafeLSDPG("MlpPolicy", "CliffEdge-v0", **{**EDGE, "initial_policy": lambda o: 0.3 * o[:, 1:2]},
+                          **FAST)  # fmt: skip
+    anonymous.learn(30)
+    anonymous.save(tmp_path / "lambda")
+    with pytest.raises(ValueError, match=r"cannot be imported by path .* SafeLSDPG.load\(path, env, initial_policy"):
+        SafeLSDPG.load(tmp_path / "lambda", env=model.get_env()).learn(10, reset_num_timesteps=False)
+    again = SafeLSDPG.load(tmp_path / "lambda", env=model.get_env(), initial_policy=cautious_edge_controller)
+    again.learn(10, reset_num_timesteps=False)
+    assert again.num_timesteps == 40

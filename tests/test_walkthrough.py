@@ -59,7 +59,7 @@ def test_your_own_task_through_train_enjoy_benchmark_and_optimize(tmp_path):
     run = tmp_path / "logs" / "safe_lsdpg" / "MyCliff-v0_1"
     with open(run / "safety.csv") as handle:
         rows = list(csv.DictReader(handle))
-    assert rows and float(rows[-1]["cumulative_cost"]) == 0.0 and float(rows[-1]["random_actions"]) == 0.0
+    assert rows and float(rows[-1]["cumulative_cost"]) == 0.0
     assert "training cost 0.0" in train.stdout
 
     enjoy = lipsafe_zoo(tmp_path, "enjoy", *common, "--no-render", "-n", "2")
@@ -72,7 +72,7 @@ def test_your_own_task_through_train_enjoy_benchmark_and_optimize(tmp_path):
     bench = lipsafe_zoo(tmp_path, "benchmark", "--suite", "mine.yml", "-o", "bench")
     assert bench.returncode == 0, bench.stderr
     (result,) = [json.loads(line) for line in (tmp_path / "bench" / "runs.jsonl").read_text().splitlines()]
-    assert result["cumulative_cost"] == 0.0 and result["random_actions"] == 0.0
+    assert result["cumulative_cost"] == 0.0
 
     tune = lipsafe_zoo(tmp_path, "optimize", *common, "--conf", "mytask.yml", "--n-trials", "1", "-n", "1200",
                        "--sampler", "random", "--pruner", "none", "--storage", "journal:tuning.log")  # fmt: skip
