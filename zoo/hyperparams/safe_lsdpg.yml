@@ -14,17 +14,23 @@
   cost_limit: 0.0
   shield_tolerance: 0.05
 
+# The safe-improvement tasks under the margin certificate with their documented constants (suite
+# safe-improvement-margin's lsdpg_margin: zero training and deployed cost on every run). The cost-critic
+# shield of the earlier results is the same entry with margin_lipschitz: null (suite safe-improvement).
+.margin: &margin
+  margin_lipschitz: env
+  shield_coef: 10.0
 HazardPointMass-v1:
-  <<: *safe
+  <<: [*safe, *margin]
   initial_policy: lipsafe.envs:cautious_detour_controller
   lipschitz_reward: 2.0512   # L_R = 1 + L_P (HazardPointMassEnv.lipschitz_constants)
   lipschitz_delta: 0.1       # L_Δs = dt away from walls and velocity limits
 ConstrainedPendulum-v1:
-  <<: *safe
+  <<: [*safe, *margin]
   n_timesteps: 20000
   initial_policy: lipsafe.envs:cautious_tracking_controller
 BiasedCompassRobot-v0:
-  <<: *safe
+  <<: [*safe, *margin]
   initial_policy: lipsafe.envs:compass_controller
 # The margin certificate with the task's exact constants (margin_lipschitz: env reads them), its own earlier
 # runs that the controller ended as ways back, and the pull where the actor is not certified: the quick

@@ -10,10 +10,12 @@ seeds: 5
 eval_episodes: 20
 algos: [controller, td3, td3_nonoise, td3lag, lsdpg, lsdpg_safe]
 # The cost-aware LSDPG: SafeLSDPG's entries (zoo/hyperparams/safe_lsdpg.yml: LSDPG's plus cost_limit 0
-# and the shield's tolerance), under the label of the earlier results.
+# and the shield's tolerance) with the cost-critic shield (the entries now run the margin certificate), under
+# the label of the earlier results.
 variants:
   lsdpg_safe:
     algo: safe_lsdpg
+    hyperparams: {margin_lipschitz: null, shield_coef: 1.0}
     seeds: 10
   td3: {algo: td3, seeds: 10}  # named as the algorithm: only the seed count
   td3lag: {algo: td3lag, seeds: 10}
