@@ -90,6 +90,9 @@ def test_every_key_lsdpg_and_safe_lsdpg_log_is_documented():
     # The callback's own keys are listed by their name under "Logged under `safety/`".
     missing = sorted(k for k in ours if f"`{k}`" not in guide and f"`{k.split('/', 1)[1]}`" not in guide)
     assert not missing, f"logged but not documented in docs/guide.md: {missing}"
+    # and the other way: every lipschitz/ key the guide names is one these runs log
+    documented = set(re.findall(r"`(lipschitz/\w+)`", guide))
+    assert documented and not documented - seen, f"documented but never logged: {sorted(documented - seen)}"
 
 
 def test_the_documentation_site_builds_without_a_warning(tmp_path):

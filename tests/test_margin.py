@@ -509,7 +509,16 @@ def test_a_task_without_margins_is_an_error_at_the_first_step():
 
 
 def test_the_own_task_example_runs_safely():
+    """It runs at zero cost, says once that its constants are estimates, and does not warn about a CSV it
+    chose not to write."""
+    import warnings
+
     from lipsafe.examples import own_task
 
-    summary = own_task.main(["--timesteps", "1300"])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        summary = own_task.main(["--timesteps", "1300"])
     assert summary["training_cost"] == 0 and summary["steps"] == 300
+    messages = [str(w.message) for w in caught]
+    assert sum("are estimated from the data, not proven" in m for m in messages) == 1
+    assert not any("safety.csv is not written" in m for m in messages)
