@@ -520,5 +520,38 @@ def test_the_own_task_example_runs_safely():
         summary = own_task.main(["--timesteps", "1300"])
     assert summary["training_cost"] == 0 and summary["steps"] == 300
     messages = [str(w.message) for w in caught]
-    assert sum("are estimated from the data, not proven" in m for m in messages) == 1
+    assert sum("recovery_lipschitz='auto' are estimated from the data, not proven" in m for m in messages) == 1
+    assert not any("transition_lipschitz" in m and "estimated" in m for m in messages)  # given, computed
     assert not any("safety.csv is not written" in m for m in messages)
+
+
+def test_the_own_task_examples_transition_constants_hold_on_sampled_pairs():
+    """``‖f(s, a) − f(s', a')‖ ≤ L_s ‖s − s'‖ + L_a |a − a'|`` for Pendulum-v1's step in its own observation
+    units, on 5 000 random pairs (near pairs too), with the constants own_task computes (sound, not tight: the
+    step's own local slope is about 1.48 near the upright state); the check catches an L_s below that slope."""
+    from lipsafe.examples.own_task import TRANSITION_LIPSCHITZ
+
+    rng = np.random.default_rng(0)
+    env = gym.make("Pendulum-v1").unwrapped
+
+    def step(theta, speed, torque):
+        env.state = np.array([theta, speed])
+        obs, *_ = env.step(np.array([torque]))
+        return obs
+
+    def worst(lipschitz_state, lipschitz_action):
+        excess = -np.inf
+        for scale in (1.0, 1e-3):
+            for _ in range(2500):
+                theta, speed, torque = rng.uniform(-np.pi, np.pi), rng.uniform(-8, 8), rng.uniform(-2, 2)
+                other = (theta + scale * rng.normal(), np.clip(speed + scale * rng.normal(), -8, 8),
+                         np.clip(torque + scale * rng.normal(), -2, 2))  # fmt: skip
+                s1 = np.array([np.cos(theta), np.sin(theta), speed])
+                s2 = np.array([np.cos(other[0]), np.sin(other[0]), other[1]])
+                gap = np.linalg.norm(step(theta, speed, torque) - step(*other))
+                bound = lipschitz_state * np.linalg.norm(s1 - s2) + lipschitz_action * abs(torque - other[2])
+                excess = max(excess, gap - bound)
+        return excess
+
+    assert worst(*TRANSITION_LIPSCHITZ) <= 1e-5
+    assert worst(1.3, TRANSITION_LIPSCHITZ[1]) > 0

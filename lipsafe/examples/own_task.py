@@ -11,6 +11,7 @@ observation ``(cos θ, sin θ, θ̇)``) and a damping controller that respects i
 from __future__ import annotations
 
 import argparse
+import math
 
 import gymnasium as gym
 import numpy as np
@@ -19,6 +20,13 @@ import torch as th
 from lipsafe import SafeLSDPG, SafetyMetricsCallback
 
 SPEED_LIMIT = 6.0
+# The transition constants a user computes from Pendulum-v1's dynamics (g = 10, m = l = 1, dt = 0.05): the speed
+# update θ̇' = clip(θ̇ + 0.75 sin θ + 0.15 u) moves by at most 0.75 |Δ sin θ| + |Δθ̇| + 0.15 |Δu|; the angle
+# θ' = θ + 0.05 θ̇' by at most |Δθ| + 0.05 |Δθ̇'|, with |Δθ| ≤ (π/2) ‖Δ(cos θ, sin θ)‖ (an arc is at most π/2
+# times its chord) and the new chord at most the new arc. So ‖Δobs'‖ ≤ (π/2 + 1.05 · 0.75) c + 1.05 |Δθ̇|
+# + 1.05 · 0.15 |Δu| with c the chord: L_s = √((π/2 + 0.7875)² + 1.05²) (Cauchy–Schwarz), L_a = 0.1575 per unit
+# of torque (the certificate measures actions in the env's units).
+TRANSITION_LIPSCHITZ = (math.hypot(math.pi / 2 + 1.05 * 0.75, 1.05), 1.05 * 0.15)
 
 
 class SpeedLimit(gym.Wrapper):
@@ -48,8 +56,10 @@ def main(argv: list[str] | None = None) -> dict:
         cost_limit=0.0,
         initial_policy=damping_controller,  # executed for learning_starts steps, then the shield's way back
         margin_lipschitz=1.0,  # L_g of info["margin"]
-        # transition_lipschitz and recovery_lipschitz are left "auto": estimated from the data, an estimate
-        # and not a proof (docs/design.md §5c; learn() warns once); give them where you know them.
+        transition_lipschitz=TRANSITION_LIPSCHITZ,  # computed above from the dynamics: a proof, not an estimate
+        # recovery_lipschitz (the slope of the controller's safety value) is left "auto", an estimate (learn()
+        # warns once): this controller's closed-loop bound is L_s + 2 L_a ≈ 2.9 per step, which over a 200-step
+        # episode bounds nothing; a controller whose closed loop contracts has a bound one can compute.
         learning_starts=1000,
         policy_kwargs={"net_arch": [64, 64]},
         seed=args.seed,
