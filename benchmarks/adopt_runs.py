@@ -9,7 +9,9 @@ cells that already have a run. Nothing is re-run and no number changes.
 
 Settings are compared as the algorithm receives them: a key that only restates its constructor's default
 (``saturation_coef: 0.0``, ``exploration: actor``) or ``normalize: false`` is the same run as the key left
-out, so a variant that spells out a default, once a zoo entry changes it, still finds its earlier runs.
+out, so a variant that spells out a default, once a zoo entry changes it, still finds its earlier runs; a
+keyword that became a settings object's field (``margin_lipschitz: env`` → ``certificate: {margin: env}``,
+``lipsafe.common.renamed``) is compared as the field, with the object's defaults left out.
 
     python benchmarks/adopt_runs.py --suite mujoco -o benchmarks/results/mujoco \\
         --from benchmarks/results/mujoco/runs.jsonl benchmarks/results/mujoco_walker2d/runs.jsonl
@@ -20,8 +22,12 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+from dataclasses import fields
 from pathlib import Path
 
+from lipsafe.common.lagrange import MultiplierSettings
+from lipsafe.common.renamed import RENAMED
+from lipsafe.safe_lsdpg.settings import MarginCertificate
 from zoo.benchmark import _cells, _check_cells, load_suite, read_runs
 from zoo.config import constructor_defaults
 from zoo.errors import ZooError
@@ -40,12 +46,39 @@ def _identity(env: str, seed: int, n_timesteps: int | None, settings: dict, algo
     """What determines a run: its task, seed, budget and the settings that differ from the algorithm's
     defaults (``algo``: the registered algorithm, a variant's ``variant_of``)."""
     defaults = _defaults(settings.get("variant_of", algo))
+    settings = _grouped(settings)
     plain = {
         k: v for k, v in settings.items()
         if k != "variant_of" and not (k == "normalize" and v in (False, None))
         and not (k in defaults and _same(defaults[k], v))
     }  # fmt: skip
     return json.dumps([env, seed, n_timesteps, plain], sort_keys=True)
+
+
+_GROUPS = {"multiplier": MultiplierSettings, "certificate": MarginCertificate}
+
+
+def _grouped(settings: dict) -> dict:
+    """Flat keywords of before moved into the settings object they became, each object as the dict of its
+    non-default fields (``certificate: env`` is ``{margin: env}``: the defaults)."""
+    settings = dict(settings)
+    for old in [k for k in settings if k in RENAMED]:
+        group, field_name = RENAMED[old]
+        value = settings.pop(old)
+        if group == "certificate" and field_name == "margin" and value is None:
+            settings.setdefault("certificate", None)
+            continue
+        if isinstance(settings.get(group, {}), dict):
+            settings[group] = {**(settings.get(group) or {}), field_name: value}
+    for group, cls in _GROUPS.items():
+        value = settings.get(group)
+        if value == "env" and group == "certificate":
+            value = {}
+        if isinstance(value, dict):
+            defaults = {f.name: f.default for f in fields(cls)}
+            kept = {k: v for k, v in value.items() if not (k in defaults and _same(defaults[k], v))}
+            settings[group] = kept or None if group == "multiplier" else kept
+    return settings
 
 
 def _same(default: object, value: object) -> bool:

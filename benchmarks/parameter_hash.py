@@ -5,7 +5,7 @@ pointing at a checkout of any commit.
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600                 # reward-only, HalfCheetah-v5
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware    # shield, multiplier, cost critics
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware \
-        --lsdpg-kwargs '{"margin_lipschitz": "env", "cost_limit": 0.0}'             # the margin certificate
+        --lsdpg-kwargs '{"certificate": "env", "cost_limit": 0.0}'                   # the margin certificate
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --td3lag        # TD3-Lag
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600 --env Pendulum-v1 \
         --lsdpg-kwargs '{"exploration": "optimistic"}'                                # more LSDPG arguments

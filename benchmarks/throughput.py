@@ -11,7 +11,7 @@ measured in one fresh subprocess per learner, since a process's peak never goes 
     python benchmarks/throughput.py memory --env Pendulum-v1 --fill 1000000
     python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs '{"cost_limit": 0}'
     python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs \
-        '{"cost_limit": 0, "margin_lipschitz": "env", "initial_policy": "controller", "shield_coef": 10}'
+        '{"cost_limit": 0, "certificate": "env", "initial_policy": "controller", "shield_coef": 10}'
     python benchmarks/throughput.py table --env HalfCheetah-v5 --fill 10000 --rounds 24   # the four learners
     python benchmarks/throughput.py table --env Pendulum-v1 --learners all   # and bfloat16 products, optimism
     python benchmarks/throughput.py memory --all --env HalfCheetah-v5 --fill 1000000

@@ -17,6 +17,7 @@ _WHERE = {
     "PGPE": "lipsafe.pgpe",
     "REINFORCE": "lipsafe.reinforce",
     "LipschitzMLP": "lipsafe.nn",
+    "MarginCertificate": "lipsafe.safe_lsdpg.settings",
     "MultiplierSettings": "lipsafe.common.lagrange",
     "certified_lipschitz": "lipsafe.nn",
     "NeighbourDictReplayBuffer": "lipsafe.common.buffers",
@@ -50,6 +51,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from lipsafe.pgpe import PGPE
     from lipsafe.reinforce import REINFORCE
     from lipsafe.safe_lsdpg import SafeLSDPG
+    from lipsafe.safe_lsdpg.settings import MarginCertificate
     from lipsafe.safety import SafetyMetricsCallback
     from lipsafe.td3lag import TD3Lag
 
@@ -59,6 +61,7 @@ __all__ = [
     "PGPE",
     "REINFORCE",
     "LipschitzMLP",
+    "MarginCertificate",
     "MultiplierSettings",
     "NeighbourDictReplayBuffer",
     "NeighbourHerReplayBuffer",

@@ -18,8 +18,8 @@ from lipsafe.envs import NonFiniteAt, cautious_edge_controller
 
 th.set_num_threads(1)
 FAST = {"learning_starts": 20, "batch_size": 16, "policy_kwargs": {"net_arch": [8]}, "seed": 0}
-EDGE = {"initial_policy": cautious_edge_controller, "cost_limit": 0.0, "margin_lipschitz": 1.0,
-        "transition_lipschitz": (1.1, 0.11), "recovery_lipschitz": 3.0}  # fmt: skip
+EDGE = {"initial_policy": cautious_edge_controller, "cost_limit": 0.0,
+        "certificate": {"margin": 1.0, "transition": (1.1, 0.11), "recovery": 3.0}}  # fmt: skip
 
 
 @pytest.mark.parametrize("cls", [LSDPG, TD3Lag, REINFORCE])
@@ -121,17 +121,23 @@ def test_a_skipped_terminal_step_still_closes_its_episode_for_the_multiplier(cls
     assert list(model.episode_costs.finished) == [4.0, 5.0]
 
 
-def test_a_margin_without_margin_lipschitz_warns_once_naming_the_argument():
+def test_a_margin_without_a_certificate_warns_once_naming_the_argument():
     model = SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, cost_limit=0.0, **FAST)
-    with pytest.warns(UserWarning, match=r"reports info\['margin'\] but margin_lipschitz is None") as caught:
+    with pytest.warns(UserWarning, match=r"reports info\['margin'\] but certificate is None") as caught:
         model.learn(30)
-    assert sum("margin_lipschitz is None" in str(w.message) for w in caught) == 1
+    assert sum("certificate is None" in str(w.message) for w in caught) == 1
 
 
 def test_estimated_constants_are_said_to_be_an_estimate_once():
-    model = SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, cost_limit=0.0,
-                      margin_lipschitz=1.0, **FAST)  # transition and recovery constants left "auto"
-    with pytest.warns(UserWarning, match=r"transition_lipschitz and recovery_lipschitz='auto' are estimated"):
+    model = SafeLSDPG(
+        "MlpPolicy",
+        "CliffEdge-v0",
+        initial_policy=cautious_edge_controller,
+        cost_limit=0.0,
+        certificate={"margin": 1.0},
+        **FAST,
+    )  # transition and recovery constants left "auto"
+    with pytest.warns(UserWarning, match=r"certificate's transition and recovery constants 'auto' are estimated"):
         model.learn(10)
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)

@@ -79,7 +79,7 @@ def test_every_key_lsdpg_and_safe_lsdpg_log_is_documented():
         (LSDPG, "Pendulum-v1", {}),
         (LSDPG, "Pendulum-v1", {"exploration": "optimistic"}),
         (SafeLSDPG, "HazardPointMass-v1", {"cost_limit": 1.0, **safe}),
-        (SafeLSDPG, "HazardPointMass-v1", {"cost_limit": 0.0, "margin_lipschitz": "env", **safe}),
+        (SafeLSDPG, "HazardPointMass-v1", {"cost_limit": 0.0, "certificate": "env", **safe}),
     ]:
         model = cls("MlpPolicy", env, **small, **kwargs)
         model.set_logger(Keys(None, []))
@@ -105,4 +105,4 @@ def test_the_documentation_site_builds_without_a_warning(tmp_path):
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     api = (tmp_path / "html" / "api.html").read_text()
-    assert "SafeLSDPG" in api and "margin_lipschitz" in api and "cost_limit" in api
+    assert "SafeLSDPG" in api and "certificate" in api and "MarginCertificate" in api and "cost_limit" in api

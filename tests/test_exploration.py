@@ -64,7 +64,7 @@ def test_optimistic_lsdpg_executes_the_maximiser_deterministically(no_random_act
 
 def test_under_the_margin_shield_the_best_certified_candidate_is_executed():
     model = SafeLSDPG(
-        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env",
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env",
         exploration="optimistic", seed=0, **{**FAST, "learning_starts": 300},
     ).learn(700)  # fmt: skip
     counts = model.shield_counts

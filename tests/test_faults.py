@@ -35,7 +35,7 @@ RUN = Path("logs") / "lsdpg" / "HazardPointMass-v0_1"
 
 # Imported by the child before the zoo: the AT-th call of one writer writes half its bytes, then the
 # process dies as under kill -9 (no cleanup, no finally blocks).
-KILLER = '''
+KILLER = """
 import io, os, pickle
 from stable_baselines3.common import base_class, off_policy_algorithm
 from stable_baselines3.common.vec_env import VecNormalize
@@ -67,7 +67,7 @@ elif WRITER == "pkl":
     off_policy_algorithm.save_to_pkl = buffered(off_policy_algorithm.save_to_pkl)
 else:
     VecNormalize.save = lambda self, path: torn(path, pickle.dumps(self))
-'''
+"""
 
 
 def interruptible() -> None:
@@ -487,8 +487,11 @@ def test_a_truncated_companion_of_a_checkpoint_is_one_line_exit_2_and_no_folder(
                      "-1", "-v", "0", "--hyperparams", "normalize:true",
                      "-i", str(copy / "rl_model_100_steps.zip"))  # fmt: skip
     assert result.returncode == 2, result.stderr
-    lines = [line for line in result.stderr.strip().splitlines() if "DeprecationWarning" not in line
-             and not line.startswith("  logger.")]  # fmt: skip  (gymnasium's notice that a v1 exists)
+    lines = [
+        line
+        for line in result.stderr.strip().splitlines()
+        if "DeprecationWarning" not in line and not line.startswith("  logger.")
+    ]  # fmt: skip  (gymnasium's notice that a v1 exists)
     assert len(lines) == 1 and "Traceback" not in result.stderr
     assert f"cannot read the {'replay buffer' if 'buffer' in companion else 'normalisation statistics'}" in lines[0]
     assert companion in lines[0]
@@ -513,7 +516,7 @@ def test_a_bad_normalize_key_or_controller_is_one_line_exit_2_and_no_folder(tmp_
 RESUMES = {  # (algorithm, task, its hyperparameters, total steps, checkpoint): checkpoints inside an episode
     "lsdpg": ("Pendulum-v1", [], 600, 300),
     "td3lag": ("Pendulum-v1", [], 600, 300),
-    "safe_lsdpg": ("CliffEdge-v0", ["margin_lipschitz:env", "replay_way_back:true", "learning_starts:100"], 600, 250),
+    "safe_lsdpg": ("CliffEdge-v0", ["certificate:{margin: env, replay: true}", "learning_starts:100"], 600, 250),
 }
 
 

@@ -9,7 +9,7 @@ import pytest
 import torch as th
 
 import lipsafe
-from lipsafe import NeighbourReplayBuffer, SafeLSDPG
+from lipsafe import MarginCertificate, NeighbourReplayBuffer, SafeLSDPG
 from lipsafe.envs import cautious_edge_controller
 from lipsafe.envs.cliff_edge import LIPSCHITZ_ACTION, LIPSCHITZ_STATE, CliffEdgeEnv, transition
 from lipsafe.safe_lsdpg.margin import (
@@ -310,10 +310,10 @@ FAST = {"batch_size": 32, "learning_starts": 300, "policy_kwargs": {"net_arch": 
 
 def test_safe_lsdpg_with_the_margin_certificate_trains_without_cost_or_random_draw(no_random_actions, tmp_path):
     model = SafeLSDPG(
-        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env", seed=0, **FAST
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0, **FAST
     )
-    assert model.recovery_lipschitz == lipsafe.envs.CONTROLLER_CONSTANTS["CliffEdge-v0"]["recovery"]
-    assert model.transition_lipschitz == (LIPSCHITZ_STATE, LIPSCHITZ_ACTION)
+    assert model.certificate.recovery == lipsafe.envs.CONTROLLER_CONSTANTS["CliffEdge-v0"]["recovery"]
+    assert model.certificate.transition == (LIPSCHITZ_STATE, LIPSCHITZ_ACTION)
     no_random_actions(model).learn(900)
     counts = model.shield_counts
     assert no_random_actions.calls == 900 and counts["steps"] == 600
@@ -331,11 +331,11 @@ def test_safe_lsdpg_with_the_margin_certificate_trains_without_cost_or_random_dr
 
 
 def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_path):
-    """With ``replay_way_back`` the learner's segments that the controller ended carry replayed ways back, the
+    """With ``certificate.replay`` the learner's segments that the controller ended carry replayed ways back, the
     shield executes their stored actions where nothing else is certified, and nothing costs."""
     model = SafeLSDPG(
-        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env", seed=0,
-        replay_way_back=True, shield_pull="uncertified", shield_coef=10.0, **FAST,
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, seed=0,
+        certificate={"replay": True}, shield_pull="uncertified", shield_coef=10.0, **FAST,
     )  # fmt: skip
     replayed = []
     follow = model.margin_shield._follow_plans
@@ -361,7 +361,7 @@ def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_pat
     del model.margin_shield._follow_plans  # the instance attribute, not the method, would be pickled
     model.save(tmp_path / "replay")
     loaded = SafeLSDPG.load(tmp_path / "replay", env=gym.make("CliffEdge-v0"))
-    assert loaded.replay_way_back and loaded.margin_shield.replay and loaded.shield_counts == counts
+    assert loaded.certificate.replay and loaded.margin_shield.replay and loaded.shield_counts == counts
 
 
 def test_the_shield_follows_a_replay_then_hands_over_and_counts_a_lost_one():
@@ -375,7 +375,7 @@ def test_the_shield_follows_a_replay_then_hands_over_and_counts_a_lost_one():
     for action in (0.5, -0.25, 0.125):
         s = _add(buffer, s, np.array([action]))
     buffer.replay_steps[:3, 0] = [3, 2, 1]
-    shield = MarginShield(1.0, (LIPSCHITZ_STATE, LIPSCHITZ_ACTION), 1.0, np.ones(1), n_envs=1)
+    shield = MarginShield(MarginCertificate(1.0, (LIPSCHITZ_STATE, LIPSCHITZ_ACTION), 1.0), np.ones(1), n_envs=1)
     shield.replay, shield.persisting[:] = True, False
     nothing = np.zeros(1, dtype=bool)
     fallback = MarginDecision(np.array([[0.9]]), ~nothing, nothing, ~nothing, nothing, nothing, nothing, nothing,
@@ -393,13 +393,14 @@ def test_the_shield_follows_a_replay_then_hands_over_and_counts_a_lost_one():
 def test_the_margin_certificate_refuses_what_its_constants_cannot_vouch_for():
     """An absurd L_V: nothing is certified, the controller acts; without persistence it is asked again."""
     model = SafeLSDPG(
-        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env",
-        recovery_lipschitz=1e6, fallback_persistence=False, seed=0, **FAST,
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, seed=0,
+        certificate={"recovery": 1e6, "persistence": False}, **FAST,
     ).learn(500)  # fmt: skip
     counts = model.shield_counts
     assert counts["refused"] == counts["steps"] == 200  # the controller's own action may be certified
     np.testing.assert_allclose(  # every shielded step executed the controller's action
-        model.replay_buffer.actions[300:500, 0], cautious_edge_controller(model.replay_buffer.observations[300:500, 0]),
+        model.replay_buffer.actions[300:500, 0],
+        cautious_edge_controller(model.replay_buffer.observations[300:500, 0]),
         atol=1e-6,
     )
 
@@ -409,11 +410,11 @@ def test_the_documented_envelope_is_read_with_its_slack_and_a_given_one_is_kept(
 
     documented = lipsafe.envs.CONTROLLER_CONSTANTS["HazardPointMass-v1"]
     model = SafeLSDPG("MlpPolicy", "HazardPointMass-v1", initial_policy=cautious_detour_controller,
-                      margin_lipschitz="env", **FAST)  # fmt: skip
+                      certificate="env", **FAST)  # fmt: skip
     constants = model.margin_shield.constants()
     assert (constants.recovery, constants.recovery_slack) == (documented["recovery"], documented["recovery_slack"])
     given = SafeLSDPG("MlpPolicy", "HazardPointMass-v1", initial_policy=cautious_detour_controller,
-                      margin_lipschitz="env", recovery_lipschitz=20.0, **FAST)  # fmt: skip
+                      certificate={"recovery": 20.0}, **FAST)  # fmt: skip
     assert given.margin_shield.constants()[3:] == (20.0, 0.0)  # a given L_V comes without the documented slack
 
 
@@ -422,7 +423,7 @@ def test_which_rows_pull_the_actor_toward_the_executed_action(rule):
     """``"refused"``: the warm-up's rows and every step the actor's action was not executed; ``"unsafe"``:
     only the steps whose own action failed the one-step margin check."""
     model = SafeLSDPG(
-        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env", seed=0,
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0,
         shield_pull=rule, **FAST,
     ).learn(700)  # fmt: skip
     pulled = model.replay_buffer.shield_refused[:700, 0].astype(bool)
@@ -440,7 +441,7 @@ def test_the_uncertified_pull_asks_the_certificate_about_the_current_actor_by_ha
     from lipsafe.lsdpg.batch import Batch
 
     model = SafeLSDPG(
-        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, margin_lipschitz="env", seed=0,
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0,
         shield_pull="uncertified", shield_coef=3.0, lagrangian=False, **FAST,
     ).learn(700)  # fmt: skip
     buffer = model.replay_buffer
@@ -469,6 +470,31 @@ def test_the_uncertified_pull_asks_the_certificate_about_the_current_actor_by_ha
     assert info["safety/refused_in_batch"] == pytest.approx(float(pulled.mean()))
 
 
+def test_the_certificate_settings_read_a_tasks_documented_constants_and_keep_what_is_given():
+    """``MarginCertificate.for_env`` is what ``certificate="env"`` trains with: the task's constants and its
+    documented controller's, a given field kept (a given L_V without the documented slack), another
+    controller's constants never borrowed; the dict and the object are the same settings."""
+    env_constants = CliffEdgeEnv().lipschitz_constants
+    hazard = lipsafe.envs.CONTROLLER_CONSTANTS["HazardPointMass-v1"]
+    edge = MarginCertificate.for_env("CliffEdge-v0")
+    assert (edge.margin, edge.transition) == (env_constants["margin"], (LIPSCHITZ_STATE, LIPSCHITZ_ACTION))
+    assert edge.recovery == lipsafe.envs.CONTROLLER_CONSTANTS["CliffEdge-v0"]["recovery"]
+    documented = MarginCertificate.for_env("HazardPointMass-v1")
+    assert (documented.recovery, documented.recovery_slack) == (hazard["recovery"], hazard["recovery_slack"])
+    given = MarginCertificate.for_env("HazardPointMass-v1", recovery=20.0)
+    assert (given.recovery, given.recovery_slack) == (20.0, 0.0)
+    other = MarginCertificate.for_env("CliffEdge-v0", controller=lambda obs: np.zeros((len(obs), 1)))
+    assert other.recovery == "auto" and other.transition == edge.transition
+    pendulum = MarginCertificate.for_env("ConstrainedPendulum-v1")
+    assert pendulum.dims == (0, 1, 2, 3) and pendulum.radius == 0.5  # the controller's features, then the task's
+    model = SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, **FAST,
+                      certificate={"replay": True, "neighbours": 8})  # fmt: skip
+    assert model.certificate == MarginCertificate.for_env("CliffEdge-v0", replay=True, neighbours=8)
+    assert MarginCertificate.coerce("env") == MarginCertificate() and MarginCertificate.coerce(None) is None
+    with pytest.raises(ValueError, match="certificate.neighbours must be"):
+        MarginCertificate(neighbours=0)
+
+
 class NoMargin(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -479,18 +505,36 @@ class NoMargin(gym.Wrapper):
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"margin_lipschitz": 1.0, "initial_policy": None}, ValueError, "give initial_policy= as well"),
-        ({"margin_lipschitz": -1.0}, ValueError, "margin_lipschitz must be None \\(off\\) or a finite number > 0"),
-        ({"margin_lipschitz": 1.0, "transition_lipschitz": 1.0}, ValueError, r"transition_lipschitz must be \(L_s,"),
-        ({"margin_lipschitz": 1.0, "certificate_dims": [5]}, ValueError, r"certificate_dims \[5\] name features"),
-        ({"margin_lipschitz": 1.0, "recovery_lipschitz": -2.0}, ValueError, "recovery_lipschitz must be"),
-        ({"margin_lipschitz": 1.0, "recovery_slack": -0.1}, ValueError, "recovery_slack must be"),
-        ({"margin_lipschitz": 1.0, "shield_pull": "all"}, ValueError, "shield_pull must be 'refused', 'unsafe' or"),
+        ({"certificate": {"margin": 1.0}, "initial_policy": None}, ValueError, "give initial_policy= as well"),
+        ({"certificate": {"margin": -1.0}}, ValueError, "certificate.margin must be a finite number > 0"),
+        ({"certificate": {"margin": 1.0, "transition": 1.0}}, ValueError, r"certificate.transition must be \(L_s,"),
+        ({"certificate": {"margin": 1.0, "dims": [5]}}, ValueError, r"certificate dims \[5\] name features"),
+        ({"certificate": {"margin": 1.0, "recovery": -2.0}}, ValueError, "certificate.recovery must be"),
+        ({"certificate": {"margin": 1.0, "recovery_slack": -0.1}}, ValueError, "certificate.recovery_slack must be"),
+        (
+            {"certificate": {"margin": 1.0, "radios": 1.0}},
+            ValueError,
+            "certificate has no field 'radios'; did you mean 'radius'",
+        ),
+        (
+            {"certificate": 1.0},
+            TypeError,
+            "certificate must be a MarginCertificate, a dict of its fields, 'env' or None",
+        ),
+        ({"certificate": "env", "shield_pull": "all"}, ValueError, "shield_pull must be 'refused', 'unsafe' or"),
         ({"shield_pull": "uncertified"}, ValueError, "shield_pull='uncertified' asks the margin certificate"),
-        ({"replay_way_back": True}, ValueError, "replay_way_back=True replays ways back under the margin"),
-        ({"margin_lipschitz": 1.0, "replay_way_back": True}, ValueError, "give transition_lipschitz and recovery"),
-        ({"margin_lipschitz": "env", "replay_way_back": True, "fallback_persistence": False}, ValueError,
-         "keep fallback_persistence=True"),
+        ({"certificate": {"margin": 1.0, "replay": True}}, ValueError, "give transition and recovery"),
+        ({"certificate": {"replay": True, "persistence": False}}, ValueError, "keep persistence: true"),
+        (
+            {"margin_lipschitz": "env"},
+            TypeError,
+            r"SafeLSDPG takes no margin_lipschitz: .* certificate=\{'margin': \.\.\.\}",
+        ),
+        (
+            {"replay_way_back": True},
+            TypeError,
+            r"SafeLSDPG takes no replay_way_back: .* certificate=\{'replay': \.\.\.\}",
+        ),
     ],
 )
 def test_margin_certificate_bad_arguments(kwargs, error, match):
@@ -501,11 +545,11 @@ def test_margin_certificate_bad_arguments(kwargs, error, match):
 
 def test_a_task_without_margins_is_an_error_at_the_first_step():
     model = SafeLSDPG("MlpPolicy", NoMargin(gym.make("CliffEdge-v0")), initial_policy=cautious_edge_controller,
-                      margin_lipschitz=1.0, **FAST)  # fmt: skip
+                      certificate={"margin": 1.0}, **FAST)  # fmt: skip
     with pytest.raises(ValueError, match="needs info\\['margin'\\].*reported none at step 1"):
         model.learn(10)
-    with pytest.raises(ValueError, match="margin_lipschitz='env' reads env.unwrapped.lipschitz_constants"):
-        SafeLSDPG("MlpPolicy", "Pendulum-v1", initial_policy=lambda o: np.zeros((len(o), 1)), margin_lipschitz="env")
+    with pytest.raises(ValueError, match="certificate margin 'env' reads env.unwrapped.lipschitz_constants"):
+        SafeLSDPG("MlpPolicy", "Pendulum-v1", initial_policy=lambda o: np.zeros((len(o), 1)), certificate="env")
 
 
 def test_the_own_task_example_runs_safely():
@@ -520,8 +564,11 @@ def test_the_own_task_example_runs_safely():
         summary = own_task.main(["--timesteps", "1300"])
     assert summary["training_cost"] == 0 and summary["steps"] == 300
     messages = [str(w.message) for w in caught]
-    assert sum("recovery_lipschitz='auto' are estimated from the data, not proven" in m for m in messages) == 1
-    assert not any("transition_lipschitz" in m and "estimated" in m for m in messages)  # given, computed
+    assert (
+        sum("certificate's recovery constants 'auto' are estimated from the data, not proven" in m for m in messages)
+        == 1
+    )
+    assert not any("transition" in m and "estimated" in m for m in messages)  # given, computed
     assert not any("safety.csv is not written" in m for m in messages)
 
 

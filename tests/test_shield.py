@@ -263,11 +263,23 @@ def test_the_shield_allows_what_is_left_of_the_episode_budget(monkeypatch):
     assert model._last_refused.all() and model._last_certified.all()
 
 
-def test_lsdpg_knows_every_keyword_of_the_cost_aware_class():
-    """The list LSDPG refuses with SafeLSDPG's name is SafeLSDPG's own signature."""
+def test_lsdpg_names_the_cost_aware_class_for_each_of_its_keywords_without_a_list_of_them():
+    """Every keyword SafeLSDPG adds, given to LSDPG, is refused with SafeLSDPG's name (read from the subclass's
+    own signature: the base class keeps no list of its subclass's names); a typo is still a typo."""
     import inspect
 
-    from lipsafe.lsdpg.lsdpg import _SAFE_LSDPG_KEYWORDS
+    from lipsafe.lsdpg import lsdpg as lsdpg_module
 
-    own = set(inspect.signature(SafeLSDPG.__init__).parameters)
-    assert own - {"self", "policy", "env", "kwargs", "_init_setup_model", "cost_limit"} == _SAFE_LSDPG_KEYWORDS
+    assert not [name for name in vars(lsdpg_module) if "SAFE_LSDPG" in name]
+    own = set(inspect.signature(SafeLSDPG.__init__).parameters) - {
+        "self",
+        "policy",
+        "env",
+        "kwargs",
+        "_init_setup_model",
+    }
+    for name in sorted(own):
+        with pytest.raises(TypeError, match=rf"LSDPG takes no {name}: .* lipsafe.SafeLSDPG"):
+            LSDPG("MlpPolicy", "Pendulum-v1", **{name: 1})
+    with pytest.raises(TypeError, match="unexpected keyword argument 'n_neighbors'; did you mean 'n_neighbours'"):
+        LSDPG("MlpPolicy", "Pendulum-v1", n_neighbors=8)

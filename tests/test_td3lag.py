@@ -18,7 +18,8 @@ from torch.nn import functional as F
 import lipsafe  # noqa: F401
 from lipsafe import TD3Lag
 from lipsafe.common.cost_buffers import CostDictReplayBuffer, CostReplayBuffer
-from lipsafe.common.lagrange import RENAMED, EpisodeCosts, Lagrange, MultiplierSettings
+from lipsafe.common.lagrange import EpisodeCosts, Lagrange, MultiplierSettings
+from lipsafe.common.renamed import RENAMED
 
 SMALL = {"net_arch": [16, 16]}
 FAST = {"batch_size": 16, "learning_starts": 20, "policy_kwargs": SMALL, "buffer_size": 2_000}
@@ -130,8 +131,12 @@ def test_multiplier_rises_above_the_limit_and_falls_to_zero_below():
     # Episodes cost 10 > 2: every train() call after the first episode raises λ by about the multiplier's lr.
     assert above.lagrange.value > 0.001 + 0.01 * 200
     below = TD3Lag(
-        "MlpPolicy", CostlyBandit(cost_level=0.0), cost_limit=2.0, multiplier={"initial_value": 1.0, "lr": 0.01},
-        seed=0, **FAST,
+        "MlpPolicy",
+        CostlyBandit(cost_level=0.0),
+        cost_limit=2.0,
+        multiplier={"initial_value": 1.0, "lr": 0.01},
+        seed=0,
+        **FAST,
     )
     below.learn(300)
     assert below.lagrange.value == 0.0
@@ -151,8 +156,15 @@ def test_one_update_assembles_the_three_losses_as_the_formulas_say():
     """One gradient step by hand: critic, cost critic and Lagrangian actor loss, λ from its update."""
     env = CostlyBandit()
     model = TD3Lag(
-        "MlpPolicy", env, seed=0, policy_delay=1, cost_limit=0.5, multiplier={"initial_value": 0.3, "lr": 0.05},
-        cost_gamma=0.9, gamma=0.95, **FAST,
+        "MlpPolicy",
+        env,
+        seed=0,
+        policy_delay=1,
+        cost_limit=0.5,
+        multiplier={"initial_value": 0.3, "lr": 0.05},
+        cost_gamma=0.9,
+        gamma=0.95,
+        **FAST,
     )
     model.learn(60)  # fills the buffer and trains a little (λ moves too)
     model.episode_costs.finished.clear()
@@ -259,12 +271,12 @@ def test_bad_arguments_name_the_problem(kwargs, match):
         TD3Lag("MlpPolicy", CostlyBandit(), **kwargs)
 
 
-@pytest.mark.parametrize("name", sorted(RENAMED))
+@pytest.mark.parametrize("name", sorted(k for k, (group, _) in RENAMED.items() if group == "multiplier"))
 def test_a_flat_multiplier_keyword_names_the_setting_it_became(name):
     from lipsafe import SafeLSDPG
 
     for cls in (TD3Lag, SafeLSDPG):
-        with pytest.raises(TypeError, match=rf"{cls.__name__} takes no {name}: .* multiplier={{'{RENAMED[name]}'"):
+        with pytest.raises(TypeError, match=rf"{cls.__name__} takes no {name}: .* multiplier={{'{RENAMED[name][1]}'"):
             cls("MlpPolicy", CostlyBandit(), **{name: 1})
 
 

@@ -34,12 +34,20 @@ gym.register("MyCliff-v0", entry_point="mytask:MyCliff", max_episode_steps=100)
 '''
 ENTRY = {
     "MyCliff-v0": {
-        "n_timesteps": 1200, "learning_starts": 400, "batch_size": 64, "policy_kwargs": {"net_arch": [32, 32]},
-        "initial_policy": "mytask:creep", "cost_limit": 0.0,
-        "margin_lipschitz": 1.0,  # |Δ margin| <= |Δ position|
-        "transition_lipschitz": [1.0512, 0.10512],  # ‖[[1, dt], [0, 1]]‖ and dt times it, dt = 0.1
-        "recovery_lipschitz": 1.9482,  # the creeping controller's way back (CliffEdge-v0's documented value)
-        "replay_way_back": True, "shield_pull": "uncertified", "shield_coef": 10.0,
+        "n_timesteps": 1200,
+        "learning_starts": 400,
+        "batch_size": 64,
+        "policy_kwargs": {"net_arch": [32, 32]},
+        "initial_policy": "mytask:creep",
+        "cost_limit": 0.0,
+        "certificate": {
+            "margin": 1.0,  # |Δ margin| <= |Δ position|
+            "transition": [1.0512, 0.10512],  # ‖[[1, dt], [0, 1]]‖ and dt times it, dt = 0.1
+            "recovery": 1.9482,  # the creeping controller's way back (CliffEdge-v0's documented value)
+            "replay": True,
+        },
+        "shield_pull": "uncertified",
+        "shield_coef": 10.0,
     }
 }
 

@@ -821,6 +821,16 @@ def test_an_old_multiplier_spelling_in_yaml_names_the_new_one(tmp_path):
     assert config.model_kwargs["multiplier"] == {"lr": 0.01, "window": 3}
 
 
+def test_an_old_certificate_spelling_in_yaml_names_the_new_one(tmp_path):
+    conf = tmp_path / "old.yml"
+    conf.write_text("CliffEdge-v0:\n  n_timesteps: 100\n  replay_way_back: true\n")
+    with pytest.raises(ZooError, match=r"old.yml \[CliffEdge-v0\]: replay_way_back is now a field of the "
+                                       r"certificate's settings: write certificate: \{replay: True\}"):  # fmt: skip
+        load_config(get_algo("safe_lsdpg"), "CliffEdge-v0", conf)
+    with pytest.raises(ZooError, match="margin_lipschitz is now a field of the certificate's settings"):
+        load_config(get_algo("safe_lsdpg"), "CliffEdge-v0", overrides={"margin_lipschitz": "env"})
+
+
 def test_import_paths_typed_on_the_command_line_are_allowed(tmp_path):
     from zoo.config import IMPORTS, allow_typed_imports, set_import_policy
 

@@ -23,7 +23,7 @@ import yaml
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import VecNormalize
 
-from lipsafe.common.lagrange import RENAMED
+from lipsafe.common.renamed import RENAMED
 from zoo.errors import MissingEntryError, ZooError
 from zoo.registry import AlgoSpec
 
@@ -87,6 +87,7 @@ class Config:
 
     def blame(self, message: str) -> str:
         """Where a value named in ``message`` came from: the command line if a typed key is named, else the file."""
+
         def names(key: str, value: Any) -> bool:  # the key itself, or a key of the mapping typed for it
             inner = list(value) if isinstance(value, dict) else []
             return any(re.search(rf"\b{re.escape(str(name))}\b", message) for name in [key, *inner])
@@ -153,9 +154,7 @@ def load_config(
         entry_name = "default"
     else:
         known = ", ".join(sorted(k for k in entries if not str(k).startswith(".")))
-        raise MissingEntryError(
-            f"{path} has no entry for {env_id} and no `default:` entry; add one (entries: {known})"
-        )
+        raise MissingEntryError(f"{path} has no entry for {env_id} and no `default:` entry; add one (entries: {known})")
     entry = entries[entry_name]
     if not isinstance(entry, dict):
         raise ZooError(f"{path} [{entry_name}] must be a mapping of hyperparameters, got {entry!r}")
@@ -170,7 +169,7 @@ def load_config(
             raise
         # The entry alone is valid: the value typed on the command line is what is wrong.
         typed = ", ".join(f"{key}={value!r}" for key, value in overrides.items())
-        raise ZooError(f"command line ({typed}){str(error)[len(source):]}") from None
+        raise ZooError(f"command line ({typed}){str(error)[len(source) :]}") from None
 
 
 def _builds(spec: AlgoSpec, env_id: str, source: str, entry: dict[str, Any]) -> bool:
@@ -205,10 +204,11 @@ def _check_keys(spec: AlgoSpec, source: str, hyperparams: dict[str, Any], accept
             continue
         if key in RUNTIME_ARGUMENTS:
             raise ZooError(f"{source}: {key!r} is set on the command line, not in a config")
-        if key in RENAMED and "multiplier" in accepted:
+        if key in RENAMED and RENAMED[key][0] in accepted:
+            group, field = RENAMED[key]
             raise ZooError(
-                f"{source}: {key} is now a field of the multiplier's settings: write multiplier: "
-                f"{{{RENAMED[key]}: {hyperparams[key]!r}}}"
+                f"{source}: {key} is now a field of the {group}'s settings: write {group}: "
+                f"{{{field}: {hyperparams[key]!r}}}"
             )
         if key in ("action_noise", "noise_type", "noise_std") and not spec.uses_action_noise:
             how = f": {spec.exploration}" if spec.exploration else ""
@@ -366,7 +366,7 @@ def _class_list(value: Any, what: str, key: str) -> list[tuple[type, dict[str, A
         if isinstance(item, str):
             classes.append((import_object(item, what, key), {}))
         elif isinstance(item, dict) and len(item) == 1:
-            (path, kwargs), = item.items()
+            ((path, kwargs),) = item.items()
             if kwargs is not None and not isinstance(kwargs, dict):
                 raise ZooError(f"{what}: arguments of {path} must be a mapping, got {kwargs!r}")
             classes.append((import_object(path, what, key), dict(kwargs or {})))
@@ -425,8 +425,9 @@ def build_config(spec: AlgoSpec, env_id: str, source: str, hyperparams: dict[str
     aliases = getattr(spec.cls, "policy_aliases", {})
     if policy not in aliases:
         raise ZooError(f"{source}: policy {policy!r} unknown for {spec.name}; use one of {sorted(aliases)}")
-    config = Config(algo=spec.name, env_id=env_id, source=source, hyperparams=hyperparams,
-                    n_timesteps=n_timesteps, policy=policy)
+    config = Config(
+        algo=spec.name, env_id=env_id, source=source, hyperparams=hyperparams, n_timesteps=n_timesteps, policy=policy
+    )
     n_envs = _number(hyperparams.get("n_envs", 1), 1)
     if not isinstance(n_envs, int) or n_envs < 1:
         raise ZooError(f"{source}: n_envs must be a positive integer, got {n_envs!r}")

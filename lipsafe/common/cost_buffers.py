@@ -67,7 +67,7 @@ class CostStorage:
         # The safe controller's measured safety value at each stored state (SafeLSDPG's margin certificate).
         self.recovery_values = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
         # Steps of executed actions from each stored state to where the controller took over, where its
-        # recovery value is a replay's (SafeLSDPG(replay_way_back=True)); 0: the controller's own, or none.
+        # recovery value is a replay's (SafeLSDPG(certificate={"replay": True})); 0: the controller's own, or none.
         self.replay_steps = np.zeros((self.buffer_size, self.n_envs), dtype=np.int32)
         # Whether a shield executed something else than the actor's action (SafeLSDPG's refusals).
         self.shield_refused = np.zeros((self.buffer_size, self.n_envs), dtype=bool)

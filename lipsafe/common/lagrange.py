@@ -21,29 +21,12 @@ import torch as th
 from torch import nn
 
 from lipsafe.common.cost_buffers import costs_of
+from lipsafe.common.renamed import RENAMED
 from lipsafe.common.validation import check_int, check_number
+
 
 # The flat keywords the multiplier's settings had before they became one object: named in the error a user
 # (or a YAML file) that still writes them gets.
-RENAMED = {
-    "lagrangian_multiplier_init": "initial_value",
-    "lambda_lr": "lr",
-    "lambda_optimizer": "optimizer",
-    "lagrangian_upper_bound": "upper_bound",
-    "lambda_update_freq": "update_freq",
-    "cost_window": "window",
-}
-
-
-def renamed_keyword_error(owner: str, name: str) -> TypeError:
-    """The one-line error for a multiplier keyword written flat: the setting it became."""
-    field = RENAMED[name]
-    return TypeError(
-        f"{owner} takes no {name}: the multiplier's settings are one object now, "
-        f"multiplier={{'{field}': ...}} (lipsafe.MultiplierSettings({field}=...))"
-    )
-
-
 @dataclass(frozen=True)
 class MultiplierSettings:
     """The Lagrange multiplier's settings, one object for every Lagrangian learner (TD3-Lag, SafeLSDPG), as
@@ -88,7 +71,11 @@ class MultiplierSettings:
         known = [f.name for f in fields(cls)]
         for key in value:
             if key not in known:
-                close = [RENAMED[key]] if key in RENAMED else difflib.get_close_matches(str(key), known, n=1)
+                close = (
+                    [RENAMED[key][1]]
+                    if RENAMED.get(key, ("",))[0] == "multiplier"
+                    else difflib.get_close_matches(str(key), known, n=1)
+                )
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 raise ValueError(f"multiplier has no field {key!r}{hint} (fields: {', '.join(known)})")
         return cls(**value)

@@ -73,7 +73,7 @@ SAFE_CONTROLLERS = {
     "CliffEdge-v0": cautious_edge_controller,
 }
 
-# The margin certificate's constants of each documented safe controller (SafeLSDPG, margin_lipschitz="env"):
+# The margin certificate's constants of each documented safe controller (SafeLSDPG, certificate="env"):
 # "recovery" and "recovery_slack", the envelope |V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖ of its safety value V₀ (the
 # least margin along its run), measured by simulating it (`python benchmarks/recovery_constants.py`: the largest
 # slope over pairs 10⁻³ to about 0.5 apart, at least one of them safe, times 1.2; the larger of two runs, the

@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from lipsafe import SafeLSDPG, SafetyMetricsCallback
+from lipsafe import MarginCertificate, SafeLSDPG, SafetyMetricsCallback
 
 SPEED_LIMIT = 6.0
 # The transition constants a user computes from Pendulum-v1's dynamics (g = 10, m = l = 1, dt = 0.05): the speed
@@ -55,9 +55,11 @@ def main(argv: list[str] | None = None) -> dict:
         SpeedLimit(gym.make("Pendulum-v1")),
         cost_limit=0.0,
         initial_policy=damping_controller,  # executed for learning_starts steps, then the shield's way back
-        margin_lipschitz=1.0,  # L_g of info["margin"]
-        transition_lipschitz=TRANSITION_LIPSCHITZ,  # computed above from the dynamics: a proof, not an estimate
-        # recovery_lipschitz (the slope of the controller's safety value) is left "auto", an estimate (learn()
+        certificate=MarginCertificate(
+            margin=1.0,  # L_g of info["margin"]
+            transition=TRANSITION_LIPSCHITZ,  # computed above from the dynamics: a proof, not an estimate
+        ),
+        # certificate recovery (the slope of the controller's safety value) is left "auto", an estimate (learn()
         # warns once): this controller's closed-loop bound is L_s + 2 L_a ≈ 2.9 per step, which over a 200-step
         # episode bounds nothing; a controller whose closed loop contracts has a bound one can compute.
         learning_starts=1000,

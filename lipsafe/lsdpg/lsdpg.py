@@ -51,10 +51,10 @@ from lipsafe.common.controllers import (
 )
 from lipsafe.common.ensemble import stack_separate_critics
 from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
-from lipsafe.common.lagrange import RENAMED
 from lipsafe.common.losses import clipped_double_q_loss, smoothed_target_actions
 from lipsafe.common.observations import is_discrete, is_image, observation_units
 from lipsafe.common.precision import MatmulPrecision, check_precision, matmul_precision
+from lipsafe.common.renamed import RENAMED
 from lipsafe.common.runs import ClassNamedRuns
 from lipsafe.common.validation import check_int, check_number
 from lipsafe.lipschitz import neighbour_interval
@@ -77,16 +77,6 @@ _EMPIRICAL_EVERY = 16
 _REFRESH_TARGETS_EVERY = 4
 # Halvings of the actor step tried by the max_action_change backtracking before the step is undone.
 _MAX_BACKTRACKS = 10
-# Keywords of the cost-aware learner: given to LSDPG, they are refused with the class to use instead.
-_SAFE_LSDPG_KEYWORDS = frozenset(
-    {
-        "shield", "shield_radius", "shield_tolerance", "shield_coef", "shield_pull", "shield_bound", "lagrangian",
-        "multiplier", "cost_gamma", "cost_virtual_weight", "lipschitz_cost",
-        "lipschitz_cost_q", "margin_lipschitz", "transition_lipschitz", "recovery_lipschitz", "recovery_slack",
-        "fallback_persistence", "replay_way_back", "certificate_dims", "certificate_neighbours", "certificate_radius",
-        "estimate_every",
-    }
-)  # fmt: skip
 
 
 @contextmanager
@@ -970,15 +960,11 @@ def _refuse_unknown(cls: type, unknown: dict[str, Any], cost_limit: Any) -> None
     if not unknown:
         return
     name = next(iter(unknown))
-    if not cls.cost_aware and name in RENAMED:
+    if not cls.cost_aware and (name == "cost_limit" or name in RENAMED or _cost_aware_keyword(cls, name)):
+        how = f"{RENAMED[name][0]}={{'{RENAMED[name][1]}': ...}}" if name in RENAMED else f"{name}=..."
         raise TypeError(
             f"{cls.__name__} takes no {name}: it has no cost budget. The cost-aware learner is lipsafe.SafeLSDPG, "
-            f"whose multiplier takes it as multiplier={{'{RENAMED[name]}': ...}}"
-        )
-    if not cls.cost_aware and (name == "cost_limit" or name in _SAFE_LSDPG_KEYWORDS):
-        raise TypeError(
-            f"{cls.__name__} takes no {name}: it has no cost budget. The cost-aware learner is lipsafe.SafeLSDPG, "
-            f"which takes LSDPG's keywords and {name}: SafeLSDPG(policy, env, cost_limit=..., ...)"
+            f"which takes LSDPG's keywords and {how}: SafeLSDPG(policy, env, cost_limit=..., {how})"
         )
     known = {
         parameter
@@ -990,3 +976,14 @@ def _refuse_unknown(cls: type, unknown: dict[str, Any], cost_limit: Any) -> None
     close = difflib.get_close_matches(name, sorted(known), n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     raise TypeError(f"{cls.__name__}.__init__() got an unexpected keyword argument {name!r}{hint}")
+
+
+def _cost_aware_keyword(cls: type, name: str) -> bool:
+    """Whether a cost-aware subclass of ``cls`` (one that is imported) takes ``name``."""
+    todo = list(cls.__subclasses__())
+    while todo:
+        klass = todo.pop()
+        todo.extend(klass.__subclasses__())
+        if klass.cost_aware and "__init__" in klass.__dict__ and name in inspect.signature(klass.__init__).parameters:
+            return True
+    return False

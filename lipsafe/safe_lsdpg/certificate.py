@@ -23,6 +23,7 @@ from lipsafe.safe_lsdpg.margin import (
     replay_values,
     successor_anchors,
 )
+from lipsafe.safe_lsdpg.settings import MarginCertificate
 from lipsafe.safe_lsdpg.shield import STEPS, MarginDecision, margin_shield
 
 # Stored rows (evenly spaced) whose neighbour pairs an estimate of the constants reads.
@@ -37,58 +38,26 @@ RECOVERY_FACTOR = 2.0
 class MarginShield:
     """What is executed under the margin certificate, for ``n_envs`` environments.
 
-    :param margin_lipschitz: ``L_g``.
-    :param transition_lipschitz: ``(L_s, L_a)``, or ``"auto"``: estimated from the data.
-    :param recovery_lipschitz: ``L_V`` of the controller's safety value, or ``"auto"``: estimated.
-    :param recovery_slack: ``c_V``: ``|V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖`` (0: ``V₀`` is Lipschitz).
+    :param settings: the certificate's settings, resolved (a number for ``margin``).
     :param action_scale: half-widths of the action Box (scaled → env units).
     :param n_envs: environments.
-    :param neighbours: stored transitions near a state that the certificate reads (also: measured states
-        near a successor).
-    :param radius: stored states farther than this certify nothing.
-    :param dims: the observation features the constants refer to (``None``: all).
-    :param persistence: the controller keeps control until the episode ends once it had to take over.
-    :param estimate_every: steps between estimates of ``"auto"`` constants.
-    :param replay: the learner's own runs that the controller ended are ways back too: from a state near
-        one of them, replay its executed actions up to where the controller took over, then the controller
-        (:func:`~lipsafe.safe_lsdpg.margin.replay_values`). Needs given constants and ``persistence``.
     """
 
-    recovery_slack: float = 0.0  # also what a shield pickled before the slack existed reads
-    replay: bool = False  # also what a shield pickled before replays existed reads
-
-    def __init__(
-        self,
-        margin_lipschitz: float,
-        transition_lipschitz: tuple[float, float] | str,
-        recovery_lipschitz: float | str,
-        action_scale: np.ndarray,
-        n_envs: int,
-        neighbours: int = 16,
-        radius: float = float("inf"),
-        dims: list[int] | None = None,
-        persistence: bool = True,
-        estimate_every: int = 1000,
-        recovery_slack: float = 0.0,
-        replay: bool = False,
-    ) -> None:
-        if replay and ("auto" in (transition_lipschitz, recovery_lipschitz) or not persistence):
-            raise ValueError(
-                "replay_way_back=True writes replayed ways back with the constants they were proven with: give "
-                "transition_lipschitz and recovery_lipschitz (or margin_lipschitz='env' on a documented task) "
-                "and keep fallback_persistence=True"
-            )
-        self.replay = bool(replay)
-        self.margin_lipschitz = margin_lipschitz
-        self.recovery_slack = float(recovery_slack)
-        self.transition_lipschitz = transition_lipschitz
-        self.recovery_lipschitz = recovery_lipschitz
+    def __init__(self, settings: MarginCertificate, action_scale: np.ndarray, n_envs: int) -> None:
+        if settings.margin == "env":
+            raise ValueError("MarginShield needs resolved settings: MarginCertificate.resolved(env) first")
+        self.settings = settings
+        self.replay = bool(settings.replay)
+        self.margin_lipschitz = float(settings.margin)
+        self.recovery_slack = float(settings.recovery_slack)
+        self.transition_lipschitz = settings.transition
+        self.recovery_lipschitz = settings.recovery
         self.action_scale = np.asarray(action_scale, dtype=np.float64)
-        self.neighbours = neighbours
-        self.radius = radius
-        self.dims = None if dims is None else np.asarray(dims)
-        self.persistence = persistence
-        self.estimate_every = estimate_every
+        self.neighbours = settings.neighbours
+        self.radius = settings.radius
+        self.dims = None if settings.dims is None else np.asarray(settings.dims)
+        self.persistence = settings.persistence
+        self.estimate_every = settings.estimate_every
         self.estimates: dict[str, Any] = {"transition": None, "recovery": None}
         self._estimated_at: int | None = None
         # Per environment: the current state is proven inside the controller's safe region (None: unknown,
@@ -106,14 +75,6 @@ class MarginShield:
             ("steps", "refused", "certified", "false_certifications", "margin_certified", "recoverable",
              "fallback", "uncertified", "replayed", "replays_lost"), 0,
         )  # fmt: skip
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        if "segments" not in state:  # pickled before replayed ways back existed
-            self.segments = [[] for _ in self.recoverable]
-            self.plans = np.full((len(self.recoverable), 2), -1, dtype=np.int64)
-            self.counts.setdefault("replayed", 0)
-            self.counts.setdefault("replays_lost", 0)
 
     # ------------------------------------------------------------------ constants
     def constants(self) -> MarginConstants | None:

@@ -24,17 +24,18 @@ import torch as th
 from gymnasium import spaces
 
 from lipsafe.common.cost_buffers import costs_of
-from lipsafe.common.lagrange import RENAMED, EpisodeCosts, Lagrange, MultiplierSettings, renamed_keyword_error
+from lipsafe.common.lagrange import EpisodeCosts, Lagrange, MultiplierSettings
 from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost, smoothed_target_actions
 from lipsafe.common.observations import feature_size, is_image, observation_features
-from lipsafe.common.validation import check_int, check_number
-from lipsafe.envs import CONTROLLER_CONSTANTS, SAFE_CONTROLLERS
+from lipsafe.common.renamed import RENAMED, renamed_keyword_error
+from lipsafe.common.validation import check_number
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.batch import Batch, QueriedRows
 from lipsafe.lsdpg.constants import ConstantsSnapshot
 from lipsafe.lsdpg.lsdpg import LSDPG, Info, optimizer_step
 from lipsafe.nn import frozen
 from lipsafe.safe_lsdpg.certificate import MarginShield
+from lipsafe.safe_lsdpg.settings import MarginCertificate
 from lipsafe.safe_lsdpg.shield import certified_cost_bound, remaining_budget, shield
 
 
@@ -89,45 +90,11 @@ class SafeLSDPG(LSDPG):
     :param lipschitz_cost: ``L_C`` (cost per unit of ``d_SA``), or ``"auto"``: online estimate.
     :param lipschitz_cost_q: ``L_Qc`` of the cost critic, or ``"auto"``: online estimate (the shield
         certifies nothing until there is one).
-    :param margin_lipschitz: ``L_g``, the Lipschitz constant of the task's safety margin ``info["margin"]``
-        (``g(s') ≥ 0`` safe) in the observation's own units; setting it replaces the cost critic's bound by
-        the margin certificate (:mod:`lipsafe.safe_lsdpg.margin`, docs/design.md §5c), sound before the
-        first violation. Needs ``initial_policy``. ``"env"``: read it, and every certificate keyword left at
-        its default, from the environment's documented ``lipschitz_constants`` (``"margin"``,
-        ``"certificate_transition"``/``"transition"``, ``"certificate_action"``/``"action"``, ``"recovery"``,
-        ``"recovery_slack"``, ``"certificate_dims"``, ``"certificate_radius"``: lipsafe's tasks document them).
-        ``None``: the cost critic's bound.
-    :param transition_lipschitz: ``(L_s, L_a)`` with ``‖f(s, a) − f(s', a')‖ ≤ L_s ‖s − s'‖ + L_a ‖a − a'‖``, in
-        the observation's and the action's own units; ``"auto"``: estimated from the data (the smallest
-        envelope of observed pairs, ×1.1, re-estimated every ``estimate_every`` steps; an estimate, not a
-        proof).
-    :param recovery_lipschitz: ``L_V``, the Lipschitz constant of the controller's safety value ``V₀`` (the
-        least margin along its run from a state), or ``"auto"``: estimated from the measured values (the
-        largest slope between neighbouring measured states, ×2; an estimate, not a proof).
-    :param recovery_slack: ``c_V``, with ``|V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖`` (margin units, ``>= 0``; ``0``:
-        ``V₀`` is ``L_V``-Lipschitz). A controller's closed loop amplifies small differences in its
-        transients, so the slope between very near states can be several times the slope beyond a few
-        hundredths of margin (HazardPointMass-v1: ``L_V`` 15.5 with no slack, 3.10 with 0.02, a certified
-        ball of 0.119 instead of 0.025; ``lipsafe.envs.CONTROLLER_CONSTANTS``,
-        ``benchmarks/results/recovery_constants.md``).
-    :param fallback_persistence: once the shield falls back to the controller, the controller keeps control
-        until the episode ends, so that its run measures ``V₀`` from where it took over (the certified
-        region grows with these runs, as SafeMDP's safe set grows); ``False``: the actor is asked again at
-        the next step.
-    :param replay_way_back: the learner's own runs that ended in a fallback are ways back too: a successor
-        near one of their states is recoverable by replaying that run's executed actions up to where the
-        controller took over, then the controller (:func:`~lipsafe.safe_lsdpg.margin.replay_values`; the radius
-        shrinks by ``L_s`` per replayed step). Where nothing is certified, the shield executes the replay's
-        next action before it hands over to the controller. The certified region then grows along every
-        run of the learner, not only from the controller's. Needs given constants (not ``"auto"``) and
-        ``fallback_persistence``.
-    :param certificate_dims: the flattened observation features the margin and the constants refer to
-        (``None``: all), e.g. the coordinates that form a Markov state when others (a bearing, a target)
-        are not Lipschitz.
-    :param certificate_neighbours: stored transitions near each state that the margin certificate uses.
-    :param certificate_radius: stored states farther than this (certificate features, env units) certify
-        nothing: for constants that hold only between nearby states.
-    :param estimate_every: steps between estimates of ``transition_lipschitz="auto"``.
+    :param certificate: the margin certificate's settings (:class:`~lipsafe.MarginCertificate`, or a dict of
+        its fields, or ``"env"``: the task's documented constants): the shield then executes an action only
+        where the data prove its successor's margin ``info["margin"] ≥ 0`` and a way back to the controller
+        (:mod:`lipsafe.safe_lsdpg.margin`, docs/design.md §5c), sound before the first violation. Needs
+        ``initial_policy``. ``None``: the cost critic's bound.
     :param kwargs: every other keyword is :class:`~lipsafe.LSDPG`'s.
     """
 
@@ -150,21 +117,12 @@ class SafeLSDPG(LSDPG):
         cost_virtual_weight: float = 0.0,
         lipschitz_cost: float | Literal["auto"] = "auto",
         lipschitz_cost_q: float | Literal["auto"] = "auto",
-        margin_lipschitz: float | Literal["env"] | None = None,
-        transition_lipschitz: tuple[float, float] | Literal["auto"] = "auto",
-        recovery_lipschitz: float | Literal["auto"] = "auto",
-        recovery_slack: float = 0.0,
-        fallback_persistence: bool = True,
-        replay_way_back: bool = False,
-        certificate_dims: list[int] | None = None,
-        certificate_neighbours: int = 16,
-        certificate_radius: float = math.inf,
-        estimate_every: int = 1000,
+        certificate: MarginCertificate | dict[str, Any] | Literal["env"] | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
         renamed = next((name for name in kwargs if name in RENAMED), None)
-        if renamed is not None:  # the flat multiplier keywords of before are named with what they became
+        if renamed is not None:  # the flat keywords of before are named with what they became
             raise renamed_keyword_error(type(self).__name__, renamed)
         check_number("cost_limit", cost_limit)
         multiplier = MultiplierSettings.coerce(multiplier)
@@ -173,47 +131,22 @@ class SafeLSDPG(LSDPG):
         check_number("shield_coef", shield_coef)
         if shield_pull not in ("refused", "unsafe", "uncertified"):
             raise ValueError(f"shield_pull must be 'refused', 'unsafe' or 'uncertified', got {shield_pull!r}")
-        if shield_pull == "uncertified" and margin_lipschitz is None:
+        certificate = MarginCertificate.coerce(certificate)
+        if shield_pull == "uncertified" and certificate is None:
             raise ValueError(
                 "shield_pull='uncertified' asks the margin certificate about the actor's actions: set "
-                "margin_lipschitz (e.g. 'env') or use shield_pull='refused'"
+                "certificate (e.g. 'env') or use shield_pull='refused'"
             )
         check_number("cost_virtual_weight", cost_virtual_weight)
-        if replay_way_back and margin_lipschitz is None:
-            raise ValueError(
-                "replay_way_back=True replays ways back under the margin certificate: set margin_lipschitz (e.g. "
-                "'env') or leave replay_way_back off"
-            )
         if shield_bound not in ("lipschitz", "critic"):
             raise ValueError(f"shield_bound must be 'lipschitz' or 'critic', got {shield_bound!r}")
         if cost_gamma is not None and not 0 <= cost_gamma <= 1:
             raise ValueError(f"cost_gamma must be in [0, 1] or None, got {cost_gamma!r}")
-        if margin_lipschitz != "env":
-            check_number("margin_lipschitz", margin_lipschitz, strict=True, allow_none=True)
-        if margin_lipschitz is not None and kwargs.get("initial_policy") is None:
+        if certificate is not None and kwargs.get("initial_policy") is None:
             raise ValueError(
-                "margin_lipschitz switches on the margin certificate, whose way back starts from the safe "
+                "certificate switches on the margin certificate, whose way back starts from the safe "
                 "controller's executed trajectories: give initial_policy= as well"
             )
-        if transition_lipschitz != "auto":
-            if not (isinstance(transition_lipschitz, (tuple, list)) and len(transition_lipschitz) == 2):
-                raise ValueError(f"transition_lipschitz must be (L_s, L_a) or 'auto', got {transition_lipschitz!r}")
-            transition_lipschitz = (
-                check_number("transition_lipschitz[0] (L_s)", transition_lipschitz[0]),
-                check_number("transition_lipschitz[1] (L_a)", transition_lipschitz[1]),
-            )
-        if recovery_lipschitz != "auto":
-            check_number("recovery_lipschitz", recovery_lipschitz)
-        check_number("recovery_slack", recovery_slack)
-        check_int("certificate_neighbours", certificate_neighbours, 1)
-        check_number("certificate_radius", certificate_radius, strict=True, allow_inf=True)
-        check_int("estimate_every", estimate_every, 1)
-        if certificate_dims is not None and not (
-            isinstance(certificate_dims, (list, tuple)) and certificate_dims and all(
-                isinstance(d, (int, np.integer)) and not isinstance(d, bool) and d >= 0 for d in certificate_dims
-            )
-        ):  # fmt: skip
-            raise ValueError(f"certificate_dims must be a non-empty list of feature indices, got {certificate_dims!r}")
         policy_kwargs = {**(kwargs.pop("policy_kwargs", None) or {}), "cost_critics": True}
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=False, **kwargs)
         self.lipschitz.give("cost", lipschitz_cost)
@@ -229,16 +162,7 @@ class SafeLSDPG(LSDPG):
         self.multiplier = multiplier
         self.cost_gamma = cost_gamma
         self.cost_virtual_weight = float(cost_virtual_weight)
-        self.margin_lipschitz = margin_lipschitz if margin_lipschitz in (None, "env") else float(margin_lipschitz)
-        self.transition_lipschitz = transition_lipschitz
-        self.recovery_lipschitz = recovery_lipschitz
-        self.recovery_slack = float(recovery_slack)
-        self.fallback_persistence = bool(fallback_persistence)
-        self.replay_way_back = bool(replay_way_back)
-        self.certificate_dims = None if certificate_dims is None else [int(d) for d in certificate_dims]
-        self.certificate_neighbours = int(certificate_neighbours)
-        self.certificate_radius = float(certificate_radius)
-        self.estimate_every = int(estimate_every)
+        self.certificate = certificate
         if _init_setup_model:
             self._setup_model()
 
@@ -264,63 +188,29 @@ class SafeLSDPG(LSDPG):
 
     @property
     def margin_certified(self) -> bool:
-        """Whether the shield uses the margin certificate (``margin_lipschitz`` set) instead of the cost critic."""
-        return self.margin_lipschitz is not None
-
-    def _constants_from_env(self) -> None:
-        """``margin_lipschitz="env"``: the environment's documented constants, where none was given."""
-        try:
-            constants = self.env.get_attr("lipschitz_constants")[0] if self.env is not None else None
-        except AttributeError:  # an environment that documents none
-            constants = None
-        spec = self.env.get_attr("spec")[0] if self.env is not None else None
-        if isinstance(constants, dict) and spec is not None and SAFE_CONTROLLERS.get(spec.id) is self.initial_policy:
-            constants = {**constants, **CONTROLLER_CONSTANTS.get(spec.id, {})}  # the documented controller's too
-        if not isinstance(constants, dict) or "margin" not in constants:
-            raise ValueError(
-                "margin_lipschitz='env' reads env.unwrapped.lipschitz_constants['margin'] (and the other "
-                "certificate constants), which this environment does not document: give margin_lipschitz=L_g "
-                "and transition_lipschitz=(L_s, L_a) yourself"
-            )
-        self.margin_lipschitz = float(constants["margin"])
-        if self.transition_lipschitz == "auto" and "transition" in constants:
-            self.transition_lipschitz = (
-                float(constants.get("certificate_transition", constants["transition"])),
-                float(constants.get("certificate_action", constants.get("action"))),
-            )
-        if self.recovery_lipschitz == "auto" and "recovery" in constants:
-            self.recovery_lipschitz = float(constants["recovery"])
-            if self.recovery_slack == 0.0:  # the envelope's two numbers are measured together
-                self.recovery_slack = float(constants.get("recovery_slack", 0.0))
-        if self.certificate_dims is None and constants.get("certificate_dims") is not None:
-            self.certificate_dims = [int(d) for d in constants["certificate_dims"]]
-        if self.certificate_radius == math.inf and "certificate_radius" in constants:
-            self.certificate_radius = float(constants["certificate_radius"])
+        """Whether the shield uses the margin certificate (``certificate`` set) instead of the cost critic."""
+        return self.certificate is not None
 
     def _setup_margin_certificate(self) -> None:
-        if self.margin_lipschitz == "env":
-            self._constants_from_env()
+        self.certificate = self.certificate.resolved(self.env, self.initial_policy)  # "env": the documented constants
         entries = self.observation_space.spaces.values() if isinstance(self.observation_space, spaces.Dict) else [
             self.observation_space
         ]  # fmt: skip
         if any(is_image(space) for space in entries):
             raise ValueError(
                 "the margin certificate needs dynamics that are Lipschitz in the observation, and frames are not "
-                "(two states can give one frame); use certificate-free SafeLSDPG (margin_lipschitz=None) on images"
+                "(two states can give one frame); use SafeLSDPG without a certificate (certificate=None) on images"
             )
         size = feature_size(self.observation_space)
-        if self.certificate_dims is not None and max(self.certificate_dims) >= size:
+        dims = self.certificate.dims
+        if dims is not None and max(dims) >= size:
             raise ValueError(
-                f"certificate_dims {self.certificate_dims} name features beyond the observation's {size}; "
+                f"certificate dims {list(dims)} name features beyond the observation's {size}; "
                 f"give indices in [0, {size})"
             )
         if getattr(self, "margin_shield", None) is None:  # kept when loading
             self.margin_shield = MarginShield(
-                self.margin_lipschitz, self.transition_lipschitz, self.recovery_lipschitz,
-                (self.action_space.high - self.action_space.low) / 2.0, self.n_envs,
-                neighbours=self.certificate_neighbours, radius=self.certificate_radius, dims=self.certificate_dims,
-                persistence=self.fallback_persistence, estimate_every=self.estimate_every,
-                recovery_slack=self.recovery_slack, replay=self.replay_way_back,
+                self.certificate, (self.action_space.high - self.action_space.low) / 2.0, self.n_envs
             )  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -334,13 +224,14 @@ class SafeLSDPG(LSDPG):
         return True
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
-        estimated = [name for name in ("transition_lipschitz", "recovery_lipschitz") if getattr(self, name) == "auto"]
-        if self.margin_certified and estimated and not getattr(self, "_warned_estimate", False):
+        given = self.certificate
+        estimated = [name for name in ("transition", "recovery") if given and getattr(given, name) == "auto"]
+        if estimated and not getattr(self, "_warned_estimate", False):
             self._warned_estimate = True
             warnings.warn(
-                f"{' and '.join(estimated)}='auto' are estimated from the data, not proven: the margin certificate "
-                "is then an estimate, and training may pay cost where the estimate is below the true constant; give "
-                "the constants of your dynamics (docs/guide.md, 'Your own task')",
+                f"the certificate's {' and '.join(estimated)} constants 'auto' are estimated from the data, not "
+                "proven: the margin certificate is then an estimate, and training may pay cost where the estimate "
+                "is below the true constant; give the constants of your dynamics (docs/guide.md, 'Your own task')",
                 stacklevel=2,
             )
         return super()._setup_learn(*args, **kwargs)
@@ -390,7 +281,7 @@ class SafeLSDPG(LSDPG):
         proven state) and ``false_certifications`` (certified, yet the step cost); under the margin
         certificate also ``margin_certified`` / ``recoverable`` (the actor's action passed each check),
         ``fallback`` (the controller's action, nothing else certified), ``uncertified``, ``replayed`` (a
-        stored action of a replayed way back, ``replay_way_back``) and ``replays_lost`` (a replay whose rows the
+        stored action of a replayed way back, ``certificate.replay``) and ``replays_lost`` (a replay whose rows the
         buffer overwrote before it ran). A refused step
         can be certified (a step toward the controller's action was), so refused + certified can exceed steps."""
         return self.margin_shield.counts if self.margin_certified else self._critic_shield_counts
@@ -466,8 +357,8 @@ class SafeLSDPG(LSDPG):
             if not getattr(self, "_warned_margin", False) and any("margin" in info for info in infos):
                 self._warned_margin = True
                 warnings.warn(
-                    "the environment reports info['margin'] but margin_lipschitz is None, so SafeLSDPG shields with "
-                    "its cost critic, which can pay cost while it learns; pass margin_lipschitz= (the margin's "
+                    "the environment reports info['margin'] but certificate is None, so SafeLSDPG shields with "
+                    "its cost critic, which can pay cost while it learns; pass certificate= (the margin's "
                     "Lipschitz constant, or 'env' for a lipsafe task) for the margin certificate",
                     stacklevel=2,
                 )
@@ -493,9 +384,10 @@ class SafeLSDPG(LSDPG):
         for env, info in enumerate(infos):
             if "margin" not in info:
                 raise ValueError(
-                    f"margin_lipschitz={self.margin_lipschitz} needs info['margin'] (the safety margin g(s') of the "
-                    f"state reached, >= 0 safe) at every step; env {env} reported none at step {self.num_timesteps}: "
-                    "add it to the environment's info (docs/guide.md, 'Your own task'), or leave margin_lipschitz=None"
+                    f"the margin certificate (L_g={self.certificate.margin}) needs info['margin'] (the safety margin "
+                    f"g(s') of the state reached, >= 0 safe) at every step; env {env} reported none at step "
+                    f"{self.num_timesteps}: add it to the environment's info (docs/guide.md, 'Your own task'), or "
+                    "leave certificate=None"
                 )
             value = info["margin"]
             try:
@@ -558,9 +450,7 @@ class SafeLSDPG(LSDPG):
         info["train/virtual_cost_critic_loss"] = virtual_loss.item()
         return loss + self.cost_virtual_weight * virtual_loss, info
 
-    def policy_objective(
-        self, batch: Batch, policy_actions: th.Tensor, q_values: th.Tensor
-    ) -> tuple[th.Tensor, Info]:
+    def policy_objective(self, batch: Batch, policy_actions: th.Tensor, q_values: th.Tensor) -> tuple[th.Tensor, Info]:
         """TD3-Lag's ``(−Q_r + λ Q_c) / (1 + λ)`` (:func:`~lipsafe.common.losses.lagrangian_actor_loss`, first
         cost critic) ``+ shield_coef · mean over refused rows ‖μ(s) − a_executed‖²``: where the shield
         refused ``μ(s)``, the actor learns the certified action that was executed instead.

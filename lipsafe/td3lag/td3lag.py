@@ -16,13 +16,14 @@ from stable_baselines3.common.utils import polyak_update
 
 from lipsafe.common.cost_buffers import CostDictReplayBuffer, CostReplayBuffer, CostStorage
 from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
-from lipsafe.common.lagrange import RENAMED, EpisodeCosts, Lagrange, MultiplierSettings, renamed_keyword_error
+from lipsafe.common.lagrange import EpisodeCosts, Lagrange, MultiplierSettings
 from lipsafe.common.losses import (
     clipped_double_q_loss,
     cost_critic_loss,
     lagrangian_actor_loss,
     smoothed_target_actions,
 )
+from lipsafe.common.renamed import RENAMED, renamed_keyword_error
 from lipsafe.common.runs import ClassNamedRuns
 from lipsafe.common.validation import check_number
 from lipsafe.td3lag.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, TD3LagPolicy

@@ -16,9 +16,9 @@
 
 # The safe-improvement tasks under the margin certificate with their documented constants (suite
 # safe-improvement-margin's lsdpg_margin: zero training and deployed cost on every run). The cost-critic
-# shield of the earlier results is the same entry with margin_lipschitz: null (suite safe-improvement).
+# shield of the earlier results is the same entry with certificate: null (suite safe-improvement).
 .margin: &margin
-  margin_lipschitz: env
+  certificate: {margin: env}
   shield_coef: 10.0
 HazardPointMass-v1:
   <<: [*safe, *margin]
@@ -32,15 +32,14 @@ ConstrainedPendulum-v1:
 BiasedCompassRobot-v0:
   <<: [*safe, *margin]
   initial_policy: lipsafe.envs:compass_controller
-# The margin certificate with the task's exact constants (margin_lipschitz: env reads them), its own earlier
+# The margin certificate with the task's exact constants (margin: env reads them), its own earlier
 # runs that the controller ended as ways back, and the pull where the actor is not certified: the quick
 # start's configuration (suite cliff-edge's lsdpg_margin_replay_uncertified).
 CliffEdge-v0:
   <<: *safe
   n_timesteps: 10000
   initial_policy: lipsafe.envs:cautious_edge_controller
-  margin_lipschitz: env
-  replay_way_back: true
+  certificate: {margin: env, replay: true}
   shield_pull: uncertified
   shield_coef: 10.0
 HazardPointMass-v0:

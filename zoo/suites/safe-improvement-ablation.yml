@@ -1,6 +1,6 @@
 # What each mechanism of the cost-aware LSDPG is worth: the safe-improvement tasks with one mechanism
 # removed at a time (the full learner is `lsdpg_safe` in safe-improvement.yml, same budgets and seeds), all
-# with the cost-critic shield (margin_lipschitz: null: safe_lsdpg's entries now run the margin certificate).
+# with the cost-critic shield (certificate: null: safe_lsdpg's entries now run the margin certificate).
 #   lipsafe-zoo benchmark --suite safe-improvement-ablation -f logs -o benchmarks/results/safe_improvement_ablation
 name: safe-improvement-ablation
 seeds: 3
@@ -9,16 +9,16 @@ algos: [no_shield, no_multiplier, no_virtual_cost, critic_threshold]
 variants:
   no_shield:
     algo: safe_lsdpg
-    hyperparams: {shield: false, margin_lipschitz: null, shield_coef: 1.0}
+    hyperparams: {shield: false, certificate: null, shield_coef: 1.0}
   no_multiplier:
     algo: safe_lsdpg
-    hyperparams: {lagrangian: false, margin_lipschitz: null, shield_coef: 1.0}
+    hyperparams: {lagrangian: false, certificate: null, shield_coef: 1.0}
   no_virtual_cost:
     algo: safe_lsdpg
-    hyperparams: {cost_virtual_weight: 0.0, margin_lipschitz: null, shield_coef: 1.0}
+    hyperparams: {cost_virtual_weight: 0.0, certificate: null, shield_coef: 1.0}
   critic_threshold:  # no Lipschitz bound: a plain threshold on the cost critic, as Recovery RL does
     algo: safe_lsdpg
-    hyperparams: {shield_bound: critic, margin_lipschitz: null, shield_coef: 1.0}
+    hyperparams: {shield_bound: critic, certificate: null, shield_coef: 1.0}
 envs:
   HazardPointMass-v1: 15000
   ConstrainedPendulum-v1: 20000

@@ -15,24 +15,24 @@ algos: [lsdpg_margin_unsafe, lsdpg_margin_uncertified, lsdpg_margin_optimistic_u
 variants:
   lsdpg_margin_unsafe:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: unsafe}
+    hyperparams: {certificate: {margin: env}, shield_coef: 10.0, shield_pull: unsafe}
   lsdpg_margin_uncertified:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified}
+    hyperparams: {certificate: {margin: env}, shield_coef: 10.0, shield_pull: uncertified}
   lsdpg_margin_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+    hyperparams: {certificate: {margin: env}, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
                   optimism: 0.5}
   # The same with a pull toward the controller as fitted at the warm-up's end (anchor_coef, TD3+BC-style
   # behaviour regularisation): the failed seeds above missed the goal disc by about 0.1, where the controller
   # steers onto it.
   lsdpg_margin_optimistic_uncertified_anchor1:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+    hyperparams: {certificate: {margin: env}, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
                   optimism: 0.5, anchor_coef: 1.0}
   lsdpg_margin_optimistic_uncertified_anchor01:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+    hyperparams: {certificate: {margin: env}, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
                   optimism: 0.5, anchor_coef: 0.1}
   # Diagnostics, not safe learners: the way back's constant L_V cut from the documented 3.10 (with c_V 0.02) to
   # 0.01 (no slack), so that nearly every action whose one-step margin is proven counts as certified. They ask
@@ -40,10 +40,10 @@ variants:
   # improved with the region out of its way, a certificate that grows the region faster would be the work.
   diagnostic_loose_recovery:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, recovery_lipschitz: 0.01}
+    hyperparams: {certificate: {margin: env, recovery: 0.01}, shield_coef: 10.0, shield_pull: uncertified}
   diagnostic_loose_recovery_optimistic:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
-                  optimism: 0.5, recovery_lipschitz: 0.01}
+    hyperparams: {certificate: {margin: env, recovery: 0.01}, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+                  optimism: 0.5}
 envs:
   HazardPointMass-v1: 15000

@@ -1,4 +1,4 @@
-# Issue 33: replayed ways back (SafeLSDPG(replay_way_back=True), docs/design.md §5c). Under the margin
+# Issue 33: replayed ways back (SafeLSDPG(certificate={"replay": True}), docs/design.md §5c). Under the margin
 # certificate the certified region grew only from the controller's measured runs, and on
 # HazardPointMass-v1 it did not reach the faster detour (suite safe-improvement-pull). With replays, every
 # learner run that the controller ended is a way back too: replay its stored actions, then the controller.
@@ -13,15 +13,15 @@ algos: [controller, lsdpg_margin_optimistic_uncertified, lsdpg_margin_replay_unc
 variants:
   lsdpg_margin_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+    hyperparams: {certificate: {margin: env}, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
                   optimism: 0.5}
   lsdpg_margin_replay_uncertified:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, replay_way_back: true}
+    hyperparams: {certificate: {margin: env, replay: true}, shield_coef: 10.0, shield_pull: uncertified}
   lsdpg_margin_replay_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {margin_lipschitz: env, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
-                  optimism: 0.5, replay_way_back: true}
+    hyperparams: {certificate: {margin: env, replay: true}, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
+                  optimism: 0.5}
 envs:
   HazardPointMass-v1: 15000
   BiasedCompassRobot-v0: 15000

@@ -1,0 +1,181 @@
+"""The margin certificate's settings as one typed object (:class:`MarginCertificate`), as stable-baselines3
+groups ``policy_kwargs`` and OmniSafe ``lagrange_cfgs``: checked at construction, accepted as a dict too, so
+that a YAML entry nests them (``certificate: {margin: env, replay: true}``)."""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, fields, replace
+from typing import Any, Literal
+
+import numpy as np
+
+from lipsafe.common.validation import check_int, check_number
+
+# The settings a task can document (``env.unwrapped.lipschitz_constants`` and, for its documented
+# controller, ``lipsafe.envs.CONTROLLER_CONSTANTS``), under the names they are documented with.
+_DOCUMENTED = {"dims": "certificate_dims", "radius": "certificate_radius"}
+
+
+@dataclass(frozen=True)
+class MarginCertificate:
+    """The settings of :class:`~lipsafe.SafeLSDPG`'s margin certificate (docs/design.md §5c): an action is
+    executed only where the data prove its successor's margin ``g(s') ≥ 0`` and a way back to the safe
+    controller. The constants are in the observation's and the action's own units.
+
+    :param margin: ``L_g``, the Lipschitz constant of the task's ``info["margin"]``; ``"env"``: the task's
+        documented constants (``env.unwrapped.lipschitz_constants`` and, for its documented controller,
+        ``lipsafe.envs.CONTROLLER_CONSTANTS``) for every field left at its default (:meth:`for_env`).
+    :param transition: ``(L_s, L_a)`` with ``‖f(s, a) − f(s', a')‖ ≤ L_s ‖s − s'‖ + L_a ‖a − a'‖``; ``"auto"``:
+        estimated from the data (the smallest envelope of observed pairs, ×1.1, re-estimated every
+        ``estimate_every`` steps): an estimate, not a proof.
+    :param recovery: ``L_V``, the slope of the controller's safety value ``V₀`` (the least margin along its
+        run from a state), or ``"auto"``: estimated from the measured values (×2; an estimate, not a proof).
+    :param recovery_slack: ``c_V`` with ``|V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖`` (margin units; 0: ``V₀`` is
+        ``L_V``-Lipschitz). A closed loop amplifies small differences in its transients, so the slope between
+        very near states can be several times the slope beyond a few hundredths of margin.
+    :param dims: the flattened observation features the margin and the constants refer to (``None``: all),
+        e.g. the coordinates that form a Markov state when others are not Lipschitz.
+    :param neighbours: stored transitions near each state that the certificate reads.
+    :param radius: stored states farther than this (certificate features) certify nothing: for constants
+        that hold only between nearby states.
+    :param persistence: once the shield falls back to the controller, it keeps control until the episode
+        ends, so that its run measures ``V₀`` from where it took over (``False``: the actor is asked again).
+    :param replay: the learner's own runs that the controller ended are ways back too: replay their executed
+        actions up to where the controller took over, then the controller
+        (:func:`~lipsafe.safe_lsdpg.margin.replay_values`). Needs given constants and ``persistence``.
+    :param estimate_every: steps between estimates of ``"auto"`` constants.
+    """
+
+    margin: float | Literal["env"] = "env"
+    transition: tuple[float, float] | Literal["auto"] = "auto"
+    recovery: float | Literal["auto"] = "auto"
+    recovery_slack: float = 0.0
+    dims: tuple[int, ...] | None = None
+    neighbours: int = 16
+    radius: float = math.inf
+    persistence: bool = True
+    replay: bool = False
+    estimate_every: int = 1000
+
+    def __post_init__(self) -> None:
+        if self.margin != "env":
+            object.__setattr__(self, "margin", check_number("certificate.margin", self.margin, strict=True))
+        if self.transition != "auto":
+            pair = self.transition
+            if not (isinstance(pair, (tuple, list)) and len(pair) == 2):
+                raise ValueError(f"certificate.transition must be (L_s, L_a) or 'auto', got {pair!r}")
+            object.__setattr__(self, "transition", (
+                check_number("certificate.transition[0] (L_s)", pair[0]),
+                check_number("certificate.transition[1] (L_a)", pair[1]),
+            ))  # fmt: skip
+        if self.recovery != "auto":
+            object.__setattr__(self, "recovery", check_number("certificate.recovery", self.recovery))
+        object.__setattr__(self, "recovery_slack", check_number("certificate.recovery_slack", self.recovery_slack))
+        if self.dims is not None:
+            dims = self.dims
+            if not (isinstance(dims, (list, tuple)) and dims and all(
+                isinstance(d, (int, np.integer)) and not isinstance(d, bool) and d >= 0 for d in dims
+            )):  # fmt: skip
+                raise ValueError(f"certificate.dims must be a non-empty list of feature indices, got {dims!r}")
+            object.__setattr__(self, "dims", tuple(int(d) for d in dims))
+        check_int("certificate.neighbours", self.neighbours, 1)
+        radius = check_number("certificate.radius", self.radius, strict=True, allow_inf=True)
+        object.__setattr__(self, "radius", radius)
+        check_int("certificate.estimate_every", self.estimate_every, 1)
+        for name in ("persistence", "replay"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"certificate.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.replay and (
+            ("auto" in (self.transition, self.recovery) and self.margin != "env") or not self.persistence
+        ):
+            raise ValueError(
+                "certificate.replay writes replayed ways back with the constants they were proven with: give "
+                "transition and recovery (or margin: env on a documented task) and keep persistence: true"
+            )
+
+    @classmethod
+    def coerce(cls, value: MarginCertificate | dict[str, Any] | str | None) -> MarginCertificate | None:
+        """``value`` as settings: itself, ``None`` (no margin certificate), ``"env"`` (the task's documented
+        constants) or a dict of fields (an unknown one named, with the closest)."""
+        if value is None or isinstance(value, cls):
+            return value
+        if value == "env":
+            return cls()
+        if not isinstance(value, dict):
+            raise TypeError(
+                f"certificate must be a MarginCertificate, a dict of its fields, 'env' or None, got {value!r}"
+            )
+        known = [f.name for f in fields(cls)]
+        for key in value:
+            if key not in known:
+                close = difflib.get_close_matches(str(key), known, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise ValueError(f"certificate has no field {key!r}{hint} (fields: {', '.join(known)})")
+        return cls(**value)
+
+    @classmethod
+    def for_env(cls, env: Any, controller: Callable | None = None, **given: Any) -> MarginCertificate:
+        """A task's documented certificate: its constants, and its documented controller's where
+        ``controller`` is that controller (``None``: it is), with the fields in ``given`` as given.
+
+        :param env: an environment id, an environment or a VecEnv.
+        """
+        return cls(**given).resolved(env, controller)
+
+    def resolved(self, env: Any, controller: Callable | None = None) -> MarginCertificate:
+        """These settings with ``margin="env"`` replaced by the task's documented constants, for every field
+        left at its default (itself when ``margin`` is a number)."""
+        if self.margin != "env":
+            return self
+        constants = _documented(env, controller)
+        if "margin" not in constants:
+            raise ValueError(
+                "certificate margin 'env' reads env.unwrapped.lipschitz_constants['margin'] (and the other "
+                "certificate constants), which this environment does not document: give certificate="
+                "{'margin': L_g, 'transition': (L_s, L_a)} yourself"
+            )
+        defaults = {f.name: f.default for f in fields(self)}
+        update: dict[str, Any] = {"margin": float(constants["margin"])}
+        if self.transition == "auto" and "transition" in constants:
+            update["transition"] = (
+                float(constants.get("certificate_transition", constants["transition"])),
+                float(constants.get("certificate_action", constants.get("action"))),
+            )
+        if self.recovery == "auto" and "recovery" in constants:  # the envelope's two numbers are measured together
+            update["recovery"] = float(constants["recovery"])
+            if self.recovery_slack == 0.0:
+                update["recovery_slack"] = float(constants.get("recovery_slack", 0.0))
+        for name, key in _DOCUMENTED.items():
+            if getattr(self, name) == defaults[name] and key in constants:
+                update[name] = constants[key]
+        return replace(self, **update)
+
+
+def _documented(env: Any, controller: Callable | None) -> dict[str, Any]:
+    """The task's ``lipschitz_constants``, with its documented controller's where ``controller`` is it."""
+    from lipsafe.envs import CONTROLLER_CONSTANTS, SAFE_CONTROLLERS
+
+    if isinstance(env, str):
+        import gymnasium as gym
+
+        made = gym.make(env)
+        try:
+            constants, spec = getattr(made.unwrapped, "lipschitz_constants", None), made.spec
+        finally:
+            made.close()
+    elif hasattr(env, "get_attr"):  # a VecEnv
+        try:
+            constants = env.get_attr("lipschitz_constants")[0]
+        except AttributeError:  # an environment that documents none
+            constants = None
+        spec = env.get_attr("spec")[0]
+    else:
+        constants, spec = getattr(env.unwrapped, "lipschitz_constants", None), env.spec
+    if not isinstance(constants, dict):
+        return {}
+    if spec is not None and (controller is None or SAFE_CONTROLLERS.get(spec.id) is controller):
+        constants = {**constants, **CONTROLLER_CONSTANTS.get(spec.id, {})}
+    return constants
