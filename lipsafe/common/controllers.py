@@ -38,7 +38,7 @@ def check_controller(controller: Any) -> None:
         )
 
 
-def _raw_actions(controller: Any, obs: Any) -> Any:
+def raw_actions(controller: Any, obs: Any) -> Any:
     if hasattr(controller, "predict"):
         return controller.predict(obs, deterministic=True)[0]
     out = controller(obs)
@@ -66,7 +66,7 @@ class Controller:
         self._warned = False
 
     def __call__(self, obs: Any) -> np.ndarray:
-        raw = _raw_actions(self.controller, obs)
+        raw = raw_actions(self.controller, obs)
         shape = (self.n_envs, *self.action_space.shape)
         if raw is None:
             raise ControllerError(f"initial_policy returned None; return a batch of actions of shape {shape}")

@@ -80,7 +80,12 @@ SAFE_CONTROLLERS = {
 # slack the one that certifies the largest ball at the controller's typical V₀:
 # benchmarks/results/recovery_constants.md); and the certificate features.
 CONTROLLER_CONSTANTS = {
-    "CliffEdge-v0": {"recovery": 1.9482},
+    # "controller_lipschitz": L_π of the controller in the certificate features (backup rollouts), where it is
+    # Lipschitz: cautious_edge_controller is piecewise linear, its steepest piece ∇a = (−10, −5), ‖·‖ = √125;
+    # "closed_loop_lipschitz" the closed loop's: the largest spectral norm of its pieces' Jacobians (unsaturated:
+    # [[0.9, 0.05], [−1, 0.5]], 1.3904; tests/test_rollout.py checks it on sampled pairs).
+    "CliffEdge-v0": {"recovery": 1.9482, "controller_lipschitz": 11.1804, "closed_loop_lipschitz": 1.3905},
+    # cautious_detour_controller switches its waypoint at x = 0.6: not Lipschitz there, so no rollouts.
     "HazardPointMass-v1": {"recovery": 3.1001, "recovery_slack": 0.02},
     "BiasedCompassRobot-v0": {"recovery": 11.5982, "recovery_slack": 0.01, "certificate_dims": [0, 1, 2, 3, 4]},
     # The target switches on a clock the observation does not show: V₀ jumps (largest slope 2233).

@@ -23,6 +23,7 @@ from lipsafe.safe_lsdpg.margin import (
     replay_values,
     successor_anchors,
 )
+from lipsafe.safe_lsdpg.rollout import Controller, rollout_radii
 from lipsafe.safe_lsdpg.settings import MarginCertificate
 from lipsafe.safe_lsdpg.shield import STEPS, MarginDecision, margin_shield
 
@@ -135,7 +136,7 @@ class MarginShield:
     def act(
         self, buffer: Any, states: np.ndarray, query: Any, candidate: np.ndarray, controller: np.ndarray,
         num_timesteps: int, vec_env: Any = None, proposals: np.ndarray | None = None,
-        actor_index: np.ndarray | None = None,
+        actor_index: np.ndarray | None = None, backup: Controller | None = None,
     ) -> np.ndarray:  # fmt: skip
         """The executed actions: :func:`~lipsafe.safe_lsdpg.shield.margin_shield` of the actor's ``candidate``
         and the ``controller``'s action, scaled to ``[-1, 1]``.
@@ -145,6 +146,8 @@ class MarginShield:
         :param proposals: ``(n, P, A)`` the actor's proposals, best first (optimistic exploration), tried
             before the steps from ``candidate`` toward the controller's action.
         :param actor_index: ``(n,)`` where the actor's own action is among ``proposals`` (``None``: first).
+        :param backup: the controller on stored observations, scaled actions out: what backup rollouts
+            simulate (``settings.horizon > 0``).
         """
         if "auto" in (self.transition_lipschitz, self.recovery_lipschitz) and (
             self._estimated_at is None or num_timesteps - self._estimated_at >= self.estimate_every
@@ -160,7 +163,7 @@ class MarginShield:
         certification = None
         recoverable = np.array([bool(r) for r in self.recoverable])
         if constants is not None and buffer.size_live() > 0 and not self.persisting.all():
-            certification, slots = self._certify(buffer, states, query, steps, constants, vec_env)
+            certification, slots = self._certify(buffer, states, query, steps, constants, vec_env, backup)
             unknown = np.array([r is None for r in self.recoverable])
             if unknown.any():  # an episode's start: is it inside the controller's safe region?
                 proven = recoverable_states(
@@ -214,19 +217,27 @@ class MarginShield:
 
     def _certify(
         self, buffer: Any, states: np.ndarray, query: Any, candidates: np.ndarray, constants: MarginConstants,
-        vec_env: Any,
+        vec_env: Any, backup: Controller | None = None,
     ) -> tuple[Certification, np.ndarray]:  # fmt: skip
         k = min(self.neighbours, buffer.size_live())
         slots = buffer.nearest_slots(query, k=k, env=vec_env)
         anchors = successor_anchors(buffer, slots, k, vec_env)
+        radii = None
+        settings = self.settings
+        if settings.horizon > 0 and backup is not None:  # simulate the controller from each neighbour's successor
+            radii = rollout_radii(
+                buffer, slots.reshape(-1), backup, constants, settings.controller_lipschitz, settings.horizon,
+                self.neighbours, self.action_scale, self.dims, self.radius, vec_env, settings.closed_loop_lipschitz,
+            ).reshape(slots.shape)  # fmt: skip
         certification = certify(
-            buffer, states, slots, anchors, candidates, self.action_scale, constants, self.dims, self.radius
+            buffer, states, slots, anchors, candidates, self.action_scale, constants, self.dims, self.radius, radii
         )
         return certification, slots
 
     def certified(
-        self, buffer: Any, states: np.ndarray, query: Any, candidates: np.ndarray, vec_env: Any = None
-    ) -> np.ndarray:
+        self, buffer: Any, states: np.ndarray, query: Any, candidates: np.ndarray, vec_env: Any = None,
+        backup: Controller | None = None,
+    ) -> np.ndarray:  # fmt: skip
         """``(n, M)``: whether the data prove each candidate action (``(n, M, A)``, scaled to ``[-1, 1]``) at
         each state — its successor's margin and a way back to the controller — as :meth:`act` decides, but for
         any states (the actor's loss asks it of sampled rows). Nothing is certified before there are constants
@@ -234,7 +245,7 @@ class MarginShield:
         constants = self.constants()
         if constants is None or buffer.size_live() == 0:
             return np.zeros(candidates.shape[:2], dtype=bool)
-        certification, _ = self._certify(buffer, states, query, candidates, constants, vec_env)
+        certification, _ = self._certify(buffer, states, query, candidates, constants, vec_env, backup)
         return certification.certified.numpy()
 
     # ------------------------------------------------------------------ recording

@@ -166,11 +166,19 @@ class Certification(NamedTuple):
     margin: th.Tensor  # (n, M) lower bound on g(s')
     recovery: th.Tensor  # (n, M) lower bound on V₀(s'), the controller's safety value at s'
     anchor: np.ndarray | None = None  # (n, M) flat slot of the stored state x that proves it (-1: none)
+    rollout: th.Tensor | None = None  # (n, M) max_j (ρ_j − B_j), ≥ 0: a backup rollout proves the way back
+
+    @property
+    def way_back(self) -> th.Tensor:
+        """``(n, M)``: a way back to the controller is proven, measured (``recovery ≥ 0``) or simulated
+        through the data (``rollout ≥ 0``, :mod:`lipsafe.safe_lsdpg.rollout`)."""
+        measured = self.recovery >= 0
+        return measured if self.rollout is None else measured | (self.rollout >= 0)
 
     @property
     def certified(self) -> th.Tensor:
         """``(n, M)``: the one-step margin and the way back are proven (both bounds ``≥ 0``)."""
-        return (self.margin >= 0) & (self.recovery >= 0)
+        return (self.margin >= 0) & self.way_back
 
 
 def certify(
@@ -183,6 +191,7 @@ def certify(
     constants: MarginConstants,
     dims: np.ndarray | None = None,
     radius_limit: float = float("inf"),
+    rollout_radii: np.ndarray | None = None,
 ) -> Certification:
     """The margin certificate of candidate actions, from the stored transitions at ``slots`` and the
     measured controller values near their successors.
@@ -197,6 +206,9 @@ def certify(
     :param dims: the observation features the constants refer to (``None``: all).
     :param radius_limit: stored states farther than this from the state certify nothing (constants that
         hold only between nearby states).
+    :param rollout_radii: ``(n, K)`` ``ρ_j`` of each neighbour's successor (:func:`~lipsafe.safe_lsdpg.rollout.
+        rollout_radii`; ``None``: no rollouts): a candidate whose ball ``B(s'_j, B_j)`` has ``B_j ≤ ρ_j`` has a
+        way back.
     """
     n, k = slots.shape
     flat = slots.reshape(-1)
@@ -233,7 +245,11 @@ def certify(
     recovery, best = bounds.max(dim=-1)
     anchor_slots = np.concatenate([following.reshape(n, k), x_flat.reshape(n, -1)], axis=1)
     anchor = np.where(np.isfinite(recovery.numpy()), np.take_along_axis(anchor_slots, best.numpy(), axis=1), -1)
-    return Certification(margin=lower, recovery=recovery, anchor=anchor)
+    rollout = None
+    if rollout_radii is not None:  # B(s'_j, B_j) holds the successor; ρ_j is how large a ball the rollout proves
+        slack = th.as_tensor(rollout_radii, dtype=radius.dtype).unsqueeze(1) - radius
+        rollout = th.where(mask_t.unsqueeze(1), slack, th.full_like(slack, -float("inf"))).max(dim=-1).values
+    return Certification(margin=lower, recovery=recovery, anchor=anchor, rollout=rollout)
 
 
 def recoverable_states(

@@ -23,6 +23,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from lipsafe.common.controllers import raw_actions
 from lipsafe.common.cost_buffers import costs_of
 from lipsafe.common.lagrange import EpisodeCosts, Lagrange, MultiplierSettings
 from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost, smoothed_target_actions
@@ -269,10 +270,18 @@ class SafeLSDPG(LSDPG):
         actions = self.margin_shield.act(
             self.replay_buffer, states, self._stored_observation(), candidate.astype(np.float64),
             controller.astype(np.float64), self.num_timesteps, self._vec_normalize_env, proposals, actor_index,
+            self._backup,
         )  # fmt: skip
         decision = self.margin_shield.last_decision
         self._last_refused = decision.unsafe if self.shield_pull == "unsafe" else decision.refused
         return actions.astype(candidate.dtype)
+
+    def _backup(self, observations: Any) -> np.ndarray:
+        """The controller on stored observations (any batch), clipped to the action space as it is executed
+        and scaled as the buffer stores actions: what the certificate's backup rollouts simulate."""
+        raw = np.asarray(raw_actions(self.initial_policy, observations), dtype=np.float64)
+        raw = raw.reshape(-1, *self.action_space.shape)
+        return self.policy.scale_action(np.clip(raw, self.action_space.low, self.action_space.high))
 
     @property
     def shield_counts(self) -> dict[str, int]:
@@ -484,7 +493,7 @@ class SafeLSDPG(LSDPG):
         candidates = policy_actions.detach().cpu().numpy().astype(np.float64)[:, None, :]
         certified = self.margin_shield.certified(
             buffer, buffer.stored_features(slots), buffer.stored_observations(slots), candidates,
-            self._vec_normalize_env,
+            self._vec_normalize_env, self._backup,
         )  # fmt: skip
         return ~certified[:, 0]
 

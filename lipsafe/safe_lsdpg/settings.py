@@ -16,7 +16,12 @@ from lipsafe.common.validation import check_int, check_number
 
 # The settings a task can document (``env.unwrapped.lipschitz_constants`` and, for its documented
 # controller, ``lipsafe.envs.CONTROLLER_CONSTANTS``), under the names they are documented with.
-_DOCUMENTED = {"dims": "certificate_dims", "radius": "certificate_radius"}
+_DOCUMENTED = {
+    "dims": "certificate_dims",
+    "radius": "certificate_radius",
+    "controller_lipschitz": "controller_lipschitz",
+    "closed_loop_lipschitz": "closed_loop_lipschitz",
+}
 
 
 @dataclass(frozen=True)
@@ -47,6 +52,14 @@ class MarginCertificate:
         actions up to where the controller took over, then the controller
         (:func:`~lipsafe.safe_lsdpg.margin.replay_values`). Needs given constants and ``persistence``.
     :param estimate_every: steps between estimates of ``"auto"`` constants.
+    :param horizon: backup rollouts: the controller's steps simulated through the stored transitions from a
+        candidate's successor until its tube enters a measured safe region (:mod:`lipsafe.safe_lsdpg.rollout`;
+        ``0``: only the one-step way back). Needs given constants and ``controller_lipschitz``.
+    :param controller_lipschitz: ``L_π``, ``‖π₀(x) − π₀(y)‖ ≤ L_π ‖x − y‖`` of the controller, in the
+        certificate's features and the env's action units (the documented controllers' in
+        ``lipsafe.envs.CONTROLLER_CONSTANTS`` where they are Lipschitz).
+    :param closed_loop_lipschitz: ``L_cl``, ``‖f(x, π₀(x)) − f(y, π₀(y))‖ ≤ L_cl ‖x − y‖``, where known (at most
+        ``L_s + L_a L_π``, often much less: a stabilising controller damps what the open loop amplifies).
     """
 
     margin: float | Literal["env"] = "env"
@@ -59,6 +72,9 @@ class MarginCertificate:
     persistence: bool = True
     replay: bool = False
     estimate_every: int = 1000
+    horizon: int = 0
+    controller_lipschitz: float | None = None
+    closed_loop_lipschitz: float | None = None
 
     def __post_init__(self) -> None:
         if self.margin != "env":
@@ -85,12 +101,21 @@ class MarginCertificate:
         radius = check_number("certificate.radius", self.radius, strict=True, allow_inf=True)
         object.__setattr__(self, "radius", radius)
         check_int("certificate.estimate_every", self.estimate_every, 1)
+        check_int("certificate.horizon", self.horizon, 0)
+        lipschitz = check_number("certificate.controller_lipschitz", self.controller_lipschitz, allow_none=True)
+        object.__setattr__(self, "controller_lipschitz", lipschitz)
+        closed = check_number("certificate.closed_loop_lipschitz", self.closed_loop_lipschitz, allow_none=True)
+        object.__setattr__(self, "closed_loop_lipschitz", closed)
+        estimated = "auto" in (self.transition, self.recovery)
+        if self.horizon > 0 and self.margin != "env" and ((lipschitz is None and closed is None) or estimated):
+            raise ValueError(
+                "certificate.horizon > 0 rolls the controller forward through the data: give transition, recovery "
+                "and controller_lipschitz (L_π of the controller), or margin: env on a task that documents them"
+            )
         for name in ("persistence", "replay"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"certificate.{name} must be true or false, got {getattr(self, name)!r}")
-        if self.replay and (
-            ("auto" in (self.transition, self.recovery) and self.margin != "env") or not self.persistence
-        ):
+        if self.replay and ((estimated and self.margin != "env") or not self.persistence):
             raise ValueError(
                 "certificate.replay writes replayed ways back with the constants they were proven with: give "
                 "transition and recovery (or margin: env on a documented task) and keep persistence: true"

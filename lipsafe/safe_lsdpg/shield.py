@@ -151,7 +151,7 @@ def margin_shield(
         margin_ok = way_back = np.zeros((n, m), dtype=bool)
     else:
         margin_ok = certification.margin.numpy() >= 0
-        way_back = certification.recovery.numpy() >= 0
+        way_back = certification.way_back.numpy()
     ok = margin_ok & way_back & ~persisting[:, None]
     any_ok = ok.any(axis=1)
     first = np.argmax(ok, axis=1)
