@@ -26,7 +26,7 @@ OTHER_PAGES = [
     ("fast_update/README.md", "LSDPG's learning after issue 23's faster update, against the reward-only suite"),
     ("knn.md", "the exact neighbour index against brute force (time per insert + query, recall)"),
     ("rliable_check.md", "the zoo's aggregate IQM and stratified bootstrap against rliable 1.2.0's"),
-    ("rollout_reach.md", "the margin certificate's reach with backup rollouts against the one-step way back (issue 49)"),
+    ("rollout_reach.md", "the margin certificate's reach with backup rollouts against the one-step way back"),
     ("image_memory.md", "frame replay buffers at 10⁵ frames: memory and sample(256) time, SB3's against lipsafe's"),
     ("actor_diagnostics.md", "the Lipschitz actor at initialisation and while it trains (dead units, saturation)"),
     ("baselines.md", "REINFORCE/GPOMDP and PGPE on the double integrator (gain against LQR)"),
