@@ -77,7 +77,8 @@ def _grouped(settings: dict) -> dict:
         if isinstance(value, dict):
             defaults = {f.name: f.default for f in fields(cls)}
             kept = {k: v for k, v in value.items() if not (k in defaults and _same(defaults[k], v))}
-            settings[group] = kept or None if group == "multiplier" else kept
+            # an empty multiplier is its constructor default (None); an empty certificate is "env", not None
+            settings[group] = (kept or None) if group == "multiplier" else kept
     return settings
 
 

@@ -375,8 +375,9 @@ def test_the_shield_follows_a_replay_then_hands_over_and_counts_a_lost_one():
     for action in (0.5, -0.25, 0.125):
         s = _add(buffer, s, np.array([action]))
     buffer.replay_steps[:3, 0] = [3, 2, 1]
-    shield = MarginShield(MarginCertificate(1.0, (LIPSCHITZ_STATE, LIPSCHITZ_ACTION), 1.0), np.ones(1), n_envs=1)
-    shield.replay, shield.persisting[:] = True, False
+    settings = MarginCertificate(1.0, (LIPSCHITZ_STATE, LIPSCHITZ_ACTION), 1.0, replay=True)
+    shield = MarginShield(settings, np.ones(1), n_envs=1)
+    shield.persisting[:] = False
     nothing = np.zeros(1, dtype=bool)
     fallback = MarginDecision(np.array([[0.9]]), ~nothing, nothing, ~nothing, nothing, nothing, nothing, nothing,
                               np.array([-1]))  # fmt: skip

@@ -25,8 +25,6 @@ from lipsafe.common.renamed import RENAMED
 from lipsafe.common.validation import check_int, check_number
 
 
-# The flat keywords the multiplier's settings had before they became one object: named in the error a user
-# (or a YAML file) that still writes them gets.
 @dataclass(frozen=True)
 class MultiplierSettings:
     """The Lagrange multiplier's settings, one object for every Lagrangian learner (TD3-Lag, SafeLSDPG), as
@@ -71,11 +69,8 @@ class MultiplierSettings:
         known = [f.name for f in fields(cls)]
         for key in value:
             if key not in known:
-                close = (
-                    [RENAMED[key][1]]
-                    if RENAMED.get(key, ("",))[0] == "multiplier"
-                    else difflib.get_close_matches(str(key), known, n=1)
-                )
+                group, field = RENAMED.get(key, ("", ""))  # a flat keyword of before: the field it became
+                close = [field] if group == "multiplier" else difflib.get_close_matches(str(key), known, n=1)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 raise ValueError(f"multiplier has no field {key!r}{hint} (fields: {', '.join(known)})")
         return cls(**value)

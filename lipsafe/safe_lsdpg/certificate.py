@@ -48,17 +48,7 @@ class MarginShield:
         if settings.margin == "env":
             raise ValueError("MarginShield needs resolved settings: MarginCertificate.resolved(env) first")
         self.settings = settings
-        self.replay = bool(settings.replay)
-        self.margin_lipschitz = float(settings.margin)
-        self.recovery_slack = float(settings.recovery_slack)
-        self.transition_lipschitz = settings.transition
-        self.recovery_lipschitz = settings.recovery
         self.action_scale = np.asarray(action_scale, dtype=np.float64)
-        self.neighbours = settings.neighbours
-        self.radius = settings.radius
-        self.dims = None if settings.dims is None else np.asarray(settings.dims)
-        self.persistence = settings.persistence
-        self.estimate_every = settings.estimate_every
         self.estimates: dict[str, Any] = {"transition": None, "recovery": None}
         self._estimated_at: int | None = None
         # Per environment: the current state is proven inside the controller's safe region (None: unknown,
@@ -76,6 +66,18 @@ class MarginShield:
             ("steps", "refused", "certified", "false_certifications", "margin_certified", "recoverable",
              "fallback", "uncertified", "replayed", "replays_lost"), 0,
         )  # fmt: skip
+
+    # The settings, read where they are kept (one source: a shield given other settings uses them all).
+    replay = property(lambda self: self.settings.replay)
+    margin_lipschitz = property(lambda self: float(self.settings.margin))
+    recovery_slack = property(lambda self: self.settings.recovery_slack)
+    transition_lipschitz = property(lambda self: self.settings.transition)
+    recovery_lipschitz = property(lambda self: self.settings.recovery)
+    neighbours = property(lambda self: self.settings.neighbours)
+    radius = property(lambda self: self.settings.radius)
+    dims = property(lambda self: None if self.settings.dims is None else np.asarray(self.settings.dims))
+    persistence = property(lambda self: self.settings.persistence)
+    estimate_every = property(lambda self: self.settings.estimate_every)
 
     # ------------------------------------------------------------------ constants
     def constants(self) -> MarginConstants | None:

@@ -367,8 +367,8 @@ class SafeLSDPG(LSDPG):
                 self._warned_margin = True
                 warnings.warn(
                     "the environment reports info['margin'] but certificate is None, so SafeLSDPG shields with "
-                    "its cost critic, which can pay cost while it learns; pass certificate= (the margin's "
-                    "Lipschitz constant, or 'env' for a lipsafe task) for the margin certificate",
+                    "its cost critic, which can pay cost while it learns; pass certificate={'margin': L_g} (the "
+                    "margin's Lipschitz constant), or certificate='env' for a lipsafe task, for the margin certificate",
                     stacklevel=2,
                 )
         replay_buffer.shield_refused[replay_buffer.pos] = self._last_refused
