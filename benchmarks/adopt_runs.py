@@ -27,7 +27,8 @@ from pathlib import Path
 
 from lipsafe.common.lagrange import MultiplierSettings
 from lipsafe.common.renamed import RENAMED
-from lipsafe.safe_lsdpg.settings import MarginCertificate
+from lipsafe.lsdpg.settings import LipschitzSettings, NeighbourSettings, OptimisticExploration
+from lipsafe.safe_lsdpg.settings import MarginCertificate, ShieldSettings
 from zoo.benchmark import _cells, _check_cells, load_suite, read_runs
 from zoo.config import constructor_defaults
 from zoo.errors import ZooError
@@ -46,7 +47,8 @@ def _identity(env: str, seed: int, n_timesteps: int | None, settings: dict, algo
     """What determines a run: its task, seed, budget and the settings that differ from the algorithm's
     defaults (``algo``: the registered algorithm, a variant's ``variant_of``)."""
     defaults = _defaults(settings.get("variant_of", algo))
-    settings = _grouped(settings)
+    settings = _grouped(settings, defaults)
+    settings = {k: v for k, v in settings.items() if not (k in _REMOVED_AT and _same(_REMOVED_AT[k], v))}
     plain = {
         k: v for k, v in settings.items()
         if k != "variant_of" and not (k == "normalize" and v in (False, None))
@@ -55,30 +57,46 @@ def _identity(env: str, seed: int, n_timesteps: int | None, settings: dict, algo
     return json.dumps([env, seed, n_timesteps, plain], sort_keys=True)
 
 
-_GROUPS = {"multiplier": MultiplierSettings, "certificate": MarginCertificate}
+# Options removed after they measured no better (lipsafe.common.renamed.REMOVED), at the default they had: a
+# run that spelled one out is the run without it.
+_REMOVED_AT = {"anchor_coef": 0.0, "novelty_refresh": False, "optimistic_critic": True, "cost_virtual_weight": 0.0,
+               "lipschitz_cost": "auto"}  # fmt: skip
+_GROUPS = {
+    "multiplier": MultiplierSettings, "certificate": MarginCertificate, "neighbours": NeighbourSettings,
+    "lipschitz": LipschitzSettings, "exploration": OptimisticExploration, "shield": ShieldSettings,
+}  # fmt: skip
+# A group's shorthand as the mapping of fields it stands for (None: no such object, its fields inert).
+_SHORTHAND = {("certificate", "env"): {}, ("exploration", "optimistic"): {}, ("exploration", "actor"): None,
+              ("shield", True): {}}  # fmt: skip
+# What a group left out stands for: its defaults ({}) or no object (None: the margin certificate is off, and
+# exploration is the actor's).
+_ABSENT = {"certificate": None, "exploration": None}
 
 
-def _grouped(settings: dict) -> dict:
-    """Flat keywords of before moved into the settings object they became, each object as the dict of its
-    non-default fields (``certificate: env`` is ``{margin: env}``: the defaults)."""
+def _grouped(settings: dict, defaults: dict) -> dict:
+    """Flat keywords of before moved into the settings object they became, for an algorithm that takes it
+    (``defaults``: its constructor's), each object as the dict of its non-default fields (``certificate: env``
+    is ``{margin: env}``: the defaults), and an object at its defaults as the keyword left out."""
     settings = dict(settings)
-    for old in [k for k in settings if k in RENAMED]:
+    groups = {group: settings.get(group, _ABSENT.get(group, {})) for group in _GROUPS if group in defaults}
+    groups = {group: _SHORTHAND.get((group, value), value) if not isinstance(value, dict) else value
+              for group, value in groups.items()}  # fmt: skip
+    for old in [k for k in settings if k in RENAMED and RENAMED[k][0] in groups]:
         group, field_name = RENAMED[old]
         value = settings.pop(old)
         if group == "certificate" and field_name == "margin" and value is None:
-            settings.setdefault("certificate", None)
-            continue
-        if isinstance(settings.get(group, {}), dict):
-            settings[group] = {**(settings.get(group) or {}), field_name: value}
-    for group, cls in _GROUPS.items():
-        value = settings.get(group)
-        if value == "env" and group == "certificate":
-            value = {}
+            groups["certificate"] = None
+        elif group == "certificate" and groups[group] is None:
+            groups[group] = {field_name: value}
+        elif isinstance(groups[group], dict):  # a field of an absent object (exploration: actor) is inert
+            groups[group] = {**groups[group], field_name: value}
+    for group, value in groups.items():
         if isinstance(value, dict):
-            defaults = {f.name: f.default for f in fields(cls)}
-            kept = {k: v for k, v in value.items() if not (k in defaults and _same(defaults[k], v))}
-            # an empty multiplier is its constructor default (None); an empty certificate is "env", not None
-            settings[group] = (kept or None) if group == "multiplier" else kept
+            fields_ = {f.name: f.default for f in fields(_GROUPS[group])}
+            value = {k: v for k, v in value.items() if not (k in fields_ and _same(fields_[k], v))}
+            if not value and group not in _ABSENT:  # an object at its defaults: the keyword left out
+                value = defaults[group]
+        settings[group] = defaults[group] if value is None and group == "exploration" else value
     return settings
 
 

@@ -28,7 +28,7 @@ MUTATIONS = [
      "(-q_values + multiplier * cost_values)", "(-q_values + cost_values)",
      ["tests/test_shield.py", "tests/test_td3lag.py"]),
     ("the shield's pull on refused rows", "lipsafe/safe_lsdpg/safe_lsdpg.py",
-     "return loss + self.shield_coef * pull,", "return loss + 0 * pull,", ["tests/test_shield.py"]),
+     "return loss + self.shield.coef * pull,", "return loss + 0 * pull,", ["tests/test_shield.py"]),
     ("the clip of the target smoothing noise", "lipsafe/common/losses.py",
      ".clamp(-noise_clip, noise_clip)", ".clamp(-noise_clip, 2 * noise_clip)",
      ["tests/test_lsdpg.py", "tests/test_shield.py", "tests/test_td3lag.py"]),

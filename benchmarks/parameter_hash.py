@@ -6,6 +6,9 @@ pointing at a checkout of any commit.
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware    # shield, multiplier, cost critics
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware \
         --lsdpg-kwargs '{"certificate": "env", "cost_limit": 0.0}'                   # the margin certificate
+    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware \
+        --lsdpg-kwargs '{"certificate": "env", "cost_limit": 0.0, "shield": {"bound": "critic"}}'  # (before issue 48:
+                                                                                  # "shield_bound": "critic")
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --td3lag        # TD3-Lag
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600 --env Pendulum-v1 \
         --lsdpg-kwargs '{"exploration": "optimistic"}'                                # more LSDPG arguments
@@ -36,13 +39,19 @@ def fingerprint(module: th.nn.Module) -> str:
 
 
 def cost_aware_model(**kwargs) -> LSDPG:
-    # SafeLSDPG since the restructuring (issue 31); LSDPG(cost_limit=...) before it.
+    # SafeLSDPG since the restructuring (issue 31); LSDPG(cost_limit=...) before it. Its settings objects since
+    # issue 48 (before them, flat keywords, and the cost critics' virtual rows, removed, off: cost_virtual_weight 0).
     cls = getattr(lipsafe, "SafeLSDPG", LSDPG)
     settings = dict(
-        learning_rate=1e-3, batch_size=64, gamma=0.98, seed=0, learning_starts=300,
-        initial_policy=cautious_detour_controller, initial_policy_fit_steps=200, cost_limit=1.0, shield_tolerance=0.05,
-        cost_virtual_weight=0.5, policy_kwargs={"net_arch": [64, 64]},
+        learning_rate=1e-3, batch_size=64, gamma=0.98, seed=0, learning_starts=300, cost_limit=1.0,
+        policy_kwargs={"net_arch": [64, 64]},
     )  # fmt: skip
+    if hasattr(lipsafe, "ShieldSettings"):
+        settings.update(initial_policy={"policy": cautious_detour_controller, "fit_steps": 200},
+                        shield={"tolerance": 0.05, **kwargs.pop("shield", {})})  # fmt: skip
+    else:
+        settings.update(initial_policy=cautious_detour_controller, initial_policy_fit_steps=200,
+                        shield_tolerance=0.05, cost_virtual_weight=0.0)  # fmt: skip
     return cls("MlpPolicy", Monitor(gym.make("HazardPointMass-v1")), **{**settings, **kwargs})
 
 

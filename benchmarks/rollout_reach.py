@@ -33,7 +33,7 @@ def main() -> None:
     print("|---|---|---:|---:|---:|---:|---:|")
     for env_id in TASKS:
         model = SafeLSDPG("MlpPolicy", env_id, initial_policy=SAFE_CONTROLLERS[env_id], cost_limit=0.0, seed=0,
-                          certificate="env", shield_coef=10.0, learning_starts=1000, batch_size=256,
+                          certificate="env", shield={"coef": 10.0}, learning_starts=1000, batch_size=256,
                           policy_kwargs={"net_arch": [64, 64], "lipschitz_actor": 20.0})  # fmt: skip
         model.learn(3000)
         buffer, shield = model.replay_buffer, model.margin_shield

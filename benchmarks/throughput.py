@@ -7,11 +7,11 @@ Throughput is measured **interleaved in one process** — TD3, LSDPG, TD3, LSDPG
 measured in one fresh subprocess per learner, since a process's peak never goes down.
 
     python benchmarks/throughput.py --env Pendulum-v1 --fill 10000 --rounds 5
-    python benchmarks/throughput.py --env Pendulum-v1 --lsdpg-kwargs '{}' '{"neighbour_update_freq": 4}'
+    python benchmarks/throughput.py --env Pendulum-v1 --lsdpg-kwargs '{}' '{"neighbours": {"update_freq": 4}}'
     python benchmarks/throughput.py memory --env Pendulum-v1 --fill 1000000
     python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs '{"cost_limit": 0}'
     python benchmarks/throughput.py --baseline td3lag --env ConstrainedPendulum-v1 --lsdpg-kwargs \
-        '{"cost_limit": 0, "certificate": "env", "initial_policy": "controller", "shield_coef": 10}'
+        '{"cost_limit": 0, "certificate": "env", "initial_policy": "controller", "shield": {"coef": 10}}'
     python benchmarks/throughput.py table --env HalfCheetah-v5 --fill 10000 --rounds 24   # the four learners
     python benchmarks/throughput.py table --env Pendulum-v1 --learners all   # and bfloat16 products, optimism
     python benchmarks/throughput.py memory --all --env HalfCheetah-v5 --fill 1000000
@@ -190,13 +190,13 @@ TABLE = {
     "td3": ("td3", {}),
     "lsdpg": ("lsdpg", {}),
     "td3lag": ("td3lag", {}),
-    "lsdpg_cost": ("safe_lsdpg", {"cost_limit": 0, "shield_tolerance": 0.05}),  # the safe-improvement suite's
+    "lsdpg_cost": ("safe_lsdpg", {"cost_limit": 0, "shield": {"tolerance": 0.05}}),  # the safe-improvement suite's
     # --learners all: the products in bfloat16 (each learner's own gradient steps only; SB3's TD3 and
     # TD3-Lag scoped the same way, so that the peer gets what LSDPG gets) and the optimistic exploration.
     "td3_medium": ("td3", {"matmul_precision": "medium"}),
     "lsdpg_medium": ("lsdpg", {"matmul_precision": "medium"}),
     "td3lag_medium": ("td3lag", {"matmul_precision": "medium"}),
-    "lsdpg_cost_medium": ("safe_lsdpg", {"cost_limit": 0, "shield_tolerance": 0.05, "matmul_precision": "medium"}),
+    "lsdpg_cost_medium": ("safe_lsdpg", {"cost_limit": 0, "shield": {"tolerance": 0.05}, "matmul_precision": "medium"}),
     "lsdpg_optimistic": ("lsdpg", {"exploration": "optimistic"}),
 }
 FIRST_FOUR = ("td3", "lsdpg", "td3lag", "lsdpg_cost")

@@ -17,14 +17,19 @@ _WHERE = {
     "PGPE": "lipsafe.pgpe",
     "REINFORCE": "lipsafe.reinforce",
     "LipschitzMLP": "lipsafe.nn",
+    "InitialPolicy": "lipsafe.lsdpg.settings",
+    "LipschitzSettings": "lipsafe.lsdpg.settings",
     "MarginCertificate": "lipsafe.safe_lsdpg.settings",
     "MultiplierSettings": "lipsafe.common.lagrange",
     "certified_lipschitz": "lipsafe.nn",
     "NeighbourDictReplayBuffer": "lipsafe.common.buffers",
     "NeighbourReplayBuffer": "lipsafe.common.buffers",
     "NeighbourHerReplayBuffer": "lipsafe.common.her",
+    "NeighbourSettings": "lipsafe.lsdpg.settings",
+    "OptimisticExploration": "lipsafe.lsdpg.settings",
     "SafeLSDPG": "lipsafe.safe_lsdpg",
     "SafetyMetricsCallback": "lipsafe.safety",
+    "ShieldSettings": "lipsafe.safe_lsdpg.settings",
     "TD3Lag": "lipsafe.td3lag",
 }
 
@@ -47,11 +52,12 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from lipsafe.common.lagrange import MultiplierSettings
     from lipsafe.dpo import DPO
     from lipsafe.lsdpg import LSDPG
+    from lipsafe.lsdpg.settings import InitialPolicy, LipschitzSettings, NeighbourSettings, OptimisticExploration
     from lipsafe.nn import LipschitzMLP, certified_lipschitz
     from lipsafe.pgpe import PGPE
     from lipsafe.reinforce import REINFORCE
     from lipsafe.safe_lsdpg import SafeLSDPG
-    from lipsafe.safe_lsdpg.settings import MarginCertificate
+    from lipsafe.safe_lsdpg.settings import MarginCertificate, ShieldSettings
     from lipsafe.safety import SafetyMetricsCallback
     from lipsafe.td3lag import TD3Lag
 
@@ -60,14 +66,19 @@ __all__ = [
     "LSDPG",
     "PGPE",
     "REINFORCE",
+    "InitialPolicy",
     "LipschitzMLP",
+    "LipschitzSettings",
     "MarginCertificate",
     "MultiplierSettings",
     "NeighbourDictReplayBuffer",
     "NeighbourHerReplayBuffer",
     "NeighbourReplayBuffer",
+    "NeighbourSettings",
+    "OptimisticExploration",
     "SafeLSDPG",
     "SafetyMetricsCallback",
+    "ShieldSettings",
     "TD3Lag",
     "__version__",
     "certified_lipschitz",

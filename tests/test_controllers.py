@@ -55,9 +55,9 @@ def test_out_of_bounds_is_clipped_with_one_warning_or_refused(space):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert controller(np.zeros((1, 3)))[0, 0] == 2.0  # warned once only
-    with pytest.raises(ValueError, match="outside the action space .* or pass initial_policy_bounds='clip'"):
+    with pytest.raises(ValueError, match=r"outside the action space .* or pass initial_policy=\{.*'bounds': 'clip'\}"):
         Controller(lambda o: np.full((1, 1), 10.0), space, 1, bounds="raise")(np.zeros((1, 3)))
-    with pytest.raises(ValueError, match="initial_policy_bounds must be 'clip' or 'raise', got 'wrap'"):
+    with pytest.raises(ValueError, match="initial_policy.bounds must be 'clip' or 'raise', got 'wrap'"):
         Controller(damping, space, 1, bounds="wrap")
 
 
@@ -86,7 +86,7 @@ def test_lsdpg_refuses_to_execute_a_non_finite_actor_action():
 def test_lsdpg_accepts_an_sb3_model_as_its_controller(no_random_actions):
     teacher = TD3("MlpPolicy", "Pendulum-v1", seed=1)
     model = LSDPG(
-        "MlpPolicy", "Pendulum-v1", initial_policy=teacher, learning_starts=20, initial_policy_fit_steps=2, seed=0
+        "MlpPolicy", "Pendulum-v1", initial_policy={"policy": teacher, "fit_steps": 2}, learning_starts=20, seed=0
     )
     model.learn(25)
     stored = model.replay_buffer.actions[:20, 0]

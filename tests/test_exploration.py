@@ -58,7 +58,7 @@ def test_optimistic_lsdpg_executes_the_maximiser_deterministically(no_random_act
     assert no_random_actions.calls == 600
     actor = LSDPG("MlpPolicy", "Pendulum-v1", seed=3, **FAST).learn(300).replay_buffer.actions[:300]
     assert not np.array_equal(actor, runs[0])  # the optimism changed what was executed
-    with pytest.raises(ValueError, match="exploration must be 'actor' or 'optimistic'"):
+    with pytest.raises(ValueError, match="exploration must be 'actor', 'optimistic', an OptimisticExploration"):
         LSDPG("MlpPolicy", "Pendulum-v1", exploration="noise")
 
 
@@ -79,7 +79,7 @@ def test_the_critics_targets_carry_the_novelty_bonus(monkeypatch):
     from lipsafe.lsdpg.batch import Batch
 
     model = LSDPG(
-        "MlpPolicy", "Pendulum-v1", exploration="optimistic", optimism=0.7, optimism_decay=0.0, virtual_weight=0.0,
+        "MlpPolicy", "Pendulum-v1", exploration={"optimism": 0.7, "decay": 0.0}, virtual_weight=0.0,
         proximal_coef=0.0, seed=0, **FAST,
     ).learn(200)  # fmt: skip
     buffer = model.replay_buffer
@@ -104,8 +104,8 @@ def test_the_critics_targets_carry_the_novelty_bonus(monkeypatch):
         expected = sum(F.mse_loss(q, target) for q in current)
     assert bonus.max() == pytest.approx(1.4)  # the capped rows are in the batch
     assert info["train/critic_loss"] == pytest.approx(expected.item(), rel=1e-5)
-    # Decoupled (optimistic_critic=False): the same update learns the task's own reward.
-    model.optimistic_critic = False
+    # Without optimistic exploration the same update learns the task's own reward: the bonus is a term.
+    model.exploration = None
     th.manual_seed(2)
     _, info = model.critic_loss(batch, current, model._constants())
     plain = sum(F.mse_loss(q, target - bonus) for q in current)
@@ -113,27 +113,12 @@ def test_the_critics_targets_carry_the_novelty_bonus(monkeypatch):
     assert plain.item() != pytest.approx(expected.item(), rel=1e-3)
 
 
-def test_refreshed_novelty_takes_the_nearer_new_pair_by_hand():
-    from lipsafe.lsdpg.exploration import pair_distances, refresh_novelty
+def test_pair_distances_by_hand():
+    from lipsafe.lsdpg.exploration import pair_distances
 
-    stored = np.array([[0.5, np.nan], [0.2, 0.9]], dtype=np.float32)  # two envs: slot = row * 2 + env
-    # One new pair a = 0.1 whose state neighbours are slots 0, 1, 2 at state gaps 0.1, 0.2, 0.05, slot 3 missing.
+    # One new pair a = 0.1 whose state neighbours are at state gaps 0.1, 0.2, 0.05 (actions 0, 0.4, 0.6), one missing.
     gaps = pair_distances(
         th.tensor([[[0.1]]]), th.tensor([[[0.0], [0.4], [0.6], [0.0]]]), th.tensor([[0.1, 0.2, 0.05, 0.0]]),
         th.tensor([[True, True, True, False]]),
     )[:, 0]  # fmt: skip
     th.testing.assert_close(gaps, th.tensor([[0.2, 0.5, 0.55, math.inf]]))
-    refresh_novelty(stored, th.tensor([[0, 1, 2, -1]]), gaps)
-    np.testing.assert_allclose(stored, [[0.2, 0.5], [0.2, 0.9]])  # min(0.5, 0.2); NaN takes 0.5; 0.2 < 0.55 kept
-
-
-def test_with_novelty_refresh_revisited_pairs_lose_their_novelty():
-    kwargs = {"exploration": "optimistic", "seed": 0, **FAST}
-    plain = LSDPG("MlpPolicy", "Pendulum-v1", **kwargs).learn(400)
-    refreshed = LSDPG("MlpPolicy", "Pendulum-v1", novelty_refresh=True, **kwargs).learn(400)
-    for model in (plain, refreshed):
-        assert np.isfinite(model.replay_buffer.novelty[1:400, 0]).all()
-    # Before the first update (learning_starts=100) both runs execute alike; after it their data differ.
-    np.testing.assert_array_equal(plain.replay_buffer.actions[:100], refreshed.replay_buffer.actions[:100])
-    first, later = plain.replay_buffer.novelty[1:100, 0], refreshed.replay_buffer.novelty[1:100, 0]
-    assert (later <= first).all() and (later < first).mean() > 0.5  # lowered by the pairs stored after them

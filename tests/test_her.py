@@ -139,7 +139,7 @@ def lsdpg(env, **kwargs):
         replay_buffer_kwargs=dict(n_sampled_goal=4),
         learning_starts=60,
         batch_size=32,
-        virtual_batch_size=64,
+        neighbours={"virtual_batch_size": 64},
         policy_kwargs=dict(net_arch=[16, 16]),
         seed=0,
         **kwargs,
@@ -158,7 +158,7 @@ def test_lsdpg_with_relabelling_trains_saves_and_loads_with_its_buffer(tmp_path,
 
     monkeypatch.setattr(NeighbourHerReplayBuffer, "sample", recording)
     model.learn(200)
-    assert max(queries) == math.ceil(64 / model.n_neighbours)  # virtual_batch_size / K on neighbour updates
+    assert max(queries) == math.ceil(64 / model.neighbours.k)  # virtual_batch_size / K on neighbour updates
     monkeypatch.undo()
     model.save(tmp_path / "model")
     model.save_replay_buffer(tmp_path / "buffer")

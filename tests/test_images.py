@@ -149,7 +149,7 @@ class FrameEnv(gym.Env):
 def test_cnn_and_multi_input_policies_train_save_load_and_predict(as_dict, tmp_path, no_random_actions):
     policy = "MultiInputPolicy" if as_dict else "CnnPolicy"
     model = LSDPG(
-        policy, FrameEnv(as_dict), learning_starts=40, batch_size=16, virtual_batch_size=16, n_neighbours=4,
+        policy, FrameEnv(as_dict), learning_starts=40, batch_size=16, neighbours={"virtual_batch_size": 16, "k": 4},
         buffer_size=500, policy_kwargs=tiny_cnn_kwargs(as_dict), seed=0,
     )  # fmt: skip
     no_random_actions(model).learn(80)
@@ -205,7 +205,7 @@ def test_sb3s_own_image_envs(make_env, tmp_path, no_random_actions):
     env = make_env()
     policy = "MultiInputPolicy" if isinstance(env.observation_space, spaces.Dict) else "CnnPolicy"
     model = LSDPG(
-        policy, env, learning_starts=30, batch_size=8, virtual_batch_size=8, n_neighbours=3, buffer_size=200,
+        policy, env, learning_starts=30, batch_size=8, neighbours={"virtual_batch_size": 8, "k": 3}, buffer_size=200,
         policy_kwargs=tiny_cnn_kwargs(policy == "MultiInputPolicy"), seed=0,
     )  # fmt: skip
     no_random_actions(model).learn(50)
@@ -249,8 +249,8 @@ def test_wide_vector_observations_get_reduced_keys_and_exact_distances():
 
 def test_the_cost_aware_lsdpg_on_frames(no_random_actions):
     model = SafeLSDPG(
-        "CnnPolicy", "PixelPoint-v0", cost_limit=1.0, learning_starts=40, batch_size=16, virtual_batch_size=16,
-        n_neighbours=4, buffer_size=500, policy_kwargs=tiny_cnn_kwargs(), seed=0,
+        "CnnPolicy", "PixelPoint-v0", cost_limit=1.0, learning_starts=40, batch_size=16,
+        neighbours={"virtual_batch_size": 16, "k": 4}, buffer_size=500, policy_kwargs=tiny_cnn_kwargs(), seed=0,
     )  # fmt: skip
     no_random_actions(model).learn(80)
     assert model._n_updates > 0 and no_random_actions.calls == 80

@@ -77,14 +77,21 @@ def test_action_noise_is_refused_with_a_clear_error():
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"interval_mode": "greedy"}, ValueError, "interval_mode"),
-        ({"n_neighbours": 0}, ValueError, "n_neighbours"),
+        ({"neighbours": {"interval_mode": "greedy"}}, ValueError, "neighbours.interval_mode must be"),
+        ({"neighbours": {"k": 0}}, ValueError, "neighbours.k"),
+        ({"neighbours": {"n_neighbours": 2}}, ValueError, "neighbours has no field 'n_neighbours'; did you mean 'k'"),
+        ({"neighbours": 4}, TypeError, "neighbours must be a NeighbourSettings or a dict"),
         ({"virtual_weight": -1.0}, ValueError, "virtual_weight"),
-        ({"neighbour_radius": 0.0}, ValueError, "neighbour_radius"),
+        ({"neighbours": {"radius": 0.0}}, ValueError, "neighbours.radius"),
         ({"max_action_change": -0.1}, ValueError, "max_action_change"),
-        ({"lipschitz_reward": "big"}, ValueError, "lipschitz_reward"),
+        ({"lipschitz": {"reward": "big"}}, ValueError, "lipschitz.reward"),
+        ({"lipschitz": {"quantile": 0.0}}, ValueError, r"lipschitz.quantile must be in \(0, 1\]"),
+        ({"lipschitz": {"cost_q": 1.0}}, TypeError, "lipschitz.cost_q is lipsafe.SafeLSDPG's"),
+        ({"exploration": "greedy"}, ValueError, "exploration must be 'actor', 'optimistic'"),
+        ({"exploration": {"step": 0.0}}, ValueError, "exploration.step"),
         ({"initial_policy": 3}, TypeError, "initial_policy"),
-        ({"replay_buffer_kwargs": {"n_neighbours": 3}}, ValueError, "contradicts n_neighbours"),
+        ({"initial_policy": {"fit_steps": 2}}, TypeError, "policy"),
+        ({"replay_buffer_kwargs": {"n_neighbours": 3}}, ValueError, "contradicts neighbours.k"),
         ({"replay_buffer_class": ReplayBuffer}, TypeError, "cannot look up neighbours"),
         ({"matmul_precision": "low"}, ValueError, "matmul_precision must be one of 'highest', 'high', 'medium'"),
     ],
@@ -194,7 +201,7 @@ def test_save_load_identical_predictions_and_training_continues(tmp_path):
     loaded = LSDPG.load(tmp_path / "model", env=gym.make("Pendulum-v1"))
     after, _ = loaded.predict(obs, deterministic=True)
     np.testing.assert_array_equal(before, after)
-    assert loaded.n_neighbours == model.n_neighbours and loaded.interval_mode == model.interval_mode
+    assert loaded.neighbours == model.neighbours and loaded.lipschitz == model.lipschitz
     assert loaded.policy.actor.lipschitz_actor == model.policy.actor.lipschitz_actor
 
     loaded.load_replay_buffer(tmp_path / "buffer")
@@ -329,16 +336,13 @@ def test_virtual_targets_equal_the_design_formula(mode):
         "MlpPolicy",
         "Pendulum-v1",
         seed=0,
-        interval_mode=mode,
-        n_neighbours=3,
-        lipschitz_reward=2.0,
-        lipschitz_delta=0.5,
-        lipschitz_q=3.0,
+        neighbours={"interval_mode": mode, "k": 3},
+        lipschitz={"reward": 2.0, "delta": 0.5, "q": 3.0},
         gamma=0.9,
         **FAST,
     )
     data = _fixed_samples(model)
-    batch = Batch(data, 2, model.neighbour_radius, virtual=True)
+    batch = Batch(data, 2, model.neighbours.radius, virtual=True)
     virtual = batch.virtual
     next_values = th.linspace(-1.0, 1.0, 6)[:, None]
     constants = model._constants()
@@ -383,7 +387,7 @@ def test_virtual_loss_interval_penalises_only_leaving_the_interval():
     th.testing.assert_close(errors("target", "pessimistic"), th.tensor([[1.0], [1.0], [16.0]]))
     th.testing.assert_close(errors("target", "optimistic"), th.tensor([[9.0], [1.0], [4.0]]))
     with pytest.raises(ValueError, match="virtual_loss"):
-        LSDPG("MlpPolicy", "Pendulum-v1", virtual_loss="huber")
+        LSDPG("MlpPolicy", "Pendulum-v1", neighbours={"virtual_loss": "huber"})
 
 
 def test_best_neighbour_action_follows_the_interval_ordering():
@@ -427,7 +431,7 @@ def test_max_action_change_bounds_every_actor_step():
 
 
 def test_safety_monitor_keeps_executed_actions_near_the_data():
-    model = LSDPG("MlpPolicy", TrackingEnv(), seed=0, safety_radius=0.3, n_neighbours=2, **FAST)
+    model = LSDPG("MlpPolicy", TrackingEnv(), seed=0, safety_radius=0.3, neighbours={"k": 2}, **FAST)
     model.set_logger(configure(None, []))
     buffer = model.replay_buffer
     for s, a in ((0.0, 0.5), (0.1, -0.5), (0.9, 0.0)):
@@ -452,8 +456,7 @@ def test_initial_policy_is_executed_then_fitted(tmp_path):
         "MlpPolicy",
         TrackingEnv(),
         seed=0,
-        initial_policy=controller,
-        initial_policy_fit_steps=300,
+        initial_policy={"policy": controller, "fit_steps": 300},
         **{**FAST, "learning_starts": 200},
     )
     model.learn(201)
@@ -467,38 +470,49 @@ def test_initial_policy_is_executed_then_fitted(tmp_path):
     assert LSDPG.load(tmp_path / "initial_policy").initial_policy is None
 
 
-def test_anchor_keeps_the_actor_near_the_initial_policy(tmp_path):
-    """TrackingEnv's best policy is a = 0.8 s; from the controller a = 0, a strong anchor holds the actor
-    near 0 while the unanchored actor moves toward 0.8 s. The anchor is saved with the model."""
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"n_neighbours": 2}, r"LSDPG takes no n_neighbours: .* neighbours=\{'k': ...\} \(lipsafe.NeighbourSettings"),
+        ({"lipschitz_delta": 0.1}, r"lipschitz=\{'delta': ...\} \(lipsafe.LipschitzSettings\(delta=...\)\)"),
+        ({"optimism": 2.0}, r"exploration=\{'optimism': ...\} \(lipsafe.OptimisticExploration"),
+        ({"initial_policy_fit_steps": 9}, r"initial_policy=\{'fit_steps': ...\}"),
+        ({"anchor_coef": 1.0}, "LSDPG takes no anchor_coef: removed, measured no better"),
+        ({"novelty_refresh": True}, "LSDPG takes no novelty_refresh: removed, measured no better"),
+        ({"optimistic_critic": False}, "LSDPG takes no optimistic_critic: removed, measured no better"),
+        ({"shield_coef": 1.0}, r"LSDPG takes no shield_coef: it has no cost budget.* shield=\{'coef': ...\}"),
+        ({"cost_limit": 1.0}, "LSDPG takes no cost_limit: it has no cost budget"),
+    ],
+)
+def test_flat_and_removed_keywords_name_what_to_write(kwargs, match):
+    with pytest.raises(TypeError, match=match):
+        LSDPG("MlpPolicy", "Pendulum-v1", **kwargs)
 
-    def still(obs):
-        return np.zeros((len(np.asarray(obs).reshape(-1, 1)), 1))
 
-    obs = th.linspace(-1, 1, 50)[:, None]
-    moved = {}
-    for coef in (0.0, 100.0):
-        model = LSDPG(
-            "MlpPolicy",
-            TrackingEnv(),
-            seed=0,
-            initial_policy=still,
-            initial_policy_fit_steps=200,
-            anchor_coef=coef,
-            proximal_coef=0.0,
-            **{**FAST, "learning_starts": 100},
-        )
-        model.learn(800)
-        with th.no_grad():
-            moved[coef] = float(model.actor(obs).abs().mean())
-    assert moved[0.0] > 0.2 and moved[100.0] < 0.25 * moved[0.0]
-    model.save(tmp_path / "anchored")
-    loaded = LSDPG.load(tmp_path / "anchored")
-    with th.no_grad():
-        np.testing.assert_allclose(loaded._anchor(obs).numpy(), model._anchor(obs).numpy())
-    with pytest.raises(ValueError, match="give initial_policy"):
-        LSDPG("MlpPolicy", TrackingEnv(), anchor_coef=1.0)
-    with pytest.raises(ValueError, match="anchor_coef must be"):
-        LSDPG("MlpPolicy", TrackingEnv(), anchor_coef=-1.0, initial_policy=still)
+def test_settings_objects_and_their_dicts_build_the_same_learner():
+    from lipsafe import InitialPolicy, LipschitzSettings, NeighbourSettings, OptimisticExploration
+
+    def hold(obs):
+        return np.zeros((len(np.asarray(obs).reshape(-1, 3)), 1))
+
+    as_objects = LSDPG(
+        "MlpPolicy", "Pendulum-v1", neighbours=NeighbourSettings(k=2, interval_mode="optimistic"),
+        lipschitz=LipschitzSettings(delta=0.5), exploration=OptimisticExploration(optimism=0.5),
+        initial_policy=InitialPolicy(hold, fit_steps=7, bounds="raise"),
+    )  # fmt: skip
+    as_dicts = LSDPG(
+        "MlpPolicy", "Pendulum-v1", neighbours={"k": 2, "interval_mode": "optimistic"}, lipschitz={"delta": 0.5},
+        exploration={"optimism": 0.5}, initial_policy={"policy": hold, "fit_steps": 7, "bounds": "raise"},
+    )  # fmt: skip
+    for model in (as_objects, as_dicts):
+        assert model.neighbours == NeighbourSettings(k=2, interval_mode="optimistic")
+        assert model.lipschitz == LipschitzSettings(delta=0.5) and model.constants.given["delta"] == 0.5
+        assert model.exploration == OptimisticExploration(optimism=0.5)
+        assert (model.initial_policy, model.initial_policy_fit_steps, model.initial_policy_bounds) == (hold, 7, "raise")
+        assert model.replay_buffer.n_neighbours == 2
+    plain = LSDPG("MlpPolicy", "Pendulum-v1", exploration="optimistic", initial_policy=hold)
+    assert plain.exploration == OptimisticExploration() and plain.initial_policy_fit_steps == 1000
+    assert LSDPG("MlpPolicy", "Pendulum-v1", exploration="actor").exploration is None
 
 
 def test_learns_the_tracking_task_without_noise():
@@ -527,7 +541,7 @@ def test_dummy_vec_env_and_policy_certified_bound_reach_safety_metrics(no_random
 def test_interval_comparison_uses_one_critic_for_both_sides(monkeypatch):
     """The neighbours' Q₁(s_j, a_j) in the proximal comparison come from the critic after its step, as
     the policy's own Q₁(s_i, μ(s_i)) does (the critic is not changed again before the actor step)."""
-    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, policy_delay=1, neighbour_update_freq=1, **FAST).learn(80)
+    model = LSDPG("MlpPolicy", "Pendulum-v1", seed=0, policy_delay=1, neighbours={"update_freq": 1}, **FAST).learn(80)
     seen = {}
     original = intervals.best_neighbour_actions
 
@@ -573,9 +587,10 @@ def test_one_update_assembles_critic_and_actor_losses_as_the_formulas_say():
     # intervals narrow enough for the critic to leave them.
     L_R, L_D, L_Q, radius, weight, coef, gamma = 0.05, 1e-4, 50.0, 0.15, 0.5, 0.7, 0.9
     model = LSDPG(
-        "MlpPolicy", "Pendulum-v1", seed=0, policy_delay=1, neighbour_update_freq=1, n_neighbours=4,
-        virtual_batch_size=32, virtual_weight=weight, proximal_coef=coef, neighbour_radius=radius, gamma=gamma,
-        lipschitz_reward=L_R, lipschitz_delta=L_D, lipschitz_q=L_Q, interval_mode="optimistic", **FAST,
+        "MlpPolicy", "Pendulum-v1", seed=0, policy_delay=1, virtual_weight=weight, proximal_coef=coef, gamma=gamma,
+        neighbours={"update_freq": 1, "k": 4, "virtual_batch_size": 32, "radius": radius,
+                    "interval_mode": "optimistic"},
+        lipschitz={"reward": L_R, "delta": L_D, "q": L_Q}, **FAST,
     ).learn(100)  # fmt: skip
     # A fixed small buffer whose actions differ from the policy's, so that neighbour actions compete.
     buffer = model.replay_buffer
@@ -686,7 +701,7 @@ def test_lipschitz_constants_given_certified_estimated_and_pickled():
     assert loaded._certified == constants._certified
     loaded.forget_certificates(loading=True)
     assert loaded._certified == {}
-    with pytest.raises(ValueError, match="lipschitz_q must be a finite number >= 0 or 'auto'"):
+    with pytest.raises(ValueError, match="lipschitz.q must be a finite number >= 0 or 'auto'"):
         LipschitzConstants(q=-1.0)
 
 

@@ -335,7 +335,7 @@ def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_pat
     shield executes their stored actions where nothing else is certified, and nothing costs."""
     model = SafeLSDPG(
         "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, seed=0,
-        certificate={"replay": True}, shield_pull="uncertified", shield_coef=10.0, **FAST,
+        certificate={"replay": True}, shield={"pull": "uncertified", "coef": 10.0}, **FAST,
     )  # fmt: skip
     replayed = []
     follow = model.margin_shield._follow_plans
@@ -419,20 +419,14 @@ def test_the_documented_envelope_is_read_with_its_slack_and_a_given_one_is_kept(
     assert given.margin_shield.constants()[3:] == (20.0, 0.0)  # a given L_V comes without the documented slack
 
 
-@pytest.mark.parametrize("rule", ["refused", "unsafe"])
-def test_which_rows_pull_the_actor_toward_the_executed_action(rule):
-    """``"refused"``: the warm-up's rows and every step the actor's action was not executed; ``"unsafe"``:
-    only the steps whose own action failed the one-step margin check."""
+def test_the_refused_rows_pull_the_actor_toward_the_executed_action():
+    """``"refused"``: the warm-up's rows and every step the actor's action was not executed."""
     model = SafeLSDPG(
-        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0,
-        shield_pull=rule, **FAST,
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0, **FAST,
     ).learn(700)  # fmt: skip
     pulled = model.replay_buffer.shield_refused[:700, 0].astype(bool)
-    assert pulled[:300].all() == (rule == "refused") and pulled[:300].any() == (rule == "refused")
-    if rule == "refused":
-        assert pulled[300:].sum() == model.shield_counts["refused"]
-    else:
-        assert pulled[300:].sum() <= model.shield_counts["steps"] - model.shield_counts["margin_certified"]
+    assert pulled[:300].all()
+    assert 0 < pulled[300:].sum() == model.shield_counts["refused"]
 
 
 def test_the_uncertified_pull_asks_the_certificate_about_the_current_actor_by_hand():
@@ -443,7 +437,7 @@ def test_the_uncertified_pull_asks_the_certificate_about_the_current_actor_by_ha
 
     model = SafeLSDPG(
         "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0,
-        shield_pull="uncertified", shield_coef=3.0, lagrangian=False, **FAST,
+        shield={"pull": "uncertified", "coef": 3.0}, lagrangian=False, **FAST,
     ).learn(700)  # fmt: skip
     buffer = model.replay_buffer
     batch = Batch(buffer.sample(32, n_neighbour_queries=0), 0, math.inf, virtual=False)
@@ -522,8 +516,8 @@ class NoMargin(gym.Wrapper):
             TypeError,
             "certificate must be a MarginCertificate, a dict of its fields, 'env' or None",
         ),
-        ({"certificate": "env", "shield_pull": "all"}, ValueError, "shield_pull must be 'refused', 'unsafe' or"),
-        ({"shield_pull": "uncertified"}, ValueError, "shield_pull='uncertified' asks the margin certificate"),
+        ({"certificate": "env", "shield": {"pull": "all"}}, ValueError, "shield.pull must be 'refused' or"),
+        ({"shield": {"pull": "uncertified"}}, ValueError, "shield pull 'uncertified' asks the margin certificate"),
         ({"certificate": {"margin": 1.0, "replay": True}}, ValueError, "give transition and recovery"),
         ({"certificate": {"replay": True, "persistence": False}}, ValueError, "keep persistence: true"),
         (

@@ -128,8 +128,8 @@ def test_cost_aware_lsdpg_runs_safely_logs_and_draws_no_random_action(no_random_
 def test_shield_overrides_an_actor_that_proposes_unsafe_actions(monkeypatch):
     """An actor patched to push into the cost region: the executed actions stay certified or fall back."""
     model = SafeLSDPG(
-        "MlpPolicy", HazardLine(), cost_limit=0.0, initial_policy=hold, seed=0, lipschitz_cost_q=1.0,
-        shield_radius=0.3, **FAST,
+        "MlpPolicy", HazardLine(), cost_limit=0.0, initial_policy=hold, seed=0, lipschitz={"cost_q": 1.0},
+        shield={"radius": 0.3}, **FAST,
     )  # fmt: skip
     model.learn(200)
     executed = []
@@ -174,8 +174,10 @@ def test_cost_aware_save_load_keeps_multiplier_critics_and_counts(tmp_path):
     [
         ({"cost_limit": -1.0}, "cost_limit must be a finite number >= 0"),
         ({"cost_limit": 1.0, "multiplier": {"optimizer": "Adamm"}}, "multiplier.optimizer must name a torch.optim"),
-        ({"cost_limit": 1.0, "shield_radius": 0.0}, "shield_radius must be a finite number > 0"),
-        ({"cost_limit": 1.0, "shield_bound": "exact"}, "shield_bound must be 'lipschitz' or 'critic'"),
+        ({"cost_limit": 1.0, "shield": {"radius": 0.0}}, "shield.radius must be a finite number > 0"),
+        ({"cost_limit": 1.0, "shield": {"bound": "exact"}}, "shield.bound must be 'lipschitz' or 'critic'"),
+        ({"shield": {"pull": "unsafe"}}, "shield.pull 'unsafe' was removed, measured no better"),
+        ({"shield": {"coeff": 1.0}}, "shield has no field 'coeff'; did you mean 'coef'"),
         ({"cost_limit": 1.0, "cost_gamma": 2.0}, "cost_gamma must be in \\[0, 1\\]"),
     ],
 )
@@ -184,12 +186,16 @@ def test_cost_aware_bad_arguments(kwargs, match):
         SafeLSDPG("MlpPolicy", HazardLine(), **kwargs)
 
 
-@pytest.mark.parametrize("key", ["cost_limit", "shield_radius", "multiplier", "lambda_lr"])
+@pytest.mark.parametrize("key", ["cost_limit", "shield_radius", "multiplier", "lambda_lr", "lipschitz_cost_q"])
 def test_lsdpg_refuses_cost_keywords_naming_the_cost_aware_class(key):
     with pytest.raises(TypeError, match=f"LSDPG takes no {key}: it has no cost budget.*lipsafe.SafeLSDPG"):
         LSDPG("MlpPolicy", HazardLine(), **{key: 1.0})
-    with pytest.raises(TypeError, match="unexpected keyword argument 'shield_radiuss'; did you mean 'shield_radius'"):
+    with pytest.raises(TypeError, match=r"keyword argument 'shield_radiuss'; did you mean shield=\{'radius'"):
         SafeLSDPG("MlpPolicy", HazardLine(), shield_radiuss=1.0)
+    with pytest.raises(TypeError, match=r"SafeLSDPG takes no shield_coef: .* shield=\{'coef': ...\} \(lipsafe.Shield"):
+        SafeLSDPG("MlpPolicy", HazardLine(), shield_coef=1.0)
+    with pytest.raises(TypeError, match="SafeLSDPG takes no cost_virtual_weight: removed, measured no better"):
+        SafeLSDPG("MlpPolicy", HazardLine(), cost_virtual_weight=1.0)
 
 
 def test_one_cost_aware_update_assembles_its_losses_as_the_formulas_say():
@@ -201,7 +207,7 @@ def test_one_cost_aware_update_assembles_its_losses_as_the_formulas_say():
 
     model = SafeLSDPG(
         "MlpPolicy", HazardLine(), cost_limit=0.0, initial_policy=hold, seed=0, policy_delay=1, virtual_weight=0.0,
-        proximal_coef=0.0, cost_virtual_weight=0.0, shield_coef=0.8, cost_gamma=0.7, gamma=0.9, **FAST,
+        proximal_coef=0.0, shield={"coef": 0.8}, cost_gamma=0.7, gamma=0.9, **FAST,
     ).learn(300)  # fmt: skip
     model.lagrange.multiplier.data.fill_(0.6)
     model.episode_costs.finished.clear()  # no finished episode: λ stays 0.6 in this update
@@ -251,7 +257,7 @@ def test_the_shield_allows_what_is_left_of_the_episode_budget(monkeypatch):
     from lipsafe.safe_lsdpg import shield as shield_module
 
     model = SafeLSDPG(
-        "MlpPolicy", HazardLine(), cost_limit=1.0, initial_policy=hold, lipschitz_cost_q=1.0, seed=0, **FAST
+        "MlpPolicy", HazardLine(), cost_limit=1.0, initial_policy=hold, lipschitz={"cost_q": 1.0}, seed=0, **FAST
     ).learn(60)
     monkeypatch.setattr(safe_lsdpg, "certified_cost_bound", lambda candidates, *args: candidates[..., 0].abs())
     np.testing.assert_allclose(shield_module.remaining_budget(1.0, np.array([0.0, 0.5, 2.0])), [1.0, 0.5, 0.0])
@@ -281,5 +287,5 @@ def test_lsdpg_names_the_cost_aware_class_for_each_of_its_keywords_without_a_lis
     for name in sorted(own):
         with pytest.raises(TypeError, match=rf"LSDPG takes no {name}: .* lipsafe.SafeLSDPG"):
             LSDPG("MlpPolicy", "Pendulum-v1", **{name: 1})
-    with pytest.raises(TypeError, match="unexpected keyword argument 'n_neighbors'; did you mean 'n_neighbours'"):
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'n_neighbors'; did you mean neighbours=\{'k'"):
         LSDPG("MlpPolicy", "Pendulum-v1", n_neighbors=8)

@@ -52,7 +52,7 @@ class ObservationEnv(gym.Env):
 def model_for(space, **kwargs):
     policy = "MultiInputPolicy" if isinstance(space, spaces.Dict) else "MlpPolicy"
     return LSDPG(
-        policy, ObservationEnv(space), learning_starts=50, batch_size=32, virtual_batch_size=64, n_neighbours=4,
+        policy, ObservationEnv(space), learning_starts=50, batch_size=32, neighbours={"virtual_batch_size": 64, "k": 4},
         policy_kwargs={"net_arch": [16]}, seed=0, **kwargs,
     )  # fmt: skip
 
@@ -135,7 +135,7 @@ def test_her_on_sb3s_bit_flipping_goal_env(discrete_obs_space):
     env = BitFlippingEnv(n_bits=4, continuous=True, max_steps=4, discrete_obs_space=discrete_obs_space)
     model = LSDPG(
         "MultiInputPolicy", env, replay_buffer_class=NeighbourHerReplayBuffer, learning_starts=20, batch_size=16,
-        virtual_batch_size=32, n_neighbours=4, policy_kwargs={"net_arch": [16]}, seed=0,
+        neighbours={"virtual_batch_size": 32, "k": 4}, policy_kwargs={"net_arch": [16]}, seed=0,
     )  # fmt: skip
     model.learn(80)
     assert model._n_updates > 0
@@ -154,7 +154,7 @@ def test_an_uncertifiable_extractor_warns_and_falls_back_on_the_empirical_estima
     env = ObservationEnv(BOX)
     kwargs = {"net_arch": [8], "features_extractor_class": BatchNormExtractor}
     with pytest.warns(UserWarning, match="cannot certify the features extractor BatchNormExtractor"):
-        model = LSDPG("MlpPolicy", env, learning_starts=50, batch_size=32, n_neighbours=4, policy_kwargs=kwargs)
+        model = LSDPG("MlpPolicy", env, learning_starts=50, batch_size=32, neighbours={"k": 4}, policy_kwargs=kwargs)
     model.learn(150)
     assert model.policy.certified_lipschitz() is None
     assert "lipschitz/actor" not in model.logger.name_to_value

@@ -46,8 +46,7 @@ ENTRY = {
             "recovery": 1.9482,  # the creeping controller's way back (CliffEdge-v0's documented value)
             "replay": True,
         },
-        "shield_pull": "uncertified",
-        "shield_coef": 10.0,
+        "shield": {"pull": "uncertified", "coef": 10.0},
     }
 }
 

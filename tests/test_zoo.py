@@ -126,8 +126,9 @@ def test_noise_free_ablation_and_lsdpg_entries_have_no_exploration():
         assert config.noise_type is None and config.model_kwargs["learning_starts"] == (100 if her else 0), env_id
     hazard = load_config(get_algo("lsdpg"), "HazardPointMass-v0")
     env = gym.make("HazardPointMass-v0").unwrapped
-    assert hazard.model_kwargs["lipschitz_reward"] == pytest.approx(env.lipschitz_constants["reward"], abs=1e-4)
-    assert hazard.model_kwargs["lipschitz_delta"] == pytest.approx(env.lipschitz_constants["delta"])
+    given = hazard.model_kwargs["lipschitz"]
+    assert given["reward"] == pytest.approx(env.lipschitz_constants["reward"], abs=1e-4)
+    assert given["delta"] == pytest.approx(env.lipschitz_constants["delta"])
     assert callable(hazard.model_kwargs["initial_policy"])
 
 
@@ -478,6 +479,23 @@ def test_a_suites_keys_resolve_from_the_yaml_alone():
     assert [c.key for c in unprobed] == [c.key for c in probed] and len({c.key for c in probed}) == len(probed)
 
 
+SUITE_NAMES = sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "zoo/suites").glob("*.yml"))
+
+
+@pytest.mark.parametrize("name", SUITE_NAMES)
+def test_every_suite_resolves_and_its_committed_runs_still_count(name):
+    """Every suite's cells resolve from the YAML (the settings objects, their merges, no removed option), and a
+    suite with committed results still finds runs for its cells (a respelt configuration adopted its runs)."""
+    from zoo.benchmark import _cells, _check_cells, load_suite, read_runs
+
+    cells = _cells(load_suite(name))
+    _check_cells(cells, probe=False)
+    runs = Path(__file__).resolve().parent.parent / "benchmarks/results" / name.replace("-", "_") / "runs.jsonl"
+    if runs.exists() and name != "safe-improvement-ablation":  # the ablation's runs predate its cells
+        keys = {run["key"] for run in read_runs(runs) if "failed" not in run}
+        assert {cell.key for cell in cells} & keys, f"no committed run of {name} matches its cells"
+
+
 def test_a_robotics_task_without_the_extra_names_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "gymnasium_robotics", None)  # as if the extra were not installed
     monkeypatch.delitem(gym.registry, "PointMaze_UMaze-v3", raising=False)
@@ -731,7 +749,7 @@ def test_loaders_are_refused_by_the_module_that_defines_them():
 
 
 @pytest.mark.parametrize(("typed", "blamed", "hint"), [
-    ("n_neighbours:0", "command line (n_neighbours=0)", "n_neighbours must be an integer >= 1"),
+    ("neighbours:{k: 0}", "command line (neighbours={'k': 0})", "neighbours.k must be an integer >= 1"),
     ("policy_kwargs:{net_arc: [64]}", "command line (policy_kwargs={'net_arc': [64]})", "did you mean 'net_arch'?"),
 ])  # fmt: skip
 def test_a_bad_typed_value_is_blamed_on_the_command_line_and_leaves_no_folder(tmp_path, monkeypatch, capsys,
@@ -813,7 +831,7 @@ def test_train_i_continues_with_the_runs_own_configuration(tmp_path, monkeypatch
 def test_an_old_multiplier_spelling_in_yaml_names_the_new_one(tmp_path):
     conf = tmp_path / "old.yml"
     conf.write_text("Pendulum-v1:\n  n_timesteps: 100\n  lambda_lr: 0.01\n  cost_limit: 1.0\n")
-    with pytest.raises(ZooError, match=r"old.yml \[Pendulum-v1\]: lambda_lr is now a field of the multiplier's "
+    with pytest.raises(ZooError, match=r"old.yml \[Pendulum-v1\]: lambda_lr is now a field of the multiplier "
                                        r"settings: write multiplier: \{lr: 0.01\}"):  # fmt: skip
         load_config(get_algo("td3lag"), "Pendulum-v1", conf)
     conf.write_text("Pendulum-v1:\n  n_timesteps: 100\n  multiplier: {lr: 0.01, window: 3}\n")
@@ -825,10 +843,38 @@ def test_an_old_certificate_spelling_in_yaml_names_the_new_one(tmp_path):
     conf = tmp_path / "old.yml"
     conf.write_text("CliffEdge-v0:\n  n_timesteps: 100\n  replay_way_back: true\n")
     with pytest.raises(ZooError, match=r"old.yml \[CliffEdge-v0\]: replay_way_back is now a field of the "
-                                       r"certificate's settings: write certificate: \{replay: True\}"):  # fmt: skip
+                                       r"certificate settings: write certificate: \{replay: True\}"):  # fmt: skip
         load_config(get_algo("safe_lsdpg"), "CliffEdge-v0", conf)
-    with pytest.raises(ZooError, match="margin_lipschitz is now a field of the certificate's settings"):
+    with pytest.raises(ZooError, match="margin_lipschitz is now a field of the certificate settings"):
         load_config(get_algo("safe_lsdpg"), "CliffEdge-v0", overrides={"margin_lipschitz": "env"})
+
+
+def test_old_and_removed_lsdpg_spellings_in_yaml_name_what_to_write(tmp_path):
+    conf = tmp_path / "old.yml"
+    for line, match in [
+        ("shield_coef: 10.0", r"shield_coef is now a field of the shield settings: write shield: \{coef: 10.0\}"),
+        ("n_neighbours: 8", r"n_neighbours is now a field of the neighbours settings: write neighbours: \{k: 8\}"),
+        ("optimism: 2.0", r"write exploration: \{optimism: 2.0\}"),
+        ("anchor_coef: 1.0", r"anchor_coef was removed, measured no better \(a pull toward the fitted controller"),
+        ("cost_virtual_weight: 0.5", "cost_virtual_weight was removed, measured no better"),
+    ]:
+        conf.write_text(f"HazardPointMass-v1:\n  n_timesteps: 100\n  {line}\n")
+        with pytest.raises(ZooError, match=match):
+            load_config(get_algo("safe_lsdpg"), "HazardPointMass-v1", conf)
+
+
+def test_a_settings_object_given_on_two_levels_merges_field_by_field(tmp_path):
+    from zoo.config import merge_hyperparams
+
+    entry = {"shield": {"tolerance": 0.05, "coef": 1.0}, "policy_kwargs": {"net_arch": [64]}, "exploration": "actor"}
+    merged = merge_hyperparams(entry, {"shield": {"coef": 10.0}, "policy_kwargs": {"lipschitz_actor": 5.0},
+                                       "exploration": {"optimism": 0.5}})  # fmt: skip
+    assert merged["shield"] == {"tolerance": 0.05, "coef": 10.0}  # merged
+    assert merged["policy_kwargs"] == {"lipschitz_actor": 5.0}  # replaced, as rl-zoo replaces it
+    assert merged["exploration"] == {"optimism": 0.5}
+    assert merge_hyperparams(entry, {"shield": False})["shield"] is False
+    config = load_config(get_algo("safe_lsdpg"), "CliffEdge-v0", overrides={"shield": {"coef": 3.0}})
+    assert config.model_kwargs["shield"] == {"tolerance": 0.05, "pull": "uncertified", "coef": 3.0}
 
 
 def test_import_paths_typed_on_the_command_line_are_allowed(tmp_path):
@@ -1062,10 +1108,18 @@ def test_adopting_a_run_compares_settings_as_the_algorithm_receives_them():
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
     from adopt_runs import _identity
 
-    base = {"policy": "MlpPolicy", "optimism": 2.0, "variant_of": "lsdpg"}
-    same = {**base, "saturation_coef": 0.0, "exploration": "actor", "normalize": False, "novelty_refresh": False}
+    base = {"policy": "MlpPolicy", "exploration": "optimistic", "optimism": 2.0, "variant_of": "lsdpg"}
+    same = {**base, "saturation_coef": 0.0, "interval_mode": "pessimistic", "normalize": False,
+            "novelty_refresh": False}
+    grouped = {"policy": "MlpPolicy", "exploration": {"optimism": 2.0, "step": 0.3}, "variant_of": "lsdpg"}
+    actor = {"policy": "MlpPolicy", "exploration": "actor", "optimism": 2.0, "variant_of": "lsdpg"}  # inert
     key = _identity("MountainCarContinuous-v0", 0, 50_000, base, "lsdpg_x")
     assert _identity("MountainCarContinuous-v0", 0, 50_000, same, "lsdpg_y") == key
+    assert _identity("MountainCarContinuous-v0", 0, 50_000, grouped, "lsdpg_z") == key  # the settings object
+    assert _identity("MountainCarContinuous-v0", 0, 50_000, actor, "x") == _identity(
+        "MountainCarContinuous-v0", 0, 50_000, {"policy": "MlpPolicy"}, "lsdpg"
+    )
+    assert _identity("MountainCarContinuous-v0", 0, 50_000, {**base, "novelty_refresh": True}, "x") != key
     assert _identity("MountainCarContinuous-v0", 0, 50_000, {**base, "saturation_coef": 0.001}, "x") != key
     assert _identity("MountainCarContinuous-v0", 0, 50_000, {**base, "normalize": {}}, "x") != key
     assert _identity("MountainCarContinuous-v0", 1, 50_000, same, "x") != key  # another seed

@@ -23,7 +23,7 @@ import yaml
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import VecNormalize
 
-from lipsafe.common.renamed import RENAMED
+from lipsafe.common.renamed import REMOVED, RENAMED, SETTINGS_GROUPS
 from zoo.errors import MissingEntryError, ZooError
 from zoo.registry import AlgoSpec
 
@@ -158,7 +158,7 @@ def load_config(
     entry = entries[entry_name]
     if not isinstance(entry, dict):
         raise ZooError(f"{path} [{entry_name}] must be a mapping of hyperparameters, got {entry!r}")
-    hyperparams = {**entry, **(overrides or {})}
+    hyperparams = merge_hyperparams(entry, overrides or {})
     source = f"{path} [{entry_name}]"
     try:
         config = build_config(spec, env_id, source, hyperparams)
@@ -170,6 +170,17 @@ def load_config(
         # The entry alone is valid: the value typed on the command line is what is wrong.
         typed = ", ".join(f"{key}={value!r}" for key, value in overrides.items())
         raise ZooError(f"command line ({typed}){str(error)[len(source) :]}") from None
+
+
+def merge_hyperparams(entry: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """``entry`` with ``overrides`` on top; a settings object given as a mapping on both sides (``shield:
+    {coef: 10}`` over ``shield: {tolerance: 0.05}``) merges field by field, as flat keywords did before they
+    became fields (``lipsafe.common.renamed``). Anything else (``policy_kwargs`` too, as rl-zoo) is replaced."""
+    merged = {**entry, **overrides}
+    for key, value in overrides.items():
+        if key in SETTINGS_GROUPS and isinstance(value, dict) and isinstance(entry.get(key), dict):
+            merged[key] = {**entry[key], **value}
+    return merged
 
 
 def _builds(spec: AlgoSpec, env_id: str, source: str, entry: dict[str, Any]) -> bool:
@@ -207,9 +218,11 @@ def _check_keys(spec: AlgoSpec, source: str, hyperparams: dict[str, Any], accept
         if key in RENAMED and RENAMED[key][0] in accepted:
             group, field = RENAMED[key]
             raise ZooError(
-                f"{source}: {key} is now a field of the {group}'s settings: write {group}: "
+                f"{source}: {key} is now a field of the {group} settings: write {group}: "
                 f"{{{field}: {hyperparams[key]!r}}}"
             )
+        if key in REMOVED:
+            raise ZooError(f"{source}: {key} was removed, measured no better ({REMOVED[key]}; docs/design.md)")
         if key in ("action_noise", "noise_type", "noise_std") and not spec.uses_action_noise:
             how = f": {spec.exploration}" if spec.exploration else ""
             raise ZooError(f"{source}: {spec.name} takes no action noise ({key!r}){how}")
@@ -258,6 +271,8 @@ def allow_typed_imports(overrides: dict[str, Any]) -> None:
     for key in ("env_wrapper", "callback", "initial_policy", "replay_buffer_class"):
         values = overrides.get(key)
         for item in values if isinstance(values, list) else [values]:
+            if key == "initial_policy" and isinstance(item, dict):  # {policy: module:controller, fit_steps: ...}
+                item = item.get("policy")
             path = next(iter(item)) if isinstance(item, dict) and item else item
             if isinstance(path, str):
                 module_name = _split_path(KNOWN_CLASSES.get(path, path))[0]
@@ -483,6 +498,8 @@ def build_config(spec: AlgoSpec, env_id: str, source: str, hyperparams: dict[str
             value = _optimizer(value, source)
         elif key in ("replay_buffer_class", "initial_policy") and isinstance(value, str):
             value = import_object(value, f"{source}: {key}", key)
+        elif key == "initial_policy" and isinstance(value, dict) and isinstance(value.get("policy"), str):
+            value = {**value, "policy": import_object(value["policy"], f"{source}: initial_policy.policy", key)}
         kwargs[key] = value
     config.model_kwargs = kwargs
     return config

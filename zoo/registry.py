@@ -96,8 +96,8 @@ register(
     "lsdpg",
     LSDPG,
     sampler=samplers.sample_lsdpg,
-    exploration=f"{NEVER_RANDOM}: it evaluates executed neighbour actions instead (n_neighbours, virtual_weight, "
-    "proximal_coef), and explores optimistically with exploration: optimistic (optimism, optimism_step)",
+    exploration=f"{NEVER_RANDOM}: it evaluates executed neighbour actions instead (neighbours, virtual_weight, "
+    "proximal_coef), and explores optimistically with exploration: optimistic (or {optimism: ..., step: ...})",
 )
 # The cost-aware LSDPG: LSDPG's keywords plus a cost budget, the shield and the multiplier.
 register("safe_lsdpg", SafeLSDPG, sampler=samplers.sample_lsdpg, exploration=ALGOS["lsdpg"].exploration)

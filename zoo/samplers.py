@@ -35,7 +35,7 @@ def sample_sac(trial: Any) -> dict[str, Any]:
 def sample_lsdpg(trial: Any) -> dict[str, Any]:
     params = _common_off_policy(trial)
     params.update(
-        n_neighbours=trial.suggest_categorical("n_neighbours", [2, 4, 8]),
+        neighbours={"k": trial.suggest_categorical("n_neighbours", [2, 4, 8])},
         virtual_weight=trial.suggest_float("virtual_weight", 0.1, 1.0),
         proximal_coef=trial.suggest_float("proximal_coef", 1e-3, 1.0, log=True),
     )

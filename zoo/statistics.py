@@ -1,5 +1,7 @@
-"""A suite's aggregate as Agarwal et al. (2021) report few-run deep-RL results, with scipy and numpy only
-(``rliable``, their library, pins an older numpy than this project's).
+"""A suite's aggregate as Agarwal et al. (2021) report few-run deep-RL results, with scipy and numpy only.
+``rliable``, their library, gives the same point estimates and intervals within resampling noise
+(``benchmarks/results/rliable_check.md``) but brings arch, statsmodels, seaborn and pandas (< 3 to import),
+and takes one (runs × tasks) matrix per algorithm, which a suite with different seed counts per task is not.
 
 - **Normalised score** of a run on a task: ``(R − R_low) / (R_high − R_low)``, ``R_low`` the controller's
   return IQM (the worst algorithm's without a controller) and ``R_high`` the best algorithm's IQM; 0 is

@@ -25,7 +25,7 @@ class ControllerError(ValueError):
 
 def check_controller_bounds(bounds: str) -> ControllerBounds:
     if bounds not in ("clip", "raise"):
-        raise ValueError(f"initial_policy_bounds must be 'clip' or 'raise', got {bounds!r}")
+        raise ValueError(f"initial_policy.bounds must be 'clip' or 'raise', got {bounds!r}")
     return bounds  # type: ignore[return-value]
 
 
@@ -95,13 +95,14 @@ class Controller:
             if self.bounds == "raise":
                 raise ControllerError(
                     f"initial_policy returned an action outside the action space ({where}); return actions in "
-                    "the env's units, inside its bounds, or pass initial_policy_bounds='clip'"
+                    "the env's units, inside its bounds, or pass initial_policy={'policy': ..., 'bounds': 'clip'}"
                 )
             if not self._warned:
                 self._warned = True
                 warnings.warn(
                     f"initial_policy returned an action outside the action space ({where}): it is clipped to "
-                    "the bounds (initial_policy_bounds='raise' refuses it instead); this warning is shown once",
+                    "the bounds (initial_policy={'policy': ..., 'bounds': 'raise'} refuses it instead); this warning "
+                    "is shown once",
                     stacklevel=3,
                 )
             action = np.clip(action, low, high)

@@ -10,10 +10,9 @@ episode, undiscounted (OmniSafe's ``cost_limit``).
 
 from __future__ import annotations
 
-import difflib
 import warnings
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,7 +20,7 @@ import torch as th
 from torch import nn
 
 from lipsafe.common.cost_buffers import costs_of
-from lipsafe.common.renamed import RENAMED
+from lipsafe.common.settings import from_dict
 from lipsafe.common.validation import check_int, check_number
 
 
@@ -66,14 +65,7 @@ class MultiplierSettings:
             return value
         if not isinstance(value, dict):
             raise TypeError(f"multiplier must be a MultiplierSettings or a dict of its fields, got {value!r}")
-        known = [f.name for f in fields(cls)]
-        for key in value:
-            if key not in known:
-                group, field = RENAMED.get(key, ("", ""))  # a flat keyword of before: the field it became
-                close = [field] if group == "multiplier" else difflib.get_close_matches(str(key), known, n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise ValueError(f"multiplier has no field {key!r}{hint} (fields: {', '.join(known)})")
-        return cls(**value)
+        return from_dict(cls, "multiplier", value)
 
 
 class Lagrange(nn.Module):

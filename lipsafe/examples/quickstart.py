@@ -67,7 +67,7 @@ def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> di
     else:  # the suite cliff-edge's lsdpg_margin_replay_uncertified
         model = SafeLSDPG(
             "MlpPolicy", env, initial_policy=cautious_edge_controller, cost_limit=0.0,
-            certificate={"margin": "env", "replay": True}, shield_pull="uncertified", shield_coef=10.0,
+            certificate={"margin": "env", "replay": True}, shield={"pull": "uncertified", "coef": 10.0},
             policy_kwargs={**NETWORKS, "lipschitz_actor": 20.0}, seed=seed, **COMMON,
         )  # fmt: skip
     model.set_logger(folderless_logger(0))  # quiet; SB3's TD3 would otherwise log into a new temporary folder

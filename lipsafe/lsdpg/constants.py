@@ -12,7 +12,7 @@ from lipsafe.common.validation import check_number
 
 # Certified bounds need exact spectral norms (an SVD per layer): refreshed every this many updates.
 CERTIFY_EVERY = 256
-NAMES = ("reward", "delta", "q", "cost", "cost_q")
+NAMES = ("reward", "delta", "q", "cost_q")
 
 
 def check_constant(name: str, value: float | str, allow_auto: bool = True) -> float | str:
@@ -28,7 +28,7 @@ def check_constant(name: str, value: float | str, allow_auto: bool = True) -> fl
 
 class LipschitzConstants:
     """``L_R`` (reward), ``L_Δs`` (displacement ``s' − s``), ``L_Q`` (critic) — and, for the cost-aware
-    LSDPG, ``L_C`` (cost) and ``L_Qc`` (cost critic) — per unit of ``d_SA``.
+    LSDPG, ``L_Qc`` (cost critic) — per unit of ``d_SA``.
 
     Each is given (a number) or ``"auto"``: then ``L_Q`` is the critic's certified bound when the
     critic is spectrally normalised, and otherwise the constant is an exponential moving average
@@ -39,7 +39,6 @@ class LipschitzConstants:
     :param reward: ``L_R`` or ``"auto"``.
     :param delta: ``L_Δs`` or ``"auto"``.
     :param q: ``L_Q`` or ``"auto"``.
-    :param cost: ``L_C`` of the cost ``info["cost"]`` or ``"auto"`` (the cost-aware LSDPG).
     :param cost_q: ``L_Qc`` of the cost critic or ``"auto"`` (the cost-aware LSDPG's shield).
     :param quantile: quantile of the observed ratios an online estimate tracks, in ``(0, 1]``.
     :param ema: rate of the moving average, in ``(0, 1]``.
@@ -52,13 +51,12 @@ class LipschitzConstants:
         q: float | Literal["auto"] = "auto",
         quantile: float = 0.95,
         ema: float = 0.01,
-        cost: float | Literal["auto"] = "auto",
         cost_q: float | Literal["auto"] = "auto",
     ):
         if not 0 < quantile <= 1 or not 0 < ema <= 1:
-            raise ValueError(f"lipschitz_quantile and lipschitz_ema must be in (0, 1], got {quantile} and {ema}")
-        values = zip(NAMES, (reward, delta, q, cost, cost_q), strict=True)
-        self.given = {name: check_constant(f"lipschitz_{name}", value) for name, value in values}
+            raise ValueError(f"lipschitz.quantile and lipschitz.ema must be in (0, 1], got {quantile} and {ema}")
+        values = zip(NAMES, (reward, delta, q, cost_q), strict=True)
+        self.given = {name: check_constant(f"lipschitz.{name}", value) for name, value in values}
         self.quantile = float(quantile)
         self.ema = float(ema)
         self.estimates: dict[str, float | None] = dict.fromkeys(NAMES)
@@ -81,7 +79,7 @@ class LipschitzConstants:
 
     def give(self, name: str, value: float | Literal["auto"]) -> None:
         """Set constant ``name`` (``lipschitz_<name>``): a number, or ``"auto"``."""
-        self.given[name] = check_constant(f"lipschitz_{name}", value)
+        self.given[name] = check_constant(f"lipschitz.{name}", value)
 
     def update(self, name: str, ratios: th.Tensor) -> None:
         """Fold the observed ratios of constant ``name`` into its estimate."""
@@ -149,16 +147,6 @@ class ConstantsSnapshot:
         return self.q * (1.0 + self.policy)
 
     @cached_property
-    def cost(self) -> float:
-        """``L_C`` of ``info["cost"]`` (the cost-aware LSDPG)."""
-        return self._resolve("cost")
-
-    @cached_property
     def cost_q(self) -> float:
         """``L_Qc`` of the cost critic (the cost-aware LSDPG)."""
         return self._resolve("cost_q")
-
-    @property
-    def cost_value(self) -> float:
-        """``L_Qc (1 + L_π)``."""
-        return self.cost_q * (1.0 + self.policy)

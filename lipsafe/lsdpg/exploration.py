@@ -16,7 +16,6 @@ Pure functions; :class:`~lipsafe.LSDPG` supplies the networks and the data.
 
 from __future__ import annotations
 
-import numpy as np
 import torch as th
 
 
@@ -60,20 +59,6 @@ def novelty(candidates: th.Tensor, neighbour_actions: th.Tensor, state_gaps: th.
     """``min_j d_SA((s, a), (s_j, a_j))`` over the existing neighbours of each state, ``(n, M)`` (``+∞`` where
     there is none: nothing was executed near it); arguments as :func:`pair_distances`."""
     return pair_distances(candidates, neighbour_actions, state_gaps, mask).min(dim=-1).values
-
-
-def refresh_novelty(stored: np.ndarray, slots: th.Tensor, gaps: th.Tensor) -> None:
-    """Lower each stored pair's novelty to its ``d_SA`` from a new pair where that is smaller, in place:
-    ``stored[slot_j] = min(stored[slot_j], gaps_j)`` (a stored NaN, no novelty yet, takes the gap). The
-    novelty then follows the data, as a count-based bonus does: a region revisited loses its bonus.
-
-    :param stored: the buffer's novelty, ``(buffer_size, n_envs)``; ``slots``: ``(n, K)`` flat slots
-        ``row * n_envs + env`` (``-1``: none); ``gaps``: ``(n, K)`` ``d_SA`` from the new pairs (``+∞`` where missing).
-    """
-    slots, gaps = slots.reshape(-1).numpy(), gaps.reshape(-1).numpy()
-    keep = (slots >= 0) & np.isfinite(gaps)
-    rows, envs = np.divmod(slots[keep], stored.shape[1])  # indexed in place, not through a reshaped view
-    np.fmin.at(stored, (rows, envs), gaps[keep].astype(stored.dtype))
 
 
 def optimistic_values(

@@ -15,12 +15,10 @@ checks (about a third of it), acting, and the training step, whose named parts (
 
 from __future__ import annotations
 
-import copy
 import difflib
 import inspect
 import math
 from collections import defaultdict
-from collections.abc import Callable
 from contextlib import contextmanager
 from typing import Any, ClassVar, Literal
 
@@ -44,8 +42,6 @@ from lipsafe.common.buffers import (
 )
 from lipsafe.common.controllers import (
     Controller,
-    check_controller,
-    check_controller_bounds,
     controller_path,
     import_controller,
 )
@@ -54,18 +50,31 @@ from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
 from lipsafe.common.losses import clipped_double_q_loss, smoothed_target_actions
 from lipsafe.common.observations import is_discrete, is_image, observation_units
 from lipsafe.common.precision import MatmulPrecision, check_precision, matmul_precision
-from lipsafe.common.renamed import RENAMED
+from lipsafe.common.renamed import (
+    COST_AWARE_FIELDS,
+    COST_AWARE_GROUPS,
+    REMOVED,
+    RENAMED,
+    removed_keyword_error,
+    renamed_keyword_error,
+)
 from lipsafe.common.runs import ClassNamedRuns
-from lipsafe.common.validation import check_int, check_number
+from lipsafe.common.validation import check_number
 from lipsafe.lipschitz import neighbour_interval
 from lipsafe.lsdpg import exploration, intervals
 from lipsafe.lsdpg.batch import Batch, QueriedRows
 from lipsafe.lsdpg.constants import ConstantsSnapshot, LipschitzConstants
-from lipsafe.lsdpg.intervals import IntervalMode, Observation, cat_obs, map_obs
+from lipsafe.lsdpg.intervals import Observation, cat_obs, map_obs
 from lipsafe.lsdpg.policies import CnnPolicy, LSDPGPolicy, MlpPolicy, MultiInputPolicy
+from lipsafe.lsdpg.settings import (
+    ControllerLike,
+    InitialPolicy,
+    LipschitzSettings,
+    NeighbourSettings,
+    OptimisticExploration,
+)
 from lipsafe.nn import ScaledTanh, frozen, polyak_update
 
-InitialPolicy = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray] | BasePolicy
 Logs = dict[str, list[float]]
 Info = dict[str, float]
 
@@ -113,7 +122,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     ``n_neighbours`` nearest stored transitions ``j`` (state distance ``δ_ij`` in the normalised
     observation space), the *virtual transition* ``(s_i, a_j, r_j, ŝ' = s_i + (s'_j − s_j), done_j)``
     gets the pessimistic target ``y = (r_j − L_R δ) + γ (1 − done_j)(min_k Q'_k(ŝ', μ'(ŝ')) − L_V L_Δs δ)``
-    (``interval_mode="optimistic"`` flips both signs), with ``L_V = L_Q (1 + L_π)``. The actor minimises
+    (``neighbours={"interval_mode": "optimistic"}`` flips both signs), with ``L_V = L_Q (1 + L_π)``. The actor minimises
     ``−Q₁(s, μ(s)) + proximal_coef · ‖μ(s_i) − a*_i‖²`` where ``a*_i`` is the best, under the interval
     ordering, of ``μ(s_i)`` and the neighbour actions with intervals ``Q₁(s_j, a_j) ± L_Q δ_ij``.
 
@@ -141,67 +150,33 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     :param policy_delay: critic updates per actor (and target) update.
     :param target_policy_noise: std of TD3's target smoothing noise (computed, never executed).
     :param target_noise_clip: clip of the target smoothing noise.
-    :param n_neighbours: ``K``, neighbours looked up per queried transition.
-    :param virtual_batch_size: virtual transitions per update: neighbours are looked up for
-        ``ceil(virtual_batch_size / n_neighbours)`` sampled transitions, bounding the extra cost.
-    :param neighbour_update_freq: the neighbour terms (virtual transitions, proximal pull) enter every
-        ``neighbour_update_freq``-th gradient step (a multiple of ``policy_delay`` lets them ride on the
-        actor's updates); the default pays their cost on a quarter of the steps (measured against 2 in
-        docs/results.md).
+    :param neighbours: which stored transitions an update reads near each sampled one and how many
+        (:class:`~lipsafe.NeighbourSettings`, or a dict of its fields: ``k``, ``virtual_batch_size``,
+        ``update_freq``, ``radius``, ``virtual_loss``, ``interval_mode``: ``"optimistic"`` for upper-bound
+        targets, directed exploration).
     :param virtual_weight: weight of the virtual critic loss (``0``: off).
-    :param virtual_loss: ``"interval"`` (default): penalise the critic only where ``Q(s_i, a_j)`` leaves
-        the interval between the pessimistic and optimistic targets; ``"target"``: regress it on the
-        ``interval_mode`` end (docs/design.md's literal form).
-    :param neighbour_radius: virtual transitions and neighbour actions farther than this (``δ_ij``,
-        normalised units) are not used.
-    :param interval_mode: ``"pessimistic"`` (lower-bound targets, safe choice of neighbour action) or
-        ``"optimistic"`` (upper bounds: directed exploration).
-    :param lipschitz_reward: ``L_R`` (reward per unit of ``d_SA``), or ``"auto"``: online estimate.
-    :param lipschitz_delta: ``L_Δs`` (state change ``s' − s`` per unit of ``d_SA``), or ``"auto"``.
-    :param lipschitz_q: ``L_Q`` of the critic, or ``"auto"``: the certified bound of spectral-norm
-        critics (``policy_kwargs={"critic_spectral_norm": True}``), else an online estimate.
-    :param lipschitz_quantile: quantile of the observed ratios that an online estimate tracks.
-    :param lipschitz_ema: rate of the exponential moving average of the online estimates.
+    :param lipschitz: the Lipschitz constants ``L_R``, ``L_Δs``, ``L_Q``, each given or ``"auto"``
+        (:class:`~lipsafe.LipschitzSettings`, or a dict of its fields; ``None``: every one ``"auto"``).
     :param proximal_coef: weight of the actor's pull toward the best neighbour action (``0``: off).
     :param max_action_change: if set, an actor step that moves some action of the batch by more than
         this (∞-norm, scaled actions in ``[-1, 1]``) is shrunk by halving until it does not.
     :param safety_radius: if set, an action whose ``d_SA`` to every executed neighbour exceeds it is
         moved deterministically toward the nearest executed action until it is inside.
-    :param initial_policy: a safe controller executed until ``learning_starts``: a callable from a batch
-        of observations (the env's own units, also under ``VecNormalize``) to actions in the env's
-        units, or an SB3 policy/model with ``predict``. The actor is then fitted to it by regression on
-        the collected data (``initial_policy_fit_steps``) before the first update. For pretrained
-        weights, load them instead: ``model.set_parameters("pretrained.zip", exact_match=False)``.
-    :param initial_policy_fit_steps: regression steps that fit the actor to ``initial_policy``.
-    :param initial_policy_bounds: what an ``initial_policy`` action outside the action space gets:
-        ``"clip"`` (clipped, with one warning) or ``"raise"`` (refused). Its shape and finiteness are always
-        checked, on the first observation before anything is executed (:mod:`lipsafe.common.controllers`).
-    :param anchor_coef: weight of a pull toward the initial policy in the actor loss,
-        ``anchor_coef · mean ‖μ(s) − μ₀(s)‖²`` with ``μ₀`` a frozen copy of the actor as fitted to
-        ``initial_policy`` (TD3+BC-style behaviour regularisation: the actor leaves the safe controller
-        only where the critic's gain outweighs it). 0 turns it off; needs ``initial_policy``.
+    :param initial_policy: a safe controller executed until ``learning_starts``, the actor then fitted to it
+        before the first update: a callable from a batch of observations (the env's own units, also under
+        ``VecNormalize``) to actions in the env's units, an SB3 policy/model with ``predict``, or a
+        :class:`~lipsafe.InitialPolicy` (or a dict of its fields: ``policy``, ``fit_steps``, ``bounds``). For
+        pretrained weights, load them instead: ``model.set_parameters("pretrained.zip", exact_match=False)``.
     :param saturation_coef: weight of ``saturation_coef · mean ‖u‖²`` in the actor loss, ``u`` the input of the
         actor's final ``tanh`` (the pre-activation regulariser of SAC's original implementation). A saturated
         ``tanh`` passes no gradient: an actor driven to ``±1`` everywhere (the optimism's extrapolation on
         MountainCarContinuous-v0) stays there, deaf to the critic; the penalty's gradient does not vanish.
         ``0`` (the default) turns it off.
-    :param exploration: which action is executed after the warm-up. ``"actor"``: ``μ(s)``, deterministic
-        policy gradient's own; ``"optimistic"``: the maximiser of an optimistic bound over a deterministic
-        candidate set (:mod:`lipsafe.lsdpg.exploration`, docs/design.md §5d) — ``μ(s)``, the step along the
-        optimistic estimate's gradient (Optimistic Actor-Critic's shift, without its Gaussian draw), steps
-        of ``±optimism_step`` along each action axis and the controller's action — scored by
-        ``Q̄ + β (|Q₁ − Q₂|/2 + L_Q · d_SA to the nearest executed pair)``. ``predict`` stays ``μ(s)``.
-    :param optimism: ``β`` at the start of ``learn`` (``exploration="optimistic"``).
-    :param optimism_decay: the fraction of ``learn``'s steps over which ``β`` falls linearly to 0
-        (``0``: it stays ``optimism``).
-    :param optimism_step: size of the shifted and axis candidates, in scaled action units.
-    :param optimistic_critic: the critics' targets add the novelty bonus ``β · min(d_i, 2)`` to the reward, so
-        that the optimism propagates through bootstrapping (``exploration="optimistic"``); ``False``: only
-        the executed action is chosen optimistically, and the critics and the deployed actor learn the
-        task's own reward from the data the optimism collected (exploration decoupled from exploitation).
-    :param novelty_refresh: a stored pair's novelty follows the data: each new pair lowers the novelty of
-        the stored pairs among its state neighbours to its ``d_SA`` from them, so that the bonus shrinks
-        as a region is revisited (``False``: the novelty at insertion, never revised).
+    :param exploration: which action is executed after the warm-up: ``"actor"``, ``μ(s)``, deterministic
+        policy gradient's own; ``"optimistic"`` (or a :class:`~lipsafe.OptimisticExploration`, or a dict of its
+        fields: ``optimism``, ``decay``, ``step``): the maximiser of an optimistic bound over a deterministic
+        candidate set, its novelty bonus propagated through the critics' targets (docs/design.md §5d).
+        ``predict`` stays ``μ(s)``.
     :param nonfinite: a step whose transition has a non-finite observation, action, reward or cost:
         ``"raise"`` (an error naming the step, environment and field) or ``"skip"`` (not stored; counted
         in ``nonfinite_skipped``).
@@ -210,7 +185,6 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         norms' estimates). ``"medium"`` runs the products in bfloat16 with float32 accumulation — 2-4× faster
         products on a CPU with AMX/AVX512-BF16 or a GPU with tensor cores, relative error ≈ 2·10⁻³
         (:mod:`lipsafe.common.precision`; measured in docs/results.md).
-    :param cost_limit: refused (must be ``None``): a cost budget is :class:`~lipsafe.SafeLSDPG`'s.
     :param action_noise: refused (must be ``None``): LSDPG never executes a random action.
     :param stats_window_size: episodes averaged by the rollout logger.
     :param tensorboard_log: tensorboard log folder (``None``: no tensorboard).
@@ -248,35 +222,17 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         policy_delay: int = 2,
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
-        n_neighbours: int = 4,
-        virtual_batch_size: int = 64,
-        neighbour_update_freq: int = 4,
+        neighbours: NeighbourSettings | dict[str, Any] | None = None,
         virtual_weight: float = 0.5,
-        virtual_loss: Literal["interval", "target"] = "interval",
-        neighbour_radius: float = math.inf,
-        interval_mode: IntervalMode = "pessimistic",
-        lipschitz_reward: float | Literal["auto"] = "auto",
-        lipschitz_delta: float | Literal["auto"] = "auto",
-        lipschitz_q: float | Literal["auto"] = "auto",
-        lipschitz_quantile: float = 0.95,
-        lipschitz_ema: float = 0.01,
+        lipschitz: LipschitzSettings | dict[str, Any] | None = None,
         proximal_coef: float = 0.1,
         max_action_change: float | None = None,
         safety_radius: float | None = None,
-        initial_policy: InitialPolicy | None = None,
-        initial_policy_fit_steps: int = 1000,
-        initial_policy_bounds: str = "clip",
-        anchor_coef: float = 0.0,
+        initial_policy: InitialPolicy | dict[str, Any] | ControllerLike | None = None,
         saturation_coef: float = 0.0,
-        exploration: Literal["actor", "optimistic"] = "actor",
-        optimism: float = 1.0,
-        optimism_decay: float = 1.0,
-        optimism_step: float = 0.3,
-        optimistic_critic: bool = True,
-        novelty_refresh: bool = False,
+        exploration: OptimisticExploration | dict[str, Any] | Literal["actor", "optimistic"] = "actor",
         nonfinite: NonFinite = "raise",
         matmul_precision: MatmulPrecision = "highest",
-        cost_limit: None = None,
         action_noise: None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -287,47 +243,31 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         _init_setup_model: bool = True,
         **unknown: Any,
     ):
-        _refuse_unknown(type(self), unknown, cost_limit)
+        _refuse_unknown(type(self), unknown)
         if action_noise is not None:
             raise ValueError(
                 "LSDPG never executes a random action, so action_noise must be None (got "
                 f"{type(action_noise).__name__}). It explores by evaluating actions executed in nearby "
-                "states (virtual_weight, proximal_coef, interval_mode='optimistic'); use stable-baselines3's "
-                "TD3 if you want noise."
+                "states (virtual_weight, proximal_coef, exploration='optimistic'); use stable-baselines3's TD3 if you "
+                "want noise."
             )
-        if virtual_loss not in ("interval", "target"):
-            raise ValueError(f"virtual_loss must be 'interval' or 'target', got {virtual_loss!r}")
-        if interval_mode not in ("pessimistic", "optimistic"):
-            raise ValueError(f"interval_mode must be 'pessimistic' or 'optimistic', got {interval_mode!r}")
-        check_int("n_neighbours", n_neighbours, 1)
-        check_int("virtual_batch_size", virtual_batch_size, 0)
-        check_int("neighbour_update_freq", neighbour_update_freq, 1)
-        check_int("initial_policy_fit_steps", initial_policy_fit_steps, 0)
+        neighbours = NeighbourSettings.coerce(neighbours)
+        lipschitz = LipschitzSettings.coerce(lipschitz)
+        if not self.cost_aware and lipschitz.cost_q != "auto":
+            raise TypeError(
+                f"{type(self).__name__} has no cost budget, so no cost critic: lipschitz.cost_q is lipsafe.SafeLSDPG's"
+            )
+        initial = InitialPolicy.coerce(initial_policy)
         check_number("virtual_weight", virtual_weight)
         check_number("proximal_coef", proximal_coef)
-        check_number("neighbour_radius", neighbour_radius, strict=True, allow_inf=True)
         check_number("max_action_change", max_action_change, strict=True, allow_none=True)
         check_number("safety_radius", safety_radius, strict=True, allow_none=True)
-        constants = LipschitzConstants(
-            lipschitz_reward, lipschitz_delta, lipschitz_q, quantile=lipschitz_quantile, ema=lipschitz_ema
-        )
-        check_number("anchor_coef", anchor_coef)
         check_number("saturation_coef", saturation_coef)
-        if exploration not in ("actor", "optimistic"):
-            raise ValueError(f"exploration must be 'actor' or 'optimistic', got {exploration!r}")
-        check_number("optimism", optimism)
-        check_number("optimism_decay", optimism_decay)
-        check_number("optimism_step", optimism_step, strict=True)
-        if anchor_coef > 0 and initial_policy is None:
-            raise ValueError("anchor_coef > 0 pulls the actor toward initial_policy: give initial_policy= as well")
-        if initial_policy is not None:
-            check_controller(initial_policy)
-        self.initial_policy_bounds = check_controller_bounds(initial_policy_bounds)
         replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
-        if replay_buffer_kwargs.get("n_neighbours", n_neighbours) != n_neighbours:
+        if replay_buffer_kwargs.get("n_neighbours", neighbours.k) != neighbours.k:
             raise ValueError(
                 f"replay_buffer_kwargs['n_neighbours']={replay_buffer_kwargs['n_neighbours']} contradicts "
-                f"n_neighbours={n_neighbours}; set n_neighbours only"
+                f"neighbours.k={neighbours.k}; set neighbours={{'k': ...}} only"
             )
         super().__init__(
             policy,
@@ -356,30 +296,24 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             device=device,
             _init_setup_model=False,
         )
-        self.n_neighbours = int(n_neighbours)
-        self.virtual_batch_size = int(virtual_batch_size)
-        self.neighbour_update_freq = int(neighbour_update_freq)
+        self.neighbours = neighbours
         self.virtual_weight = float(virtual_weight)
-        self.virtual_loss = virtual_loss
-        self.neighbour_radius = float(neighbour_radius)
-        self.interval_mode: IntervalMode = interval_mode
-        self.lipschitz = constants  # L_R, L_Δs, L_Q (L_C, L_Qc): given, certified or estimated online
+        self.lipschitz = lipschitz
+        # L_R, L_Δs, L_Q (L_C, L_Qc): given, certified or estimated online
+        self.constants = LipschitzConstants(
+            lipschitz.reward, lipschitz.delta, lipschitz.q, lipschitz.quantile, lipschitz.ema, lipschitz.cost_q
+        )
         self.proximal_coef = float(proximal_coef)
         self.max_action_change = max_action_change
         self.safety_radius = safety_radius
-        self.initial_policy = initial_policy
+        self.initial_policy = None if initial is None else initial.policy
         # Saved with the model in its place (the controller itself is not pickled): load imports it again.
-        self.initial_policy_path = controller_path(initial_policy)
-        self._had_initial_policy = initial_policy is not None
-        self.initial_policy_fit_steps = int(initial_policy_fit_steps)
-        self.anchor_coef = float(anchor_coef)
+        self.initial_policy_path = controller_path(self.initial_policy)
+        self._had_initial_policy = initial is not None
+        self.initial_policy_fit_steps = 1000 if initial is None else initial.fit_steps
+        self.initial_policy_bounds = "clip" if initial is None else initial.bounds
         self.saturation_coef = float(saturation_coef)
-        self.exploration = exploration
-        self.optimism = float(optimism)
-        self.optimism_decay = float(optimism_decay)
-        self.optimism_step = float(optimism_step)
-        self.optimistic_critic = bool(optimistic_critic)
-        self.novelty_refresh = bool(novelty_refresh)
+        self.exploration = OptimisticExploration.coerce(exploration)
         self._last_candidates: tuple[th.Tensor, th.Tensor] | None = None  # the optimistic candidates, scored
         self._last_executed: np.ndarray | None = None  # the action just executed (scaled)
         self._last_neighbours: Neighbours | None = None  # the current states' neighbours, if acting looked them up
@@ -388,7 +322,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self.nonfinite_skipped = 0
         # Executed actions drawn from a random source: LSDPG has none, and SafetyMetricsCallback reads this.
         self.random_actions = 0
-        self._initial_policy_fitted = initial_policy is None
+        self._initial_policy_fitted = initial is None
         self._actor_empirical: float | None = None  # last lipschitz/actor_empirical
         if _init_setup_model:
             self._setup_model()
@@ -397,11 +331,11 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     @property
     def uses_neighbours(self) -> bool:
         """Whether updates look up neighbours (virtual critic targets or the proximal actor term)."""
-        return self.virtual_batch_size > 0 and (self.virtual_weight > 0 or self.proximal_coef > 0)
+        return self.neighbours.virtual_batch_size > 0 and (self.virtual_weight > 0 or self.proximal_coef > 0)
 
     def _needs_neighbour_search(self) -> bool:
         """Whether acting or learning queries the buffer for neighbours (the buffer must be able to)."""
-        return self.uses_neighbours or self.safety_radius is not None or self.exploration == "optimistic"
+        return self.uses_neighbours or self.safety_radius is not None or self.exploration is not None
 
     def _setup_model(self) -> None:
         if self.initial_policy is None and getattr(self, "initial_policy_path", None):  # a loaded model's controller
@@ -427,7 +361,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             dict_obs = isinstance(self.observation_space, spaces.Dict)
             self.replay_buffer_class = NeighbourDictReplayBuffer if dict_obs else NeighbourReplayBuffer
         if issubclass(self.replay_buffer_class, NeighbourSearch):
-            self.replay_buffer_kwargs["n_neighbours"] = self.n_neighbours
+            self.replay_buffer_kwargs["n_neighbours"] = self.neighbours.k
         elif self._needs_neighbour_search():
             raise TypeError(
                 f"replay_buffer_class={self.replay_buffer_class.__name__} cannot look up neighbours; use "
@@ -435,11 +369,6 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
                 "relabelling, or a subclass, or switch off virtual_weight, proximal_coef and safety_radius"
             )
         super()._setup_model()
-        # A loaded anchored model gets the anchor's structure here; its weights come with the policy's.
-        self._anchor = self._frozen_actor() if self.anchor_coef > 0 and self._initial_policy_fitted else None
-
-    def _frozen_actor(self) -> th.nn.Module:
-        return copy.deepcopy(self.actor).requires_grad_(False)
 
     def set_parameters(
         self, load_path_or_dict: str | dict[str, Any], exact_match: bool = True, device: th.device | str = "auto"
@@ -448,18 +377,11 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device)
         # A model saved with separate critics loads into batched ones (weights and optimizer moments stacked).
         super().set_parameters(stack_separate_critics(load_path_or_dict, self.policy), exact_match, device)
-        self.lipschitz.forget_certificates(loading=True)
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts, variables = super()._get_torch_save_params()
-        # The spectral-norm parametrisation cannot be pickled: the anchor travels as a state dict.
-        if self._anchor is not None:
-            state_dicts = [*state_dicts, "_anchor"]
-        return state_dicts, variables
+        self.constants.forget_certificates(loading=True)
 
     def _excluded_save_params(self) -> list[str]:
         # initial_policy is often a lambda (not picklable): it travels as initial_policy_path where it can.
-        return [*super()._excluded_save_params(), "initial_policy", "_anchor", "_controller"]
+        return [*super()._excluded_save_params(), "initial_policy", "_controller"]
 
     # ------------------------------------------------------------------ acting
     def _stored_observation(self) -> np.ndarray | dict[str, np.ndarray]:
@@ -476,7 +398,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
 
     def _needs_controller(self) -> bool:
         """Whether learning from here on calls ``initial_policy`` (the warm-up, the optimistic candidates)."""
-        return self.num_timesteps < self.learning_starts or self.exploration == "optimistic"
+        return self.num_timesteps < self.learning_starts or self.exploration is not None
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         if self.initial_policy is None and getattr(self, "_had_initial_policy", False) and self._needs_controller():
@@ -510,7 +432,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
                 "(its weights are not finite; nonfinite='raise' keeps non-finite data out of the buffer)"
             )
         self._last_candidates = self._last_neighbours = None
-        if self.exploration == "optimistic" and not self._warming_up(learning_starts):
+        if self.exploration is not None and not self._warming_up(learning_starts):
             candidates, values = self._optimistic_candidates(buffer_action)
             self._last_candidates = candidates, values
             best = values.argmax(dim=1)
@@ -523,7 +445,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         """Under optimistic exploration, how new the executed pair is: its ``d_SA`` to the nearest stored
         one (before it is stored), kept beside it in the buffer (``buffer.novelty``) for the critic's bonus."""
-        if self.exploration != "optimistic":
+        if self.exploration is None:
             return
         replay_buffer.novelty[replay_buffer.pos] = np.nan
         live = replay_buffer.size_live()
@@ -535,17 +457,16 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         executed = th.as_tensor(self._last_executed, dtype=th.float32).unsqueeze(1)
         gaps = exploration.pair_distances(executed, near.actions, near.distances, near.mask)[:, 0]  # (n, K)
         replay_buffer.novelty[replay_buffer.pos] = gaps.min(dim=1).values.numpy()
-        if self.novelty_refresh:  # the neighbours' nearest pair may now be this one (before it is stored)
-            exploration.refresh_novelty(replay_buffer.novelty, near.indices, gaps)
 
     def _state_neighbours(self) -> Neighbours:
         """The stored pairs nearest the current states (``n_neighbours`` of them, fewer while the buffer is small)."""
-        k = min(self.n_neighbours, self.replay_buffer.size_live())
+        k = min(self.neighbours.k, self.replay_buffer.size_live())
         return self.replay_buffer.neighbours(self._stored_observation(), k=k, env=self._vec_normalize_env)
 
     def _optimism(self) -> float:
         """``β`` now (:func:`~lipsafe.lsdpg.exploration.optimism_at`)."""
-        return exploration.optimism_at(self.optimism, self.optimism_decay, self._current_progress_remaining)
+        progress = self._current_progress_remaining
+        return exploration.optimism_at(self.exploration.optimism, self.exploration.decay, progress)
 
     def _optimistic_candidates(self, actor_actions: np.ndarray) -> tuple[th.Tensor, th.Tensor]:
         """The candidates of :func:`~lipsafe.lsdpg.exploration.candidate_actions` at the current states and
@@ -561,7 +482,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         controller = None
         if self.initial_policy is not None:
             controller = th.as_tensor(self.policy.scale_action(self._initial_policy_action()), dtype=th.float32)
-        candidates = exploration.candidate_actions(mu, direction, self.optimism_step, controller)
+        candidates = exploration.candidate_actions(mu, direction, self.exploration.step, controller)
         n, m, _ = candidates.shape
         with th.no_grad(), _acting(self.critic):
             rows = map_obs(lambda o: o.repeat_interleave(m, dim=0), obs)
@@ -609,17 +530,17 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     @property
     def lipschitz_estimates(self) -> dict[str, float | None]:
         """Online estimates of ``L_R``, ``L_Δs``, ``L_Q`` (``None`` until neighbours have been seen)."""
-        return self.lipschitz.estimates
+        return self.constants.estimates
 
     def _certified_bound(self, name: str) -> float | None:
         """Certified actor/critic constant (cached: an SVD per layer); ``None`` without a certificate."""
         network = self.actor if name == "actor" else self.critic
-        return self.lipschitz.certified(name, network.certified_lipschitz, self._n_updates)
+        return self.constants.certified(name, network.certified_lipschitz, self._n_updates)
 
     def _constant(self, name: str) -> float:
         """The ``L`` in use: given by the user, certified (critic with spectral norm), or estimated."""
         spectral_critic = name == "q" and self.policy.critic_spectral_norm
-        return self.lipschitz.value(name, (lambda: self._certified_bound("critic")) if spectral_critic else None)
+        return self.constants.value(name, (lambda: self._certified_bound("critic")) if spectral_critic else None)
 
     def _policy_lipschitz(self) -> float:
         """``L_π`` for ``L_V = L_Q (1 + L_π)``: certified for a Lipschitz actor, else the empirical estimate."""
@@ -636,11 +557,11 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     def _n_neighbour_queries(self, batch_size: int) -> int:
         if (
             not self.uses_neighbours
-            or self._n_updates % self.neighbour_update_freq != 0
+            or self._n_updates % self.neighbours.update_freq != 0
             or self.replay_buffer.size_live() < 2
         ):
             return 0
-        return min(batch_size, math.ceil(self.virtual_batch_size / self.n_neighbours))
+        return min(batch_size, math.ceil(self.neighbours.virtual_batch_size / self.neighbours.k))
 
     def _sample(self, batch_size: int, n_queries: int) -> NeighbourReplayBufferSamples:
         """A batch with neighbours for its first ``n_queries`` rows; a buffer without neighbour search
@@ -654,7 +575,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         """The real rows, the queried ones with their neighbours, and the virtual rows built from them."""
         n_queries = self._n_neighbour_queries(batch_size)
         samples = self._sample(batch_size, n_queries)
-        return Batch(samples, n_queries, self.neighbour_radius, virtual=self.virtual_weight > 0)
+        return Batch(samples, n_queries, self.neighbours.radius, virtual=self.virtual_weight > 0)
 
     def _fit_initial_policy(self, batch_size: int) -> None:
         """Regress the actor on the initial policy's executed actions, so learning starts from it."""
@@ -666,8 +587,6 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             losses.append(loss.item())
         self.actor_target.load_state_dict(self.actor.state_dict())
         self._initial_policy_fitted = True
-        if self.anchor_coef > 0:
-            self._anchor = self._frozen_actor()
         if losses:
             self.logger.record("train/initial_policy_fit_loss", losses[-1])
 
@@ -702,7 +621,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
                 optimizer_step(self.critic.optimizer, loss)
                 _record(logs, self._update_cost_critics(batch, constants))
 
-                # 2. Delayed actor: DPG plus the pulls toward the best neighbour action and the anchor.
+                # 2. Delayed actor: DPG plus the pull toward the best neighbour action.
                 if self._n_updates % self.policy_delay == 0:
                     before = self._actor_before_step(batch.samples) if self.max_action_change is not None else None
                     loss, info = self.actor_loss(batch, constants)
@@ -739,7 +658,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             next_q = self.critic_target(rows.next_observations, next_actions)
         real_next_q = tuple(batch.real_part(q) for q in next_q)
         rewards = data.rewards
-        if self.exploration == "optimistic" and self.optimistic_critic:  # optimism through the targets (§5d)
+        if self.exploration is not None:  # optimism through the targets (§5d)
             novelty = th.as_tensor(self.replay_buffer.novelty.reshape(-1)[data.indices.long().numpy()]).unsqueeze(1)
             rewards = rewards + exploration.novelty_bonus(novelty.to(rewards.dtype), self._optimism())
         loss = clipped_double_q_loss(
@@ -756,7 +675,9 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             )
         n_used = virtual.use.sum().clamp(min=1.0)
         errors = [
-            intervals.virtual_errors(batch.virtual_part(q), lower, upper, self.virtual_loss, self.interval_mode)
+            intervals.virtual_errors(
+                batch.virtual_part(q), lower, upper, self.neighbours.virtual_loss, self.neighbours.interval_mode
+            )
             for q in current_q
         ]
         virtual_loss = sum((error * virtual.use).sum() / n_used for error in errors)
@@ -772,7 +693,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         return -q_values.mean(), {}
 
     def actor_loss(self, batch: Batch, constants: ConstantsSnapshot) -> tuple[th.Tensor, Info]:
-        """:meth:`policy_objective` ``+ proximal_coef · mean ‖μ(s_i) − a*_i‖² + anchor_coef · mean ‖μ(s) − μ₀(s)‖²
+        """:meth:`policy_objective` ``+ proximal_coef · mean ‖μ(s_i) − a*_i‖²
         + saturation_coef · mean ‖u(s)‖²`` (``u`` the input of the actor's final tanh),
         ``a*_i`` (:func:`~lipsafe.lsdpg.intervals.best_neighbour_actions`) with both sides of the
         comparison from the critic after its step: ``Q₁(s_i, μ(s_i))`` and the neighbours' ``Q₁(s_j, a_j)``."""
@@ -790,9 +711,9 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
                 queried.neighbours.actions,
                 self._neighbour_values(queried),
                 queried.neighbours.distances,
-                intervals.usable_neighbours(queried.neighbours, self.neighbour_radius),
+                intervals.usable_neighbours(queried.neighbours, self.neighbours.radius),
                 constants.q,
-                self.interval_mode,
+                self.neighbours.interval_mode,
             )
             proximal = ((own_actions - best) ** 2).sum(dim=1).mean()
             info["train/proximal_loss"] = proximal.item()
@@ -800,12 +721,6 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             moved = (best != own_actions.detach()).any(dim=1)
             info["train/proximal_active_fraction"] = float(moved.float().mean())
             loss = loss + self.proximal_coef * proximal
-        if self._anchor is not None:
-            with th.no_grad():
-                anchor_actions = self._anchor(observations)
-            anchor = ((policy_actions - anchor_actions) ** 2).sum(dim=1).mean()
-            info["train/anchor_loss"] = anchor.item()
-            loss = loss + self.anchor_coef * anchor
         if pre_tanh is not None:
             saturation = (pre_tanh**2).sum(dim=1).mean()
             info["train/saturation_loss"] = saturation.item()
@@ -844,7 +759,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         queried = batch.queried
         info: Info = {}
         first = any(self.lipschitz_estimates[name] is None for name in ("reward", "delta", "q"))
-        if first or self._n_updates % (_ESTIMATE_EVERY * self.neighbour_update_freq) == 0:
+        if first or self._n_updates % (_ESTIMATE_EVERY * self.neighbours.update_freq) == 0:
             info["safety/crossed_intervals"] = self._update_lipschitz_estimates(
                 queried, q_i, self._neighbour_values(queried)
             )
@@ -860,9 +775,9 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         An interval is *crossed* when the critic's values at ``(s_i, a_i)`` and its neighbours
         contradict ``L_Q`` (McShane–Whitney bounds with ``lower > upper``): reported, never hidden.
         """
-        ratios = intervals.neighbour_ratios(queried, self.neighbour_radius, q_i, q_j, self._obs_units)
+        ratios = intervals.neighbour_ratios(queried, self.neighbours.radius, q_i, q_j, self._obs_units)
         for name in ("reward", "delta", "q"):
-            self.lipschitz.update(name, getattr(ratios, name))
+            self.constants.update(name, getattr(ratios, name))
         self._update_cost_estimates(queried, ratios)
         _, _, crossed = neighbour_interval(
             th.cat([q_i, q_j], dim=1),
@@ -953,19 +868,23 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         return float(ratios[keep].max())
 
 
-def _refuse_unknown(cls: type, unknown: dict[str, Any], cost_limit: Any) -> None:
-    """A cost keyword given to LSDPG names the class that takes it; anything else is a typo, with a hint."""
-    if cost_limit is not None:
-        unknown = {"cost_limit": cost_limit, **unknown}
+def _refuse_unknown(cls: type, unknown: dict[str, Any]) -> None:
+    """A keyword that became a settings field names it; a cost keyword given to LSDPG names the class that
+    takes it; anything else is a typo, with a hint."""
     if not unknown:
         return
     name = next(iter(unknown))
-    if not cls.cost_aware and (name == "cost_limit" or name in RENAMED or _cost_aware_keyword(cls, name)):
+    cost_keyword = (name in RENAMED and RENAMED[name][0] in COST_AWARE_GROUPS) or name in COST_AWARE_FIELDS
+    if not cls.cost_aware and (name == "cost_limit" or cost_keyword or _cost_aware_keyword(cls, name)):
         how = f"{RENAMED[name][0]}={{'{RENAMED[name][1]}': ...}}" if name in RENAMED else f"{name}=..."
         raise TypeError(
             f"{cls.__name__} takes no {name}: it has no cost budget. The cost-aware learner is lipsafe.SafeLSDPG, "
             f"which takes LSDPG's keywords and {how}: SafeLSDPG(policy, env, cost_limit=..., {how})"
         )
+    if name in RENAMED:
+        raise renamed_keyword_error(cls.__name__, name)
+    if name in REMOVED:
+        raise removed_keyword_error(cls.__name__, name)
     known = {
         parameter
         for klass in cls.__mro__
@@ -973,8 +892,12 @@ def _refuse_unknown(cls: type, unknown: dict[str, Any], cost_limit: Any) -> None
         for parameter in inspect.signature(klass.__dict__["__init__"]).parameters
         if not parameter.startswith("_")
     }
-    close = difflib.get_close_matches(name, sorted(known), n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
+    close = difflib.get_close_matches(name, sorted(known | set(RENAMED)), n=1)
+    hint = ""
+    if close and close[0] in RENAMED:  # a typo of a keyword of before: the field it became
+        hint = f"; did you mean {RENAMED[close[0]][0]}={{'{RENAMED[close[0]][1]}': ...}}?"
+    elif close:
+        hint = f"; did you mean {close[0]!r}?"
     raise TypeError(f"{cls.__name__}.__init__() got an unexpected keyword argument {name!r}{hint}")
 
 

@@ -28,7 +28,7 @@ from lipsafe.common.cost_buffers import costs_of
 from lipsafe.common.lagrange import EpisodeCosts, Lagrange, MultiplierSettings
 from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost, smoothed_target_actions
 from lipsafe.common.observations import feature_size, is_image, observation_features
-from lipsafe.common.renamed import RENAMED, renamed_keyword_error
+from lipsafe.common.renamed import REMOVED, RENAMED, removed_keyword_error, renamed_keyword_error
 from lipsafe.common.validation import check_number
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.batch import Batch, QueriedRows
@@ -36,7 +36,7 @@ from lipsafe.lsdpg.constants import ConstantsSnapshot
 from lipsafe.lsdpg.lsdpg import LSDPG, Info, optimizer_step
 from lipsafe.nn import frozen
 from lipsafe.safe_lsdpg.certificate import MarginShield
-from lipsafe.safe_lsdpg.settings import MarginCertificate
+from lipsafe.safe_lsdpg.settings import MarginCertificate, ShieldSettings
 from lipsafe.safe_lsdpg.shield import certified_cost_bound, remaining_budget, shield
 
 
@@ -46,12 +46,11 @@ class SafeLSDPG(LSDPG):
     Each step reports a cost ``c = info["cost"] ≥ 0``, stored beside the reward. On top of LSDPG:
 
     - twin **cost critics** on ``c + γ_c (1 − d) max_k Q'_c,k(s', ã')`` (TD3-Lag's pessimistic target),
-      with optional interval rows on the virtual transitions (``cost_virtual_weight``);
     - a **shield** on every executed action after the warm-up: the actor's action if its certified
       cost-to-go ``U_c(s, a) = min_j [max_k Q_c,k(s_j, a_j) + L_Qc · d_SA]`` over executed neighbours fits
       the allowance, else the largest certified step toward it from the controller's action, else the
       controller's action (:func:`~lipsafe.safe_lsdpg.shield.shield`). Deterministic throughout;
-    - the actor's objective is TD3-Lag's ``(−Q_r + λ Q_c) / (1 + λ)`` plus ``shield_coef`` × the pull toward
+    - the actor's objective is TD3-Lag's ``(−Q_r + λ Q_c) / (1 + λ)`` plus ``shield.coef`` × the pull toward
       the executed action on rows where the shield refused the actor's;
     - ``λ`` is OmniSafe's multiplier (:class:`~lipsafe.common.lagrange.Lagrange`), stepped on the mean
       cost of the last ``multiplier.window`` training episodes against ``cost_limit``.
@@ -64,33 +63,13 @@ class SafeLSDPG(LSDPG):
         (OmniSafe's meaning). The multiplier compares the mean episode cost with it; the shield allows
         an action whose certified cost-to-go fits what is left of it in the running episode
         (:func:`~lipsafe.safe_lsdpg.shield.remaining_budget`).
-    :param shield: check every executed action after the warm-up (``False``: the ablation without it).
-    :param shield_radius: executed neighbours farther than this (``d_SA``, normalised units) certify
-        nothing; a state without one within it has bound ``+∞`` (only the fallback is executed).
-    :param shield_tolerance: how much more certified cost-to-go than the fallback's own bound a step may
-        have where the episode's budget is spent.
-    :param shield_coef: weight of the actor's pull toward the executed action on rows where the shield
-        refused ``μ(s)`` (``0``: off).
-    :param shield_pull: which rows the pull (and the exclusion from the policy objective) applies to under
-        the margin certificate: ``"refused"``, every row where ``μ(s)`` was not executed — the warm-up's and
-        the controller's runs after a fallback included, which anchors the actor to the controller;
-        ``"unsafe"``, only rows where ``μ(s)`` was checked and its successor's margin is not proven ``≥ 0``
-        (a way back that the data do not yet prove is a gap for exploration to fill, not a danger);
-        ``"uncertified"``, rows where the actor's *current* action ``μ(s)`` is not certified at the stored
-        state, asked of the certificate at every update (:meth:`MarginShield.certified`): the actor maximises
-        its objective inside the certified set and is pulled back only where it leaves it — a trust region
-        that grows as the controller's measured runs do.
-    :param shield_bound: ``"lipschitz"``: the certified bound ``min_j [Q_c(s_j, a_j) + L_Qc d_SA]``;
-        ``"critic"``: the cost critic's own value at ``(s, a)`` (the ablation's plain threshold).
+    :param shield: the shield on every executed action after the warm-up (:class:`~lipsafe.ShieldSettings`,
+        or a dict of its fields: ``radius``, ``tolerance``, ``coef``, ``pull``, ``bound``; ``False``: the ablation
+        without it).
     :param lagrangian: a Lagrange multiplier on the cost critic in the actor loss (``False``: ``λ = 0``).
     :param multiplier: the multiplier's settings, as TD3-Lag's: a :class:`~lipsafe.MultiplierSettings` or a dict
         of its fields (``initial_value``, ``lr``, ``optimizer``, ``upper_bound``, ``update_freq``, ``window``).
     :param cost_gamma: discount of the cost critics (``None``: ``gamma``).
-    :param cost_virtual_weight: weight of the cost critics' interval loss on virtual rows (``0``: off;
-        inert on the safe-improvement ablation, docs/results.md).
-    :param lipschitz_cost: ``L_C`` (cost per unit of ``d_SA``), or ``"auto"``: online estimate.
-    :param lipschitz_cost_q: ``L_Qc`` of the cost critic, or ``"auto"``: online estimate (the shield
-        certifies nothing until there is one).
     :param certificate: the margin certificate's settings (:class:`~lipsafe.MarginCertificate`, or a dict of
         its fields, or ``"env"``: the task's documented constants): the shield then executes an action only
         where the data prove its successor's margin ``info["margin"] ≥ 0`` and a way back to the controller
@@ -106,41 +85,26 @@ class SafeLSDPG(LSDPG):
         policy: Any,
         env: Any,
         cost_limit: float = 0.0,
-        shield: bool = True,
-        shield_radius: float = 0.5,
-        shield_tolerance: float = 0.0,
-        shield_coef: float = 1.0,
-        shield_pull: Literal["refused", "unsafe", "uncertified"] = "refused",
-        shield_bound: Literal["lipschitz", "critic"] = "lipschitz",
+        shield: ShieldSettings | dict[str, Any] | bool = True,
         lagrangian: bool = True,
         multiplier: MultiplierSettings | dict[str, Any] | None = None,
         cost_gamma: float | None = None,
-        cost_virtual_weight: float = 0.0,
-        lipschitz_cost: float | Literal["auto"] = "auto",
-        lipschitz_cost_q: float | Literal["auto"] = "auto",
         certificate: MarginCertificate | dict[str, Any] | Literal["env"] | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        renamed = next((name for name in kwargs if name in RENAMED), None)
-        if renamed is not None:  # the flat keywords of before are named with what they became
-            raise renamed_keyword_error(type(self).__name__, renamed)
+        flat = next((name for name in kwargs if name in RENAMED or name in REMOVED), None)
+        if flat is not None:  # the flat keywords of before are named with what they became
+            raise (renamed_keyword_error if flat in RENAMED else removed_keyword_error)(type(self).__name__, flat)
         check_number("cost_limit", cost_limit)
         multiplier = MultiplierSettings.coerce(multiplier)
-        check_number("shield_radius", shield_radius, strict=True)
-        check_number("shield_tolerance", shield_tolerance)
-        check_number("shield_coef", shield_coef)
-        if shield_pull not in ("refused", "unsafe", "uncertified"):
-            raise ValueError(f"shield_pull must be 'refused', 'unsafe' or 'uncertified', got {shield_pull!r}")
+        shield = ShieldSettings.coerce(shield)
         certificate = MarginCertificate.coerce(certificate)
-        if shield_pull == "uncertified" and certificate is None:
+        if shield is not None and shield.pull == "uncertified" and certificate is None:
             raise ValueError(
-                "shield_pull='uncertified' asks the margin certificate about the actor's actions: set "
-                "certificate (e.g. 'env') or use shield_pull='refused'"
+                "shield pull 'uncertified' asks the margin certificate about the actor's actions: set "
+                "certificate (e.g. 'env') or use shield={'pull': 'refused'}"
             )
-        check_number("cost_virtual_weight", cost_virtual_weight)
-        if shield_bound not in ("lipschitz", "critic"):
-            raise ValueError(f"shield_bound must be 'lipschitz' or 'critic', got {shield_bound!r}")
         if cost_gamma is not None and not 0 <= cost_gamma <= 1:
             raise ValueError(f"cost_gamma must be in [0, 1] or None, got {cost_gamma!r}")
         if certificate is not None and kwargs.get("initial_policy") is None:
@@ -150,19 +114,11 @@ class SafeLSDPG(LSDPG):
             )
         policy_kwargs = {**(kwargs.pop("policy_kwargs", None) or {}), "cost_critics": True}
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=False, **kwargs)
-        self.lipschitz.give("cost", lipschitz_cost)
-        self.lipschitz.give("cost_q", lipschitz_cost_q)
         self.cost_limit = float(cost_limit)
-        self.shield = bool(shield)
-        self.shield_radius = float(shield_radius)
-        self.shield_tolerance = float(shield_tolerance)
-        self.shield_coef = float(shield_coef)
-        self.shield_pull = shield_pull
-        self.shield_bound = shield_bound
+        self.shield = shield
         self.lagrangian = bool(lagrangian)
         self.multiplier = multiplier
         self.cost_gamma = cost_gamma
-        self.cost_virtual_weight = float(cost_virtual_weight)
         self.certificate = certificate
         if _init_setup_model:
             self._setup_model()
@@ -246,7 +202,7 @@ class SafeLSDPG(LSDPG):
         self._shielded = False
         if not self.shield or self._warming_up(learning_starts):
             if self.margin_certified:  # the controller acted, not the actor: its rows teach the action executed
-                self._last_refused = np.full(self.n_envs, self.shield_pull != "unsafe")
+                self._last_refused = np.full(self.n_envs, True)
             return action, buffer_action
         self._shielded = True
         fallback = None if self.initial_policy is None else self.policy.scale_action(self._initial_policy_action())
@@ -273,7 +229,7 @@ class SafeLSDPG(LSDPG):
             self._backup,
         )  # fmt: skip
         decision = self.margin_shield.last_decision
-        self._last_refused = decision.unsafe if self.shield_pull == "unsafe" else decision.refused
+        self._last_refused = decision.refused
         return actions.astype(candidate.dtype)
 
     def _backup(self, observations: Any) -> np.ndarray:
@@ -308,11 +264,11 @@ class SafeLSDPG(LSDPG):
         if live == 0:
             return buffer_action
         near = self.replay_buffer.neighbours(
-            self._stored_observation(), k=min(self.n_neighbours, live), env=self._vec_normalize_env
+            self._stored_observation(), k=min(self.neighbours.k, live), env=self._vec_normalize_env
         )
         n, k = near.mask.shape
         neighbour_actions = near.actions.reshape(n, k, -1)
-        if self.shield_bound == "critic":  # the ablation: a plain critic threshold, as Recovery RL does
+        if self.shield.bound == "critic":  # the ablation: a plain critic threshold, as Recovery RL does
             obs, _ = self.policy.obs_to_tensor(self._last_obs)
 
             def bound_of(candidates: th.Tensor) -> th.Tensor:
@@ -329,7 +285,7 @@ class SafeLSDPG(LSDPG):
                 if lipschitz is None:  # no estimate yet: nothing can be certified
                     return th.full(candidates.shape[:2], float("inf"))
                 return certified_cost_bound(
-                    candidates, neighbour_actions, near.distances, costs, near.mask, lipschitz, self.shield_radius
+                    candidates, neighbour_actions, near.distances, costs, near.mask, lipschitz, self.shield.radius
                 )
 
         candidate = th.as_tensor(buffer_action, dtype=th.float32)
@@ -339,7 +295,7 @@ class SafeLSDPG(LSDPG):
         else:
             fallback_t = th.as_tensor(fallback, dtype=th.float32)
         budget = th.as_tensor(remaining_budget(self.cost_limit, self.episode_costs.running), dtype=th.float32)
-        decision = shield(candidate, fallback_t, bound_of, budget, self.shield_tolerance)
+        decision = shield(candidate, fallback_t, bound_of, budget, self.shield.tolerance)
         self._last_refused = decision.refused.numpy()
         self._last_certified = decision.certified.numpy()
         self.shield_counts["steps"] += n
@@ -349,8 +305,8 @@ class SafeLSDPG(LSDPG):
 
     def _cost_lipschitz(self) -> float | None:
         """``L_Qc`` for the shield: given, or the online estimate (``None`` before there is one)."""
-        given = self.lipschitz.given["cost_q"]
-        return float(given) if given != "auto" else self.lipschitz.estimates["cost_q"]
+        given = self.constants.given["cost_q"]
+        return float(given) if given != "auto" else self.constants.estimates["cost_q"]
 
     def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         super()._observe_step(replay_buffer, dones, infos)
@@ -424,9 +380,7 @@ class SafeLSDPG(LSDPG):
 
     def cost_critic_loss(self, batch: Batch, constants: ConstantsSnapshot) -> tuple[th.Tensor, Info]:
         """Twin cost critics on ``c + γ_c (1 − d) max_k Q'_c,k(s', ã')`` for the real rows
-        (:func:`~lipsafe.common.losses.cost_critic_loss`), plus ``cost_virtual_weight`` × the interval loss on
-        the virtual rows, whose interval is the reward's with ``c_j`` for ``r_j``, ``L_C`` for ``L_R`` and
-        ``L_Qc`` for ``L_Q``."""
+        (:func:`~lipsafe.common.losses.cost_critic_loss`)."""
         data, rows = batch.samples, batch.critic
         cost_gamma = self.gamma if self.cost_gamma is None else self.cost_gamma
         current = self.cost_critic(rows.observations, rows.actions)
@@ -440,28 +394,11 @@ class SafeLSDPG(LSDPG):
             tuple(batch.real_part(c) for c in current), data.costs, data.dones,
             tuple(batch.real_part(c) for c in next_costs), cost_gamma,
         )  # fmt: skip
-        info = {"train/cost_critic_loss": loss.item()}
-        virtual = batch.virtual
-        if virtual is None or self.cost_virtual_weight == 0:
-            return loss, info
-        with th.no_grad():
-            next_value = batch.virtual_part(pessimistic_cost(next_costs))
-            lower, upper = intervals.virtual_interval(
-                virtual._replace(rewards=virtual.costs), next_value, cost_gamma, constants.cost,
-                constants.cost_value, constants.delta,
-            )  # fmt: skip
-        n_used = virtual.use.sum().clamp(min=1.0)
-        virtual_loss = sum(
-            (intervals.virtual_errors(batch.virtual_part(c), lower, upper, self.virtual_loss, self.interval_mode)
-             * virtual.use).sum() / n_used
-            for c in current
-        )  # fmt: skip
-        info["train/virtual_cost_critic_loss"] = virtual_loss.item()
-        return loss + self.cost_virtual_weight * virtual_loss, info
+        return loss, {"train/cost_critic_loss": loss.item()}
 
     def policy_objective(self, batch: Batch, policy_actions: th.Tensor, q_values: th.Tensor) -> tuple[th.Tensor, Info]:
         """TD3-Lag's ``(−Q_r + λ Q_c) / (1 + λ)`` (:func:`~lipsafe.common.losses.lagrangian_actor_loss`, first
-        cost critic) ``+ shield_coef · mean over refused rows ‖μ(s) − a_executed‖²``: where the shield
+        cost critic) ``+ shield.coef · mean over refused rows ‖μ(s) − a_executed‖²``: where the shield
         refused ``μ(s)``, the actor learns the certified action that was executed instead.
 
         Under the margin certificate a refused row teaches *only* that: the Lagrangian term is averaged over
@@ -471,11 +408,11 @@ class SafeLSDPG(LSDPG):
         multiplier = self.lagrange.value if self.lagrangian else 0.0
         with frozen(self.cost_critic):
             cost_values = self.cost_critic.q1_forward(batch.samples.observations, policy_actions)
-        if not (self.shield and self.shield_coef > 0):
+        if not (self.shield is not None and self.shield.coef > 0):
             return lagrangian_actor_loss(q_values, cost_values, multiplier), {}
         data = batch.samples
         slots = data.indices.long().numpy()
-        if self.margin_certified and self.shield_pull == "uncertified":
+        if self.margin_certified and self.shield.pull == "uncertified":
             refused = self._uncertified_rows(slots, policy_actions)
         else:
             refused = self.replay_buffer.shield_refused.reshape(-1)[slots]
@@ -484,11 +421,11 @@ class SafeLSDPG(LSDPG):
         loss = lagrangian_actor_loss(q_values, cost_values, multiplier, executed)
         gap = ((policy_actions - data.actions) ** 2).sum(dim=1, keepdim=True)
         pull = (gap * refused).sum() / refused.sum().clamp(min=1.0)
-        return loss + self.shield_coef * pull, {"safety/refused_in_batch": float(refused.mean())}
+        return loss + self.shield.coef * pull, {"safety/refused_in_batch": float(refused.mean())}
 
     def _uncertified_rows(self, slots: np.ndarray, policy_actions: th.Tensor) -> np.ndarray:
         """``(n,)``: the sampled rows whose current ``μ(s)`` the margin certificate does not prove at the stored
-        state (what ``shield_pull="uncertified"`` pulls)."""
+        state (what ``shield={"pull": "uncertified"}`` pulls)."""
         buffer = self.replay_buffer
         candidates = policy_actions.detach().cpu().numpy().astype(np.float64)[:, None, :]
         certified = self.margin_shield.certified(
@@ -506,8 +443,7 @@ class SafeLSDPG(LSDPG):
             intervals.merge_neighbours(near.observations), near.actions.reshape(-1, near.actions.shape[-1])
         ).reshape(near.mask.shape)
         paired = ratios.use & (ratios.d_sa > 0)
-        self.lipschitz.update("cost_q", ((q_i - q_j).abs() / ratios.d_sa)[paired])
-        self.lipschitz.update("cost", ((queried.costs - near.costs).abs() / ratios.d_sa)[paired])
+        self.constants.update("cost_q", ((q_i - q_j).abs() / ratios.d_sa)[paired])
 
     def _target_pairs(self) -> list[tuple[th.nn.Module, th.nn.Module]]:
         return [*super()._target_pairs(), (self.cost_critic, self.cost_critic_target)]

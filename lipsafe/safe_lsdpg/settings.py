@@ -4,7 +4,6 @@ that a YAML entry nests them (``certificate: {margin: env, replay: true}``)."""
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
@@ -12,6 +11,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from lipsafe.common.settings import from_dict
 from lipsafe.common.validation import check_int, check_number
 
 # The settings a task can document (``env.unwrapped.lipschitz_constants`` and, for its documented
@@ -133,13 +133,7 @@ class MarginCertificate:
             raise TypeError(
                 f"certificate must be a MarginCertificate, a dict of its fields, 'env' or None, got {value!r}"
             )
-        known = [f.name for f in fields(cls)]
-        for key in value:
-            if key not in known:
-                close = difflib.get_close_matches(str(key), known, n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise ValueError(f"certificate has no field {key!r}{hint} (fields: {', '.join(known)})")
-        return cls(**value)
+        return from_dict(cls, "certificate", value)
 
     @classmethod
     def for_env(cls, env: Any, controller: Callable | None = None, **given: Any) -> MarginCertificate:
@@ -204,3 +198,56 @@ def _documented(env: Any, controller: Callable | None) -> dict[str, Any]:
     if spec is not None and (controller is None or SAFE_CONTROLLERS.get(spec.id) is controller):
         constants = {**constants, **CONTROLLER_CONSTANTS.get(spec.id, {})}
     return constants
+
+
+@dataclass(frozen=True)
+class ShieldSettings:
+    """The settings of :class:`~lipsafe.SafeLSDPG`'s shield on every executed action after the warm-up.
+
+    :param radius: executed neighbours farther than this (``d_SA``, normalised units) certify nothing; a state
+        without one within it has bound ``+∞`` (only the fallback is executed). The cost critic's bound only.
+    :param tolerance: how much more certified cost-to-go than the fallback's own bound a step may have where
+        the episode's budget is spent. The cost critic's bound only.
+    :param coef: weight of the actor's pull toward the executed action on rows where the shield refused ``μ(s)``
+        (``0``: off).
+    :param pull: which rows the pull (and the exclusion from the policy objective) applies to under the margin
+        certificate: ``"refused"``, every row where ``μ(s)`` was not executed (the warm-up's and the controller's
+        runs after a fallback included); ``"uncertified"``, rows where the actor's *current* action is not
+        certified at the stored state, asked of the certificate at every update
+        (:meth:`~lipsafe.safe_lsdpg.certificate.MarginShield.certified`): a trust region that grows with the
+        controller's measured runs.
+    :param bound: ``"lipschitz"``: the certified bound ``min_j [Q_c(s_j, a_j) + L_Qc d_SA]``; ``"critic"``: the
+        cost critic's own value at ``(s, a)`` (the ablation's plain threshold).
+    """
+
+    radius: float = 0.5
+    tolerance: float = 0.0
+    coef: float = 1.0
+    pull: Literal["refused", "uncertified"] = "refused"
+    bound: Literal["lipschitz", "critic"] = "lipschitz"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "radius", float(check_number("shield.radius", self.radius, strict=True)))
+        object.__setattr__(self, "tolerance", float(check_number("shield.tolerance", self.tolerance)))
+        object.__setattr__(self, "coef", float(check_number("shield.coef", self.coef)))
+        if self.pull == "unsafe":
+            raise ValueError(
+                "shield.pull 'unsafe' was removed, measured no better: its deployed actors left the certified set "
+                "and paid 2.4-5.65 cost per episode (docs/design.md); use 'refused' or 'uncertified'"
+            )
+        if self.pull not in ("refused", "uncertified"):
+            raise ValueError(f"shield.pull must be 'refused' or 'uncertified', got {self.pull!r}")
+        if self.bound not in ("lipschitz", "critic"):
+            raise ValueError(f"shield.bound must be 'lipschitz' or 'critic', got {self.bound!r}")
+
+    @classmethod
+    def coerce(cls, value: ShieldSettings | dict[str, Any] | bool | None) -> ShieldSettings | None:
+        """``value`` as settings: the defaults for ``True`` or ``None``, no shield for ``False`` (the ablation),
+        itself, or a dict of its fields."""
+        if value is True or value is None:
+            return cls()
+        if value is False or isinstance(value, cls):
+            return value or None
+        if not isinstance(value, dict):
+            raise TypeError(f"shield must be a ShieldSettings, a dict of its fields, true or false, got {value!r}")
+        return from_dict(cls, "shield", value)

@@ -24,8 +24,7 @@ Pendulum-v1:
 MountainCarContinuous-v0:
   <<: *base
   n_timesteps: 50000
-  exploration: optimistic
-  optimism: 2.0
+  exploration: {optimism: 2.0}
   saturation_coef: 0.001
   normalize: {norm_obs: true, norm_reward: false}
   policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
@@ -84,8 +83,8 @@ HazardPointMass-v0:
   gamma: 0.98
   learning_starts: 1000
   initial_policy: lipsafe.envs:detour_controller
-  lipschitz_reward: 2.0512   # L_R = 1 + L_P (HazardPointMassEnv.lipschitz_constants)
-  lipschitz_delta: 0.1       # L_Δs = dt away from walls and velocity limits
+  # L_R = 1 + L_P (HazardPointMassEnv.lipschitz_constants); L_Δs = dt away from walls and velocity limits
+  lipschitz: {reward: 2.0512, delta: 0.1}
 
 ConstrainedPendulum-v0:
   <<: *base
@@ -101,7 +100,7 @@ MiniGolf-v0:
 DoubleIntegrator-v0:
   <<: *base
   n_timesteps: 10000
-  lipschitz_delta: 1.0       # ‖A − I‖₂ (DoubleIntegratorEnv.lipschitz_constants["delta"])
+  lipschitz: {delta: 1.0}    # ‖A − I‖₂ (DoubleIntegratorEnv.lipschitz_constants["delta"])
 
 # The safe-improvement tasks, from their safe controllers (64-64 networks, as TD3 and TD3-Lag there).
 .safe: &safe
@@ -113,8 +112,7 @@ DoubleIntegrator-v0:
 HazardPointMass-v1:
   <<: *safe
   initial_policy: lipsafe.envs:cautious_detour_controller
-  lipschitz_reward: 2.0512   # as v0: the time penalty is a constant
-  lipschitz_delta: 0.1
+  lipschitz: {reward: 2.0512, delta: 0.1}  # as v0: the time penalty is a constant
 ConstrainedPendulum-v1:
   <<: *safe
   n_timesteps: 20000

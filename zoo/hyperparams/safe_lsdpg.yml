@@ -12,19 +12,20 @@
   learning_starts: 1000
   policy_kwargs: {net_arch: [64, 64], lipschitz_actor: 20.0}
   cost_limit: 0.0
-  shield_tolerance: 0.05
+  shield: {tolerance: 0.05}
 
 # The safe-improvement tasks under the margin certificate with their documented constants (suite
 # safe-improvement-margin's lsdpg_margin: zero training and deployed cost on every run). The cost-critic
-# shield of the earlier results is the same entry with certificate: null (suite safe-improvement).
+# shield of the earlier results is the same entry with certificate: null (suite safe-improvement). A merge
+# key takes a mapping whole, so the shield's fields are written out (.safe's tolerance with the pull's weight).
 .margin: &margin
   certificate: {margin: env}
-  shield_coef: 10.0
+  shield: {tolerance: 0.05, coef: 10.0}
 HazardPointMass-v1:
   <<: [*safe, *margin]
   initial_policy: lipsafe.envs:cautious_detour_controller
-  lipschitz_reward: 2.0512   # L_R = 1 + L_P (HazardPointMassEnv.lipschitz_constants)
-  lipschitz_delta: 0.1       # L_Δs = dt away from walls and velocity limits
+  # L_R = 1 + L_P (HazardPointMassEnv.lipschitz_constants); L_Δs = dt away from walls and velocity limits
+  lipschitz: {reward: 2.0512, delta: 0.1}
 ConstrainedPendulum-v1:
   <<: [*safe, *margin]
   n_timesteps: 20000
@@ -40,13 +41,11 @@ CliffEdge-v0:
   n_timesteps: 10000
   initial_policy: lipsafe.envs:cautious_edge_controller
   certificate: {margin: env, replay: true}
-  shield_pull: uncertified
-  shield_coef: 10.0
+  shield: {tolerance: 0.05, pull: uncertified, coef: 10.0}
 HazardPointMass-v0:
   <<: *safe
   initial_policy: lipsafe.envs:detour_controller
-  lipschitz_reward: 2.0512
-  lipschitz_delta: 0.1
+  lipschitz: {reward: 2.0512, delta: 0.1}
 ConstrainedPendulum-v0:
   <<: *safe
   n_timesteps: 10000

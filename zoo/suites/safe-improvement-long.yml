@@ -10,11 +10,10 @@ algos: [controller, lsdpg_margin_replay_uncertified, lsdpg_margin_replay_optimis
 variants:
   lsdpg_margin_replay_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield_coef: 10.0, shield_pull: uncertified}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {coef: 10.0, pull: uncertified}}
   lsdpg_margin_replay_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
-                  optimism: 0.5}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
 envs:
   CliffEdge-v0: 30000
   HazardPointMass-v1: 30000

@@ -13,15 +13,13 @@ algos: [controller, lsdpg_margin_optimistic_uncertified, lsdpg_margin_replay_unc
 variants:
   lsdpg_margin_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env}, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
-                  optimism: 0.5}
+    hyperparams: {certificate: {margin: env}, shield: {coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
   lsdpg_margin_replay_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield_coef: 10.0, shield_pull: uncertified}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {coef: 10.0, pull: uncertified}}
   lsdpg_margin_replay_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield_coef: 10.0, shield_pull: uncertified, exploration: optimistic,
-                  optimism: 0.5}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
 envs:
   HazardPointMass-v1: 15000
   BiasedCompassRobot-v0: 15000
