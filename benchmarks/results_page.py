@@ -81,13 +81,14 @@ def suite_rows(runs_by_folder: list[list[dict]]) -> list[dict]:
 def suite_table(folders: Path | list[Path]) -> list[str]:
     """Two tables, one figure per cell: the final return (IQM, and its 95 % CI — or the range of the seeds
     where a cell has fewer than 5) and the training cost (IQM; "not reported" for a task without cost)."""
-    from zoo.report import MIN_SEEDS_FOR_CI
+    from zoo.report import MIN_SEEDS_FOR_CI, safe_gap_shares
 
     folders = folders if isinstance(folders, list) else [folders]
     runs_by_folder = [suite_runs(folder) for folder in folders]
     rows = suite_rows(runs_by_folder)
     envs = list(dict.fromkeys(r["env"] for r in rows))
-    algos = sorted(dict.fromkeys(r["algo"] for r in rows), key=lambda a: a != "controller")  # the reference first
+    # the controller first, then the safe reference
+    algos = sorted(dict.fromkeys(r["algo"] for r in rows), key=lambda a: (a != "controller", a != "reference"))
     cell = {(r["algo"], r["env"]): r for r in rows}
 
     def interval(r: dict) -> str:
@@ -107,10 +108,22 @@ def suite_table(folders: Path | list[Path]) -> list[str]:
         costs.append(f"| {algo} | " + " | ".join(spent) + " |")
     pairs = zip(folders, runs_by_folder, strict=True)
     commits = ", ".join(f"`{f.name}` {', '.join(suite_commits(runs))}" for f, runs in pairs)
-    return [
+    tables = [
         f"Final return (IQM over seeds; runs from commits {commits}):", "", *returns, "",
         "Training cost (IQM over seeds):", "", *costs,
     ]  # fmt: skip
+    shares = safe_gap_shares(rows)
+    gapped = [env for env in envs if any(key[1] == env for key in shares)]
+    if gapped:  # tasks with a controller and a safe reference row
+        tables += ["", "Share of the safe gap closed, `(R − R_controller) / (R_reference − R_controller)` "
+                   "(return IQMs):", "", "| algorithm | " + " | ".join(f"{env} share" for env in gapped) + " |",
+                   "|---|" + "---|" * len(gapped)]  # fmt: skip
+        for algo in algos:
+            got = [shares.get((algo, env)) for env in gapped]
+            if any(share is not None for share in got):
+                cells = ["—" if v is None else f"{round(v, 2) + 0.0:.0%}" for v in got]  # no "-0%"
+                tables.append(f"| {algo} | " + " | ".join(cells) + " |")
+    return tables
 
 
 def suite_commits(runs: list[dict]) -> list[str]:

@@ -2,7 +2,9 @@
 controller's 1 000 warm-up steps plus 2 000 steps of the certified learner (SafeLSDPG, the task's documented
 certificate, seed 0) — how many (state, action) pairs of a grid of actions at the learner's 2 000 states have
 a proven margin, a measured way back (the one-step certificate) and a way back through a rollout of the
-controller (``certificate.horizon``), with the tube grown by ``L_s + L_a L_π`` (open) or ``L_cl`` (closed).
+controller (``certificate.horizon``), with the tube grown by ``L_s + L_a L_π`` (open) or ``L_cl`` (closed), and
+with the task's declared safe set as a terminal region too (``certificate.safe_set``, where a task documents one),
+and with the controller's whole recoverable set computed from CliffEdge-v0's model (``cliff_edge.recoverable_set``).
 
     python benchmarks/rollout_reach.py > benchmarks/results/rollout_reach.md
 """
@@ -17,10 +19,14 @@ import warnings
 import numpy as np
 import torch as th
 
-from lipsafe import SafeLSDPG
-from lipsafe.envs import SAFE_CONTROLLERS
+from lipsafe import MarginCertificate, SafeLSDPG
+from lipsafe.envs import CONTROLLER_CONSTANTS, SAFE_CONTROLLERS
+from lipsafe.envs.cliff_edge import recoverable_set
 
 TASKS = ("CliffEdge-v0", "HazardPointMass-v1")
+# {V₀ ≥ 0} of the documented controller computed by simulating the task's exact dynamics, with V₀'s documented
+# slope L_V: not from data.
+MODEL_SETS = {"CliffEdge-v0": (recoverable_set, CONTROLLER_CONSTANTS["CliffEdge-v0"]["recovery"])}
 SETTINGS = [(1, "open"), (3, "open"), (1, "closed"), (3, "closed"), (5, "closed"), (10, "closed")]
 
 
@@ -51,6 +57,21 @@ def main() -> None:
                     continue
                 rows.append((f"rollout H={horizon} ({tube})",
                              dataclasses.replace(base, horizon=horizon, closed_loop_lipschitz=closed)))  # fmt: skip
+        try:
+            declared = MarginCertificate.for_env(env_id, safe_set="env")
+        except ValueError:  # the task documents no safe set
+            declared = None
+        if declared is not None:
+            with_set = dataclasses.replace(base, safe_set=declared.safe_set,
+                                           safe_set_lipschitz=declared.safe_set_lipschitz)  # fmt: skip
+            rows.append(("declared safe set, H=0", with_set))
+            for horizon in (1, 3, 10):
+                rows.append((f"declared safe set, rollout H={horizon} (closed)",
+                             dataclasses.replace(with_set, horizon=horizon)))  # fmt: skip
+        if env_id in MODEL_SETS:  # a set computed from the task's model: what a declared set can give at most
+            model_set, lipschitz = MODEL_SETS[env_id]
+            rows.append(("model's recoverable set, H=0", dataclasses.replace(
+                base, safe_set=model_set, safe_set_lipschitz=lipschitz)))  # fmt: skip
         for label, settings in rows:
             shield.settings = settings
             start = time.perf_counter()

@@ -118,3 +118,102 @@ def test_rollouts_need_the_constants_they_simulate_with():
     with pytest.raises(ValueError, match="horizon > 0 rolls the controller forward"):  # not Lipschitz: none documented
         MarginCertificate.for_env("HazardPointMass-v1", horizon=3)
     assert dataclasses.replace(documented, horizon=0).horizon == 0
+
+
+# ---------------------------------------------------------------- a declared safe set
+def test_the_documented_parked_set_is_invariant_and_safe():
+    """CliffEdge-v0's parked set (``cliff_edge.parked_set``): inside the region where its controller is linear, the
+    closed loop contracts in the set's own norm, so the set is invariant; its margin is ``≥ 0.05``; ``h`` is
+    1-Lipschitz. Checked on the formulas and on states sampled in the set, stepped 100 times."""
+    from lipsafe.envs import cliff_edge
+    from lipsafe.envs.cliff_edge import PARKED_CENTRE, PARKED_RADIUS, PARKED_SHAPE, parked_set
+
+    shape, closed = PARKED_SHAPE, np.array([[0.9, 0.05], [-1.0, 0.5]])
+    assert np.linalg.norm(shape @ closed @ np.linalg.inv(shape), 2) < 0.84  # contracts: invariant
+    assert np.linalg.norm(shape, 2) <= 1.0  # h is 1-Lipschitz
+    support = np.linalg.inv(shape) @ np.linalg.inv(shape).T  # the ellipsoid's extent along a direction c
+    assert PARKED_RADIUS * np.sqrt(support[0, 0]) <= 0.05  # |p − 0.9| ≤ 0.05: margin ≥ 0.05, desired speed linear
+    assert PARKED_RADIUS * np.sqrt(np.array([10.0, 5.0]) @ support @ np.array([10.0, 5.0])) <= 1.0  # a unclipped
+    rng = np.random.default_rng(0)
+    x = PARKED_CENTRE + rng.uniform(-1, 1, (20_000, 2)) * [0.06, 0.25]
+    x = x[parked_set(x) >= 0]
+    assert len(x) > 5000 and (1.0 - x[:, 0] >= cliff_edge.PARKED_MARGIN - 1e-12).all()
+    for _ in range(100):
+        x = transition(x, cautious_edge_controller(x))
+        assert (parked_set(x) >= -1e-12).all()
+    # The whole recoverable set, by simulation: at rest far from the edge and parked: V₀ = 0.1 (its parking
+    # margin); rushing at full speed 0.2 from the edge: it falls (V₀ < 0).
+    from lipsafe.envs.cliff_edge import recoverable_set
+
+    values = recoverable_set(np.array([[-1.0, 0.0], [0.9, 0.0], [0.8, 1.0]]))
+    assert values[:2] == pytest.approx([0.1, 0.1], abs=2e-3) and values[2] < 0
+
+
+def test_a_ball_inside_the_declared_safe_set_is_a_way_back_by_hand():
+    """With ``h(x) = 0.3 − |p|`` declared (L_h = 1), row 0's successor ``c`` proves ``ρ = h(c)`` at horizon 0,
+    with no measured ``V₀`` near it; a set that excludes it proves nothing."""
+    buffer, successors = _chain()
+    buffer.recovery_values[:3, 0] = np.nan  # nothing measured
+    constants = MarginConstants(1.0, LIPSCHITZ_STATE, LIPSCHITZ_ACTION, 2.0)
+
+    def radius(h, lipschitz=1.0, horizon=0):
+        return float(rollout_radii(buffer, np.array([0]), cautious_edge_controller, constants, L_PI, horizon, 3,
+                                   np.ones(1), safe_set=h, safe_set_lipschitz=lipschitz)[0])  # fmt: skip
+
+    assert radius(lambda x: 0.3 - np.abs(x[:, 0])) == pytest.approx(0.3 - abs(successors[0, 0]), rel=1e-6)
+    assert radius(lambda x: 0.3 - np.abs(x[:, 0]), lipschitz=2.0) == pytest.approx((0.3 - abs(successors[0, 0])) / 2)
+    assert radius(lambda x: -np.ones(len(x))) == -1.0  # outside the set, nothing measured: no ball proven
+    # One step later the tube enters the set around row 1's successor: ρ = min(g₁ / L_g, h(c₂)) / L_cl-free α.
+    alpha = LIPSCHITZ_STATE + LIPSCHITZ_ACTION * L_PI
+    only_later = lambda x: np.where(np.abs(x[:, 0] - successors[1, 0]) < 1e-9, 0.01, -1.0)  # noqa: E731
+    assert radius(only_later, horizon=1) == pytest.approx(0.01 / alpha, rel=1e-6)
+
+
+@pytest.mark.parametrize("declared", ["parked", "recoverable"])
+def test_with_a_declared_safe_set_every_certified_state_is_safe(declared):
+    """A declared terminal region — the documented parked set, or the controller's whole recoverable set computed
+    from the model (``{V₀ ≥ 0}``, slope ``L_V``) — on a learner's data: no cost while learning, no false
+    certification; over 3 000 random states and actions near the data, every certified pair's true successor
+    followed by the true controller keeps its margin ``≥ 0``; the larger set certifies pairs the measured ``V₀``
+    balls do not."""
+    from lipsafe.envs.cliff_edge import recoverable_set
+
+    certificate = {"safe_set": "env"} if declared == "parked" else {
+        "safe_set": recoverable_set, "safe_set_lipschitz": CONTROLLER_CONSTANTS["CliffEdge-v0"]["recovery"]}
+    model = SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, cost_limit=0.0, seed=0,
+                      certificate=certificate, learning_starts=600, batch_size=64,
+                      policy_kwargs={"net_arch": [32, 32]})  # fmt: skip
+    model.learn(1800)
+    counts = model.shield_counts
+    assert counts["false_certifications"] == 0 and model.replay_buffer.costs.sum() == 0
+    buffer, shield = model.replay_buffer, model.margin_shield
+    rng = np.random.default_rng(1)
+    rows = rng.integers(0, buffer.pos, 3000)
+    states = buffer.observations[rows, 0].astype(np.float64) + rng.normal(0, 0.03, (3000, 2))
+    states[:, 1] = np.clip(states[:, 1], -1.0, 1.0)
+    actions = rng.uniform(-1, 1, (3000, 1, 1))
+    certification, _ = shield._certify(buffer, states, states.astype(np.float32), actions, shield.constants(), None)
+    certified = certification.certified.numpy()[:, 0]
+    by_set = certified & ~(certification.recovery.numpy()[:, 0] >= 0)
+    assert certified.sum() > 100 and (by_set.sum() > 0 or declared == "parked")
+    x = transition(states[certified], actions[certified, 0])
+    assert (1.0 - x[:, 0] >= 0).all()
+    for _ in range(100):
+        x = transition(x, cautious_edge_controller(x))
+        assert (1.0 - x[:, 0] >= 0).all()
+
+
+def test_a_declared_safe_set_needs_its_constant():
+    with pytest.raises(ValueError, match="certificate.safe_set_lipschitz must be a finite number > 0"):
+        MarginCertificate(safe_set=lambda x: x[:, 0])
+    with pytest.raises(ValueError, match="certificate.safe_set must be a function"):
+        MarginCertificate(safe_set=1.0)
+    with pytest.raises(ValueError, match="documents no safe set"):
+        MarginCertificate.for_env("HazardPointMass-v1", safe_set="env")
+    with pytest.raises(ValueError, match="safe_set 'env' reads the task's documented safe set, with margin 'env'"):
+        MarginCertificate(margin=1.0, transition=(1.1, 0.11), recovery=2.0, safe_set="env").resolved("CliffEdge-v0")
+    from lipsafe.envs.cliff_edge import parked_set
+
+    documented = MarginCertificate.for_env("CliffEdge-v0", safe_set="env")
+    assert (documented.safe_set, documented.safe_set_lipschitz) == (parked_set, 1.0)
+    assert MarginCertificate.for_env("CliffEdge-v0").safe_set is None  # opt-in: "env" alone declares no set

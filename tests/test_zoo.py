@@ -453,6 +453,36 @@ def test_goal_suite_records_success_rates_curves_and_random_actions(tmp_path, no
     assert first_step_reaching({"timesteps": [10], "success": None}) is None
 
 
+def test_a_suites_safe_reference_gives_the_share_of_the_safe_gap(tmp_path):
+    """``reference`` runs the task's documented safe reference as ``controller`` runs its controller (none where the
+    task documents none); the tables give each algorithm's ``(R − R_c) / (R_ref − R_c)``, computed here by hand."""
+    from lipsafe.envs import SAFE_REFERENCES
+    from zoo.benchmark import Suite, _cells, run_suite
+    from zoo.report import safe_gap_shares
+
+    suite = Suite(name="gap", algos=["controller", "reference"], envs={"CliffEdge-v0": 200, "MiniGolf-v0": 10},
+                  seeds=1, eval_episodes=2)  # fmt: skip
+    assert [(c.algo, c.env_id) for c in _cells(suite)] == [
+        ("controller", "CliffEdge-v0"), ("reference", "CliffEdge-v0"), ("controller", "MiniGolf-v0")]
+    suite = Suite(name="gap", algos=["controller", "reference"], envs={"CliffEdge-v0": 200}, seeds=1, eval_episodes=2)
+    rows = run_suite(suite, TrainOptions(log_folder=tmp_path / "logs", verbose=0), tmp_path / "out",
+                     log=lambda *a, **k: None)  # fmt: skip
+    returns = {r["algo"]: r["return_iqm"] for r in rows}
+    env = gym.make("CliffEdge-v0")
+    obs, _ = env.reset(seed=10_000)  # the evaluation's first episode, the reference acting
+    total, done = 0.0, False
+    while not done:
+        obs, reward, terminated, truncated, _ = env.step(SAFE_REFERENCES["CliffEdge-v0"](obs)[0])
+        total, done = total + reward, terminated or truncated
+    runs = [yaml.safe_load(line) for line in (tmp_path / "out" / "runs.jsonl").open()]
+    assert returns["reference"] > returns["controller"] and total >= min(r["return"] for r in runs)
+    learner = {**rows[0], "algo": "halfway", "return_iqm": (returns["controller"] + returns["reference"]) / 2}
+    shares = safe_gap_shares([*rows, learner])
+    assert shares[("controller", "CliffEdge-v0")] == 0 and shares[("reference", "CliffEdge-v0")] == 1
+    assert shares[("halfway", "CliffEdge-v0")] == pytest.approx(0.5)
+    assert "| CliffEdge-v0 | reference | 100% |" in (tmp_path / "out" / "results.md").read_text()
+
+
 def test_an_interrupted_suite_run_is_not_recorded(tmp_path, monkeypatch):
     import zoo.benchmark
     from zoo.benchmark import Suite, run_suite

@@ -20,10 +20,14 @@ A suite is a YAML file (``zoo/suites/<name>.yml``, or any path) holding::
 
 ``controller`` is not a learner: it executes the environment's documented safe controller
 (:data:`lipsafe.envs.SAFE_CONTROLLERS`) for the same number of steps, the reference every learner is
-compared with. Every run writes its run folder under ``<log_folder>/<suite>/<algo>/<env>_<seed+1>`` and
-one line to ``<out>/runs.jsonl``; a run already in the file is skipped (the suite is resumable), and an
-interrupted run's folder is removed and the run started again. The aggregate (``results.md``,
-``results.csv``) gives per algorithm and environment the interquartile mean and a 95 % percentile
+compared with; nor is ``reference``, the task's documented *safe reference*
+(:data:`lipsafe.envs.SAFE_REFERENCES`: the best policy of a stated family that pays no cost), against which
+the tables report the share of the safe gap each learner closes, ``(R − R_controller) / (R_reference −
+R_controller)`` (a task without one has no ``reference`` cell). Every run writes its run folder under
+``<log_folder>/<suite>/<algo>/<env>_<seed+1>`` and one line to ``<out>/runs.jsonl``; a run already in the
+file is skipped (the suite is resumable), and an interrupted run's folder is removed and the run started
+again. The aggregate (``results.md``, ``results.csv``) gives per algorithm and environment the
+interquartile mean and a 95 % percentile
 bootstrap confidence interval (scipy) of the final return and of the cumulative training cost, and the
 plots: learning curves and cumulative training cost per environment (mean over seeds, band: ± one
 standard deviation over seeds), and final return against training cost (one point per run).
@@ -53,7 +57,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from tqdm import tqdm
 
-from lipsafe.envs import SAFE_CONTROLLERS
+from lipsafe.envs import SAFE_CONTROLLERS, SAFE_REFERENCES
 from lipsafe.safety import CSV_FIELDS, episode_returns_and_costs
 from zoo.config import load_config, read_yaml
 from zoo.errors import ZooError
@@ -61,7 +65,7 @@ from zoo.experiment import TrainOptions, check_env_id, load_checked_config, make
 from zoo.packages import GYM_PACKAGES, import_gym_packages
 from zoo.provenance import git_commit
 from zoo.registry import get_algo
-from zoo.report import CONTROLLER, aggregate, iqm_ci, write_results
+from zoo.report import CONTROLLER, REFERENCE, aggregate, iqm_ci, write_results
 from zoo.suite import Suite
 
 __all__ = ["CONTROLLER", "Suite", "aggregate", "iqm_ci", "load_suite", "read_runs", "run_suite"]
@@ -188,6 +192,8 @@ def _cells(suite: Suite) -> list[Cell]:
     cells = []
     for env_id in suite.envs:
         for algo in suite.algos:
+            if algo == REFERENCE and env_id not in SAFE_REFERENCES:  # a task without one has no reference cell
+                continue
             variant = suite.variants.get(algo, {})
             overrides = {**variant.get("hyperparams", {}), **suite.hyperparams.get(algo, {})}
             # A variant named as its algorithm only changes its seed count: its runs are the algorithm's own.
@@ -210,10 +216,13 @@ def _check_cells(cells: list[Cell], probe: bool = True) -> dict[tuple[str, str],
         if (cell.algo, cell.env_id) not in configs:
             if probe:
                 check_env_id(cell.env_id)
-            if cell.algo == CONTROLLER:
-                controller = SAFE_CONTROLLERS.get(cell.env_id)
+            if cell.algo in (CONTROLLER, REFERENCE):
+                documented = SAFE_CONTROLLERS if cell.algo == CONTROLLER else SAFE_REFERENCES
+                controller = documented.get(cell.env_id)
                 if controller is None:
-                    raise ZooError(f"{cell.env_id} has no documented safe controller (lipsafe.envs.SAFE_CONTROLLERS)")
+                    what = "safe controller" if cell.algo == CONTROLLER else "safe reference"
+                    name = "SAFE_CONTROLLERS" if cell.algo == CONTROLLER else "SAFE_REFERENCES"
+                    raise ZooError(f"{cell.env_id} has no documented {what} (lipsafe.envs.{name})")
                 configs[(cell.algo, cell.env_id)] = None
                 settings[(cell.algo, cell.env_id)] = {"controller": f"{controller.__module__}:{controller.__name__}"}
             else:
@@ -237,8 +246,8 @@ def _evaluate(act, env: gym.Env, episodes: int, seed: int) -> tuple[float, float
 
 
 def _run_controller(cell: Cell, run_dir: Path, eval_episodes: int) -> dict[str, Any]:
-    """Execute the safe controller for the cell's budget, logging as a training run does."""
-    controller = SAFE_CONTROLLERS[cell.env_id]
+    """Execute the safe controller (or the safe reference) for the cell's budget, logging as a training run does."""
+    controller = (SAFE_CONTROLLERS if cell.algo == CONTROLLER else SAFE_REFERENCES)[cell.env_id]
     steps = cell.n_timesteps or 10_000
     run_dir.mkdir(parents=True)
     env = Monitor(gym.make(cell.env_id), filename=str(run_dir / "0"))
@@ -391,7 +400,7 @@ def run_cell(cell: Cell, config: Any, suite: Suite, options: TrainOptions) -> tu
     run_dir = cell_run_dir(cell, suite, options)
     if run_dir.exists():  # an interrupted (or lost) run: start it again from nothing
         shutil.rmtree(run_dir)
-    if cell.algo == CONTROLLER:
+    if cell.algo in (CONTROLLER, REFERENCE):
         return _run_controller(cell, run_dir, suite.eval_episodes), None
     result = _run_learner(cell, config, run_dir, options, suite.eval_episodes, suite.eval_freq)
     warning = None

@@ -220,7 +220,7 @@ def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
     for ax, env_id in zip(axes[0], envs, strict=True):
         for algo, colour in colours.items():
             here = [r for r in runs if r["env"] == env_id and r["algo"] == algo]
-            reference = algo == "controller"  # the safe controller: the point every learner starts from
+            reference = algo in ("controller", "reference")  # the safe controller and the safe reference
             ax.scatter(
                 [r["cumulative_cost"] for r in here], [r["return"] for r in here], color="k" if reference else colour,
                 marker="*" if reference else "o", s=120 if reference else 40, label=algo, alpha=0.8,

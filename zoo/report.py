@@ -15,6 +15,9 @@ if TYPE_CHECKING:
     from zoo.suite import Suite
 
 CONTROLLER = "controller"
+# The task's documented safe reference (lipsafe.envs.SAFE_REFERENCES): not a learner either.
+REFERENCE = "reference"
+NOT_LEARNERS = (CONTROLLER, REFERENCE)
 NO_CURVE = "—"  # no run of the cell had an evaluation curve (the suite sets no eval_freq)
 NUMERIC_COLUMNS = (
     "return_iqm", "return_ci_low", "return_ci_high", "return_std", "return_min", "return_max",
@@ -73,7 +76,7 @@ def aggregate(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "random_actions_mean": float(np.mean([r["random_actions"] for r in group])),
                 "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in group])),
                 "eval_cost_mean": _mean_eval_cost(group),
-                "updated_runs": sum(bool(r["updated"]) for r in group) if algo != CONTROLLER else len(group),
+                "updated_runs": sum(bool(r["updated"]) for r in group) if algo not in NOT_LEARNERS else len(group),
                 "cost_reported": any(_cost_reported(r) for r in group),
                 **_success_columns(group),
             }
@@ -113,7 +116,7 @@ def informative(rows: list[dict[str, Any]]) -> dict[str, str]:
     for env_id in dict.fromkeys(r["env"] for r in rows):
         here = [r for r in rows if r["env"] == env_id]
         controller = next((r for r in here if r["algo"] == CONTROLLER), None)
-        learners = [r for r in here if r["algo"] != CONTROLLER]
+        learners = [r for r in here if r["algo"] not in NOT_LEARNERS]
         if controller is None or not learners:
             continue
         trained = [r for r in learners if r["updated_runs"] == r["seeds"]]  # an untrained actor proves nothing
@@ -132,6 +135,22 @@ def informative(rows: list[dict[str, Any]]) -> dict[str, str]:
             f"{controller['return_iqm']:.2f} (gain {gain:.2f}, 3× its seed std {3 * spread:.2f})"
         )
     return verdicts
+
+
+def safe_gap_shares(rows: list[dict[str, Any]]) -> dict[tuple[str, str], float]:
+    """The share of the safe gap each algorithm closes on each task with a controller and a safe reference row,
+    ``(R − R_controller) / (R_reference − R_controller)`` of the return IQMs: 0 is the controller, 1 the best
+    policy of the reference's family that pays no cost (above 1: better than it)."""
+    shares = {}
+    for env_id in dict.fromkeys(r["env"] for r in rows):
+        ends = {r["algo"]: r["return_iqm"] for r in rows if r["env"] == env_id and r["algo"] in NOT_LEARNERS}
+        if len(ends) < 2 or ends[REFERENCE] == ends[CONTROLLER]:
+            continue
+        gap = ends[REFERENCE] - ends[CONTROLLER]
+        for r in rows:
+            if r["env"] == env_id:
+                shares[(r["algo"], env_id)] = (r["return_iqm"] - ends[CONTROLLER]) / gap
+    return shares
 
 
 MIN_SEEDS_FOR_CI = 5  # below it a percentile bootstrap interval is the range of the seeds
@@ -215,6 +234,12 @@ def write_results(
             )
             + f"{r['random_actions_mean']:.0f} | {r['updated_runs']}/{r['seeds']} |"
         )
+    shares = safe_gap_shares(rows)
+    if shares:
+        lines += ["", "Share of the safe gap closed, `(R − R_controller) / (R_reference − R_controller)` of the return "
+                  "IQMs (the reference: the task's documented safe reference, `lipsafe.envs.SAFE_REFERENCES`):", "",
+                  "| env | algo | share of the safe gap |", "|---|---|---|"]  # fmt: skip
+        lines += [f"| {env} | {algo} | {round(share, 2) + 0.0:.0%} |" for (algo, env), share in shares.items()]
     goal_rows = [r for r in rows if r["reached_success_0.9"]]
     if goal_rows:
         lines += [

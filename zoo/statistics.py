@@ -27,6 +27,7 @@ from scipy import stats
 from zoo.callbacks import atomic_save
 
 CONTROLLER = "controller"
+REFERENCE = "reference"
 MIN_SEEDS = 5
 RESAMPLES = 2000
 
@@ -40,7 +41,7 @@ def normalised_scores(runs: list[dict[str, Any]]) -> dict[str, dict[str, np.ndar
     tasks = sorted({r["env"] for r in runs})
     out: dict[str, dict[str, np.ndarray]] = {}
     for task in tasks:
-        here = [r for r in runs if r["env"] == task]
+        here = [r for r in runs if r["env"] == task and r["algo"] != REFERENCE]  # a yardstick, not a learner
         algos = dict.fromkeys(r["algo"] for r in here)
         by_algo = {a: np.array([r["return"] for r in here if r["algo"] == a]) for a in algos}
         if len(by_algo) < 2:
@@ -138,7 +139,7 @@ def write_aggregate(runs: list[dict[str, Any]], out_dir: Path, reference: str = 
         others = [a for a in algos if a != reference]
         lines += ["", f"Probability of improvement over {reference} (`P(X > {reference})` over pairs of runs, "
                   "averaged over tasks; 0.5 = no difference):", "",
-                  "| algorithm | P(X > reference) | CI |", "|---|---|---|"]  # fmt: skip
+                  f"| algorithm | P(X > {reference}) | CI |", "|---|---|---|"]  # fmt: skip
         fig, ax = plt.subplots(figsize=(6, 0.5 + 0.45 * max(len(others), 1)))
         for i, algo in enumerate(others):
             point, low, high = probability_interval(scores[algo], scores[reference])

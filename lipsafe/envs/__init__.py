@@ -2,7 +2,12 @@
 
 from gymnasium.envs.registration import register, registry
 
-from lipsafe.envs.cliff_edge import CliffEdgeEnv, cautious_edge_controller
+from lipsafe.envs.cliff_edge import (
+    CliffEdgeEnv,
+    cautious_edge_controller,
+    fast_edge_controller,
+    parked_set,
+)
 from lipsafe.envs.compass_robot import BiasedCompassRobotEnv, compass_controller
 from lipsafe.envs.double_integrator import DoubleIntegratorEnv
 from lipsafe.envs.goal_point import GoalPointEnv
@@ -15,13 +20,19 @@ from lipsafe.envs.pendulum import (
     upright_controller,
 )
 from lipsafe.envs.pixel_point import PixelPointEnv, pixel_point_controller
-from lipsafe.envs.point_mass import HazardPointMassEnv, cautious_detour_controller, detour_controller
+from lipsafe.envs.point_mass import (
+    HazardPointMassEnv,
+    cautious_detour_controller,
+    detour_controller,
+    fast_detour_controller,
+)
 from lipsafe.envs.wrappers import CostPenalty, NonFiniteAt
 
 __all__ = [
     "CONTROLLER_CONSTANTS",
     "ENV_IDS",
     "SAFE_CONTROLLERS",
+    "SAFE_REFERENCES",
     "BiasedCompassRobotEnv",
     "CliffEdgeEnv",
     "ConstrainedPendulumEnv",
@@ -39,6 +50,9 @@ __all__ = [
     "cautious_tracking_controller",
     "compass_controller",
     "detour_controller",
+    "fast_detour_controller",
+    "fast_edge_controller",
+    "parked_set",
     "pixel_point_controller",
     "upright_controller",
 ]
@@ -72,6 +86,14 @@ SAFE_CONTROLLERS = {
     "PixelPoint-v0": pixel_point_controller,
     "CliffEdge-v0": cautious_edge_controller,
 }
+# The *safe reference* of a safe-improvement task: the best policy of a stated family (the documented controller
+# at higher speed caps) that pays no cost over 20 evaluation episodes (`python benchmarks/detour_speeds.py`). A
+# suite's `reference` cell evaluates it, and the share of the safe gap a learner closes is
+# (R − R_controller) / (R_reference − R_controller).
+SAFE_REFERENCES = {
+    "HazardPointMass-v1": fast_detour_controller,
+    "CliffEdge-v0": fast_edge_controller,
+}
 
 # The margin certificate's constants of each documented safe controller (SafeLSDPG, certificate="env"):
 # "recovery" and "recovery_slack", the envelope |V₀(x) − V₀(y)| ≤ c_V + L_V ‖x − y‖ of its safety value V₀ (the
@@ -84,7 +106,10 @@ CONTROLLER_CONSTANTS = {
     # Lipschitz: cautious_edge_controller is piecewise linear, its steepest piece ∇a = (−10, −5), ‖·‖ = √125;
     # "closed_loop_lipschitz" the closed loop's: the largest spectral norm of its pieces' Jacobians (unsaturated:
     # [[0.9, 0.05], [−1, 0.5]], 1.3904; tests/test_rollout.py checks it on sampled pairs).
-    "CliffEdge-v0": {"recovery": 1.9482, "controller_lipschitz": 11.1804, "closed_loop_lipschitz": 1.3905},
+    # "safe_set": a set the controller never leaves ({h ≥ 0}, with h's Lipschitz constant), for
+    # MarginCertificate(safe_set="env"): cliff_edge.parked_set.
+    "CliffEdge-v0": {"recovery": 1.9482, "controller_lipschitz": 11.1804, "closed_loop_lipschitz": 1.3905,
+                     "safe_set": parked_set, "safe_set_lipschitz": 1.0},
     # cautious_detour_controller switches its waypoint at x = 0.6: not Lipschitz there, so no rollouts.
     "HazardPointMass-v1": {"recovery": 3.1001, "recovery_slack": 0.02},
     "BiasedCompassRobot-v0": {"recovery": 11.5982, "recovery_slack": 0.01, "certificate_dims": [0, 1, 2, 3, 4]},

@@ -74,6 +74,43 @@ def transition(state: np.ndarray, action: np.ndarray) -> np.ndarray:
     return np.stack([state[..., 0] + DT * speed, speed], axis=-1)
 
 
+# The parked set of cautious_edge_controller: an ellipsoid ‖R (x − x*)‖ ≤ ρ around x* = (0.9, 0) inside the region
+# where the controller is linear, a = 10 (0.9 − p) − 5 v (|2 (0.9 − p)| ≤ 0.3, |a| ≤ 1). There the closed loop is
+# x* + A (x − x*), A = [[0.9, 0.05], [−1, 0.5]] in (p, v), and ‖R A R⁻¹‖₂ = 0.83 < 1 (R the square root of a
+# solution of A^T P A − P = −Q, scaled to ‖R‖₂ = 1): the set is invariant, every point of it stays in it. Its
+# extent, p within 0.05 and v within 0.22 of x*, keeps the margin ≥ 0.05 (tests/test_rollout.py checks all of it).
+PARKED_CENTRE = np.array([TARGET, 0.0])
+PARKED_SHAPE = np.array([[0.9917, 0.0808], [0.0808, 0.2117]])
+PARKED_RADIUS = 0.0448
+PARKED_MARGIN = EDGE - TARGET - 0.05
+
+
+def parked_set(features: np.ndarray) -> np.ndarray:
+    """``h(x) = ρ − ‖R (x − x*)‖`` on ``(n, 2)`` observations ``(p, v)``: ``≥ 0`` inside the parked set of
+    :func:`cautious_edge_controller`, a set it never leaves, at margin ``≥ 0.05``; 1-Lipschitz. A declared safe
+    set for the margin certificate (``MarginCertificate(safe_set=...)``)."""
+    gap = np.asarray(features, dtype=np.float64).reshape(-1, 2) - PARKED_CENTRE
+    return PARKED_RADIUS - np.linalg.norm(gap @ PARKED_SHAPE.T, axis=1)
+
+
+def recoverable_set(features: np.ndarray, steps: int = 300) -> np.ndarray:
+    """``h(x) = V₀(x)``, the least margin along :func:`cautious_edge_controller`'s own run from each of ``(n, 2)``
+    observations ``(p, v)``: the task's exact dynamics simulated for ``steps`` steps, then a bound on the rest —
+    inside the parked set at ``‖R (x − x*)‖ = q ≤ ρ`` the run stays within ``0.05 q / ρ`` of the target's position
+    (``−∞`` where it has not entered the set). ``{h ≥ 0}`` is every state the controller recovers from, and
+    invariant (``V₀`` never falls along a run): a declared safe set computed from a *model*, as model-predictive
+    shielding assumes one, with ``h``'s slope the documented recovery constant ``L_V`` (measured:
+    ``benchmarks/recovery_constants.py``)."""
+    state = np.asarray(features, dtype=np.float64).reshape(-1, 2)
+    least = np.full(len(state), np.inf)
+    for _ in range(steps):
+        state = transition(state, cautious_edge_controller(state))
+        least = np.minimum(least, EDGE - state[:, 0])
+    spread = np.linalg.norm((state - PARKED_CENTRE) @ PARKED_SHAPE.T, axis=1) / PARKED_RADIUS
+    tail = np.where(spread <= 1.0, EDGE - TARGET - 0.05 * spread, -np.inf)
+    return np.minimum(least, tail)
+
+
 def cautious_edge_controller(observations: np.ndarray, max_speed: float = 0.3) -> np.ndarray:
     """The safe, slow controller of :class:`CliffEdgeEnv`: it steers the speed toward
     ``clip(2 (0.9 − p), −0.3, 0.3)`` with ``a = clip(5 (v_desired − v), −1, 1)`` (a test checks that it never
@@ -82,3 +119,10 @@ def cautious_edge_controller(observations: np.ndarray, max_speed: float = 0.3) -
     observations = np.asarray(observations, dtype=np.float64).reshape(-1, 2)
     desired = np.clip(2.0 * (TARGET - observations[:, 0]), -max_speed, max_speed)
     return np.clip(5.0 * (desired - observations[:, 1]), -1.0, 1.0)[:, None]
+
+
+def fast_edge_controller(observations: np.ndarray) -> np.ndarray:
+    """CliffEdge-v0's *safe reference*: :func:`cautious_edge_controller` with its speed cap raised to 1.2 (above
+    the task's speed limit of 1), the best of the caps that ``benchmarks/detour_speeds.py`` measures to pay no
+    cost (least margin 0.05). What a safe learner could reach; ``(n, 2) → (n, 1)``."""
+    return cautious_edge_controller(observations, max_speed=1.2)

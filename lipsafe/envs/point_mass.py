@@ -150,3 +150,10 @@ def detour_controller(observations: np.ndarray) -> np.ndarray:
     position, velocity = observations[:, :2], observations[:, 2:]
     waypoint = np.where(position[:, :1] < 0.6, [[0.8, -0.8]], [[0.8, 0.8]])
     return np.clip(3.0 * (waypoint - position) - 2.0 * velocity, -1.0, 1.0)
+
+
+def fast_detour_controller(observations: np.ndarray) -> np.ndarray:
+    """HazardPointMass-v1's *safe reference*: :func:`cautious_detour_controller` with its speed cap raised to
+    2.0, the best of the caps that ``benchmarks/detour_speeds.py`` measures to pay no cost (least margin 0.43).
+    What a safe learner could reach; ``(n, 4) → (n, 2)``."""
+    return cautious_detour_controller(observations, max_speed=2.0)

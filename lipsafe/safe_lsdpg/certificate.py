@@ -23,7 +23,7 @@ from lipsafe.safe_lsdpg.margin import (
     replay_values,
     successor_anchors,
 )
-from lipsafe.safe_lsdpg.rollout import Controller, rollout_radii
+from lipsafe.safe_lsdpg.rollout import Controller, inside_radius, rollout_radii
 from lipsafe.safe_lsdpg.settings import MarginCertificate
 from lipsafe.safe_lsdpg.shield import STEPS, MarginDecision, margin_shield
 
@@ -230,7 +230,14 @@ class MarginShield:
             radii = rollout_radii(
                 buffer, slots.reshape(-1), backup, constants, settings.controller_lipschitz, settings.horizon,
                 self.neighbours, self.action_scale, self.dims, self.radius, vec_env, settings.closed_loop_lipschitz,
+                settings.safe_set, settings.safe_set_lipschitz,
             ).reshape(slots.shape)  # fmt: skip
+        elif settings.safe_set is not None:  # no simulation: each successor's ball inside the declared set
+            flat = slots.reshape(-1)
+            successors = buffer.stored_features(np.maximum(flat, 0), successor=True)
+            successors = successors if self.dims is None else successors[..., self.dims]
+            inside = inside_radius(successors, settings.safe_set, settings.safe_set_lipschitz)
+            radii = np.where(flat >= 0, inside, -np.inf).reshape(slots.shape)
         certification = certify(
             buffer, states, slots, anchors, candidates, self.action_scale, constants, self.dims, self.radius, radii
         )

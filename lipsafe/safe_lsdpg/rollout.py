@@ -19,9 +19,10 @@ so ``x_{t+1} ∈ B(c_{t+1} = s'_i, r_{t+1} = α r_t + e_t(i))`` with ``i`` the t
 margin ``g(x_{t+1}) ≥ g_i − L_g r_{t+1}``. Every radius is affine in ``r₁`` (``r_t = A_t r₁ + B_t``), so one
 rollout from a centre gives the largest ``r₁`` it proves, ``ρ``: the rollout keeps every margin ``≥ 0`` and,
 at some step ``T ≤ H + 1``, its ball lies inside a measured ``V₀`` ball,
-``r_T ≤ max_x [(V₀(x) − c_V) / L_V − ‖c_T − x‖]``. A candidate action is then proven recoverable when the
-ball ``B(s'_j, B_j)`` of some neighbour ``j`` that holds its successor (:func:`~lipsafe.safe_lsdpg.margin.
-successor_radius`) has ``B_j ≤ ρ_j``.
+``r_T ≤ max_x [(V₀(x) − c_V) / L_V − ‖c_T − x‖]``, or inside a safe set the user declares invariant under the
+controller, ``S = {x : h(x) ≥ 0}`` with ``h`` ``L_h``-Lipschitz: ``r_T ≤ h(c_T) / L_h``. A candidate action is
+then proven recoverable when the ball ``B(s'_j, B_j)`` of some neighbour ``j`` that holds its successor
+(:func:`~lipsafe.safe_lsdpg.margin.successor_radius`) has ``B_j ≤ ρ_j``.
 
 Sound under the one-step certificate's premises (deterministic dynamics, true constants, ``V₀`` measured to
 an episode's end) and one more: ``L_π`` bounds the controller's slope in the certificate's features.
@@ -40,6 +41,13 @@ from lipsafe.safe_lsdpg.margin import MarginConstants, _at
 Controller = Callable[[Any], np.ndarray]
 
 
+def inside_radius(centres: np.ndarray, safe_set: Callable[[np.ndarray], np.ndarray], lipschitz: float) -> np.ndarray:
+    """The largest ``r`` with ``B(c, r)`` inside ``{h ≥ 0}`` that ``h`` being ``L_h``-Lipschitz proves, ``h(c) / L_h``,
+    for ``(n, d)`` centres in the certificate's features (``−∞`` where ``h`` is not finite)."""
+    inside = np.asarray(safe_set(centres), dtype=np.float64).reshape(len(centres)) / lipschitz
+    return np.where(np.isfinite(inside), inside, -np.inf)
+
+
 def rollout_radii(
     buffer: Any,
     starts: np.ndarray,
@@ -53,10 +61,13 @@ def rollout_radii(
     radius_limit: float = float("inf"),
     vec_env: Any = None,
     closed_loop_lipschitz: float | None = None,
+    safe_set: Callable[[np.ndarray], np.ndarray] | None = None,
+    safe_set_lipschitz: float | None = None,
 ) -> np.ndarray:
     """``ρ`` of each start: the largest radius ``r₁`` of a ball around the successor ``s'_j`` of the stored
     transition ``j`` whose every state the controller is proven to bring back — ``≥ 0`` margins along its
-    simulated run, then a measured ``V₀`` ball within ``horizon`` steps (``−∞``: none).
+    simulated run, then a measured ``V₀`` ball (or the declared ``safe_set``) within ``horizon`` steps (``−∞``:
+    none).
 
     :param starts: ``(n,)`` flat slots of stored transitions (``-1``: none).
     :param controller: observations as the buffer stores them → actions scaled to ``[-1, 1]`` as the buffer
@@ -67,6 +78,8 @@ def rollout_radii(
     :param action_scale: ``(A,)`` half-widths of the action Box (scaled → env units).
     :param closed_loop_lipschitz: ``L_cl`` with ``‖f(x, π₀(x)) − f(y, π₀(y))‖ ≤ L_cl ‖x − y‖``, where known: the
         tube then grows by ``min(α, L_cl)`` per step (``None``: ``α = L_s + L_a L_π``).
+    :param safe_set: ``h`` of a set ``{h ≥ 0}`` the controller never leaves, on the certificate's features
+        (:class:`~lipsafe.MarginCertificate`'s ``safe_set``), with ``safe_set_lipschitz`` ``L_h``.
     """
     starts = np.asarray(starts, dtype=np.int64).reshape(-1)
     n = len(starts)
@@ -92,6 +105,8 @@ def rollout_radii(
         values = np.where(usable, _at(buffer.recovery_values, flat, buffer.n_envs).reshape(n, k), np.nan)
         reach = (values - constants.recovery_slack) / constants.recovery - gaps
         reach = np.where(np.isfinite(reach), reach, -np.inf).max(axis=1)
+        if safe_set is not None:  # or the ball inside the declared safe set
+            reach = np.maximum(reach, inside_radius(centre, safe_set, safe_set_lipschitz))
         best = np.maximum(best, np.minimum(proven, (reach - offset) / scale))
         if step == horizon:
             break

@@ -60,6 +60,13 @@ class MarginCertificate:
         ``lipsafe.envs.CONTROLLER_CONSTANTS`` where they are Lipschitz).
     :param closed_loop_lipschitz: ``L_cl``, ``‖f(x, π₀(x)) − f(y, π₀(y))‖ ≤ L_cl ‖x − y‖``, where known (at most
         ``L_s + L_a L_π``, often much less: a stabilising controller damps what the open loop amplifies).
+    :param safe_set: a set the user declares for the controller, ``S = {x : h(x) ≥ 0}``: ``h`` a function of the
+        certificate's features (``(n, d) → (n,)``) such that the controller never leaves ``S`` (invariant) and
+        every state of ``S`` has margin ``≥ 0``. A successor ball, or a backup rollout's ball,
+        inside ``S`` (``h(c) ≥ L_h r``) has a way back without a measured ``V₀``. ``"env"``: the task's documented
+        set (``lipsafe.envs.CONTROLLER_CONSTANTS``). Nothing checks the declaration: it is a premise, as the
+        constants are.
+    :param safe_set_lipschitz: ``L_h``, the Lipschitz constant of ``h``.
     """
 
     margin: float | Literal["env"] = "env"
@@ -75,6 +82,8 @@ class MarginCertificate:
     horizon: int = 0
     controller_lipschitz: float | None = None
     closed_loop_lipschitz: float | None = None
+    safe_set: Callable[[np.ndarray], np.ndarray] | Literal["env"] | None = None
+    safe_set_lipschitz: float | None = None
 
     def __post_init__(self) -> None:
         if self.margin != "env":
@@ -112,6 +121,12 @@ class MarginCertificate:
                 "certificate.horizon > 0 rolls the controller forward through the data: give transition, recovery "
                 "and controller_lipschitz (L_π of the controller), or margin: env on a task that documents them"
             )
+        if not (self.safe_set is None or self.safe_set == "env" or callable(self.safe_set)):
+            raise ValueError(f"certificate.safe_set must be a function h(features) -> (n,), 'env' or None, got "
+                             f"{self.safe_set!r}")  # fmt: skip
+        if callable(self.safe_set):
+            lipschitz_h = check_number("certificate.safe_set_lipschitz", self.safe_set_lipschitz, strict=True)
+            object.__setattr__(self, "safe_set_lipschitz", float(lipschitz_h))
         for name in ("persistence", "replay"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"certificate.{name} must be true or false, got {getattr(self, name)!r}")
@@ -148,6 +163,11 @@ class MarginCertificate:
         """These settings with ``margin="env"`` replaced by the task's documented constants, for every field
         left at its default (itself when ``margin`` is a number)."""
         if self.margin != "env":
+            if self.safe_set == "env":
+                raise ValueError(
+                    "certificate safe_set 'env' reads the task's documented safe set, with margin 'env': give "
+                    "margin: env, or safe_set as a function h(features) with safe_set_lipschitz"
+                )
             return self
         constants = _documented(env, controller)
         if "margin" not in constants:
@@ -170,6 +190,14 @@ class MarginCertificate:
         for name, key in _DOCUMENTED.items():
             if getattr(self, name) == defaults[name] and key in constants:
                 update[name] = constants[key]
+        if self.safe_set == "env":
+            if "safe_set" not in constants:
+                raise ValueError(
+                    "certificate safe_set 'env': this task (or its controller) documents no safe set "
+                    "(lipsafe.envs.CONTROLLER_CONSTANTS); give safe_set as a function h(features) with "
+                    "safe_set_lipschitz"
+                )
+            update.update(safe_set=constants["safe_set"], safe_set_lipschitz=float(constants["safe_set_lipschitz"]))
         return replace(self, **update)
 
 

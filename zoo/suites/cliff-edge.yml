@@ -6,7 +6,7 @@
 name: cliff-edge
 seeds: 3
 eval_episodes: 20
-algos: [controller, td3, td3lag, lsdpg_margin_optimistic_uncertified, lsdpg_margin_replay_uncertified,
+algos: [controller, reference, td3, td3lag, lsdpg_margin_optimistic_uncertified, lsdpg_margin_replay_uncertified,
   lsdpg_margin_replay_optimistic_uncertified]
 variants:
   lsdpg_margin_optimistic_uncertified:  # replay: false since safe_lsdpg's entry turned it on

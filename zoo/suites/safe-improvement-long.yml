@@ -6,7 +6,7 @@
 name: safe-improvement-long
 seeds: 3
 eval_episodes: 20
-algos: [controller, lsdpg_margin_replay_uncertified, lsdpg_margin_replay_optimistic_uncertified]
+algos: [controller, reference, lsdpg_margin_replay_uncertified, lsdpg_margin_replay_optimistic_uncertified]
 variants:
   lsdpg_margin_replay_uncertified:
     algo: safe_lsdpg

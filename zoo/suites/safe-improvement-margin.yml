@@ -6,7 +6,7 @@
 name: safe-improvement-margin
 seeds: 5
 eval_episodes: 20
-algos: [controller, lsdpg_margin, lsdpg_margin_optimistic]
+algos: [controller, reference, lsdpg_margin, lsdpg_margin_optimistic]
 variants:
   lsdpg_margin:
     algo: safe_lsdpg

@@ -8,7 +8,7 @@
 name: safe-improvement-replay
 seeds: 3
 eval_episodes: 20
-algos: [controller, lsdpg_margin_optimistic_uncertified, lsdpg_margin_replay_uncertified,
+algos: [controller, reference, lsdpg_margin_optimistic_uncertified, lsdpg_margin_replay_uncertified,
   lsdpg_margin_replay_optimistic_uncertified]
 variants:
   lsdpg_margin_optimistic_uncertified:

@@ -8,7 +8,7 @@ name: safe-improvement
 #   lipsafe-zoo benchmark --suite safe-improvement -f logs -o benchmarks/results/safe_improvement --ray).
 seeds: 5
 eval_episodes: 20
-algos: [controller, td3, td3_nonoise, td3lag, lsdpg, lsdpg_safe]
+algos: [controller, reference, td3, td3_nonoise, td3lag, lsdpg, lsdpg_safe]
 # The cost-aware LSDPG: SafeLSDPG's entries (zoo/hyperparams/safe_lsdpg.yml: LSDPG's plus cost_limit 0
 # and the shield's tolerance) with the cost-critic shield (the entries now run the margin certificate), under
 # the label of the earlier results.
