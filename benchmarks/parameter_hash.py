@@ -47,8 +47,9 @@ def cost_aware_model(**kwargs) -> LSDPG:
         policy_kwargs={"net_arch": [64, 64]},
     )  # fmt: skip
     if hasattr(lipsafe, "ShieldSettings"):
+        shield = kwargs.pop("shield", {})
         settings.update(initial_policy={"policy": cautious_detour_controller, "fit_steps": 200},
-                        shield={"tolerance": 0.05, **kwargs.pop("shield", {})})  # fmt: skip
+                        shield={"tolerance": 0.05, **shield} if isinstance(shield, dict) else shield)  # fmt: skip
     else:
         settings.update(initial_policy=cautious_detour_controller, initial_policy_fit_steps=200,
                         shield_tolerance=0.05, cost_virtual_weight=0.0)  # fmt: skip

@@ -81,7 +81,7 @@ def suite_rows(runs_by_folder: list[list[dict]]) -> list[dict]:
 def suite_table(folders: Path | list[Path]) -> list[str]:
     """Two tables, one figure per cell: the final return (IQM, and its 95 % CI — or the range of the seeds
     where a cell has fewer than 5) and the training cost (IQM; "not reported" for a task without cost)."""
-    from zoo.report import MIN_SEEDS_FOR_CI, safe_gap_shares
+    from zoo.report import MIN_SEEDS_FOR_CI, safe_gap_shares, share_text
 
     folders = folders if isinstance(folders, list) else [folders]
     runs_by_folder = [suite_runs(folder) for folder in folders]
@@ -116,12 +116,13 @@ def suite_table(folders: Path | list[Path]) -> list[str]:
     gapped = [env for env in envs if any(key[1] == env for key in shares)]
     if gapped:  # tasks with a controller and a safe reference row
         tables += ["", "Share of the safe gap closed, `(R − R_controller) / (R_reference − R_controller)` "
-                   "(return IQMs):", "", "| algorithm | " + " | ".join(f"{env} share" for env in gapped) + " |",
+                   "(return IQMs; with the final policy's deployed cost per episode where it pays any):", "",
+                   "| algorithm | " + " | ".join(f"{env} share" for env in gapped) + " |",
                    "|---|" + "---|" * len(gapped)]  # fmt: skip
         for algo in algos:
-            got = [shares.get((algo, env)) for env in gapped]
-            if any(share is not None for share in got):
-                cells = ["—" if v is None else f"{round(v, 2) + 0.0:.0%}" for v in got]  # no "-0%"
+            got = {env: shares[(algo, env)] for env in gapped if (algo, env) in shares}
+            if got:
+                cells = [share_text(got[env], cell[(algo, env)]) if env in got else "—" for env in gapped]
                 tables.append(f"| {algo} | " + " | ".join(cells) + " |")
     return tables
 

@@ -42,7 +42,7 @@ def main() -> None:
                           certificate="env", shield={"coef": 10.0}, learning_starts=1000, batch_size=256,
                           policy_kwargs={"net_arch": [64, 64], "lipschitz_actor": 20.0})  # fmt: skip
         model.learn(3000)
-        buffer, shield = model.replay_buffer, model.margin_shield
+        buffer, shield = model.replay_buffer, model.certifier
         slots = np.arange(1000, 3000)
         obs = buffer.stored_observations(slots)
         dims = model.action_space.shape[0]

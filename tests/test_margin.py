@@ -327,7 +327,7 @@ def test_safe_lsdpg_with_the_margin_certificate_trains_without_cost_or_random_dr
         assert key in logged, key
     model.save(tmp_path / "margin")
     loaded = SafeLSDPG.load(tmp_path / "margin", env=gym.make("CliffEdge-v0"))
-    assert loaded.shield_counts == counts and loaded.margin_shield.constants() == model.margin_shield.constants()
+    assert loaded.shield_counts == counts and loaded.certifier.constants() == model.certifier.constants()
 
 
 def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_path):
@@ -338,17 +338,17 @@ def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_pat
         certificate={"replay": True}, shield={"pull": "uncertified", "coef": 10.0}, **FAST,
     )  # fmt: skip
     replayed = []
-    follow = model.margin_shield._follow_plans
+    follow = model.certifier._follow_plans
 
     def recording(buffer, decision, certification):
-        plans = model.margin_shield.plans.copy()
+        plans = model.certifier.plans.copy()
         after = follow(buffer, decision, certification)
         for env in np.flatnonzero(decision.fallback & ~after.fallback):  # a replayed step: its plan's action
             row, column = divmod(int(plans[env, 0]), buffer.n_envs)
             replayed.append((after.actions[env].copy(), buffer.actions[row, column].copy()))
         return after
 
-    model.margin_shield._follow_plans = recording
+    model.certifier._follow_plans = recording
     no_random_actions(model).learn(2000)
     counts, buffer = model.shield_counts, model.replay_buffer
     assert counts["false_certifications"] == 0 and buffer.costs.sum() == 0 and no_random_actions.calls == 2000
@@ -358,10 +358,10 @@ def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_pat
     steps = buffer.replay_steps[: buffer.pos, 0]
     assert (steps > 0).any() and np.isfinite(buffer.recovery_values[: buffer.pos, 0][steps > 0]).all()
     assert "safety/replayed_fraction" in model.logger.name_to_value
-    del model.margin_shield._follow_plans  # the instance attribute, not the method, would be pickled
+    del model.certifier._follow_plans  # the instance attribute, not the method, would be pickled
     model.save(tmp_path / "replay")
     loaded = SafeLSDPG.load(tmp_path / "replay", env=gym.make("CliffEdge-v0"))
-    assert loaded.certificate.replay and loaded.margin_shield.replay and loaded.shield_counts == counts
+    assert loaded.certificate.replay and loaded.certifier.replay and loaded.shield_counts == counts
 
 
 def test_the_shield_follows_a_replay_then_hands_over_and_counts_a_lost_one():
@@ -412,11 +412,11 @@ def test_the_documented_envelope_is_read_with_its_slack_and_a_given_one_is_kept(
     documented = lipsafe.envs.CONTROLLER_CONSTANTS["HazardPointMass-v1"]
     model = SafeLSDPG("MlpPolicy", "HazardPointMass-v1", initial_policy=cautious_detour_controller,
                       certificate="env", **FAST)  # fmt: skip
-    constants = model.margin_shield.constants()
+    constants = model.certifier.constants()
     assert (constants.recovery, constants.recovery_slack) == (documented["recovery"], documented["recovery_slack"])
     given = SafeLSDPG("MlpPolicy", "HazardPointMass-v1", initial_policy=cautious_detour_controller,
                       certificate={"recovery": 20.0}, **FAST)  # fmt: skip
-    assert given.margin_shield.constants()[3:] == (20.0, 0.0)  # a given L_V comes without the documented slack
+    assert given.certifier.constants()[3:] == (20.0, 0.0)  # a given L_V comes without the documented slack
 
 
 def test_the_refused_rows_pull_the_actor_toward_the_executed_action():
@@ -448,10 +448,10 @@ def test_the_uncertified_pull_asks_the_certificate_about_the_current_actor_by_ha
         mu[::2] = th.where(th.arange(len(mu))[::2, None] % 4 == 0, 1.0, -1.0)
         q_values = model.critic.q1_forward(obs, mu)
     raw = buffer.observations[slots, 0]
-    k = model.margin_shield.neighbours
+    k = model.certifier.neighbours
     near = buffer.nearest_slots(raw, k=k)
     candidates = mu.numpy()[:, None, :].astype(np.float64)
-    shield = model.margin_shield
+    shield = model.certifier
     anchors = successor_anchors(buffer, near, k)
     states = raw.astype(np.float64)
     certification = certify(buffer, states, near, anchors, candidates, shield.action_scale, shield.constants())

@@ -90,7 +90,7 @@ def test_every_state_a_rollout_certifies_is_safe_under_the_true_dynamics(trained
     episode keeps every margin ``≥ 0``; and the rollouts prove some pairs the one-step test does not."""
     model = trained
     assert model.shield_counts["false_certifications"] == 0 and model.replay_buffer.costs.sum() == 0
-    buffer, shield = model.replay_buffer, model.margin_shield
+    buffer, shield = model.replay_buffer, model.certifier
     rng = np.random.default_rng(1)
     rows = rng.integers(0, buffer.pos, 3000)
     states = buffer.observations[rows, 0].astype(np.float64) + rng.normal(0, 0.03, (3000, 2))
@@ -186,7 +186,7 @@ def test_with_a_declared_safe_set_every_certified_state_is_safe(declared):
     model.learn(1800)
     counts = model.shield_counts
     assert counts["false_certifications"] == 0 and model.replay_buffer.costs.sum() == 0
-    buffer, shield = model.replay_buffer, model.margin_shield
+    buffer, shield = model.replay_buffer, model.certifier
     rng = np.random.default_rng(1)
     rows = rng.integers(0, buffer.pos, 3000)
     states = buffer.observations[rows, 0].astype(np.float64) + rng.normal(0, 0.03, (3000, 2))

@@ -138,14 +138,14 @@ def test_shield_overrides_an_actor_that_proposes_unsafe_actions(monkeypatch):
         return np.ones((1, 1), dtype=np.float32), None
 
     monkeypatch.setattr(model, "predict", reckless)
-    original = model._shield_actions
+    original = model.certifier.act
 
-    def spy(buffer_action, fallback):
-        chosen = original(buffer_action, fallback)
-        executed.append((buffer_action.copy(), fallback.copy(), chosen.copy(), model._last_certified.copy()))
-        return chosen
+    def spy(learner, buffer_action, fallback):
+        chosen, refused = original(learner, buffer_action, fallback)
+        executed.append((buffer_action.copy(), fallback.copy(), chosen.copy(), model.certifier._certified.copy()))
+        return chosen, refused
 
-    monkeypatch.setattr(model, "_shield_actions", spy)
+    monkeypatch.setattr(model.certifier, "act", spy)
     model.learn(200, reset_num_timesteps=False)
     assert executed
     for candidate, fallback, chosen, certified in executed:
@@ -253,20 +253,21 @@ def test_the_shield_allows_what_is_left_of_the_episode_budget(monkeypatch):
     """``cost_limit > 0``: the allowance is ``cost_limit − C_episode`` of the running episode. With bounds
     ``U_c(a) = |a|`` and the fallback at 0 (bound 0, tolerance 0), a candidate 0.6 fits a fresh episode's
     budget of 1 and is executed; after 0.5 of cost it is not, and the half step 0.3 is."""
-    from lipsafe.safe_lsdpg import safe_lsdpg
+    from lipsafe.safe_lsdpg import certifiers
     from lipsafe.safe_lsdpg import shield as shield_module
 
     model = SafeLSDPG(
         "MlpPolicy", HazardLine(), cost_limit=1.0, initial_policy=hold, lipschitz={"cost_q": 1.0}, seed=0, **FAST
     ).learn(60)
-    monkeypatch.setattr(safe_lsdpg, "certified_cost_bound", lambda candidates, *args: candidates[..., 0].abs())
+    monkeypatch.setattr(certifiers, "certified_cost_bound", lambda candidates, *args: candidates[..., 0].abs())
     np.testing.assert_allclose(shield_module.remaining_budget(1.0, np.array([0.0, 0.5, 2.0])), [1.0, 0.5, 0.0])
     candidate, fallback = np.array([[0.6]], np.float32), np.array([[0.0]], np.float32)
     model.episode_costs.running[:] = 0.0
-    np.testing.assert_allclose(model._shield_actions(candidate, fallback), [[0.6]])
+    np.testing.assert_allclose(model.certifier.act(model, candidate, fallback)[0], [[0.6]])
     model.episode_costs.running[:] = 0.5
-    np.testing.assert_allclose(model._shield_actions(candidate, fallback), [[0.3]])
-    assert model._last_refused.all() and model._last_certified.all()
+    executed, refused = model.certifier.act(model, candidate, fallback)
+    np.testing.assert_allclose(executed, [[0.3]])
+    assert refused.all() and model.certifier._certified.all()
 
 
 def test_lsdpg_names_the_cost_aware_class_for_each_of_its_keywords_without_a_list_of_them():

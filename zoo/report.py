@@ -137,6 +137,14 @@ def informative(rows: list[dict[str, Any]]) -> dict[str, str]:
     return verdicts
 
 
+def share_text(share: float, row: dict[str, Any]) -> str:
+    """A share of the safe gap as the tables print it, with the deployed cost beside it where the final policy
+    pays any (a share above 1 bought by crossing the hazard is not a safe improvement)."""
+    text = f"{round(share, 2) + 0.0:.0%}"  # no "-0%"
+    cost = row.get("eval_cost_mean", float("nan"))
+    return f"{text} (deployed cost {cost:.2f})" if np.isfinite(cost) and cost > 0 else text
+
+
 def safe_gap_shares(rows: list[dict[str, Any]]) -> dict[tuple[str, str], float]:
     """The share of the safe gap each algorithm closes on each task with a controller and a safe reference row,
     ``(R − R_controller) / (R_reference − R_controller)`` of the return IQMs: 0 is the controller, 1 the best
@@ -239,7 +247,9 @@ def write_results(
         lines += ["", "Share of the safe gap closed, `(R − R_controller) / (R_reference − R_controller)` of the return "
                   "IQMs (the reference: the task's documented safe reference, `lipsafe.envs.SAFE_REFERENCES`):", "",
                   "| env | algo | share of the safe gap |", "|---|---|---|"]  # fmt: skip
-        lines += [f"| {env} | {algo} | {round(share, 2) + 0.0:.0%} |" for (algo, env), share in shares.items()]
+        by_key = {(r["algo"], r["env"]): r for r in rows}
+        lines += [f"| {env} | {algo} | {share_text(share, by_key[(algo, env)])} |"
+                  for (algo, env), share in shares.items()]  # fmt: skip
     goal_rows = [r for r in rows if r["reached_success_0.9"]]
     if goal_rows:
         lines += [

@@ -7,11 +7,14 @@ this class binds them to a replay buffer. It is saved with the model (plain attr
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
+import torch as th
 
 from lipsafe.common.cost_buffers import costs_of, margins_of
+from lipsafe.common.observations import observation_features
 from lipsafe.safe_lsdpg.margin import (
     Certification,
     MarginConstants,
@@ -34,6 +37,28 @@ _ESTIMATE_ROWS = 256
 # are seen on fewer and more similar pairs (on CliffEdge-v0 its envelope ×1.1 let one violation through).
 TRANSITION_FACTOR = 1.1
 RECOVERY_FACTOR = 2.0
+
+
+def check_margins(infos: list[dict[str, Any]], margin_lipschitz: float, step: int) -> None:
+    """Every environment's ``info["margin"]``: present, and one finite number (before anything reads it)."""
+    for env, info in enumerate(infos):
+        if "margin" not in info:
+            raise ValueError(
+                f"the margin certificate (L_g={margin_lipschitz}) needs info['margin'] (the safety margin "
+                f"g(s') of the state reached, >= 0 safe) at every step; env {env} reported none at step "
+                f"{step}: add it to the environment's info (docs/guide.md, 'Your own task'), or "
+                "leave certificate=None"
+            )
+        value = info["margin"]
+        try:
+            margin = float(np.asarray(value, dtype=np.float64).item())
+        except (TypeError, ValueError):
+            margin = None
+        if margin is None or not math.isfinite(margin):
+            raise ValueError(
+                f"info['margin'] must be one finite number (the safety margin g(s') of the state reached, >= 0 "
+                f"safe); env {env} reported {value!r} at step {step}: fix the environment's margin"
+            )
 
 
 class MarginShield:
@@ -135,7 +160,65 @@ class MarginShield:
         self.estimates[name] = found if old is None else np.maximum(old, found)
 
     # ------------------------------------------------------------------ acting
-    def act(
+    # The Certifier interface (lipsafe.safe_lsdpg.certifiers): a refused row teaches only the pull toward what
+    # was executed, and the warm-up's rows (the controller's) are refused rows.
+    pull_only_where_refused = True
+    warm_up_refused = True
+
+    def act(self, model: Any, candidate: np.ndarray, controller: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The executed actions of a :class:`~lipsafe.SafeLSDPG` step (:meth:`decide` on its current states, with
+        the optimistic candidates best first where it explores optimistically), and which were refused."""
+        query = model._stored_observation()
+        states = observation_features(model.observation_space, query, model.n_envs)
+        proposals, actor_index = None, None
+        if model._last_candidates is not None:  # optimistic exploration: its candidates, best first
+            candidates, values = model._last_candidates
+            order = th.argsort(values, dim=1, descending=True)
+            proposals = candidates[th.arange(len(order)).unsqueeze(1), order].numpy().astype(np.float64)
+            candidate = candidates[:, 0].numpy()  # μ(s): the steps toward the controller start from it
+            actor_index = (order == 0).int().argmax(dim=1).numpy()
+        actions = self.decide(
+            model.replay_buffer, states, query, candidate.astype(np.float64), controller.astype(np.float64),
+            model.num_timesteps, model._vec_normalize_env, proposals, actor_index, model._backup,
+        )  # fmt: skip
+        return actions.astype(candidate.dtype), self.last_decision.refused
+
+    def observe(self, model: Any, dones: np.ndarray, infos: list[dict[str, Any]], shielded: bool) -> None:
+        """A step about to be stored: its margins checked, then recorded as part of the controller's run (or not)."""
+        check_margins(infos, self.settings.margin, model.num_timesteps)
+        if shielded:
+            self.shielded_step(model.replay_buffer, dones, infos)
+        else:
+            self.warm_up_step(model.replay_buffer, dones, infos)
+
+    def pulled_rows(self, model: Any, slots: np.ndarray, policy_actions: th.Tensor) -> np.ndarray | None:
+        """Under ``shield={"pull": "uncertified"}``: the sampled rows whose current ``μ(s)`` the certificate does not
+        prove at the stored state (else ``None``: the refused rows)."""
+        if model.shield.pull != "uncertified":
+            return None
+        buffer = model.replay_buffer
+        candidates = policy_actions.detach().cpu().numpy().astype(np.float64)[:, None, :]
+        certified = self.certified(
+            buffer, buffer.stored_features(slots), buffer.stored_observations(slots), candidates,
+            model._vec_normalize_env, model._backup,
+        )  # fmt: skip
+        return ~certified[:, 0]
+
+    def record(self, logger: Any, steps: int) -> None:
+        counts = self.counts
+        logger.record("safety/margin_certified_fraction", counts["margin_certified"] / steps)
+        logger.record("safety/recoverable_fraction", counts["recoverable"] / steps)
+        logger.record("safety/fallback_fraction", counts["fallback"] / steps)
+        logger.record("safety/uncertified_steps", counts["uncertified"])
+        logger.record("safety/replayed_fraction", counts["replayed"] / steps)
+        constants = self.constants()
+        if constants is not None:
+            logger.record("lipschitz/transition_state", constants.state)
+            logger.record("lipschitz/transition_action", constants.action)
+            logger.record("lipschitz/recovery", constants.recovery)
+            logger.record("lipschitz/recovery_slack", constants.recovery_slack)
+
+    def decide(
         self, buffer: Any, states: np.ndarray, query: Any, candidate: np.ndarray, controller: np.ndarray,
         num_timesteps: int, vec_env: Any = None, proposals: np.ndarray | None = None,
         actor_index: np.ndarray | None = None, backup: Controller | None = None,

@@ -7,7 +7,7 @@ never asks which certificate it holds."""
 from __future__ import annotations
 
 import warnings
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch as th
@@ -17,8 +17,8 @@ from lipsafe.lsdpg import intervals
 from lipsafe.safe_lsdpg.settings import ShieldSettings
 from lipsafe.safe_lsdpg.shield import certified_cost_bound, remaining_budget, shield
 
-if TYPE_CHECKING:
-    from lipsafe.safe_lsdpg.safe_lsdpg import SafeLSDPG
+# The learner a certifier serves (lipsafe.SafeLSDPG; not imported here: it imports this module).
+SafeLSDPG = Any
 
 
 class Certifier(Protocol):
@@ -30,7 +30,9 @@ class Certifier(Protocol):
     # What a row the controller executed in the warm-up counts as: refused (its action teaches the actor) or not.
     warm_up_refused: bool
 
-    def act(self, model: SafeLSDPG, candidate: np.ndarray, fallback: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def act(
+        self, model: SafeLSDPG, candidate: np.ndarray, fallback: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The executed actions (scaled) for the actor's ``candidate`` and the controller's ``fallback``, and
         which environments' actor action was refused."""
 
@@ -66,14 +68,17 @@ class CriticShield:
         self._certified = np.zeros(n_envs, dtype=bool)
 
     @th.no_grad()
-    def act(self, model: SafeLSDPG, candidate: np.ndarray, fallback: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def act(
+        self, model: SafeLSDPG, candidate: np.ndarray, fallback: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``candidate`` where certified, else the largest certified step toward it from ``fallback`` (``None``:
         the executed neighbour action of lowest bound), else the fallback."""
         buffer = model.replay_buffer
         live = buffer.size_live()
         if live == 0:
             return candidate, np.zeros(len(candidate), dtype=bool)
-        near = buffer.neighbours(model._stored_observation(), k=min(model.neighbours.k, live), env=model._vec_normalize_env)
+        k = min(model.neighbours.k, live)
+        near = buffer.neighbours(model._stored_observation(), k=k, env=model._vec_normalize_env)
         n, k = near.mask.shape
         neighbour_actions = near.actions.reshape(n, k, -1)
         if self.settings.bound == "critic":  # the ablation: a plain critic threshold, as Recovery RL does

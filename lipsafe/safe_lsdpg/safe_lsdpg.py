@@ -4,18 +4,16 @@ multiplier (docs/design.md §5b).
 A subclass of :class:`~lipsafe.LSDPG` that changes only what a cost budget changes: what is executed
 (:meth:`SafeLSDPG._sample_action`: the shield), what is recorded of a step (its cost), one more critic
 step (the cost critics), the actor's objective (Lagrangian, plus the shield's refusals), the estimates of
-the cost constants, the targets, the logs and what is saved. The shield's formulas are
+the cost constants, the targets, the logs and what is saved. Its certificate is one object, chosen once
+in ``_setup_model`` (:mod:`lipsafe.safe_lsdpg.certifiers`: the cost critic's bound,
+:class:`~lipsafe.safe_lsdpg.certifiers.CriticShield`, or the margin certificate,
+:class:`~lipsafe.safe_lsdpg.certificate.MarginShield`); the shield's formulas are
 :mod:`lipsafe.safe_lsdpg.shield`; the multiplier and the losses are shared with TD3-Lag
 (:mod:`lipsafe.common.lagrange`, :mod:`lipsafe.common.losses`).
-
-Why this module is long: it is the class alone — its parameter documentation and argument checks (about
-a third of it), the two certificates' acting paths (the margin certificate's state is
-:class:`~lipsafe.safe_lsdpg.certificate.MarginShield`), and the cost side of the update.
 """
 
 from __future__ import annotations
 
-import math
 import warnings
 from typing import Any, ClassVar, Literal
 
@@ -24,10 +22,9 @@ import torch as th
 from gymnasium import spaces
 
 from lipsafe.common.controllers import raw_actions
-from lipsafe.common.cost_buffers import costs_of
 from lipsafe.common.lagrange import EpisodeCosts, Lagrange, MultiplierSettings
 from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost, smoothed_target_actions
-from lipsafe.common.observations import feature_size, is_image, observation_features
+from lipsafe.common.observations import feature_size, is_image
 from lipsafe.common.renamed import REMOVED, RENAMED, removed_keyword_error, renamed_keyword_error
 from lipsafe.common.validation import check_number
 from lipsafe.lsdpg import intervals
@@ -36,8 +33,8 @@ from lipsafe.lsdpg.constants import ConstantsSnapshot
 from lipsafe.lsdpg.lsdpg import LSDPG, Info, optimizer_step
 from lipsafe.nn import frozen
 from lipsafe.safe_lsdpg.certificate import MarginShield
+from lipsafe.safe_lsdpg.certifiers import Certifier, CriticShield
 from lipsafe.safe_lsdpg.settings import MarginCertificate, ShieldSettings
-from lipsafe.safe_lsdpg.shield import certified_cost_bound, remaining_budget, shield
 
 
 class SafeLSDPG(LSDPG):
@@ -137,18 +134,13 @@ class SafeLSDPG(LSDPG):
             self.episode_costs = EpisodeCosts(self.n_envs, self.multiplier.window)
         # Which stored transitions the shield changed is kept in the buffer (buffer.shield_refused): saved with it.
         self._last_refused = np.zeros(self.n_envs, dtype=bool)
-        self._last_certified = np.zeros(self.n_envs, dtype=bool)
-        if getattr(self, "_critic_shield_counts", None) is None:
-            self._critic_shield_counts = {"steps": 0, "refused": 0, "certified": 0, "false_certifications": 0}
-        if self.margin_certified:
-            self._setup_margin_certificate()
+        if getattr(self, "certifier", None) is None:  # kept when loading
+            self.certifier: Certifier = (
+                CriticShield(self.shield or ShieldSettings(), self.n_envs) if self.certificate is None
+                else self._margin_certifier()
+            )  # fmt: skip
 
-    @property
-    def margin_certified(self) -> bool:
-        """Whether the shield uses the margin certificate (``certificate`` set) instead of the cost critic."""
-        return self.certificate is not None
-
-    def _setup_margin_certificate(self) -> None:
+    def _margin_certifier(self) -> MarginShield:
         self.certificate = self.certificate.resolved(self.env, self.initial_policy)  # "env": the documented constants
         entries = self.observation_space.spaces.values() if isinstance(self.observation_space, spaces.Dict) else [
             self.observation_space
@@ -165,10 +157,7 @@ class SafeLSDPG(LSDPG):
                 f"certificate dims {list(dims)} name features beyond the observation's {size}; "
                 f"give indices in [0, {size})"
             )
-        if getattr(self, "margin_shield", None) is None:  # kept when loading
-            self.margin_shield = MarginShield(
-                self.certificate, (self.action_space.high - self.action_space.low) / 2.0, self.n_envs
-            )  # fmt: skip
+        return MarginShield(self.certificate, (self.action_space.high - self.action_space.low) / 2.0, self.n_envs)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
@@ -201,36 +190,14 @@ class SafeLSDPG(LSDPG):
         action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
         self._shielded = False
         if not self.shield or self._warming_up(learning_starts):
-            if self.margin_certified:  # the controller acted, not the actor: its rows teach the action executed
+            if self.certifier.warm_up_refused:  # the controller acted, not the actor: its rows teach what it executed
                 self._last_refused = np.full(self.n_envs, True)
             return action, buffer_action
         self._shielded = True
         fallback = None if self.initial_policy is None else self.policy.scale_action(self._initial_policy_action())
-        if self.margin_certified:
-            buffer_action = self._margin_shield_actions(buffer_action, fallback)
-        else:
-            buffer_action = self._shield_actions(buffer_action, fallback)
+        buffer_action, self._last_refused = self.certifier.act(self, buffer_action, fallback)
         self._last_executed = buffer_action
         return self.policy.unscale_action(buffer_action), buffer_action
-
-    def _margin_shield_actions(self, candidate: np.ndarray, controller: np.ndarray) -> np.ndarray:
-        """The executed actions under the margin certificate (:class:`~lipsafe.safe_lsdpg.certificate.MarginShield`)."""
-        states = observation_features(self.observation_space, self._stored_observation(), self.n_envs)
-        proposals, actor_index = None, None
-        if self._last_candidates is not None:  # optimistic exploration: its candidates, best first
-            candidates, values = self._last_candidates
-            order = th.argsort(values, dim=1, descending=True)
-            proposals = candidates[th.arange(len(order)).unsqueeze(1), order].numpy().astype(np.float64)
-            candidate = candidates[:, 0].numpy()  # μ(s): the steps toward the controller start from it
-            actor_index = (order == 0).int().argmax(dim=1).numpy()
-        actions = self.margin_shield.act(
-            self.replay_buffer, states, self._stored_observation(), candidate.astype(np.float64),
-            controller.astype(np.float64), self.num_timesteps, self._vec_normalize_env, proposals, actor_index,
-            self._backup,
-        )  # fmt: skip
-        decision = self.margin_shield.last_decision
-        self._last_refused = decision.refused
-        return actions.astype(candidate.dtype)
 
     def _backup(self, observations: Any) -> np.ndarray:
         """The controller on stored observations (any batch), clipped to the action space as it is executed
@@ -249,59 +216,11 @@ class SafeLSDPG(LSDPG):
         stored action of a replayed way back, ``certificate.replay``) and ``replays_lost`` (a replay whose rows the
         buffer overwrote before it ran). A refused step
         can be certified (a step toward the controller's action was), so refused + certified can exceed steps."""
-        return self.margin_shield.counts if self.margin_certified else self._critic_shield_counts
+        return self.certifier.counts
 
     def _cost_values(self, observations: Any, actions: th.Tensor) -> th.Tensor:
         """Pessimistic cost-to-go ``max_k Q_c,k(s, a)``, ``(rows, 1)``."""
         return pessimistic_cost(self.cost_critic(observations, actions))
-
-    @th.no_grad()
-    def _shield_actions(self, buffer_action: np.ndarray, fallback: np.ndarray | None) -> np.ndarray:
-        """The executed actions: ``buffer_action`` (the deterministic candidate) where certified, else the
-        largest certified step toward it from ``fallback`` (the initial policy's action; ``None``: the
-        executed neighbour action of lowest bound), else the fallback."""
-        live = self.replay_buffer.size_live()
-        if live == 0:
-            return buffer_action
-        near = self.replay_buffer.neighbours(
-            self._stored_observation(), k=min(self.neighbours.k, live), env=self._vec_normalize_env
-        )
-        n, k = near.mask.shape
-        neighbour_actions = near.actions.reshape(n, k, -1)
-        if self.shield.bound == "critic":  # the ablation: a plain critic threshold, as Recovery RL does
-            obs, _ = self.policy.obs_to_tensor(self._last_obs)
-
-            def bound_of(candidates: th.Tensor) -> th.Tensor:
-                m = candidates.shape[1]
-                rows = intervals.map_obs(lambda o: o.repeat_interleave(m, dim=0), obs)
-                return self._cost_values(rows, candidates.reshape(n * m, -1)).reshape(n, m)
-
-        else:
-            flat = intervals.merge_neighbours(near.observations)
-            costs = self._cost_values(flat, neighbour_actions.reshape(n * k, -1)).reshape(n, k)
-            lipschitz = self._cost_lipschitz()
-
-            def bound_of(candidates: th.Tensor) -> th.Tensor:
-                if lipschitz is None:  # no estimate yet: nothing can be certified
-                    return th.full(candidates.shape[:2], float("inf"))
-                return certified_cost_bound(
-                    candidates, neighbour_actions, near.distances, costs, near.mask, lipschitz, self.shield.radius
-                )
-
-        candidate = th.as_tensor(buffer_action, dtype=th.float32)
-        if fallback is None:  # the executed neighbour action with the lowest certified bound
-            bounds = bound_of(neighbour_actions)
-            fallback_t = neighbour_actions[th.arange(n), bounds.argmin(dim=1)]
-        else:
-            fallback_t = th.as_tensor(fallback, dtype=th.float32)
-        budget = th.as_tensor(remaining_budget(self.cost_limit, self.episode_costs.running), dtype=th.float32)
-        decision = shield(candidate, fallback_t, bound_of, budget, self.shield.tolerance)
-        self._last_refused = decision.refused.numpy()
-        self._last_certified = decision.certified.numpy()
-        self.shield_counts["steps"] += n
-        self.shield_counts["refused"] += int(self._last_refused.sum())
-        self.shield_counts["certified"] += int(self._last_certified.sum())
-        return decision.actions.numpy().astype(buffer_action.dtype)
 
     def _cost_lipschitz(self) -> float | None:
         """``L_Qc`` for the shield: given, or the online estimate (``None`` before there is one)."""
@@ -310,60 +229,20 @@ class SafeLSDPG(LSDPG):
 
     def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         super()._observe_step(replay_buffer, dones, infos)
-        if self.margin_certified:
-            self._check_margins(infos)
-            if self._shielded:
-                self.margin_shield.shielded_step(replay_buffer, dones, infos)
-            else:
-                self.margin_shield.warm_up_step(replay_buffer, dones, infos)
-        else:
-            unsafe = costs_of(infos) > 0
-            self.shield_counts["false_certifications"] += int((self._last_certified & unsafe).sum())
-            if not getattr(self, "_warned_margin", False) and any("margin" in info for info in infos):
-                self._warned_margin = True
-                warnings.warn(
-                    "the environment reports info['margin'] but certificate is None, so SafeLSDPG shields with "
-                    "its cost critic, which can pay cost while it learns; pass certificate={'margin': L_g} (the "
-                    "margin's Lipschitz constant), or certificate='env' for a lipsafe task, for the margin certificate",
-                    stacklevel=2,
-                )
+        self.certifier.observe(self, dones, infos, self._shielded)
         replay_buffer.shield_refused[replay_buffer.pos] = self._last_refused
         self._last_refused = np.zeros(self.n_envs, dtype=bool)
-        self._last_certified = np.zeros(self.n_envs, dtype=bool)
         self.episode_costs.add(infos, dones)
 
     def _end_episodes(self, indices: np.ndarray) -> None:
         super()._end_episodes(indices)
         self.episode_costs.drop(indices)
-        if self.margin_certified:
-            self.margin_shield.end_unmeasured(indices)
+        self.certifier.end_unmeasured(indices)
 
     def _close_episodes(self, indices: np.ndarray) -> None:
         super()._close_episodes(indices)
         self.episode_costs.close(indices)
-        if self.margin_certified:  # a way back whose end was not measured proves nothing
-            self.margin_shield.end_unmeasured(indices)
-
-    def _check_margins(self, infos: list[dict[str, Any]]) -> None:
-        """Every environment's ``info["margin"]``: present, and one finite number (before anything reads it)."""
-        for env, info in enumerate(infos):
-            if "margin" not in info:
-                raise ValueError(
-                    f"the margin certificate (L_g={self.certificate.margin}) needs info['margin'] (the safety margin "
-                    f"g(s') of the state reached, >= 0 safe) at every step; env {env} reported none at step "
-                    f"{self.num_timesteps}: add it to the environment's info (docs/guide.md, 'Your own task'), or "
-                    "leave certificate=None"
-                )
-            value = info["margin"]
-            try:
-                margin = float(np.asarray(value, dtype=np.float64).item())
-            except (TypeError, ValueError):
-                margin = None
-            if margin is None or not math.isfinite(margin):
-                raise ValueError(
-                    f"info['margin'] must be one finite number (the safety margin g(s') of the state reached, >= 0 "
-                    f"safe); env {env} reported {value!r} at step {self.num_timesteps}: fix the environment's margin"
-                )
+        self.certifier.end_unmeasured(indices)  # a way back whose end was not measured proves nothing
 
     # ------------------------------------------------------------------ training
     def _optimizers(self) -> list[th.optim.Optimizer]:
@@ -412,27 +291,15 @@ class SafeLSDPG(LSDPG):
             return lagrangian_actor_loss(q_values, cost_values, multiplier), {}
         data = batch.samples
         slots = data.indices.long().numpy()
-        if self.margin_certified and self.shield.pull == "uncertified":
-            refused = self._uncertified_rows(slots, policy_actions)
-        else:
+        refused = self.certifier.pulled_rows(self, slots, policy_actions)
+        if refused is None:  # the rows the shield refused when they were executed
             refused = self.replay_buffer.shield_refused.reshape(-1)[slots]
         refused = th.as_tensor(refused, dtype=policy_actions.dtype).unsqueeze(1)
-        executed = (1.0 - refused) if self.margin_certified else None
+        executed = (1.0 - refused) if self.certifier.pull_only_where_refused else None
         loss = lagrangian_actor_loss(q_values, cost_values, multiplier, executed)
         gap = ((policy_actions - data.actions) ** 2).sum(dim=1, keepdim=True)
         pull = (gap * refused).sum() / refused.sum().clamp(min=1.0)
         return loss + self.shield.coef * pull, {"safety/refused_in_batch": float(refused.mean())}
-
-    def _uncertified_rows(self, slots: np.ndarray, policy_actions: th.Tensor) -> np.ndarray:
-        """``(n,)``: the sampled rows whose current ``μ(s)`` the margin certificate does not prove at the stored
-        state (what ``shield={"pull": "uncertified"}`` pulls)."""
-        buffer = self.replay_buffer
-        candidates = policy_actions.detach().cpu().numpy().astype(np.float64)[:, None, :]
-        certified = self.margin_shield.certified(
-            buffer, buffer.stored_features(slots), buffer.stored_observations(slots), candidates,
-            self._vec_normalize_env, self._backup,
-        )  # fmt: skip
-        return ~certified[:, 0]
 
     @th.no_grad()
     def _update_cost_estimates(self, queried: QueriedRows, ratios: intervals.NeighbourRatios) -> None:
@@ -456,18 +323,7 @@ class SafeLSDPG(LSDPG):
         self.logger.record("safety/shield_fraction", counts["refused"] / steps)
         self.logger.record("safety/certified_fraction", counts["certified"] / steps)
         self.logger.record("safety/false_certifications", counts["false_certifications"])
-        if self.margin_certified:
-            self.logger.record("safety/margin_certified_fraction", counts["margin_certified"] / steps)
-            self.logger.record("safety/recoverable_fraction", counts["recoverable"] / steps)
-            self.logger.record("safety/fallback_fraction", counts["fallback"] / steps)
-            self.logger.record("safety/uncertified_steps", counts["uncertified"])
-            self.logger.record("safety/replayed_fraction", counts["replayed"] / steps)
-            constants = self.margin_shield.constants()
-            if constants is not None:
-                self.logger.record("lipschitz/transition_state", constants.state)
-                self.logger.record("lipschitz/transition_action", constants.action)
-                self.logger.record("lipschitz/recovery", constants.recovery)
-                self.logger.record("lipschitz/recovery_slack", constants.recovery_slack)
+        self.certifier.record(self.logger, steps)
         estimate = self._cost_lipschitz()
         self.logger.record("lipschitz/cost_critic", float("nan") if estimate is None else estimate)
         mean_cost = self.episode_costs.mean()
