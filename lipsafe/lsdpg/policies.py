@@ -215,7 +215,7 @@ class LSDPGPolicy(TD3Policy):
     With ``th.optim.Adam`` / ``AdamW`` and neither ``fused`` nor ``foreach`` in ``optimizer_kwargs``, the
     optimizers are built with ``fused=True``: one kernel per step instead of a Python loop over the
     tensors — the same update up to floating-point rounding, and the largest single saving per update on
-    a CPU (``benchmarks/optimizer_step.py``).)
+    a CPU (``benchmarks/investigations/optimizer_step.py``).)
     """
 
     actor: LipschitzActor

@@ -6,10 +6,15 @@ frames): at initialisation for TD3 and LSDPG with the suite's settings (seeds 0â
 ``best_model.zip`` found under ``--runs`` (a suite's log folder). An actor whose action does not vary
 over the frames executes one constant action everywhere.
 
-    python benchmarks/pixel_diagnostics.py [--runs LOG_FOLDER/pixel-point]
+    python benchmarks/investigations/pixel_diagnostics.py [--runs LOG_FOLDER/pixel-point]
 """
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # benchmarks/: provenance, throughput
 
 import argparse
 from pathlib import Path

@@ -6,10 +6,15 @@ around the methods below, no profiler) accumulate per learner, and the script pr
 environment step for each part. Parts nest (``train`` contains the actor and backward passes, the
 neighbour query is inside the buffer's ``sample``), so they do not add up to the total. One thread.
 
-    OMP_NUM_THREADS=1 python benchmarks/step_profile.py --env HalfCheetah-v5 [--rounds 5] [--block 200]
+    OMP_NUM_THREADS=1 python benchmarks/investigations/step_profile.py --env HalfCheetah-v5 [--rounds 5] [--block 200]
 """
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # benchmarks/: provenance, throughput
 
 import argparse
 import functools

@@ -1,9 +1,14 @@
 """One optimiser step over a 256-256 critic pair's tensors: torch's Adam loop, foreach and fused (issue 23).
 
-OMP_NUM_THREADS=1 python benchmarks/optimizer_step.py --obs-dim 17 --action-dim 6
+OMP_NUM_THREADS=1 python benchmarks/investigations/optimizer_step.py --obs-dim 17 --action-dim 6
 """
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # benchmarks/: provenance, throughput
 
 import argparse
 import json

@@ -4,10 +4,15 @@ Times one training step of the actor network alone (forward in training mode —
 step per layer — and backward) eager and compiled, in one process, interleaved, after warm-up; prints
 the compile time too. The plain SB3-style MLP of the same sizes is the reference.
 
-    OMP_NUM_THREADS=1 python benchmarks/compile_actor.py --obs-dim 17 --action-dim 6 --rounds 5
+    OMP_NUM_THREADS=1 python benchmarks/investigations/compile_actor.py --obs-dim 17 --action-dim 6 --rounds 5
 """
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # benchmarks/: provenance, throughput
 
 import argparse
 import json
