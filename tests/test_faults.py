@@ -427,11 +427,12 @@ def test_an_interrupt_before_training_exits_cleanly_and_leaves_no_folder(tmp_pat
     process = subprocess.Popen(
         [sys.executable, "-m", "zoo", "train", "--algo", "td3_nonoise", "--env", "SlowToMake-v0", "--conf",
          "conf.yml", "--eval-freq", "-1", "--gym-packages", "slowmake"],
-        cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=interruptible,
     )  # fmt: skip
-    deadline = time.time() + 120
+    deadline = time.time() + 300  # a loaded machine (the suite's other workers) can take minutes to start it
     while time.time() < deadline and not (tmp_path / "making").exists():
         time.sleep(0.05)
+    assert (tmp_path / "making").exists(), "the run never reached its training environment"
     process.send_signal(sig)
     _, err = process.communicate(timeout=60)
     assert process.returncode == code, err

@@ -737,3 +737,19 @@ def test_the_saturation_penalty_needs_a_tanh_actor():
     batch = Batch(model.replay_buffer.sample(8, n_neighbour_queries=0), 0, math.inf, virtual=False)
     with pytest.raises(ValueError, match="saturation_coef > 0 penalises the input of the actor's final tanh"):
         model.actor_loss(batch, model._constants())
+
+
+def test_the_constructors_keep_their_surface_small():
+    """LSDPG's keywords are TD3's plus its core and one settings object a feature (at most 35, TD3's 25 among
+    them); SafeLSDPG adds at most 6 of its own; every settings object is also accepted as a dict."""
+    import inspect
+
+    from lipsafe import SafeLSDPG
+
+    own = [k for k in inspect.signature(LSDPG.__init__).parameters if k not in ("self", "unknown")]
+    sb3 = [k for k in inspect.signature(TD3.__init__).parameters if k not in ("self", "n_steps")]
+    assert len(own) <= 35 and set(sb3) <= set(own)
+    added = set(inspect.signature(SafeLSDPG.__init__).parameters) - {
+        "self", "policy", "env", "kwargs", "_init_setup_model"
+    }  # fmt: skip
+    assert added == {"cost_limit", "shield", "lagrangian", "multiplier", "cost_gamma", "certificate"}
