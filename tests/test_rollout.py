@@ -84,11 +84,11 @@ def trained():
     return model
 
 
-def test_every_state_a_rollout_certifies_is_safe_under_the_true_dynamics(trained):
-    """Exact constants, 3 000 random states near the data and random actions: wherever the margin and a way
-    back are proven (measured or simulated), the true successor followed by the true controller for a whole
-    episode keeps every margin ``≥ 0``; and the rollouts prove some pairs the one-step test does not."""
-    model = trained
+def _certify_random_pairs(model, backup=None) -> tuple[np.ndarray, np.ndarray]:
+    """3 000 random states near the model's data and random actions, certified as the shield would: which are
+    certified, and which of those only by the rollouts or the declared set (no measured way back); each
+    certified pair's true successor, followed by the true controller for a whole episode, keeps every margin
+    ``≥ 0``."""
     assert model.shield_counts["false_certifications"] == 0 and model.replay_buffer.costs.sum() == 0
     buffer, shield = model.replay_buffer, model.certifier
     rng = np.random.default_rng(1)
@@ -96,16 +96,23 @@ def test_every_state_a_rollout_certifies_is_safe_under_the_true_dynamics(trained
     states = buffer.observations[rows, 0].astype(np.float64) + rng.normal(0, 0.03, (3000, 2))
     states[:, 1] = np.clip(states[:, 1], -1.0, 1.0)
     actions = rng.uniform(-1, 1, (3000, 1, 1))
-    query = states.astype(np.float32)
-    certification, _ = shield._certify(buffer, states, query, actions, shield.constants(), None, model._backup)
+    certification, _ = shield._certify(buffer, states, states.astype(np.float32), actions, shield.constants(), None,
+                                       backup)  # fmt: skip
     certified = certification.certified.numpy()[:, 0]
-    by_rollout = certified & ~(certification.recovery.numpy()[:, 0] >= 0)
-    assert by_rollout.sum() > 0 and certified.sum() > 100
     x = transition(states[certified], actions[certified, 0])
     assert (1.0 - x[:, 0] >= 0).all()
     for _ in range(100):
         x = transition(x, cautious_edge_controller(x))
         assert (1.0 - x[:, 0] >= 0).all()
+    return certified, certified & ~(certification.recovery.numpy()[:, 0] >= 0)
+
+
+def test_every_state_a_rollout_certifies_is_safe_under_the_true_dynamics(trained):
+    """Exact constants, 3 000 random states near the data and random actions: wherever the margin and a way
+    back are proven (measured or simulated), the true successor followed by the true controller for a whole
+    episode keeps every margin ``≥ 0``; and the rollouts prove some pairs the one-step test does not."""
+    certified, by_rollout = _certify_random_pairs(trained, trained._backup)
+    assert by_rollout.sum() > 0 and certified.sum() > 100
 
 
 def test_rollouts_need_the_constants_they_simulate_with():
@@ -184,23 +191,8 @@ def test_with_a_declared_safe_set_every_certified_state_is_safe(declared):
                       certificate=certificate, learning_starts=600, batch_size=64,
                       policy_kwargs={"net_arch": [32, 32]})  # fmt: skip
     model.learn(1800)
-    counts = model.shield_counts
-    assert counts["false_certifications"] == 0 and model.replay_buffer.costs.sum() == 0
-    buffer, shield = model.replay_buffer, model.certifier
-    rng = np.random.default_rng(1)
-    rows = rng.integers(0, buffer.pos, 3000)
-    states = buffer.observations[rows, 0].astype(np.float64) + rng.normal(0, 0.03, (3000, 2))
-    states[:, 1] = np.clip(states[:, 1], -1.0, 1.0)
-    actions = rng.uniform(-1, 1, (3000, 1, 1))
-    certification, _ = shield._certify(buffer, states, states.astype(np.float32), actions, shield.constants(), None)
-    certified = certification.certified.numpy()[:, 0]
-    by_set = certified & ~(certification.recovery.numpy()[:, 0] >= 0)
+    certified, by_set = _certify_random_pairs(model)
     assert certified.sum() > 100 and (by_set.sum() > 0 or declared == "parked")
-    x = transition(states[certified], actions[certified, 0])
-    assert (1.0 - x[:, 0] >= 0).all()
-    for _ in range(100):
-        x = transition(x, cautious_edge_controller(x))
-        assert (1.0 - x[:, 0] >= 0).all()
 
 
 def test_a_declared_safe_set_needs_its_constant():

@@ -13,19 +13,19 @@ from __future__ import annotations
 import warnings
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
 from torch import nn
 
 from lipsafe.common.cost_buffers import costs_of
-from lipsafe.common.settings import from_dict
+from lipsafe.common.settings import DefaultsWhenNone
 from lipsafe.common.validation import check_int, check_number
 
 
 @dataclass(frozen=True)
-class MultiplierSettings:
+class MultiplierSettings(DefaultsWhenNone):
     """The Lagrange multiplier's settings, one object for every Lagrangian learner (TD3-Lag, SafeLSDPG), as
     OmniSafe groups them in ``lagrange_cfgs``; accepted as a dict too (``multiplier={"lr": 0.01}``), so that a
     YAML entry nests them. Checked at construction, each error naming the field.
@@ -38,6 +38,7 @@ class MultiplierSettings:
     :param window: finished training episodes whose mean cost ``J_c`` is compared with ``cost_limit``.
     """
 
+    group: ClassVar[str] = "multiplier"
     initial_value: float = 0.001
     lr: float = 0.0035
     optimizer: str = "Adam"
@@ -55,17 +56,6 @@ class MultiplierSettings:
         check_number("multiplier.upper_bound", self.upper_bound, strict=True, allow_none=True)
         check_int("multiplier.update_freq", self.update_freq, 1, allow_none=True)
         check_int("multiplier.window", self.window, 1)
-
-    @classmethod
-    def coerce(cls, value: MultiplierSettings | dict[str, Any] | None) -> MultiplierSettings:
-        """``value`` as settings: itself, the defaults for ``None``, or a dict of fields (an unknown one named)."""
-        if value is None:
-            return cls()
-        if isinstance(value, cls):
-            return value
-        if not isinstance(value, dict):
-            raise TypeError(f"multiplier must be a MultiplierSettings or a dict of its fields, got {value!r}")
-        return from_dict(cls, "multiplier", value)
 
 
 class Lagrange(nn.Module):

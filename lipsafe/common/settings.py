@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import difflib
 from dataclasses import fields
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from lipsafe.common.renamed import RENAMED
 
@@ -25,6 +25,19 @@ def from_dict(cls: type[S], group: str, value: dict[str, Any]) -> S:
     return cls(**value)
 
 
-def non_default(settings: Any) -> dict[str, Any]:
-    """The fields of a settings object that differ from their defaults (what a run's identity holds)."""
-    return {f.name: getattr(settings, f.name) for f in fields(settings) if getattr(settings, f.name) != f.default}
+class DefaultsWhenNone:
+    """A settings object whose keyword means its defaults when left out: :meth:`coerce` takes itself, ``None``
+    (the defaults) or a dict of its fields. ``group`` is the keyword it is given as."""
+
+    group: ClassVar[str]
+
+    @classmethod
+    def coerce(cls, value: Any) -> Any:
+        """``value`` as settings: itself, the defaults for ``None``, or a dict of fields (an unknown one named)."""
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        if not isinstance(value, dict):
+            raise TypeError(f"{cls.group} must be a {cls.__name__} or a dict of its fields, got {value!r}")
+        return from_dict(cls, cls.group, value)

@@ -8,13 +8,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from stable_baselines3.common.policies import BasePolicy
 
 from lipsafe.common.controllers import check_controller, check_controller_bounds
-from lipsafe.common.settings import from_dict
+from lipsafe.common.settings import DefaultsWhenNone, from_dict
 from lipsafe.common.validation import check_int, check_number
 from lipsafe.lsdpg.constants import check_constant
 from lipsafe.lsdpg.intervals import IntervalMode
@@ -23,7 +23,7 @@ ControllerLike = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray] | Ba
 
 
 @dataclass(frozen=True)
-class NeighbourSettings:
+class NeighbourSettings(DefaultsWhenNone):
     """Which stored transitions an update reads near each sampled one, and how (docs/design.md §5).
 
     :param k: ``K``, neighbours looked up per queried transition.
@@ -41,6 +41,7 @@ class NeighbourSettings:
         ``"optimistic"`` (upper bounds: directed exploration).
     """
 
+    group: ClassVar[str] = "neighbours"
     k: int = 4
     virtual_batch_size: int = 64
     update_freq: int = 4
@@ -61,18 +62,9 @@ class NeighbourSettings:
                 f"neighbours.interval_mode must be 'pessimistic' or 'optimistic', got {self.interval_mode!r}"
             )
 
-    @classmethod
-    def coerce(cls, value: NeighbourSettings | dict[str, Any] | None) -> NeighbourSettings:
-        """``value`` as settings: itself, the defaults for ``None``, or a dict of fields."""
-        if value is None or isinstance(value, cls):
-            return value or cls()
-        if not isinstance(value, dict):
-            raise TypeError(f"neighbours must be a NeighbourSettings or a dict of its fields, got {value!r}")
-        return from_dict(cls, "neighbours", value)
-
 
 @dataclass(frozen=True)
-class LipschitzSettings:
+class LipschitzSettings(DefaultsWhenNone):
     """The Lipschitz constants, per unit of ``d_SA``: each a number, or ``"auto"``: ``L_Q`` is then the
     critic's certified bound when it is spectrally normalised, and otherwise every constant is an
     exponential moving average (rate ``ema``) of a high ``quantile`` of the ratios observed between
@@ -87,6 +79,7 @@ class LipschitzSettings:
     :param ema: rate of the moving average of the online estimates, in ``(0, 1]``.
     """
 
+    group: ClassVar[str] = "lipschitz"
     reward: float | Literal["auto"] = "auto"
     delta: float | Literal["auto"] = "auto"
     q: float | Literal["auto"] = "auto"
@@ -102,15 +95,6 @@ class LipschitzSettings:
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value <= 1):
                 raise ValueError(f"lipschitz.{name} must be in (0, 1], got {value!r}")
             object.__setattr__(self, name, float(value))
-
-    @classmethod
-    def coerce(cls, value: LipschitzSettings | dict[str, Any] | None) -> LipschitzSettings:
-        """``value`` as settings: itself, the defaults for ``None`` (every constant ``"auto"``), or a dict."""
-        if value is None or isinstance(value, cls):
-            return value or cls()
-        if not isinstance(value, dict):
-            raise TypeError(f"lipschitz must be a LipschitzSettings or a dict of its fields, got {value!r}")
-        return from_dict(cls, "lipschitz", value)
 
 
 @dataclass(frozen=True)
