@@ -6,9 +6,9 @@ pointing at a checkout of any commit.
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware    # shield, multiplier, cost critics
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware \
         --lsdpg-kwargs '{"certificate": "env", "cost_limit": 0.0}'                   # the margin certificate
-    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware \
-        --lsdpg-kwargs '{"certificate": "env", "cost_limit": 0.0, "shield": {"bound": "critic"}}'  # (before issue 48:
-                                                                                  # "shield_bound": "critic")
+    PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --cost-aware --ablation critic_threshold
+        # benchmarks/ablations.py (before issue 48: --lsdpg-kwargs '{"shield": {"bound": "critic"}}';
+        # no_shield: '{"shield": false}', no_multiplier: '{"lagrangian": false}')
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 1500 --td3lag        # TD3-Lag
     PYTHONPATH=<checkout> python benchmarks/parameter_hash.py 600 --env Pendulum-v1 \
         --lsdpg-kwargs '{"exploration": "optimistic"}'                                # more LSDPG arguments
@@ -38,10 +38,14 @@ def fingerprint(module: th.nn.Module) -> str:
     return hashlib.sha1(values.tobytes()).hexdigest()[:10]
 
 
-def cost_aware_model(**kwargs) -> LSDPG:
+def cost_aware_model(ablation: str | None = None, **kwargs) -> LSDPG:
     # SafeLSDPG since the restructuring (issue 31); LSDPG(cost_limit=...) before it. Its settings objects since
     # issue 48 (before them, flat keywords, and the cost critics' virtual rows, removed, off: cost_virtual_weight 0).
     cls = getattr(lipsafe, "SafeLSDPG", LSDPG)
+    if ablation is not None:  # benchmarks/ablations.py, beside this script
+        from ablations import SafeLSDPGAblation
+
+        cls, kwargs = SafeLSDPGAblation, {**kwargs, "ablation": ablation}
     settings = dict(
         learning_rate=1e-3, batch_size=64, gamma=0.98, seed=0, learning_starts=300, cost_limit=1.0,
         policy_kwargs={"net_arch": [64, 64]},
@@ -72,6 +76,7 @@ def main() -> None:
     )
     parser.add_argument("--cost-aware", action="store_true", help="the cost-aware LSDPG on HazardPointMass-v1")
     parser.add_argument("--td3lag", action="store_true", help="TD3-Lag on HazardPointMass-v1")
+    parser.add_argument("--ablation", help="with --cost-aware: an ablation of benchmarks/ablations.py")
     parser.add_argument("--lsdpg-kwargs", type=json.loads, default={}, help="more LSDPG arguments (a JSON object)")
     args = parser.parse_args()
     th.set_num_threads(1)
@@ -82,7 +87,7 @@ def main() -> None:
               f"{fingerprint(model.cost_critic)}")  # fmt: skip
         return
     if args.cost_aware:  # --lsdpg-kwargs override its settings (e.g. the margin certificate)
-        model = cost_aware_model(**args.lsdpg_kwargs)
+        model = cost_aware_model(args.ablation, **args.lsdpg_kwargs)
         model.learn(args.steps)
         print(
             f"{lipsafe.__file__}: actor {fingerprint(model.actor)} critic {fingerprint(model.critic)} "

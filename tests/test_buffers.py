@@ -236,13 +236,16 @@ def test_pickle_round_trip_gives_identical_neighbours(rng):
     buffer = NeighbourReplayBuffer(300, BOX, ACTIONS, device="cpu", n_neighbours=6, big_rebuild=64, small_rebuild=8)
     fill(buffer, rng.uniform(-1, 1, (500, 1, 5)).astype(np.float32), rng)
     queries = rng.uniform(-1, 1, (20, 5)).astype(np.float32)
+    buffer.annotate({"novelty": (np.float32, np.nan), "shield_refused": (bool, False)})
+    buffer.novelty[:7, 0] = 0.5
     before = buffer.neighbours(queries)
     state = pickle.dumps(buffer)
-    annotated = ("costs", "margins", "recovery_values", "shield_refused", "novelty")
+    annotated = ("costs", "margins", "novelty", "shield_refused")
     annotations = sum(getattr(buffer, name).nbytes for name in annotated)
     assert len(state) < 2 * (buffer.observations.nbytes + buffer.next_observations.nbytes) + annotations  # no index
     restored = pickle.loads(state)
     assert restored._index is None
+    assert restored.columns == ("novelty", "shield_refused") and restored.novelty[:7, 0].tolist() == [0.5] * 7
     after = restored.neighbours(queries)
     np.testing.assert_array_equal(before.indices.numpy(), after.indices.numpy())
     np.testing.assert_allclose(before.distances.numpy(), after.distances.numpy())
@@ -361,10 +364,34 @@ def test_neighbour_buffers_carry_the_costs_of_samples_and_neighbours():
         neighbour_steps = batch.neighbour_actions[..., 0].long().numpy()
         np.testing.assert_array_equal(batch.neighbour_costs.numpy(), neighbour_steps % 3)
         assert batch.costs.shape == (16, 1) and batch.neighbour_costs.shape == (16, 3)
-    # A buffer pickled before costs were stored loads with zero costs.
-    state = box.__getstate__()
-    del state["costs"]
-    old = NeighbourReplayBuffer.__new__(NeighbourReplayBuffer)
-    old.__setstate__(state)
-    assert old.costs.shape == (box.buffer_size, 1) and not old.costs.any()
     assert pickle.loads(pickle.dumps(box)).costs.sum() == box.costs.sum()
+
+
+def test_a_learners_columns_exist_only_where_their_owner_does(tmp_path):
+    """The buffer keeps what the task reports; each learner adds the columns it writes, also to a loaded buffer."""
+    from lipsafe import LSDPG, SafeLSDPG
+    from lipsafe.envs import cautious_edge_controller
+
+    buffer = NeighbourReplayBuffer(8, BOX, ACTIONS, device="cpu", n_neighbours=2)
+    assert buffer.columns == () and not hasattr(buffer, "novelty")
+    with pytest.raises(ValueError, match="already has an attribute 'costs'"):
+        buffer.annotate({"costs": (np.float32, 0.0)})
+    buffer.annotate({"novelty": (np.float32, np.nan)})
+    buffer.annotate({"novelty": (np.float64, 0.0)})  # kept as it is: a second owner's call adds nothing
+    assert buffer.novelty.dtype == np.float32 and np.isnan(buffer.novelty).all()
+
+    kwargs = {"learning_starts": 20, "batch_size": 16, "seed": 0, "device": "cpu"}
+    plain = LSDPG("MlpPolicy", "CliffEdge-v0", **kwargs)
+    plain.learn(25)
+    assert plain.replay_buffer.columns == ()
+    plain.save_replay_buffer(tmp_path / "buffer")
+    optimistic = LSDPG("MlpPolicy", "CliffEdge-v0", exploration="optimistic", **kwargs)
+    optimistic.learn(25)
+    assert optimistic.replay_buffer.columns == ("novelty",)
+    safe = SafeLSDPG("MlpPolicy", "CliffEdge-v0", certificate="env", initial_policy=cautious_edge_controller, **kwargs)
+    safe.load_replay_buffer(tmp_path / "buffer")  # written by a learner without them
+    safe.learn(25)
+    assert set(safe.replay_buffer.columns) == {"shield_refused", "recovery_values", "replay_steps"}
+    critic = SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, **kwargs)
+    critic.learn(25)
+    assert critic.replay_buffer.columns == ("shield_refused",)

@@ -752,4 +752,4 @@ def test_the_constructors_keep_their_surface_small():
     added = set(inspect.signature(SafeLSDPG.__init__).parameters) - {
         "self", "policy", "env", "kwargs", "_init_setup_model"
     }  # fmt: skip
-    assert added == {"cost_limit", "shield", "lagrangian", "multiplier", "cost_gamma", "certificate"}
+    assert added == {"cost_limit", "shield", "multiplier", "cost_gamma", "certificate"}

@@ -13,6 +13,7 @@ from lipsafe import MarginCertificate, NeighbourReplayBuffer, SafeLSDPG
 from lipsafe.envs import cautious_edge_controller
 from lipsafe.envs.cliff_edge import LIPSCHITZ_ACTION, LIPSCHITZ_STATE, CliffEdgeEnv, transition
 from lipsafe.safe_lsdpg.margin import (
+    COLUMNS,
     Certification,
     MarginConstants,
     certify,
@@ -96,20 +97,18 @@ def test_the_margin_shield_takes_the_first_certified_step_else_the_controller():
         steps, Certification(th.ones(3, 5), th.ones(3, 5)), np.ones(3, dtype=bool), np.array([True, False, False])
     )  # the controller keeps control where it took over, whatever is certified
     np.testing.assert_allclose(persisting.actions[:, 0], [0.0, 1.0, 1.0])
-    # Unsafe: the actor's own action was checked and its margin is not proven (row 0); not where only its
-    # way back is missing (rows 1, 2), nor where the controller persists, nor where nothing is certifiable.
-    assert decision.unsafe.tolist() == [True, False, False]
-    assert persisting.unsafe.tolist() == [False, False, False]
-    assert margin_shield(steps, None, np.ones(3, dtype=bool), np.zeros(3, dtype=bool)).unsafe.tolist() == [False] * 3
-    # With the actor's action second among two proposals (row 0's proposals: -1.0 fails, 0.2 passes).
+    # With the actor's action second among two proposals (row 0's proposals: -1.0 fails, 0.2 passes): executing
+    # any proposal is no refusal.
     second = margin_shield(steps, Certification(margin, recovery), np.ones(3, dtype=bool), np.zeros(3, dtype=bool),
-                           proposals=2, actor_index=np.array([1, 0, 0]))  # fmt: skip
-    assert second.unsafe.tolist() == [False, False, False] and second.refused.tolist() == [False, True, True]
+                           proposals=2)  # fmt: skip
+    assert second.refused.tolist() == [False, True, True]
 
 
 # ---------------------------------------------------------------- executed transitions
 def _buffer(size: int = 64) -> NeighbourReplayBuffer:
-    return NeighbourReplayBuffer(size, SPACE.observation_space, SPACE.action_space, n_neighbours=4)
+    buffer = NeighbourReplayBuffer(size, SPACE.observation_space, SPACE.action_space, n_neighbours=4)
+    buffer.annotate(COLUMNS)  # the certificate's columns, as SafeLSDPG's learn() adds them
+    return buffer
 
 
 def _add(buffer, state, action, done=False, timeout=False, successor=None):
@@ -379,7 +378,7 @@ def test_the_shield_follows_a_replay_then_hands_over_and_counts_a_lost_one():
     shield = MarginShield(settings, np.ones(1), n_envs=1)
     shield.persisting[:] = False
     nothing = np.zeros(1, dtype=bool)
-    fallback = MarginDecision(np.array([[0.9]]), ~nothing, nothing, ~nothing, nothing, nothing, nothing, nothing,
+    fallback = MarginDecision(np.array([[0.9]]), ~nothing, nothing, ~nothing, nothing, nothing, nothing,
                               np.array([-1]))  # fmt: skip
     shield.plans[0] = (1, 2)  # the last certified step was proven through row 1's replay (2 steps left)
     executed = [shield._follow_plans(buffer, fallback, None) for _ in range(3)]
@@ -437,8 +436,9 @@ def test_the_uncertified_pull_asks_the_certificate_about_the_current_actor_by_ha
 
     model = SafeLSDPG(
         "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0,
-        shield={"pull": "uncertified", "coef": 3.0}, lagrangian=False, **FAST,
+        shield={"pull": "uncertified", "coef": 3.0}, multiplier={"initial_value": 0.5}, **FAST,
     ).learn(700)  # fmt: skip
+    assert model._multiplier() == 0.5  # no cost (cost_limit 0): λ kept; it weighs the cost critic below
     buffer = model.replay_buffer
     batch = Batch(buffer.sample(32, n_neighbour_queries=0), 0, math.inf, virtual=False)
     obs, stored_actions = batch.samples.observations, batch.samples.actions
@@ -447,6 +447,7 @@ def test_the_uncertified_pull_asks_the_certificate_about_the_current_actor_by_ha
         mu = model.actor(obs)
         mu[::2] = th.where(th.arange(len(mu))[::2, None] % 4 == 0, 1.0, -1.0)
         q_values = model.critic.q1_forward(obs, mu)
+        costs = model.cost_critic.q1_forward(obs, mu)
     raw = buffer.observations[slots, 0]
     k = model.certifier.neighbours
     near = buffer.nearest_slots(raw, k=k)
@@ -459,7 +460,8 @@ def test_the_uncertified_pull_asks_the_certificate_about_the_current_actor_by_ha
     assert 0 < certified.sum() < len(certified)  # both kinds of rows, so a wrong mask changes the value
     pulled = th.as_tensor(~certified, dtype=th.float32).unsqueeze(1)
     gap = ((mu - stored_actions) ** 2).sum(dim=1, keepdim=True)
-    expected = (-q_values * (1 - pulled)).sum() / (1 - pulled).sum() + 3.0 * (gap * pulled).sum() / pulled.sum()
+    lagrangian = (-q_values + 0.5 * costs) / 1.5
+    expected = (lagrangian * (1 - pulled)).sum() / (1 - pulled).sum() + 3.0 * (gap * pulled).sum() / pulled.sum()
     loss, info = model.policy_objective(batch, mu, q_values)
     assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
     assert info["safety/refused_in_batch"] == pytest.approx(float(pulled.mean()))

@@ -10,7 +10,7 @@ import torch as th
 from lipsafe import MarginCertificate, NeighbourReplayBuffer, SafeLSDPG
 from lipsafe.envs import CONTROLLER_CONSTANTS, cautious_edge_controller
 from lipsafe.envs.cliff_edge import LIPSCHITZ_ACTION, LIPSCHITZ_STATE, CliffEdgeEnv, transition
-from lipsafe.safe_lsdpg.margin import MarginConstants
+from lipsafe.safe_lsdpg.margin import COLUMNS, MarginConstants
 from lipsafe.safe_lsdpg.rollout import rollout_radii
 
 th.set_num_threads(1)
@@ -23,6 +23,7 @@ def _chain() -> tuple[NeighbourReplayBuffer, np.ndarray]:
     """Row 0: (0, 0) with a = 0.5; row 1: the controller's step from row 0's successor; row 2 starts where row 1
     ended, and only row 2's state has a measured V₀ (0.2)."""
     buffer = NeighbourReplayBuffer(16, SPACE.observation_space, SPACE.action_space, n_neighbours=3)
+    buffer.annotate(COLUMNS)
     state = np.array([0.0, 0.0])
     for action in (0.5, None, -1.0):
         action = cautious_edge_controller(state[None])[0] if action is None else np.array([action])

@@ -972,7 +972,8 @@ def test_a_dead_local_workers_trial_is_failed_on_journal_storage(tmp_path):
 def test_help_lists_every_algorithm_without_importing_torch():
     from zoo.names import ALGO_NAMES
 
-    assert set(ALGO_NAMES) == set(ALGOS)
+    product = {name for name, spec in ALGOS.items() if spec.cls.__module__.startswith(("lipsafe", "stable_"))}
+    assert set(ALGO_NAMES) == product  # (a package a suite imports may register more: benchmarks/ablations.py)
     code = "import sys; from zoo.cli import make_parser; make_parser().format_help(); print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"

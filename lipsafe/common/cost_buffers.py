@@ -52,10 +52,10 @@ class CostDictReplayBufferSamples(NamedTuple):
 
 
 class CostStorage:
-    """Keeps what the safety and exploration machinery annotates each transition with beside a replay
-    buffer's rewards (mixed into SB3 buffer classes): ``costs``, ``margins`` (reported by the task),
-    ``recovery_values``, ``replay_steps``, ``shield_refused`` and ``novelty`` (written by the learners), each
-    ``[row, env]``."""
+    """Keeps what the task reports of each transition beside a replay buffer's rewards (mixed into SB3 buffer
+    classes): ``costs`` and ``margins``, ``[row, env]``. What a learner writes beside them is its own
+    column (:meth:`annotate`): SafeLSDPG's ``shield_refused``, the margin certificate's ``recovery_values`` and
+    ``replay_steps``, optimistic exploration's ``novelty``; each exists only where its owner does."""
 
     buffer_size: int
     n_envs: int
@@ -64,27 +64,18 @@ class CostStorage:
     def _init_costs(self) -> None:
         self.costs = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
         self.margins = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
-        # The safe controller's measured safety value at each stored state (SafeLSDPG's margin certificate).
-        self.recovery_values = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
-        # Steps of executed actions from each stored state to where the controller took over, where its
-        # recovery value is a replay's (SafeLSDPG(certificate={"replay": True})); 0: the controller's own, or none.
-        self.replay_steps = np.zeros((self.buffer_size, self.n_envs), dtype=np.int32)
-        # Whether a shield executed something else than the actor's action (SafeLSDPG's refusals).
-        self.shield_refused = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
-        # How new each pair was when stored: its d_SA to the nearest one before it (optimistic exploration).
-        self.novelty = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
+        self.columns: tuple[str, ...] = ()
 
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        if "costs" not in state:  # a buffer pickled before costs were stored: they count 0
-            self._init_costs()
-        for name in ("margins", "recovery_values", "novelty"):  # pickled before these were stored: none known
-            if name not in state:
-                setattr(self, name, np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32))
-        if "replay_steps" not in state:
-            self.replay_steps = np.zeros((self.buffer_size, self.n_envs), dtype=np.int32)
-        if "shield_refused" not in state:
-            self.shield_refused = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
+    def annotate(self, columns: dict[str, tuple[type, Any]]) -> None:
+        """Add each ``name: (dtype, fill)`` column, ``[row, env]``, that the buffer does not hold yet (an owner
+        calls it when it sets up, and again on a loaded buffer); the columns pickle with the buffer."""
+        for name, (dtype, fill) in columns.items():
+            if name in self.columns:
+                continue
+            if hasattr(self, name):
+                raise ValueError(f"the buffer already has an attribute {name!r}: name the column otherwise")
+            setattr(self, name, np.full((self.buffer_size, self.n_envs), fill, dtype=dtype))
+            self.columns = (*self.columns, name)
 
     def _store_costs(self, infos: list[dict[str, Any]]) -> None:
         """Called before the parent's ``add``, while ``pos`` is the row being written: the step's

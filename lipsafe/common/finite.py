@@ -20,6 +20,7 @@ from typing import Any, Literal
 
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
 from lipsafe.common.cost_buffers import costs_of
@@ -124,7 +125,7 @@ class CheckedTransitions:
         """Episodes the environment ended on a skipped step: they finish with what their passed steps
         counted (the skipped step's own values are unknown), so that the next episode is not merged into them."""
 
-    def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+    def _observe_step(self, replay_buffer: ReplayBuffer, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         """What a learner records of a step that passed the check, before it is stored (``replay_buffer.pos``
         is still the row it goes to): the Lagrangian learners' episode costs, the shield's bookkeeping."""
 

@@ -33,7 +33,6 @@ from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
 from lipsafe.common.buffers import DictObservations, NeighbourReplayBufferSamples, Neighbours, NeighbourSearch
-from lipsafe.common.cost_buffers import CostStorage
 
 GOAL_KEYS = ("achieved_goal", "desired_goal")
 
@@ -124,7 +123,7 @@ class NeighbourHerReplayBuffer(DictObservations, NeighbourSearch, HerReplayBuffe
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        CostStorage.__setstate__(self, state)
+        self.__dict__.update(state)
         self.env = None
 
     # ---------------------------------------------------------------- storage

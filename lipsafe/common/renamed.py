@@ -42,7 +42,6 @@ RENAMED: dict[str, tuple[str, str]] = {
     "shield_tolerance": ("shield", "tolerance"),
     "shield_coef": ("shield", "coef"),
     "shield_pull": ("shield", "pull"),
-    "shield_bound": ("shield", "bound"),
 }
 _CLASSES = {
     "multiplier": "lipsafe.MultiplierSettings",
@@ -65,6 +64,11 @@ REMOVED: dict[str, str] = {
     "optimistic_critic": "optimism in the executed action only: its deployed actors crossed the hazard or stalled",
     "cost_virtual_weight": "the cost critics' interval rows: inert on the safe-improvement ablation",
     "lipschitz_cost": "L_C served only the cost critics' interval rows, inert on the safe-improvement ablation",
+    # Ablation switches, out of the product's constructor: benchmarks/ablations.py runs them.
+    "lagrangian": "λ = 0 paid 540 training cost against 172 on ConstrainedPendulum-v1; the ablation is "
+    "SafeLSDPGAblation(ablation='no_multiplier') in benchmarks/ablations.py",
+    "shield_bound": "a plain cost-critic threshold paid 50-580 training cost where the Lipschitz bound paid 0-172; "
+    "the ablation is SafeLSDPGAblation(ablation='critic_threshold') in benchmarks/ablations.py",
 }
 
 

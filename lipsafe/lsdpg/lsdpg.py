@@ -45,6 +45,7 @@ from lipsafe.common.controllers import (
     controller_path,
     import_controller,
 )
+from lipsafe.common.cost_buffers import CostStorage
 from lipsafe.common.ensemble import stack_separate_critics
 from lipsafe.common.finite import CheckedTransitions, NonFinite, check_nonfinite
 from lipsafe.common.losses import clipped_double_q_loss, smoothed_target_actions
@@ -409,6 +410,8 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
                 f"{name}.load(path, env, initial_policy=...)"
             )
         out = super()._setup_learn(*args, **kwargs)
+        if isinstance(self.replay_buffer, CostStorage):  # a new or a loaded buffer: the columns this learner writes
+            self.replay_buffer.annotate(self._buffer_columns())
         if self._warming_up(self.learning_starts):  # the controller's contract, on the first observation,
             self._initial_policy_action()  # before anything is executed
         return out
@@ -442,7 +445,11 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self._last_executed = buffer_action
         return self.policy.unscale_action(buffer_action), buffer_action
 
-    def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+    def _buffer_columns(self) -> dict[str, tuple[type, Any]]:
+        """The columns this learner writes beside each stored transition (:meth:`CostStorage.annotate`)."""
+        return {} if self.exploration is None else {"novelty": (np.float32, np.nan)}
+
+    def _observe_step(self, replay_buffer: ReplayBuffer, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         """Under optimistic exploration, how new the executed pair is: its ``d_SA`` to the nearest stored
         one (before it is stored), kept beside it in the buffer (``buffer.novelty``) for the critic's bonus."""
         if self.exploration is None:

@@ -16,6 +16,8 @@ import torch as th
 from lipsafe.common.cost_buffers import costs_of, margins_of
 from lipsafe.common.observations import observation_features
 from lipsafe.safe_lsdpg.margin import (
+    COLUMNS,
+    CertificateBuffer,
     Certification,
     MarginConstants,
     certify,
@@ -69,6 +71,8 @@ class MarginShield:
     :param n_envs: environments.
     """
 
+    columns = COLUMNS
+
     def __init__(self, settings: MarginCertificate, action_scale: np.ndarray, n_envs: int) -> None:
         if settings.margin == "env":
             raise ValueError("MarginShield needs resolved settings: MarginCertificate.resolved(env) first")
@@ -115,11 +119,11 @@ class MarginShield:
             self.margin_lipschitz, float(transition[0]), float(transition[1]), float(recovery), self.recovery_slack
         )
 
-    def _features(self, buffer: Any, slots: np.ndarray, successor: bool = False) -> np.ndarray:
+    def _features(self, buffer: CertificateBuffer, slots: np.ndarray, successor: bool = False) -> np.ndarray:
         features = buffer.stored_features(slots, successor)
         return features if self.dims is None else features[:, self.dims]
 
-    def estimate(self, buffer: Any, vec_env: Any) -> None:
+    def estimate(self, buffer: CertificateBuffer, vec_env: Any) -> None:
         """Estimate the ``"auto"`` constants from stored pairs (evenly spaced rows and their nearest
         neighbours: no random draw), never lowering an earlier estimate."""
         live = buffer.size_live()
@@ -170,16 +174,15 @@ class MarginShield:
         the optimistic candidates best first where it explores optimistically), and which were refused."""
         query = model._stored_observation()
         states = observation_features(model.observation_space, query, model.n_envs)
-        proposals, actor_index = None, None
+        proposals = None
         if model._last_candidates is not None:  # optimistic exploration: its candidates, best first
             candidates, values = model._last_candidates
             order = th.argsort(values, dim=1, descending=True)
             proposals = candidates[th.arange(len(order)).unsqueeze(1), order].numpy().astype(np.float64)
             candidate = candidates[:, 0].numpy()  # μ(s): the steps toward the controller start from it
-            actor_index = (order == 0).int().argmax(dim=1).numpy()
         actions = self.decide(
             model.replay_buffer, states, query, candidate.astype(np.float64), controller.astype(np.float64),
-            model.num_timesteps, model._vec_normalize_env, proposals, actor_index, model._backup,
+            model.num_timesteps, model._vec_normalize_env, proposals, model._backup,
         )  # fmt: skip
         return actions.astype(candidate.dtype), self.last_decision.refused
 
@@ -219,9 +222,9 @@ class MarginShield:
             logger.record("lipschitz/recovery_slack", constants.recovery_slack)
 
     def decide(
-        self, buffer: Any, states: np.ndarray, query: Any, candidate: np.ndarray, controller: np.ndarray,
+        self, buffer: CertificateBuffer, states: np.ndarray, query: Any, candidate: np.ndarray, controller: np.ndarray,
         num_timesteps: int, vec_env: Any = None, proposals: np.ndarray | None = None,
-        actor_index: np.ndarray | None = None, backup: Controller | None = None,
+        backup: Controller | None = None,
     ) -> np.ndarray:  # fmt: skip
         """The executed actions: :func:`~lipsafe.safe_lsdpg.shield.margin_shield` of the actor's ``candidate``
         and the ``controller``'s action, scaled to ``[-1, 1]``.
@@ -230,7 +233,6 @@ class MarginShield:
         :param query: the current observations as the buffer stores them (its neighbour queries).
         :param proposals: ``(n, P, A)`` the actor's proposals, best first (optimistic exploration), tried
             before the steps from ``candidate`` toward the controller's action.
-        :param actor_index: ``(n,)`` where the actor's own action is among ``proposals`` (``None``: first).
         :param backup: the controller on stored observations, scaled actions out: what backup rollouts
             simulate (``settings.horizon > 0``).
         """
@@ -255,7 +257,7 @@ class MarginShield:
                     buffer, states, slots, constants.recovery, self.dims, constants.recovery_slack
                 )
                 recoverable = np.where(unknown, proven, recoverable)
-        decision = margin_shield(steps, certification, recoverable, self.persisting, n_proposals, actor_index)
+        decision = margin_shield(steps, certification, recoverable, self.persisting, n_proposals)
         if self.replay:
             decision = self._follow_plans(buffer, decision, certification)
         self.last_decision = decision
@@ -272,7 +274,7 @@ class MarginShield:
         return decision.actions
 
     def _follow_plans(
-        self, buffer: Any, decision: MarginDecision, certification: Certification | None
+        self, buffer: CertificateBuffer, decision: MarginDecision, certification: Certification | None
     ) -> MarginDecision:
         """Where nothing was certified but the last certified step was proven through a replay, execute the
         replay's next stored action instead of handing over to the controller; where a step is certified,
@@ -301,8 +303,8 @@ class MarginShield:
         return decision._replace(actions=actions, fallback=fallback)
 
     def _certify(
-        self, buffer: Any, states: np.ndarray, query: Any, candidates: np.ndarray, constants: MarginConstants,
-        vec_env: Any, backup: Controller | None = None,
+        self, buffer: CertificateBuffer, states: np.ndarray, query: Any, candidates: np.ndarray,
+        constants: MarginConstants, vec_env: Any, backup: Controller | None = None,
     ) -> tuple[Certification, np.ndarray]:  # fmt: skip
         k = min(self.neighbours, buffer.size_live())
         slots = buffer.nearest_slots(query, k=k, env=vec_env)
@@ -327,7 +329,7 @@ class MarginShield:
         return certification, slots
 
     def certified(
-        self, buffer: Any, states: np.ndarray, query: Any, candidates: np.ndarray, vec_env: Any = None,
+        self, buffer: CertificateBuffer, states: np.ndarray, query: Any, candidates: np.ndarray, vec_env: Any = None,
         backup: Controller | None = None,
     ) -> np.ndarray:  # fmt: skip
         """``(n, M)``: whether the data prove each candidate action (``(n, M, A)``, scaled to ``[-1, 1]``) at
@@ -341,13 +343,13 @@ class MarginShield:
         return certification.certified.numpy()
 
     # ------------------------------------------------------------------ recording
-    def warm_up_step(self, buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+    def warm_up_step(self, buffer: CertificateBuffer, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         """A step of the controller before learning starts: part of its measured runs. The controller is safe
         from the task's start states (the premise): its states are inside its safe region."""
         self.recoverable = [True] * len(dones)
         self._record(buffer, dones, infos, controller=np.ones(len(dones), dtype=bool))
 
-    def shielded_step(self, buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> np.ndarray:
+    def shielded_step(self, buffer: CertificateBuffer, dones: np.ndarray, infos: list[dict[str, Any]]) -> np.ndarray:
         """A shielded step about to be stored; returns which environments' executed action was certified."""
         decision = self.last_decision
         certified = decision.certified if decision is not None else np.zeros(len(dones), dtype=bool)
@@ -371,7 +373,9 @@ class MarginShield:
             self.segments[env] = []
             self.plans[env] = -1
 
-    def _record(self, buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]], controller: np.ndarray) -> None:
+    def _record(
+        self, buffer: CertificateBuffer, dones: np.ndarray, infos: list[dict[str, Any]], controller: np.ndarray
+    ) -> None:
         """Extend each environment's controller run with this step, or start one (a step of anything else ends
         it unmeasured); at an episode's end, write the run's safety values into the buffer. Called before the
         step is stored, while ``buffer.pos`` is its row: nothing is measured from that row yet."""
@@ -394,7 +398,7 @@ class MarginShield:
                 self.segments[env] = []
                 self.plans[env] = -1
 
-    def _finish(self, buffer: Any, env: int, last_margin: float) -> None:
+    def _finish(self, buffer: CertificateBuffer, env: int, last_margin: float) -> None:
         run = self.runs[env]
         if not run:
             return

@@ -7,11 +7,13 @@ never asks which certificate it holds."""
 from __future__ import annotations
 
 import warnings
-from typing import Any, Protocol
+from collections.abc import Callable
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 import torch as th
 
+from lipsafe.common.buffers import Neighbours
 from lipsafe.common.cost_buffers import costs_of
 from lipsafe.lsdpg import intervals
 from lipsafe.safe_lsdpg.settings import ShieldSettings
@@ -25,6 +27,8 @@ class Certifier(Protocol):
     """What SafeLSDPG's shield asks of a certificate."""
 
     counts: dict[str, int]
+    # The columns it writes beside each stored transition (``name: (dtype, fill)``, the buffer's ``annotate``).
+    columns: dict[str, tuple[type, Any]]
     # Whether a refused row teaches only the pull: the policy objective is averaged over the executed rows.
     pull_only_where_refused: bool
     # What a row the controller executed in the warm-up counts as: refused (its action teaches the actor) or not.
@@ -52,13 +56,14 @@ class Certifier(Protocol):
 class CriticShield:
     """The cost critic's bound: ``U_c(s, a) = min_j [max_k Q_c,k(s_j, a_j) + L_Qc · d_SA]`` over the executed
     neighbours within ``settings.radius`` must fit the episode's remaining budget (or the fallback's own bound
-    plus ``settings.tolerance``); ``settings.bound="critic"`` is the ablation's plain threshold on the cost
-    critic. Not a proof: a cost critic reads zero before the first cost (its false certifications are counted).
+    plus ``settings.tolerance``). Not a proof: a cost critic reads zero before the first cost (its false
+    certifications are counted).
 
     :param settings: the shield's settings.
     :param n_envs: environments.
     """
 
+    columns: ClassVar[dict[str, tuple[type, Any]]] = {}  # nothing beside the costs
     pull_only_where_refused = False
     warm_up_refused = False
 
@@ -81,26 +86,7 @@ class CriticShield:
         near = buffer.neighbours(model._stored_observation(), k=k, env=model._vec_normalize_env)
         n, k = near.mask.shape
         neighbour_actions = near.actions.reshape(n, k, -1)
-        if self.settings.bound == "critic":  # the ablation: a plain critic threshold, as Recovery RL does
-            obs, _ = model.policy.obs_to_tensor(model._last_obs)
-
-            def bound_of(candidates: th.Tensor) -> th.Tensor:
-                m = candidates.shape[1]
-                rows = intervals.map_obs(lambda o: o.repeat_interleave(m, dim=0), obs)
-                return model._cost_values(rows, candidates.reshape(n * m, -1)).reshape(n, m)
-
-        else:
-            flat = intervals.merge_neighbours(near.observations)
-            costs = model._cost_values(flat, neighbour_actions.reshape(n * k, -1)).reshape(n, k)
-            lipschitz = model._cost_lipschitz()
-
-            def bound_of(candidates: th.Tensor) -> th.Tensor:
-                if lipschitz is None:  # no estimate yet: nothing can be certified
-                    return th.full(candidates.shape[:2], float("inf"))
-                return certified_cost_bound(
-                    candidates, neighbour_actions, near.distances, costs, near.mask, lipschitz, self.settings.radius
-                )
-
+        bound_of = self._bounds(model, near, neighbour_actions)
         proposed = th.as_tensor(candidate, dtype=th.float32)
         if fallback is None:  # the executed neighbour action with the lowest certified bound
             bounds = bound_of(neighbour_actions)
@@ -114,6 +100,44 @@ class CriticShield:
         self.counts["refused"] += int(refused.sum())
         self.counts["certified"] += int(self._certified.sum())
         return decision.actions.numpy().astype(candidate.dtype), refused
+
+    def _bounds(
+        self, model: SafeLSDPG, near: Neighbours, neighbour_actions: th.Tensor
+    ) -> Callable[[th.Tensor], th.Tensor]:
+        """``(n, M, action_dim)`` candidates → ``(n, M)`` certified cost-to-go ``U_c`` (``+∞`` before ``L_Qc`` has
+        an estimate)."""
+        n, k = near.mask.shape
+        flat = intervals.merge_neighbours(near.observations)
+        costs = model._cost_values(flat, neighbour_actions.reshape(n * k, -1)).reshape(n, k)
+        lipschitz = model._cost_lipschitz()
+
+        def bound_of(candidates: th.Tensor) -> th.Tensor:
+            if lipschitz is None:  # no estimate yet: nothing can be certified
+                return th.full(candidates.shape[:2], float("inf"))
+            return certified_cost_bound(
+                candidates, neighbour_actions, near.distances, costs, near.mask, lipschitz, self.settings.radius
+            )
+
+        return bound_of
+
+    def _bounds(
+        self, model: SafeLSDPG, near: Neighbours, neighbour_actions: th.Tensor
+    ) -> Callable[[th.Tensor], th.Tensor]:
+        """``(n, M, action_dim)`` candidates → ``(n, M)`` certified cost-to-go ``U_c`` (``+∞`` before ``L_Qc`` has
+        an estimate)."""
+        n, k = near.mask.shape
+        flat = intervals.merge_neighbours(near.observations)
+        costs = model._cost_values(flat, neighbour_actions.reshape(n * k, -1)).reshape(n, k)
+        lipschitz = model._cost_lipschitz()
+
+        def bound_of(candidates: th.Tensor) -> th.Tensor:
+            if lipschitz is None:  # no estimate yet: nothing can be certified
+                return th.full(candidates.shape[:2], float("inf"))
+            return certified_cost_bound(
+                candidates, neighbour_actions, near.distances, costs, near.mask, lipschitz, self.settings.radius
+            )
+
+        return bound_of
 
     def observe(self, model: SafeLSDPG, dones: np.ndarray, infos: list[dict[str, Any]], shielded: bool) -> None:
         unsafe = costs_of(infos) > 0

@@ -24,10 +24,42 @@ supplies the constants.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 import torch as th
+
+# The columns the margin certificate writes beside each stored transition (the buffer's ``annotate``): the
+# controller's measured safety value, and the replayed steps behind a value that is a replay's.
+COLUMNS: dict[str, tuple[type, Any]] = {"recovery_values": (np.float32, np.nan), "replay_steps": (np.int32, 0)}
+
+
+class CertificateBuffer(Protocol):
+    """What the margin certificate reads of a replay buffer (:class:`~lipsafe.NeighbourReplayBuffer` and its
+    Dict and HER forms, annotated with :data:`COLUMNS`): ``[row, env]`` arrays and the neighbour search."""
+
+    buffer_size: int
+    n_envs: int
+    pos: int
+    full: bool
+    optimize_memory_usage: bool
+    observations: Any
+    next_observations: Any
+    actions: np.ndarray
+    dones: np.ndarray
+    margins: np.ndarray
+    recovery_values: np.ndarray
+    replay_steps: np.ndarray
+
+    def size_live(self) -> int: ...
+
+    def rows_written_since(self, rows: np.ndarray) -> np.ndarray: ...
+
+    def stored_observations(self, slots: np.ndarray, successor: bool = False) -> Any: ...
+
+    def stored_features(self, slots: np.ndarray, successor: bool = False) -> np.ndarray: ...
+
+    def nearest_slots(self, observations: Any, k: int | None = None, env: Any = None) -> np.ndarray: ...
 
 
 def successor_radius(
@@ -119,7 +151,7 @@ def replay_values(
     return constants.recovery_slack + constants.recovery * radii
 
 
-def next_slots(buffer: Any, slots: np.ndarray) -> np.ndarray:
+def next_slots(buffer: CertificateBuffer, slots: np.ndarray) -> np.ndarray:
     """The slot of the transition that followed each of ``slots`` in its episode (``-1``: the episode
     ended there, the next step is not stored yet, or a step was skipped in between).
 
@@ -134,7 +166,7 @@ def next_slots(buffer: Any, slots: np.ndarray) -> np.ndarray:
     return np.where(ok, following * buffer.n_envs + envs, -1)
 
 
-def _continues(buffer: Any, rows: np.ndarray, next_rows: np.ndarray, envs: np.ndarray) -> np.ndarray:
+def _continues(buffer: CertificateBuffer, rows: np.ndarray, next_rows: np.ndarray, envs: np.ndarray) -> np.ndarray:
     """Whether the observation stored at ``next_rows`` is the next observation stored at ``rows``."""
     if buffer.optimize_memory_usage:  # the next observation *is* the next row's observation
         return np.ones(rows.shape, dtype=bool)
@@ -182,7 +214,7 @@ class Certification(NamedTuple):
 
 
 def certify(
-    buffer: Any,
+    buffer: CertificateBuffer,
     states: np.ndarray,
     slots: np.ndarray,
     anchors: np.ndarray,
@@ -253,7 +285,7 @@ def certify(
 
 
 def recoverable_states(
-    buffer: Any,
+    buffer: CertificateBuffer,
     states: np.ndarray,
     anchors: np.ndarray,
     recovery_lipschitz: float,
@@ -276,7 +308,7 @@ def recoverable_states(
     return (bound[:, 0] >= 0).numpy()
 
 
-def successor_anchors(buffer: Any, slots: np.ndarray, k: int, vec_env: Any = None) -> np.ndarray:
+def successor_anchors(buffer: CertificateBuffer, slots: np.ndarray, k: int, vec_env: Any = None) -> np.ndarray:
     """``(n, k)`` the stored states nearest to the successor ``s'_j`` of each row's nearest neighbour
     (``slots[:, 0]``: the index returns neighbours nearest first), where ``V₀`` may have been measured."""
     nearest = slots[:, 0]

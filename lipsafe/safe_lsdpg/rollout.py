@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from lipsafe.safe_lsdpg.margin import MarginConstants, _at
+from lipsafe.safe_lsdpg.margin import CertificateBuffer, MarginConstants, _at
 
 Controller = Callable[[Any], np.ndarray]
 
@@ -49,7 +49,7 @@ def inside_radius(centres: np.ndarray, safe_set: Callable[[np.ndarray], np.ndarr
 
 
 def rollout_radii(
-    buffer: Any,
+    buffer: CertificateBuffer,
     starts: np.ndarray,
     controller: Controller,
     constants: MarginConstants,

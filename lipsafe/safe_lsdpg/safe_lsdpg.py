@@ -20,6 +20,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 
 from lipsafe.common.controllers import raw_actions
 from lipsafe.common.lagrange import EpisodeCosts, Lagrange, MultiplierSettings
@@ -61,9 +62,7 @@ class SafeLSDPG(LSDPG):
         an action whose certified cost-to-go fits what is left of it in the running episode
         (:func:`~lipsafe.safe_lsdpg.shield.remaining_budget`).
     :param shield: the shield on every executed action after the warm-up (:class:`~lipsafe.ShieldSettings`,
-        or a dict of its fields: ``radius``, ``tolerance``, ``coef``, ``pull``, ``bound``; ``False``: the ablation
-        without it).
-    :param lagrangian: a Lagrange multiplier on the cost critic in the actor loss (``False``: ``λ = 0``).
+        or a dict of its fields: ``radius``, ``tolerance``, ``coef``, ``pull``).
     :param multiplier: the multiplier's settings, as TD3-Lag's: a :class:`~lipsafe.MultiplierSettings` or a dict
         of its fields (``initial_value``, ``lr``, ``optimizer``, ``upper_bound``, ``update_freq``, ``window``).
     :param cost_gamma: discount of the cost critics (``None``: ``gamma``).
@@ -82,8 +81,7 @@ class SafeLSDPG(LSDPG):
         policy: Any,
         env: Any,
         cost_limit: float = 0.0,
-        shield: ShieldSettings | dict[str, Any] | bool = True,
-        lagrangian: bool = True,
+        shield: ShieldSettings | dict[str, Any] | None = None,
         multiplier: MultiplierSettings | dict[str, Any] | None = None,
         cost_gamma: float | None = None,
         certificate: MarginCertificate | dict[str, Any] | Literal["env"] | None = None,
@@ -97,7 +95,7 @@ class SafeLSDPG(LSDPG):
         multiplier = MultiplierSettings.coerce(multiplier)
         shield = ShieldSettings.coerce(shield)
         certificate = MarginCertificate.coerce(certificate)
-        if shield is not None and shield.pull == "uncertified" and certificate is None:
+        if shield.pull == "uncertified" and certificate is None:
             raise ValueError(
                 "shield pull 'uncertified' asks the margin certificate about the actor's actions: set "
                 "certificate (e.g. 'env') or use shield={'pull': 'refused'}"
@@ -113,7 +111,6 @@ class SafeLSDPG(LSDPG):
         super().__init__(policy, env, policy_kwargs=policy_kwargs, _init_setup_model=False, **kwargs)
         self.cost_limit = float(cost_limit)
         self.shield = shield
-        self.lagrangian = bool(lagrangian)
         self.multiplier = multiplier
         self.cost_gamma = cost_gamma
         self.certificate = certificate
@@ -132,11 +129,11 @@ class SafeLSDPG(LSDPG):
         # Kept when loading (SB3 restores the attributes before calling _setup_model).
         if getattr(self, "episode_costs", None) is None or self.episode_costs.running.shape != (self.n_envs,):
             self.episode_costs = EpisodeCosts(self.n_envs, self.multiplier.window)
-        # Which stored transitions the shield changed is kept in the buffer (buffer.shield_refused): saved with it.
+        # Which stored transitions the shield changed is kept in the buffer (its shield_refused column): saved with it.
         self._last_refused = np.zeros(self.n_envs, dtype=bool)
         if getattr(self, "certifier", None) is None:  # kept when loading
             self.certifier: Certifier = (
-                CriticShield(self.shield or ShieldSettings(), self.n_envs) if self.certificate is None
+                CriticShield(self.shield, self.n_envs) if self.certificate is None
                 else self._margin_certifier()
             )  # fmt: skip
 
@@ -189,7 +186,7 @@ class SafeLSDPG(LSDPG):
         """LSDPG's deterministic action, through the shield once the warm-up is over."""
         action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
         self._shielded = False
-        if not self.shield or self._warming_up(learning_starts):
+        if self._warming_up(learning_starts):
             if self.certifier.warm_up_refused:  # the controller acted, not the actor: its rows teach what it executed
                 self._last_refused = np.full(self.n_envs, True)
             return action, buffer_action
@@ -227,7 +224,11 @@ class SafeLSDPG(LSDPG):
         given = self.constants.given["cost_q"]
         return float(given) if given != "auto" else self.constants.estimates["cost_q"]
 
-    def _observe_step(self, replay_buffer: Any, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+    def _buffer_columns(self) -> dict[str, tuple[type, Any]]:
+        # Which stored transitions the shield changed (the actor is pulled on them), and the certificate's own.
+        return {**super()._buffer_columns(), "shield_refused": (bool, False), **self.certifier.columns}
+
+    def _observe_step(self, replay_buffer: ReplayBuffer, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         super()._observe_step(replay_buffer, dones, infos)
         self.certifier.observe(self, dones, infos, self._shielded)
         replay_buffer.shield_refused[replay_buffer.pos] = self._last_refused
@@ -249,8 +250,11 @@ class SafeLSDPG(LSDPG):
         return [*super()._optimizers(), self.cost_critic.optimizer]
 
     def _before_updates(self) -> None:
-        if self.lagrangian:
-            self.lagrange.maybe_update(self.episode_costs.mean(), self.num_timesteps)
+        self.lagrange.maybe_update(self.episode_costs.mean(), self.num_timesteps)
+
+    def _multiplier(self) -> float:
+        """``λ`` of the actor loss."""
+        return self.lagrange.value
 
     def _update_cost_critics(self, batch: Batch, constants: ConstantsSnapshot) -> Info:
         loss, info = self.cost_critic_loss(batch, constants)
@@ -284,10 +288,10 @@ class SafeLSDPG(LSDPG):
         the rows whose own action was executed. Where every proposal is refused, the critic has never seen
         the actor's actions, and its gradient there is extrapolation (measured: the actor fell from the
         controller's 189 to 166 on ConstrainedPendulum-v1, docs/results.md)."""
-        multiplier = self.lagrange.value if self.lagrangian else 0.0
+        multiplier = self._multiplier()
         with frozen(self.cost_critic):
             cost_values = self.cost_critic.q1_forward(batch.samples.observations, policy_actions)
-        if not (self.shield is not None and self.shield.coef > 0):
+        if self.shield.coef == 0:
             return lagrangian_actor_loss(q_values, cost_values, multiplier), {}
         data = batch.samples
         slots = data.indices.long().numpy()
@@ -319,7 +323,7 @@ class SafeLSDPG(LSDPG):
         super()._record_train_logs(logs)
         counts = self.shield_counts
         steps = max(counts["steps"], 1)
-        self.logger.record("train/lagrange_multiplier", self.lagrange.value if self.lagrangian else 0.0)
+        self.logger.record("train/lagrange_multiplier", self._multiplier())
         self.logger.record("safety/shield_fraction", counts["refused"] / steps)
         self.logger.record("safety/certified_fraction", counts["certified"] / steps)
         self.logger.record("safety/false_certifications", counts["false_certifications"])

@@ -244,15 +244,12 @@ class ShieldSettings:
         certified at the stored state, asked of the certificate at every update
         (:meth:`~lipsafe.safe_lsdpg.certificate.MarginShield.certified`): a trust region that grows with the
         controller's measured runs.
-    :param bound: ``"lipschitz"``: the certified bound ``min_j [Q_c(s_j, a_j) + L_Qc d_SA]``; ``"critic"``: the
-        cost critic's own value at ``(s, a)`` (the ablation's plain threshold).
     """
 
     radius: float = 0.5
     tolerance: float = 0.0
     coef: float = 1.0
     pull: Literal["refused", "uncertified"] = "refused"
-    bound: Literal["lipschitz", "critic"] = "lipschitz"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "radius", float(check_number("shield.radius", self.radius, strict=True)))
@@ -265,17 +262,24 @@ class ShieldSettings:
             )
         if self.pull not in ("refused", "uncertified"):
             raise ValueError(f"shield.pull must be 'refused' or 'uncertified', got {self.pull!r}")
-        if self.bound not in ("lipschitz", "critic"):
-            raise ValueError(f"shield.bound must be 'lipschitz' or 'critic', got {self.bound!r}")
 
     @classmethod
-    def coerce(cls, value: ShieldSettings | dict[str, Any] | bool | None) -> ShieldSettings | None:
-        """``value`` as settings: the defaults for ``True`` or ``None``, no shield for ``False`` (the ablation),
-        itself, or a dict of its fields."""
+    def coerce(cls, value: ShieldSettings | dict[str, Any] | None) -> ShieldSettings:
+        """``value`` as settings: the defaults for ``None`` (or ``True``), itself, or a dict of its fields."""
+        if value is False:
+            raise ValueError(
+                "SafeLSDPG always shields (shield=False is the ablation SafeLSDPGAblation(ablation='no_shield') in "
+                "benchmarks/ablations.py); for a Lagrangian learner without a shield use lipsafe.TD3Lag"
+            )
         if value is True or value is None:
             return cls()
-        if value is False or isinstance(value, cls):
-            return value or None
+        if isinstance(value, cls):
+            return value
         if not isinstance(value, dict):
-            raise TypeError(f"shield must be a ShieldSettings, a dict of its fields, true or false, got {value!r}")
+            raise TypeError(f"shield must be a ShieldSettings or a dict of its fields, got {value!r}")
+        if "bound" in value:
+            raise ValueError(
+                "shield.bound was removed from SafeLSDPG: the Lipschitz bound is the shield; the plain cost-critic "
+                "threshold is the ablation SafeLSDPGAblation(ablation='critic_threshold') in benchmarks/ablations.py"
+            )
         return from_dict(cls, "shield", value)

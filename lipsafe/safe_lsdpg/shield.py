@@ -117,7 +117,6 @@ class MarginDecision(NamedTuple):
     candidate_margin: np.ndarray  # (n,) the actor's action passed the one-step margin check
     candidate_recovery: np.ndarray  # (n,) the actor's action has a way back to the controller
     recoverable: np.ndarray  # (n,) the state reached is proven inside the controller's safe region
-    unsafe: np.ndarray  # (n,) the actor's own action was checked and its successor's margin is not proven ≥ 0
     chosen: np.ndarray | None = None  # (n,) index of the executed one of ``steps`` (-1: the fallback)
 
 
@@ -127,7 +126,6 @@ def margin_shield(
     recoverable: np.ndarray,
     persisting: np.ndarray,
     proposals: int = 1,
-    actor_index: np.ndarray | None = None,
 ) -> MarginDecision:
     """Execute the first certified of ``steps`` — the actor's proposals (its action; under optimistic
     exploration, its candidates best first), the steps toward the controller's action, the controller's —
@@ -144,7 +142,6 @@ def margin_shield(
     :param recoverable: ``(n,)`` the current state is proven inside the controller's safe region.
     :param persisting: ``(n,)`` the controller keeps control until the episode ends.
     :param proposals: how many leading ``steps`` are the actor's own (executing one of them is no refusal).
-    :param actor_index: ``(n,)`` where ``μ(s)`` itself is among the proposals (``None``: first).
     """
     n, m, _ = steps.shape
     if certification is None:
@@ -158,9 +155,6 @@ def margin_shield(
     actions = np.where(any_ok[:, None], steps[np.arange(n), first], steps[:, -1])
     fallback = ~any_ok
     certified = any_ok | recoverable
-    own = np.zeros(n, dtype=np.int64) if actor_index is None else np.asarray(actor_index, dtype=np.int64)
-    checked = ~persisting if certification is not None else np.zeros(n, dtype=bool)
-    unsafe = checked & ~margin_ok[np.arange(n), own]
     return MarginDecision(
         actions=actions,
         refused=~ok[:, :proposals].any(axis=1),
@@ -169,6 +163,5 @@ def margin_shield(
         candidate_margin=margin_ok[:, 0],
         candidate_recovery=way_back[:, 0],
         recoverable=certified,
-        unsafe=unsafe,
         chosen=np.where(any_ok, first, -1),
     )
