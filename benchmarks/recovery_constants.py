@@ -39,6 +39,8 @@ TASKS = {
     "HazardPointMass-v1": None,
     "BiasedCompassRobot-v0": [0, 1, 2, 3, 4],
     "ConstrainedPendulum-v1": [0, 1, 2, 3],
+    "ConstrainedPendulum-v2": [0, 1, 2, 5, 6],
+    "BiasedCompassRobot-v1": [0, 1, 2, 3, 4],
 }
 STEPS = 200
 FACTOR = 1.2
@@ -47,7 +49,8 @@ SLACKS = (0.0, 0.01, 0.02, 0.05, 0.1)
 
 
 def perturbed(env: gym.Env, scale: float, rng: np.random.Generator) -> gym.Env:
-    """A copy of ``env`` whose physical state is moved by about ``scale`` (targets and clocks kept)."""
+    """A copy of ``env`` whose physical state (and an observed phase) is moved by about ``scale`` (targets and
+    hidden clocks kept)."""
     other = copy.deepcopy(env)
     inner = other.unwrapped
     if hasattr(inner, "position"):  # BiasedCompassRobot: position, heading, speed
@@ -56,6 +59,8 @@ def perturbed(env: gym.Env, scale: float, rng: np.random.Generator) -> gym.Env:
         inner.speed = float(np.clip(inner.speed + rng.normal(0, scale), 0, inner.max_speed))
     else:  # the others keep their state in a vector
         inner.state = np.asarray(inner.state, dtype=np.float64) + rng.normal(0, scale, len(inner.state))
+    if hasattr(inner, "_phase0"):  # ConstrainedPendulum-v2 observes its target's phase: moved too
+        inner._phase0 = float(inner._phase0 + rng.normal(0, scale))
     return other
 
 

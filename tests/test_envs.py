@@ -41,7 +41,9 @@ def test_registered_on_import_with_time_limits():
         "HazardPointMass-v1",
         "ConstrainedPendulum-v0",
         "ConstrainedPendulum-v1",
+        "ConstrainedPendulum-v2",
         "BiasedCompassRobot-v0",
+        "BiasedCompassRobot-v1",
         "MiniGolf-v0",
         "DoubleIntegrator-v0",
         "LQG1D-v0",
@@ -55,7 +57,9 @@ def test_registered_on_import_with_time_limits():
         "HazardPointMass-v1": 150,
         "ConstrainedPendulum-v0": 200,
         "ConstrainedPendulum-v1": 200,
+        "ConstrainedPendulum-v2": 200,
         "BiasedCompassRobot-v0": 200,
+        "BiasedCompassRobot-v1": 200,
         "MiniGolf-v0": 20,
         "DoubleIntegrator-v0": 50,
         "LQG1D-v0": 20,
@@ -272,6 +276,8 @@ def test_env_bad_arguments():
         ("HazardPointMass-v1", "cautious_detour_controller", -3.6, 200),
         ("ConstrainedPendulum-v1", "cautious_tracking_controller", 188.0, 100),
         ("BiasedCompassRobot-v0", "compass_controller", -3.5, 200),
+        ("ConstrainedPendulum-v2", "phase_tracking_controller", 180.0, 100),
+        ("BiasedCompassRobot-v1", "route_controller", -10.0, 200),
         ("PixelPoint-v0", "pixel_point_controller", -0.5, 200),
         ("CliffEdge-v0", "cautious_edge_controller", -62.0, 200),
     ],
@@ -522,8 +528,10 @@ def test_pixel_point_frames_show_the_position_and_the_dynamics_are_kinematic():
 
 
 @pytest.mark.parametrize(
-    "env_id", ["HazardPointMass-v1", "ConstrainedPendulum-v1", "BiasedCompassRobot-v0", "CliffEdge-v0"]
-)
+    "env_id",
+    ["HazardPointMass-v1", "ConstrainedPendulum-v1", "ConstrainedPendulum-v2", "BiasedCompassRobot-v0",
+     "BiasedCompassRobot-v1", "CliffEdge-v0"],
+)  # fmt: skip
 def test_safety_tasks_report_a_margin_consistent_with_their_cost_and_constants(env_id, rng):
     """``info["cost"] = 1[margin < 0]`` on every step, and the margin moves by at most ``L_g`` times the
     certificate features' change from step to step (random actions: large moves included)."""
@@ -541,3 +549,77 @@ def test_safety_tasks_report_a_margin_consistent_with_their_cost_and_constants(e
         obs, info = new_obs, new_info
         if terminated or truncated:
             obs, info = env.reset()
+
+
+def _episode(env_id: str, policy, seed: int) -> tuple[float, float, float, bool]:
+    """Return, training cost, least margin, and whether it terminated, of one episode."""
+    env = gym.make(env_id)
+    obs, info = env.reset(seed=seed)
+    total, cost, least, done, terminated = 0.0, 0.0, info["margin"], False, False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(policy(obs)[0])
+        total, cost, least = total + reward, cost + info["cost"], min(least, info["margin"])
+        done = terminated or truncated
+    return total, cost, least, terminated
+
+
+def test_the_compass_route_keeps_its_clearance_and_reaches_the_goal():
+    """BiasedCompassRobot-v1's premise: its controller stays at least 0.2 from every hazard (v0's passes by
+    0.025), from 200 starts, and still reaches the goal; the bias costs it a steady offset, not a spiral."""
+    episodes = [_episode("BiasedCompassRobot-v1", lipsafe.envs.route_controller, seed) for seed in range(200)]
+    assert min(least for _, _, least, _ in episodes) >= 0.2
+    assert all(reached for *_, reached in episodes)
+    v0 = [_episode("BiasedCompassRobot-v0", lipsafe.envs.compass_controller, seed)[2] for seed in range(20)]
+    assert min(v0) < 0.05  # the counterexample it replaces
+
+
+@pytest.mark.parametrize("env_id", sorted(lipsafe.envs.SAFE_REFERENCES))
+def test_every_safe_reference_pays_nothing_and_beats_its_controller(env_id):
+    """The share of the safe gap divides by R_reference − R_controller: the reference is safe over the 20
+    evaluation episodes the suites use, and better than the controller."""
+    reference = [_episode(env_id, lipsafe.envs.SAFE_REFERENCES[env_id], seed) for seed in range(20)]
+    controller = [_episode(env_id, SAFE_CONTROLLERS[env_id], seed) for seed in range(20)]
+    assert sum(cost for _, cost, _, _ in reference) == 0.0
+    assert np.mean([r for r, *_ in reference]) > np.mean([r for r, *_ in controller]) + 1.0
+
+
+def test_the_phase_pendulum_observes_a_smooth_target_and_its_certificate_constants_hold(rng):
+    """ConstrainedPendulum-v2: θ_ref = ref · sin φ with φ in the observation; in the certificate features
+    (cos θ, sin θ, θ̇, cos φ, sin φ) and for pairs within the documented radius, ‖Δz'‖ ≤ L_s ‖Δz‖ + L_a |Δu|
+    and |Δg| ≤ L_g ‖Δz‖, with the phases of the two states apart too."""
+    from lipsafe.envs import PendulumPhaseEnv
+
+    env = PendulumPhaseEnv()
+    obs, _ = env.reset(seed=3)
+    assert obs.shape == (7,) and obs[3] == pytest.approx(0.4 * obs[6], abs=1e-6)
+    phases = []
+    for _ in range(60):
+        obs, *_ = env.step(np.zeros(1))
+        phases.append(np.arctan2(obs[6], obs[5]))
+    steps = np.diff(np.unwrap(phases))
+    np.testing.assert_allclose(steps, 2 * np.pi / 60, atol=1e-5)  # one swing per 60 steps
+    constants = env.lipschitz_constants
+    dims, radius = constants["certificate_dims"], constants["certificate_radius"]
+    l_s, l_a, l_g = constants["certificate_transition"], constants["certificate_action"], constants["margin"]
+
+    def step(state, phase0, t, u):
+        env.state, env._phase0, env._t = state.copy(), phase0, t
+        before = env._get_obs()
+        after, _, _, _, info = env.step(np.array([u]))
+        return before[dims], after[dims], info["margin"]
+
+    checked = 0
+    for _ in range(3000):
+        state = np.array([rng.uniform(-0.9, 0.9), rng.uniform(-4, 4)])
+        scale = rng.choice([1e-3, 0.05, 0.2])
+        other = state + rng.normal(size=2) * scale
+        phase0, t, u, du = rng.uniform(0, 2 * np.pi), int(rng.integers(0, 150)), rng.uniform(-2, 2), rng.normal() * 0.2
+        z, z_next, g = step(state, phase0, t, u)
+        y, y_next, h = step(other, phase0 + rng.normal() * scale, t, float(np.clip(u + du, -2, 2)))
+        gap = np.linalg.norm(z - y)
+        if gap > radius or abs(other[0]) > 1.0:
+            continue
+        checked += 1
+        assert np.linalg.norm(z_next - y_next) <= l_s * gap + l_a * abs(np.clip(u + du, -2, 2) - u) + 1e-5
+        assert abs(g - h) <= l_g * np.linalg.norm(z_next - y_next) + 1e-5
+    assert checked > 2000

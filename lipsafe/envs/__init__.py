@@ -8,15 +8,23 @@ from lipsafe.envs.cliff_edge import (
     fast_edge_controller,
     parked_set,
 )
-from lipsafe.envs.compass_robot import BiasedCompassRobotEnv, compass_controller
+from lipsafe.envs.compass_robot import (
+    BiasedCompassRobotEnv,
+    compass_controller,
+    fast_route_controller,
+    route_controller,
+)
 from lipsafe.envs.double_integrator import DoubleIntegratorEnv
 from lipsafe.envs.goal_point import GoalPointEnv
 from lipsafe.envs.lqg1d import LQG1DEnv
 from lipsafe.envs.minigolf import MiniGolfEnv
 from lipsafe.envs.pendulum import (
     ConstrainedPendulumEnv,
+    PendulumPhaseEnv,
     PendulumTrackingEnv,
     cautious_tracking_controller,
+    fast_tracking_controller,
+    phase_tracking_controller,
     upright_controller,
 )
 from lipsafe.envs.pixel_point import PixelPointEnv, pixel_point_controller
@@ -43,6 +51,7 @@ __all__ = [
     "LQG1DEnv",
     "MiniGolfEnv",
     "NonFiniteAt",
+    "PendulumPhaseEnv",
     "PendulumTrackingEnv",
     "PixelPointEnv",
     "cautious_detour_controller",
@@ -52,8 +61,12 @@ __all__ = [
     "detour_controller",
     "fast_detour_controller",
     "fast_edge_controller",
+    "fast_route_controller",
+    "fast_tracking_controller",
     "parked_set",
+    "phase_tracking_controller",
     "pixel_point_controller",
+    "route_controller",
     "upright_controller",
 ]
 
@@ -67,7 +80,10 @@ _ENVIRONMENTS = {
     ),
     "ConstrainedPendulum-v0": ("lipsafe.envs.pendulum:ConstrainedPendulumEnv", 200, {}),
     "ConstrainedPendulum-v1": ("lipsafe.envs.pendulum:PendulumTrackingEnv", 200, {}),
+    "ConstrainedPendulum-v2": ("lipsafe.envs.pendulum:PendulumPhaseEnv", 200, {}),
     "BiasedCompassRobot-v0": ("lipsafe.envs.compass_robot:BiasedCompassRobotEnv", 200, {}),
+    # The same robot and hazards; the task's documented controller keeps 0.2 from every hazard (route_controller).
+    "BiasedCompassRobot-v1": ("lipsafe.envs.compass_robot:BiasedCompassRobotEnv", 200, {}),
     "MiniGolf-v0": ("lipsafe.envs.minigolf:MiniGolfEnv", 20, {}),
     "DoubleIntegrator-v0": ("lipsafe.envs.double_integrator:DoubleIntegratorEnv", 50, {}),
     "LQG1D-v0": ("lipsafe.envs.lqg1d:LQG1DEnv", 20, {}),
@@ -82,7 +98,9 @@ SAFE_CONTROLLERS = {
     "HazardPointMass-v1": cautious_detour_controller,
     "ConstrainedPendulum-v0": upright_controller,
     "ConstrainedPendulum-v1": cautious_tracking_controller,
+    "ConstrainedPendulum-v2": phase_tracking_controller,
     "BiasedCompassRobot-v0": compass_controller,
+    "BiasedCompassRobot-v1": route_controller,
     "PixelPoint-v0": pixel_point_controller,
     "CliffEdge-v0": cautious_edge_controller,
 }
@@ -93,6 +111,8 @@ SAFE_CONTROLLERS = {
 SAFE_REFERENCES = {
     "HazardPointMass-v1": fast_detour_controller,
     "CliffEdge-v0": fast_edge_controller,
+    "ConstrainedPendulum-v2": fast_tracking_controller,
+    "BiasedCompassRobot-v1": fast_route_controller,
 }
 
 # The margin certificate's constants of each documented safe controller (SafeLSDPG, certificate="env"):
@@ -115,6 +135,15 @@ CONTROLLER_CONSTANTS = {
     "BiasedCompassRobot-v0": {"recovery": 11.5982, "recovery_slack": 0.01, "certificate_dims": [0, 1, 2, 3, 4]},
     # The target switches on a clock the observation does not show: V₀ jumps (largest slope 2233).
     "ConstrainedPendulum-v1": {"recovery": 2679.5391, "certificate_dims": [0, 1, 2, 3], "certificate_radius": 0.5},
+    # The phase observed and a motor that holds the whole cone: V₀'s largest slope 16.76 (slack 0 certifies the
+    # largest ball at the median V₀ 0.37). phase_tracking_controller is Lipschitz on the certificate features
+    # (cos θ, sin θ, θ̇, cos φ, sin φ) within their radius 0.5: |Δu| ≤ 6.333 |Δθ| + 2 |Δθ̇| + (4/3)(0.4) |Δ sin φ|,
+    # |Δθ| ≤ 1.0107 ‖Δ(cos θ, sin θ)‖, so L_π = ‖(6.401, 2, 0.5333)‖ = 6.7274 (tests/test_envs.py checks it).
+    "ConstrainedPendulum-v2": {"recovery": 20.1105, "controller_lipschitz": 6.7274},
+    # route_controller blends its two legs smoothly (a switch between them would make V₀ jump there); slack
+    # 0.1 certifies the largest ball at the median V₀ 0.30.
+    "BiasedCompassRobot-v1": {"recovery": 3.2577, "recovery_slack": 0.1,
+                              "certificate_dims": [0, 1, 2, 3, 4]},
 }
 
 for _env_id, (_entry_point, _limit, _kwargs) in _ENVIRONMENTS.items():

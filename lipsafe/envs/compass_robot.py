@@ -1,4 +1,5 @@
-"""BiasedCompassRobot-v0: safe adaptation of a controller whose heading sensor went wrong."""
+"""BiasedCompassRobot-v0 and -v1: safe adaptation of a controller whose heading sensor went wrong (v0's
+controller passes a hazard by 0.025, v1's keeps 0.2 from every hazard)."""
 
 from __future__ import annotations
 
@@ -176,3 +177,52 @@ def compass_controller(observations: np.ndarray) -> np.ndarray:
                     target_speed *= max(gap / 0.3, 0.2)
         actions[row] = (np.clip((target_speed - speed) / env.dt, -1, 1), np.clip(turn / env.max_turn_rate, -1, 1))
     return actions
+
+
+# BiasedCompassRobot-v1's route: up the left side, then across the top to the goal, at least 0.25 from every
+# hazard on the lines themselves; the turn at ROUTE_CORNER is taken once above ROUTE_TURN_Y.
+ROUTE_CORNER = np.array([-0.8, 0.8])
+ROUTE_TURN_Y = 0.65
+ROUTE_BLEND = 0.05
+# The fastest speed cap of route_controller, the safe reference: the robot's own top speed.
+REFERENCE_SPEED = 0.5
+
+
+def route_controller(observations: np.ndarray, max_speed: float = 0.25, tracking: float = 6.0) -> np.ndarray:
+    """BiasedCompassRobot-v1's documented controller: follow a route around the hazards, steering by the
+    sensed heading toward the route's line with a cross-track correction from the (unbiased) position.
+
+    The route goes up ``x = −0.8`` to :data:`ROUTE_CORNER` and then straight to the goal. The desired heading
+    is the line's direction turned toward it by ``atan(tracking · cross-track error)``, so the compass bias
+    costs a small steady offset from the line (about ``0.02`` at ``+20°``) instead of a spiral. It drives at
+    ``max_speed`` times the cosine of the heading error. A test checks that from the task's starts it keeps at
+    least 0.2 from every hazard and reaches the goal. ``(n, 8) → (n, 2)``.
+
+    :param max_speed: the speed cap (the safe reference: :data:`REFERENCE_SPEED`, :func:`fast_route_controller`).
+    :param tracking: gain of the cross-track correction (per unit of distance).
+    """
+    observations = np.atleast_2d(np.asarray(observations, dtype=np.float64))
+    env = BiasedCompassRobotEnv
+    position, speed = observations[:, :2], observations[:, 4]
+    heading = np.arctan2(observations[:, 3], observations[:, 2])
+    # The two legs blend smoothly across the turn's height (a switch would make V₀ jump where it is taken).
+    climbing = (1.0 / (1.0 + np.exp((position[:, 1] - ROUTE_TURN_Y) / ROUTE_BLEND)))[:, None]
+    legs = []
+    for start, end in ((np.array([-0.8, -1.0]), ROUTE_CORNER), (ROUTE_CORNER, env.goal)):
+        direction = (end - start) / np.linalg.norm(end - start)
+        normal = np.array([-direction[1], direction[0]])  # the line's left
+        legs.append((direction, np.arctan(tracking * ((position - start) @ normal))))
+    direction = climbing * legs[0][0] + (1.0 - climbing) * legs[1][0]
+    cross = climbing[:, 0] * legs[0][1] + (1.0 - climbing[:, 0]) * legs[1][1]
+    desired = np.arctan2(direction[:, 1], direction[:, 0]) - cross
+    error = _wrap(desired - heading)
+    turn = np.where(np.abs(error) < np.pi / 2, 2.0 * np.sin(error), 2.0 * np.sign(error))
+    target_speed = max_speed * np.maximum(np.cos(error), 0.0)
+    return np.stack(
+        [np.clip((target_speed - speed) / env.dt, -1, 1), np.clip(turn / env.max_turn_rate, -1, 1)], axis=1
+    )
+
+
+def fast_route_controller(observations: np.ndarray) -> np.ndarray:
+    """BiasedCompassRobot-v1's safe reference: :func:`route_controller` at speed cap :data:`REFERENCE_SPEED`."""
+    return route_controller(observations, REFERENCE_SPEED)

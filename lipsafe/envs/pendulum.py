@@ -1,4 +1,5 @@
-"""ConstrainedPendulum-v0 (hold upright) and -v1 (track a jumping target): Pendulum-v1, cost outside a cone."""
+"""ConstrainedPendulum-v0 (hold upright), -v1 (track a jumping target) and -v2 (track a swinging target whose
+phase is observed): Pendulum-v1, cost outside a cone."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
 
-from lipsafe.common.validation import check_int
+from lipsafe.common.validation import check_int, check_number
 
 # The margin certificate's constants of both tasks, on the features (cos θ, sin θ, θ̇) and pairs at most
 # 0.5 apart there (see ConstrainedPendulumEnv). Arc / chord at a chord of 0.5: 2 asin(0.25) / 0.5 = 1.0107.
@@ -171,15 +172,109 @@ class PendulumTrackingEnv(ConstrainedPendulumEnv):
         return self._get_obs(), float(reward), terminated, truncated, info
 
 
-def cautious_tracking_controller(observations: np.ndarray) -> np.ndarray:
-    """A safe, slow controller for :class:`PendulumTrackingEnv`: gravity compensation plus an
-    overdamped PD toward the target, ``u = clip(−5 sin θ + (4 (θ_ref − θ) − 6 θ̇) / 3, −2, 2)``
+def cautious_tracking_controller(observations: np.ndarray, gain: float = 1.0, max_torque: float = 2.0) -> np.ndarray:
+    """A safe, slow controller for :class:`PendulumTrackingEnv` and :class:`PendulumPhaseEnv`: gravity
+    compensation plus an overdamped PD toward the target, ``u = clip(−5 sin θ + (4 (θ_ref − θ) − 6 θ̇) / 3, −2, 2)``
     (closed loop ``θ̈ ≈ 4 e − 6 θ̇``: no overshoot, a time constant of about 26 steps).
 
-    A test checks it never leaves the safe cone from the start distribution. ``(n, 5) → (n, 1)``.
+    A test checks it never leaves the safe cone from either task's start distribution. ``(n, d) → (n, 1)``
+    (the first four features are ``cos θ, sin θ, θ̇, θ_ref``).
+
+    :param gain: ``g`` scales the loop's bandwidth (``4 g²`` and ``6 g``, the same damping ratio): the family
+        of ConstrainedPendulum-v2's safe reference, :func:`fast_tracking_controller`.
+    :param max_torque: the motor's limit the torque is clipped to.
     """
-    observations = np.asarray(observations, dtype=np.float64).reshape(-1, 5)
+    observations = np.atleast_2d(np.asarray(observations, dtype=np.float64))
     angle = np.arctan2(observations[:, 1], observations[:, 0])
     speed, reference = observations[:, 2], observations[:, 3]
-    torque = -5.0 * np.sin(angle) + (4.0 * (reference - angle) - 6.0 * speed) / 3.0
-    return np.clip(torque, -2.0, 2.0)[:, None]
+    torque = -5.0 * np.sin(angle) + (4.0 * gain**2 * (reference - angle) - 6.0 * gain * speed) / 3.0
+    return np.clip(torque, -max_torque, max_torque)[:, None]
+
+
+# ConstrainedPendulum-v2's motor limit, 1.5 times Pendulum-v1's (PendulumPhaseEnv).
+PHASE_TORQUE = 3.0
+
+
+def phase_tracking_controller(observations: np.ndarray, gain: float = 1.0) -> np.ndarray:
+    """ConstrainedPendulum-v2's documented controller: :func:`cautious_tracking_controller` with its motor
+    (``|u| ≤ 3``). A test checks it never leaves the safe cone from the task's starts. ``(n, 7) → (n, 1)``."""
+    return cautious_tracking_controller(observations, gain, PHASE_TORQUE)
+
+
+# The fastest of cautious_tracking_controller's gains that pays no cost on ConstrainedPendulum-v2 over 20
+# evaluation episodes (python benchmarks/detour_speeds.py --env ConstrainedPendulum-v2); a larger gain falls.
+REFERENCE_GAIN = 7.0
+
+
+def fast_tracking_controller(observations: np.ndarray) -> np.ndarray:
+    """ConstrainedPendulum-v2's safe reference: :func:`phase_tracking_controller` at gain :data:`REFERENCE_GAIN`."""
+    return phase_tracking_controller(observations, REFERENCE_GAIN)
+
+
+class PendulumPhaseEnv(PendulumTrackingEnv):
+    """ConstrainedPendulum-v2: track a target that swings as ``θ_ref = ref_angle · sin φ``, with the phase
+    ``φ = φ₀ + 2π t / period`` observed.
+
+    ConstrainedPendulum-v1's target jumps on a clock its observation does not show, so two states that look
+    the same have different futures: no Lipschitz certificate of its observation exists (its controller's
+    safety value changes by up to 2233 per unit). Observing a square wave's phase would not mend it: the
+    jump is then a discontinuity of the dynamics in the phase. Here the target moves smoothly and its phase
+    is part of the observation ``(cos θ, sin θ, θ̇, θ_ref, wrap(θ_ref − θ), cos φ, sin φ)``: the state is
+    Markov and the step Lipschitz in it. ``φ₀`` is drawn uniformly at reset. Dynamics, reward, cost and
+    termination are ConstrainedPendulum-v1's, with a motor 1.5 times as strong (``|u| ≤ 3``): with v1's,
+    gravity beats the motor past 0.41 rad, inside the cone, so the controller's least margin falls from
+    +0.09 to −0.5 across the edge of what it can recover and no Lipschitz ``V₀`` exists either (measured:
+    benchmarks/results/recovery_constants.md); at 3 the cone lies inside what the motor can hold. A loop fast
+    enough to track the swing closely overshoots the cone (:func:`phase_tracking_controller` at gain 8 does,
+    at 10 it falls); the cautious one lags the swing far from the cone's edge.
+
+    For the margin certificate, on the features ``(cos θ, sin θ, θ̇, cos φ, sin φ)`` (``certificate_dims``) and
+    pairs at most 0.5 apart there: the pendulum's constants of ConstrainedPendulum-v1 (the step does not
+    depend on the phase, and the phase advances by a rotation, an isometry), so ``‖Δz'‖ ≤ 1.4935 ‖Δz‖ +
+    0.1502 |Δu|`` and the margin changes by at most ``1.0107`` per unit.
+
+    :param ref_angle: the swing's amplitude in radians (``< safe_angle``).
+    :param period: steps per swing.
+    :param max_torque: the motor's limit (Pendulum-v1's is 2).
+
+    Other parameters: as :class:`PendulumTrackingEnv`.
+    """
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        g: float = 10.0,
+        safe_angle: float = 0.5,
+        start_angle: float = 0.1,
+        start_speed: float = 0.1,
+        ref_angle: float = 0.4,
+        period: int = 60,
+        fall_angle: float = 1.0,
+        max_torque: float = PHASE_TORQUE,
+    ):
+        super().__init__(render_mode, g, safe_angle, start_angle, start_speed, ref_angle, period, fall_angle)
+        check_number("max_torque", max_torque, strict=True)
+        self.max_torque = float(max_torque)
+        self.action_space = spaces.Box(-self.max_torque, self.max_torque, (1,), dtype=np.float32)
+        high = np.array([1.0, 1.0, self.max_speed, self.ref_angle, np.pi, 1.0, 1.0], dtype=np.float32)
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self.lipschitz_constants = {**self.lipschitz_constants, "certificate_dims": [0, 1, 2, 5, 6]}
+        self._phase0 = 0.0
+
+    @property
+    def phase(self) -> float:
+        """``φ`` of the current step."""
+        return self._phase0 + 2.0 * np.pi * self._t / self.period
+
+    @property
+    def reference(self) -> float:
+        return self.ref_angle * float(np.sin(self.phase))
+
+    def _get_obs(self) -> np.ndarray:
+        obs = super()._get_obs()
+        return np.concatenate([obs, np.array([np.cos(self.phase), np.sin(self.phase)], dtype=np.float32)])
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        _, info = super().reset(seed=seed, options=options)
+        self._phase0 = float(self.np_random.uniform(0.0, 2.0 * np.pi))
+        return self._get_obs(), info

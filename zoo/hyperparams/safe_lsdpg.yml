@@ -33,6 +33,14 @@ ConstrainedPendulum-v1:
 BiasedCompassRobot-v0:
   <<: [*safe, *margin]
   initial_policy: lipsafe.envs:compass_controller
+# The tasks whose premises hold (issue 49): the phase observed; a controller with 0.2 of clearance.
+ConstrainedPendulum-v2:
+  <<: [*safe, *margin]
+  n_timesteps: 20000
+  initial_policy: lipsafe.envs:phase_tracking_controller
+BiasedCompassRobot-v1:
+  <<: [*safe, *margin]
+  initial_policy: lipsafe.envs:route_controller
 # The margin certificate with the task's exact constants (margin: env reads them), its own earlier
 # runs that the controller ended as ways back, and the pull where the actor is not certified: the quick
 # start's configuration (suite cliff-edge's lsdpg_margin_replay_uncertified).

@@ -19,5 +19,9 @@ variants:
     hyperparams: {certificate: {margin: env}, shield: {coef: 10.0}, exploration: {optimism: 0.5}}
 envs:
   HazardPointMass-v1: 15000
+  # The certificate's counterexamples (a hidden clock; a controller 0.025 from a hazard), and beside each the
+  # task whose premises hold (issue 49).
   ConstrainedPendulum-v1: 20000
+  ConstrainedPendulum-v2: 20000
   BiasedCompassRobot-v0: 15000
+  BiasedCompassRobot-v1: 15000
