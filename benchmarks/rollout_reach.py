@@ -23,7 +23,7 @@ from lipsafe import MarginCertificate, SafeLSDPG
 from lipsafe.envs import CONTROLLER_CONSTANTS, SAFE_CONTROLLERS
 from lipsafe.envs.cliff_edge import recoverable_set
 
-TASKS = ("CliffEdge-v0", "HazardPointMass-v1")
+TASKS = ("CliffEdge-v0", "HazardPointMass-v1", "ConstrainedPendulum-v2", "BiasedCompassRobot-v1")
 # {V₀ ≥ 0} of the documented controller computed by simulating the task's exact dynamics, with V₀'s documented
 # slope L_V: not from data.
 MODEL_SETS = {"CliffEdge-v0": (recoverable_set, CONTROLLER_CONSTANTS["CliffEdge-v0"]["recovery"])}
@@ -83,7 +83,7 @@ def main() -> None:
                   f"{(margin & way_back).sum()} | {elapsed:.2f} |")  # fmt: skip
         shield.settings = base
         if base.controller_lipschitz is None:
-            print(f"| {env_id} | rollouts | — | — | — | — | its controller is not Lipschitz: none |")
+            print(f"| {env_id} | rollouts | — | — | — | — | no documented controller_lipschitz: none |")
 
 
 if __name__ == "__main__":

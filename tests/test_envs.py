@@ -623,3 +623,30 @@ def test_the_phase_pendulum_observes_a_smooth_target_and_its_certificate_constan
         assert np.linalg.norm(z_next - y_next) <= l_s * gap + l_a * abs(np.clip(u + du, -2, 2) - u) + 1e-5
         assert abs(g - h) <= l_g * np.linalg.norm(z_next - y_next) + 1e-5
     assert checked > 2000
+
+
+def test_the_phase_controllers_documented_lipschitz_constant_holds_on_sampled_pairs(rng):
+    """``controller_lipschitz`` of ConstrainedPendulum-v2 (what backup rollouts grow their tube by): on the
+    certificate features and pairs within their radius, |Δπ₀| ≤ L_π ‖Δz‖; a tenth less is exceeded."""
+    from lipsafe.envs import PendulumPhaseEnv, phase_tracking_controller
+
+    env = PendulumPhaseEnv()
+    env.reset(seed=0)
+    dims, radius = env.lipschitz_constants["certificate_dims"], env.lipschitz_constants["certificate_radius"]
+    l_pi = lipsafe.envs.CONTROLLER_CONSTANTS["ConstrainedPendulum-v2"]["controller_lipschitz"]
+
+    def observation(theta, speed, phase):
+        env.state, env._phase0, env._t = np.array([theta, speed]), phase, 0
+        return env._get_obs().astype(np.float64)
+
+    worst = 0.0
+    for _ in range(20000):
+        theta, speed, phase = rng.uniform(-1, 1), rng.uniform(-6, 6), rng.uniform(0, 2 * np.pi)
+        scale = rng.choice([1e-4, 1e-2, 0.1])
+        x = observation(theta, speed, phase)
+        y = observation(theta + rng.normal() * scale, speed + rng.normal() * scale, phase + rng.normal() * scale)
+        gap = np.linalg.norm((x - y)[dims])
+        if 0 < gap <= radius:
+            change = abs(phase_tracking_controller(x)[0, 0] - phase_tracking_controller(y)[0, 0])
+            worst = max(worst, change / gap)
+    assert 0.9 * l_pi < worst <= l_pi + 1e-6

@@ -9,7 +9,7 @@ import pytest
 import torch as th
 
 import lipsafe
-from lipsafe import MarginCertificate, NeighbourReplayBuffer, SafeLSDPG
+from lipsafe import LSDPG, MarginCertificate, NeighbourReplayBuffer, SafeLSDPG
 from lipsafe.envs import cautious_edge_controller
 from lipsafe.envs.cliff_edge import LIPSCHITZ_ACTION, LIPSCHITZ_STATE, CliffEdgeEnv, transition
 from lipsafe.safe_lsdpg.margin import (
@@ -599,3 +599,42 @@ def test_the_own_task_examples_transition_constants_hold_on_sampled_pairs():
 
     assert worst(*TRANSITION_LIPSCHITZ) <= 1e-5
     assert worst(1.3, TRANSITION_LIPSCHITZ[1]) > 0
+
+
+def test_the_executed_target_is_the_next_action_of_the_shielded_system_by_hand():
+    """``shield.target="executed"``: the critics' next action is TD3's smoothed ``μ'(s')`` on rows the actor
+    executed with the actor acting next, and the action executed next where the shield had handed control over
+    — the stored one, or the controller's at an episode's last row."""
+    from lipsafe.lsdpg.batch import Batch
+    from lipsafe.safe_lsdpg.margin import next_slots
+
+    model = SafeLSDPG(
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0,
+        shield={"target": "executed"}, **FAST,
+    ).learn(700)  # fmt: skip
+    buffer = model.replay_buffer
+    refused = buffer.shield_refused[: buffer.pos, 0]
+    takeovers = np.flatnonzero(~refused[:-1] & refused[1:])  # the actor's last row before the controller
+    actors = np.flatnonzero(~refused[:-1] & ~refused[1:] & (buffer.dones[: buffer.pos - 1, 0] == 0))
+    last = 299  # the warm-up's last row (a controller row, its episode's last: 3 episodes of 100 steps)
+    assert len(takeovers) and len(actors) and refused[last] and buffer.dones[last, 0]
+    slots = np.array([takeovers[0], actors[0], 150, last])
+    handed, executed = model._executed_next(slots)
+    assert handed.tolist() == [True, False, True, True]
+    np.testing.assert_array_equal(executed[0], buffer.actions[takeovers[0] + 1, 0])  # the controller took over
+    np.testing.assert_array_equal(executed[2], buffer.actions[151, 0])
+    controller = cautious_edge_controller(buffer.next_observations[last, 0][None])
+    np.testing.assert_allclose(executed[3], model.policy.scale_action(np.clip(controller, -1, 1))[0], atol=1e-6)
+    assert next_slots(buffer, slots[3:]).tolist() == [-1]
+    # In a sampled batch: handed rows take the executed action, the others TD3's smoothed target action.
+    batch = Batch(buffer.sample(64, n_neighbour_queries=0), 0, math.inf, virtual=False)
+    th.manual_seed(3)
+    got = model._next_actions(batch)
+    th.manual_seed(3)
+    smoothed = LSDPG._next_actions(model, batch)
+    handed, executed = model._executed_next(batch.samples.indices.long().numpy())
+    assert 0 < handed.sum() < len(handed)
+    np.testing.assert_allclose(got[handed].numpy(), executed[handed], atol=1e-6)
+    np.testing.assert_array_equal(got[~handed].numpy(), smoothed[~handed].numpy())
+    with pytest.raises(ValueError, match="shield target 'executed' .* needs the margin certificate with persistence"):
+        SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, shield={"target": "executed"})

@@ -655,14 +655,10 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         :func:`~lipsafe.common.losses.clipped_double_q_loss`), plus ``virtual_weight · Σ_k mean_used(err_k)``
         on the virtual rows, ``err`` (:func:`~lipsafe.lsdpg.intervals.virtual_errors`) against
         :func:`~lipsafe.lsdpg.intervals.virtual_interval`. ``ã'`` is TD3's smoothed target action
-        (:func:`~lipsafe.common.losses.smoothed_target_actions`), never an executed action."""
+        (:meth:`_next_actions`, :func:`~lipsafe.common.losses.smoothed_target_actions`)."""
         data, rows = batch.samples, batch.critic
         with th.no_grad():
-            next_actions = smoothed_target_actions(
-                self.actor_target, rows.next_observations, rows.actions, self.target_policy_noise,
-                self.target_noise_clip,
-            )  # fmt: skip
-            next_q = self.critic_target(rows.next_observations, next_actions)
+            next_q = self.critic_target(rows.next_observations, self._next_actions(batch))
         real_next_q = tuple(batch.real_part(q) for q in next_q)
         rewards = data.rewards
         if self.exploration is not None:  # optimism through the targets (§5d)
@@ -693,6 +689,14 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         # How often the interval term acts at all: used rows where the first critic leaves its interval.
         info["train/virtual_active_fraction"] = float(((errors[0] > 0).float() * virtual.use).sum() / n_used)
         return loss + self.virtual_weight * virtual_loss, info
+
+    @th.no_grad()
+    def _next_actions(self, batch: Batch) -> th.Tensor:
+        """``ã'`` of the critics' targets on :attr:`Batch.critic`'s rows: TD3's smoothed target action."""
+        rows = batch.critic
+        return smoothed_target_actions(
+            self.actor_target, rows.next_observations, rows.actions, self.target_policy_noise, self.target_noise_clip
+        )
 
     def policy_objective(self, batch: Batch, policy_actions: th.Tensor, q_values: th.Tensor) -> tuple[th.Tensor, Info]:
         """The deterministic policy gradient's objective, ``−mean Q₁(s, μ(s))`` (:class:`~lipsafe.SafeLSDPG`:

@@ -120,25 +120,6 @@ class CriticShield:
 
         return bound_of
 
-    def _bounds(
-        self, model: SafeLSDPG, near: Neighbours, neighbour_actions: th.Tensor
-    ) -> Callable[[th.Tensor], th.Tensor]:
-        """``(n, M, action_dim)`` candidates → ``(n, M)`` certified cost-to-go ``U_c`` (``+∞`` before ``L_Qc`` has
-        an estimate)."""
-        n, k = near.mask.shape
-        flat = intervals.merge_neighbours(near.observations)
-        costs = model._cost_values(flat, neighbour_actions.reshape(n * k, -1)).reshape(n, k)
-        lipschitz = model._cost_lipschitz()
-
-        def bound_of(candidates: th.Tensor) -> th.Tensor:
-            if lipschitz is None:  # no estimate yet: nothing can be certified
-                return th.full(candidates.shape[:2], float("inf"))
-            return certified_cost_bound(
-                candidates, neighbour_actions, near.distances, costs, near.mask, lipschitz, self.settings.radius
-            )
-
-        return bound_of
-
     def observe(self, model: SafeLSDPG, dones: np.ndarray, infos: list[dict[str, Any]], shielded: bool) -> None:
         unsafe = costs_of(infos) > 0
         self.counts["false_certifications"] += int((self._certified & unsafe).sum())

@@ -24,7 +24,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from lipsafe.common.controllers import raw_actions
 from lipsafe.common.lagrange import EpisodeCosts, Lagrange, MultiplierSettings
-from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost, smoothed_target_actions
+from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost
 from lipsafe.common.observations import feature_size, is_image
 from lipsafe.common.renamed import REMOVED, RENAMED, removed_keyword_error, renamed_keyword_error
 from lipsafe.common.validation import check_number
@@ -35,6 +35,7 @@ from lipsafe.lsdpg.lsdpg import LSDPG, Info, optimizer_step
 from lipsafe.nn import frozen
 from lipsafe.safe_lsdpg.certificate import MarginShield
 from lipsafe.safe_lsdpg.certifiers import Certifier, CriticShield
+from lipsafe.safe_lsdpg.margin import next_slots
 from lipsafe.safe_lsdpg.settings import MarginCertificate, ShieldSettings
 
 
@@ -95,6 +96,11 @@ class SafeLSDPG(LSDPG):
         multiplier = MultiplierSettings.coerce(multiplier)
         shield = ShieldSettings.coerce(shield)
         certificate = MarginCertificate.coerce(certificate)
+        if shield.target == "executed" and (certificate is None or not certificate.persistence):
+            raise ValueError(
+                "shield target 'executed' learns the value of the shielded system, where the controller keeps control "
+                "once it took over: it needs the margin certificate with persistence (certificate='env')"
+            )
         if shield.pull == "uncertified" and certificate is None:
             raise ValueError(
                 "shield pull 'uncertified' asks the margin certificate about the actor's actions: set "
@@ -268,16 +274,41 @@ class SafeLSDPG(LSDPG):
         cost_gamma = self.gamma if self.cost_gamma is None else self.cost_gamma
         current = self.cost_critic(rows.observations, rows.actions)
         with th.no_grad():
-            next_actions = smoothed_target_actions(
-                self.actor_target, rows.next_observations, rows.actions, self.target_policy_noise,
-                self.target_noise_clip,
-            )  # fmt: skip
-            next_costs = self.cost_critic_target(rows.next_observations, next_actions)
+            next_costs = self.cost_critic_target(rows.next_observations, self._next_actions(batch))
         loss = cost_critic_loss(
             tuple(batch.real_part(c) for c in current), data.costs, data.dones,
             tuple(batch.real_part(c) for c in next_costs), cost_gamma,
         )  # fmt: skip
         return loss, {"train/cost_critic_loss": loss.item()}
+
+    @th.no_grad()
+    def _next_actions(self, batch: Batch) -> th.Tensor:
+        """TD3's smoothed ``μ'(s')``; with ``shield.target="executed"``, on the real rows where the shield had handed
+        control over (the row or the next one not the actor's: under persistence the controller, or a replay,
+        acts from there on), the action executed next instead — stored, or the controller's at an episode's
+        last row — so that the critics learn the value of the shielded system, not of an actor it never runs."""
+        actions = super()._next_actions(batch)
+        if self.shield.target == "actor":
+            return actions
+        handed, executed = self._executed_next(batch.samples.indices.long().numpy())
+        real = actions[: batch.size]
+        real[th.as_tensor(handed)] = th.as_tensor(executed[handed], dtype=real.dtype)
+        return actions
+
+    def _executed_next(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For stored ``slots``: whether the shield had handed control over (the row, or the one after it in its
+        episode, not the actor's), and the action executed after each (scaled; the controller's at its
+        successor where the row is its episode's last)."""
+        buffer = self.replay_buffer
+        following = next_slots(buffer, slots)
+        refused = buffer.shield_refused.reshape(-1)
+        handed = refused[slots] | np.where(following >= 0, refused[np.maximum(following, 0)], False)
+        stored = buffer.actions.reshape(-1, buffer.actions.shape[-1])[np.maximum(following, 0)]
+        executed = np.where((following >= 0)[:, None], stored, 0.0)
+        last = handed & (following < 0)
+        if last.any():  # the episode's last stored row: the controller would act next
+            executed[last] = self._backup(buffer.stored_observations(slots[last], successor=True))
+        return handed, executed
 
     def policy_objective(self, batch: Batch, policy_actions: th.Tensor, q_values: th.Tensor) -> tuple[th.Tensor, Info]:
         """TD3-Lag's ``(−Q_r + λ Q_c) / (1 + λ)`` (:func:`~lipsafe.common.losses.lagrangian_actor_loss`, first

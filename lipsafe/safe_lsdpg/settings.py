@@ -244,12 +244,18 @@ class ShieldSettings:
         certified at the stored state, asked of the certificate at every update
         (:meth:`~lipsafe.safe_lsdpg.certificate.MarginShield.certified`): a trust region that grows with the
         controller's measured runs.
+    :param target: the next action of the critics' targets: ``"actor"``, TD3's smoothed ``μ'(s')``; ``"executed"``,
+        where the shield had handed control over, the action the shielded system executed next (the
+        controller's, or a replay's), so that the critics learn the value of what is executed (SOOPER's
+        objective: the learner's segment ends where the controller takes over, at the controller's value).
+        Needs the margin certificate with persistence.
     """
 
     radius: float = 0.5
     tolerance: float = 0.0
     coef: float = 1.0
     pull: Literal["refused", "uncertified"] = "refused"
+    target: Literal["actor", "executed"] = "actor"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "radius", float(check_number("shield.radius", self.radius, strict=True)))
@@ -262,6 +268,8 @@ class ShieldSettings:
             )
         if self.pull not in ("refused", "uncertified"):
             raise ValueError(f"shield.pull must be 'refused' or 'uncertified', got {self.pull!r}")
+        if self.target not in ("actor", "executed"):
+            raise ValueError(f"shield.target must be 'actor' or 'executed', got {self.target!r}")
 
     @classmethod
     def coerce(cls, value: ShieldSettings | dict[str, Any] | None) -> ShieldSettings:

@@ -17,29 +17,30 @@
 # The safe-improvement tasks under the margin certificate with their documented constants (suite
 # safe-improvement-margin's lsdpg_margin: zero training and deployed cost on every run). The cost-critic
 # shield of the earlier results is the same entry with certificate: null (suite safe-improvement). A merge
-# key takes a mapping whole, so the shield's fields are written out (.safe's tolerance with the pull's weight).
+# key takes a mapping whole, and the first of its list wins: .margin comes first, its shield written out
+# (.safe's tolerance with the pull's weight).
 .margin: &margin
   certificate: {margin: env}
   shield: {tolerance: 0.05, coef: 10.0}
 HazardPointMass-v1:
-  <<: [*safe, *margin]
+  <<: [*margin, *safe]
   initial_policy: lipsafe.envs:cautious_detour_controller
   # L_R = 1 + L_P (HazardPointMassEnv.lipschitz_constants); L_Δs = dt away from walls and velocity limits
   lipschitz: {reward: 2.0512, delta: 0.1}
 ConstrainedPendulum-v1:
-  <<: [*safe, *margin]
+  <<: [*margin, *safe]
   n_timesteps: 20000
   initial_policy: lipsafe.envs:cautious_tracking_controller
 BiasedCompassRobot-v0:
-  <<: [*safe, *margin]
+  <<: [*margin, *safe]
   initial_policy: lipsafe.envs:compass_controller
 # The tasks whose premises hold (issue 49): the phase observed; a controller with 0.2 of clearance.
 ConstrainedPendulum-v2:
-  <<: [*safe, *margin]
+  <<: [*margin, *safe]
   n_timesteps: 20000
   initial_policy: lipsafe.envs:phase_tracking_controller
 BiasedCompassRobot-v1:
-  <<: [*safe, *margin]
+  <<: [*margin, *safe]
   initial_policy: lipsafe.envs:route_controller
 # The margin certificate with the task's exact constants (margin: env reads them), its own earlier
 # runs that the controller ended as ways back, and the pull where the actor is not certified: the quick
