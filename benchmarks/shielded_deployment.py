@@ -38,7 +38,7 @@ def shielded(model, steps: int) -> dict:
     """The shielded system over ``steps`` more steps, networks frozen: mean episode return and the cost."""
     from lipsafe import SafetyMetricsCallback
 
-    model.exploration, model.gradient_steps = "actor", 0
+    model.exploration, model.gradient_steps = None, 0  # the actor itself, frozen
     model.ep_info_buffer.clear()
     before = dict(model.shield_counts)
     safety = SafetyMetricsCallback(csv_path=False)
