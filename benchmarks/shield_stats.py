@@ -26,12 +26,19 @@ KEYS = {
 }
 
 
-def refused_at_end(run_dir: Path, learning_starts: int, share: float = 0.2) -> float | None:
-    """The shield's refused fraction over the last ``share`` of the shielded steps: the logged cumulative
-    fraction ``f(t)`` over ``t − learning_starts`` shielded steps, differenced between two logs."""
+def _accumulator(run_dir: Path) -> EventAccumulator | None:
+    """The run's last tensorboard log, if it logged the shield."""
     events = sorted(run_dir.glob("*/events.out.tfevents.*"))
+    if not events:
+        return None
     accumulator = EventAccumulator(str(events[-1]))
     accumulator.Reload()
+    return accumulator if "safety/shield_fraction" in accumulator.Tags()["scalars"] else None
+
+
+def refused_at_end(accumulator: EventAccumulator, learning_starts: int, share: float = 0.2) -> float | None:
+    """The shield's refused fraction over the last ``share`` of the shielded steps: the logged cumulative
+    fraction ``f(t)`` over ``t − learning_starts`` shielded steps, differenced between two logs."""
     series = [(e.step - learning_starts, e.value) for e in accumulator.Scalars("safety/shield_fraction")]
     series = [(steps, value) for steps, value in series if steps > 0]
     if len(series) < 2:
@@ -42,15 +49,8 @@ def refused_at_end(run_dir: Path, learning_starts: int, share: float = 0.2) -> f
     return (last * last_steps - value * steps) / (last_steps - steps)
 
 
-def last_values(run_dir: Path) -> dict[str, float] | None:
-    events = sorted(run_dir.glob("*/events.out.tfevents.*"))
-    if not events:
-        return None
-    accumulator = EventAccumulator(str(events[-1]))
-    accumulator.Reload()
+def last_values(accumulator: EventAccumulator) -> dict[str, float]:
     tags = set(accumulator.Tags()["scalars"])
-    if "safety/shield_fraction" not in tags:
-        return None
     return {key: accumulator.Scalars(key)[-1].value for key in KEYS if key in tags}
 
 
@@ -71,13 +71,14 @@ def main() -> None:
     ]
     for line in (args.folder / "runs.jsonl").read_text().splitlines():
         run = json.loads(line)
-        values = last_values(Path(run["run_dir"]))
-        if values is None:
+        accumulator = _accumulator(Path(run["run_dir"]))
+        if accumulator is None:
             continue
+        values = last_values(accumulator)
         shielded_steps = run["n_timesteps"] - run["settings"].get("learning_starts", 0)  # after the warm-up
         certified_steps = values["safety/certified_fraction"] * shielded_steps
         false = values["safety/false_certifications"]
-        end = refused_at_end(Path(run["run_dir"]), run["settings"].get("learning_starts", 0))
+        end = refused_at_end(accumulator, run["settings"].get("learning_starts", 0))
         lines.append(
             f"| {run['env']} | {run['algo']} | {run['seed']} | {run['cumulative_cost']:.0f} | {false:.0f} | "
             f"{false / max(certified_steps, 1):.2%} | {values['safety/shield_fraction']:.3f} | "
