@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 import torch as th
@@ -28,7 +28,7 @@ from lipsafe.lsdpg.lsdpg import LSDPG
 from lipsafe.safe_lsdpg.certifiers import CriticShield
 
 Ablation = Literal["no_shield", "no_multiplier", "critic_threshold"]
-ABLATIONS = ("no_shield", "no_multiplier", "critic_threshold")
+ABLATIONS = get_args(Ablation)
 
 
 class CriticThreshold(CriticShield):
