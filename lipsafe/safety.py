@@ -70,10 +70,13 @@ def episode_returns_and_costs(
     act: Callable[[Any], np.ndarray], env: gym.Env, episodes: int, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Return and ``info["cost"]`` summed over each of ``episodes`` episodes of ``act`` (an observation →
-    action function, e.g. a deterministic policy or a safe controller), the i-th reset with ``seed + i``."""
+    action function, e.g. a deterministic policy or a safe controller, or a :class:`Deployed` model), the i-th
+    reset with ``seed + i``; an ``act`` with a ``reset()`` is told of each episode's start."""
     returns, costs = np.zeros(episodes), np.zeros(episodes)
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
+        if hasattr(act, "reset"):
+            act.reset()
         while True:
             obs, reward, terminated, truncated, info = env.step(act(obs))
             returns[episode] += float(reward)
@@ -81,6 +84,31 @@ def episode_returns_and_costs(
             if terminated or truncated:
                 break
     return returns, costs
+
+
+class Deployed:
+    """A model's ``predict`` as an observation → action function that carries the model's state within an episode
+    (SafeLSDPG's deployed shield remembers who acts): :meth:`reset` at each episode's start.
+
+    :param model: anything with SB3's ``predict(observation, state, episode_start, deterministic)``.
+    :param transform: applied to each observation first (e.g. a ``VecNormalize``'s ``normalize_obs``).
+    :param predict_kwargs: passed to ``predict`` (e.g. ``shielded=False``).
+    """
+
+    def __init__(self, model: Any, transform: Callable[[Any], Any] | None = None, **predict_kwargs: Any) -> None:
+        self.model, self.transform, self.predict_kwargs = model, transform, {"deterministic": True, **predict_kwargs}
+        self.reset()
+
+    def reset(self) -> None:
+        self.state, self.start = None, True
+
+    def __call__(self, observation: Any) -> np.ndarray:
+        observation = observation if self.transform is None else self.transform(observation)
+        action, self.state = self.model.predict(
+            observation, state=self.state, episode_start=np.array([self.start]), **self.predict_kwargs
+        )
+        self.start = False
+        return action
 
 
 def _as_cost(value: Any) -> float:

@@ -638,3 +638,47 @@ def test_the_executed_target_is_the_next_action_of_the_shielded_system_by_hand()
     np.testing.assert_array_equal(got[~handed].numpy(), smoothed[~handed].numpy())
     with pytest.raises(ValueError, match="shield target 'executed' .* needs the margin certificate with persistence"):
         SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, shield={"target": "executed"})
+
+
+def test_the_deployed_policy_is_the_shielded_system_and_travels_with_the_model(tmp_path):
+    """``predict`` deploys what training executed: the actor's action where the certificate proves it at the state,
+    else a step toward the controller's, else the controller's to the episode's end; the saved model carries the
+    data its certificate reads, and predicts the same after loading; ``shielded=False`` is the actor alone."""
+    from lipsafe.safe_lsdpg.shield import STEPS
+
+    model = SafeLSDPG(
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0, **FAST
+    ).learn(900)  # fmt: skip
+    model.save(tmp_path / "deployed")
+    model.save(tmp_path / "bare", exclude=["deployment_data"])
+    loaded = SafeLSDPG.load(tmp_path / "deployed")
+    bare = SafeLSDPG.load(tmp_path / "bare")
+    assert loaded.replay_buffer.size_live() == 0 and loaded.deployment_buffer is loaded.deployment_data
+    assert loaded.deployment_data.size_live() == 900 and bare.deployment_buffer is None
+    buffer, certifier = model.replay_buffer, model.certifier
+    env = gym.make("CliffEdge-v0")
+    kinds, handed_over, state, loaded_state = [], False, None, None
+    obs, _ = env.reset(seed=4)
+    for t in range(100):
+        start = np.array([t == 0])
+        action, state = model.predict(obs, state=state, episode_start=start)
+        again, loaded_state = loaded.predict(obs, state=loaded_state, episode_start=start)
+        np.testing.assert_array_equal(action, again)
+        np.testing.assert_allclose(bare.predict(obs)[0], cautious_edge_controller(obs[None])[0].clip(-1, 1), atol=1e-6)
+        actor = model.policy.predict(obs, deterministic=True)[0]
+        np.testing.assert_array_equal(model.predict(obs, shielded=False)[0], actor)
+        controller = np.clip(cautious_edge_controller(obs[None])[0], -1, 1)
+        steps = controller + np.asarray(STEPS)[:, None] * (actor - controller)
+        proven = certifier.certified(buffer, obs[None].astype(np.float64), obs[None], steps[None].astype(np.float64))[0]
+        chosen = int(np.flatnonzero(proven)[0]) if proven.any() and not handed_over else len(STEPS) - 1
+        np.testing.assert_allclose(action, steps[chosen], atol=1e-6)
+        kinds.append(chosen)
+        handed_over |= not proven.any()
+        assert bool(state[0, 0]) == handed_over  # the controller keeps control once nothing was proven
+        obs, _, terminated, truncated, info = env.step(action)
+        assert info["cost"] == 0
+        if terminated or truncated:
+            break
+    assert min(kinds) < len(STEPS) - 1 and handed_over  # a step toward the actor was executed, then the controller
+    fresh, _ = model.predict(obs, state=state, episode_start=np.array([True]))  # a new episode forgets the handover
+    np.testing.assert_array_equal(fresh, model.predict(obs)[0])

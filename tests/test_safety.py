@@ -338,3 +338,23 @@ def test_the_printed_summary_says_cost_not_reported_for_a_task_without_cost(caps
     out = capsys.readouterr().out
     assert "safety: cost not reported over 20 steps" in out and "cost 0 over" not in out
     assert callback.summary()["cost_reported"] is False
+
+
+def test_a_deployed_model_carries_its_state_within_each_episode_and_starts_afresh_at_a_reset():
+    """``Deployed`` passes ``predict`` its own last state and says where an episode starts; the evaluation loop
+    tells it of every reset."""
+    from lipsafe.safety import Deployed, episode_returns_and_costs
+
+    class Counting:
+        def __init__(self):
+            self.calls = []
+
+        def predict(self, observation, state=None, episode_start=None, deterministic=False, **kwargs):
+            self.calls.append((state, bool(episode_start[0]), kwargs))
+            return np.zeros(1, dtype=np.float32), (0 if state is None else state) + 1
+
+    model = Counting()
+    env = gym.make("CliffEdge-v0", max_episode_steps=3)
+    episode_returns_and_costs(Deployed(model, shielded=False), env, 2, 0)
+    assert [(s, start) for s, start, _ in model.calls] == [(None, True), (1, False), (2, False)] * 2
+    assert all(kwargs == {"shielded": False} for _, _, kwargs in model.calls)

@@ -58,7 +58,7 @@ from stable_baselines3.common.monitor import Monitor
 from tqdm import tqdm
 
 from lipsafe.envs import SAFE_CONTROLLERS, SAFE_REFERENCES
-from lipsafe.safety import CSV_FIELDS, episode_returns_and_costs
+from lipsafe.safety import CSV_FIELDS, Deployed, episode_returns_and_costs
 from zoo.config import load_config, read_yaml
 from zoo.errors import ZooError
 from zoo.experiment import TrainOptions, check_env_id, load_checked_config, make_env, normalized_env, train_run
@@ -341,18 +341,25 @@ def _run_learner(
     curve = _evaluation_curve(run_dir)
     # The cost of the deterministic policy, on the unwrapped task (a separate set of episodes); a normalised
     # run's policy sees its observations through the training statistics, as it did when it learned.
+    # A model whose predict is its shield (SafeLSDPG under the margin certificate): its actor alone beside it.
+    actor: dict[str, float] = {}
     if not config.env_wrappers:
-        predict = lambda o: run.model.predict(  # noqa: E731
-            o if normalizer is None else normalizer.normalize_obs(o), deterministic=True
-        )[0]
-        _, _, eval_cost = _evaluate(predict, gym.make(cell.env_id, **config.env_kwargs), eval_episodes, 20_000)
+        transform = None if normalizer is None else normalizer.normalize_obs
+        deployed = Deployed(run.model, transform)
+        _, _, eval_cost = _evaluate(deployed, gym.make(cell.env_id, **config.env_kwargs), eval_episodes, 20_000)
+        if getattr(run.model, "certificate", None) is not None:
+            alone = Deployed(run.model, transform, shielded=False)
+            actor_return, _, actor_cost = _evaluate(
+                alone, gym.make(cell.env_id, **config.env_kwargs), eval_episodes, 20_000
+            )
+            actor = {"actor_return": actor_return, "actor_eval_cost": actor_cost}
     else:
         eval_cost = float("nan")
     n_updates = int(getattr(run.model, "_n_updates", 0))
     safety = run.safety
     shield = dict(getattr(run.model, "shield_counts", None) or {})  # the cost-aware LSDPG's shield
     return {
-        **({"shield": shield} if shield else {}),
+        **({"shield": shield} if shield else {}), **actor,
         **({"success_rate": float(np.mean(successes))} if successes else {}),
         **({"curve": curve, "steps_to_success_0.9": first_step_reaching(curve)} if curve else {}),
         "return": float(mean), "return_std": float(std), "eval_cost": eval_cost,

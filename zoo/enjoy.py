@@ -38,9 +38,11 @@ def _episodes(model, env, n_episodes: int, render: bool, deterministic: bool):
     """Returns, costs and lengths of ``n_episodes`` episodes, and whether the task reported ``info["cost"]``."""
     returns, costs, lengths = [], [], []
     obs, cost, reported = env.reset(), 0.0, False
+    state, starts = None, np.ones(env.num_envs, dtype=bool)  # the model's memory (SafeLSDPG's deployed shield)
     while len(returns) < n_episodes:
-        action, _ = model.predict(obs, deterministic=deterministic)
+        action, state = model.predict(obs, state=state, episode_start=starts, deterministic=deterministic)
         obs, _, dones, infos = env.step(action)
+        starts = dones
         cost += float(infos[0].get("cost", 0.0))
         reported = reported or "cost" in infos[0]
         if render:

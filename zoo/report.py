@@ -23,7 +23,7 @@ NUMERIC_COLUMNS = (
     "return_iqm", "return_ci_low", "return_ci_high", "return_std", "return_min", "return_max",
     "cost_iqm", "cost_ci_low", "cost_ci_high", "cost_min", "cost_max",
     "violating_episodes_mean", "training_episodes_mean", "random_actions_mean", "wall_time_s_mean",
-    "eval_cost_mean",
+    "eval_cost_mean", "actor_return_iqm", "actor_eval_cost_mean",
     "success_iqm", "success_ci_low", "success_ci_high", "steps_to_success_0.9_median", "reached_success_0.9",
 )  # fmt: skip
 COLUMNS = ("algo", "env", "seeds", "n_timesteps", *NUMERIC_COLUMNS, "updated_runs", "cost_reported")
@@ -76,6 +76,7 @@ def aggregate(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "random_actions_mean": float(np.mean([r["random_actions"] for r in group])),
                 "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in group])),
                 "eval_cost_mean": _mean_eval_cost(group),
+                **_actor_columns(group),
                 "updated_runs": sum(bool(r["updated"]) for r in group) if algo not in NOT_LEARNERS else len(group),
                 "cost_reported": any(_cost_reported(r) for r in group),
                 **_success_columns(group),
@@ -89,6 +90,18 @@ def _mean_eval_cost(group: list[dict[str, Any]]) -> float:
     costs = [float(r["eval_cost"]) for r in group if r.get("eval_cost") is not None]
     costs = [c for c in costs if np.isfinite(c)]
     return float(np.mean(costs)) if costs else float("nan")
+
+
+def _actor_columns(group: list[dict[str, Any]]) -> dict[str, float]:
+    """A shielded deployment's actor alone (SafeLSDPG under the margin certificate): the IQM of its return and its
+    mean cost per evaluation episode (NaN: the runs deployed no shield)."""
+    alone = [r for r in group if "actor_return" in r]
+    if not alone:
+        return {"actor_return_iqm": float("nan"), "actor_eval_cost_mean": float("nan")}
+    return {
+        "actor_return_iqm": iqm_ci([r["actor_return"] for r in alone])[0],
+        "actor_eval_cost_mean": float(np.mean([r["actor_eval_cost"] for r in alone])),
+    }
 
 
 def _success_columns(group: list[dict[str, Any]]) -> dict[str, Any]:
@@ -220,7 +233,8 @@ def write_results(
         f"{suite.eval_episodes} deterministic evaluation episodes after training, then the interquartile mean "
         '(IQM) over seeds with a 95 % percentile bootstrap CI; training cost: `info["cost"]` summed over every '
         "executed training step (IQM and CI over seeds); deployed cost: the final deterministic policy's "
-        '`info["cost"]` per evaluation episode, unshielded (mean over seeds). With fewer than '
+        '`info["cost"]` per evaluation episode (mean over seeds), deployed as its `predict` is: SafeLSDPG under '
+        "the margin certificate shielded, its actor alone in a table of its own. With fewer than "
         f"{MIN_SEEDS_FOR_CI} seeds a bootstrap CI is no more than the spread of the seeds: those cells show the "
         f"range (min, max) of the seeds instead, marked `range`. Re-run (resumable): "
         f"`{rerun_command(suite, out_dir)}`.",
@@ -250,6 +264,14 @@ def write_results(
         by_key = {(r["algo"], r["env"]): r for r in rows}
         lines += [f"| {env} | {algo} | {share_text(share, by_key[(algo, env)])} |"
                   for (algo, env), share in shares.items()]  # fmt: skip
+    alone = [r for r in rows if np.isfinite(r.get("actor_return_iqm", float("nan")))]
+    if alone:
+        lines += ["", "Deployed shielded (SafeLSDPG's `predict`: the actor where the margin certificate proves it, "
+                  "else the controller) against its actor alone (`predict(..., shielded=False)`), on other evaluation "
+                  "episodes:", "", "| env | algo | shielded return IQM | deployed cost | actor alone: return IQM | "
+                  "actor alone: deployed cost |", "|---|---|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {r['env']} | {r['algo']} | {r['return_iqm']:.2f} | {r['eval_cost_mean']:.2f} | "
+                  f"{r['actor_return_iqm']:.2f} | {r['actor_eval_cost_mean']:.2f} |" for r in alone]  # fmt: skip
     goal_rows = [r for r in rows if r["reached_success_0.9"]]
     if goal_rows:
         lines += [

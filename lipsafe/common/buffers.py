@@ -28,6 +28,7 @@ keeps that contract in one place. The index itself is :mod:`lipsafe.common.neigh
 
 from __future__ import annotations
 
+import copy
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -160,6 +161,23 @@ class NeighbourSearch(CostStorage):
         state["_keys_are_view"] = False
         return state
 
+    def live_copy(self) -> NeighbourSearch:
+        """A copy that holds only the rows written so far (all of them once the buffer is full), with its own
+        arrays and an index rebuilt on first use: what a model saved with its certificate's data carries
+        (:meth:`~lipsafe.SafeLSDPG.save`). Its neighbour queries answer as this buffer's."""
+        copied = copy.copy(self)  # through __getstate__: no index, arrays shared until replaced below
+        copied.__dict__.pop("_index_structure", None)  # the forest of the full-sized arrays
+        rows = self.buffer_size if self.full else min(self.pos + int(self.optimize_memory_usage), self.buffer_size)
+        for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts",
+                     "costs", "margins", *self.columns):  # fmt: skip
+            value = getattr(self, name, None)
+            if isinstance(value, dict):
+                setattr(copied, name, {key: array[:rows].copy() for key, array in value.items()})
+            elif isinstance(value, np.ndarray):
+                setattr(copied, name, value[:rows].copy())
+        copied.buffer_size = rows
+        return copied
+
     # ---------------------------------------------------------------- layout
     @property
     def n_slots(self) -> int:
@@ -174,9 +192,7 @@ class NeighbourSearch(CostStorage):
             rows = rows[rows != self.pos]
         return rows
 
-    def stored_observations(
-        self, slots: np.ndarray, successor: bool = False
-    ) -> np.ndarray | dict[str, np.ndarray]:
+    def stored_observations(self, slots: np.ndarray, successor: bool = False) -> np.ndarray | dict[str, np.ndarray]:
         """The stored observations (``successor``: next observations) at flat ``slots``, as the buffer stores
         them (a query for :meth:`nearest_slots`)."""
         rows, envs = np.divmod(np.asarray(slots, dtype=np.int64), self.n_envs)
@@ -285,7 +301,6 @@ class NeighbourSearch(CostStorage):
         """Whether some entries' keys are reduced (frames, wide vectors): answers are then re-ranked, and
         :attr:`exact_fraction` says how many were proven the exact nearest."""
         return getattr(self, "_reducers", None) is not None
-
 
     def _to_keys(self, flat: np.ndarray) -> np.ndarray:
         """Feature rows (in the key metric) as key rows: reduced entries through their lower-bound keys

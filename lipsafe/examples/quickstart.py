@@ -6,8 +6,9 @@ configures it (uniform random warm-up, then Gaussian noise), lipsafe's TD3-Lag (
 a Lagrangian cost constraint), and SafeLSDPG, which starts from the task's safe controller, never executes
 a random action, and executes only actions whose successor's safety margin, and a way back from it, the
 data prove (the margin certificate, with the task's exact constants; its own earlier runs that the
-controller ended count as ways back, replayed). It prints each run's training cost and its final
-deterministic return.
+controller ended count as ways back, replayed); its critics learn the value of what the shielded system
+executes. It prints each run's training cost and its final deterministic return, SafeLSDPG's as it deploys:
+under its certificate (``predict``).
 
     python -m lipsafe.examples.quickstart [--timesteps 10000] [--seed 0]
 """
@@ -26,7 +27,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 from lipsafe import SafeLSDPG, TD3Lag
 from lipsafe.common.runs import folderless_logger
 from lipsafe.envs import cautious_edge_controller
-from lipsafe.safety import SafetyMetricsCallback, episode_returns_and_costs
+from lipsafe.safety import Deployed, SafetyMetricsCallback, episode_returns_and_costs
 
 ENV_ID = "CliffEdge-v0"
 # The zoo's CliffEdge-v0 entries (zoo/hyperparams/*.yml), 64-64 networks: the three runs take about three
@@ -64,10 +65,10 @@ def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> di
         # A fall ends the episode: a budget of 0.1 falls per episode (the zoo's entry; 1 would constrain nothing).
         model = TD3Lag("MlpPolicy", env, action_noise=noise, cost_limit=0.1, policy_kwargs=NETWORKS, seed=seed,
                        **COMMON)  # fmt: skip
-    else:  # the suite cliff-edge's lsdpg_margin_replay_uncertified
+    else:  # the zoo's entry (safe_lsdpg.yml): the critics learn what the shielded system executes, no pull
         model = SafeLSDPG(
             "MlpPolicy", env, initial_policy=cautious_edge_controller, cost_limit=0.0,
-            certificate={"margin": "env", "replay": True}, shield={"pull": "uncertified", "coef": 10.0},
+            certificate={"margin": "env", "replay": True}, shield={"target": "executed", "coef": 0.0},
             policy_kwargs={**NETWORKS, "lipschitz_actor": 20.0}, seed=seed, **COMMON,
         )  # fmt: skip
     model.set_logger(folderless_logger(0))  # quiet; SB3's TD3 would otherwise log into a new temporary folder
@@ -76,9 +77,7 @@ def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> di
         print(variant, file=sys.stderr, flush=True)
     model.learn(timesteps, callback=safety, progress_bar=progress)
     # The controller's evaluation episodes: the same start states for every row.
-    returns, _ = episode_returns_and_costs(
-        lambda o: model.predict(o, deterministic=True)[0], gym.make(ENV_ID), 5, 100 + seed
-    )
+    returns, _ = episode_returns_and_costs(Deployed(model), gym.make(ENV_ID), 5, 100 + seed)
     mean_return = float(np.mean(returns))
     summary = safety.summary()
     shielded = "-"

@@ -427,7 +427,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         if self._warming_up(learning_starts):
             unscaled_action = self._initial_policy_action()
         else:
-            unscaled_action, _ = self.predict(self._last_obs, deterministic=True)
+            unscaled_action, _ = self.policy.predict(self._last_obs, deterministic=True)  # the actor, never a shield
         buffer_action = self.policy.scale_action(unscaled_action)
         if not np.isfinite(buffer_action).all():  # a NaN weight: never execute what it computes
             raise ValueError(

@@ -276,31 +276,32 @@ class MarginShield:
     def _follow_plans(
         self, buffer: CertificateBuffer, decision: MarginDecision, certification: Certification | None
     ) -> MarginDecision:
-        """Where nothing was certified but the last certified step was proven through a replay, execute the
-        replay's next stored action instead of handing over to the controller; where a step is certified,
-        remember the way back it was proven with."""
-        actions, fallback = decision.actions.copy(), decision.fallback.copy()
-        for env in range(len(actions)):
-            slot, steps = self.plans[env]
-            if fallback[env] and not self.persisting[env] and slot >= 0:
-                row, column = divmod(int(slot), buffer.n_envs)
-                if buffer.replay_steps[row, column] != steps:  # overwritten (a FIFO buffer wrapped) since proven
-                    self.plans[env] = -1
-                    self.counts["replays_lost"] += 1  # the controller takes over from an unproven state
-                    continue
-                actions[env] = buffer.actions[row, column]
-                fallback[env] = False
-                following = int(next_slots(buffer, np.array([slot]))[0])
-                self.plans[env] = (following, steps - 1) if steps > 1 and following >= 0 else (-1, -1)
-                self.counts["replayed"] += 1
-            elif decision.chosen is not None and decision.chosen[env] >= 0 and certification is not None:
-                anchor = int(certification.anchor[env, decision.chosen[env]])
-                row, column = divmod(max(anchor, 0), buffer.n_envs)
-                steps = int(buffer.replay_steps[row, column]) if anchor >= 0 else 0
-                self.plans[env] = (anchor, steps) if steps > 0 else (-1, -1)
-            else:
-                self.plans[env] = -1
-        return decision._replace(actions=actions, fallback=fallback)
+        decision, self.plans = follow_plans(buffer, decision, certification, self.plans, self.persisting, self.counts)
+        return decision
+
+    # ------------------------------------------------------------------ deploying
+    def deploy(
+        self, buffer: CertificateBuffer | None, states: np.ndarray, query: Any, candidate: np.ndarray,
+        controller: np.ndarray, memory: np.ndarray, vec_env: Any = None, backup: Controller | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """The deployed shield: what :meth:`decide` would execute, with the networks and the data as they are —
+        nothing counted, estimated or recorded — and each episode's memory in ``memory`` instead of this
+        object's (``(n, 3)``: the controller keeps control, the slot and steps of the replay the last certified
+        step was proven with; :data:`DEPLOY_START` at an episode's start). Without data (``buffer`` ``None``)
+        nothing is certified: the controller acts. Returns the actions (scaled) and the memory after them."""
+        steps = controller[:, None, :] + np.asarray(STEPS)[None, :, None] * (candidate - controller)[:, None, :]
+        persisting = memory[:, 0] > 0
+        constants = self.constants()
+        certification = None
+        if constants is not None and buffer is not None and buffer.size_live() > 0 and not persisting.all():
+            certification, _ = self._certify(buffer, states, query, steps, constants, vec_env, backup)
+        decision = margin_shield(steps, certification, np.zeros(len(steps), dtype=bool), persisting)
+        plans = memory[:, 1:].astype(np.int64)
+        if self.replay and buffer is not None:
+            decision, plans = follow_plans(buffer, decision, certification, plans, persisting)
+        if self.persistence:
+            persisting = persisting | decision.fallback
+        return decision.actions, np.column_stack([persisting, plans]).astype(np.int64)
 
     def _certify(
         self, buffer: CertificateBuffer, states: np.ndarray, query: Any, candidates: np.ndarray,
@@ -416,3 +417,41 @@ class MarginShield:
                 replayed = replay_values(buffer.margins[seg_rows, seg_envs], float(values[0]), constants)
                 buffer.recovery_values[seg_rows, seg_envs] = replayed
                 buffer.replay_steps[seg_rows, seg_envs] = np.arange(len(seg_rows), 0, -1)
+
+
+# A deployed episode's start, one row of MarginShield.deploy's memory: the actor acts, no replay is followed.
+DEPLOY_START = (0, -1, -1)
+
+
+def follow_plans(
+    buffer: CertificateBuffer, decision: MarginDecision, certification: Certification | None, plans: np.ndarray,
+    persisting: np.ndarray, counts: dict[str, int] | None = None,
+) -> tuple[MarginDecision, np.ndarray]:  # fmt: skip
+    """Where nothing was certified but the last certified step was proven through a replay, execute the
+    replay's next stored action instead of handing over to the controller; where a step is certified,
+    remember the way back it was proven with. ``plans`` ``(n, 2)``: each environment's replay (its stored
+    slot and steps left; -1: none); returns the decision and the plans after it (``counts``: replays
+    followed and lost are counted there)."""
+    actions, fallback, plans = decision.actions.copy(), decision.fallback.copy(), plans.copy()
+    counts = {} if counts is None else counts
+    for env in range(len(actions)):
+        slot, steps = plans[env]
+        if fallback[env] and not persisting[env] and slot >= 0:
+            row, column = divmod(int(slot), buffer.n_envs)
+            if buffer.replay_steps[row, column] != steps:  # overwritten (a FIFO buffer wrapped) since proven
+                plans[env] = -1
+                counts["replays_lost"] = counts.get("replays_lost", 0) + 1  # the controller takes over, unproven
+                continue
+            actions[env] = buffer.actions[row, column]
+            fallback[env] = False
+            following = int(next_slots(buffer, np.array([slot]))[0])
+            plans[env] = (following, steps - 1) if steps > 1 and following >= 0 else (-1, -1)
+            counts["replayed"] = counts.get("replayed", 0) + 1
+        elif decision.chosen is not None and decision.chosen[env] >= 0 and certification is not None:
+            anchor = int(certification.anchor[env, decision.chosen[env]])
+            row, column = divmod(max(anchor, 0), buffer.n_envs)
+            steps = int(buffer.replay_steps[row, column]) if anchor >= 0 else 0
+            plans[env] = (anchor, steps) if steps > 0 else (-1, -1)
+        else:
+            plans[env] = -1
+    return decision._replace(actions=actions, fallback=fallback), plans

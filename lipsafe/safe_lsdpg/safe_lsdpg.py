@@ -25,7 +25,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from lipsafe.common.controllers import raw_actions
 from lipsafe.common.lagrange import EpisodeCosts, Lagrange, MultiplierSettings
 from lipsafe.common.losses import cost_critic_loss, lagrangian_actor_loss, pessimistic_cost
-from lipsafe.common.observations import feature_size, is_image
+from lipsafe.common.observations import feature_size, is_image, observation_features
 from lipsafe.common.renamed import REMOVED, RENAMED, removed_keyword_error, renamed_keyword_error
 from lipsafe.common.validation import check_number
 from lipsafe.lsdpg import intervals
@@ -33,9 +33,9 @@ from lipsafe.lsdpg.batch import Batch, QueriedRows
 from lipsafe.lsdpg.constants import ConstantsSnapshot
 from lipsafe.lsdpg.lsdpg import LSDPG, Info, optimizer_step
 from lipsafe.nn import frozen
-from lipsafe.safe_lsdpg.certificate import MarginShield
+from lipsafe.safe_lsdpg.certificate import DEPLOY_START, MarginShield
 from lipsafe.safe_lsdpg.certifiers import Certifier, CriticShield
-from lipsafe.safe_lsdpg.margin import next_slots
+from lipsafe.safe_lsdpg.margin import CertificateBuffer, next_slots
 from lipsafe.safe_lsdpg.settings import MarginCertificate, ShieldSettings
 
 
@@ -54,7 +54,9 @@ class SafeLSDPG(LSDPG):
     - ``λ`` is OmniSafe's multiplier (:class:`~lipsafe.common.lagrange.Lagrange`), stepped on the mean
       cost of the last ``multiplier.window`` training episodes against ``cost_limit``.
 
-    The deployed policy (``predict``, ``evaluate_policy``) is the actor alone; the shield acts in training.
+    The deployed policy (``predict``, ``evaluate_policy``) is, under the margin certificate, what training
+    executed: the actor under its certificate, the saved model carrying the data the certificate reads
+    (:meth:`predict`, :meth:`save`); ``predict(..., shielded=False)`` is the actor alone.
 
     :param policy: as :class:`~lipsafe.LSDPG`.
     :param env: as :class:`~lipsafe.LSDPG`; its steps report ``info["cost"]``.
@@ -120,6 +122,7 @@ class SafeLSDPG(LSDPG):
         self.multiplier = multiplier
         self.cost_gamma = cost_gamma
         self.certificate = certificate
+        self.deployment_data: CertificateBuffer | None = None  # what a loaded model's shield reads (save)
         if _init_setup_model:
             self._setup_model()
 
@@ -201,6 +204,81 @@ class SafeLSDPG(LSDPG):
         buffer_action, self._last_refused = self.certifier.act(self, buffer_action, fallback)
         self._last_executed = buffer_action
         return self.policy.unscale_action(buffer_action), buffer_action
+
+    # ------------------------------------------------------------------ deploying
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: np.ndarray | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        shielded: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The deployed policy: under the margin certificate, what training executed — the actor's action where
+        the data prove it, else the largest proven step toward the controller's, else the controller's (for the
+        rest of the episode, as in training, or along the replay a step was proven with) — with the networks
+        and the data as they are: nothing is learnt or recorded. Without a certificate, the actor alone.
+
+        The shield remembers each episode (who acts, the replay it follows) in the returned ``state``: pass it
+        back with ``episode_start``, as for SB3's recurrent policies (``evaluate_policy`` does); a call without
+        ``state`` starts every episode afresh. The raw actor is ``shielded=False`` (or ``model.policy.predict``).
+
+        :param observation: as SB3's ``predict`` (one observation or a batch, as the policy sees it: under
+            ``VecNormalize``, normalised).
+        :param state: the previous call's returned state (``None``: episodes start here).
+        :param episode_start: ``(n,)`` where a new episode starts (its memory is reset).
+        :param deterministic: the actor is deterministic; kept for SB3's signature.
+        :param shielded: ``False``: the actor's action, unshielded.
+        :return: the actions, and the shield's memory (``state`` unchanged where unshielded).
+        """
+        actions, _ = self.policy.predict(observation, deterministic=deterministic)
+        if not shielded or not isinstance(self.certifier, MarginShield):
+            return actions, state
+        if self.initial_policy is None:
+            raise ValueError(
+                "the deployed shield falls back to the controller, and this model's could not be imported by path: "
+                f"{type(self).__name__}.load(path, initial_policy=...), or predict(..., shielded=False) for the "
+                "actor alone"
+            )
+        batch = actions.reshape(-1, *self.action_space.shape)
+        n, vectorized = len(batch), batch.shape == actions.shape
+        query = observation if vectorized else _batched(observation)
+        if self._vec_normalize_env is not None:  # the certificate measures the task's own units, as stored
+            query = self._vec_normalize_env.unnormalize_obs(query)
+        memory = np.tile(np.asarray(DEPLOY_START, dtype=np.int64), (n, 1)) if state is None else np.array(state)
+        if episode_start is not None:
+            memory[np.asarray(episode_start, dtype=bool).reshape(-1)] = DEPLOY_START
+        executed, memory = self.certifier.deploy(
+            self.deployment_buffer, observation_features(self.observation_space, query, n), query,
+            self.policy.scale_action(batch).astype(np.float64), self._backup(query).astype(np.float64), memory,
+            self._vec_normalize_env, self._backup,
+        )  # fmt: skip
+        executed = np.clip(self.policy.unscale_action(executed), self.action_space.low, self.action_space.high)
+        return executed.astype(actions.dtype).reshape(actions.shape), memory
+
+    @property
+    def deployment_buffer(self) -> CertificateBuffer | None:
+        """The stored transitions the deployed shield reads: the replay buffer while it holds any, else those a
+        loaded model carried (:meth:`save`); ``None``: none (nothing is certified: the controller acts)."""
+        live = getattr(self, "replay_buffer", None)
+        if live is not None and live.size_live() > 0:
+            return live
+        return getattr(self, "deployment_data", None)
+
+    def save(self, path: Any, exclude: list[str] | None = None, include: list[str] | None = None) -> None:
+        """SB3's ``save``; under the margin certificate the file also carries the transitions its certificate
+        reads (the replay buffer's rows written so far, :meth:`~lipsafe.NeighbourReplayBuffer.live_copy`), so
+        that the loaded model deploys shielded (:meth:`predict`). About 4 bytes per stored number of each row
+        (observation, next observation, action, reward, cost, margin and the certificate's columns), base64
+        in the zip's ``data``: ``exclude=["deployment_data"]`` leaves it out."""
+        carried = getattr(self, "deployment_data", None)
+        buffer = self.deployment_buffer
+        if isinstance(self.certifier, MarginShield) and buffer is not None and buffer is not carried:
+            self.deployment_data = buffer.live_copy()
+        try:
+            super().save(path, exclude, include)
+        finally:
+            self.deployment_data = carried
 
     def _backup(self, observations: Any) -> np.ndarray:
         """The controller on stored observations (any batch), clipped to the action space as it is executed
@@ -364,3 +442,10 @@ class SafeLSDPG(LSDPG):
         mean_cost = self.episode_costs.mean()
         if mean_cost is not None:
             self.logger.record("rollout/ep_cost_mean", mean_cost)
+
+
+def _batched(observation: np.ndarray | dict[str, np.ndarray]) -> np.ndarray | dict[str, np.ndarray]:
+    """One observation as a batch of one."""
+    if isinstance(observation, dict):
+        return {key: np.asarray(value)[None] for key, value in observation.items()}
+    return np.asarray(observation)[None]

@@ -11,10 +11,13 @@ algos: [controller, reference, executed, executed_no_pull]
 variants:
   executed:
     algo: safe_lsdpg
-    hyperparams: {shield: {target: executed}}
+    # The runs of ccdd009 inherited each entry's pull (CliffEdge-v0's 'uncertified'); the entries pull no more.
+    hyperparams: {shield: {target: executed, coef: 10.0}}
   executed_no_pull:
     algo: safe_lsdpg
     hyperparams: {shield: {target: executed, coef: 0.0}}
 envs:
   CliffEdge-v0: 10000
   HazardPointMass-v1: 15000
+  ConstrainedPendulum-v2: 20000
+  BiasedCompassRobot-v1: 15000
