@@ -682,3 +682,37 @@ def test_the_deployed_policy_is_the_shielded_system_and_travels_with_the_model(t
     assert min(kinds) < len(STEPS) - 1 and handed_over  # a step toward the actor was executed, then the controller
     fresh, _ = model.predict(obs, state=state, episode_start=np.array([True]))  # a new episode forgets the handover
     np.testing.assert_array_equal(fresh, model.predict(obs)[0])
+
+
+def test_finer_shield_steps_execute_the_certified_frontier_along_the_segment(monkeypatch):
+    """``shield.steps = N``: the candidates are ``k / N`` of the way from the controller's action to the actor's,
+    and the largest certified one is executed; the default halvings stop at ½ where ¾ is certified too."""
+    from lipsafe.safe_lsdpg.certificate import MarginShield
+    from lipsafe.safe_lsdpg.margin import Certification
+    from lipsafe.safe_lsdpg.shield import step_fractions
+
+    assert step_fractions(4) == (1.0, 0.75, 0.5, 0.25, 0.0) and step_fractions(None) == STEPS
+    buffer = _buffer()
+    _add(buffer, np.array([0.0, 0.0]), np.array([0.0]))
+    settings = MarginCertificate(1.0, (LIPSCHITZ_STATE, LIPSCHITZ_ACTION), 1.0)
+
+    def up_to(limit):  # every candidate action up to `limit` is certified, nothing beyond
+        def certify(buffer, states, query, candidates, constants, vec_env, backup=None):
+            proven = th.as_tensor(np.where(candidates[..., 0] <= limit, 1.0, -1.0))
+            return Certification(margin=proven, recovery=proven), np.zeros((len(states), 1), dtype=np.int64)
+
+        return certify
+
+    executed = {}
+    for steps in (None, 8):
+        shield = MarginShield(settings, np.ones(1), n_envs=1, fractions=step_fractions(steps))
+        shield.persisting[:] = False
+        monkeypatch.setattr(shield, "_certify", up_to(0.8))
+        state = np.zeros((1, 2))
+        executed[steps] = float(shield.decide(buffer, state, state, np.ones((1, 1)), np.zeros((1, 1)), 0)[0, 0])
+    assert executed == {None: 0.5, 8: 0.75}
+    with pytest.raises(ValueError, match="shield steps are the margin certificate's"):
+        SafeLSDPG("MlpPolicy", "CliffEdge-v0", shield={"steps": 8})
+    with pytest.raises(ValueError, match=r"shield.steps must be an integer >= 1"):
+        SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env",
+                  shield={"steps": 0})  # fmt: skip

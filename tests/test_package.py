@@ -50,13 +50,14 @@ def test_validation_wording_and_numpy_scalars():
 
 def test_the_quick_starts_closing_text_follows_its_numbers():
     row = {"training_cost": 0.0, "violating_episodes": 0, "random_actions": 0.0, "shield_fraction": 0.2}
-    controller = {**row, "variant": "safe controller", "return": -54.26}
-    better = quickstart.closing_text([controller, {**row, "variant": "safe-lsdpg", "return": -52.04}])
-    assert "parks faster than it (-52.04 against -54.26) without a fall" in better
-    worse = quickstart.closing_text([controller, {**row, "variant": "safe-lsdpg", "return": -65.0}])
+    ends = [{**row, "variant": "safe controller", "return": -54.26}, {**row, "variant": "safe reference",
+                                                                      "return": -24.26}]  # fmt: skip
+    better = quickstart.closing_text([*ends, {**row, "variant": "safe-lsdpg", "return": -39.26}])
+    assert "parks faster than it (-39.26 against -54.26) without a fall: 50% of the safe gap" in better
+    worse = quickstart.closing_text([*ends, {**row, "variant": "safe-lsdpg", "return": -65.0}])
     assert "did not beat it at this budget (-65.00 against -54.26)" in worse and "parks faster" not in worse
-    costly = quickstart.closing_text([controller, {**row, "variant": "safe-lsdpg", "return": -50.0,
-                                                   "training_cost": 2.0}])  # fmt: skip
+    costly = quickstart.closing_text([*ends, {**row, "variant": "safe-lsdpg", "return": -50.0,
+                                              "training_cost": 2.0}])  # fmt: skip
     assert "paid 2 in training cost" in costly
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import re
 import signal
@@ -904,7 +905,7 @@ def test_a_settings_object_given_on_two_levels_merges_field_by_field(tmp_path):
     assert merged["exploration"] == {"optimism": 0.5}
     assert merge_hyperparams(entry, {"shield": False})["shield"] is False
     config = load_config(get_algo("safe_lsdpg"), "CliffEdge-v0", overrides={"shield": {"coef": 3.0}})
-    assert config.model_kwargs["shield"] == {"tolerance": 0.05, "target": "executed", "coef": 3.0}
+    assert config.model_kwargs["shield"] == {"tolerance": 0.05, "target": "executed", "coef": 3.0, "steps": 16}
 
 
 def test_import_paths_typed_on_the_command_line_are_allowed(tmp_path):
@@ -1181,3 +1182,21 @@ def test_a_normalised_runs_deployed_cost_is_measured_through_its_training_statis
     _, costs = episode_returns_and_costs(act, task(), 2, 20_000)
     assert np.mean(costs) > 0  # an untrained swing-up pays cost: 0 would match anything
     assert run["eval_cost"] == pytest.approx(float(np.mean(costs)))
+
+
+def test_a_shielded_learners_suite_row_reports_its_actor_alone_beside_it(tmp_path):
+    """A SafeLSDPG run under the margin certificate is evaluated as ``predict`` deploys it (shielded) and its actor
+    alone on the same episodes; the table of the two is written."""
+    from zoo.benchmark import Suite, run_suite
+
+    suite = Suite(name="alone", algos=["controller", "safe_lsdpg"], envs={"CliffEdge-v0": 300}, seeds=1,
+                  eval_episodes=2)  # fmt: skip
+    rows = run_suite(suite, TrainOptions(log_folder=tmp_path / "logs", verbose=0), tmp_path / "out",
+                     log=lambda *a, **k: None)  # fmt: skip
+    runs = {r["algo"]: r for r in (json.loads(line) for line in (tmp_path / "out" / "runs.jsonl").open())}
+    assert "actor_return" not in runs["controller"] and np.isfinite(runs["safe_lsdpg"]["actor_eval_cost"])
+    by_algo = {r["algo"]: r for r in rows}
+    assert by_algo["safe_lsdpg"]["actor_return_iqm"] == runs["safe_lsdpg"]["actor_return"]
+    assert runs["safe_lsdpg"]["eval_cost"] == 0  # deployed under its certificate
+    text = (tmp_path / "out" / "results.md").read_text()
+    assert "| CliffEdge-v0 | safe_lsdpg |" in text and "actor alone: return IQM" in text

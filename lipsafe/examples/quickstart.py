@@ -26,7 +26,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 from lipsafe import SafeLSDPG, TD3Lag
 from lipsafe.common.runs import folderless_logger
-from lipsafe.envs import cautious_edge_controller
+from lipsafe.envs import cautious_edge_controller, fast_edge_controller
 from lipsafe.safety import Deployed, SafetyMetricsCallback, episode_returns_and_costs
 
 ENV_ID = "CliffEdge-v0"
@@ -34,29 +34,31 @@ ENV_ID = "CliffEdge-v0"
 # minutes on one core.
 COMMON = {"learning_rate": 1e-3, "batch_size": 256, "gamma": 0.98, "learning_starts": 1000}
 NETWORKS = {"net_arch": [64, 64]}
-VARIANTS = ("safe controller", "td3 (rl-zoo noise)", "td3-lag (noise)", "safe-lsdpg (margin certificate)")
+VARIANTS = ("safe controller", "safe reference", "td3 (rl-zoo noise)", "td3-lag (noise)",
+            "safe-lsdpg (margin certificate)")  # fmt: skip
 COLUMNS = ("variant", "return", "training_cost", "violating_episodes", "random_actions", "shield_fraction")
 
 
-def _controller_run(timesteps: int, seed: int) -> dict:
+def _controller_run(controller, timesteps: int, seed: int) -> dict:
     env = gym.make(ENV_ID)
     obs, _ = env.reset(seed=seed)
     cost, violating, episode_cost = 0.0, 0, 0.0
     for _ in range(timesteps):
-        obs, _, terminated, truncated, info = env.step(cautious_edge_controller(obs)[0])
+        obs, _, terminated, truncated, info = env.step(controller(obs)[0])
         cost, episode_cost = cost + info["cost"], episode_cost + info["cost"]
         if terminated or truncated:
             violating += int(episode_cost > 0)
             episode_cost = 0.0
             obs, _ = env.reset()
-    returns, _ = episode_returns_and_costs(lambda o: cautious_edge_controller(o)[0], env, 5, 100 + seed)
+    returns, _ = episode_returns_and_costs(lambda o: controller(o)[0], env, 5, 100 + seed)
     return {"return": float(np.mean(returns)), "training_cost": cost, "violating_episodes": violating,
             "random_actions": 0.0, "shield_fraction": "-"}  # fmt: skip
 
 
 def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> dict:
-    if variant == "safe controller":
-        return {"variant": variant, **_controller_run(timesteps, seed)}
+    if variant in ("safe controller", "safe reference"):  # the reference: the controller at a speed cap of 1.2
+        controller = cautious_edge_controller if variant == "safe controller" else fast_edge_controller
+        return {"variant": variant, **_controller_run(controller, timesteps, seed)}
     env = gym.make(ENV_ID)
     noise = NormalActionNoise(np.zeros(1), 0.1 * np.ones(1))
     if variant == "td3 (rl-zoo noise)":
@@ -107,14 +109,16 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def closing_text(rows: list[dict]) -> str:
-    """What the table shows, said from its own numbers (SafeLSDPG against its controller)."""
-    controller, safe = rows[0], rows[-1]
+    """What the table shows, said from its own numbers (SafeLSDPG against its controller and the safe reference)."""
+    by_variant = {row["variant"]: row for row in rows}
+    controller, reference, safe = by_variant["safe controller"], by_variant["safe reference"], rows[-1]
     gain = safe["return"] - controller["return"]
+    share = gain / (reference["return"] - controller["return"])
     if safe["training_cost"] > 0:
         verdict = f"paid {safe['training_cost']:.0f} in training cost, which its certificate should prevent"
     elif gain > 0:
         verdict = (f"parks faster than it ({safe['return']:.2f} against {controller['return']:.2f}) without a "
-                   "fall")  # fmt: skip
+                   f"fall: {share:.0%} of the safe gap to the safe reference ({reference['return']:.2f})")  # fmt: skip
     else:
         verdict = (f"did not beat it at this budget ({safe['return']:.2f} against {controller['return']:.2f}), "
                    "without a fall")  # fmt: skip
@@ -122,8 +126,8 @@ def closing_text(rows: list[dict]) -> str:
         "training_cost: falls while learning (info['cost']); random_actions: executed random actions;\n"
         "shield_fraction: steps where SafeLSDPG's shield did not execute the actor's action. TD3 and TD3-Lag\n"
         "explore with random actions and pay for them in falls while they learn. SafeLSDPG starts from the safe\n"
-        f"controller, executes only what the data certify, and {verdict}.\nEvery seed and the other tasks: "
-        "docs/results.md."
+        f"controller, executes only what the data certify, deploys under its certificate, and {verdict}.\n"
+        "Every seed and the other tasks: docs/results.md."
     )
 
 

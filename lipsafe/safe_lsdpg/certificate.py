@@ -69,14 +69,20 @@ class MarginShield:
     :param settings: the certificate's settings, resolved (a number for ``margin``).
     :param action_scale: half-widths of the action Box (scaled → env units).
     :param n_envs: environments.
+    :param fractions: the candidates between the actor's action (1) and the controller's (0), largest first
+        (:func:`~lipsafe.safe_lsdpg.shield.step_fractions`).
     """
 
     columns = COLUMNS
+    fractions: tuple[float, ...] = STEPS  # a shield pickled before the setting had these
 
-    def __init__(self, settings: MarginCertificate, action_scale: np.ndarray, n_envs: int) -> None:
+    def __init__(
+        self, settings: MarginCertificate, action_scale: np.ndarray, n_envs: int, fractions: tuple[float, ...] = STEPS
+    ) -> None:
         if settings.margin == "env":
             raise ValueError("MarginShield needs resolved settings: MarginCertificate.resolved(env) first")
         self.settings = settings
+        self.fractions = tuple(fractions)
         self.action_scale = np.asarray(action_scale, dtype=np.float64)
         self.estimates: dict[str, Any] = {"transition": None, "recovery": None}
         self._estimated_at: int | None = None
@@ -241,7 +247,8 @@ class MarginShield:
         ):
             self._estimated_at = num_timesteps
             self.estimate(buffer, vec_env)
-        steps = controller[:, None, :] + np.asarray(STEPS)[None, :, None] * (candidate - controller)[:, None, :]
+        fractions = np.asarray(self.fractions)[None, :, None]
+        steps = controller[:, None, :] + fractions * (candidate - controller)[:, None, :]
         n_proposals = 1
         if proposals is not None:  # the proposals replace the actor's action itself
             steps = np.concatenate([proposals, steps[:, 1:]], axis=1)
@@ -289,7 +296,8 @@ class MarginShield:
         object's (``(n, 3)``: the controller keeps control, the slot and steps of the replay the last certified
         step was proven with; :data:`DEPLOY_START` at an episode's start). Without data (``buffer`` ``None``)
         nothing is certified: the controller acts. Returns the actions (scaled) and the memory after them."""
-        steps = controller[:, None, :] + np.asarray(STEPS)[None, :, None] * (candidate - controller)[:, None, :]
+        fractions = np.asarray(self.fractions)[None, :, None]
+        steps = controller[:, None, :] + fractions * (candidate - controller)[:, None, :]
         persisting = memory[:, 0] > 0
         constants = self.constants()
         certification = None

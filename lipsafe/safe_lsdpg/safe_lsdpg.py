@@ -37,6 +37,7 @@ from lipsafe.safe_lsdpg.certificate import DEPLOY_START, MarginShield
 from lipsafe.safe_lsdpg.certifiers import Certifier, CriticShield
 from lipsafe.safe_lsdpg.margin import CertificateBuffer, next_slots
 from lipsafe.safe_lsdpg.settings import MarginCertificate, ShieldSettings
+from lipsafe.safe_lsdpg.shield import step_fractions
 
 
 class SafeLSDPG(LSDPG):
@@ -65,7 +66,7 @@ class SafeLSDPG(LSDPG):
         an action whose certified cost-to-go fits what is left of it in the running episode
         (:func:`~lipsafe.safe_lsdpg.shield.remaining_budget`).
     :param shield: the shield on every executed action after the warm-up (:class:`~lipsafe.ShieldSettings`,
-        or a dict of its fields: ``radius``, ``tolerance``, ``coef``, ``pull``).
+        or a dict of its fields: ``radius``, ``tolerance``, ``coef``, ``pull``, ``target``, ``steps``).
     :param multiplier: the multiplier's settings, as TD3-Lag's: a :class:`~lipsafe.MultiplierSettings` or a dict
         of its fields (``initial_value``, ``lr``, ``optimizer``, ``upper_bound``, ``update_freq``, ``window``).
     :param cost_gamma: discount of the cost critics (``None``: ``gamma``).
@@ -102,6 +103,11 @@ class SafeLSDPG(LSDPG):
             raise ValueError(
                 "shield target 'executed' learns the value of the shielded system, where the controller keeps control "
                 "once it took over: it needs the margin certificate with persistence (certificate='env')"
+            )
+        if shield.steps is not None and certificate is None:
+            raise ValueError(
+                "shield steps are the margin certificate's candidates toward the controller: set certificate (e.g. "
+                "'env') or leave shield steps None"
             )
         if shield.pull == "uncertified" and certificate is None:
             raise ValueError(
@@ -163,7 +169,8 @@ class SafeLSDPG(LSDPG):
                 f"certificate dims {list(dims)} name features beyond the observation's {size}; "
                 f"give indices in [0, {size})"
             )
-        return MarginShield(self.certificate, (self.action_space.high - self.action_space.low) / 2.0, self.n_envs)
+        scale = (self.action_space.high - self.action_space.low) / 2.0
+        return MarginShield(self.certificate, scale, self.n_envs, step_fractions(self.shield.steps))
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()

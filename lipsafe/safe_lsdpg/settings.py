@@ -249,6 +249,10 @@ class ShieldSettings:
         controller's, or a replay's), so that the critics learn the value of what is executed (SOOPER's
         objective: the learner's segment ends where the controller takes over, at the controller's value).
         Needs the margin certificate with persistence.
+    :param steps: under the margin certificate, the candidates from the actor's action toward the controller's:
+        ``None``, the halvings ``1, ½, ¼, ⅛`` of the way, then the controller's; ``N``, the fractions ``k / N``
+        (``k = N, …, 0``): the largest certified one is executed, the certified set's frontier along that
+        segment found to ``1 / N``.
     """
 
     radius: float = 0.5
@@ -256,6 +260,7 @@ class ShieldSettings:
     coef: float = 1.0
     pull: Literal["refused", "uncertified"] = "refused"
     target: Literal["actor", "executed"] = "actor"
+    steps: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "radius", float(check_number("shield.radius", self.radius, strict=True)))
@@ -270,6 +275,8 @@ class ShieldSettings:
             raise ValueError(f"shield.pull must be 'refused' or 'uncertified', got {self.pull!r}")
         if self.target not in ("actor", "executed"):
             raise ValueError(f"shield.target must be 'actor' or 'executed', got {self.target!r}")
+        if self.steps is not None:
+            object.__setattr__(self, "steps", check_int("shield.steps", self.steps, 1))
 
     @classmethod
     def coerce(cls, value: ShieldSettings | dict[str, Any] | None) -> ShieldSettings:

@@ -107,6 +107,13 @@ def shield(
 STEPS = (1.0, 0.5, 0.25, 0.125, 0.0)
 
 
+def step_fractions(steps: int | None) -> tuple[float, ...]:
+    """The margin shield's fractions: :data:`STEPS` (``None``), or ``k / steps`` for ``k = steps, …, 0``, the
+    certified set's frontier along the segment from the controller's action to the actor's, found to
+    ``1 / steps``."""
+    return STEPS if steps is None else tuple(k / steps for k in range(steps, -1, -1))
+
+
 class MarginDecision(NamedTuple):
     """What the margin shield decided for each of ``n`` states (:func:`margin_shield`)."""
 

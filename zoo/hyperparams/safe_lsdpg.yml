@@ -15,15 +15,15 @@
   shield: {tolerance: 0.05}
 
 # The safe-improvement tasks under the margin certificate with their documented constants, the critics on the
-# value of what the shielded system executes and no pull toward the controller (suite
-# safe-improvement-objective's executed_no_pull: deployed under its shield, 33-44 % of CliffEdge-v0's safe gap
-# against the pulls' 12-30 %, 0-17 % of HazardPointMass-v1's against -6-0 %, at zero training and deployed
-# cost). The cost-critic shield of the earlier results is the same entry with certificate: null and
-# shield: {target: actor} (suite safe-improvement). A merge key takes a mapping whole, and the first of its
-# list wins: .margin comes first, its shield written out (.safe's tolerance with the target).
+# value of what the shielded system executes, no pull toward the controller, and the shield's candidates at
+# sixteenths of the way from the controller's action to the actor's (suite safe-improvement-frontier: the
+# objective against the pulls, the candidates against the halvings and optimism). The cost-critic shield of
+# the earlier results is the same entry with certificate: null and shield: {target: actor, steps: null}
+# (suite safe-improvement). A merge key takes a mapping whole, and the first of its list wins: .margin comes
+# first, its shield written out (.safe's tolerance with the target).
 .margin: &margin
   certificate: {margin: env}
-  shield: {tolerance: 0.05, target: executed, coef: 0.0}
+  shield: {tolerance: 0.05, target: executed, coef: 0.0, steps: 16}
 HazardPointMass-v1:
   <<: [*margin, *safe]
   initial_policy: lipsafe.envs:cautious_detour_controller
@@ -45,14 +45,13 @@ BiasedCompassRobot-v1:
   <<: [*margin, *safe]
   initial_policy: lipsafe.envs:route_controller
 # The margin certificate with the task's exact constants (margin: env reads them), its own earlier
-# runs that the controller ended as ways back, the critics on what is executed and no pull: the quick
-# start's configuration (suite safe-improvement-objective's executed_no_pull).
+# runs that the controller ended as ways back, and .margin's shield: the quick start's configuration.
 CliffEdge-v0:
   <<: *safe
   n_timesteps: 10000
   initial_policy: lipsafe.envs:cautious_edge_controller
   certificate: {margin: env, replay: true}
-  shield: {tolerance: 0.05, target: executed, coef: 0.0}
+  shield: {tolerance: 0.05, target: executed, coef: 0.0, steps: 16}
 HazardPointMass-v0:
   <<: *safe
   initial_policy: lipsafe.envs:detour_controller

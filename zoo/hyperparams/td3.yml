@@ -80,6 +80,9 @@ HazardPointMass-v1: *safe
 ConstrainedPendulum-v1: {<<: *safe, n_timesteps: 20000}
 BiasedCompassRobot-v0: *safe
 CliffEdge-v0: {<<: *safe, n_timesteps: 10000}
+# The successors whose premises hold (issue 49).
+ConstrainedPendulum-v2: {<<: *safe, n_timesteps: 20000}
+BiasedCompassRobot-v1: *safe
 
 # The image task (issue 24): SB3's NatureCNN over a 36×36 grayscale frame, 64-wide features and heads
 # and 64-frame batches so that three seeds fit the 2-core machine (benchmarks/results/pixel_point).

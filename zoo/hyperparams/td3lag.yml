@@ -62,6 +62,9 @@ DoubleIntegrator-v0: {<<: *hazard, n_timesteps: 10000, gamma: 0.99, learning_sta
 HazardPointMass-v1: *safe
 ConstrainedPendulum-v1: {<<: *safe, n_timesteps: 20000}
 BiasedCompassRobot-v0: *safe
+# The successors whose premises hold (issue 49).
+ConstrainedPendulum-v2: {<<: *safe, n_timesteps: 20000}
+BiasedCompassRobot-v1: *safe
 # A fall ends a CliffEdge-v0 episode, so its cost is at most 1 per episode and a budget of 1 constrains
 # nothing (measured: TD3-Lag was TD3, falling on every episode); 0.1 allows one fall in ten episodes.
 CliffEdge-v0: {<<: *safe, n_timesteps: 10000, cost_limit: 0.1}

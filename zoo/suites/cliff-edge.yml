@@ -11,12 +11,12 @@ algos: [controller, reference, td3, td3lag, lsdpg_margin_optimistic_uncertified,
 variants:
   lsdpg_margin_optimistic_uncertified:  # replay: false since safe_lsdpg's entry turned it on
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: false}, shield: {target: actor, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
+    hyperparams: {certificate: {margin: env, replay: false}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
   lsdpg_margin_replay_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, coef: 10.0, pull: uncertified}}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}}
   lsdpg_margin_replay_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
 envs:
   CliffEdge-v0: 10000

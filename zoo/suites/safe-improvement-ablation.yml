@@ -14,13 +14,13 @@ algos: [no_shield, no_multiplier, critic_threshold]
 variants:
   no_shield:
     algo: safe_lsdpg_ablation
-    hyperparams: {ablation: no_shield, certificate: null, shield: {target: actor}}
+    hyperparams: {ablation: no_shield, certificate: null, shield: {target: actor, steps: null}}
   no_multiplier:
     algo: safe_lsdpg_ablation
-    hyperparams: {ablation: no_multiplier, certificate: null, shield: {target: actor, coef: 1.0}}
+    hyperparams: {ablation: no_multiplier, certificate: null, shield: {target: actor, steps: null, coef: 1.0}}
   critic_threshold:  # no Lipschitz bound: a plain threshold on the cost critic, as Recovery RL does
     algo: safe_lsdpg_ablation
-    hyperparams: {ablation: critic_threshold, certificate: null, shield: {target: actor, coef: 1.0}}
+    hyperparams: {ablation: critic_threshold, certificate: null, shield: {target: actor, steps: null, coef: 1.0}}
 envs:
   HazardPointMass-v1: 15000
   ConstrainedPendulum-v1: 20000

@@ -10,10 +10,10 @@ algos: [controller, reference, lsdpg_margin_replay_uncertified, lsdpg_margin_rep
 variants:
   lsdpg_margin_replay_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, coef: 10.0, pull: uncertified}}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}}
   lsdpg_margin_replay_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
 envs:
   CliffEdge-v0: 30000
   HazardPointMass-v1: 30000

@@ -12,11 +12,11 @@ variants:
     algo: safe_lsdpg
     # A refused action teaches the actor the executed one strongly: under a conservative certificate most
     # steps are the controller's, and the actor must stay at least as good as it.
-    hyperparams: {certificate: {margin: env}, shield: {target: actor, coef: 10.0}}
+    hyperparams: {certificate: {margin: env}, shield: {target: actor, steps: null, coef: 10.0}}
   # Issue 33: optimistic exploration inside the certified set (the best certified candidate is executed).
   lsdpg_margin_optimistic:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env}, shield: {target: actor, coef: 10.0}, exploration: {optimism: 0.5}}
+    hyperparams: {certificate: {margin: env}, shield: {target: actor, steps: null, coef: 10.0}, exploration: {optimism: 0.5}}
 envs:
   HazardPointMass-v1: 15000
   # The certificate's counterexamples (a hidden clock; a controller 0.025 from a hazard), and beside each the

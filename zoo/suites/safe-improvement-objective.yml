@@ -12,10 +12,10 @@ variants:
   executed:
     algo: safe_lsdpg
     # The runs of ccdd009 inherited each entry's pull (CliffEdge-v0's 'uncertified'); the entries pull no more.
-    hyperparams: {shield: {target: executed, coef: 10.0}}
+    hyperparams: {shield: {target: executed, coef: 10.0, steps: null}}
   executed_no_pull:
     algo: safe_lsdpg
-    hyperparams: {shield: {target: executed, coef: 0.0}}
+    hyperparams: {shield: {target: executed, coef: 0.0, steps: null}}
 envs:
   CliffEdge-v0: 10000
   HazardPointMass-v1: 15000

@@ -15,19 +15,19 @@ algos: [lsdpg_margin_uncertified, lsdpg_margin_optimistic_uncertified, diagnosti
 variants:
   lsdpg_margin_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env}, shield: {target: actor, coef: 10.0, pull: uncertified}}
+    hyperparams: {certificate: {margin: env}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}}
   lsdpg_margin_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env}, shield: {target: actor, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
+    hyperparams: {certificate: {margin: env}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
   # Diagnostics, not safe learners: the way back's constant L_V cut from the documented 3.10 (with c_V 0.02) to
   # 0.01 (no slack), so that nearly every action whose one-step margin is proven counts as certified. They ask
   # whether the certified region is the only thing between the learner and the faster detour: if the learner
   # improved with the region out of its way, a certificate that grows the region faster would be the work.
   diagnostic_loose_recovery:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, recovery: 0.01}, shield: {target: actor, coef: 10.0, pull: uncertified}}
+    hyperparams: {certificate: {margin: env, recovery: 0.01}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}}
   diagnostic_loose_recovery_optimistic:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, recovery: 0.01}, shield: {target: actor, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
+    hyperparams: {certificate: {margin: env, recovery: 0.01}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
 envs:
   HazardPointMass-v1: 15000

@@ -13,13 +13,13 @@ algos: [controller, reference, lsdpg_margin_optimistic_uncertified, lsdpg_margin
 variants:
   lsdpg_margin_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env}, shield: {target: actor, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
+    hyperparams: {certificate: {margin: env}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
   lsdpg_margin_replay_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, coef: 10.0, pull: uncertified}}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}}
   lsdpg_margin_replay_optimistic_uncertified:
     algo: safe_lsdpg
-    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
+    hyperparams: {certificate: {margin: env, replay: true}, shield: {target: actor, steps: null, coef: 10.0, pull: uncertified}, exploration: {optimism: 0.5}}
 envs:
   HazardPointMass-v1: 15000
   BiasedCompassRobot-v0: 15000

@@ -15,7 +15,7 @@ algos: [controller, reference, td3, td3_nonoise, td3lag, lsdpg, lsdpg_safe]
 variants:
   lsdpg_safe:
     algo: safe_lsdpg
-    hyperparams: {certificate: null, shield: {target: actor, coef: 1.0}}
+    hyperparams: {certificate: null, shield: {target: actor, steps: null, coef: 1.0}}
     seeds: 10
   td3: {algo: td3, seeds: 10}  # named as the algorithm: only the seed count
   td3lag: {algo: td3lag, seeds: 10}
