@@ -11,7 +11,9 @@ Settings are compared as the algorithm receives them: a key that only restates i
 (``saturation_coef: 0.0``, ``exploration: actor``) or ``normalize: false`` is the same run as the key left
 out, so a variant that spells out a default, once a zoo entry changes it, still finds its earlier runs; a
 keyword that became a settings object's field (``margin_lipschitz: env`` → ``certificate: {margin: env}``,
-``lipsafe.common.renamed``) is compared as the field, with the object's defaults left out.
+``lipsafe.common.renamed``) is compared as the field, with the object's defaults left out. A SafeLSDPG run
+under the margin certificate measured before ``predict`` deployed its shield is not adopted: its return was
+the actor's alone.
 
     python benchmarks/adopt_runs.py --suite mujoco -o benchmarks/results/mujoco \\
         --from benchmarks/results/mujoco/runs.jsonl benchmarks/results/mujoco_walker2d/runs.jsonl
@@ -107,6 +109,14 @@ def _same(default: object, value: object) -> bool:
     )  # fmt: skip
 
 
+def _deployed_unshielded(run: dict) -> bool:
+    """A SafeLSDPG run under the margin certificate evaluated before ``predict`` deployed its shield (it records
+    no ``actor_return``): its return is the actor's alone, not what the same run measures now."""
+    settings = run["settings"]
+    certified = settings.get("certificate") is not None or settings.get("margin_lipschitz") is not None
+    return certified and "actor_return" not in run
+
+
 def adopt(suite_name: str, folder: Path, sources: list[Path], dry_run: bool = False) -> list[dict]:
     suite = load_suite(suite_name)
     cells = _cells(suite)
@@ -116,7 +126,7 @@ def adopt(suite_name: str, folder: Path, sources: list[Path], dry_run: bool = Fa
     measured: dict[str, dict] = {}
     for source in sources:
         for run in read_runs(source):
-            if "failed" not in run and "settings" in run:  # the newest of identical runs wins
+            if "failed" not in run and "settings" in run and not _deployed_unshielded(run):  # the newest wins
                 measured[_identity(run["env"], run["seed"], run["n_timesteps"], run["settings"], run["algo"])] = run
     adopted = []
     for cell in cells:

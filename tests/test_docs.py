@@ -43,12 +43,11 @@ def test_the_readme_results_tables_are_the_generated_ones():
     import subprocess
     import sys
 
-    command = [sys.executable, "benchmarks/results_page.py", "--print", "safe_improvement", "safe_improvement_margin"]
+    command = [sys.executable, "benchmarks/results_page.py", "--print", "safe_improvement_default",
+               "safe_improvement_peers"]  # fmt: skip
     tables = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
     readme = (ROOT / "README.md").read_text()
     assert tables in readme
-    cliff = [sys.executable, "benchmarks/results_page.py", "--print", "cliff_edge"]
-    assert subprocess.run(cliff, cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip() in readme
     mujoco = [sys.executable, "benchmarks/results_page.py", "--print", "mujoco"]
     returns = subprocess.run(mujoco, cwd=ROOT, capture_output=True, text=True, check=True).stdout.split("\n\n")
     assert "\n\n".join(returns[:2]).strip() in readme  # the return table (the tasks report no cost)

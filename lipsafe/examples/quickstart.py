@@ -67,10 +67,10 @@ def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> di
         # A fall ends the episode: a budget of 0.1 falls per episode (the zoo's entry; 1 would constrain nothing).
         model = TD3Lag("MlpPolicy", env, action_noise=noise, cost_limit=0.1, policy_kwargs=NETWORKS, seed=seed,
                        **COMMON)  # fmt: skip
-    else:  # the zoo's entry (safe_lsdpg.yml): the critics learn what the shielded system executes, no pull
+    else:  # the zoo's entry (safe_lsdpg.yml): the critics on what the shielded system executes, no pull, 16 steps
         model = SafeLSDPG(
             "MlpPolicy", env, initial_policy=cautious_edge_controller, cost_limit=0.0,
-            certificate={"margin": "env", "replay": True}, shield={"target": "executed", "coef": 0.0},
+            certificate={"margin": "env", "replay": True}, shield={"target": "executed", "coef": 0.0, "steps": 16},
             policy_kwargs={**NETWORKS, "lipschitz_actor": 20.0}, seed=seed, **COMMON,
         )  # fmt: skip
     model.set_logger(folderless_logger(0))  # quiet; SB3's TD3 would otherwise log into a new temporary folder

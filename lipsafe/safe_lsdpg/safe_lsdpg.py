@@ -177,7 +177,7 @@ class SafeLSDPG(LSDPG):
         return [*state_dicts, "cost_critic.optimizer", "lagrange", "lagrange.optimizer"], variables
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "cost_critic", "cost_critic_target", "lagrange"]
+        return [*super()._excluded_save_params(), "cost_critic", "cost_critic_target", "lagrange", "_executed_cache"]
 
     def _needs_controller(self) -> bool:  # the shield falls back to it on every refused step
         return True
@@ -375,7 +375,10 @@ class SafeLSDPG(LSDPG):
         actions = super()._next_actions(batch)
         if self.shield.target == "actor":
             return actions
-        handed, executed = self._executed_next(batch.samples.indices.long().numpy())
+        cached = getattr(self, "_executed_cache", None)
+        if cached is None or cached[0] is not batch:  # the reward and the cost critics ask of one batch
+            self._executed_cache = (batch, self._executed_next(batch.samples.indices.long().numpy()))
+        handed, executed = self._executed_cache[1]
         real = actions[: batch.size]
         real[th.as_tensor(handed)] = th.as_tensor(executed[handed], dtype=real.dtype)
         return actions

@@ -26,6 +26,8 @@
   shield: {tolerance: 0.05, target: executed, coef: 0.0, steps: 16}
 HazardPointMass-v1:
   <<: [*margin, *safe]
+  # The halvings: sixteenths measured worse here (suite safe-improvement-frontier, executed_frontier).
+  shield: {tolerance: 0.05, target: executed, coef: 0.0, steps: null}
   initial_policy: lipsafe.envs:cautious_detour_controller
   # L_R = 1 + L_P (HazardPointMassEnv.lipschitz_constants); L_Δs = dt away from walls and velocity limits
   lipschitz: {reward: 2.0512, delta: 0.1}
