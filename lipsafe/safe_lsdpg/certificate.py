@@ -247,8 +247,7 @@ class MarginShield:
         ):
             self._estimated_at = num_timesteps
             self.estimate(buffer, vec_env)
-        fractions = np.asarray(self.fractions)[None, :, None]
-        steps = controller[:, None, :] + fractions * (candidate - controller)[:, None, :]
+        steps = self._segment(candidate, controller)
         n_proposals = 1
         if proposals is not None:  # the proposals replace the actor's action itself
             steps = np.concatenate([proposals, steps[:, 1:]], axis=1)
@@ -286,6 +285,11 @@ class MarginShield:
         decision, self.plans = follow_plans(buffer, decision, certification, self.plans, self.persisting, self.counts)
         return decision
 
+    def _segment(self, candidate: np.ndarray, controller: np.ndarray) -> np.ndarray:
+        """``(n, M, A)`` the candidates from the actor's action toward the controller's, at :attr:`fractions`."""
+        fractions = np.asarray(self.fractions)[None, :, None]
+        return controller[:, None, :] + fractions * (candidate - controller)[:, None, :]
+
     # ------------------------------------------------------------------ deploying
     def deploy(
         self, buffer: CertificateBuffer | None, states: np.ndarray, query: Any, candidate: np.ndarray,
@@ -296,8 +300,7 @@ class MarginShield:
         object's (``(n, 3)``: the controller keeps control, the slot and steps of the replay the last certified
         step was proven with; :data:`DEPLOY_START` at an episode's start). Without data (``buffer`` ``None``)
         nothing is certified: the controller acts. Returns the actions (scaled) and the memory after them."""
-        fractions = np.asarray(self.fractions)[None, :, None]
-        steps = controller[:, None, :] + fractions * (candidate - controller)[:, None, :]
+        steps = self._segment(candidate, controller)
         persisting = memory[:, 0] > 0
         constants = self.constants()
         certification = None
