@@ -185,6 +185,12 @@ def throughput(
     return results
 
 
+# The zoo's safe_lsdpg entries' certificate and shield, from the task's documented safe controller.
+MARGIN_DEFAULT = {
+    "certificate": {"margin": "env"},
+    "initial_policy": "controller",
+    "shield": {"tolerance": 0.05, "target": "executed", "coef": 0.0, "steps": 16},
+}
 # The four learners of `table`: each LSDPG against the peer a user would otherwise pick.
 TABLE = {
     "td3": ("td3", {}),
@@ -198,12 +204,15 @@ TABLE = {
     "td3lag_medium": ("td3lag", {"matmul_precision": "medium"}),
     "lsdpg_cost_medium": ("safe_lsdpg", {"cost_limit": 0, "shield": {"tolerance": 0.05}, "matmul_precision": "medium"}),
     "lsdpg_optimistic": ("lsdpg", {"exploration": "optimistic"}),
+    # The zoo's default SafeLSDPG (the margin certificate from the task's safe controller): on the tasks that
+    # document their constants and controller only (ConstrainedPendulum-v2, HazardPointMass-v1, CliffEdge-v0).
+    "safe_lsdpg_margin": ("safe_lsdpg", {"cost_limit": 0, **MARGIN_DEFAULT}),
 }
 FIRST_FOUR = ("td3", "lsdpg", "td3lag", "lsdpg_cost")
 PAIRS = [  # (learner, the peer it is timed against)
     ("lsdpg", "td3"), ("lsdpg_cost", "td3lag"), ("td3_medium", "td3"), ("lsdpg_medium", "td3"),
     ("lsdpg_medium", "td3_medium"), ("lsdpg_cost_medium", "td3lag"), ("lsdpg_cost_medium", "td3lag_medium"),
-    ("lsdpg_optimistic", "td3"),
+    ("lsdpg_optimistic", "td3"), ("safe_lsdpg_margin", "td3lag"),
 ]  # fmt: skip
 
 
@@ -305,7 +314,8 @@ def main() -> None:
     if args.command == "throughput":
         results = throughput(args.env, args.fill, args.rounds, args.block, args.lsdpg_kwargs, args.data, args.baseline)
     elif args.command == "table":
-        learners = tuple(TABLE) if args.learners == ["all"] else tuple(args.learners)
+        everyone = tuple(name for name in TABLE if name != "safe_lsdpg_margin")  # it needs a documented task
+        learners = everyone if args.learners == ["all"] else tuple(args.learners)
         unknown = sorted(set(learners) - set(TABLE))
         if unknown:
             parser.error(f"--learners: unknown {unknown}; choose from {', '.join(TABLE)} or 'all'")

@@ -329,25 +329,26 @@ def test_safe_lsdpg_with_the_margin_certificate_trains_without_cost_or_random_dr
     assert loaded.shield_counts == counts and loaded.certifier.constants() == model.certifier.constants()
 
 
-def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_path):
+def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_path, monkeypatch):
     """With ``certificate.replay`` the learner's segments that the controller ended carry replayed ways back, the
     shield executes their stored actions where nothing else is certified, and nothing costs."""
     model = SafeLSDPG(
         "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, seed=0,
         certificate={"replay": True}, shield={"pull": "uncertified", "coef": 10.0}, **FAST,
     )  # fmt: skip
-    replayed = []
-    follow = model.certifier._follow_plans
+    from lipsafe.safe_lsdpg import certificate
 
-    def recording(buffer, decision, certification):
-        plans = model.certifier.plans.copy()
-        after = follow(buffer, decision, certification)
+    replayed = []
+    follow = certificate.follow_plans
+
+    def recording(buffer, decision, certification, plans, persisting, counts=None):
+        after, plans_after = follow(buffer, decision, certification, plans, persisting, counts)
         for env in np.flatnonzero(decision.fallback & ~after.fallback):  # a replayed step: its plan's action
             row, column = divmod(int(plans[env, 0]), buffer.n_envs)
             replayed.append((after.actions[env].copy(), buffer.actions[row, column].copy()))
-        return after
+        return after, plans_after
 
-    model.certifier._follow_plans = recording
+    monkeypatch.setattr(certificate, "follow_plans", recording)
     no_random_actions(model).learn(2000)
     counts, buffer = model.shield_counts, model.replay_buffer
     assert counts["false_certifications"] == 0 and buffer.costs.sum() == 0 and no_random_actions.calls == 2000
@@ -357,7 +358,6 @@ def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_pat
     steps = buffer.replay_steps[: buffer.pos, 0]
     assert (steps > 0).any() and np.isfinite(buffer.recovery_values[: buffer.pos, 0][steps > 0]).all()
     assert "safety/replayed_fraction" in model.logger.name_to_value
-    del model.certifier._follow_plans  # the instance attribute, not the method, would be pickled
     model.save(tmp_path / "replay")
     loaded = SafeLSDPG.load(tmp_path / "replay", env=gym.make("CliffEdge-v0"))
     assert loaded.certificate.replay and loaded.certifier.replay and loaded.shield_counts == counts
@@ -366,7 +366,7 @@ def test_safe_lsdpg_replays_its_own_runs_as_ways_back(no_random_actions, tmp_pat
 def test_the_shield_follows_a_replay_then_hands_over_and_counts_a_lost_one():
     """Where nothing is certified, a state proven through a replay gets the replay's stored actions, one per
     step, then the controller; a replay whose row was overwritten since is counted lost."""
-    from lipsafe.safe_lsdpg.certificate import MarginShield
+    from lipsafe.safe_lsdpg.certificate import MarginShield, follow_plans
     from lipsafe.safe_lsdpg.shield import MarginDecision
 
     buffer = _buffer()
@@ -381,12 +381,17 @@ def test_the_shield_follows_a_replay_then_hands_over_and_counts_a_lost_one():
     fallback = MarginDecision(np.array([[0.9]]), ~nothing, nothing, ~nothing, nothing, nothing, nothing,
                               np.array([-1]))  # fmt: skip
     shield.plans[0] = (1, 2)  # the last certified step was proven through row 1's replay (2 steps left)
-    executed = [shield._follow_plans(buffer, fallback, None) for _ in range(3)]
+
+    def follow(decision: MarginDecision) -> MarginDecision:
+        decision, shield.plans = follow_plans(buffer, decision, None, shield.plans, shield.persisting, shield.counts)
+        return decision
+
+    executed = [follow(fallback) for _ in range(3)]
     assert [float(d.actions[0, 0]) for d in executed] == [-0.25, 0.125, 0.9]  # row 1, row 2, the controller
     assert [bool(d.fallback[0]) for d in executed] == [False, False, True] and shield.counts["replayed"] == 2
     shield.plans[0] = (0, 3)
     buffer.replay_steps[0, 0] = 0  # row 0 written again since its replay was proven
-    lost = shield._follow_plans(buffer, fallback, None)
+    lost = follow(fallback)
     assert float(lost.actions[0, 0]) == 0.9 and lost.fallback[0] and shield.counts["replays_lost"] == 1
 
 

@@ -219,7 +219,11 @@ def test_one_cost_aware_update_assembles_its_losses_as_the_formulas_say():
     actor.set_training_mode(True)
     np.random.seed(3)
     th.manual_seed(3)
+    forwards = []
+    hook = model.actor_target.register_forward_hook(lambda *_: forwards.append(1))
     model.train(gradient_steps=1, batch_size=32)
+    hook.remove()
+    assert len(forwards) == 1  # μ'(s') once, shared by the reward and the cost targets (each draws its own noise)
     logged = dict(model.logger.name_to_value)
 
     np.random.seed(3)

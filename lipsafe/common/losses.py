@@ -7,27 +7,23 @@ OmniSafe's Lagrangian actor loss: :class:`~lipsafe.TD3Lag` and the cost-aware LS
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
-
 import torch as th
 from torch.nn import functional as F
 
 
 def smoothed_target_actions(
-    actor_target: Callable[[Any], th.Tensor],
-    next_observations: Any,
-    actions: th.Tensor,
-    noise_std: float,
-    noise_clip: float,
+    target_actions: th.Tensor, actions: th.Tensor, noise_std: float, noise_clip: float
 ) -> th.Tensor:
     """TD3's target policy smoothing ``ã' = clip(μ'(s') + clip(ε, −c, c), −1, 1)``, ``ε ~ N(0, σ²)``.
+
+    :param target_actions: ``μ'(s')``, the target actor's actions at the next observations.
+    :param actions: the sampled actions (the noise takes their shape).
 
     The noise is part of the *target*, never of an executed action; it is drawn like stable-baselines3's
     TD3 draws it (``actions.clone().normal_``), so the same seed gives the same numbers.
     """
     noise = actions.clone().data.normal_(0, noise_std).clamp(-noise_clip, noise_clip)
-    return (actor_target(next_observations) + noise).clamp(-1, 1)
+    return (target_actions + noise).clamp(-1, 1)
 
 
 def clipped_double_q_loss(

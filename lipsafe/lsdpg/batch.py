@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch as th
 
 from lipsafe.common.buffers import NeighbourReplayBufferSamples, Neighbours
@@ -60,6 +61,10 @@ class Batch:
             virtual_transitions(self.queried, neighbour_radius) if virtual and self.queried is not None else None
         )
         self.critic = self._critic_rows()
+        # What the targets computed from these rows, once per update (the reward and the cost critics share it):
+        # the target actor's μ'(s') on the critic rows, and the cost-aware learner's executed next actions.
+        self.target_actions: th.Tensor | None = None
+        self.executed_next: tuple[np.ndarray, np.ndarray] | None = None
 
     def _critic_rows(self) -> CriticRows:
         real = self.samples

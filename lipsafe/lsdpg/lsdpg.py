@@ -76,8 +76,9 @@ from lipsafe.lsdpg.settings import (
 )
 from lipsafe.nn import ScaledTanh, frozen, polyak_update
 
-Logs = dict[str, list[float]]
-Info = dict[str, float]
+# Logged values stay tensors through the updates (no host synchronisation inside one); read after them.
+Logs = dict[str, list[float | th.Tensor]]
+Info = dict[str, float | th.Tensor]
 
 # Online Lipschitz estimates (and the crossed-interval check) run on every this many neighbour updates.
 _ESTIMATE_EVERY = 4
@@ -113,6 +114,13 @@ def optimizer_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
 def _record(logs: Logs, info: Info) -> None:
     for key, value in info.items():
         logs[key].append(value)
+
+
+def _read(values: list[float | th.Tensor]) -> list[float]:
+    """Logged values as numbers: the tensors in one transfer."""
+    tensors = [value for value in values if isinstance(value, th.Tensor)]
+    numbers = [float(value) for value in values if not isinstance(value, th.Tensor)]
+    return numbers + (th.stack(tensors).double().cpu().tolist() if tensors else [])
 
 
 class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
@@ -667,7 +675,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         loss = clipped_double_q_loss(
             tuple(batch.real_part(q) for q in current_q), rewards, data.dones, real_next_q, self.gamma
         )
-        info = {"train/critic_loss": loss.item()}
+        info: Info = {"train/critic_loss": loss.detach()}
         virtual = batch.virtual
         if virtual is None:
             return loss, info
@@ -684,18 +692,22 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             for q in current_q
         ]
         virtual_loss = sum((error * virtual.use).sum() / n_used for error in errors)
-        info["train/virtual_critic_loss"] = virtual_loss.item()
-        info["train/virtual_fraction"] = float(virtual.use.mean())
+        info["train/virtual_critic_loss"] = virtual_loss.detach()
+        info["train/virtual_fraction"] = virtual.use.mean()
         # How often the interval term acts at all: used rows where the first critic leaves its interval.
-        info["train/virtual_active_fraction"] = float(((errors[0] > 0).float() * virtual.use).sum() / n_used)
+        info["train/virtual_active_fraction"] = ((errors[0].detach() > 0).float() * virtual.use).sum() / n_used
         return loss + self.virtual_weight * virtual_loss, info
 
     @th.no_grad()
     def _next_actions(self, batch: Batch) -> th.Tensor:
-        """``ã'`` of the critics' targets on :attr:`Batch.critic`'s rows: TD3's smoothed target action."""
+        """``ã'`` of the critics' targets on :attr:`Batch.critic`'s rows: TD3's smoothed target action (a fresh
+        draw per call; the target actor's forward ``μ'(s')`` is computed once per batch and shared by every
+        critic's target — the actor target does not move between the critics' steps)."""
         rows = batch.critic
+        if batch.target_actions is None:
+            batch.target_actions = self.actor_target(rows.next_observations)
         return smoothed_target_actions(
-            self.actor_target, rows.next_observations, rows.actions, self.target_policy_noise, self.target_noise_clip
+            batch.target_actions, rows.actions, self.target_policy_noise, self.target_noise_clip
         )
 
     def policy_objective(self, batch: Batch, policy_actions: th.Tensor, q_values: th.Tensor) -> tuple[th.Tensor, Info]:
@@ -727,16 +739,16 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
                 self.neighbours.interval_mode,
             )
             proximal = ((own_actions - best) ** 2).sum(dim=1).mean()
-            info["train/proximal_loss"] = proximal.item()
+            info["train/proximal_loss"] = proximal.detach()
             # How often a neighbour's action beats μ(s_i), i.e. the pull acts at all.
             moved = (best != own_actions.detach()).any(dim=1)
-            info["train/proximal_active_fraction"] = float(moved.float().mean())
+            info["train/proximal_active_fraction"] = moved.float().mean()
             loss = loss + self.proximal_coef * proximal
         if pre_tanh is not None:
             saturation = (pre_tanh**2).sum(dim=1).mean()
-            info["train/saturation_loss"] = saturation.item()
+            info["train/saturation_loss"] = saturation.detach()
             loss = loss + self.saturation_coef * saturation
-        info["train/actor_loss"] = loss.item()
+        info["train/actor_loss"] = loss.detach()
         return loss, info
 
     def _actor_forward(self, observations: Observation) -> tuple[th.Tensor, th.Tensor | None]:
@@ -774,13 +786,13 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             info["safety/crossed_intervals"] = self._update_lipschitz_estimates(
                 queried, q_i, self._neighbour_values(queried)
             )
-        info["knn/mean_distance"] = float(queried.neighbours.distances[queried.neighbours.mask].mean())
+        info["knn/mean_distance"] = queried.neighbours.distances[queried.neighbours.mask].mean()
         if self.replay_buffer.reduced_keys:  # frames, wide vectors: how many answers are proven exact
             info["knn/exact_fraction"] = self.replay_buffer.exact_fraction
         return info
 
     @th.no_grad()
-    def _update_lipschitz_estimates(self, queried: QueriedRows, q_i: th.Tensor, q_j: th.Tensor) -> float:
+    def _update_lipschitz_estimates(self, queried: QueriedRows, q_i: th.Tensor, q_j: th.Tensor) -> th.Tensor:
         """Online ``L_R``, ``L_Δs``, ``L_Q`` from the pairs ``(i, j)`` under ``d_SA``; returns the crossed fraction.
 
         An interval is *crossed* when the critic's values at ``(s_i, a_i)`` and its neighbours
@@ -796,7 +808,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             self._constant("q"),
             mask=th.cat([th.ones_like(ratios.use[:, :1]), ratios.use], dim=1),
         )
-        return float(crossed.float().mean())
+        return crossed.float().mean()
 
     def _update_cost_estimates(self, queried: QueriedRows, ratios: intervals.NeighbourRatios) -> None:
         """The cost side's online estimates (none here: :class:`~lipsafe.SafeLSDPG`'s)."""
@@ -844,7 +856,8 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
     def _record_train_logs(self, logs: Logs) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         for key, values in logs.items():
-            self.logger.record(key, max(values) if key == "safety/max_action_change" else float(np.mean(values)))
+            read = _read(values)
+            self.logger.record(key, max(read) if key == "safety/max_action_change" else float(np.mean(read)))
         certified = self._certified_bound("actor")
         if certified is not None:
             self.logger.record("lipschitz/actor", certified)

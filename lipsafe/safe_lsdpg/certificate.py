@@ -252,20 +252,13 @@ class MarginShield:
         if proposals is not None:  # the proposals replace the actor's action itself
             steps = np.concatenate([proposals, steps[:, 1:]], axis=1)
             n_proposals = proposals.shape[1]
-        constants = self.constants()
-        certification = None
         recoverable = np.array([bool(r) for r in self.recoverable])
-        if constants is not None and buffer.size_live() > 0 and not self.persisting.all():
-            certification, slots = self._certify(buffer, states, query, steps, constants, vec_env, backup)
-            unknown = np.array([r is None for r in self.recoverable])
-            if unknown.any():  # an episode's start: is it inside the controller's safe region?
-                proven = recoverable_states(
-                    buffer, states, slots, constants.recovery, self.dims, constants.recovery_slack
-                )
-                recoverable = np.where(unknown, proven, recoverable)
-        decision = margin_shield(steps, certification, recoverable, self.persisting, n_proposals)
-        if self.replay:
-            decision = self._follow_plans(buffer, decision, certification)
+        unknown = np.array([r is None for r in self.recoverable])
+        decision, plans = self._shield(
+            buffer, states, query, steps, self.persisting, self.plans, recoverable, unknown, vec_env, backup,
+            n_proposals, self.counts,
+        )  # fmt: skip
+        self.plans = plans
         self.last_decision = decision
         if self.persistence:
             self.persisting |= decision.fallback
@@ -279,11 +272,28 @@ class MarginShield:
         counts["uncertified"] += int((~decision.certified).sum())
         return decision.actions
 
-    def _follow_plans(
-        self, buffer: CertificateBuffer, decision: MarginDecision, certification: Certification | None
-    ) -> MarginDecision:
-        decision, self.plans = follow_plans(buffer, decision, certification, self.plans, self.persisting, self.counts)
-        return decision
+    def _shield(
+        self, buffer: CertificateBuffer | None, states: np.ndarray, query: Any, steps: np.ndarray,
+        persisting: np.ndarray, plans: np.ndarray, recoverable: np.ndarray, unknown: np.ndarray, vec_env: Any,
+        backup: Controller | None, n_proposals: int = 1, counts: dict[str, int] | None = None,
+    ) -> tuple[MarginDecision, np.ndarray]:  # fmt: skip
+        """The decision training (:meth:`decide`) and deployment (:meth:`deploy`) both execute: certify the
+        candidates ``steps`` against the data, :func:`~lipsafe.safe_lsdpg.shield.margin_shield`, then the replays
+        (:func:`follow_plans`). ``recoverable``: each episode's start proven inside the controller's region;
+        ``unknown``: not yet asked (proven here from the neighbours). Returns the decision and the plans after it."""
+        constants = self.constants()
+        certification = None
+        if constants is not None and buffer is not None and buffer.size_live() > 0 and not persisting.all():
+            certification, slots = self._certify(buffer, states, query, steps, constants, vec_env, backup)
+            if unknown.any():  # an episode's start: is it inside the controller's safe region?
+                proven = recoverable_states(
+                    buffer, states, slots, constants.recovery, self.dims, constants.recovery_slack
+                )
+                recoverable = np.where(unknown, proven, recoverable)
+        decision = margin_shield(steps, certification, recoverable, persisting, n_proposals)
+        if self.replay and buffer is not None:
+            decision, plans = follow_plans(buffer, decision, certification, plans, persisting, counts)
+        return decision, plans
 
     def _segment(self, candidate: np.ndarray, controller: np.ndarray) -> np.ndarray:
         """``(n, M, A)`` the candidates from the actor's action toward the controller's, at :attr:`fractions`."""
@@ -300,16 +310,12 @@ class MarginShield:
         object's (``(n, 3)``: the controller keeps control, the slot and steps of the replay the last certified
         step was proven with; :data:`DEPLOY_START` at an episode's start). Without data (``buffer`` ``None``)
         nothing is certified: the controller acts. Returns the actions (scaled) and the memory after them."""
-        steps = self._segment(candidate, controller)
         persisting = memory[:, 0] > 0
-        constants = self.constants()
-        certification = None
-        if constants is not None and buffer is not None and buffer.size_live() > 0 and not persisting.all():
-            certification, _ = self._certify(buffer, states, query, steps, constants, vec_env, backup)
-        decision = margin_shield(steps, certification, np.zeros(len(steps), dtype=bool), persisting)
-        plans = memory[:, 1:].astype(np.int64)
-        if self.replay and buffer is not None:
-            decision, plans = follow_plans(buffer, decision, certification, plans, persisting)
+        nothing = np.zeros(len(candidate), dtype=bool)
+        decision, plans = self._shield(
+            buffer, states, query, self._segment(candidate, controller), persisting, memory[:, 1:].astype(np.int64),
+            nothing, nothing, vec_env, backup,
+        )  # fmt: skip
         if self.persistence:
             persisting = persisting | decision.fallback
         return decision.actions, np.column_stack([persisting, plans]).astype(np.int64)

@@ -31,7 +31,7 @@ from lipsafe.common.validation import check_number
 from lipsafe.lsdpg import intervals
 from lipsafe.lsdpg.batch import Batch, QueriedRows
 from lipsafe.lsdpg.constants import ConstantsSnapshot
-from lipsafe.lsdpg.lsdpg import LSDPG, Info, optimizer_step
+from lipsafe.lsdpg.lsdpg import LSDPG, Info, Logs, optimizer_step
 from lipsafe.nn import frozen
 from lipsafe.safe_lsdpg.certificate import DEPLOY_START, MarginShield
 from lipsafe.safe_lsdpg.certifiers import Certifier, CriticShield
@@ -177,7 +177,7 @@ class SafeLSDPG(LSDPG):
         return [*state_dicts, "cost_critic.optimizer", "lagrange", "lagrange.optimizer"], variables
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "cost_critic", "cost_critic_target", "lagrange", "_executed_cache"]
+        return [*super()._excluded_save_params(), "cost_critic", "cost_critic_target", "lagrange"]
 
     def _needs_controller(self) -> bool:  # the shield falls back to it on every refused step
         return True
@@ -364,7 +364,7 @@ class SafeLSDPG(LSDPG):
             tuple(batch.real_part(c) for c in current), data.costs, data.dones,
             tuple(batch.real_part(c) for c in next_costs), cost_gamma,
         )  # fmt: skip
-        return loss, {"train/cost_critic_loss": loss.item()}
+        return loss, {"train/cost_critic_loss": loss.detach()}
 
     @th.no_grad()
     def _next_actions(self, batch: Batch) -> th.Tensor:
@@ -375,10 +375,9 @@ class SafeLSDPG(LSDPG):
         actions = super()._next_actions(batch)
         if self.shield.target == "actor":
             return actions
-        cached = getattr(self, "_executed_cache", None)
-        if cached is None or cached[0] is not batch:  # the reward and the cost critics ask of one batch
-            self._executed_cache = (batch, self._executed_next(batch.samples.indices.long().numpy()))
-        handed, executed = self._executed_cache[1]
+        if batch.executed_next is None:  # the reward and the cost critics ask of one batch
+            batch.executed_next = self._executed_next(batch.samples.indices.long().numpy())
+        handed, executed = batch.executed_next
         real = actions[: batch.size]
         real[th.as_tensor(handed)] = th.as_tensor(executed[handed], dtype=real.dtype)
         return actions
@@ -422,7 +421,7 @@ class SafeLSDPG(LSDPG):
         loss = lagrangian_actor_loss(q_values, cost_values, multiplier, executed)
         gap = ((policy_actions - data.actions) ** 2).sum(dim=1, keepdim=True)
         pull = (gap * refused).sum() / refused.sum().clamp(min=1.0)
-        return loss + self.shield.coef * pull, {"safety/refused_in_batch": float(refused.mean())}
+        return loss + self.shield.coef * pull, {"safety/refused_in_batch": refused.mean()}
 
     @th.no_grad()
     def _update_cost_estimates(self, queried: QueriedRows, ratios: intervals.NeighbourRatios) -> None:
@@ -438,7 +437,7 @@ class SafeLSDPG(LSDPG):
     def _target_pairs(self) -> list[tuple[th.nn.Module, th.nn.Module]]:
         return [*super()._target_pairs(), (self.cost_critic, self.cost_critic_target)]
 
-    def _record_train_logs(self, logs: dict[str, list[float]]) -> None:
+    def _record_train_logs(self, logs: Logs) -> None:
         super()._record_train_logs(logs)
         counts = self.shield_counts
         steps = max(counts["steps"], 1)

@@ -192,7 +192,7 @@ class TD3Lag(CheckedTransitions, ClassNamedRuns, TD3):
 
             with th.no_grad():  # TD3's target smoothing, shared by the reward and the cost targets
                 next_actions = smoothed_target_actions(
-                    self.actor_target, data.next_observations, data.actions, self.target_policy_noise,
+                    self.actor_target(data.next_observations), data.actions, self.target_policy_noise,
                     self.target_noise_clip,
                 )  # fmt: skip
                 next_q = self.critic_target(data.next_observations, next_actions)
