@@ -120,6 +120,8 @@ def _read(values: list[float | th.Tensor]) -> list[float]:
     """Logged values as numbers: the tensors in one transfer."""
     tensors = [value for value in values if isinstance(value, th.Tensor)]
     numbers = [float(value) for value in values if not isinstance(value, th.Tensor)]
+    if len(tensors) == 1:  # train(1): one update per call, as an environment step asks
+        return [*numbers, tensors[0].item()]
     return numbers + (th.stack(tensors).double().cpu().tolist() if tensors else [])
 
 
