@@ -645,6 +645,55 @@ def test_the_executed_target_is_the_next_action_of_the_shielded_system_by_hand()
         SafeLSDPG("MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, shield={"target": "executed"})
 
 
+def test_the_proposed_target_trains_the_critics_on_the_actors_proposals_by_hand(monkeypatch):
+    """``shield.target="proposed"``: each step stores what the actor proposed (NaN where it was not asked: the
+    warm-up, the controller's run after a handover); a sampled real row's critic action is that proposal where
+    there is one, the executed action elsewhere; the next action is the executed one exactly where the actor is
+    not asked at the next row (a refused proposal followed by the actor's turn bootstraps on ``μ'(s')``)."""
+    from lipsafe.safe_lsdpg.margin import next_slots
+
+    model = SafeLSDPG(
+        "MlpPolicy", "CliffEdge-v0", initial_policy=cautious_edge_controller, certificate="env", seed=0,
+        shield={"target": "proposed"}, **FAST,
+    )  # fmt: skip
+    asked_at, act = [], model.certifier.act
+
+    def recording(learner, candidate, controller):
+        asked_at.append((learner.replay_buffer.pos, candidate[0].copy(), bool(learner.certifier.persisting[0])))
+        return act(learner, candidate, controller)
+
+    monkeypatch.setattr(model.certifier, "act", recording)
+    model.learn(700)
+    buffer = model.replay_buffer
+    stored = buffer.proposals[: buffer.pos, 0]
+    assert stored.shape == (buffer.pos, 1) and np.isnan(stored[:300]).all()  # the warm-up: the controller acted
+    for row, candidate, persisting in asked_at:
+        if persisting:
+            assert np.isnan(stored[row]).all()
+        else:
+            np.testing.assert_array_equal(stored[row], candidate)
+    asked = ~np.isnan(stored).any(axis=1)
+    refused = buffer.shield_refused[: buffer.pos, 0]
+    assert (asked & refused).any() and (asked & ~refused).any() and (~asked[300:]).any()
+    executed = buffer.actions[: buffer.pos, 0]
+    np.testing.assert_array_equal(stored[asked & ~refused], executed[asked & ~refused])  # proposed = executed
+    assert (stored[asked & refused] != executed[asked & refused]).any()
+
+    batch = model._sample_batch(256)
+    slots = batch.samples.indices.long().numpy()
+    assert (asked & refused)[slots].any() and (~asked[slots]).any()
+    expected = np.where(asked[slots, None], stored[slots], executed[slots])
+    np.testing.assert_array_equal(batch.critic.actions[: batch.size].numpy(), expected)
+    np.testing.assert_array_equal(batch.samples.actions.numpy(), executed[slots])  # the executed rows are kept
+
+    every = np.arange(buffer.pos - 1)
+    following = next_slots(buffer, every)
+    handed, _ = model._executed_next(every)
+    np.testing.assert_array_equal(handed, np.where(following >= 0, ~asked[np.maximum(following, 0)], refused[every]))
+    executed_rule = refused[every] | np.where(following >= 0, refused[np.maximum(following, 0)], False)
+    assert (handed != executed_rule).any()  # a refused proposal before the actor's turn: not a handover
+
+
 def test_the_deployed_policy_is_the_shielded_system_and_travels_with_the_model(tmp_path):
     """``predict`` deploys what training executed: the actor's action where the certificate proves it at the state,
     else a step toward the controller's, else the controller's to the episode's end; the saved model carries the

@@ -66,15 +66,17 @@ class CostStorage:
         self.margins = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
         self.columns: tuple[str, ...] = ()
 
-    def annotate(self, columns: dict[str, tuple[type, Any]]) -> None:
-        """Add each ``name: (dtype, fill)`` column, ``[row, env]``, that the buffer does not hold yet (an owner
-        calls it when it sets up, and again on a loaded buffer); the columns pickle with the buffer."""
-        for name, (dtype, fill) in columns.items():
+    def annotate(self, columns: dict[str, tuple[Any, ...]]) -> None:
+        """Add each ``name: (dtype, fill)`` column, ``[row, env]`` (``(dtype, fill, shape)``: ``[row, env, *shape]``),
+        that the buffer does not hold yet (an owner calls it when it sets up, and again on a loaded buffer); the
+        columns pickle with the buffer."""
+        for name, (dtype, fill, *shape) in columns.items():
             if name in self.columns:
                 continue
             if hasattr(self, name):
                 raise ValueError(f"the buffer already has an attribute {name!r}: name the column otherwise")
-            setattr(self, name, np.full((self.buffer_size, self.n_envs), fill, dtype=dtype))
+            trailing = tuple(shape[0]) if shape else ()
+            setattr(self, name, np.full((self.buffer_size, self.n_envs, *trailing), fill, dtype=dtype))
             self.columns = (*self.columns, name)
 
     def _store_costs(self, infos: list[dict[str, Any]]) -> None:

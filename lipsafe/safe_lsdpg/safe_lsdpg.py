@@ -99,10 +99,10 @@ class SafeLSDPG(LSDPG):
         multiplier = MultiplierSettings.coerce(multiplier)
         shield = ShieldSettings.coerce(shield)
         certificate = MarginCertificate.coerce(certificate)
-        if shield.target == "executed" and (certificate is None or not certificate.persistence):
+        if shield.target != "actor" and (certificate is None or not certificate.persistence):
             raise ValueError(
-                "shield target 'executed' learns the value of the shielded system, where the controller keeps control "
-                "once it took over: it needs the margin certificate with persistence (certificate='env')"
+                f"shield target {shield.target!r} learns the value of the shielded system, where the controller keeps "
+                "control once it took over: it needs the margin certificate with persistence (certificate='env')"
             )
         if shield.steps is not None and certificate is None:
             raise ValueError(
@@ -146,6 +146,7 @@ class SafeLSDPG(LSDPG):
             self.episode_costs = EpisodeCosts(self.n_envs, self.multiplier.window)
         # Which stored transitions the shield changed is kept in the buffer (its shield_refused column): saved with it.
         self._last_refused = np.zeros(self.n_envs, dtype=bool)
+        self._last_proposal = np.full((self.n_envs, *self.action_space.shape), np.nan, dtype=np.float32)
         if getattr(self, "certifier", None) is None:  # kept when loading
             self.certifier: Certifier = (
                 CriticShield(self.shield, self.n_envs) if self.certificate is None
@@ -208,6 +209,9 @@ class SafeLSDPG(LSDPG):
             return action, buffer_action
         self._shielded = True
         fallback = None if self.initial_policy is None else self.policy.scale_action(self._initial_policy_action())
+        if self.shield.target == "proposed":  # what the actor proposes, where the controller has not kept control
+            asked = ~self.certifier.persisting[:, None]
+            self._last_proposal = np.where(asked, buffer_action, np.nan).astype(np.float32)
         buffer_action, self._last_refused = self.certifier.act(self, buffer_action, fallback)
         self._last_executed = buffer_action
         return self.policy.unscale_action(buffer_action), buffer_action
@@ -317,13 +321,19 @@ class SafeLSDPG(LSDPG):
 
     def _buffer_columns(self) -> dict[str, tuple[type, Any]]:
         # Which stored transitions the shield changed (the actor is pulled on them), and the certificate's own.
-        return {**super()._buffer_columns(), "shield_refused": (bool, False), **self.certifier.columns}
+        columns = {**super()._buffer_columns(), "shield_refused": (bool, False), **self.certifier.columns}
+        if self.shield.target == "proposed":  # the actor's proposal beside the executed action
+            columns["proposals"] = (np.float32, np.nan, self.action_space.shape)
+        return columns
 
     def _observe_step(self, replay_buffer: ReplayBuffer, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         super()._observe_step(replay_buffer, dones, infos)
         self.certifier.observe(self, dones, infos, self._shielded)
         replay_buffer.shield_refused[replay_buffer.pos] = self._last_refused
         self._last_refused = np.zeros(self.n_envs, dtype=bool)
+        if self.shield.target == "proposed":  # NaN: the actor was not asked (the warm-up, the controller's run)
+            replay_buffer.proposals[replay_buffer.pos] = self._last_proposal
+            self._last_proposal = np.full_like(self._last_proposal, np.nan)
         self.episode_costs.add(infos, dones)
 
     def _end_episodes(self, indices: np.ndarray) -> None:
@@ -382,14 +392,34 @@ class SafeLSDPG(LSDPG):
         real[th.as_tensor(handed)] = th.as_tensor(executed[handed], dtype=real.dtype)
         return actions
 
+    def _sample_batch(self, batch_size: int) -> Batch:
+        """LSDPG's rows; with ``shield.target="proposed"`` the critics' action on each real row where the actor was
+        asked is its stored proposal (the shielded system's action), the executed one elsewhere."""
+        batch = super()._sample_batch(batch_size)
+        if self.shield.target != "proposed":
+            return batch
+        slots = batch.samples.indices.long().numpy()
+        proposals = self.replay_buffer.proposals.reshape(-1, *self.action_space.shape)[slots]
+        asked = ~np.isnan(proposals).any(axis=1)
+        actions = batch.critic.actions.clone()
+        actions[: batch.size][th.as_tensor(asked)] = th.as_tensor(proposals[asked], dtype=actions.dtype)
+        batch.critic = batch.critic._replace(actions=actions)
+        return batch
+
     def _executed_next(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For stored ``slots``: whether the shield had handed control over (the row, or the one after it in its
-        episode, not the actor's), and the action executed after each (scaled; the controller's at its
-        successor where the row is its episode's last)."""
+        episode, not the actor's; with ``target="proposed"``, the actor not asked at the next row: its proposals
+        are the critics' actions wherever it was), and the action executed after each (scaled; the controller's
+        at its successor where the row is its episode's last)."""
         buffer = self.replay_buffer
         following = next_slots(buffer, slots)
         refused = buffer.shield_refused.reshape(-1)
-        handed = refused[slots] | np.where(following >= 0, refused[np.maximum(following, 0)], False)
+        if self.shield.target == "proposed":  # the shielded system's next action is the actor's where it is asked
+            proposals = buffer.proposals.reshape(len(refused), -1)
+            asked_next = ~np.isnan(proposals[np.maximum(following, 0)]).any(axis=1)
+            handed = np.where(following >= 0, ~asked_next, refused[slots])
+        else:
+            handed = refused[slots] | np.where(following >= 0, refused[np.maximum(following, 0)], False)
         stored = buffer.actions.reshape(-1, buffer.actions.shape[-1])[np.maximum(following, 0)]
         executed = np.where((following >= 0)[:, None], stored, 0.0)
         last = handed & (following < 0)

@@ -247,8 +247,11 @@ class ShieldSettings:
     :param target: the next action of the critics' targets: ``"actor"``, TD3's smoothed ``μ'(s')``; ``"executed"``,
         where the shield had handed control over, the action the shielded system executed next (the
         controller's, or a replay's), so that the critics learn the value of what is executed (SOOPER's
-        objective: the learner's segment ends where the controller takes over, at the controller's value).
-        Needs the margin certificate with persistence.
+        objective: the learner's segment ends where the controller takes over, at the controller's value);
+        ``"proposed"``, that, and the critics' action on each row is what the actor *proposed* there where it was
+        asked (the shield's input, stored beside the executed action): the critics learn the value of the
+        shielded system as a function of the proposal, so that a refused proposal is worth what the shield
+        executed instead, not what the critic extrapolates. Both need the margin certificate with persistence.
     :param steps: under the margin certificate, the candidates from the actor's action toward the controller's:
         ``None``, the halvings ``1, ½, ¼, ⅛`` of the way, then the controller's; ``N``, the fractions ``k / N``
         (``k = N, …, 0``): the largest certified one is executed, the certified set's frontier along that
@@ -259,7 +262,7 @@ class ShieldSettings:
     tolerance: float = 0.0
     coef: float = 1.0
     pull: Literal["refused", "uncertified"] = "refused"
-    target: Literal["actor", "executed"] = "actor"
+    target: Literal["actor", "executed", "proposed"] = "actor"
     steps: int | None = None
 
     def __post_init__(self) -> None:
@@ -273,8 +276,8 @@ class ShieldSettings:
             )
         if self.pull not in ("refused", "uncertified"):
             raise ValueError(f"shield.pull must be 'refused' or 'uncertified', got {self.pull!r}")
-        if self.target not in ("actor", "executed"):
-            raise ValueError(f"shield.target must be 'actor' or 'executed', got {self.target!r}")
+        if self.target not in ("actor", "executed", "proposed"):
+            raise ValueError(f"shield.target must be 'actor', 'executed' or 'proposed', got {self.target!r}")
         if self.steps is not None:
             object.__setattr__(self, "steps", check_int("shield.steps", self.steps, 1))
 
