@@ -455,7 +455,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         self._last_executed = buffer_action
         return self.policy.unscale_action(buffer_action), buffer_action
 
-    def _buffer_columns(self) -> dict[str, tuple[type, Any]]:
+    def _buffer_columns(self) -> dict[str, tuple[Any, ...]]:
         """The columns this learner writes beside each stored transition (:meth:`CostStorage.annotate`)."""
         return {} if self.exploration is None else {"novelty": (np.float32, np.nan)}
 

@@ -319,7 +319,7 @@ class SafeLSDPG(LSDPG):
         given = self.constants.given["cost_q"]
         return float(given) if given != "auto" else self.constants.estimates["cost_q"]
 
-    def _buffer_columns(self) -> dict[str, tuple[type, Any]]:
+    def _buffer_columns(self) -> dict[str, tuple[Any, ...]]:
         # Which stored transitions the shield changed (the actor is pulled on them), and the certificate's own.
         columns = {**super()._buffer_columns(), "shield_refused": (bool, False), **self.certifier.columns}
         if self.shield.target == "proposed":  # the actor's proposal beside the executed action
@@ -398,13 +398,16 @@ class SafeLSDPG(LSDPG):
         batch = super()._sample_batch(batch_size)
         if self.shield.target != "proposed":
             return batch
-        slots = batch.samples.indices.long().numpy()
-        proposals = self.replay_buffer.proposals.reshape(-1, *self.action_space.shape)[slots]
-        asked = ~np.isnan(proposals).any(axis=1)
+        proposals, asked = self._proposals_at(batch.samples.indices.long().numpy())
         actions = batch.critic.actions.clone()
         actions[: batch.size][th.as_tensor(asked)] = th.as_tensor(proposals[asked], dtype=actions.dtype)
         batch.critic = batch.critic._replace(actions=actions)
         return batch
+
+    def _proposals_at(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The stored proposals at ``slots`` (``target="proposed"``), ``(n, A)``, and where the actor was asked."""
+        proposals = self.replay_buffer.proposals.reshape(-1, *self.action_space.shape)[slots]
+        return proposals, ~np.isnan(proposals).any(axis=1)
 
     def _executed_next(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For stored ``slots``: whether the shield had handed control over (the row, or the one after it in its
@@ -415,8 +418,7 @@ class SafeLSDPG(LSDPG):
         following = next_slots(buffer, slots)
         refused = buffer.shield_refused.reshape(-1)
         if self.shield.target == "proposed":  # the shielded system's next action is the actor's where it is asked
-            proposals = buffer.proposals.reshape(len(refused), -1)
-            asked_next = ~np.isnan(proposals[np.maximum(following, 0)]).any(axis=1)
+            _, asked_next = self._proposals_at(np.maximum(following, 0))
             handed = np.where(following >= 0, ~asked_next, refused[slots])
         else:
             handed = refused[slots] | np.where(following >= 0, refused[np.maximum(following, 0)], False)
