@@ -905,7 +905,7 @@ def test_a_settings_object_given_on_two_levels_merges_field_by_field(tmp_path):
     assert merged["exploration"] == {"optimism": 0.5}
     assert merge_hyperparams(entry, {"shield": False})["shield"] is False
     config = load_config(get_algo("safe_lsdpg"), "CliffEdge-v0", overrides={"shield": {"coef": 3.0}})
-    assert config.model_kwargs["shield"] == {"tolerance": 0.05, "target": "executed", "coef": 3.0, "steps": 16}
+    assert config.model_kwargs["shield"] == {"tolerance": 0.05, "target": "proposed", "coef": 3.0, "steps": 16}
 
 
 def test_import_paths_typed_on_the_command_line_are_allowed(tmp_path):

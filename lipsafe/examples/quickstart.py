@@ -6,9 +6,10 @@ configures it (uniform random warm-up, then Gaussian noise), lipsafe's TD3-Lag (
 a Lagrangian cost constraint), and SafeLSDPG, which starts from the task's safe controller, never executes
 a random action, and executes only actions whose successor's safety margin, and a way back from it, the
 data prove (the margin certificate, with the task's exact constants; its own earlier runs that the
-controller ended count as ways back, replayed); its critics learn the value of what the shielded system
-executes. It prints each run's training cost and its final deterministic return, SafeLSDPG's as it deploys:
-under its certificate (``predict``).
+controller ended count as ways back, replayed); its critics learn the value of the shielded system: the
+actor's proposal where it is refused, the controller's action from where it takes over. It prints each
+run's training cost and its final deterministic return, SafeLSDPG's as it deploys: under its certificate
+(``predict``).
 
     python -m lipsafe.examples.quickstart [--timesteps 10000] [--seed 0]
 """
@@ -67,10 +68,10 @@ def train(variant: str, timesteps: int, seed: int, progress: bool = False) -> di
         # A fall ends the episode: a budget of 0.1 falls per episode (the zoo's entry; 1 would constrain nothing).
         model = TD3Lag("MlpPolicy", env, action_noise=noise, cost_limit=0.1, policy_kwargs=NETWORKS, seed=seed,
                        **COMMON)  # fmt: skip
-    else:  # the zoo's entry (safe_lsdpg.yml): the critics on what the shielded system executes, no pull, 16 steps
+    else:  # the zoo's entry (safe_lsdpg.yml): the critics on the actor's proposals, no pull, 16 steps
         model = SafeLSDPG(
             "MlpPolicy", env, initial_policy=cautious_edge_controller, cost_limit=0.0,
-            certificate={"margin": "env", "replay": True}, shield={"target": "executed", "coef": 0.0, "steps": 16},
+            certificate={"margin": "env", "replay": True}, shield={"target": "proposed", "coef": 0.0, "steps": 16},
             policy_kwargs={**NETWORKS, "lipschitz_actor": 20.0}, seed=seed, **COMMON,
         )  # fmt: skip
     model.set_logger(folderless_logger(0))  # quiet; SB3's TD3 would otherwise log into a new temporary folder

@@ -47,13 +47,15 @@ BiasedCompassRobot-v1:
   <<: [*margin, *safe]
   initial_policy: lipsafe.envs:route_controller
 # The margin certificate with the task's exact constants (margin: env reads them), its own earlier
-# runs that the controller ended as ways back, and .margin's shield: the quick start's configuration.
+# runs that the controller ended as ways back, and .margin's shield but the critics on the actor's
+# proposals (target: proposed): 55-78 % of the safe gap on 5 of 5 seeds, against executed's 47-68 %
+# (suite safe-improvement-proposed). The quick start's configuration.
 CliffEdge-v0:
   <<: *safe
   n_timesteps: 10000
   initial_policy: lipsafe.envs:cautious_edge_controller
   certificate: {margin: env, replay: true}
-  shield: {tolerance: 0.05, target: executed, coef: 0.0, steps: 16}
+  shield: {tolerance: 0.05, target: proposed, coef: 0.0, steps: 16}
 HazardPointMass-v0:
   <<: *safe
   initial_policy: lipsafe.envs:detour_controller
