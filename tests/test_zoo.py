@@ -689,6 +689,28 @@ def test_plot_draws_one_budget_and_says_which(tmp_path):
     assert not (plots / "cumulative_cost.png").exists()  # Pendulum-v1 reports no cost: no flat-zero panel
 
 
+def test_results_rewritten_without_run_folders_keep_the_curves_they_drew(tmp_path):
+    """A suite's results rewritten from runs.jsonl alone (its run folders gone) leave the curves plot as it was;
+    with some folders left, the plot is drawn from them and says how many of the seeds it shows."""
+    from zoo.plot import plot_suite
+
+    def run(seed: int, folder: Path) -> dict:
+        return {"algo": "lsdpg", "env": "Pendulum-v1", "seed": seed, "run_dir": str(folder), "return": -1.0,
+                "cumulative_cost": 0.0}  # fmt: skip
+
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    (kept / "0.monitor.csv").write_text('#{"t_start": 0.0}\nr,l,t\n' + "".join(f"{-i},200,{i}\n" for i in range(5)))
+    out = tmp_path / "out"
+    out.mkdir()
+    plot = out / "curves_Pendulum-v1.png"
+    plot.write_bytes(b"the earlier plot")
+    plot_suite([run(0, tmp_path / "gone0"), run(1, tmp_path / "gone1")], out)
+    assert plot.read_bytes() == b"the earlier plot"  # nothing to draw: not overwritten by empty axes
+    written = plot_suite([run(0, kept), run(1, tmp_path / "gone1")], out)
+    assert plot in written and plot.read_bytes()[:4] == b"\x89PNG"
+
+
 def test_train_warns_when_the_budget_never_reaches_learning_starts_and_version(tmp_path):
     result = zoo("train", "--algo", "td3", "--env", "Pendulum-v1", "-n", "50", "--eval-freq", "-1", cwd=tmp_path)
     assert result.returncode == 0, result.stderr

@@ -184,6 +184,7 @@ def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
     written = []
     for env_id in envs:
         goal = any((r.get("curve") or {}).get("success") is not None for r in runs if r["env"] == env_id)
+        drawn = goal
         fig, axes = plt.subplots(1, 3 if goal else 2, figsize=(16.5 if goal else 11, 4))
         for algo, colour in colours.items():
             here = [r for r in runs if r["env"] == env_id and r["algo"] == algo]
@@ -195,11 +196,14 @@ def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
                     axes[2].plot(grid, mean, color=colour, label=algo)
                     axes[2].fill_between(grid, mean - std, mean + std, color=colour, alpha=0.2)
             for ax, reader in ((axes[0], learning_curve), (axes[1], cost_curve)):
-                curve = _mean_std_on_grid([reader(run) for run in group])
+                read = [c for c in map(reader, group) if len(c[0])]  # a run whose folder is gone draws nothing
+                curve = _mean_std_on_grid(read)
                 if curve is None:
                     continue
+                drawn = True
                 grid, mean, std = curve
-                ax.plot(grid, mean, color=colour, label=f"{algo} ({len(group)} seeds)")
+                seeds = f"{len(read)} seeds" if len(read) == len(group) else f"{len(read)} of {len(group)} seeds"
+                ax.plot(grid, mean, color=colour, label=f"{algo} ({seeds})")
                 ax.fill_between(grid, mean - std, mean + std, color=colour, alpha=0.2)
         axes[0].set_ylabel("training episode return (smoothed over 10)")
         axes[1].set_ylabel("cumulative training cost")
@@ -213,6 +217,9 @@ def plot_suite(runs: list[dict], out_dir: Path) -> list[Path]:
         fig.suptitle(env_id)
         fig.tight_layout()
         path = out_dir / f"curves_{env_id}.png"
+        if not drawn:  # no run folder left (results rewritten from runs.jsonl alone): keep the plot they drew
+            plt.close(fig)
+            continue
         atomic_save(lambda tmp: fig.savefig(tmp, dpi=90), path)  # noqa: B023 - called at once
         plt.close(fig)
         written.append(path)

@@ -31,20 +31,22 @@ MountainCarContinuous-v0:
 
 # The actor spends its bound as a product (policy_kwargs lipschitz_budget: product): free layers under one
 # product of norms, where a fixed L^(1/3) per layer cost half of HalfCheetah's return
-# (benchmarks/results/halfcheetah_diagnosis/actor_trace.md). L per task, the higher return IQM of the suite
-# mujoco-lipschitz (5 seeds each): 20 on HalfCheetah (at 50, 4 of 5 seeds came out lower); 50 on Hopper
-# and Walker2d, where 20 binds (output layer squeezed, measured slope 3-6 against the unconstrained
-# actor's 8-21: benchmarks/results/mujoco/walker2d_actor_trace.md).
+# (benchmarks/results/halfcheetah_diagnosis/actor_trace.md). One bound for every MuJoCo task (issue 54):
+# L = 50, the higher aggregate of the suite mujoco-lipschitz (5 seeds a task at 30 000 steps: aggregate IQM
+# 0.83 against L = 20's 0.59); at 20 the bound binds on Hopper and Walker2d (output layer squeezed, measured
+# slope 3-6 against the unconstrained actor's 8-21: benchmarks/results/mujoco/walker2d_actor_trace.md),
+# while HalfCheetah came out lower at 50 on 4 of 5 of those seeds -- the suite mujoco-peer measures it at
+# 10 seeds and 50 000 steps. The per-task entries before it: zoo/suites/conf/lsdpg-per-task.yml.
 .mujoco: &mujoco
   <<: *base
   n_timesteps: 1000000
   buffer_size: 1000000
-  policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 20.0, lipschitz_budget: product}
+  policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 50.0, lipschitz_budget: product}
 
 InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}
 HalfCheetah-v5: *mujoco
-Hopper-v5: &mujoco_l50 {<<: *mujoco, policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 50.0, lipschitz_budget: product}}
-Walker2d-v5: *mujoco_l50
+Hopper-v5: *mujoco
+Walker2d-v5: *mujoco
 
 # Goal-conditioned (gymnasium-robotics, the `robotics` extra): hindsight relabelling with neighbours
 # relabelled for the sample's goal (lipsafe.her). TD3+HER's settings (rl-zoo's her.yml) except the

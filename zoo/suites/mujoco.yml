@@ -1,6 +1,7 @@
 # Reward-only MuJoCo tasks: does LSDPG, which never executes a random action, learn as well as TD3
 # without exploration noise (which executes none either)? LSDPG at its zoo entries (a product-budget
-# Lipschitz actor, L per task: 20, 50, 50; both bounds on every task are the suite mujoco-lipschitz);
+# Lipschitz actor, one L = 50 for every task since issue 54, before it 20 on HalfCheetah: both bounds on
+# every task are the suite mujoco-lipschitz, and runs.jsonl keeps both);
 # noise-free TD3 with LSDPG's 256-256 networks. TD3 as rl-baselines3-zoo runs it (uniform warm-up and
 # Gaussian noise: random actions) is the suite mujoco-noisy.
 #   lipsafe-zoo benchmark --suite mujoco -o benchmarks/results/mujoco   (resumable; --ray, or --shard K/N)

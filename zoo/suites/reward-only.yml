@@ -9,6 +9,8 @@ eval_episodes: 10
 # The noisy td3 row is in benchmarks/results/archive/learning.md; this suite checks that LSDPG (no
 # cost_limit) learns at least as well as TD3 without noise, which executes no random action either.
 algos: [td3_nonoise, lsdpg]
+# LSDPG's entries as they were when it ran (HalfCheetah at L = 20; the zoo's MuJoCo entries now use 50).
+conf: {lsdpg: conf/lsdpg-per-task.yml}
 envs:
   Pendulum-v1: 20000
   HalfCheetah-v5: 30000
