@@ -92,7 +92,7 @@ class LinearInFeatures(DeterministicPolicy):
         """
         obs = th.as_tensor(np.asarray(observations, dtype=np.float32)).reshape(-1, self.obs_dim)
         target = np.asarray(actions, dtype=np.float64).reshape(len(obs), self.action_dim)
-        design = self.features(obs).detach().double().numpy()
+        design = self.features(obs).detach().double().cpu().numpy()
         if self.linear.bias is not None:
             design = np.hstack([design, np.ones((len(design), 1))])
         solution, *_ = np.linalg.lstsq(design, target, rcond=None)

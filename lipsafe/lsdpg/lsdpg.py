@@ -449,7 +449,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             candidates, values = self._optimistic_candidates(buffer_action)
             self._last_candidates = candidates, values
             best = values.argmax(dim=1)
-            buffer_action = candidates[th.arange(len(best)), best].numpy().astype(buffer_action.dtype)
+            buffer_action = candidates[th.arange(len(best)), best].cpu().numpy().astype(buffer_action.dtype)
         if self.safety_radius is not None:
             buffer_action = self._keep_near_data(buffer_action)
         self._last_executed = buffer_action
@@ -473,7 +473,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
             near = self._state_neighbours()
         executed = th.as_tensor(self._last_executed, dtype=th.float32).unsqueeze(1)
         gaps = exploration.pair_distances(executed, near.actions, near.distances, near.mask)[:, 0]  # (n, K)
-        replay_buffer.novelty[replay_buffer.pos] = gaps.min(dim=1).values.numpy()
+        replay_buffer.novelty[replay_buffer.pos] = gaps.min(dim=1).values.cpu().numpy()
 
     def _state_neighbours(self) -> Neighbours:
         """The stored pairs nearest the current states (``n_neighbours`` of them, fewer while the buffer is small)."""
@@ -672,8 +672,9 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         real_next_q = tuple(batch.real_part(q) for q in next_q)
         rewards = data.rewards
         if self.exploration is not None:  # optimism through the targets (§5d)
-            novelty = th.as_tensor(self.replay_buffer.novelty.reshape(-1)[data.indices.long().numpy()]).unsqueeze(1)
-            rewards = rewards + exploration.novelty_bonus(novelty.to(rewards.dtype), self._optimism())
+            slots = data.indices.long().cpu().numpy()
+            novelty = th.as_tensor(self.replay_buffer.novelty.reshape(-1)[slots]).unsqueeze(1).to(rewards)
+            rewards = rewards + exploration.novelty_bonus(novelty, self._optimism())
         loss = clipped_double_q_loss(
             tuple(batch.real_part(q) for q in current_q), rewards, data.dones, real_next_q, self.gamma
         )

@@ -184,8 +184,8 @@ class MarginShield:
         if model._last_candidates is not None:  # optimistic exploration: its candidates, best first
             candidates, values = model._last_candidates
             order = th.argsort(values, dim=1, descending=True)
-            proposals = candidates[th.arange(len(order)).unsqueeze(1), order].numpy().astype(np.float64)
-            candidate = candidates[:, 0].numpy()  # μ(s): the steps toward the controller start from it
+            proposals = candidates[th.arange(len(order)).unsqueeze(1), order].cpu().numpy().astype(np.float64)
+            candidate = candidates[:, 0].cpu().numpy()  # μ(s): the steps toward the controller start from it
         actions = self.decide(
             model.replay_buffer, states, query, candidate.astype(np.float64), controller.astype(np.float64),
             model.num_timesteps, model._vec_normalize_env, proposals, model._backup,
@@ -358,7 +358,7 @@ class MarginShield:
         if constants is None or buffer.size_live() == 0:
             return np.zeros(candidates.shape[:2], dtype=bool)
         certification, _ = self._certify(buffer, states, query, candidates, constants, vec_env, backup)
-        return certification.certified.numpy()
+        return certification.certified.cpu().numpy()
 
     # ------------------------------------------------------------------ recording
     def warm_up_step(self, buffer: CertificateBuffer, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:

@@ -95,11 +95,11 @@ class CriticShield:
             fallback_t = th.as_tensor(fallback, dtype=th.float32)
         budget = th.as_tensor(remaining_budget(model.cost_limit, model.episode_costs.running), dtype=th.float32)
         decision = shield(proposed, fallback_t, bound_of, budget, self.settings.tolerance)
-        refused, self._certified = decision.refused.numpy(), decision.certified.numpy()
+        refused, self._certified = decision.refused.cpu().numpy(), decision.certified.cpu().numpy()
         self.counts["steps"] += n
         self.counts["refused"] += int(refused.sum())
         self.counts["certified"] += int(self._certified.sum())
-        return decision.actions.numpy().astype(candidate.dtype), refused
+        return decision.actions.cpu().numpy().astype(candidate.dtype), refused
 
     def _bounds(
         self, model: SafeLSDPG, near: Neighbours, neighbour_actions: th.Tensor

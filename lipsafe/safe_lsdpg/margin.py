@@ -276,7 +276,8 @@ def certify(
     bounds = _anchor_bounds(values, gaps, constants.recovery, usable, constants.recovery_slack)
     recovery, best = bounds.max(dim=-1)
     anchor_slots = np.concatenate([following.reshape(n, k), x_flat.reshape(n, -1)], axis=1)
-    anchor = np.where(np.isfinite(recovery.numpy()), np.take_along_axis(anchor_slots, best.numpy(), axis=1), -1)
+    best_slots = np.take_along_axis(anchor_slots, best.cpu().numpy(), axis=1)
+    anchor = np.where(np.isfinite(recovery.cpu().numpy()), best_slots, -1)
     rollout = None
     if rollout_radii is not None:  # B(s'_j, B_j) holds the successor; ρ_j is how large a ball the rollout proves
         slack = th.as_tensor(rollout_radii, dtype=radius.dtype).unsqueeze(1) - radius
@@ -305,7 +306,7 @@ def recoverable_states(
         th.as_tensor(values), th.as_tensor(gaps).unsqueeze(1), recovery_lipschitz, th.as_tensor(anchors >= 0),
         recovery_slack,
     )
-    return (bound[:, 0] >= 0).numpy()
+    return (bound[:, 0] >= 0).cpu().numpy()
 
 
 def successor_anchors(buffer: CertificateBuffer, slots: np.ndarray, k: int, vec_env: Any = None) -> np.ndarray:

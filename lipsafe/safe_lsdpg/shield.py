@@ -154,8 +154,8 @@ def margin_shield(
     if certification is None:
         margin_ok = way_back = np.zeros((n, m), dtype=bool)
     else:
-        margin_ok = certification.margin.numpy() >= 0
-        way_back = certification.way_back.numpy()
+        margin_ok = certification.margin.cpu().numpy() >= 0
+        way_back = certification.way_back.cpu().numpy()
     ok = margin_ok & way_back & ~persisting[:, None]
     any_ok = ok.any(axis=1)
     first = np.argmax(ok, axis=1)
