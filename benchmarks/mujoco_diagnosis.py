@@ -47,10 +47,12 @@ def _rollout_from(env: gym.Env, qpos: np.ndarray, qvel: np.ndarray, first: np.nd
 
 
 def diagnose(run: Path, states: int, deltas: list[float], horizon: int, seed: int) -> dict:
-    from zoo.registry import get_algo
+    from zoo.registry import ALGOS, get_algo
 
     algo, env_id = run.parent.name, run.name.rsplit("_", 1)[0]
-    model = get_algo(algo).cls.load(run / f"{env_id}.zip", device="cpu")
+    # A suite's variant (lsdpg_saturation) is a folder of its algorithm's runs: the longest name it starts with.
+    registered = algo if algo in ALGOS else max((a for a in ALGOS if algo.startswith(a + "_")), key=len)
+    model = get_algo(registered).cls.load(run / f"{env_id}.zip", device="cpu")
     model.policy.set_training_mode(False)
     env = gym.make(env_id)
     rng = np.random.default_rng(seed)
