@@ -68,10 +68,11 @@ def diagnose(run: Path, states: int, deltas: list[float], horizon: int, seed: in
         return q1.squeeze(1).numpy(), th.minimum(q1, q2).squeeze(1).numpy()
 
     obs, _ = env.reset(seed=seed)
-    trajectory = []  # (obs, qpos, qvel) of each state the episode visits
+    trajectory = []  # (obs, the policy's action, qpos, qvel) of each state the episode visits
     for _ in range(1000):
-        trajectory.append((obs, env.unwrapped.data.qpos.copy(), env.unwrapped.data.qvel.copy()))
-        obs, _, terminated, truncated, _ = env.step(act(obs))
+        action = act(obs)
+        trajectory.append((obs, action, env.unwrapped.data.qpos.copy(), env.unwrapped.data.qvel.copy()))
+        obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             break
     picks = np.linspace(0, max(len(trajectory) - 1, 0), states).astype(int)
@@ -79,8 +80,7 @@ def diagnose(run: Path, states: int, deltas: list[float], horizon: int, seed: in
     bias = {d: {"q1": [], "min": [], "return": []} for d in [0.0, *deltas]}
     wrong_rank = {d: 0 for d in deltas}
     for t in picks:
-        obs, qpos, qvel = trajectory[t]
-        own = act(obs)
+        obs, own, qpos, qvel = trajectory[t]
         actions = [own]
         for d in deltas:
             direction = rng.normal(size=own.shape)
@@ -95,11 +95,11 @@ def diagnose(run: Path, states: int, deltas: list[float], horizon: int, seed: in
             if d and q1[i] > q1[0] and returns[i] < returns[0]:
                 wrong_rank[d] += 1
     slopes, saturated = [], []
-    for obs, _, _ in trajectory[:: max(len(trajectory) // 200, 1)]:
+    for obs, own, _, _ in trajectory[:: max(len(trajectory) // 200, 1)]:
         direction = rng.normal(size=obs.shape)
         step = 0.01 * direction / np.linalg.norm(direction)
-        slopes.append(np.linalg.norm(act(obs + step) - act(obs)) / 0.01)
-        saturated.append(np.mean(np.abs(act(obs)) >= 0.99 * high))
+        slopes.append(np.linalg.norm(act(obs + step) - own) / 0.01)
+        saturated.append(np.mean(np.abs(own) >= 0.99 * high))
     return {
         "run": str(run), "algo": algo, "env": env_id, "states": len(picks), "horizon": horizon, "gamma": gamma,
         "episode_length": len(trajectory),

@@ -8,6 +8,7 @@ forward pass. :class:`Batch` names each part, so that no caller slices rows by p
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -75,6 +76,11 @@ class Batch:
             th.cat([real.actions, self.virtual.actions]),
             cat_obs(real.next_observations, self.virtual.next_observations),
         )
+
+    @cached_property
+    def slots(self) -> np.ndarray:
+        """The sampled rows' flat buffer slots on the host, read once per update (every column lookup shares it)."""
+        return self.samples.indices.long().cpu().numpy()
 
     def real_part(self, values: th.Tensor) -> th.Tensor:
         """The real rows of a tensor computed on :attr:`critic` (all rows of one computed on the sample)."""

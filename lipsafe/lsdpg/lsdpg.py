@@ -672,8 +672,7 @@ class LSDPG(CheckedTransitions, ClassNamedRuns, TD3):
         real_next_q = tuple(batch.real_part(q) for q in next_q)
         rewards = data.rewards
         if self.exploration is not None:  # optimism through the targets (§5d)
-            slots = data.indices.long().cpu().numpy()
-            novelty = th.as_tensor(self.replay_buffer.novelty.reshape(-1)[slots]).unsqueeze(1).to(rewards)
+            novelty = th.as_tensor(self.replay_buffer.novelty.reshape(-1)[batch.slots]).unsqueeze(1).to(rewards)
             rewards = rewards + exploration.novelty_bonus(novelty, self._optimism())
         loss = clipped_double_q_loss(
             tuple(batch.real_part(q) for q in current_q), rewards, data.dones, real_next_q, self.gamma

@@ -386,7 +386,7 @@ class SafeLSDPG(LSDPG):
         if self.shield.target == "actor":
             return actions
         if batch.executed_next is None:  # the reward and the cost critics ask of one batch
-            batch.executed_next = self._executed_next(batch.samples.indices.long().cpu().numpy())
+            batch.executed_next = self._executed_next(batch.slots)
         handed, executed = batch.executed_next
         real = actions[: batch.size]
         real[th.as_tensor(handed)] = th.as_tensor(executed[handed], dtype=real.dtype)
@@ -398,7 +398,7 @@ class SafeLSDPG(LSDPG):
         batch = super()._sample_batch(batch_size)
         if self.shield.target != "proposed":
             return batch
-        proposals, asked = self._proposals_at(batch.samples.indices.long().cpu().numpy())
+        proposals, asked = self._proposals_at(batch.slots)
         actions = batch.critic.actions.clone()
         actions[: batch.size][th.as_tensor(asked)] = th.as_tensor(proposals[asked], dtype=actions.dtype)
         batch.critic = batch.critic._replace(actions=actions)
@@ -444,10 +444,9 @@ class SafeLSDPG(LSDPG):
         if self.shield.coef == 0:
             return lagrangian_actor_loss(q_values, cost_values, multiplier), {}
         data = batch.samples
-        slots = data.indices.long().cpu().numpy()
-        refused = self.certifier.pulled_rows(self, slots, policy_actions)
+        refused = self.certifier.pulled_rows(self, batch.slots, policy_actions)
         if refused is None:  # the rows the shield refused when they were executed
-            refused = self.replay_buffer.shield_refused.reshape(-1)[slots]
+            refused = self.replay_buffer.shield_refused.reshape(-1)[batch.slots]
         refused = th.as_tensor(refused, dtype=policy_actions.dtype).unsqueeze(1)
         executed = (1.0 - refused) if self.certifier.pull_only_where_refused else None
         loss = lagrangian_actor_loss(q_values, cost_values, multiplier, executed)
