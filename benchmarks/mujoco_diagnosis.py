@@ -7,10 +7,12 @@ out once, picks ``--states`` states along the episode, and from each, through Mu
 random direction of that length, clipped to the action box) and then the policy for ``--horizon`` steps: the
 discounted return of that rollout is ``Q^π(s, a)`` up to ``γ^horizon``. Beside it, the critic's
 ``Q₁(s, a)`` (the one the actor ascends) and the twin minimum (the target's). Bias is critic minus return,
-averaged over states; ``rank`` is how often the critic ranks a perturbed action above the policy's while the
-return says the opposite (the actor's gradient then points the wrong way). The actor's slope is the largest
-``‖Δμ‖ / ‖Δs‖`` over steps of 0.01 in a random direction from each state on the episode; saturation is the
-share of action components at ±0.99 or beyond.
+averaged over states; the Bellman residual is the critic's own one-step error along the episode,
+``r + γ (1 − terminated) min_k Q_k(s', μ(s')) − min_k Q_k(s, μ(s))`` averaged over its steps (positive: the
+critic lags its actor on the states that actor visits); ``rank`` is how often the critic ranks a perturbed
+action above the policy's while the return says the opposite (the actor's gradient then points the wrong
+way). The actor's slope is the largest ``‖Δμ‖ / ‖Δs‖`` over steps of 0.01 in a random direction from each state
+on the episode; saturation is the share of action components at ±0.99 or beyond.
 
     python benchmarks/mujoco_diagnosis.py logs/mujoco-peer/lsdpg/Hopper-v5_1 logs/mujoco-peer/td3/Hopper-v5_1 \\
         --out benchmarks/results/mujoco_peer/diagnosis.jsonl
@@ -69,12 +71,23 @@ def diagnose(run: Path, states: int, deltas: list[float], horizon: int, seed: in
 
     obs, _ = env.reset(seed=seed)
     trajectory = []  # (obs, the policy's action, qpos, qvel) of each state the episode visits
+    rewards, ends = [], []  # for the critic's own Bellman residual along the episode
     for _ in range(1000):
         action = act(obs)
         trajectory.append((obs, action, env.unwrapped.data.qpos.copy(), env.unwrapped.data.qvel.copy()))
-        obs, _, terminated, truncated, _ = env.step(action)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        rewards.append(float(reward))
+        ends.append(float(terminated))
         if terminated or truncated:
             break
+    # r + γ (1 − terminated) min Q(s', μ(s')) − min Q(s, μ(s)) on the policy's own transitions: > 0 where the
+    # critic sits below its own target on the states its actor visits (it lags the actor), whatever the
+    # actions it never saw.
+    visited = np.asarray([step[0] for step in trajectory] + [obs], dtype=np.float32)
+    with th.no_grad():
+        v = th.as_tensor(visited)
+        on_policy = th.minimum(*model.critic(v, model.actor(v))[:2]).squeeze(1).numpy()
+    residual = np.asarray(rewards) + gamma * (1 - np.asarray(ends)) * on_policy[1:] - on_policy[:-1]
     picks = np.linspace(0, max(len(trajectory) - 1, 0), states).astype(int)
     low, high = env.action_space.low, env.action_space.high
     bias = {d: {"q1": [], "min": [], "return": []} for d in [0.0, *deltas]}
@@ -107,6 +120,7 @@ def diagnose(run: Path, states: int, deltas: list[float], horizon: int, seed: in
         "wrong_rank": {str(d): n / len(picks) for d, n in wrong_rank.items()},
         "actor_slope_max": float(np.max(slopes)), "actor_slope_median": float(np.median(slopes)),
         "saturated": float(np.mean(saturated)),
+        "bellman_residual": float(np.mean(residual)), "mean_reward": float(np.mean(rewards)),
     }  # fmt: skip
 
 

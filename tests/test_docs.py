@@ -48,7 +48,7 @@ def test_the_readme_results_tables_are_the_generated_ones():
     tables = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
     readme = (ROOT / "README.md").read_text()
     assert tables in readme
-    mujoco = [sys.executable, "benchmarks/results_page.py", "--print", "mujoco"]
+    mujoco = [sys.executable, "benchmarks/results_page.py", "--print", "mujoco_peer"]
     returns = subprocess.run(mujoco, cwd=ROOT, capture_output=True, text=True, check=True).stdout.split("\n\n")
     assert "\n\n".join(returns[:2]).strip() in readme  # the return table (the tasks report no cost)
 

@@ -1105,6 +1105,37 @@ def test_the_suite_aggregate_normalises_pools_and_compares_exactly(tmp_path):
     }  # fmt: skip
 
 
+
+def test_a_suites_peer_is_what_the_probability_of_improvement_compares_with(tmp_path, monkeypatch):
+    """``peer: td3`` (a suite without TD3-Lag): the table and its plot are over TD3; an unknown peer is refused."""
+    from zoo.benchmark import load_suite
+    from zoo.errors import ZooError
+    from zoo.report import aggregate, write_results
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "peer.yml").write_text("name: peer\nalgos: [td3, lsdpg]\npeer: td3\nenvs: {A-v0: 10, B-v0: 10}\n")
+    (tmp_path / "bad.yml").write_text("name: bad\nalgos: [td3, lsdpg]\npeer: td3lag\nenvs: {A-v0: 10}\n")
+    with pytest.raises(ZooError, match="peer 'td3lag' is not among its algos"):
+        load_suite("bad.yml")
+    from zoo import benchmark
+
+    monkeypatch.setattr(benchmark, "check_suite", lambda suite: suite)  # A-v0 and B-v0 are not registered
+    suite = load_suite("peer.yml")
+    assert suite.peer == "td3"
+    fields = {"return_std": 0.0, "cumulative_cost": 0.0, "cost_rate": 0.0, "violating_episodes": 0,
+              "training_episodes": 1, "random_actions": 0.0, "first_violation_step": None, "eval_cost": 0.0,
+              "wall_time_s": 1.0, "cost_reported": False, "n_timesteps": 10, "updated": True, "commit": "abc",
+              "run_dir": str(tmp_path / "none")}
+    runs = [{"env": env, "algo": algo, "seed": seed, "return": value + seed, **fields}
+            for env in ("A-v0", "B-v0") for seed in range(3)
+            for algo, value in (("td3", 0.0), ("lsdpg", 10.0))]  # fmt: skip
+    (tmp_path / "out").mkdir()
+    write_results(suite, aggregate(runs), runs, tmp_path / "out")
+    text = (tmp_path / "out" / "results.md").read_text()
+    # Every LSDPG run beats every TD3 run on both tasks: P(lsdpg > td3) = 1.
+    assert "Probability of improvement over td3" in text and "| lsdpg | 1.00 |" in text
+    assert (tmp_path / "out" / "probability_of_improvement.png").is_file()
+
 @pytest.mark.parametrize("command", ["train", "optimize"])
 def test_rl_zoo_spelling_of_hyperparams_is_accepted(command):
     args = make_parser().parse_args([command, "--algo", "lsdpg", "--env", "Pendulum-v1", "-params", "gamma:0.9"])

@@ -17,6 +17,8 @@ A suite is a YAML file (``zoo/suites/<name>.yml``, or any path) holding::
     gym_packages: [mytasks]         # optional: modules that register the suite's environments (the working
                                     # folder's too; imported in Ray workers as well), as --gym-packages
     conf: {lsdpg: mytasks.yml}      # optional: an algorithm's hyperparameter file (relative to the suite file)
+    peer: td3                       # optional: the algorithm the probability of improvement compares the
+                                    # others with (default td3lag, where the suite runs it)
 
 ``controller`` is not a learner: it executes the environment's documented safe controller
 (:data:`lipsafe.envs.SAFE_CONTROLLERS`) for the same number of steps, the reference every learner is
@@ -94,6 +96,7 @@ def load_suite(name_or_path: str) -> Suite:
         "eval_freq",
         "gym_packages",
         "conf",
+        "peer",
     }
     if unknown:
         raise ZooError(f"suite {path}: unknown keys {sorted(unknown)}")
@@ -114,6 +117,7 @@ def load_suite(name_or_path: str) -> Suite:
         source=str(path),
         gym_packages=_package_list(data.get("gym_packages"), path),
         conf=_conf_files(data.get("conf"), path),
+        peer=None if data.get("peer") is None else str(data["peer"]),
     )
     import_gym_packages(suite.gym_packages, suite.packages_folder)  # before the cells' environments are checked
     return check_suite(suite)
@@ -150,6 +154,8 @@ def check_suite(suite: Suite) -> Suite:
         raise ZooError(
             f"suite {suite.source}: eval_freq must be >= 0 (0: evaluate only after training), got {suite.eval_freq}"
         )
+    if suite.peer is not None and suite.peer not in suite.algos:
+        raise ZooError(f"suite {suite.source}: peer {suite.peer!r} is not among its algos {suite.algos}: name one")
     for algo in suite.hyperparams:
         if algo not in suite.algos:
             raise ZooError(f"suite {suite.source}: hyperparams for {algo!r}, which is not among its algos")

@@ -301,7 +301,7 @@ def write_results(
         lines += [f"- {env_id}: {text}" for env_id, text in verdicts.items()]
     from zoo.statistics import write_aggregate
 
-    lines += write_aggregate(runs, out_dir)
+    lines += write_aggregate(runs, out_dir, suite.peer or "td3lag")
     images = plot_suite(runs, out_dir)
     lines += ["", *(f"![{p.stem}]({p.name})" for p in images), ""]
     atomic_write_text(out_dir / "results.md", "\n".join(lines))

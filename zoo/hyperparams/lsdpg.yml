@@ -37,10 +37,16 @@ MountainCarContinuous-v0:
 # slope 3-6 against the unconstrained actor's 8-21: benchmarks/results/mujoco/walker2d_actor_trace.md),
 # while HalfCheetah came out lower at 50 on 4 of 5 of those seeds -- the suite mujoco-peer measures it at
 # 10 seeds and 50 000 steps. The per-task entries before it: zoo/suites/conf/lsdpg-per-task.yml.
+# SAC's pre-tanh penalty (saturation_coef, as the MountainCar entry): without it one Hopper seed of the suite
+# mujoco-peer saturated every action component at +-1 by step ~6 000 and repeated one 22-step episode for
+# 50 000 steps (a saturated actor passes no gradient and nothing explores for it). With it, the suite
+# mujoco-saturation (50 000 steps, seeds 0-2): HalfCheetah 1036 / 2681 / 2593 against 862 / 975 / 2080,
+# Hopper 634 / 324 / 1708 against 797 / 38 / 162, Walker2d 468 / 409 / 472 (one seed without: 855).
 .mujoco: &mujoco
   <<: *base
   n_timesteps: 1000000
   buffer_size: 1000000
+  saturation_coef: 0.001
   policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 50.0, lipschitz_budget: product}
 
 InvertedPendulum-v5: {<<: *mujoco, n_timesteps: 300000}

@@ -7,13 +7,14 @@ name: mujoco-lipschitz
 seeds: 5
 eval_episodes: 10
 algos: [td3_nonoise, lsdpg_l20, lsdpg_l50]
+# saturation_coef 0.0: LSDPG as these runs measured it, before the MuJoCo entry's pre-tanh penalty (issue 54).
 variants:
   lsdpg_l20:
     algo: lsdpg
-    hyperparams: {policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 20.0, lipschitz_budget: product}}
+    hyperparams: {policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 20.0, lipschitz_budget: product}, saturation_coef: 0.0}
   lsdpg_l50:
     algo: lsdpg
-    hyperparams: {policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 50.0, lipschitz_budget: product}}
+    hyperparams: {policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 50.0, lipschitz_budget: product}, saturation_coef: 0.0}
 hyperparams:
   td3_nonoise: {policy_kwargs: {net_arch: [256, 256]}}
 envs:

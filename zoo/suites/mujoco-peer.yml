@@ -8,6 +8,7 @@ name: mujoco-peer
 seeds: 10
 eval_episodes: 10
 algos: [td3, lsdpg]
+peer: td3  # the probability of improvement: P(LSDPG run > TD3 run)
 envs:
   HalfCheetah-v5: 50000
   Hopper-v5: 50000

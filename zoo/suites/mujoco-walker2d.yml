@@ -12,8 +12,10 @@ algos: [td3_nonoise, lsdpg, lsdpg_l20]
 variants:
   lsdpg_l20:
     algo: lsdpg
-    hyperparams: {policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 20.0, lipschitz_budget: product}}
+    hyperparams: {policy_kwargs: {net_arch: [256, 256], lipschitz_actor: 20.0, lipschitz_budget: product}, saturation_coef: 0.0}
+# saturation_coef 0.0: LSDPG as these runs measured it, before the MuJoCo entry's pre-tanh penalty (issue 54).
 hyperparams:
   td3_nonoise: {policy_kwargs: {net_arch: [256, 256]}}
+  lsdpg: {saturation_coef: 0.0}
 envs:
   Walker2d-v5: 30000

@@ -9,8 +9,10 @@ name: mujoco
 seeds: 5
 eval_episodes: 10
 algos: [td3_nonoise, lsdpg]
+# saturation_coef 0.0: LSDPG as these runs measured it, before the MuJoCo entry's pre-tanh penalty (issue 54).
 hyperparams:
   td3_nonoise: {policy_kwargs: {net_arch: [256, 256]}}
+  lsdpg: {saturation_coef: 0.0}
 envs:
   HalfCheetah-v5: 30000
   Hopper-v5: 30000
