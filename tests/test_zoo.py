@@ -8,6 +8,7 @@ import json
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -403,6 +404,51 @@ def test_benchmark_suite_end_to_end_is_resumable_and_aggregates_with_iqm(tmp_pat
     again = read_runs(tmp_path / "out" / "runs.jsonl")
     assert len(again) == 12 and again[:11] == runs[:11]
 
+
+
+def test_a_cell_another_process_ran_or_runs_is_left_to_it(tmp_path, monkeypatch, capsys):
+    """Two processes on one suite (a shard started twice, a shard beside the unsharded command): a cell the other
+    recorded since this one listed its cells is skipped, and a cell whose folder a live process on this machine
+    is running is neither deleted nor run again; a killed run's folder (dead pid) is run again."""
+    import json
+
+    from zoo import benchmark
+    from zoo.benchmark import Suite, _cells, _check_cells, cell_run_dir, read_runs, run_suite
+
+    suite = Suite(name="two", algos=["controller"], envs={"CliffEdge-v0": 200}, seeds=4, eval_episodes=1)
+    options = TrainOptions(log_folder=tmp_path / "logs", verbose=0)
+    cells = _cells(suite)
+    _check_cells(cells)  # the keys as run_suite makes them
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    try:
+        for seed, pid in ((2, sleeper.pid), (3, dead.pid)):  # seed 2: running elsewhere; seed 3: killed
+            folder = cell_run_dir(cells[seed], suite, options)
+            folder.mkdir(parents=True)
+            status = {"state": "running", "steps": 50, "n_timesteps": 200, "host": socket.gethostname(), "pid": pid}
+            (folder / "status.yml").write_text(yaml.safe_dump(status))
+        original = benchmark.run_cell
+
+        def run_cell_and_another_shard(cell, *args):
+            result = original(cell, *args)
+            if cell.seed == 0:  # meanwhile another process records seed 1
+                other = {"suite": suite.name, "key": cells[1].key, "algo": "controller", "env": "CliffEdge-v0",
+                         "seed": 1, **result[0], "overrides": {}, "settings": cells[1].settings, "run_dir": "x",
+                         "commit": "c"}  # fmt: skip
+                with (tmp_path / "out" / "runs.jsonl").open("a") as f:
+                    f.write(json.dumps(other) + "\n")
+            return result
+
+        monkeypatch.setattr(benchmark, "run_cell", run_cell_and_another_shard)
+        run_suite(suite, options, tmp_path / "out", log=lambda *a, **k: print(*a))
+    finally:
+        sleeper.kill()
+    out = capsys.readouterr().out
+    seeds = sorted(run["seed"] for run in read_runs(tmp_path / "out" / "runs.jsonl"))
+    assert seeds == [0, 1, 3]  # 1 once (the other process's), 2 left to its owner, 3 run again
+    assert f"seed 2: running in process {sleeper.pid}, left to it" in out and "seed 1" not in out
+    assert (cell_run_dir(cells[2], suite, options) / "status.yml").is_file()
 
 def test_iqm_and_bootstrap_interval_on_known_values():
     from zoo.benchmark import iqm_ci

@@ -68,6 +68,7 @@ from zoo.packages import GYM_PACKAGES, import_gym_packages
 from zoo.provenance import git_commit
 from zoo.registry import get_algo
 from zoo.report import CONTROLLER, REFERENCE, aggregate, iqm_ci, write_results
+from zoo.stopping import running_elsewhere
 from zoo.suite import Suite
 
 __all__ = ["CONTROLLER", "Suite", "aggregate", "iqm_ci", "load_suite", "read_runs", "run_suite"]
@@ -474,6 +475,17 @@ def run_suite(
         bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not progress, desc=suite.name)
         for number, cell in todo:
             bar.set_postfix_str(f"{cell.algo} {cell.env_id} seed {cell.seed}")
+            # Another process on this suite (a second shard, the same command twice) may have run or be running
+            # this cell since the list was made: recorded, it is skipped; running, its folder is left to it.
+            if cell.key in {run["key"] for run in read_runs(runs_path)}:
+                bar.update()
+                continue
+            owner = running_elsewhere(cell_run_dir(cell, suite, options))
+            if owner is not None:
+                log(f"[{number}/{len(cells)}] {cell.algo} on {cell.env_id}, seed {cell.seed}: running in process "
+                    f"{owner}, left to it", flush=True)  # fmt: skip
+                bar.update()
+                continue
             log(f"[{number}/{len(cells)}] {cell.algo} on {cell.env_id}, seed {cell.seed}", flush=True)
             result, warning = run_cell(cell, configs[(cell.algo, cell.env_id)], suite, options)
             if warning:

@@ -9,14 +9,16 @@ do not answer (stable-baselines3's ``SubprocVecEnv.close()`` waits forever for a
 
 ``<run>/status.yml`` says how the run ended: ``state`` is ``running`` (or killed: nothing updated it),
 ``finished``, ``interrupted`` or ``failed``, with ``steps`` done of ``n_timesteps``, ``updated`` (when it was
-written, UTC) and ``wall_time_s``. While a run trains, :class:`RunStatus` rewrites it after every checkpoint
-and at least every :data:`STATUS_EVERY_S` seconds, so a killed run's ``running`` status says the last step
-written.
+written, UTC), ``wall_time_s`` and the writing process (``host``, ``pid``: :func:`running_elsewhere`). While a
+run trains, :class:`RunStatus` rewrites it after every checkpoint and at least every :data:`STATUS_EVERY_S`
+seconds, so a killed run's ``running`` status says the last step written.
 """
 
 from __future__ import annotations
 
+import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -128,6 +130,8 @@ def write_status(run: Path, state: str, steps: int, n_timesteps: int, wall_time_
         "steps": int(steps),
         "n_timesteps": int(n_timesteps),
         "updated": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
     }
     if wall_time_s is not None:
         status["wall_time_s"] = round(float(wall_time_s), 3)
@@ -170,6 +174,24 @@ def read_status(run: Path) -> dict[str, Any] | None:
     except yaml.YAMLError:
         return None
     return status if isinstance(status, dict) else None
+
+
+def running_elsewhere(run: Path) -> int | None:
+    """The pid of another live process on this machine whose run folder ``run`` is (its ``status.yml`` says
+    ``running``), else ``None``: a killed run's folder, or one written on another machine, is not claimed."""
+    status = read_status(run) or {}
+    pid = status.get("pid")
+    if status.get("state") != "running" or status.get("host") != socket.gethostname() or not isinstance(pid, int):
+        return None
+    if pid == os.getpid():
+        return None
+    try:
+        os.kill(pid, 0)  # signal 0: does the process exist (and may we signal it)?
+    except ProcessLookupError:
+        return None
+    except PermissionError:  # alive, another user's
+        return pid
+    return pid
 
 
 def describe_status(run: Path) -> str | None:
