@@ -299,9 +299,9 @@ def write_results(
     if verdicts:
         lines += ["", "Is each task informative (best learner beats the safe controller by > 3× its seed std)?", ""]
         lines += [f"- {env_id}: {text}" for env_id, text in verdicts.items()]
-    from zoo.statistics import write_aggregate
+    from zoo.statistics import DEFAULT_PEER, write_aggregate
 
-    lines += write_aggregate(runs, out_dir, suite.peer or "td3lag")
+    lines += write_aggregate(runs, out_dir, suite.peer or DEFAULT_PEER)
     images = plot_suite(runs, out_dir)
     lines += ["", *(f"![{p.stem}]({p.name})" for p in images), ""]
     atomic_write_text(out_dir / "results.md", "\n".join(lines))

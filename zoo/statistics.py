@@ -30,6 +30,7 @@ CONTROLLER = "controller"
 REFERENCE = "reference"
 MIN_SEEDS = 5
 RESAMPLES = 2000
+DEFAULT_PEER = "td3lag"  # what the probability of improvement compares with where a suite names no peer
 
 
 def iqm(values: np.ndarray) -> float:
@@ -85,7 +86,7 @@ def probability_interval(
     return point, float(np.percentile(draws, 2.5)), float(np.percentile(draws, 97.5))
 
 
-def write_aggregate(runs: list[dict[str, Any]], out_dir: Path, reference: str = "td3lag") -> list[str]:
+def write_aggregate(runs: list[dict[str, Any]], out_dir: Path, reference: str = DEFAULT_PEER) -> list[str]:
     """The aggregate's markdown lines and its PNGs (``aggregate_iqm.png``, ``performance_profile.png``,
     ``probability_of_improvement.png``) in ``out_dir``; nothing for a suite of fewer than two tasks."""
     scores = normalised_scores(runs)

@@ -186,11 +186,11 @@ def running_elsewhere(run: Path) -> int | None:
     if pid == os.getpid():
         return None
     try:
-        os.kill(pid, 0)  # signal 0: does the process exist (and may we signal it)?
+        os.kill(pid, 0)  # signal 0: does the process exist?
     except ProcessLookupError:
         return None
-    except PermissionError:  # alive, another user's
-        return pid
+    except PermissionError:  # it exists, another user's
+        pass
     return pid
 
 

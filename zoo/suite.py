@@ -25,5 +25,5 @@ class Suite:
     gym_packages: list[str] = field(default_factory=list)  # modules that register its environments
     conf: dict[str, str] = field(default_factory=dict)  # algorithm -> hyperparameter file (as train --conf)
     packages_folder: str = field(default_factory=os.getcwd)  # where they are imported from (Ray workers too)
-    # the algorithm the probability of improvement compares every other with (None: td3lag, where it runs)
+    # the algorithm the probability of improvement compares every other with (None: statistics.DEFAULT_PEER)
     peer: str | None = None
